@@ -1,0 +1,34 @@
+"""`python -m benchmarks [--quick] [--only GROUP ...] [--out FILE.md]`: print the figures table."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import time
+from pathlib import Path
+
+from benchmarks.harness import format_table, machine
+
+# Each module has `figures(quick: bool) -> list[Figure]`; later layers add theirs here.
+GROUPS = ("robot",)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks")
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
+    parser.add_argument("--only", nargs="+", choices=GROUPS, help="run only these groups")
+    parser.add_argument("--out", type=Path, help="also write the table to this Markdown file")
+    args = parser.parse_args()
+    figures = []
+    for group in args.only or GROUPS:
+        t0 = time.perf_counter()
+        figures.extend(importlib.import_module(f"benchmarks.{group}").figures(quick=args.quick))
+        print(f"[{group}: {time.perf_counter() - t0:.1f} s]", flush=True)
+    table = f"Machine: {machine()}\n\n{format_table(figures)}\n"
+    print(table)
+    if args.out:
+        args.out.write_text(table)
+
+
+if __name__ == "__main__":
+    main()

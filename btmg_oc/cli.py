@@ -1,0 +1,145 @@
+"""The `btmg-oc` command line. Bad input prints one message and exits with status 2."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from btmg_oc import __version__
+from btmg_oc.errors import BtmgError
+
+
+def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
+    import pinocchio as pin
+
+    return pin.rpy.rpyToMatrix(*map(float, rpy))
+
+
+def _print_pose(label: str, translation: np.ndarray, rotation: np.ndarray) -> None:
+    import pinocchio as pin
+
+    rpy = pin.rpy.matrixToRpy(rotation)
+    print(
+        f"{label}: position [{translation[0]: .4f} {translation[1]: .4f} {translation[2]: .4f}] m, "
+        f"rpy [{rpy[0]: .4f} {rpy[1]: .4f} {rpy[2]: .4f}] rad"
+    )
+
+
+def cmd_robot(args: argparse.Namespace) -> int:
+    from btmg_oc.robot import load_robot
+
+    robot = load_robot(args.robot, tool=None if args.tool == "none" else args.tool)
+    total_mass = sum(inertia.mass for inertia in robot.model.inertias)
+    print(f"{robot.name}: {robot.nq} joints, total mass {total_mass:.3f} kg")
+    print(f"{'joint':<9}{'lower deg':>10}{'upper deg':>10}{'vel deg/s':>10}{'torque N*m':>11}")
+    lim = robot.limits
+    for i, name in enumerate(robot.joint_names):
+        print(
+            f"{name:<9}{np.degrees(lim.lower[i]):>10.1f}{np.degrees(lim.upper[i]):>10.1f}"
+            f"{np.degrees(lim.velocity[i]):>10.1f}{lim.effort[i]:>11.1f}"
+        )
+    zero = np.zeros(robot.nq)
+    for frame in ("flange", "tcp"):
+        pose = robot.frame_pose(zero, frame)
+        _print_pose(f"{frame} at q = 0", pose.translation, pose.rotation)
+    return 0
+
+
+def cmd_ik(args: argparse.Namespace) -> int:
+    from btmg_oc.robot import InverseKinematics, load_robot
+
+    robot = load_robot(args.robot, tool=None if args.tool == "none" else args.tool)
+    rotation: object = "down" if args.rpy is None else _rpy_matrix(args.rpy)
+    ik = InverseKinematics(robot)
+    result = ik.solve(args.position, rotation, q0=args.q0, seed=args.seed)
+    print("q [rad]: " + " ".join(f"{v: .6f}" for v in result.q))
+    pose = robot.frame_pose(result.q)
+    _print_pose("tcp", pose.translation, pose.rotation)
+    print(
+        f"position error {result.position_error:.2e} m, orientation error {result.orientation_error:.2e} rad, "
+        f"{result.attempts} start(s), {1e3 * result.solve_time:.1f} ms"
+    )
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from btmg_oc.robot import IIWA_READY_POSTURE, InverseKinematics, load_robot
+
+    t0 = time.perf_counter()
+    robot = load_robot("iiwa14", tool="peg45")
+    t_load = time.perf_counter() - t0
+    print(f"Loaded {robot.name} ({robot.nq} joints) in {1e3 * t_load:.0f} ms.")
+    pose = robot.frame_pose(IIWA_READY_POSTURE)
+    _print_pose("tcp at the ready posture", pose.translation, pose.rotation)
+
+    t0 = time.perf_counter()
+    ik = InverseKinematics(robot)
+    ik.solve(pose.translation)  # compiles the IPOPT problem once
+    print(f"Built the CasADi/IPOPT inverse kinematics in {1e3 * (time.perf_counter() - t0):.0f} ms.")
+    rng = np.random.default_rng(args.seed)
+    print(f"\nTool-down IK for {args.targets} table-top targets (seed {args.seed}):")
+    print(f"{'x m':>8}{'y m':>8}{'z m':>8}{'pos err m':>12}{'ori err rad':>13}{'time ms':>9}  q [rad]")
+    times = []
+    q_prev = IIWA_READY_POSTURE
+    for _ in range(args.targets):
+        target = np.array([rng.uniform(0.4, 0.75), rng.uniform(-0.3, 0.3), rng.uniform(0.05, 0.4)])
+        result = ik.solve(target, "down", q0=q_prev)
+        q_prev = result.q
+        times.append(result.solve_time)
+        print(
+            f"{target[0]:>8.3f}{target[1]:>8.3f}{target[2]:>8.3f}{result.position_error:>12.1e}"
+            f"{result.orientation_error:>13.1e}{1e3 * result.solve_time:>9.1f}  "
+            + " ".join(f"{v:+.3f}" for v in result.q)
+        )
+    print(f"\nIK solve time: median {1e3 * np.median(times):.1f} ms, max {1e3 * np.max(times):.1f} ms.")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="btmg-oc",
+        description="Behavior Trees and Motion Generators: learn, adapt (PerF) and simulate robot skills.",
+    )
+    parser.add_argument("--version", action="version", version=f"btmg-oc {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    demo = sub.add_parser("demo", help="the main job on its built-in default")
+    demo.add_argument("--targets", type=int, default=8, help="number of IK targets (default 8)")
+    demo.add_argument("--seed", type=int, default=0)
+    demo.set_defaults(handler=cmd_demo)
+
+    robot = sub.add_parser("robot", help="print a robot's joints, limits and frames")
+    robot.add_argument("--robot", default="iiwa14")
+    robot.add_argument("--tool", default="peg45", help="a tool in robots/tools, or 'none'")
+    robot.set_defaults(handler=cmd_robot)
+
+    ik = sub.add_parser("ik", help="inverse kinematics for a TCP pose")
+    ik.add_argument("position", type=float, nargs=3, metavar=("X", "Y", "Z"), help="TCP position in world (m)")
+    ik.add_argument("--rpy", type=float, nargs=3, metavar=("R", "P", "Y"), help="TCP orientation (rad); default: tool down")
+    ik.add_argument("--q0", type=float, nargs="+", help="warm start (rad)")
+    ik.add_argument("--seed", type=int, default=0)
+    ik.add_argument("--robot", default="iiwa14")
+    ik.add_argument("--tool", default="peg45", help="a tool in robots/tools, or 'none'")
+    ik.set_defaults(handler=cmd_ik)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "handler", None) is None:
+        parser.print_help()
+        return 0
+    try:
+        return int(args.handler(args))
+    except BtmgError as exc:
+        print(f"btmg-oc: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,48 @@
+"""The `btmg-oc` command: help, version, exit status 2 on bad input."""
+
+import subprocess
+import sys
+
+import pytest
+
+from btmg_oc import __version__
+from btmg_oc.cli import main
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "btmg_oc.cli", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_version_and_help():
+    out = run_cli("--version")
+    assert out.returncode == 0 and out.stdout.strip() == f"btmg-oc {__version__}"
+    out = run_cli("--help")
+    assert out.returncode == 0 and "demo" in out.stdout and "ik" in out.stdout
+
+
+def test_ik_prints_solution(capsys):
+    assert main(["ik", "0.5", "0.1", "0.2"]) == 0
+    out = capsys.readouterr().out
+    assert "tcp: position [ 0.5000  0.1000  0.2000] m" in out
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["ik", "3", "0", "0"], "unreachable for iiwa14+peg45"),
+        (["robot", "--robot", "ur5"], "robot: expected one of ['iiwa14']"),
+        (["ik", "0.5", "0", "0.2", "--q0", "0", "0"], "q0: expected 7 finite values (rad)"),
+        (["ik", "0.5", "nan", "0.2"], "position: expected 3 finite values (m), got NaN or inf"),
+    ],
+)
+def test_bad_input_exits_2_without_traceback(args, message):
+    out = run_cli(*args)
+    assert out.returncode == 2
+    assert message in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_demo_runs(capsys):
+    assert main(["demo", "--targets", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "IK solve time: median" in out
