@@ -1,0 +1,1 @@
+"""Simulation in Drake: plants, scenes, controllers as systems, episodes, Meshcat."""
