@@ -18,6 +18,7 @@ demo: $(STAMP)
 	$(VENV)/bin/btmg-oc demo
 
 test: $(STAMP)
+	bash tests/setup_browser.sh
 	$(PY) -m pytest
 
 test-slow: $(STAMP)

@@ -14,6 +14,8 @@ from pathlib import Path
 from btmg_oc.errors import BtmgError
 from btmg_oc.resources import data_dir
 
+DRAKE_NAMESPACE = "http://drake.mit.edu"
+
 
 @dataclass(frozen=True)
 class Description:
@@ -88,4 +90,6 @@ def load_description(robot: str = "iiwa14", tool: str | None = "peg45") -> Descr
     ET.SubElement(mount, "child", link=tool_root)
     ET.SubElement(mount, "origin", xyz="0 0 0", rpy="0 0 0")
     arm.set("name", robot if tool is None else f"{robot}_{tool}")
+    # Drake reads its URDF extensions by the literal prefix `drake:`, not by namespace URI.
+    ET.register_namespace("drake", DRAKE_NAMESPACE)
     return Description(robot=robot, tool=tool, urdf=ET.tostring(arm, encoding="unicode"))

@@ -6,7 +6,7 @@
   box about its centre, m/12 (b^2 + c^2).
   The root link is welded to the arm's `flange` frame by btmg_oc.robot.
 -->
-<robot name="peg45">
+<robot name="peg45" xmlns:drake="http://drake.mit.edu">
   <material name="peg_steel"><color rgba="0.75 0.75 0.78 1.0"/></material>
   <link name="peg45">
     <inertial>
@@ -22,6 +22,14 @@
     <collision>
       <origin xyz="0 0 0.05"/>
       <geometry><box size="0.045 0.045 0.10"/></geometry>
+      <!-- Read by Drake only: steel on the objects' plastic or wood, and a rigid peg under
+           hydroelastic contact. -->
+      <drake:proximity_properties>
+        <drake:mu_static value="0.4"/>
+        <drake:mu_dynamic value="0.3"/>
+        <drake:rigid_hydroelastic/>
+        <drake:mesh_resolution_hint value="0.045"/>
+      </drake:proximity_properties>
     </collision>
   </link>
   <link name="tcp"/>

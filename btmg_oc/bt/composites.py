@@ -1,0 +1,293 @@
+"""Control nodes with BehaviorTree.CPP's ticking semantics, on py_trees' tick machinery.
+
+py_trees' Sequence/Selector differ from BehaviorTree.CPP (e.g. its memoryless Selector re-ticks
+from the first child but keeps no index; its Sequence with memory resets on FAILURE the way
+BT.CPP's plain Sequence does, and neither halts like BT.CPP), so each control node here is its
+own `py_trees.composites.Composite` subclass. In the tables, "halt" is py_trees'
+`stop(Status.INVALID)`; BehaviorTree.CPP resets every child (halts the running ones, returns
+the others to IDLE/INVALID) when a control node finishes.
+
+=================== ============================== ============================================
+node                child FAILURE                  child RUNNING
+=================== ============================== ============================================
+Sequence            FAILURE; restart at child 0    RUNNING; resume this child next tick
+SequenceWithMemory  FAILURE; retry this child      RUNNING; resume this child next tick
+ReactiveSequence    FAILURE; restart at child 0    RUNNING; halt the others; restart at 0
+Fallback            tick the next child            RUNNING; resume this child next tick
+ReactiveFallback    tick the next child            RUNNING; halt the others; restart at 0
+=================== ============================== ============================================
+
+Parallel ticks every child that has not completed since it started; it succeeds when
+`success_count` children succeeded and fails when `failure_count` failed or success became
+impossible (counts below zero count from the number of children, -1 = all).
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Generator, Sequence as SequenceType
+
+import py_trees
+from py_trees.behaviour import Behaviour
+from py_trees.common import Status
+
+from btmg_oc.bt.node import BtNode, NodeKind, NodeSource
+from btmg_oc.bt.ports import PortType, input_port
+
+TickGen = Generator[Behaviour, None, Status]
+
+
+class ControlNode(BtNode, py_trees.composites.Composite):
+    """Base of the control nodes: one or more children, ticked by `_tick_children()`."""
+
+    KIND = NodeKind.CONTROL
+
+    def __init__(
+        self,
+        name: str | None = None,
+        children: SequenceType[Behaviour] = (),
+        *,
+        source: NodeSource | None = None,
+        **ports: object,
+    ) -> None:
+        py_trees.composites.Composite.__init__(
+            self, self._resolve_name(name, source), list(children)
+        )
+        self._init_node(source, ports)
+        self._reset_memory()
+
+    @abc.abstractmethod
+    def _tick_children(self) -> TickGen:
+        """The control logic: tick children (``yield from self._tick_child(c)``), return the
+        new status."""
+
+    def _reset_memory(self) -> None:
+        """Forget the per-run state (index, counts)."""
+
+    def _reset_memory_on_halt(self) -> bool:
+        return True
+
+    def validate_structure(self) -> None:
+        if not self.children:
+            raise self.error("a control node needs at least one child")
+
+    def tick(self) -> TickGen:  # type: ignore[override]
+        if self.status != Status.RUNNING:
+            self.initialise()
+        if not self.children:
+            raise self.error("a control node needs at least one child")
+        status = yield from self._tick_children()
+        if status != Status.RUNNING:
+            self.stop(status)
+        self.status = status
+        yield self
+
+    def stop(self, new_status: Status = Status.INVALID) -> None:
+        if new_status == Status.INVALID and self._reset_memory_on_halt():
+            self._reset_memory()
+        super().stop(new_status)  # Composite.stop: on INVALID, halts every non-idle child
+
+    # ------------------------------------------------------------------ helpers
+
+    def _tick_child(self, child: Behaviour) -> TickGen:
+        self.current_child = child
+        yield from child.tick()
+        status = child.status
+        if status == Status.INVALID:
+            raise self._invalid_child(child)
+        return status
+
+    @staticmethod
+    def _halt_child(child: Behaviour) -> None:
+        if child.status != Status.INVALID:
+            child.stop(Status.INVALID)
+
+    def _reset_children(self, start: int = 0) -> None:
+        for child in self.children[start:]:
+            self._halt_child(child)
+
+    def _halt_others(self, index: int) -> None:
+        for i, child in enumerate(self.children):
+            if i != index:
+                self._halt_child(child)
+
+
+class Sequence(ControlNode):
+    """Tick children in order while they succeed. A RUNNING child is resumed next tick
+    (earlier children are not re-ticked); a FAILURE halts all and restarts at child 0."""
+
+    def _reset_memory(self) -> None:
+        self._index = 0
+
+    def _tick_children(self) -> TickGen:
+        children = self.children
+        while self._index < len(children):
+            status = yield from self._tick_child(children[self._index])
+            if status == Status.RUNNING:
+                return Status.RUNNING
+            if status == Status.FAILURE:
+                self._reset_children()
+                self._index = 0
+                return Status.FAILURE
+            self._index += 1
+        self._reset_children()
+        self._index = 0
+        return Status.SUCCESS
+
+
+class SequenceWithMemory(ControlNode):
+    """Like `Sequence`, but a FAILURE does not restart: the next tick retries the failed child
+    (children that succeeded are not ticked again). BT.CPP v3 calls it SequenceStar.
+
+    `reset_on_halt`: whether a halt from outside forgets the index. BehaviorTree.CPP v3's
+    SequenceStar resets it; v4's SequenceWithMemory keeps it (the default here); the XML
+    loader picks the one that matches the file's format.
+    """
+
+    def __init__(
+        self,
+        name: str | None = None,
+        children: SequenceType[Behaviour] = (),
+        *,
+        source: NodeSource | None = None,
+        reset_on_halt: bool = False,
+        **ports: object,
+    ) -> None:
+        self.reset_on_halt = bool(reset_on_halt)
+        super().__init__(name, children, source=source, **ports)
+
+    def _reset_memory(self) -> None:
+        self._index = 0
+
+    def _reset_memory_on_halt(self) -> bool:
+        return self.reset_on_halt
+
+    def _tick_children(self) -> TickGen:
+        children = self.children
+        if self._index >= len(children):  # children were removed since the last tick
+            self._index = 0
+        while self._index < len(children):
+            status = yield from self._tick_child(children[self._index])
+            if status == Status.RUNNING:
+                return Status.RUNNING
+            if status == Status.FAILURE:
+                self._reset_children(self._index)  # keep the index: retry this child
+                return Status.FAILURE
+            self._index += 1
+        self._reset_children()
+        self._index = 0
+        return Status.SUCCESS
+
+
+class ReactiveSequence(ControlNode):
+    """Tick from child 0 on every tick. A RUNNING child halts every other child (a running
+    later child whose earlier sibling became RUNNING again); a FAILURE halts all."""
+
+    def _tick_children(self) -> TickGen:
+        for index, child in enumerate(self.children):
+            status = yield from self._tick_child(child)
+            if status == Status.RUNNING:
+                self._halt_others(index)
+                return Status.RUNNING
+            if status == Status.FAILURE:
+                self._reset_children()
+                return Status.FAILURE
+        self._reset_children()
+        return Status.SUCCESS
+
+
+class Fallback(ControlNode):
+    """Tick children in order while they fail. A RUNNING child is resumed next tick (earlier
+    children are not re-ticked); a SUCCESS halts all and restarts at child 0 next time."""
+
+    def _reset_memory(self) -> None:
+        self._index = 0
+
+    def _tick_children(self) -> TickGen:
+        children = self.children
+        while self._index < len(children):
+            status = yield from self._tick_child(children[self._index])
+            if status == Status.RUNNING:
+                return Status.RUNNING
+            if status == Status.SUCCESS:
+                self._reset_children()
+                self._index = 0
+                return Status.SUCCESS
+            self._index += 1
+        self._reset_children()
+        self._index = 0
+        return Status.FAILURE
+
+
+class ReactiveFallback(ControlNode):
+    """Tick from child 0 on every tick. A RUNNING child halts every other child (a running
+    later child whose earlier sibling became RUNNING); a SUCCESS halts all."""
+
+    def _tick_children(self) -> TickGen:
+        for index, child in enumerate(self.children):
+            status = yield from self._tick_child(child)
+            if status == Status.RUNNING:
+                self._halt_others(index)
+                return Status.RUNNING
+            if status == Status.SUCCESS:
+                self._reset_children()
+                return Status.SUCCESS
+        self._reset_children()
+        return Status.FAILURE
+
+
+class Parallel(ControlNode):
+    """Tick all children that have not completed yet, in order, on every tick.
+
+    Ports: `success_count` (default -1: all children), `failure_count` (default 1). A count
+    c < 0 means n + c + 1 for n children (Python-style, as BT.CPP v4). SUCCESS once enough
+    children succeeded; FAILURE once `failure_count` failed or success became impossible.
+    Either way the running children are halted. Thresholds are checked after each child.
+    """
+
+    PORTS = (
+        input_port("success_count", PortType.INT, default=-1,
+                   description="children that must succeed (negative: n + c + 1)"),
+        input_port("failure_count", PortType.INT, default=1,
+                   description="children whose failure fails the node (negative: n + c + 1)"),
+    )
+
+    def _reset_memory(self) -> None:
+        self._completed: set[int] = set()
+        self._successes = 0
+        self._failures = 0
+
+    def _threshold(self, port: str) -> int:
+        value = int(self.get_input(port))  # type: ignore[call-overload]
+        n = len(self.children)
+        required = max(n + value + 1, 0) if value < 0 else value
+        if required > n:
+            raise self.error(
+                f"port {port!r} = {value} needs {required} children, but there are only {n}"
+            )
+        return required
+
+    def _tick_children(self) -> TickGen:
+        n = len(self.children)
+        need_success = self._threshold("success_count")
+        need_failure = self._threshold("failure_count")
+        for index, child in enumerate(self.children):
+            if index not in self._completed:
+                status = yield from self._tick_child(child)
+                if status == Status.SUCCESS:
+                    self._completed.add(index)
+                    self._successes += 1
+                elif status == Status.FAILURE:
+                    self._completed.add(index)
+                    self._failures += 1
+            if self._successes >= need_success:
+                self._finish()
+                return Status.SUCCESS
+            if n - self._failures < need_success or self._failures == need_failure:
+                self._finish()
+                return Status.FAILURE
+        return Status.RUNNING
+
+    def _finish(self) -> None:
+        self._reset_memory()
+        self._reset_children()

@@ -1,0 +1,76 @@
+"""Simulation settings: time steps, contact model, controller gains, failure thresholds."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from btmg_oc.errors import BtmgError
+from btmg_oc.mg.impedance import ImpedanceGains
+from btmg_oc.mg.trajectory import CartesianLimits
+
+CONTACT_MODELS = ("point", "hydroelastic_with_fallback")
+CONTACT_APPROXIMATIONS = ("sap", "tamsi", "lagged", "similar")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """How an episode is simulated and controlled.
+
+    time_step: the discrete MultibodyPlant's step (s). control_period: the impedance law's
+    period (s), a multiple of the time step. tree_period: the behavior tree's tick period (s),
+    a multiple of the control period; the trace is sampled at this period too.
+    contact_model / contact_approximation: Drake's contact model and discrete solver.
+    max_penetration (m), velocity_factor (x the joint velocity limits) and joint_limit_margin
+    (rad) end an episode as diverged / at a joint limit. position_noise (rad) and
+    velocity_noise (rad/s) are standard deviations of the controller's sensing noise;
+    actuation_delay: control periods between computing and applying a torque.
+    """
+
+    time_step: float = 0.002
+    control_period: float = 0.002
+    tree_period: float = 0.02
+    contact_model: str = "point"
+    contact_approximation: str = "sap"
+    gains: ImpedanceGains = field(default_factory=ImpedanceGains)
+    limits: CartesianLimits = field(default_factory=CartesianLimits)
+    max_penetration: float = 0.01
+    velocity_factor: float = 2.0
+    joint_limit_margin: float = 0.005
+    position_noise: float = 0.0
+    velocity_noise: float = 0.0
+    actuation_delay: int = 0
+    record_contacts: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("time_step", "control_period", "tree_period", "max_penetration", "velocity_factor"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+                raise BtmgError(f"SimConfig.{name}: expected a positive number, got {value!r}")
+        for name in ("joint_limit_margin", "position_noise", "velocity_noise"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise BtmgError(f"SimConfig.{name}: expected a non-negative number, got {value!r}")
+        if self.contact_model not in CONTACT_MODELS:
+            raise BtmgError(f"SimConfig.contact_model: expected one of {CONTACT_MODELS}, got {self.contact_model!r}")
+        if self.contact_approximation not in CONTACT_APPROXIMATIONS:
+            raise BtmgError(
+                f"SimConfig.contact_approximation: expected one of {CONTACT_APPROXIMATIONS}, got {self.contact_approximation!r}"
+            )
+        if not (isinstance(self.actuation_delay, int) and self.actuation_delay >= 0):
+            raise BtmgError(f"SimConfig.actuation_delay: expected an integer >= 0 (control periods), got {self.actuation_delay!r}")
+        _ratio(self.control_period, self.time_step, "control_period", "time_step")
+        _ratio(self.tree_period, self.control_period, "tree_period", "control_period")
+
+    @property
+    def control_steps_per_tick(self) -> int:
+        """Control periods per tree tick."""
+        return _ratio(self.tree_period, self.control_period, "tree_period", "control_period")
+
+
+def _ratio(a: float, b: float, name_a: str, name_b: str) -> int:
+    n = round(a / b)
+    if n < 1 or abs(n * b - a) > 1e-9 * max(a, 1.0):
+        raise BtmgError(f"SimConfig.{name_a}: expected a whole multiple of {name_b} ({b} s), got {a} s")
+    return int(n)

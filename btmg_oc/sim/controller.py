@@ -1,0 +1,135 @@
+"""The BTMG controller: the tree, the motion generator and the impedance law, one control step
+at a time, and the same as a Drake system with named ports.
+
+`ControlLaw.step(t, q, v)` is the whole controller for one control period: it measures the
+state (with the configured sensing noise), ticks the tree every `SimConfig.control_steps_per_tick`
+steps, advances the set point with Ruckig and returns the impedance torques (with the
+configured actuation delay). `BtmgController` wraps a law as a Drake `LeafSystem`: input port
+`robot_state` ([q; v], rad, rad/s), output port `joint_torque` (N*m) held in discrete state
+and updated once per control period, a zero-order hold: exactly what `EpisodeRunner`'s
+stepping loop does without a Python event per period (the tests check that both give the same
+trajectory).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pinocchio as pin
+from py_trees.common import Status
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from btmg_oc.bt.tree import BehaviorTree
+from btmg_oc.mg.impedance import CartesianImpedanceController
+from btmg_oc.mg.trajectory import CartesianMotionGenerator, SetPoint
+from btmg_oc.robot.model import Robot
+from btmg_oc.sim.config import SimConfig
+
+
+class ControlLaw:
+    """One episode's controller. Also the tree's `MotionInterface`: the TCP as measured.
+
+    Parameters
+    ----------
+    robot, config: the robot and the simulation settings (periods, gains, limits, noise).
+    tree: the behavior tree; its motion interface is set to this law.
+    posture: the impedance law's null-space posture (rad).
+    seed: drives the sensing noise.
+    """
+
+    def __init__(self, robot: Robot, config: SimConfig, tree: BehaviorTree, posture: np.ndarray, seed: int = 0) -> None:
+        self.robot = robot
+        self.config = config
+        self.tree = tree
+        tree.motion = self
+        self.generator = CartesianMotionGenerator(config.control_period, config.limits)
+        self.impedance = CartesianImpedanceController(robot, config.gains, posture=posture)
+        self.rng = np.random.default_rng(seed)
+        self.steps = 0
+        self.status = Status.INVALID
+        self.finish_time: float | None = None
+        self.active_node: str | None = None
+        self.setpoint: SetPoint | None = None
+        self._q = np.zeros(robot.nq)
+        self._data = robot.create_data()
+        self._pending: deque[np.ndarray] = deque()
+
+    # -- MotionInterface -------------------------------------------------------------
+    def tcp_position(self) -> np.ndarray:
+        return self._tcp().translation.copy()
+
+    def tcp_rotation(self) -> np.ndarray:
+        return self._tcp().rotation.copy()
+
+    def set_target(self, position: np.ndarray, rotation: np.ndarray | None) -> None:
+        self.generator.set_target(position, rotation)
+
+    def _tcp(self) -> pin.SE3:
+        pin.forwardKinematics(self.robot.model, self._data, self._q)
+        return pin.updateFramePlacement(self.robot.model, self._data, self.robot.tcp_frame_id)
+
+    # -- control ---------------------------------------------------------------------
+    def step(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Joint torques (N*m) to apply over [t, t + control_period) given the state at t."""
+        cfg = self.config
+        nq = self.robot.nq
+        if cfg.position_noise > 0:
+            q = q + self.rng.normal(0.0, cfg.position_noise, nq)
+        if cfg.velocity_noise > 0:
+            v = v + self.rng.normal(0.0, cfg.velocity_noise, nq)
+        self._q = q
+        if self.steps == 0:
+            tcp = self._tcp()
+            self.generator.reset(tcp.translation, tcp.rotation)
+            self.status = Status.RUNNING
+        if self.status == Status.RUNNING and self.steps % cfg.control_steps_per_tick == 0:
+            self.status = self.tree.tick(now=t)
+            self.active_node = self.tree.active_node
+            if self.status == Status.SUCCESS:
+                self.finish_time = t
+        self.steps += 1
+        sp = self.generator.step()
+        self.setpoint = sp
+        tau = self.impedance.torque(q, v, sp.position, sp.rotation, sp.velocity, sp.angular_velocity, cfg.control_period)
+        if cfg.actuation_delay > 0:
+            self._pending.append(tau)
+            if len(self._pending) > cfg.actuation_delay:
+                return self._pending.popleft()
+            return pin.computeGeneralizedGravity(self.robot.model, self._data, q)
+        return tau
+
+
+class BtmgController(LeafSystem):
+    """A `ControlLaw` as a Drake system: `robot_state` in, `joint_torque` out (see module doc)."""
+
+    def __init__(self, robot: Robot, config: SimConfig) -> None:
+        super().__init__()
+        self._nq = robot.nq
+        self._state_port = self.DeclareVectorInputPort("robot_state", BasicVector(2 * robot.nq))
+        self._tau_state = self.DeclareDiscreteState(robot.nq)
+        self.DeclareStateOutputPort("joint_torque", self._tau_state)
+        # The plant steps at t_k and reads the torque held then. Updating just before t_k (the
+        # discrete plant's state is already x_k there) makes that torque the one computed from
+        # x_k, as in the stepped loop; the initialization event provides the torque at t = 0.
+        self._period = config.control_period
+        self._eps = 1e-9 * config.control_period
+        self.DeclareInitializationDiscreteUpdateEvent(self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(config.control_period, config.control_period - self._eps, self._update)
+        self._law: ControlLaw | None = None
+
+    @property
+    def law(self) -> ControlLaw | None:
+        return self._law
+
+    def start(self, law: ControlLaw) -> None:
+        """The law to run from the next simulation on (one per episode)."""
+        self._law = law
+
+    def _update(self, context, discrete_state) -> None:
+        if self._law is None:
+            raise RuntimeError("BtmgController: call start(law) before simulating")
+        x = self._state_port.Eval(context)
+        t = round((context.get_time() + self._eps) / self._period) * self._period
+        tau = self._law.step(t, x[: self._nq], x[self._nq :])
+        discrete_state.get_mutable_vector(self._tau_state).SetFromVector(tau)

@@ -1,0 +1,352 @@
+"""Episodes: (tree, scene, duration, config, seed) -> EpisodeResult, simulated in Drake.
+
+`EpisodeRunner` builds the diagram of a scene once (plant, scene graph, and a Meshcat
+visualizer when asked) and runs any number of episodes on it, each from the scene's initial
+state. The controller runs in one of two equivalent ways: "stepped" (default) calls the
+`ControlLaw` once per control period and holds its torque on the plant's actuation port while
+Drake advances, which costs a few microseconds per period; "system" wires a `BtmgController`
+into the diagram, the Drake-native form, whose periodic event costs about 50 us more per
+period in pydrake (measured, see benchmarks/). Both apply torque k, computed from the state at
+t_k = k * control_period, over [t_k, t_k+1), and give the same trajectory (tested). An episode ends when the tree succeeds or fails, when the simulation
+diverges (NaN, runaway joint velocities, deep penetration) or reaches a joint limit, or at
+the time limit; it never raises out of `run` for a physical failure, it reports it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from py_trees.common import Status
+from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from btmg_oc.bt.tree import BehaviorTree
+from btmg_oc.errors import BtmgError
+from btmg_oc.robot.model import Robot, load_robot
+from btmg_oc.sim.config import SimConfig
+from btmg_oc.sim.controller import BtmgController, ControlLaw
+from btmg_oc.sim.plant import add_robot
+from btmg_oc.sim.scene import Scene, add_scene_objects, apply_collision_filters, initial_body_pose
+
+FAILURE_REASONS = ("time-out", "diverged", "joint limit", "tree failure")
+CONTROLLER_MODES = ("stepped", "system")
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Samples at the tree period, index 0 at t = 0. Frames `world`; SI units.
+
+    object_poses[name]: (N, 7) position (m) and quaternion (w, x, y, z);
+    contact_forces[name]: (N, 3) net contact force on that body (N), when recorded.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    tcp_position: np.ndarray
+    tcp_rotation: np.ndarray
+    setpoint_position: np.ndarray
+    tree_status: tuple[str, ...]
+    active_node: tuple[str | None, ...]
+    object_poses: dict[str, np.ndarray]
+    contact_forces: dict[str, np.ndarray] | None
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """What happened in one episode."""
+
+    success: bool
+    finish_time: float | None  # s, when the tree succeeded; None otherwise
+    failure_reason: str | None  # one of FAILURE_REASONS, None on success
+    detail: str  # a sentence on how the episode ended
+    duration: float  # s simulated
+    wall_time: float  # s
+    trace: Trace
+
+
+
+
+class EpisodeRunner:
+    """Runs episodes of one scene; the Drake diagram is built once per runner.
+
+    Parameters
+    ----------
+    scene: what is physically present. config: simulation and control settings.
+    meshcat: a Meshcat instance to draw into (live view and recordings); None builds no
+        visualizer (fastest).
+    controller: "stepped" or "system" (see the module docstring).
+    """
+
+    def __init__(
+        self, scene: Scene, config: SimConfig | None = None, meshcat: Meshcat | None = None, controller: str = "stepped"
+    ) -> None:
+        if controller not in CONTROLLER_MODES:
+            raise BtmgError(f"controller: expected one of {CONTROLLER_MODES}, got {controller!r}")
+        self.controller_mode = controller
+        self.scene = scene
+        self.config = config or SimConfig()
+        self.meshcat = meshcat
+        self.robot: Robot = load_robot(scene.robot, scene.tool)
+        if len(scene.q0) != self.robot.nq:
+            raise BtmgError(f"scene.q0: expected {self.robot.nq} joint positions (rad), got {len(scene.q0)}")
+        if not self.robot.limits.contains(np.asarray(scene.q0)):
+            raise BtmgError("scene.q0: expected joint positions within the robot's limits")
+        self._build()
+
+    def _build(self) -> None:
+        cfg = self.config
+        builder = DiagramBuilder()
+        plant_config = MultibodyPlantConfig(
+            time_step=cfg.time_step,
+            contact_model=cfg.contact_model,
+            discrete_contact_approximation=cfg.contact_approximation,
+        )
+        plant, scene_graph = AddMultibodyPlant(plant_config, builder)
+        robot_instance = add_robot(plant, self.robot.description)
+        hydro = cfg.contact_model != "point"
+        handles = add_scene_objects(plant, self.scene, hydroelastic=hydro)
+        self._bodies = handles.bodies
+        plant.Finalize()
+        apply_collision_filters(plant, scene_graph, robot_instance, handles, supports=not hydro)
+        controller = None
+        if self.controller_mode == "system":
+            controller = builder.AddSystem(BtmgController(self.robot, cfg))
+            controller.set_name("btmg_controller")
+            builder.Connect(plant.get_state_output_port(robot_instance), controller.GetInputPort("robot_state"))
+            builder.Connect(controller.GetOutputPort("joint_torque"), plant.get_actuation_input_port(robot_instance))
+        self._visualizer = None
+        if self.meshcat is not None:
+            params = MeshcatVisualizerParams(role=Role.kIllustration, publish_period=1.0 / 30.0)
+            self._visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, self.meshcat, params)
+        self._diagram = builder.Build()
+        self._plant, self._scene_graph, self._controller = plant, scene_graph, controller
+        self._robot_instance = robot_instance
+        self._simulator = Simulator(self._diagram)
+        root = self._simulator.get_mutable_context()
+        plant_context = plant.GetMyMutableContextFromRoot(root)
+        plant.SetPositions(plant_context, robot_instance, np.asarray(self.scene.q0, dtype=float))
+        for spec in self.scene.bodies:
+            plant.SetFreeBodyPose(plant_context, self._bodies[spec.name], initial_body_pose(spec))
+        self._initial_context = root.Clone()
+        self._tcp_frame = plant.GetFrameByName("tcp", robot_instance)
+        self._contact_check = bool(self.scene.props or self.scene.bodies)
+
+    @property
+    def diagram(self):
+        return self._diagram
+
+    @property
+    def plant(self):
+        return self._plant
+
+    def run(
+        self,
+        tree: BehaviorTree,
+        duration: float = 12.0,
+        seed: int = 0,
+        record: str | Path | None = None,
+        realtime: bool = False,
+    ) -> EpisodeResult:
+        """Run one episode of `tree` for at most `duration` s of simulated time.
+
+        `seed` drives the sensing noise; `record` writes a self-contained Meshcat HTML
+        recording there (needs a runner built with a Meshcat); `realtime` paces the
+        simulation at wall-clock speed for a live view.
+        """
+        if not (np.isfinite(duration) and duration > 0):
+            raise BtmgError(f"duration: expected a positive number of seconds, got {duration!r}")
+        if record is not None and self._visualizer is None:
+            raise BtmgError("record: this runner has no Meshcat; build it with EpisodeRunner(..., meshcat=Meshcat())")
+        cfg = self.config
+        law = ControlLaw(self.robot, cfg, tree, posture=np.asarray(self.scene.q0, dtype=float), seed=seed)
+        sim = self._simulator
+        root = sim.get_mutable_context()
+        root.SetTimeStateAndParametersFrom(self._initial_context)
+        sim.set_target_realtime_rate(1.0 if realtime else 0.0)
+        if self._visualizer is not None:
+            self._visualizer.DeleteRecording()
+            if record is not None:
+                self._visualizer.StartRecording(set_transforms_while_recording=realtime)
+        plant, instance = self._plant, self._robot_instance
+        plant_context = plant.GetMyMutableContextFromRoot(root)
+        stepped = self._controller is None
+        if stepped:
+            actuation = plant.get_actuation_input_port(instance).FixValue(plant_context, np.zeros(self.robot.nq))
+        else:
+            self._controller.start(law)
+        wall0 = time.perf_counter()
+        sim.Initialize()
+        recorder = _TraceRecorder(self, record_contacts=cfg.record_contacts)
+        nq = self.robot.nq
+        period = cfg.control_period
+
+        def control(step: int) -> None:
+            x = plant.GetPositionsAndVelocities(plant_context, instance)
+            # GetMutableData marks the input as changed for Drake's caches.
+            actuation.GetMutableData().get_mutable_value().SetFromVector(law.step(step * period, x[:nq], x[nq:]))
+
+        if stepped:
+            control(0)
+        recorder.sample(0.0, plant_context, law)
+        per_tick = cfg.control_steps_per_tick
+        n_steps = int(np.ceil(duration / period - 1e-9))
+        reason, detail = "time-out", f"the tree was still running at the time limit ({duration:g} s)"
+        for k in range(1, int(np.ceil(n_steps / per_tick)) + 1):
+            last = min(k * per_tick, n_steps)
+            try:
+                if stepped:
+                    for step in range((k - 1) * per_tick + 1, last + 1):
+                        sim.AdvanceTo(step * period)
+                        control(step)
+                else:
+                    sim.AdvanceTo(last * period)
+            except RuntimeError as exc:  # a solver failure is a diverged simulation
+                reason, detail = "diverged", f"Drake stopped at t = {root.get_time():.3f} s: {str(exc).splitlines()[0]}"
+                break
+            t_tick = last * period
+            recorder.sample(t_tick, plant_context, law)
+            problem = self._check(plant_context)
+            if problem is not None:
+                reason, detail = problem
+                break
+            if law.status == Status.SUCCESS:
+                reason, detail = None, f"the tree succeeded at t = {law.finish_time:.3f} s"
+                break
+            if law.status == Status.FAILURE:
+                reason, detail = "tree failure", f"the tree failed at t = {root.get_time():.3f} s (last active node: {law.active_node})"
+                break
+        wall = time.perf_counter() - wall0
+        if record is not None:
+            self._visualizer.StopRecording()
+            self._visualizer.PublishRecording()
+            path = Path(record)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(self.meshcat.StaticHtml())
+        return EpisodeResult(
+            success=reason is None,
+            finish_time=law.finish_time if reason is None else None,
+            failure_reason=reason,
+            detail=detail,
+            duration=float(root.get_time()),
+            wall_time=wall,
+            trace=recorder.trace(),
+        )
+
+    def _check(self, plant_context) -> tuple[str, str] | None:
+        cfg = self.config
+        x = self._plant.GetPositionsAndVelocities(plant_context)
+        t = plant_context.get_time()
+        if not np.all(np.isfinite(x)):
+            return "diverged", f"the state became NaN or inf at t = {t:.3f} s"
+        nq = self.robot.nq
+        q = self._plant.GetPositions(plant_context, self._robot_instance)
+        v = self._plant.GetVelocities(plant_context, self._robot_instance)
+        over = np.abs(v) > cfg.velocity_factor * self.robot.limits.velocity
+        if np.any(over):
+            j = int(np.argmax(over))
+            return "diverged", f"joint {j + 1} ran away at t = {t:.3f} s ({v[j]:.2f} rad/s)"
+        lim = self.robot.limits
+        at_limit = (q < lim.lower + cfg.joint_limit_margin) | (q > lim.upper - cfg.joint_limit_margin)
+        if np.any(at_limit):
+            j = int(np.argmax(at_limit))
+            return "joint limit", f"joint {j + 1} reached its limit at t = {t:.3f} s ({np.degrees(q[j]):.1f} deg)"
+        if self._contact_check:
+            query = self._plant.get_geometry_query_input_port().Eval(plant_context)
+            depths = [p.depth for p in query.ComputePointPairPenetration()]
+            if depths and max(depths) > cfg.max_penetration:
+                return "diverged", f"bodies interpenetrated by {1e3 * max(depths):.1f} mm at t = {t:.3f} s"
+        return None
+
+
+class _TraceRecorder:
+    """Collects the trace at the tree period."""
+
+    def __init__(self, runner: EpisodeRunner, record_contacts: bool) -> None:
+        self.runner = runner
+        self.record_contacts = record_contacts
+        self.rows: dict[str, list] = {k: [] for k in ("t", "q", "v", "p", "R", "sp", "status", "node")}
+        self.poses: dict[str, list] = {name: [] for name in runner._bodies}
+        self.forces: dict[str, list] = {name: [] for name in (*runner._bodies, "tool")} if record_contacts else {}
+
+    def sample(self, t: float, plant_context, law: ControlLaw) -> None:
+        r, plant = self.runner, self.runner._plant
+        q = plant.GetPositions(plant_context, r._robot_instance)
+        X = r._tcp_frame.CalcPoseInWorld(plant_context)
+        self.rows["t"].append(t)
+        self.rows["q"].append(q)
+        self.rows["v"].append(plant.GetVelocities(plant_context, r._robot_instance))
+        self.rows["p"].append(X.translation())
+        self.rows["R"].append(X.rotation().matrix())
+        sp = law.setpoint
+        self.rows["sp"].append(X.translation() if sp is None else sp.position)
+        self.rows["status"].append(law.status.name)
+        self.rows["node"].append(law.active_node)
+        for name, body in r._bodies.items():
+            Xb = plant.EvalBodyPoseInWorld(plant_context, body)
+            self.poses[name].append(np.r_[Xb.translation(), Xb.rotation().ToQuaternion().wxyz()])
+        if self.record_contacts:
+            self._sample_contacts(plant_context)
+
+    def _sample_contacts(self, plant_context) -> None:
+        r, plant = self.runner, self.runner._plant
+        results = plant.get_contact_results_output_port().Eval(plant_context)
+        totals = {name: np.zeros(3) for name in self.forces}
+        index = {body.index(): name for name, body in r._bodies.items()}
+        tool_bodies = {plant.GetBodyByName(n, r._robot_instance).index() for n in ("peg45",) if plant.HasBodyNamed(n, r._robot_instance)}
+        inspector = r._scene_graph.model_inspector()
+
+        def add(body_index, force):
+            if body_index in index:
+                totals[index[body_index]] += force
+            if body_index in tool_bodies:
+                totals["tool"] += force
+
+        for i in range(results.num_point_pair_contacts()):
+            info = results.point_pair_contact_info(i)
+            f = info.contact_force()  # on body B, world frame
+            add(info.bodyB_index(), f)
+            add(info.bodyA_index(), -f)
+        for i in range(results.num_hydroelastic_contacts()):
+            info = results.hydroelastic_contact_info(i)
+            f = info.F_Ac_W().translational()  # on the body of geometry M
+            surface = info.contact_surface()
+            body_M = plant.GetBodyFromFrameId(inspector.GetFrameId(surface.id_M())).index()
+            body_N = plant.GetBodyFromFrameId(inspector.GetFrameId(surface.id_N())).index()
+            add(body_M, f)
+            add(body_N, -f)
+        for name in self.forces:
+            self.forces[name].append(totals[name])
+
+    def trace(self) -> Trace:
+        rows = self.rows
+        return Trace(
+            t=np.asarray(rows["t"]),
+            q=np.asarray(rows["q"]),
+            v=np.asarray(rows["v"]),
+            tcp_position=np.asarray(rows["p"]),
+            tcp_rotation=np.asarray(rows["R"]),
+            setpoint_position=np.asarray(rows["sp"]),
+            tree_status=tuple(rows["status"]),
+            active_node=tuple(rows["node"]),
+            object_poses={k: np.asarray(v) for k, v in self.poses.items()},
+            contact_forces={k: np.asarray(v) for k, v in self.forces.items()} if self.record_contacts else None,
+        )
+
+
+def run_episode(
+    tree: BehaviorTree,
+    scene: Scene,
+    duration: float = 12.0,
+    config: SimConfig | None = None,
+    seed: int = 0,
+    record: str | Path | None = None,
+) -> EpisodeResult:
+    """One episode on a fresh runner (build an `EpisodeRunner` to run many on one scene)."""
+    meshcat = Meshcat() if record is not None else None
+    return EpisodeRunner(scene, config, meshcat=meshcat).run(tree, duration=duration, seed=seed, record=record)

@@ -1,0 +1,169 @@
+"""Closed-loop episodes in Drake: reaching, holding, pushing with contact, failures, determinism."""
+
+import numpy as np
+import pytest
+from pydrake.common.eigen_geometry import Quaternion
+from pydrake.math import RollPitchYaw
+
+from btmg_oc import BtmgError
+from btmg_oc.bt.composites import Sequence
+from btmg_oc.bt.motion_nodes import MoveTo
+from btmg_oc.bt.tree import BehaviorTree
+from btmg_oc.mg import ImpedanceGains
+from btmg_oc.sim.config import SimConfig
+from btmg_oc.sim.episode import EpisodeRunner
+from btmg_oc.sim.scene import Box, FreeBody, Prism, Scene
+
+
+def reach_tree() -> BehaviorTree:
+    return BehaviorTree(
+        Sequence("reach", children=[
+            MoveTo("first", position="0.55;0.15;0.25", tolerance=0.003),
+            MoveTo("second", position="0.65;-0.2;0.1", tolerance=0.003),
+        ])
+    )
+
+
+@pytest.fixture(scope="module")
+def free_runner():
+    return EpisodeRunner(Scene())
+
+
+def test_reaches_and_holds_cartesian_goal(free_runner):
+    goal = np.array([0.6, 0.1, 0.2])
+    tree = BehaviorTree(MoveTo("hold", position="0.6;0.1;0.2", hold=True))
+    result = free_runner.run(tree, duration=6.0)
+    assert result.failure_reason == "time-out"  # `hold` keeps the tree running
+    tr = result.trace
+    error = np.linalg.norm(tr.tcp_position - goal, axis=1)
+    # Within 5 mm from 3 s on (the set point arrives after about 2 s; the TCP lags it and
+    # overshoots by a few mm), and within 0.1 mm over the last second.
+    outside = np.flatnonzero(error >= 0.005)
+    assert tr.t[outside[-1]] < 3.0
+    assert error[tr.t >= 3.0].max() < 0.005 and error[-50:].max() < 1e-4
+    assert np.abs(tr.v[-50:]).max() < 1e-2
+
+
+def test_sequence_of_goals_succeeds_with_finish_time(free_runner):
+    result = free_runner.run(reach_tree(), duration=12.0)
+    assert result.success and result.failure_reason is None
+    assert 0.5 < result.finish_time < 6.0
+    assert result.trace.t[-1] == pytest.approx(result.finish_time, abs=0.021)
+    assert np.linalg.norm(result.trace.tcp_position[-1] - [0.65, -0.2, 0.1]) < 0.003
+    assert {"reach/first", "reach/second"} == set(filter(None, result.trace.active_node))
+    assert result.trace.tree_status[-1] == "SUCCESS"
+
+
+def test_stepped_and_system_controllers_agree():
+    config = SimConfig(position_noise=1e-4)
+    a = EpisodeRunner(Scene(), config, controller="stepped").run(reach_tree(), seed=4)
+    b = EpisodeRunner(Scene(), config, controller="system").run(reach_tree(), seed=4)
+    assert a.finish_time == b.finish_time
+    np.testing.assert_allclose(a.trace.q, b.trace.q, atol=1e-12)
+    assert a.trace.active_node == b.trace.active_node
+
+
+def test_same_seed_same_trace_and_seed_matters():
+    runner = EpisodeRunner(Scene(), SimConfig(position_noise=2e-4, velocity_noise=1e-3))
+    a = runner.run(reach_tree(), seed=7)
+    b = runner.run(reach_tree(), seed=7)
+    c = runner.run(reach_tree(), seed=8)
+    np.testing.assert_array_equal(a.trace.q, b.trace.q)
+    assert a.trace.tree_status == b.trace.tree_status
+    assert np.abs(a.trace.q[: len(c.trace.q)][:50] - c.trace.q[:50]).max() > 1e-6
+
+
+def yaw_deg(pose_row: np.ndarray) -> float:
+    q = pose_row[3:] / np.linalg.norm(pose_row[3:])
+    return float(np.degrees(RollPitchYaw(Quaternion(q)).vector()[2]))
+
+
+def push_tree(y: float) -> BehaviorTree:
+    return BehaviorTree(
+        Sequence("push", children=[
+            MoveTo("above", position=f"0.48;{y};0.15"),
+            MoveTo("descend", position=f"0.48;{y};0.025"),
+            MoveTo("push", position=f"0.70;{y};0.025", timeout=6.0),
+            MoveTo("retreat", position=f"0.70;{y};0.15"),
+        ])
+    )
+
+
+@pytest.fixture(scope="module")
+def push_runner():
+    # 2.5 kg box, centre of mass 3 cm off its centre in +x and +y.
+    box = FreeBody("box", Box((0.15, 0.15, 0.07)), mass=2.5, position=(0.6, 0.0, 0.035), com=(0.03, 0.03, 0.0))
+    return EpisodeRunner(Scene(bodies=(box,)), SimConfig(record_contacts=True))
+
+
+@pytest.mark.parametrize("y, turn", [(0.07, -1), (-0.06, +1)])
+def test_peg_pushes_box_along_the_table(push_runner, y, turn):
+    result = push_runner.run(push_tree(y), duration=12.0)
+    assert result.success, result.detail
+    P = result.trace.object_poses["box"]
+    # Moved the pushed way, by roughly the push length minus the gap to the box face.
+    assert 0.1 < P[-1, 0] - 0.6 < 0.25
+    # Stayed on the table: no sinking, no lift-off, no tipping.
+    assert np.abs(P[:, 2] - 0.035).max() < 2e-3
+    rpy = [RollPitchYaw(Quaternion(r[3:] / np.linalg.norm(r[3:]))).vector() for r in P]
+    assert np.degrees(np.abs(np.array(rpy)[:, :2])).max() < 2.0
+    # An off-centre push turns the box about the vertical: clockwise when pushed left of its
+    # centre of mass (y > COM), counter-clockwise when pushed right of it.
+    assert turn * yaw_deg(P[-1]) > 10.0
+    # No explosion: bounded contact force on the tool, slow object.
+    forces = result.trace.contact_forces
+    assert 1.0 < np.linalg.norm(forces["tool"], axis=1).max() < 200.0
+    assert np.abs(np.diff(P[:, :3], axis=0)).max() / 0.02 < 0.5
+
+
+def test_prism_body_rests_and_has_consistent_inertia():
+    # A right-angled triangular prism resting on the table, as in the push task.
+    tri = Prism(((0.0, 0.0), (0.30, 0.0), (0.0, 0.15)), 0.07)
+    body = FreeBody("prism", tri, mass=2.5, position=(0.55, -0.05, 0.035))
+    result = EpisodeRunner(Scene(bodies=(body,))).run(BehaviorTree(MoveTo("wait", position="0.45;0.3;0.3", hold=True)), duration=1.0)
+    P = result.trace.object_poses["prism"]
+    assert np.abs(P[:, :3] - P[0, :3]).max() < 1e-3
+    # Centroid and inertia of the triangle: (a/3, b/3) and the textbook second moments.
+    np.testing.assert_allclose(tri.centroid(), [0.1, 0.05, 0.0])
+    a, b = 0.30, 0.15
+    I = tri.unit_inertia()
+    np.testing.assert_allclose(I[0, 0] - 0.07**2 / 12, b * b / 18, rtol=1e-12)
+    np.testing.assert_allclose(I[1, 1] - 0.07**2 / 12, a * a / 18, rtol=1e-12)
+    np.testing.assert_allclose(I[0, 1], a * b / 36, rtol=1e-12)  # -Ixy with Ixy = -ab/36 about the centroid
+    square = Prism(((-0.05, -0.1), (0.05, -0.1), (0.05, 0.1), (-0.05, 0.1)), 0.04)
+    np.testing.assert_allclose(square.unit_inertia(), Box((0.1, 0.2, 0.04)).unit_inertia(), atol=1e-15)
+
+
+def test_tree_failure_and_timeout_are_reported(free_runner):
+    failing = BehaviorTree(MoveTo("slow", position="0.3;0.5;0.4", timeout=0.2))
+    result = free_runner.run(failing, duration=5.0)
+    assert not result.success and result.failure_reason == "tree failure"
+    assert result.finish_time is None and result.duration < 0.5
+    result = free_runner.run(BehaviorTree(MoveTo("far", position="0.5;-0.3;0.3")), duration=0.3)
+    assert result.failure_reason == "time-out" and result.duration == pytest.approx(0.3)
+
+
+def test_exploding_simulation_ends_the_episode_with_a_reason():
+    gains = ImpedanceGains(translational_stiffness=2e6, rotational_stiffness=2e5, max_torque_rate=1e7)
+    runner = EpisodeRunner(Scene(), SimConfig(gains=gains, velocity_factor=1.5))
+    result = runner.run(reach_tree(), duration=4.0)
+    assert not result.success
+    assert result.failure_reason in ("diverged", "joint limit")
+    assert result.duration < 4.0
+
+
+def test_bad_input(free_runner):
+    with pytest.raises(BtmgError, match="duration: expected a positive number of seconds"):
+        free_runner.run(reach_tree(), duration=-1.0)
+    with pytest.raises(BtmgError, match="record: this runner has no Meshcat"):
+        free_runner.run(reach_tree(), duration=1.0, record="x.html")
+    with pytest.raises(BtmgError, match="SimConfig.control_period: expected a whole multiple of time_step"):
+        SimConfig(time_step=0.002, control_period=0.003, tree_period=0.03)
+    with pytest.raises(BtmgError, match="SimConfig.contact_model: expected one of"):
+        SimConfig(contact_model="magic")
+    with pytest.raises(BtmgError, match="scene.q0: expected 7 joint positions"):
+        EpisodeRunner(Scene(q0=(0.0,) * 6))
+    with pytest.raises(BtmgError, match="controller: expected one of"):
+        EpisodeRunner(Scene(), controller="threads")
+    with pytest.raises(BtmgError, match="mass expected a positive number of kg"):
+        Scene(bodies=(FreeBody("b", Box((0.1, 0.1, 0.1)), mass=-1.0, position=(0.5, 0, 0.05)),))
