@@ -58,8 +58,11 @@ class _Required:
 
 REQUIRED = _Required()
 
-# Rotation of a tool pointing straight down: tcp z along world -z (a half turn about world x).
-ROTATION_DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+# Rotation of a tool pointing straight down: tcp z along world -z and tcp x along world -x (a
+# half turn about world y). That is the iiwa's tool orientation with J7 = 0 in its ready
+# posture, so "down" needs no turn of the last joint (a half turn about x would need 180 deg
+# of J7, beyond its 175 deg limit).
+ROTATION_DOWN = np.array([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]])
 ROTATION_DOWN.setflags(write=False)
 
 _UNIT_TOL = 1e-6

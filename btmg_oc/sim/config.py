@@ -28,8 +28,11 @@ class SimConfig:
     actuation_delay: control periods between computing and applying a torque.
     """
 
-    time_step: float = 0.002
-    control_period: float = 0.002
+    # 4 ms plant step and 250 Hz impedance law: chosen by measurement (see benchmarks/ and the
+    # runtime issue's note). Pushing gives the same object motion at 1, 2 and 4 ms, and
+    # holding is stable over the workspace; the episode costs half of the 2 ms setting.
+    time_step: float = 0.004
+    control_period: float = 0.004
     tree_period: float = 0.02
     contact_model: str = "point"
     contact_approximation: str = "sap"

@@ -238,6 +238,25 @@ class EpisodeRunner:
             trace=recorder.trace(),
         )
 
+    def run_open_loop(self, duration: float, torque: np.ndarray | None = None) -> float:
+        """Step the plant alone for `duration` s holding a constant `torque` (N*m; default the
+        gravity torques at `scene.q0`) from the scene's initial state; returns the wall time
+        (s). The baseline that the controller's overhead is measured against. Stepped runners
+        only (a "system" runner's controller is part of the diagram)."""
+        if self._controller is not None:
+            raise BtmgError("run_open_loop: needs a runner built with controller='stepped'")
+        sim = self._simulator
+        root = sim.get_mutable_context()
+        root.SetTimeStateAndParametersFrom(self._initial_context)
+        plant_context = self._plant.GetMyMutableContextFromRoot(root)
+        tau = self.robot.gravity(np.asarray(self.scene.q0)) if torque is None else torque
+        port = self._plant.get_actuation_input_port(self._robot_instance)
+        port.FixValue(plant_context, np.asarray(tau, dtype=float))
+        wall0 = time.perf_counter()
+        sim.Initialize()
+        sim.AdvanceTo(duration)
+        return time.perf_counter() - wall0
+
     def _check(self, plant_context) -> tuple[str, str] | None:
         cfg = self.config
         x = self._plant.GetPositionsAndVelocities(plant_context)

@@ -21,11 +21,11 @@
   link frames rotated about the joint axes; here they are rotated into the frames above
   (the rotations are axis permutations, so the tensors stay diagonal).
 
-  Joint damping: 0.5 N*m*s/rad of viscous friction per joint, a modelling choice (the real
-  drives have joint friction of this order; the published description has none). Drake
-  integrates it implicitly, which keeps the light wrist's rotational mode stable under a
-  Cartesian impedance law computed every 2 ms; without it that mode grows until the episode
-  diverges (measured, see the closing note of the runtime issue).
+  Joint damping: 1.0 N*m*s/rad of viscous friction per joint, a modelling choice (the real
+  drives' harmonic gears have joint friction of this order; the published description has
+  none). Drake integrates it implicitly. It keeps the light wrist's rotational mode stable under
+  a Cartesian impedance law computed every 4 ms: without it (or with 0.5) that mode grows
+  into a limit cycle or diverges for some targets (measured; see the runtime issue's note).
 
   Geometry: primitives only (cylinders and spheres sized to the arm's housings), so Drake
   needs no meshes and contact queries stay fast.
@@ -193,49 +193,49 @@
     <origin xyz="0 0 0.1575"/>
     <axis xyz="0 0 1"/>
     <limit lower="-2.9670597283903604" upper="2.9670597283903604" velocity="1.4835298641951802" effort="320"/>
-    <dynamics damping="0.5" friction="0"/>
+    <dynamics damping="1.0" friction="0"/>
   </joint>
   <joint name="joint_2" type="revolute">
     <parent link="link_1"/><child link="link_2"/>
     <origin xyz="0 0 0.2025"/>
     <axis xyz="0 1 0"/>
     <limit lower="-2.0943951023931953" upper="2.0943951023931953" velocity="1.4835298641951802" effort="320"/>
-    <dynamics damping="0.5" friction="0"/>
+    <dynamics damping="1.0" friction="0"/>
   </joint>
   <joint name="joint_3" type="revolute">
     <parent link="link_2"/><child link="link_3"/>
     <origin xyz="0 0 0.2045"/>
     <axis xyz="0 0 1"/>
     <limit lower="-2.9670597283903604" upper="2.9670597283903604" velocity="1.7453292519943295" effort="176"/>
-    <dynamics damping="0.5" friction="0"/>
+    <dynamics damping="1.0" friction="0"/>
   </joint>
   <joint name="joint_4" type="revolute">
     <parent link="link_3"/><child link="link_4"/>
     <origin xyz="0 0 0.2155"/>
     <axis xyz="0 -1 0"/>
     <limit lower="-2.0943951023931953" upper="2.0943951023931953" velocity="1.3089969389957472" effort="176"/>
-    <dynamics damping="0.5" friction="0"/>
+    <dynamics damping="1.0" friction="0"/>
   </joint>
   <joint name="joint_5" type="revolute">
     <parent link="link_4"/><child link="link_5"/>
     <origin xyz="0 0 0.1845"/>
     <axis xyz="0 0 1"/>
     <limit lower="-2.9670597283903604" upper="2.9670597283903604" velocity="2.2689280275926285" effort="110"/>
-    <dynamics damping="0.5" friction="0"/>
+    <dynamics damping="1.0" friction="0"/>
   </joint>
   <joint name="joint_6" type="revolute">
     <parent link="link_5"/><child link="link_6"/>
     <origin xyz="0 0 0.2155"/>
     <axis xyz="0 1 0"/>
     <limit lower="-2.0943951023931953" upper="2.0943951023931953" velocity="2.356194490192345" effort="40"/>
-    <dynamics damping="0.5" friction="0"/>
+    <dynamics damping="1.0" friction="0"/>
   </joint>
   <joint name="joint_7" type="revolute">
     <parent link="link_6"/><child link="link_7"/>
     <origin xyz="0 0 0.081"/>
     <axis xyz="0 0 1"/>
     <limit lower="-3.0543261909900767" upper="3.0543261909900767" velocity="2.356194490192345" effort="40"/>
-    <dynamics damping="0.5" friction="0"/>
+    <dynamics damping="1.0" friction="0"/>
   </joint>
   <joint name="flange_joint" type="fixed">
     <parent link="link_7"/><child link="flange"/>

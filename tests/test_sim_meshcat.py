@@ -1,0 +1,147 @@
+"""A Meshcat recording of an episode is a self-contained HTML page that draws the scene.
+
+Records a short MoveTo episode with `EpisodeRunner.run(..., record=...)`, checks the HTML
+loads nothing from outside hosts, then screenshots it in headless Chromium (software WebGL,
+no network) next to a recording of an empty Meshcat, and checks from the pixels that the
+table, the robot and the props were drawn. Chromium comes from tests/setup_browser.sh
+(run by `make test`).
+"""
+
+from __future__ import annotations
+
+import base64
+import re
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from browser import blue_mask, brown_mask, find_chromium, orange_mask, screenshot
+
+pytestmark = pytest.mark.timeout(180)
+
+EXTERNAL = re.compile(r"^\s*(https?:)?//", re.IGNORECASE)
+FETCH = re.compile(r"""\bfetch\(\s*["'`]([^"'`]*)["'`]""")
+
+
+class _ResourceRefs(HTMLParser):
+    """Collects the URLs that make a browser fetch something when the page loads."""
+
+    # (tag, attribute) pairs that load a resource on page load.
+    LOADING = {
+        ("script", "src"),
+        ("link", "href"),
+        ("img", "src"),
+        ("iframe", "src"),
+        ("embed", "src"),
+        ("object", "data"),
+        ("source", "src"),
+        ("video", "src"),
+        ("audio", "src"),
+    }
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.refs: list[tuple[str, str, str]] = []
+        self.inline_script_chars = 0
+        self._in_script = False
+
+    def handle_starttag(self, tag, attrs):
+        for name, value in attrs:
+            if (tag, name) in self.LOADING and value:
+                self.refs.append((tag, name, value))
+        self._in_script = tag == "script"
+
+    def handle_endtag(self, tag):
+        if tag == "script":
+            self._in_script = False
+
+    def handle_data(self, data):
+        if self._in_script:
+            self.inline_script_chars += len(data)
+
+
+@pytest.fixture(scope="module")
+def chromium():
+    path = find_chromium()
+    if path is None:
+        pytest.skip("headless Chromium not found (install it with `bash tests/setup_browser.sh` as root)")
+    return path
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory):
+    """(scene recording, empty-Meshcat recording) HTML paths."""
+    from pydrake.geometry import Meshcat
+
+    from btmg_oc.bt.motion_nodes import MoveTo
+    from btmg_oc.bt.tree import BehaviorTree
+    from btmg_oc.sim.episode import EpisodeRunner
+    from btmg_oc.sim.scene import Box, FreeBody, Prop, Scene
+
+    out = tmp_path_factory.mktemp("meshcat")
+    scene = Scene(
+        props=(Prop("obstacle", Box((0.1, 0.3, 0.2)), (0.55, 0.0, 0.1)),),
+        bodies=(FreeBody("box", Box((0.1, 0.1, 0.05)), 1.0, (0.7, 0.2, 0.025)),),
+    )
+    runner = EpisodeRunner(scene, meshcat=Meshcat())
+    scene_html = out / "scene.html"
+    runner.run(
+        BehaviorTree(MoveTo("a", position="0.5;0.3;0.3", rotation="keep")), duration=2.0, seed=0, record=scene_html
+    )
+    empty_html = out / "empty.html"
+    empty_html.write_text(Meshcat().StaticHtml())
+    return scene_html, empty_html
+
+
+def test_recording_is_self_contained(recordings):
+    scene_html, empty_html = recordings
+    assert scene_html.is_file()
+    text = scene_html.read_text()
+    parser = _ResourceRefs()
+    parser.feed(text)
+    external = [ref for ref in parser.refs if EXTERNAL.match(ref[2])]
+    assert not external, f"recording loads resources from outside hosts: {external}"
+    # The viewer (three.js + meshcat bundle) is inlined, not linked.
+    assert parser.inline_script_chars > 500_000, parser.inline_script_chars
+    # Everything the page's scripts fetch is an inline data: URL (StaticHtml replays the
+    # Meshcat commands as `fetch("data:...;base64,...")`); nothing points elsewhere.
+    fetched = FETCH.findall(text)
+    assert fetched and all(url.startswith("data:") for url in fetched), [u[:60] for u in fetched if not u.startswith("data:")]
+    # Those inline commands hold the scene and the episode's animation.
+    commands = b"".join(base64.b64decode(url.split(",", 1)[1]) for url in fetched if ";base64," in url[:60])
+    for needle in (b"set_object", b"set_transform", b"set_animation", b"iiwa", b"table", b"obstacle", b"box"):
+        assert needle in commands, f"{needle!r} missing from the recording's embedded Meshcat commands"
+    assert commands.count(b"set_object") >= 5
+    # An empty Meshcat embeds none of it.
+    assert b"set_animation" not in b"".join(
+        base64.b64decode(url.split(",", 1)[1]) for url in FETCH.findall(empty_html.read_text()) if ";base64," in url[:60]
+    )
+
+
+def test_recording_renders_scene(recordings, chromium, tmp_path):
+    scene_html, empty_html = recordings
+    # Separate fresh profiles: nothing cached between the two shots.
+    scene = screenshot(scene_html, tmp_path / "scene.png", chromium=chromium, profile=tmp_path / "profile-scene")
+    empty = screenshot(empty_html, tmp_path / "empty.png", chromium=chromium, profile=tmp_path / "profile-empty")
+    assert scene.shape == empty.shape == (768, 1024, 3)
+    n = scene.shape[0] * scene.shape[1]
+
+    # The empty baseline itself rendered through WebGL: Meshcat's grey gradient background
+    # and grid, not a white/black error page (which has one or two colours).
+    assert len(np.unique(empty.reshape(-1, 3), axis=0)) > 50, "empty Meshcat did not render: WebGL unavailable?"
+    assert 60 < empty.mean() < 245, f"empty Meshcat screenshot mean {empty.mean():.0f}: blank page?"
+
+    # The scene adds a good amount of drawn geometry over the same background (~4% here).
+    changed = (np.abs(scene.astype(int) - empty.astype(int)).max(axis=-1) > 30).mean()
+    assert changed > 0.01, f"only {changed:.2%} of pixels differ from an empty Meshcat: scene not drawn"
+
+    # And that geometry has the scene's colours, which the empty viewer lacks (it only has
+    # a thin RGB axis triad): the brown table (~26k px here), the orange iiwa links and
+    # free box (~1k px), the blue obstacle (~900 px).
+    for name, mask, at_least in (("brown (table)", brown_mask, 0.005 * n), ("orange (robot)", orange_mask, 200), ("blue (obstacle)", blue_mask, 300)):
+        got, base = int(mask(scene).sum()), int(mask(empty).sum())
+        assert got >= at_least and got >= 3 * base, (
+            f"{name}: {got} pixels in the scene screenshot (want >= {at_least:.0f} and >= 3x the {base} of an empty Meshcat)"
+        )
