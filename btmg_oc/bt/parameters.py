@@ -80,6 +80,9 @@ class ParameterSpace:
     """The parameters of a BTMG; θ is the vector of the extrinsic ones, in order."""
 
     parameters: tuple[Parameter, ...]
+    # The name of the vector in messages: "theta" for a skill's parameters, "variation" for a
+    # task's variation space (which reuses this class).
+    label: str = "theta"
     extrinsic: tuple[Parameter, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -156,17 +159,17 @@ class ParameterSpace:
         if isinstance(theta, Mapping):
             return self._from_mapping(theta)
         if isinstance(theta, str | bytes):
-            raise BtmgError(f"theta: expected {expected}, got {theta!r}")
+            raise BtmgError(f"{self.label}: expected {expected}, got {theta!r}")
         try:
             arr = np.asarray(theta, dtype=object)
         except (TypeError, ValueError):
-            raise BtmgError(f"theta: expected {expected}, got {theta!r}") from None
+            raise BtmgError(f"{self.label}: expected {expected}, got {theta!r}") from None
         if arr.ndim != 1:
-            raise BtmgError(f"theta: expected a flat sequence of {expected}, got shape "
+            raise BtmgError(f"{self.label}: expected a flat sequence of {expected}, got shape "
                             f"{arr.shape}")
         if arr.shape[0] != self.dim:
-            raise BtmgError(f"theta: expected {expected}, got {arr.shape[0]} values")
-        return np.array([self._check(i, p, arr[i]) for i, p in enumerate(self.extrinsic)],
+            raise BtmgError(f"{self.label}: expected {expected}, got {arr.shape[0]} values")
+        return np.array([self._check(i, p, arr[i], self.label) for i, p in enumerate(self.extrinsic)],
                         dtype=float)
 
     def _from_mapping(self, theta: Mapping[str, float]) -> np.ndarray:
@@ -174,18 +177,18 @@ class ParameterSpace:
         if unknown:
             intrinsic = {p.name for p in self.intrinsic}
             why = "is intrinsic, not part of θ" if unknown[0] in intrinsic else "is unknown"
-            raise BtmgError(f"theta: {unknown[0]!r} {why}; expected the keys "
+            raise BtmgError(f"{self.label}: {unknown[0]!r} {why}; expected the keys "
                             f"{', '.join(self.names)}")
         missing = [n for n in self.names if n not in theta]
         if missing:
-            raise BtmgError(f"theta: missing {missing[0]!r}; expected the keys "
+            raise BtmgError(f"{self.label}: missing {missing[0]!r}; expected the keys "
                             f"{', '.join(self.names)}")
-        return np.array([self._check(i, p, theta[p.name]) for i, p in enumerate(self.extrinsic)],
+        return np.array([self._check(i, p, theta[p.name], self.label) for i, p in enumerate(self.extrinsic)],
                         dtype=float)
 
     @staticmethod
-    def _check(index: int, p: Parameter, value: object) -> float:
-        field_name = f"theta[{index}] ({p.name})"
+    def _check(index: int, p: Parameter, value: object, label: str = "theta") -> float:
+        field_name = f"{label}[{index}] ({p.name})"
         expected = f"a value in {p.bounds_text()}"
         if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.number):
             raise BtmgError(f"{field_name}: expected {expected}, got {value!r}")
