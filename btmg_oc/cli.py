@@ -99,6 +99,60 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _assignments(pairs: Sequence[str] | None, field: str) -> dict[str, float]:
+    """Parse `name=value` pairs (the --variation and --theta options)."""
+    out: dict[str, float] = {}
+    for pair in pairs or ():
+        name, sep, value = pair.partition("=")
+        if not sep or not name:
+            raise BtmgError(f"--{field}: expected name=value, got {pair!r}")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise BtmgError(f"--{field} {name}: expected a number, got {value!r}") from None
+    return out
+
+
+def _complete(space, given: dict[str, float], defaults: np.ndarray, field: str) -> np.ndarray:
+    unknown = [n for n in given if n not in space.names]
+    if unknown:
+        raise BtmgError(f"--{field} {unknown[0]}: unknown name; expected some of {', '.join(space.names)}")
+    return np.array([given.get(n, float(d)) for n, d in zip(space.names, defaults)])
+
+
+def cmd_task(args: argparse.Namespace) -> int:
+    from btmg_oc.tasks import get_task
+
+    print(get_task(args.task).describe())
+    return 0
+
+
+def cmd_episode(args: argparse.Namespace) -> int:
+    from btmg_oc.tasks import get_task
+
+    task = get_task(args.task)
+    v = _complete(task.variation_space, _assignments(args.variation, "variation"), task.nominal_variation, "variation")
+    theta = _complete(task.parameter_space, _assignments(args.theta, "theta"), task.reference_theta, "theta")
+    meshcat = None
+    if args.meshcat:
+        from pydrake.geometry import Meshcat
+
+        meshcat = Meshcat()
+        print(f"Meshcat live view: {meshcat.web_url()} (the episode runs in real time)")
+    result = task.evaluate(theta, v, seed=args.seed, shift=args.shift, record=args.record, meshcat=meshcat)
+    print(f"task {task.name}, seed {args.seed}, shift {result.shift or 'none'}")
+    print("variation: " + ", ".join(f"{n}={x:g}" for n, x in zip(task.variation_space.names, result.variation)))
+    print("theta:     " + ", ".join(f"{n}={x:g}" for n, x in zip(task.parameter_space.names, result.theta)))
+    ep = result.episode
+    print(f"episode:   {'success' if ep.success else 'failed (' + str(ep.failure_reason) + ')'}: {ep.detail}; wall {ep.wall_time:.2f} s")
+    for name, value in result.metrics.items():
+        print(f"  {name:<24} {value:.6g}")
+    print(f"reward {result.reward:.2f}, feasible {'yes' if result.feasible else 'no'}")
+    if args.record:
+        print(f"recording written to {args.record}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="btmg-oc",
@@ -125,6 +179,20 @@ def build_parser() -> argparse.ArgumentParser:
     ik.add_argument("--robot", default="iiwa14")
     ik.add_argument("--tool", default="peg45", help="a tool in robots/tools, or 'none'")
     ik.set_defaults(handler=cmd_ik)
+
+    task = sub.add_parser("task", help="print a task's variation and parameter spaces")
+    task.add_argument("task", help="a task of problems/ (obstacle, push)")
+    task.set_defaults(handler=cmd_task)
+
+    episode = sub.add_parser("episode", help="run one episode of a task and print its metrics")
+    episode.add_argument("task", help="a task of problems/ (obstacle, push)")
+    episode.add_argument("--variation", nargs="+", metavar="NAME=VALUE", help="variation entries (default: the nominal variation)")
+    episode.add_argument("--theta", nargs="+", metavar="NAME=VALUE", help="parameter entries (default: the reference theta)")
+    episode.add_argument("--seed", type=int, default=0)
+    episode.add_argument("--shift", choices=("reality",), help="the shifted simulation")
+    episode.add_argument("--record", metavar="FILE.html", help="write a Meshcat recording")
+    episode.add_argument("--meshcat", action="store_true", help="live view in Meshcat (real time)")
+    episode.set_defaults(handler=cmd_episode)
     return parser
 
 
