@@ -153,6 +153,65 @@ def cmd_episode(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_variations(path: str, task) -> np.ndarray:
+    """Rows of variations from a CSV (header: the variation names) or a JSON list of lists/dicts."""
+    import json
+    from pathlib import Path
+
+    file = Path(path)
+    if not file.is_file():
+        raise BtmgError(f"--variations-file: no such file {path!r}")
+    names = task.variation_space.names
+    try:
+        if file.suffix == ".json":
+            rows = json.loads(file.read_text())
+            return np.array([[row[n] for n in names] if isinstance(row, dict) else row for row in rows], dtype=float)
+        import pandas as pd
+
+        frame = pd.read_csv(file)
+        return frame[list(names)].to_numpy(dtype=float)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise BtmgError(f"--variations-file {path}: expected a CSV with columns {', '.join(names)} or a JSON list of rows ({exc})") from None
+
+
+def cmd_learn(args: argparse.Namespace) -> int:
+    from btmg_oc.learn import BOSettings, run_campaign
+    from btmg_oc.tasks import get_task
+
+    task = get_task(args.task)
+    if args.variations_file:
+        V = _read_variations(args.variations_file, task)
+    else:
+        if args.variations < 1:
+            raise BtmgError(f"--variations: expected a positive integer, got {args.variations}")
+        V = task.sample_variations(args.variations, "lhs", seed=args.seed)
+    executor = "dask" if (args.scheduler or args.dask) else ("serial" if args.workers == 1 else "local")
+    settings = BOSettings(n_iterations=args.iterations, n_startup=args.startup, sampler=args.sampler)
+    result = run_campaign(
+        args.task, V, n_iterations=args.iterations, storage=args.storage, executor=executor,
+        workers=args.workers, scheduler=args.scheduler, seed=args.seed, settings=settings, progress=not args.quiet,
+    )
+    print(f"{len(result.variations)} variations x {args.iterations} iterations in {result.wall_time:.1f} s -> {args.storage}")
+    print(f"{'study':<16}{'feasible':>10}{'best reward':>14}  best theta")
+    for r in result.variations:
+        flag = "" if r.best_feasible else " (none feasible)"
+        print(f"{r.study_name:<16}{r.n_feasible:>6}/{r.n_trials:<4}{r.best_reward:>13.1f}  " + " ".join(f"{x:.4f}" for x in r.best_theta) + flag)
+    return 0
+
+
+def cmd_dataset(args: argparse.Namespace) -> int:
+    from btmg_oc.learn import Dataset
+
+    data = Dataset.from_storage(args.storage, task=args.task)
+    summary = data.summary()
+    print(f"task {data.task}: {len(data.table)} evaluations over {len(summary)} variations")
+    print(summary.to_string(float_format=lambda x: f"{x:.4g}"))
+    if args.export:
+        path = data.save(args.export)
+        print(f"exported to {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="btmg-oc",
@@ -193,6 +252,28 @@ def build_parser() -> argparse.ArgumentParser:
     episode.add_argument("--record", metavar="FILE.html", help="write a Meshcat recording")
     episode.add_argument("--meshcat", action="store_true", help="live view in Meshcat (real time)")
     episode.set_defaults(handler=cmd_episode)
+
+    learn = sub.add_parser("learn", help="learn θ for training variations by constrained BO (a campaign)")
+    learn.add_argument("task", help="a task of problems/ (obstacle, push)")
+    group = learn.add_mutually_exclusive_group(required=True)
+    group.add_argument("--variations", type=int, help="number of variations, drawn by Latin hypercube sampling with --seed")
+    group.add_argument("--variations-file", help="CSV (columns: the variation names) or JSON list of variations")
+    learn.add_argument("--iterations", type=int, default=120, help="BO iterations per variation (default 120)")
+    learn.add_argument("--storage", required=True, help="journal file path, or an Optuna RDB URL (sqlite:///..., postgresql://...)")
+    learn.add_argument("--workers", type=int, help="worker processes (default: the number of cores; 1 runs in this process)")
+    learn.add_argument("--scheduler", help="address of a Dask scheduler (tcp://host:8786)")
+    learn.add_argument("--dask", action="store_true", help="run on an in-process Dask LocalCluster of --workers processes")
+    learn.add_argument("--seed", type=int, default=0)
+    learn.add_argument("--startup", type=int, default=10, help="random start-up trials per variation (default 10)")
+    learn.add_argument("--sampler", choices=("gp", "tpe", "random"), default="gp")
+    learn.add_argument("--quiet", action="store_true", help="no progress bars")
+    learn.set_defaults(handler=cmd_learn)
+
+    dataset = sub.add_parser("dataset", help="summarise a campaign's storage; export the datasets K, E, T")
+    dataset.add_argument("storage", help="journal file path or Optuna RDB URL")
+    dataset.add_argument("--task", help="the task, when the storage holds several")
+    dataset.add_argument("--export", metavar="FILE.parquet|FILE.csv", help="write every evaluation to this file")
+    dataset.set_defaults(handler=cmd_dataset)
     return parser
 
 

@@ -239,6 +239,14 @@ class Task(ABC):
     def score(self, episode: EpisodeResult, variation: np.ndarray, shift: Shift) -> tuple[float, bool, dict[str, float]]:
         """(reward, feasible, metrics) of an episode."""
 
+    def constraint(self, result: TaskResult) -> float:
+        """The feasibility as a constraint value for constrained BO: <= 0 feasible, > 0 not.
+
+        Tasks override it with a graded margin (how far from feasible) where they have one,
+        which a constraint model can learn from; it must agree in sign with `feasible`.
+        """
+        return -1.0 if result.feasible else 1.0
+
     # -- running -----------------------------------------------------------------------
     def runner(self, scene: Scene, config: SimConfig, visual: bool = False) -> EpisodeRunner:
         """A cached `EpisodeRunner` for the scene (the last few scenes are kept)."""

@@ -1,0 +1,159 @@
+"""Constrained Bayesian optimisation of θ for one variation (the paper's "RL pipeline").
+
+One Optuna study per variation: maximise the episode reward with the feasibility as a
+constraint (`trial.set_constraint`), a few random start-up trials, then the GP sampler. Every
+trial keeps θ, v, reward, feasible, the task's metrics and its wall time.
+
+Determinism and resumption: the sampler of the k-th evaluation is made afresh with a seed
+derived from (seed, k) and sees only the finished trials, and the episode seed is derived the
+same way; so an interrupted study that is resumed proposes exactly what an uninterrupted one
+would have. A trial left running by a killed process is marked failed and its evaluation
+redone; no finished trial is ever repeated.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import optuna
+from optuna.distributions import FloatDistribution
+from optuna.trial import TrialState
+
+from btmg_oc.errors import BtmgError
+from btmg_oc.learn.storage import open_storage
+from btmg_oc.tasks.base import Task
+from btmg_oc.validation import check_choice
+
+SAMPLERS = ("gp", "tpe", "random")
+
+
+@dataclass(frozen=True)
+class BOSettings:
+    """n_iterations: evaluations per variation (paper: 120); n_startup: random ones first;
+    sampler: "gp" (Optuna's GPSampler), "tpe" or "random" (the baselines of the benchmark)."""
+
+    n_iterations: int = 120
+    n_startup: int = 10
+    sampler: str = "gp"
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.n_iterations, int) and self.n_iterations >= 1):
+            raise BtmgError(f"n_iterations: expected a positive integer, got {self.n_iterations!r}")
+        if not (isinstance(self.n_startup, int) and self.n_startup >= 1):
+            raise BtmgError(f"n_startup: expected a positive integer, got {self.n_startup!r}")
+        check_choice(self.sampler, SAMPLERS, "sampler")
+
+
+@dataclass(frozen=True)
+class VariationResult:
+    """A learned variation: its study, its trials so far and the best feasible θ."""
+
+    study_name: str
+    variation: np.ndarray
+    n_trials: int
+    best_theta: np.ndarray
+    best_reward: float
+    best_feasible: bool  # False: no trial was feasible; best_theta is then the best overall
+    n_feasible: int
+
+
+def _derived_seed(seed: int, index: int, salt: int) -> int:
+    return int(np.random.SeedSequence([seed, index, salt]).generate_state(1)[0])
+
+
+def _make_sampler(settings: BOSettings, seed: int) -> optuna.samplers.BaseSampler:
+    if settings.sampler == "random":
+        return optuna.samplers.RandomSampler(seed=seed)
+    if settings.sampler == "tpe":
+        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=settings.n_startup)
+    return optuna.samplers.GPSampler(seed=seed, n_startup_trials=settings.n_startup, deterministic_objective=False)
+
+
+def study_name_for(task: str, index: int) -> str:
+    return f"{task}-v{index:03d}"
+
+
+def _finished(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
+    return [t for t in study.get_trials(deepcopy=False) if t.state == TrialState.COMPLETE]
+
+
+def learn_variation(
+    task: Task,
+    variation: object,
+    n_iterations: int = 120,
+    seed: int = 0,
+    storage: str | optuna.storages.BaseStorage | None = None,
+    study_name: str | None = None,
+    settings: BOSettings | None = None,
+    on_trial: Callable[[optuna.trial.FrozenTrial], None] | None = None,
+    index: int | None = None,
+) -> VariationResult:
+    """Run (or resume) the BO study of one variation until it has `n_iterations` finished
+    trials. `storage`: a journal path, an RDB URL, an opened storage, or None (in memory);
+    `index`: the variation's place in a campaign (kept with the study)."""
+    settings = settings or BOSettings(n_iterations=n_iterations)
+    if settings.n_iterations != n_iterations:
+        settings = BOSettings(n_iterations=n_iterations, n_startup=settings.n_startup, sampler=settings.sampler)
+    v = task.check_variation(variation)
+    if storage is not None and not isinstance(storage, optuna.storages.BaseStorage):
+        storage = open_storage(storage)
+    name = study_name or f"{task.name}-{'-'.join(f'{x:.4f}' for x in v)}"
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(storage=storage, study_name=name, direction="maximize", load_if_exists=True)
+    attrs = study.user_attrs
+    if "variation" in attrs and not np.allclose(attrs["variation"], v):
+        raise BtmgError(f"study {name!r}: already holds variation {attrs['variation']}, not {v.tolist()}")
+    if "variation" not in attrs:
+        study.set_user_attr("task", task.name)
+        study.set_user_attr("variation", v.tolist())
+        study.set_user_attr("variation_names", list(task.variation_space.names))
+        study.set_user_attr("theta_names", list(task.parameter_space.names))
+        study.set_user_attr("seed", int(seed))
+        study.set_user_attr("sampler", settings.sampler)
+        if index is not None:
+            study.set_user_attr("index", int(index))
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING)):
+        # Left by a killed process: its evaluation never finished and is redone below.
+        study.tell(t.number, state=TrialState.FAIL)
+    space = task.parameter_space
+    distributions = {p.name: FloatDistribution(p.lower, p.upper) for p in space.extrinsic}
+    done = len(_finished(study))
+    while done < settings.n_iterations:
+        study.sampler = _make_sampler(settings, _derived_seed(seed, done, 1))
+        trial = study.ask(distributions)
+        theta = np.array([trial.params[n] for n in space.names])
+        t0 = time.perf_counter()
+        result = task.evaluate(theta, v, seed=_derived_seed(seed, done, 2) % (2**31))
+        wall = time.perf_counter() - t0
+        trial.set_user_attr("feasible", bool(result.feasible))
+        trial.set_user_attr("metrics", {k: float(x) for k, x in result.metrics.items()})
+        trial.set_user_attr("wall_time_s", wall)
+        trial.set_user_attr("index", done)
+        trial.set_user_attr("failure_reason", result.failure_reason)
+        trial.set_constraint("feasibility", float(task.constraint(result)))
+        frozen = study.tell(trial, result.reward)
+        done += 1
+        if on_trial is not None:
+            on_trial(frozen)
+    return summarize_study(study, space.names)
+
+
+def summarize_study(study: optuna.Study, theta_names) -> VariationResult:
+    trials = _finished(study)
+    if not trials:
+        raise BtmgError(f"study {study.study_name!r}: has no finished trial")
+    feasible = [t for t in trials if t.user_attrs.get("feasible")]
+    pool = feasible or trials
+    best = max(pool, key=lambda t: (t.value, -t.number))
+    return VariationResult(
+        study_name=study.study_name,
+        variation=np.asarray(study.user_attrs["variation"], dtype=float),
+        n_trials=len(trials),
+        best_theta=np.array([best.params[n] for n in theta_names]),
+        best_reward=float(best.value),
+        best_feasible=bool(feasible),
+        n_feasible=len(feasible),
+    )

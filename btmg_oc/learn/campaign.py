@@ -1,0 +1,179 @@
+"""Campaigns: one BO study per training variation, all in one persistent storage, run on
+local processes, a Dask cluster, or in this process; with progress bars; resumable."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, wait as wait_futures
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import optuna
+from optuna.trial import TrialState
+from tqdm import tqdm
+
+from btmg_oc.errors import BtmgError
+from btmg_oc.learn.bo import BOSettings, VariationResult, _derived_seed, learn_variation, study_name_for
+from btmg_oc.learn.storage import open_storage
+from btmg_oc.tasks.registry import get_task
+from btmg_oc.validation import check_choice
+
+EXECUTORS = ("local", "dask", "serial")
+
+
+@dataclass(frozen=True)
+class CampaignResult:
+    """The learned variations of a campaign, in the order given."""
+
+    task: str
+    storage: str
+    variations: tuple[VariationResult, ...]
+    wall_time: float  # s
+
+
+def _learn_job(task_name: str, storage: str, index: int, variation: list[float], settings: BOSettings, seed: int) -> VariationResult:
+    """One variation's study, run to completion (in a worker process)."""
+    task = get_task(task_name)
+    return learn_variation(
+        task, variation, n_iterations=settings.n_iterations, seed=_derived_seed(seed, index, 3),
+        storage=storage, study_name=study_name_for(task_name, index), settings=settings, index=index,
+    )
+
+
+class _Progress:
+    """Overall and per-variation progress bars, polled from the storage (works for any executor)."""
+
+    def __init__(self, storage: str, task: str, n_variations: int, n_iterations: int, enabled: bool) -> None:
+        self.enabled = enabled
+        if not enabled:
+            return
+        self.storage = open_storage(storage)
+        self.names = [study_name_for(task, i) for i in range(n_variations)]
+        self.n_iterations = n_iterations
+        self.total = tqdm(total=n_variations * n_iterations, desc=f"{task} campaign", unit="trial", position=0, dynamic_ncols=True)
+        self.bars: dict[str, tqdm] = {}
+        self.counts = dict.fromkeys(self.names, 0)
+
+    def poll(self) -> None:
+        if not self.enabled:
+            return
+        existing = {s.study_name for s in optuna.get_all_study_summaries(self.storage, include_best_trial=False)}
+        best, feasible = -np.inf, 0
+        for name in self.names:
+            if name not in existing:
+                continue
+            trials = optuna.load_study(study_name=name, storage=self.storage).get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+            n = len(trials)
+            feas = [t for t in trials if t.user_attrs.get("feasible")]
+            feasible += len(feas)
+            if feas:
+                best = max(best, max(t.value for t in feas))
+            if n != self.counts[name]:
+                self.total.update(n - self.counts[name])
+                self.counts[name] = n
+            if 0 < n < self.n_iterations or (n == self.n_iterations and name in self.bars):
+                bar = self.bars.get(name)
+                if bar is None:
+                    bar = self.bars[name] = tqdm(total=self.n_iterations, desc=name, unit="trial", position=len(self.bars) + 1, leave=False, dynamic_ncols=True)
+                bar.update(n - bar.n)
+                v_best = max((t.value for t in feas), default=float("nan"))
+                bar.set_postfix(best_feasible=f"{v_best:.1f}", feasible=len(feas))
+                if n == self.n_iterations:
+                    bar.close()
+                    del self.bars[name]
+        self.total.set_postfix(best_feasible=f"{best:.1f}", feasible=feasible)
+
+    def close(self) -> None:
+        if self.enabled:
+            self.poll()
+            for bar in self.bars.values():
+                bar.close()
+            self.total.close()
+
+
+def run_campaign(
+    task: str,
+    variations: Sequence[Sequence[float]] | np.ndarray,
+    n_iterations: int = 120,
+    storage: str | Path = "campaign.journal",
+    executor: str = "local",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    seed: int = 0,
+    settings: BOSettings | None = None,
+    progress: bool = True,
+) -> CampaignResult:
+    """Learn every variation (rows of `variations`) with its own BO study in `storage`.
+
+    executor: "local" (processes; `workers`, default the number of cores), "dask" (the
+    cluster at `scheduler`, or an in-process LocalCluster of `workers` processes when None),
+    or "serial" (this process). Rerunning the same call continues unfinished studies and
+    leaves finished trials alone; the results are the same as an uninterrupted run's.
+    """
+    import os
+
+    check_choice(executor, EXECUTORS, "executor")
+    task_obj = get_task(task)
+    V = np.atleast_2d(np.asarray(variations, dtype=float))
+    if V.shape[0] < 1 or V.shape[1] != task_obj.variation_space.dim:
+        raise BtmgError(f"variations: expected rows of {task_obj.variation_space.dim} values ({', '.join(task_obj.variation_space.names)}), got shape {V.shape}")
+    rows = [task_obj.check_variation(v).tolist() for v in V]
+    settings = settings or BOSettings(n_iterations=n_iterations)
+    if settings.n_iterations != n_iterations:
+        settings = BOSettings(n_iterations=n_iterations, n_startup=settings.n_startup, sampler=settings.sampler)
+    storage = str(storage)
+    open_storage(storage)  # validates the path or URL before any worker starts
+    workers = workers or os.cpu_count() or 1
+    if not (isinstance(workers, int) and workers >= 1):
+        raise BtmgError(f"workers: expected a positive integer, got {workers!r}")
+    jobs = [(task, storage, i, v, settings, seed) for i, v in enumerate(rows)]
+    t0 = time.perf_counter()
+    bars = _Progress(storage, task, len(rows), n_iterations, progress)
+    try:
+        if executor == "serial":
+            results = []
+            for job in jobs:
+                results.append(_learn_job(*job))
+                bars.poll()
+        elif executor == "local":
+            with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn")) as pool:
+                futures = [pool.submit(_learn_job, *job) for job in jobs]
+                while wait_futures(futures, timeout=1.0).not_done:
+                    bars.poll()
+                results = [f.result() for f in futures]
+        else:
+            results = _run_dask(jobs, scheduler, workers, bars)
+    finally:
+        bars.close()
+    return CampaignResult(task, storage, tuple(results), time.perf_counter() - t0)
+
+
+def _run_dask(jobs, scheduler: str | None, workers: int, bars: _Progress) -> list[VariationResult]:
+    from distributed import Client, LocalCluster, wait
+
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None)
+        client = Client(cluster)
+    else:
+        try:
+            client = Client(scheduler, timeout=10)
+        except OSError as exc:
+            raise BtmgError(f"scheduler: cannot reach the Dask scheduler at {scheduler!r}: {exc}") from None
+    try:
+        # pure=False: every job is a distinct piece of work even with equal arguments.
+        futures = [client.submit(_learn_job, *job, pure=False, key=f"learn-{job[0]}-{job[2]}-{time.time_ns()}") for job in jobs]
+        while True:
+            try:
+                wait(futures, timeout=1.0)
+                break
+            except TimeoutError:  # distributed's wait raises when the timeout passes
+                bars.poll()
+        return client.gather(futures)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

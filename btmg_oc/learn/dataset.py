@@ -1,0 +1,208 @@
+"""The datasets of the paper, from the evaluations kept by a campaign.
+
+K (v, θ, r): every evaluation with its reward; E (v, θ, f): every evaluation with its
+feasibility; T (v, θ*): per variation the best feasible θ (the best θ, flagged, where no
+evaluation was feasible). One table holds them all, a row per evaluation, with the task's
+metrics; it round-trips through Parquet and CSV exactly.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import optuna
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+from optuna.trial import TrialState
+
+from btmg_oc.errors import BtmgError
+from btmg_oc.learn.storage import open_storage
+
+FORMAT = "btmg-oc dataset v1"
+_META_KEY = b"btmg_oc.dataset"
+_BASE_COLUMNS = ("variation_index", "study", "trial_index", "reward", "feasible", "wall_time_s", "failure_reason")
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """All evaluations of a campaign (one row each) and the views K, E, T of the paper."""
+
+    task: str
+    variation_names: tuple[str, ...]
+    theta_names: tuple[str, ...]
+    table: pd.DataFrame
+
+    # -- views -------------------------------------------------------------------------
+    @property
+    def V(self) -> np.ndarray:
+        """(n, d_v) variation of each evaluation."""
+        return self.table[[f"v:{n}" for n in self.variation_names]].to_numpy(dtype=float)
+
+    @property
+    def Theta(self) -> np.ndarray:
+        """(n, d_θ) parameters of each evaluation."""
+        return self.table[[f"theta:{n}" for n in self.theta_names]].to_numpy(dtype=float)
+
+    @property
+    def reward(self) -> np.ndarray:
+        return self.table["reward"].to_numpy(dtype=float)
+
+    @property
+    def feasible(self) -> np.ndarray:
+        return self.table["feasible"].to_numpy(dtype=bool)
+
+    @property
+    def K(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.V, self.Theta, self.reward
+
+    @property
+    def E(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.V, self.Theta, self.feasible
+
+    @property
+    def T(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(variations (m, d_v), θ* (m, d_θ), θ* feasible (m,)), one row per variation."""
+        rows = []
+        for _, group in self.table.groupby("variation_index", sort=True):
+            feasible = group[group["feasible"]]
+            pool = feasible if len(feasible) else group
+            best = pool.sort_values(["reward", "trial_index"], ascending=[False, True]).iloc[0]
+            rows.append((best, bool(len(feasible))))
+        V = np.array([[r[f"v:{n}"] for n in self.variation_names] for r, _ in rows], dtype=float)
+        th = np.array([[r[f"theta:{n}"] for n in self.theta_names] for r, _ in rows], dtype=float)
+        return V, th, np.array([f for _, f in rows], dtype=bool)
+
+    @property
+    def metric_names(self) -> tuple[str, ...]:
+        return tuple(c[len("metric:"):] for c in self.table.columns if c.startswith("metric:"))
+
+    def summary(self) -> pd.DataFrame:
+        """Per variation: trials, feasible fraction, best reward, best feasible reward."""
+        g = self.table.groupby("variation_index", sort=True)
+        out = pd.DataFrame({
+            "study": g["study"].first(),
+            "trials": g.size(),
+            "feasible_fraction": g["feasible"].mean(),
+            "best_reward": g["reward"].max(),
+            "best_feasible_reward": self.table[self.table["feasible"]].groupby("variation_index")["reward"].max(),
+        })
+        for n in self.variation_names:
+            out[n] = g[f"v:{n}"].first()
+        return out
+
+    # -- building ----------------------------------------------------------------------
+    @classmethod
+    def from_storage(cls, storage: str | Path | optuna.storages.BaseStorage, task: str | None = None) -> Dataset:
+        """Every finished trial of every btmg-oc study in `storage` (of `task` if given)."""
+        if not isinstance(storage, optuna.storages.BaseStorage):
+            storage = open_storage(storage, create=False)
+        summaries = [s for s in optuna.get_all_study_summaries(storage, include_best_trial=False) if "task" in s.user_attrs]
+        if task is not None:
+            summaries = [s for s in summaries if s.user_attrs["task"] == task]
+        if not summaries:
+            raise BtmgError("storage: holds no btmg-oc study" + (f" of task {task!r}" if task else ""))
+        tasks = {s.user_attrs["task"] for s in summaries}
+        if len(tasks) > 1:
+            raise BtmgError(f"storage: holds studies of several tasks {sorted(tasks)}; name one with task=")
+        first = summaries[0].user_attrs
+        v_names, th_names = tuple(first["variation_names"]), tuple(first["theta_names"])
+        summaries.sort(key=lambda s: (s.user_attrs.get("index", 10**9), s.study_name))
+        records = []
+        for order, summary in enumerate(summaries):
+            study = optuna.load_study(study_name=summary.study_name, storage=storage)
+            index = int(summary.user_attrs.get("index", order))
+            v = summary.user_attrs["variation"]
+            for t in sorted(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)), key=lambda t: t.user_attrs.get("index", t.number)):
+                row = {"variation_index": index, "study": summary.study_name, "trial_index": int(t.user_attrs.get("index", t.number))}
+                row.update({f"v:{n}": float(x) for n, x in zip(v_names, v)})
+                row.update({f"theta:{n}": float(t.params[n]) for n in th_names})
+                row["reward"] = float(t.value)
+                row["feasible"] = bool(t.user_attrs.get("feasible", False))
+                row.update({f"metric:{k}": float(x) for k, x in t.user_attrs.get("metrics", {}).items()})
+                row["wall_time_s"] = float(t.user_attrs.get("wall_time_s", np.nan))
+                row["failure_reason"] = t.user_attrs.get("failure_reason") or ""
+                records.append(row)
+        table = pd.DataFrame.from_records(records)
+        if table.empty:
+            raise BtmgError("storage: its studies hold no finished trial yet")
+        return cls(first["task"], v_names, th_names, _ordered(table, v_names, th_names))
+
+    # -- files -------------------------------------------------------------------------
+    def save(self, path: str | Path) -> Path:
+        """Write to `path` (.parquet or .csv)."""
+        path = Path(path)
+        meta = json.dumps({"format": FORMAT, "task": self.task, "variation_names": list(self.variation_names), "theta_names": list(self.theta_names)})
+        if path.suffix == ".parquet":
+            arrow = pa.Table.from_pandas(self.table, preserve_index=False)
+            arrow = arrow.replace_schema_metadata({**(arrow.schema.metadata or {}), _META_KEY: meta.encode()})
+            pq.write_table(arrow, path)
+        elif path.suffix == ".csv":
+            with path.open("w", newline="") as f:
+                f.write(f"# {meta}\n")
+                self.table.to_csv(f, index=False, float_format="%.17g")
+        else:
+            raise BtmgError(f"path: expected a .parquet or .csv file name, got {str(path)!r}")
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> Dataset:
+        """Read a file written by `save`; a foreign or corrupted file raises `BtmgError`."""
+        path = Path(path)
+        if not path.is_file():
+            raise BtmgError(f"dataset: no such file {str(path)!r}")
+        try:
+            if path.suffix == ".parquet":
+                arrow = pq.read_table(path)
+                raw = (arrow.schema.metadata or {}).get(_META_KEY)
+                if raw is None:
+                    raise ValueError("no btmg-oc metadata in the Parquet schema")
+                meta = json.loads(raw)
+                table = arrow.to_pandas()
+            elif path.suffix == ".csv":
+                with path.open() as f:
+                    first = f.readline()
+                    if not first.startswith("# "):
+                        raise ValueError("the first line is not the btmg-oc header")
+                    meta = json.loads(first[2:])
+                    table = pd.read_csv(f, keep_default_na=False, na_values={"wall_time_s": ["nan", "NaN"]})
+            else:
+                raise BtmgError(f"dataset: expected a .parquet or .csv file, got {str(path)!r}")
+            if meta.get("format") != FORMAT:
+                raise ValueError(f"format {meta.get('format')!r}, expected {FORMAT!r}")
+            v_names, th_names = tuple(meta["variation_names"]), tuple(meta["theta_names"])
+            needed = [*_BASE_COLUMNS, *(f"v:{n}" for n in v_names), *(f"theta:{n}" for n in th_names)]
+            missing = [c for c in needed if c not in table.columns]
+            if missing:
+                raise ValueError(f"missing columns {missing}")
+            table = table.astype({"feasible": bool, "variation_index": int, "trial_index": int})
+            numeric = [c for c in table.columns if c not in ("study", "failure_reason", "feasible")]
+            table[numeric] = table[numeric].apply(pd.to_numeric, errors="raise")
+            table["failure_reason"] = table["failure_reason"].fillna("").astype(str)
+            table["study"] = table["study"].astype(str)
+        except BtmgError:
+            raise
+        except Exception as exc:  # pyarrow, pandas and json raise many types for bad files
+            raise BtmgError(f"dataset {str(path)!r}: not a btmg-oc dataset or corrupted ({type(exc).__name__}: {exc})") from None
+        return cls(meta["task"], v_names, th_names, _ordered(table, v_names, th_names))
+
+    def equals(self, other: Dataset) -> bool:
+        """Same task, names and rows (floats compared exactly)."""
+        return (
+            self.task == other.task
+            and self.variation_names == other.variation_names
+            and self.theta_names == other.theta_names
+            and self.table.reset_index(drop=True).equals(other.table.reset_index(drop=True))
+        )
+
+
+def _ordered(table: pd.DataFrame, v_names, th_names) -> pd.DataFrame:
+    metric_cols = sorted(c for c in table.columns if c.startswith("metric:"))
+    cols = ["variation_index", "study", "trial_index", *(f"v:{n}" for n in v_names), *(f"theta:{n}" for n in th_names), "reward", "feasible", *metric_cols, "wall_time_s", "failure_reason"]
+    table = table[cols].sort_values(["variation_index", "trial_index"], kind="stable").reset_index(drop=True)
+    table["feasible"] = table["feasible"].astype(bool)
+    table["failure_reason"] = table["failure_reason"].astype(str)
+    return table
