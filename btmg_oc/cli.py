@@ -212,6 +212,56 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_fit(args: argparse.Namespace) -> int:
+    from btmg_oc.learn import Dataset
+    from btmg_oc.perf import save_model
+    from btmg_oc.perf.methods import METHOD_NAMES, fit_methods
+
+    from pathlib import Path
+
+    source = Path(args.storage)
+    data = Dataset.load(source) if source.suffix in (".parquet", ".csv") else Dataset.from_storage(args.storage, task=args.task)
+    names = METHOD_NAMES if args.method == "all" else (args.method,)
+    methods = fit_methods(data, names)
+    save_model(methods, args.out)
+    print(f"task {data.task}: {len(data.table)} evaluations of {len(set(data.table['variation_index']))} variations")
+    for name, seconds in methods.fit_times.items():
+        print(f"  fitted {name:<12} in {seconds:.2f} s")
+    print(f"saved to {args.out}")
+    return 0
+
+
+def cmd_query(args: argparse.Namespace) -> int:
+    from btmg_oc.perf import load_model
+
+    methods = load_model(args.model)
+    model = methods.get(args.method)
+    names = model.variation_names_
+    given = _assignments(args.variation, "variation")
+    missing = [n for n in names if n not in given]
+    unknown = [n for n in given if n not in names]
+    if unknown or missing:
+        raise BtmgError(f"--variation: expected values for {', '.join(names)}" + (f"; unknown {unknown[0]!r}" if unknown else f"; missing {missing[0]!r}"))
+    v = np.array([given[n] for n in names])
+    kwargs = {"optimizer": args.optimizer} if args.optimizer else {}
+    q = model.query(v, **kwargs)
+    from btmg_oc.tasks import get_task
+
+    task = get_task(methods.task_)
+    units = {p.name: p.unit for p in task.parameter_space.extrinsic}
+    print(f"{q.method}: theta for " + ", ".join(f"{n}={x:g}" for n, x in zip(names, v)) + f" ({1e3 * q.wall_time:.1f} ms)")
+    for n, x in zip(model.theta_names_, q.theta):
+        print(f"  {n:<18} {x: .5f} {units.get(n, '')}")
+    if q.predicted_reward is not None:
+        print(f"predicted reward {q.predicted_reward:.2f}, predicted feasible {'yes' if q.predicted_feasible else 'no'}")
+    if args.simulate or args.record:
+        result = task.evaluate(q.theta, v, seed=args.seed, record=args.record)
+        print(f"simulated: {result.episode.detail}; reward {result.reward:.2f}, feasible {'yes' if result.feasible else 'no'}")
+        for name, value in result.metrics.items():
+            print(f"  {name:<24} {value:.6g}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="btmg-oc",
@@ -274,6 +324,25 @@ def build_parser() -> argparse.ArgumentParser:
     dataset.add_argument("--task", help="the task, when the storage holds several")
     dataset.add_argument("--export", metavar="FILE.parquet|FILE.csv", help="write every evaluation to this file")
     dataset.set_defaults(handler=cmd_dataset)
+
+    from btmg_oc.perf.methods import METHOD_NAMES
+
+    fit = sub.add_parser("fit", help="fit PerF and the baselines on a campaign's evaluations")
+    fit.add_argument("storage", help="journal file, Optuna RDB URL, or an exported .parquet/.csv dataset")
+    fit.add_argument("--out", required=True, metavar="MODEL", help="file for the fitted methods")
+    fit.add_argument("--method", choices=(*METHOD_NAMES, "all"), default="all")
+    fit.add_argument("--task", help="the task, when the storage holds several")
+    fit.set_defaults(handler=cmd_fit)
+
+    query = sub.add_parser("query", help="θ̂ for a new variation from a fitted model")
+    query.add_argument("model", help="a file written by `btmg-oc fit`")
+    query.add_argument("--variation", nargs="+", required=True, metavar="NAME=VALUE")
+    query.add_argument("--method", choices=METHOD_NAMES, default="perf")
+    query.add_argument("--optimizer", choices=("lbfgs", "ipopt"), help="for perf methods")
+    query.add_argument("--simulate", action="store_true", help="also simulate θ̂ and print the metrics")
+    query.add_argument("--record", metavar="FILE.html", help="simulate and write a Meshcat recording")
+    query.add_argument("--seed", type=int, default=0)
+    query.set_defaults(handler=cmd_query)
     return parser
 
 

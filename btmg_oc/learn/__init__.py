@@ -1,12 +1,23 @@
 """Learning θ per variation by constrained BO (the paper's pipeline and its *Learned*
-baseline): studies, campaigns, storage, the datasets K, E, T."""
+baseline): studies, campaigns, storage, the datasets K, E, T.
 
-from btmg_oc.learn.bo import SAMPLERS, BOSettings, VariationResult, learn_variation, study_name_for, summarize_study
-from btmg_oc.learn.campaign import EXECUTORS, CampaignResult, run_campaign
-from btmg_oc.learn.dataset import Dataset
-from btmg_oc.learn.storage import open_storage
+Names are imported on first use, so that `btmg_oc.learn.dataset` (which PerF needs) loads
+without the simulator behind the BO studies.
+"""
 
-__all__ = [
-    "BOSettings", "CampaignResult", "Dataset", "EXECUTORS", "SAMPLERS", "VariationResult",
-    "learn_variation", "open_storage", "run_campaign", "study_name_for", "summarize_study",
-]
+from importlib import import_module
+
+_EXPORTS = {
+    "BOSettings": "bo", "SAMPLERS": "bo", "VariationResult": "bo", "learn_variation": "bo",
+    "study_name_for": "bo", "summarize_study": "bo",
+    "CampaignResult": "campaign", "EXECUTORS": "campaign", "run_campaign": "campaign",
+    "Dataset": "dataset", "open_storage": "storage", "Learned": "learned",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(import_module(f"btmg_oc.learn.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'btmg_oc.learn' has no attribute {name!r}")

@@ -111,6 +111,8 @@ def learn_variation(
         study.set_user_attr("variation", v.tolist())
         study.set_user_attr("variation_names", list(task.variation_space.names))
         study.set_user_attr("theta_names", list(task.parameter_space.names))
+        study.set_user_attr("variation_bounds", task.variation_space.bounds.tolist())
+        study.set_user_attr("theta_bounds", task.parameter_space.bounds.tolist())
         study.set_user_attr("seed", int(seed))
         study.set_user_attr("sampler", settings.sampler)
         if index is not None:

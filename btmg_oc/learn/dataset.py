@@ -35,6 +35,8 @@ class Dataset:
     variation_names: tuple[str, ...]
     theta_names: tuple[str, ...]
     table: pd.DataFrame
+    variation_bounds: np.ndarray  # (d_v, 2) lower, upper of the task's variation space
+    theta_bounds: np.ndarray  # (d_θ, 2) lower, upper of the task's parameter space
 
     # -- views -------------------------------------------------------------------------
     @property
@@ -129,13 +131,17 @@ class Dataset:
         table = pd.DataFrame.from_records(records)
         if table.empty:
             raise BtmgError("storage: its studies hold no finished trial yet")
-        return cls(first["task"], v_names, th_names, _ordered(table, v_names, th_names))
+        return cls(first["task"], v_names, th_names, _ordered(table, v_names, th_names),
+                   np.asarray(first["variation_bounds"], dtype=float), np.asarray(first["theta_bounds"], dtype=float))
 
     # -- files -------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
         """Write to `path` (.parquet or .csv)."""
         path = Path(path)
-        meta = json.dumps({"format": FORMAT, "task": self.task, "variation_names": list(self.variation_names), "theta_names": list(self.theta_names)})
+        meta = json.dumps({
+            "format": FORMAT, "task": self.task, "variation_names": list(self.variation_names), "theta_names": list(self.theta_names),
+            "variation_bounds": self.variation_bounds.tolist(), "theta_bounds": self.theta_bounds.tolist(),
+        })
         if path.suffix == ".parquet":
             arrow = pa.Table.from_pandas(self.table, preserve_index=False)
             arrow = arrow.replace_schema_metadata({**(arrow.schema.metadata or {}), _META_KEY: meta.encode()})
@@ -183,11 +189,15 @@ class Dataset:
             table[numeric] = table[numeric].apply(pd.to_numeric, errors="raise")
             table["failure_reason"] = table["failure_reason"].fillna("").astype(str)
             table["study"] = table["study"].astype(str)
+            vb = np.asarray(meta["variation_bounds"], dtype=float)
+            tb = np.asarray(meta["theta_bounds"], dtype=float)
+            if vb.shape != (len(v_names), 2) or tb.shape != (len(th_names), 2):
+                raise ValueError("bounds do not match the names")
         except BtmgError:
             raise
         except Exception as exc:  # pyarrow, pandas and json raise many types for bad files
             raise BtmgError(f"dataset {str(path)!r}: not a btmg-oc dataset or corrupted ({type(exc).__name__}: {exc})") from None
-        return cls(meta["task"], v_names, th_names, _ordered(table, v_names, th_names))
+        return cls(meta["task"], v_names, th_names, _ordered(table, v_names, th_names), vb, tb)
 
     def equals(self, other: Dataset) -> bool:
         """Same task, names and rows (floats compared exactly)."""
@@ -195,6 +205,8 @@ class Dataset:
             self.task == other.task
             and self.variation_names == other.variation_names
             and self.theta_names == other.theta_names
+            and np.array_equal(self.variation_bounds, other.variation_bounds)
+            and np.array_equal(self.theta_bounds, other.theta_bounds)
             and self.table.reset_index(drop=True).equals(other.table.reset_index(drop=True))
         )
 

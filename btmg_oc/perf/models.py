@@ -1,0 +1,107 @@
+"""The two learned parts of PerF as scikit-learn estimators, on inputs already scaled to the
+unit box: a GP regressor of the reward and a class-weighted SVM of the feasibility."""
+
+from __future__ import annotations
+
+import numpy as np
+from sklearn.base import BaseEstimator, ClassifierMixin, RegressorMixin
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Matern, WhiteKernel
+from sklearn.svm import SVC
+from sklearn.utils.multiclass import unique_labels
+from sklearn.utils.validation import check_is_fitted, validate_data
+
+KERNELS = ("matern52", "rbf")
+
+
+class RewardGP(RegressorMixin, BaseEstimator):
+    """GP regression of the reward: ARD Matérn 5/2 (or RBF) times a constant, plus white noise,
+    normalised targets.
+
+    Fitting the kernel hyperparameters costs O(n^3) per optimiser step; with `max_fit_points`
+    set, they are fitted on a random subsample of that size and the GP is then conditioned on
+    all points with them fixed (one Cholesky factorisation).
+
+    Parameters: kernel ("matern52" | "rbf"), n_restarts (optimiser restarts),
+    max_fit_points (None: all), noise_level (initial white-noise variance, in normalised
+    units), random_state.
+    """
+
+    def __init__(self, kernel: str = "matern52", n_restarts: int = 1, max_fit_points: int | None = 600,
+                 noise_level: float = 1e-2, random_state: int | None = 0) -> None:
+        self.kernel = kernel
+        self.n_restarts = n_restarts
+        self.max_fit_points = max_fit_points
+        self.noise_level = noise_level
+        self.random_state = random_state
+
+    def _kernel(self, d: int):
+        if self.kernel not in KERNELS:
+            raise ValueError(f"kernel: expected one of {KERNELS}, got {self.kernel!r}")
+        base = Matern(length_scale=np.full(d, 0.3), length_scale_bounds=(1e-2, 1e2), nu=2.5) if self.kernel == "matern52" \
+            else RBF(length_scale=np.full(d, 0.3), length_scale_bounds=(1e-2, 1e2))
+        return ConstantKernel(1.0, (1e-3, 1e3)) * base + WhiteKernel(self.noise_level, (1e-8, 1.0))
+
+    def fit(self, X, y):
+        X, y = validate_data(self, X, y, y_numeric=True)
+        rng = np.random.default_rng(self.random_state)
+        n = X.shape[0]
+        subset = np.arange(n)
+        if self.max_fit_points is not None and n > self.max_fit_points:
+            subset = np.sort(rng.choice(n, self.max_fit_points, replace=False))
+        seed = None if self.random_state is None else int(self.random_state)
+        gp = GaussianProcessRegressor(self._kernel(X.shape[1]), normalize_y=True, n_restarts_optimizer=self.n_restarts, random_state=seed)
+        gp.fit(X[subset], y[subset])
+        if subset.size < n:
+            gp = GaussianProcessRegressor(gp.kernel_, normalize_y=True, optimizer=None).fit(X, y)
+        self.gp_ = gp
+        return self
+
+    def predict(self, X, return_std: bool = False):
+        check_is_fitted(self, "gp_")
+        X = validate_data(self, X, reset=False)
+        return self.gp_.predict(X, return_std=return_std)
+
+
+class FeasibilitySVM(ClassifierMixin, BaseEstimator):
+    """The paper's weighted SVM: RBF kernel, `class_weight="balanced"`, labels 1 (feasible)
+    and 0 (not). With a single class in the data it predicts that class everywhere (its
+    decision function is then +1 or -1).
+
+    Parameters: C, gamma ("scale" or a positive number, on unit-box inputs).
+    """
+
+    def __init__(self, C: float = 10.0, gamma: float | str = "scale") -> None:
+        self.C = C
+        self.gamma = gamma
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.classifier_tags.multi_class = False
+        return tags
+
+    def fit(self, X, y):
+        X, y = validate_data(self, X, y)
+        self.classes_ = unique_labels(y)
+        if self.classes_.size > 2:
+            raise ValueError(f"Only binary classification is supported. FeasibilitySVM: expected two classes (feasible or not), got {self.classes_.size}")
+        if self.classes_.size == 1:
+            self.svc_ = None
+            self.constant_ = 1.0 if bool(self.classes_[0]) else -1.0
+            return self
+        self.svc_ = SVC(C=self.C, kernel="rbf", gamma=self.gamma, class_weight="balanced").fit(X, y)
+        return self
+
+    def decision_function(self, X):
+        """Signed margin (> 0: the second class, feasible)."""
+        check_is_fitted(self, "classes_")
+        X = validate_data(self, X, reset=False)
+        if self.svc_ is None:
+            return np.full(X.shape[0], self.constant_)
+        return self.svc_.decision_function(X)
+
+    def predict(self, X):
+        margin = self.decision_function(X)
+        if self.svc_ is None:
+            return np.full(margin.shape[0], self.classes_[0])
+        return self.classes_[(margin > 0).astype(int)]

@@ -1,0 +1,41 @@
+"""A synthetic contextual problem with a known optimum per variation (no simulator), shaped
+like a campaign: per training variation, random θ and θ near the optimum (as BO would
+concentrate them), with noisy rewards, so that θ* of a variation is itself a noisy pick."""
+
+import numpy as np
+import pandas as pd
+from scipy.stats import qmc
+
+from btmg_oc.learn.dataset import Dataset, _ordered
+
+BOUNDS = np.array([[0.0, 1.0], [0.0, 1.0]])
+
+
+def theta_star(v: np.ndarray) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    return np.stack([0.5 + 0.3 * np.sin(2 * np.pi * v[..., 0]), 0.7 - 0.4 * v[..., 1] ** 2], -1)
+
+
+def reward(theta: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return 100.0 * np.exp(-np.sum((np.asarray(theta) - theta_star(v)) ** 2, -1) / (2 * 0.15**2))
+
+
+def feasible(theta: np.ndarray, v: np.ndarray) -> np.ndarray:
+    theta = np.asarray(theta)
+    return theta[..., 1] >= 0.15 + 0.2 * theta[..., 0]
+
+
+def synthetic_dataset(n_variations: int = 8, n_random: int = 30, n_local: int = 15, noise: float = 8.0, seed: int = 0) -> Dataset:
+    rng = np.random.default_rng(seed)
+    V = qmc.LatinHypercube(d=2, seed=seed).random(n_variations)
+    rows = []
+    for i, v in enumerate(V):
+        th = np.vstack([rng.random((n_random, 2)), np.clip(theta_star(v) + 0.1 * rng.standard_normal((n_local, 2)), 0, 1)])
+        for k, t in enumerate(th):
+            rows.append({
+                "variation_index": i, "study": f"synthetic-v{i:03d}", "trial_index": k, "v:a": v[0], "v:b": v[1],
+                "theta:x": t[0], "theta:y": t[1], "reward": float(reward(t, v) + rng.normal(0.0, noise)),
+                "feasible": bool(feasible(t, v)), "wall_time_s": 0.0, "failure_reason": "",
+            })
+    table = _ordered(pd.DataFrame(rows), ("a", "b"), ("x", "y"))
+    return Dataset("synthetic", ("a", "b"), ("x", "y"), table, BOUNDS.copy(), BOUNDS.copy())
