@@ -13,7 +13,7 @@ BOUNDS = np.array([[0.0, 1.0], [0.0, 1.0]])
 
 def theta_star(v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, dtype=float)
-    return np.stack([0.5 + 0.3 * np.sin(2 * np.pi * v[..., 0]), 0.7 - 0.4 * v[..., 1] ** 2], -1)
+    return np.stack([0.3 + 0.4 * v[..., 0], 0.7 - 0.3 * v[..., 1] - 0.1 * v[..., 0] * v[..., 1]], -1)
 
 
 def reward(theta: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -25,12 +25,12 @@ def feasible(theta: np.ndarray, v: np.ndarray) -> np.ndarray:
     return theta[..., 1] >= 0.15 + 0.2 * theta[..., 0]
 
 
-def synthetic_dataset(n_variations: int = 8, n_random: int = 30, n_local: int = 15, noise: float = 8.0, seed: int = 0) -> Dataset:
+def synthetic_dataset(n_variations: int = 10, n_random: int = 40, n_local: int = 80, noise: float = 20.0, seed: int = 0) -> Dataset:
     rng = np.random.default_rng(seed)
     V = qmc.LatinHypercube(d=2, seed=seed).random(n_variations)
     rows = []
     for i, v in enumerate(V):
-        th = np.vstack([rng.random((n_random, 2)), np.clip(theta_star(v) + 0.1 * rng.standard_normal((n_local, 2)), 0, 1)])
+        th = np.vstack([rng.random((n_random, 2)), np.clip(theta_star(v) + 0.12 * rng.standard_normal((n_local, 2)), 0, 1)])
         for k, t in enumerate(th):
             rows.append({
                 "variation_index": i, "study": f"synthetic-v{i:03d}", "trial_index": k, "v:a": v[0], "v:b": v[1],

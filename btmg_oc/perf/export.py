@@ -18,6 +18,13 @@ from btmg_oc.perf.models import FeasibilitySVM, RewardGP
 _EPS = 1e-30  # inside sqrt: keeps the derivative of r finite at a training point
 
 
+def _white_noise(kernel) -> float:
+    """The WhiteKernel's noise level in a Sum kernel (0 without one)."""
+    if isinstance(kernel, Sum):
+        return sum(k.noise_level for k in (kernel.k1, kernel.k2) if isinstance(k, WhiteKernel))
+    return 0.0
+
+
 def _split_kernel(kernel) -> tuple[float, object]:
     """(signal variance, stationary base kernel) of ConstantKernel * base [+ WhiteKernel]."""
     if isinstance(kernel, Sum):
@@ -32,19 +39,20 @@ def _split_kernel(kernel) -> tuple[float, object]:
 
 def _kernel_vector(base, x: ca.MX, X: np.ndarray) -> ca.MX:
     """k(x, X_i) for all rows i, as an (n, 1) MX."""
-    ls = np.broadcast_to(np.asarray(base.length_scale, dtype=float), (X.shape[1],))
+    ls = np.array(np.broadcast_to(np.asarray(base.length_scale, dtype=float), (X.shape[1],)))  # a contiguous copy: DM misreads broadcast views
     Xs = ca.DM(X / ls)
     xs = x / ca.DM(ls)
     diff = Xs - ca.repmat(xs.T, X.shape[0], 1)
     r2 = ca.sum2(diff * diff)
-    if isinstance(base, RBF):
-        return ca.exp(-0.5 * r2)
+    # Matern subclasses RBF in scikit-learn: test it first.
     if isinstance(base, Matern) and base.nu == 2.5:
         r = ca.sqrt(r2 + _EPS) * np.sqrt(5.0)
         return (1.0 + r + r * r / 3.0) * ca.exp(-r)
     if isinstance(base, Matern) and base.nu == 1.5:
         r = ca.sqrt(r2 + _EPS) * np.sqrt(3.0)
         return (1.0 + r) * ca.exp(-r)
+    if isinstance(base, RBF) and not isinstance(base, Matern):
+        return ca.exp(-0.5 * r2)
     raise BtmgError(f"CasADi export: unsupported kernel {base!r} (RBF or Matern 1.5 / 2.5)")
 
 
@@ -65,7 +73,8 @@ def gp_expressions(model: RewardGP, x: ca.MX, with_std: bool = True) -> tuple[ca
     # of the (fixed) Cholesky factor keeps it a matrix-vector product.
     L_inv = np.linalg.solve(gp.L_, np.eye(gp.L_.shape[0]))
     w = ca.mtimes(ca.DM(L_inv), k)
-    var = ca.fmax(amplitude - ca.dot(w, w), 0.0) * y_std**2
+    # As scikit-learn's predict(return_std=True): the prior variance includes the white noise.
+    var = ca.fmax(amplitude + _white_noise(gp.kernel_) - ca.dot(w, w), 0.0) * y_std**2
     return mean, ca.sqrt(var + 1e-18)
 
 
