@@ -33,6 +33,8 @@ def open_storage(storage: str | Path, create: bool = True) -> optuna.storages.Ba
             raise BtmgError(f"storage: no such file {text!r}")
         if not path.parent.exists():
             raise BtmgError(f"storage: the folder {str(path.parent)!r} of {text!r} does not exist")
+    if path.exists() and path.stat().st_size > 0:
+        _check_journal(path)
     try:
         backend = JournalFileBackend(str(path), lock_obj=JournalFileOpenLock(str(path)))
         journal = JournalStorage(backend)
@@ -40,3 +42,16 @@ def open_storage(storage: str | Path, create: bool = True) -> optuna.storages.Ba
         return journal
     except (OSError, ValueError, UnicodeDecodeError, KeyError) as exc:
         raise BtmgError(f"storage {text!r}: not an Optuna journal ({type(exc).__name__}: {exc})") from None
+
+
+def _check_journal(path: Path) -> None:
+    """Optuna skips lines it cannot parse; refuse a file whose first record is not Optuna's."""
+    import json
+
+    try:
+        with path.open("rb") as f:
+            record = json.loads(f.readline())
+        if not (isinstance(record, dict) and "op_code" in record):
+            raise ValueError("the first record has no op_code")
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise BtmgError(f"storage {str(path)!r}: not an Optuna journal ({type(exc).__name__}: {exc})") from None
