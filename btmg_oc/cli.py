@@ -67,35 +67,15 @@ def cmd_ik(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from btmg_oc.robot import IIWA_READY_POSTURE, InverseKinematics, load_robot
+    from btmg_oc.study.demo import demo_settings_from_env, run_demo
 
-    t0 = time.perf_counter()
-    robot = load_robot("iiwa14", tool="peg45")
-    t_load = time.perf_counter() - t0
-    print(f"Loaded {robot.name} ({robot.nq} joints) in {1e3 * t_load:.0f} ms.")
-    pose = robot.frame_pose(IIWA_READY_POSTURE)
-    _print_pose("tcp at the ready posture", pose.translation, pose.rotation)
-
-    t0 = time.perf_counter()
-    ik = InverseKinematics(robot)
-    ik.solve(pose.translation)  # compiles the IPOPT problem once
-    print(f"Built the CasADi/IPOPT inverse kinematics in {1e3 * (time.perf_counter() - t0):.0f} ms.")
-    rng = np.random.default_rng(args.seed)
-    print(f"\nTool-down IK for {args.targets} table-top targets (seed {args.seed}):")
-    print(f"{'x m':>8}{'y m':>8}{'z m':>8}{'pos err m':>12}{'ori err rad':>13}{'time ms':>9}  q [rad]")
-    times = []
-    q_prev = IIWA_READY_POSTURE
-    for _ in range(args.targets):
-        target = np.array([rng.uniform(0.4, 0.75), rng.uniform(-0.3, 0.3), rng.uniform(0.05, 0.4)])
-        result = ik.solve(target, "down", q0=q_prev)
-        q_prev = result.q
-        times.append(result.solve_time)
-        print(
-            f"{target[0]:>8.3f}{target[1]:>8.3f}{target[2]:>8.3f}{result.position_error:>12.1e}"
-            f"{result.orientation_error:>13.1e}{1e3 * result.solve_time:>9.1f}  "
-            + " ".join(f"{v:+.3f}" for v in result.q)
-        )
-    print(f"\nIK solve time: median {1e3 * np.median(times):.1f} ms, max {1e3 * np.max(times):.1f} ms.")
+    for name in ("train", "iterations", "test"):
+        if getattr(args, name) < 1:
+            raise BtmgError(f"--{name}: expected a positive integer, got {getattr(args, name)}")
+    settings = demo_settings_from_env(
+        task=args.task, n_train=args.train, n_iterations=args.iterations, n_test=args.test, seed=args.seed, out=args.out, workers=args.workers
+    )
+    run_demo(settings, progress=not args.quiet)
     return 0
 
 
@@ -270,9 +250,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"btmg-oc {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    demo = sub.add_parser("demo", help="the main job on its built-in default")
-    demo.add_argument("--targets", type=int, default=8, help="number of IK targets (default 8)")
+    demo = sub.add_parser("demo", help="the main job: the PerF pipeline at a small scale (learn, fit, query, simulate)")
+    demo.add_argument("--task", default="obstacle", help="obstacle (default) or push")
+    demo.add_argument("--train", type=int, default=4, help="training variations (default 4)")
+    demo.add_argument("--iterations", type=int, default=25, help="BO trials per training variation (default 25)")
+    demo.add_argument("--test", type=int, default=5, help="unseen test variations (default 5)")
     demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--workers", type=int, help="campaign processes (default 2)")
+    demo.add_argument("--out", default="out/demo", help="run folder (default out/demo); rerunning resumes its campaign")
+    demo.add_argument("--quiet", action="store_true")
+    demo.add_argument("--from-scratch", action="store_true", help="(the only mode until a full-scale dataset ships)")
     demo.set_defaults(handler=cmd_demo)
 
     robot = sub.add_parser("robot", help="print a robot's joints, limits and frames")

@@ -3,10 +3,13 @@ unit box: a GP regressor of the reward and a class-weighted SVM of the feasibili
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin, RegressorMixin
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Matern, WhiteKernel
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.svm import SVC
 from sklearn.utils.multiclass import unique_labels
 from sklearn.utils.validation import check_is_fitted, validate_data
@@ -51,7 +54,10 @@ class RewardGP(RegressorMixin, BaseEstimator):
             subset = np.sort(rng.choice(n, self.max_fit_points, replace=False))
         seed = None if self.random_state is None else int(self.random_state)
         gp = GaussianProcessRegressor(self._kernel(X.shape[1]), normalize_y=True, n_restarts_optimizer=self.n_restarts, random_state=seed)
-        gp.fit(X[subset], y[subset])
+        with warnings.catch_warnings():
+            # A length scale at its bound means "this input hardly matters": expected, not news.
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            gp.fit(X[subset], y[subset])
         if subset.size < n:
             gp = GaussianProcessRegressor(gp.kernel_, normalize_y=True, optimizer=None).fit(X, y)
         self.gp_ = gp

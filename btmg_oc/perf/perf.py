@@ -24,6 +24,7 @@ from sklearn.utils.validation import check_is_fitted
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.perf.export import model_function
+from btmg_oc.perf.fast import BatchedSurrogate
 from btmg_oc.perf.models import FeasibilitySVM, RewardGP
 from btmg_oc.validation import as_vector, check_choice
 
@@ -68,7 +69,7 @@ class PerF(BaseEstimator):
     """
 
     def __init__(self, mu: float | str = "auto", mode: str = "paper", tau: float = 0.5, kappa: float = 0.0,
-                 constraint: bool = False, optimizer: str = "lbfgs", n_starts: int = 8,
+                 constraint: bool = False, optimizer: str = "lbfgs", n_starts: int = 5,
                  reward_model: RewardGP | None = None, feasibility_model: FeasibilitySVM | None = None,
                  random_state: int = 0) -> None:
         self.mu = mu
@@ -118,10 +119,15 @@ class PerF(BaseEstimator):
         self._objective = ca.Function("objective", [th, v], [-core, -ca.gradient(core, th), margin])
         self._smooth = ca.Function("smooth", [th, v], [smooth, margin])
         self._ipopt = None
+        self._mapped: dict = {}
+        try:
+            self._batched = BatchedSurrogate(self.reward_model_, self.feasibility_model_, d_th)
+        except ValueError:  # a kernel without a NumPy expansion: the CasADi path serves
+            self._batched = None
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        for key in ("_models", "_objective", "_smooth", "_ipopt"):
+        for key in ("_models", "_objective", "_smooth", "_ipopt", "_mapped", "_batched"):
             state.pop(key, None)
         return state
 
@@ -193,29 +199,65 @@ class PerF(BaseEstimator):
         n_starts = int(n_starts or self.n_starts)
         v_u = self._unit(v, self.variation_bounds_)
         starts = self._starts(v_u, n_starts, self.random_state if seed is None else seed)
-        solve = self._solve_lbfgs if optimizer == "lbfgs" else self._solve_ipopt
-        candidates = np.array([solve(x0, v_u) for x0 in starts])
+        if optimizer == "lbfgs":
+            candidates = self._solve_lbfgs(starts, v_u)
+        else:
+            candidates = np.array([self._solve_ipopt(x0, v_u) for x0 in starts])
         theta = self.theta_bounds_[:, 0] + candidates * (self.theta_bounds_[:, 1] - self.theta_bounds_[:, 0])
         X = self._scale(theta, np.repeat(v[None], len(theta), axis=0))
-        mean = self.reward_model_.predict(X)
         margin = self.feasibility_model_.decision_function(X)
+        if self.kappa > 0:
+            mean, std = self.reward_model_.predict(X, return_std=True)
+        else:  # the standard deviation costs O(n^2) per point: only when it is used
+            mean, std = self.reward_model_.predict(X), 0.0
         feasible = margin > 0
-        surrogate = self.surrogate(theta, v)
+        f = feasible.astype(float) if self.mode == "paper" else 1.0 / (1.0 + np.exp(-margin / self.tau))
+        surrogate = mean - self.kappa * std - (1.0 - f) * self.mu_
         score = np.where(feasible, mean, -np.inf) if feasible.any() else surrogate
         best = int(np.argmax(score))
         return QueryResult(theta[best], float(mean[best]), bool(feasible[best]), float(margin[best]), float(surrogate[best]),
                            time.perf_counter() - t0, f"perf-{self.mode}-{optimizer}")
 
-    def _solve_lbfgs(self, x0: np.ndarray, v_u: np.ndarray) -> np.ndarray:
-        fun = self._objective
+    def _solve_lbfgs(self, starts: np.ndarray, v_u: np.ndarray) -> np.ndarray:
+        """All starts at once: L-BFGS-B on the sum of the independent per-start objectives,
+        evaluated in one batched pass (`BatchedSurrogate`, or the mapped CasADi function when
+        the GP's standard deviation is part of the objective)."""
+        n, d = starts.shape
+        if self.kappa == 0 and self._batched is not None:
+            fast = self._batched
+            fast.prepare(v_u)
+
+            def values(X):
+                mean, gmean, margin, gmargin = fast(X)
+                if self.mode == "smooth":
+                    f = 1.0 / (1.0 + np.exp(-margin / self.tau))
+                    value = mean - (1.0 - f) * self.mu_
+                    grad = gmean + (self.mu_ / self.tau) * (f * (1.0 - f))[:, None] * gmargin
+                    return -value, -grad, margin
+                return -mean, -gmean, margin
+        else:
+            key = ("map", n)
+            if self._mapped.get(key) is None:
+                self._mapped[key] = self._objective.map(n)
+            mapped = self._mapped[key]
+            V = np.repeat(v_u[:, None], n, axis=1)
+
+            def values(X):
+                value, grad, margin = mapped(X.T, V)
+                return np.asarray(value).ravel(), np.asarray(grad).T, np.asarray(margin).ravel()
+
+        # In units of the penalty, so that the stopping tolerances mean the same for any task.
+        unit = 1.0 / max(self.mu_, 1e-12)
 
         def f(x):
-            value, grad, margin = fun(x, v_u)
-            penalty = self.mu_ if (self.mode == "paper" and float(margin) <= 0) else 0.0
-            return float(value) + penalty, np.asarray(grad).ravel()
+            value, grad, margin = values(x.reshape(n, d))
+            if self.mode == "paper":
+                value = value + self.mu_ * (margin <= 0)
+            return unit * float(value.sum()), unit * np.ascontiguousarray(grad).ravel()
 
-        res = minimize(f, x0, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * len(x0), options={"maxiter": 60})
-        return np.clip(res.x, 0.0, 1.0)
+        res = minimize(f, starts.ravel(), jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * (n * d),
+                       options={"maxiter": 100, "ftol": 1e-7, "gtol": 1e-6})
+        return np.clip(res.x.reshape(n, d), 0.0, 1.0)
 
     def _solve_ipopt(self, x0: np.ndarray, v_u: np.ndarray) -> np.ndarray:
         if self._ipopt is None:

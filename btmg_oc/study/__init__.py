@@ -1,0 +1,2 @@
+"""The paper's protocol end to end: learn training variations, fit PerF and the baselines,
+query unseen variations, simulate every answer, tabulate and plot."""
