@@ -344,6 +344,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BtmgError as exc:
         print(f"btmg-oc: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into `head` and the like
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

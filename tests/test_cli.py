@@ -42,7 +42,22 @@ def test_bad_input_exits_2_without_traceback(args, message):
     assert "Traceback" not in out.stderr
 
 
-def test_demo_runs(capsys):
-    assert main(["demo", "--targets", "3"]) == 0
+def test_demo_runs_the_pipeline(capsys, tmp_path):
+    out_dir = tmp_path / "demo"
+    assert main(["demo", "--train", "2", "--iterations", "4", "--test", "1", "--workers", "1", "--out", str(out_dir), "--quiet"]) == 0
     out = capsys.readouterr().out
-    assert "IK solve time: median" in out
+    assert "success %" in out and "perf" in out and "direct" in out
+    for name in ("episodes.csv", "rewards.png", "perf_first_test_variation.html", "dataset.parquet", "campaign.journal"):
+        assert (out_dir / name).stat().st_size > 0
+
+
+def test_task_and_episode_commands(capsys):
+    assert main(["task", "obstacle"]) == 0
+    assert "variation v (3-D)" in capsys.readouterr().out
+    assert main(["episode", "obstacle", "--seed", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "feasible yes" in out and "finish_time_s" in out
+    out = run_cli("episode", "obstacle", "--theta", "nonsense=1")
+    assert out.returncode == 2 and "--theta nonsense: unknown name" in out.stderr
+    out = run_cli("episode", "push", "--variation", "start_x=abc")
+    assert out.returncode == 2 and "expected a number" in out.stderr

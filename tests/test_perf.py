@@ -133,3 +133,16 @@ def test_persistence_round_trip_and_bad_files(tmp_path):
         load_model(tmp_path / "none.btmg")
     with pytest.raises(BtmgError, match="method: expected one of the fitted methods"):
         loaded.get("magic")
+
+
+def test_batched_numpy_path_agrees_with_casadi(perf):
+    rng = np.random.default_rng(1)
+    v_u = rng.random(2)
+    theta = rng.random((6, 2))
+    perf._batched.prepare(v_u)
+    mean, gmean, margin, _ = perf._batched(theta)
+    for i, th in enumerate(theta):
+        value, grad, m = perf._objective(th, v_u)
+        assert abs(-float(value) - mean[i]) < 1e-8 * max(1.0, abs(mean[i]))
+        np.testing.assert_allclose(-np.asarray(grad).ravel(), gmean[i], rtol=1e-8, atol=1e-8)
+        assert abs(float(m) - margin[i]) < 1e-8
