@@ -1,0 +1,282 @@
+"""Push task: push a right-angled triangular prism from a start pose to a goal pose.
+
+Paper section V ("Push task") and DESIGN section 6. Frames: `world` (robot base at the
+origin, z up, table top z = 0). The object frame has its origin at the centroid of the
+triangular footprint, half-way up the prism, its x axis along the 0.30 m leg and its y axis
+along the 0.15 m leg; the object's *position* is that origin's (x, y) in `world`, its
+*orientation* the frame's rotation. Start and goal orientations are fixed (yaw from
+`[region]`); v = (start_x, start_y, goal_x, goal_y) with the start in a circle and the goal in
+a triangle; θ = the push vector's start and goal offsets from the object's start and goal
+(paper Figure 2). Everything numeric comes from `config.toml`; docs/tasks/push.md explains it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from btmg_oc.bt import Blackboard
+from btmg_oc.bt.tree import BehaviorTree
+from btmg_oc.bt.xml_loader import read_document
+from btmg_oc.errors import BtmgError
+from btmg_oc.sim.episode import EpisodeResult
+from btmg_oc.sim.scene import Box, FreeBody, Friction, Prism, Scene, Table
+from btmg_oc.tasks.base import Shift, Task
+
+OBJECT = "prism"
+DOMAIN_EPS = 1e-9  # m, slack of the domain checks for points on a region's boundary
+
+
+def _floats(value: object, n: int, where: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise BtmgError(f"{where}: expected {n} numbers, got {value!r}") from None
+    if arr.size != n or not np.all(np.isfinite(arr)):
+        raise BtmgError(f"{where}: expected {n} finite numbers, got {value!r}")
+    return arr
+
+
+def _table(config: Mapping[str, object], name: str, where: str) -> Mapping[str, object]:
+    table = config.get(name)
+    if not isinstance(table, Mapping):
+        raise BtmgError(f"{where}: missing table [{name}]")
+    return table
+
+
+def _get(table: Mapping[str, object], key: str, where: str) -> object:
+    if key not in table:
+        raise BtmgError(f"{where}: missing {key!r}")
+    return table[key]
+
+
+def _number(table: Mapping[str, object], key: str, where: str, positive: bool = False) -> float:
+    value = _get(table, key, where)
+    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
+        raise BtmgError(f"{where}.{key}: expected a number, got {value!r}")
+    if positive and not value > 0:
+        raise BtmgError(f"{where}.{key}: expected a positive number, got {value!r}")
+    return float(value)
+
+
+def _friction(table: Mapping[str, object], where: str) -> Friction:
+    spec = _get(table, "friction", where)
+    if not isinstance(spec, Mapping):
+        raise BtmgError(f"{where}.friction: expected {{ static = ..., dynamic = ... }}, got {spec!r}")
+    static = _number(spec, "static", f"{where}.friction", positive=True)
+    dynamic = _number(spec, "dynamic", f"{where}.friction", positive=True)
+    if dynamic > static:
+        raise BtmgError(f"{where}.friction: expected dynamic <= static, got {dynamic:g} > {static:g}")
+    return Friction(static, dynamic)
+
+
+def yaw_quaternion(yaw: float) -> np.ndarray:
+    """Quaternion (w, x, y, z) of a rotation by `yaw` rad about world z."""
+    return np.array([np.cos(0.5 * yaw), 0.0, 0.0, np.sin(0.5 * yaw)])
+
+
+def orientation_error(quaternion: np.ndarray, goal_yaw: float) -> float:
+    """Angle (rad, in [0, pi]) of the rotation between a pose (quaternion w, x, y, z) and the
+    goal orientation (yaw about world z): the full 3-D angular distance, so a tilt counts."""
+    q = np.asarray(quaternion, dtype=float)
+    q = q / np.linalg.norm(q)
+    dot = abs(float(np.dot(q, yaw_quaternion(goal_yaw))))
+    return float(2.0 * np.arccos(min(1.0, dot)))
+
+
+def composite_object(config: Mapping[str, object], where: str) -> tuple[Prism, float, np.ndarray, np.ndarray]:
+    """(footprint prism, mass kg, centre of mass m, inertia about the COM kg*m^2), all in the
+    object frame, of a uniform prism body with a box insert (config table [object])."""
+    a, b = _floats(_get(config, "legs", where), 2, f"{where}.legs")
+    h = _number(config, "height", where, positive=True)
+    if not (a > 0 and b > 0):
+        raise BtmgError(f"{where}.legs: expected two positive lengths (m), got {[a, b]}")
+    # Right angle at the origin of the leg frame; shift so that the footprint centroid is the
+    # object frame's origin.
+    c = np.array([a / 3.0, b / 3.0])
+    prism = Prism(tuple((float(x), float(y)) for x, y in np.array([[0.0, 0.0], [a, 0.0], [0.0, b]]) - c), h)
+    m_body = _number(config, "body_mass", where, positive=True)
+    m_ins = _number(config, "insert_mass", where, positive=True)
+    size = _floats(_get(config, "insert_size", where), 3, f"{where}.insert_size")
+    p_ins = _floats(_get(config, "insert_center", where), 3, f"{where}.insert_center")
+    # The insert must lie inside the prism: its 8 corners in the footprint and the height.
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * size / 2 + p_ins
+    uv = (corners[:, :2] + c) / [a, b]
+    if np.any(size <= 0) or np.any(uv < 0) or np.any(uv.sum(axis=1) > 1) or np.any(np.abs(corners[:, 2]) > h / 2):
+        raise BtmgError(f"{where}.insert_center / insert_size: expected a box inside the prism, got centre {p_ins.tolist()} size {size.tolist()}")
+    mass = m_body + m_ins
+    com = m_ins * p_ins / mass  # the body's own centre of mass is the origin
+
+    def shifted(I: np.ndarray, m: float, d: np.ndarray) -> np.ndarray:  # parallel-axis theorem
+        return I + m * (np.dot(d, d) * np.eye(3) - np.outer(d, d))
+
+    inertia = shifted(m_body * prism.unit_inertia(), m_body, -com) + shifted(
+        m_ins * Box(tuple(size)).unit_inertia(), m_ins, p_ins - com
+    )
+    return prism, mass, com, inertia
+
+
+class PushTask(Task):
+    """Push the skewed triangular prism from its start (circle) to its goal (triangle)."""
+
+    name = "push"
+
+    def __init__(self, config: Mapping[str, object], directory: Path) -> None:
+        where = "problems/push/config.toml"
+        region = _table(config, "region", where)
+        rw = f"{where} [region]"
+        self.start_center = _floats(_get(region, "start_center", rw), 2, f"{rw}.start_center")
+        self.start_radius = 0.5 * _number(region, "start_diameter", rw, positive=True)
+        tri = _floats(_get(region, "goal_triangle", rw), 6, f"{rw}.goal_triangle").reshape(3, 2)
+        e1, e2 = tri[1] - tri[0], tri[2] - tri[0]
+        if not e1[0] * e2[1] - e1[1] * e2[0] > 0:
+            raise BtmgError(f"{rw}.goal_triangle: expected three counter-clockwise vertices of a non-degenerate triangle")
+        self.goal_triangle = tri
+        self.start_yaw = _number(region, "start_yaw", rw)
+        self.goal_yaw = _number(region, "goal_yaw", rw)
+        ow = f"{where} [object]"
+        obj = _table(config, "object", where)
+        self.prism, self.object_mass, self.object_com, self.object_inertia = composite_object(obj, ow)
+        self.object_friction = _friction(obj, ow)
+        self.table_friction = _friction(_table(config, "table", where), f"{where} [table]")
+        tw = f"{where} [tree]"
+        tree_cfg = _table(config, "tree", where)
+        self.approach_height = _number(tree_cfg, "approach_height", tw, positive=True)
+        self.push_height = _number(tree_cfg, "push_height", tw, positive=True)
+        self.retreat_height = _number(tree_cfg, "retreat_height", tw, positive=True)
+        rew = _table(config, "reward", where)
+        ww = f"{where} [reward]"
+        self.position_weight = _number(rew, "position_weight", ww, positive=True)
+        self.orientation_weight = _number(rew, "orientation_weight", ww, positive=True)
+        self.position_width = _number(rew, "position_width", ww, positive=True)
+        self.orientation_width = _number(rew, "orientation_width", ww, positive=True)
+        feas = _table(config, "feasibility", where)
+        fw = f"{where} [feasibility]"
+        self.max_position_error = _number(feas, "max_position_error", fw, positive=True)
+        self.max_orientation_error = _number(feas, "max_orientation_error", fw, positive=True)
+        super().__init__(config, directory)
+        names = ("start_x", "start_y", "goal_x", "goal_y")
+        if self.variation_space.names != names:
+            raise BtmgError(f"{where} [variation]: expected the entries {', '.join(names)} in this order")
+        if self.parameter_space.dim != 4:
+            raise BtmgError(f"{where} [theta]: expected 4 entries (start and goal offsets, x and y)")
+        self._check_regions_within_bounds(where)
+        self.document = read_document(directory / "tree.xml")
+
+    # -- variation domain ----------------------------------------------------------------
+    def _check_regions_within_bounds(self, where: str) -> None:
+        lo, hi = self.variation_space.lower, self.variation_space.upper
+        c, r = self.start_center, self.start_radius
+        if np.any(c - r < lo[:2] - DOMAIN_EPS) or np.any(c + r > hi[:2] + DOMAIN_EPS):
+            raise BtmgError(f"{where} [variation]: the bounds of start_x, start_y must contain the start circle")
+        if np.any(self.goal_triangle < lo[2:] - DOMAIN_EPS) or np.any(self.goal_triangle > hi[2:] + DOMAIN_EPS):
+            raise BtmgError(f"{where} [variation]: the bounds of goal_x, goal_y must contain the goal triangle")
+
+    def barycentric(self, point: np.ndarray) -> np.ndarray:
+        """(l0, l1, l2) of a point (x, y) in the goal triangle; all >= 0 inside."""
+        A, B, C = self.goal_triangle
+        T = np.column_stack([B - A, C - A])
+        s, t = np.linalg.solve(T, np.asarray(point, dtype=float) - A)
+        return np.array([1.0 - s - t, s, t])
+
+    def check_variation_domain(self, v: np.ndarray) -> None:
+        distance = float(np.linalg.norm(v[:2] - self.start_center))
+        if distance > self.start_radius + DOMAIN_EPS:
+            cx, cy = self.start_center
+            raise BtmgError(
+                f"variation[0:2] (start_x, start_y): expected a point within {self.start_radius:g} m of "
+                f"({cx:g}, {cy:g}) (the start circle), got ({v[0]:g}, {v[1]:g}), {distance:.4g} m away"
+            )
+        lam = self.barycentric(v[2:])
+        if np.any(lam < -DOMAIN_EPS):
+            verts = ", ".join(f"({x:g}, {y:g})" for x, y in self.goal_triangle)
+            raise BtmgError(
+                f"variation[2:4] (goal_x, goal_y): expected a point in the goal triangle {verts}, "
+                f"got ({v[2]:g}, {v[3]:g})"
+            )
+
+    def variation_from_unit(self, u: np.ndarray) -> np.ndarray:
+        """Unit-cube samples (n, 4) to v: (u0, u1) to the start circle by r = R sqrt(u0),
+        phi = 2 pi u1, and (u2, u3) to the goal triangle by folding the unit square along its
+        diagonal; both maps preserve area, so uniform samples stay uniform."""
+        u = np.atleast_2d(np.asarray(u, dtype=float))
+        r = self.start_radius * np.sqrt(u[:, 0])
+        phi = 2.0 * np.pi * u[:, 1]
+        start = self.start_center + np.c_[r * np.cos(phi), r * np.sin(phi)]
+        s, t = u[:, 2].copy(), u[:, 3].copy()
+        fold = s + t > 1.0
+        s[fold], t[fold] = 1.0 - s[fold], 1.0 - t[fold]
+        A, B, C = self.goal_triangle
+        goal = A + s[:, None] * (B - A) + t[:, None] * (C - A)
+        v = np.c_[start, goal]
+        return np.clip(v, self.variation_space.lower, self.variation_space.upper)
+
+    # -- scene, tree, score ----------------------------------------------------------------
+    def object_body(self, position: np.ndarray, yaw: float) -> FreeBody:
+        return FreeBody(
+            OBJECT,
+            self.prism,
+            mass=self.object_mass,
+            position=(float(position[0]), float(position[1]), 0.5 * self.prism.height),
+            rpy=(0.0, 0.0, float(yaw)),
+            com=tuple(float(x) for x in self.object_com),
+            inertia=tuple(tuple(float(x) for x in row) for row in self.object_inertia),
+            friction=self.object_friction,
+        )
+
+    def scene(self, variation: np.ndarray) -> Scene:
+        v = np.asarray(variation, dtype=float)
+        return Scene(bodies=(self.object_body(v[:2], self.start_yaw),), table=Table(friction=self.table_friction))
+
+    def tree(self, theta: np.ndarray, variation: np.ndarray) -> BehaviorTree:
+        v = np.asarray(variation, dtype=float)
+        (sx, sy), (gx, gy) = v[:2], v[2:]
+        board = Blackboard({
+            "object_start_above": np.array([sx, sy, self.approach_height]),
+            "object_start_low": np.array([sx, sy, self.push_height]),
+            "object_goal_low": np.array([gx, gy, self.push_height]),
+            "object_goal_above": np.array([gx, gy, self.retreat_height]),
+            "push_start_offset": np.zeros(3),
+            "push_goal_offset": np.zeros(3),
+        })
+        self.parameter_space.bind(theta, board)
+        return self.document.build(blackboard=board)
+
+    def final_errors(self, pose: np.ndarray, variation: np.ndarray) -> tuple[float, float]:
+        """(position error m in the table plane, orientation error deg) of a final object pose
+        (x, y, z, qw, qx, qy, qz) against the goal of v."""
+        pose = np.asarray(pose, dtype=float)
+        position = float(np.linalg.norm(pose[:2] - np.asarray(variation, dtype=float)[2:]))
+        return position, float(np.degrees(orientation_error(pose[3:], self.goal_yaw)))
+
+    def reward_of(self, position_error: float, orientation_error_deg: float) -> float:
+        """w_p exp(-d / (2 w_d^2)) + w_o exp(-alpha / (2 w_a^2)), d in m, alpha in rad (the
+        shapes of SkiREIL's ObjectPositionReward / ObjectOrientationReward)."""
+        alpha = np.radians(orientation_error_deg)
+        return float(
+            self.position_weight * np.exp(-position_error / (2.0 * self.position_width**2))
+            + self.orientation_weight * np.exp(-alpha / (2.0 * self.orientation_width**2))
+        )
+
+    def feasible_of(self, position_error: float, orientation_error_deg: float, success: bool, shift: Shift) -> bool:
+        return bool(
+            success
+            and position_error < self.max_position_error + shift.extra_position_tolerance
+            and orientation_error_deg < self.max_orientation_error
+        )
+
+    def score(self, episode: EpisodeResult, variation: np.ndarray, shift: Shift) -> tuple[float, bool, dict[str, float]]:
+        poses = episode.trace.object_poses[OBJECT]
+        finite = np.flatnonzero(np.all(np.isfinite(poses), axis=1))
+        if finite.size == 0:  # diverged before the first sample: nothing to score
+            return 0.0, False, {"position_error_m": float("inf"), "orientation_error_deg": 180.0, "total_reward": 0.0}
+        pos_err, ori_err = self.final_errors(poses[finite[-1]], variation)
+        reward = self.reward_of(pos_err, ori_err)
+        feasible = self.feasible_of(pos_err, ori_err, episode.success, shift)
+        metrics = {"position_error_m": pos_err, "orientation_error_deg": ori_err, "total_reward": reward}
+        return reward, feasible, metrics
+
+
+TASK = PushTask
