@@ -1,0 +1,279 @@
+"""Obstacle avoidance (paper section V-A): the TCP moves in a vertical plane from a start point
+over a box obstacle to a goal on the table; docs/tasks/obstacle.md describes it in full.
+
+Frames. `world`: robot base at the origin, table top z = 0. `task`: origin at the goal
+(`[scene] goal`), x along the motion direction (`[scene] motion_direction`, horizontal; world
++y by default), z up (world +z), y = z x x (world -x by default). The start lies
+`start_distance` before the goal (task x = -0.6 m) at `start_height` (task z = 0.2 m).
+
+Variation v = (obstacle height, width along x, centre distance before the goal), m: a box
+standing on the table, centred on the motion plane, `obstacle_depth` across it.
+Parameters theta = (threshold_1, threshold_2, via_1_x, via_1_z, via_2_x, via_2_z), m, task
+frame: switch to via 2 once the TCP is higher than threshold_1 above the goal, to the goal once
+it is past task x = threshold_2 (`tree.xml`).
+
+Score (per 20 ms trace step over the 12 s horizon): a Gaussian goal-distance term, an
+inverse-square obstacle term in the exact clearance between the tool box and the obstacle box
+(`geometry.py`), a fixed success reward; after success the remaining steps are scored at the
+final pose. Feasible: the tree succeeded and the clearance never fell below 40 mm, the minimum
+taken over the trace samples and over the straight motion between them.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from btmg_oc.bt import Blackboard, load_tree
+from btmg_oc.bt.tree import BehaviorTree
+from btmg_oc.errors import BtmgError
+from btmg_oc.robot.model import load_robot
+from btmg_oc.sim.episode import EpisodeResult
+from btmg_oc.sim.scene import Box, Prop, Scene
+from btmg_oc.tasks.base import Shift, Task, TaskResult
+from btmg_oc.validation import as_vector
+
+
+def _load_sibling(name: str):
+    """Import problems/obstacle/<name>.py (this file is loaded by path, not as a package)."""
+    module_name = f"btmg_oc_problems.obstacle_{name}"
+    module = sys.modules.get(module_name)
+    if module is None:
+        spec = importlib.util.spec_from_file_location(module_name, Path(__file__).with_name(f"{name}.py"))
+        module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+        sys.modules[module_name] = module
+        spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module
+
+
+geometry = _load_sibling("geometry")
+box_distance = geometry.box_distance
+swept_min_distance = geometry.swept_min_distance
+
+#: The tool: the 45 mm square peg, 0.10 m long; `tcp` is the centre of its tip face and the
+#: peg extends from there along -z of the tcp frame (up, with the tool pointing down).
+PEG_HALF = np.array([0.0225, 0.0225, 0.05])
+PEG_LENGTH = 0.10
+OBSTACLE_COLOR = (0.35, 0.45, 0.75, 1.0)
+
+
+@dataclass(frozen=True)
+class ObstacleShift:
+    """How the real obstacle differs from the nominal v: size_delta (m) added to (width,
+    depth, height), centre_offset (m) along the motion direction."""
+
+    size_delta: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    centre_offset: float = 0.0
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, object], where: str) -> ObstacleShift:
+        unknown = sorted(set(values) - {"size_delta", "centre_offset"})
+        if unknown:
+            raise BtmgError(f"{where}: unknown setting {unknown[0]!r}; expected size_delta, centre_offset")
+        size = tuple(float(x) for x in as_vector(values.get("size_delta", (0.0, 0.0, 0.0)), 3, f"{where}.size_delta", "m"))
+        return cls(size, float(values.get("centre_offset", 0.0)))  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class ObstacleBox:
+    """The obstacle as placed in `world`: centre (m), rotation (columns: task x, y, z axes),
+    half extents (m) along them."""
+
+    centre: np.ndarray
+    rotation: np.ndarray
+    half: np.ndarray
+
+
+class ObstacleTask(Task):
+    name = "obstacle"
+
+    def __init__(self, config: Mapping[str, object], directory: Path) -> None:
+        super().__init__(config, directory)
+        where = f"problems/{self.name}/config.toml"
+        try:
+            scene = config["scene"]
+            rw = config["reward"]
+            self.goal = as_vector(scene["goal"], 3, f"{where} [scene] goal", "m")  # type: ignore[index]
+            direction = as_vector(scene["motion_direction"], 3, f"{where} [scene] motion_direction")  # type: ignore[index]
+            self.start_distance = float(scene["start_distance"])  # type: ignore[index]
+            self.start_height = float(scene["start_height"])  # type: ignore[index]
+            self.obstacle_depth = float(scene["obstacle_depth"])  # type: ignore[index]
+            self.goal_tolerance = float(scene["goal_tolerance"])  # type: ignore[index]
+            self.goal_weight = float(rw["goal_weight"])  # type: ignore[index]
+            self.goal_sigma = float(rw["goal_sigma"])  # type: ignore[index]
+            self.obstacle_weight = float(rw["obstacle_weight"])  # type: ignore[index]
+            self.obstacle_offset = float(rw["obstacle_offset"])  # type: ignore[index]
+            self.success_reward = float(rw["success_reward"])  # type: ignore[index]
+            self.min_clearance = float(config["feasibility"]["min_clearance"])  # type: ignore[index]
+        except KeyError as exc:
+            raise BtmgError(f"{where}: missing {exc.args[0]!r}") from None
+        if abs(direction[2]) > 1e-9 or np.linalg.norm(direction) < 1e-9:
+            raise BtmgError(f"{where} [scene] motion_direction: expected a horizontal vector, got {direction.tolist()}")
+        # Task frame axes in world.
+        self.ex = direction / np.linalg.norm(direction)
+        self.ez = np.array([0.0, 0.0, 1.0])
+        self.ey = np.cross(self.ez, self.ex)
+        self.frame = np.column_stack([self.ex, self.ey, self.ez])  # task -> world rotation
+        self.start = self.to_world(-self.start_distance, self.start_height)
+        self.obstacle_shifts = {
+            name: ObstacleShift.from_mapping(values, f"{where} [obstacle_shift.{name}]")
+            for name, values in config.get("obstacle_shift", {}).items()  # type: ignore[union-attr]
+        }
+        unknown = sorted(set(self.obstacle_shifts) - set(self.shifts))
+        if unknown:
+            raise BtmgError(f"{where} [obstacle_shift.{unknown[0]}]: expected a [shift.{unknown[0]}] table beside it")
+        self.start_q = self._start_configuration(scene.get("start_q"), where)  # type: ignore[union-attr]
+        self.tree_xml = (directory / "tree.xml").read_text()
+        self._scene_obstacle_shift = ObstacleShift()
+        # the nominal reference must be feasible; checked by the tests, not at load (it costs an episode)
+
+    # -- frames ------------------------------------------------------------------------
+    def to_world(self, x: float, z: float) -> np.ndarray:
+        """The world point (m) of task-frame coordinates (x, 0, z) (in the motion plane)."""
+        return self.goal + x * self.ex + z * self.ez
+
+    def to_task(self, points: np.ndarray) -> np.ndarray:
+        """Task-frame coordinates (..., 3) of world points (..., 3)."""
+        return (np.asarray(points, dtype=float) - self.goal) @ self.frame
+
+    def _start_configuration(self, start_q: object, where: str) -> np.ndarray:
+        robot = load_robot("iiwa14", "peg45")
+        from btmg_oc.bt import ROTATION_DOWN
+
+        if start_q is not None:
+            q = robot.check_q(start_q, f"{where} [scene] start_q")
+            pose = robot.frame_pose(q)
+            if np.linalg.norm(pose.translation - self.start) <= 1e-3 and np.abs(pose.rotation - ROTATION_DOWN).max() <= 1e-2:
+                return q
+        from btmg_oc.robot.ik import solve_ik
+
+        return solve_ik(robot, self.start, np.array(ROTATION_DOWN)).q
+
+    # -- the scene ---------------------------------------------------------------------
+    def obstacle_box(self, variation: object, shift: ObstacleShift | None = None) -> ObstacleBox:
+        """The obstacle of variation v in `world` (with `shift`: the real one)."""
+        height, width, position = self.check_variation(variation)
+        s = shift or ObstacleShift()
+        size = np.array([width, self.obstacle_depth, height]) + np.asarray(s.size_delta)
+        centre = self.goal + (-position + s.centre_offset) * self.ex
+        centre[2] = 0.5 * size[2]  # standing on the table (z = 0)
+        return ObstacleBox(centre, self.frame.copy(), 0.5 * size)
+
+    def scene(self, variation: np.ndarray) -> Scene:
+        box = self.obstacle_box(variation, self._scene_obstacle_shift)
+        yaw = math.atan2(self.ex[1], self.ex[0])
+        prop = Prop("obstacle", Box(tuple(float(x) for x in 2 * box.half)), tuple(float(x) for x in box.centre), rpy=(0.0, 0.0, yaw), color=OBSTACLE_COLOR)
+        return Scene(props=(prop,), q0=tuple(float(x) for x in self.start_q))
+
+    # -- the tree ----------------------------------------------------------------------
+    def blackboard(self, theta: np.ndarray) -> Blackboard:
+        """The tree's entries: theta bound by name, the via points in world computed from it."""
+        board = Blackboard(
+            {
+                "goal": self.goal.copy(),
+                "motion_direction": self.ex.copy(),
+                "goal_tolerance": self.goal_tolerance,
+            }
+        )
+        self.parameter_space.bind(theta, board)
+        for via in ("via_1", "via_2"):
+            board.set(via, self.to_world(float(board.get(f"{via}_x")), float(board.get(f"{via}_z"))))
+        return board
+
+    def tree(self, theta: np.ndarray, variation: np.ndarray) -> BehaviorTree:
+        th = self.check_theta(theta)
+        self.check_variation(variation)
+        return load_tree(self.tree_xml, blackboard=self.blackboard(th))
+
+    # -- scoring -----------------------------------------------------------------------
+    def obstacle_shift_for(self, shift: Shift | None) -> ObstacleShift:
+        """The obstacle part of a shift: the configured one whose `Shift` equals `shift`."""
+        if shift is not None:
+            for name, s in self.shifts.items():
+                if s == shift and name in self.obstacle_shifts:
+                    return self.obstacle_shifts[name]
+        return ObstacleShift()
+
+    def evaluate(self, theta, variation, seed=0, shift=None, record=None, meshcat=None) -> TaskResult:  # noqa: D102
+        _, perturbation = self.shift_named(shift)
+        self._scene_obstacle_shift = self.obstacle_shift_for(perturbation)
+        try:
+            return super().evaluate(theta, variation, seed=seed, shift=shift, record=record, meshcat=meshcat)
+        finally:
+            self._scene_obstacle_shift = ObstacleShift()
+
+    def tool_boxes(self, tcp_position: np.ndarray, tcp_rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Centres (N, 3) and rotations (N, 3, 3) of the peg box at each sample."""
+        R = np.asarray(tcp_rotation, dtype=float)
+        return np.asarray(tcp_position, dtype=float) - 0.5 * PEG_LENGTH * R[:, :, 2], R
+
+    def clearances(self, tcp_position: np.ndarray, tcp_rotation: np.ndarray, box: ObstacleBox) -> np.ndarray:
+        """Exact signed distance (m) from the peg to the obstacle at each sample."""
+        centres, R = self.tool_boxes(tcp_position, tcp_rotation)
+        return box_distance(centres, R, PEG_HALF, box.centre, box.rotation, box.half)
+
+    def min_clearance_of(self, tcp_position: np.ndarray, tcp_rotation: np.ndarray, box: ObstacleBox) -> tuple[float, np.ndarray]:
+        """(least clearance over the samples and the straight motion between them, per-sample
+        clearances). Between samples k and k+1 the peg translates along the chord with sample
+        k's rotation; the clearance is convex along it, and is searched only where the
+        Lipschitz bound (d_k + d_k+1 - |chord|) / 2 could undercut the sampled minimum."""
+        d = self.clearances(tcp_position, tcp_rotation, box)
+        least = float(d.min())
+        if d.size < 2 or least < 0.0:
+            return least, d
+        centres, R = self.tool_boxes(tcp_position, tcp_rotation)
+        chord = np.linalg.norm(np.diff(centres, axis=0), axis=1)
+        bound = 0.5 * (d[:-1] + d[1:] - chord)
+        k = np.flatnonzero(bound < least)
+        if k.size:
+            swept = swept_min_distance(centres[k], centres[k + 1], R[k], PEG_HALF, box.centre, box.rotation, box.half)
+            least = min(least, float(swept.min()))
+        return least, d
+
+    def step_rewards(self, tcp_position: np.ndarray, clearance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(goal term, obstacle term) per sample."""
+        dist2 = np.sum((np.asarray(tcp_position) - self.goal) ** 2, axis=-1)
+        goal = self.goal_weight * np.exp(-0.5 * dist2 / self.goal_sigma**2)
+        obstacle = -self.obstacle_weight / (np.maximum(clearance, 0.0) + self.obstacle_offset) ** 2
+        return goal, obstacle
+
+    def score(self, episode: EpisodeResult, variation: np.ndarray, shift: Shift) -> tuple[float, bool, dict[str, float]]:
+        trace = episode.trace
+        box = self.obstacle_box(variation, self.obstacle_shift_for(shift))
+        p = np.asarray(trace.tcp_position, dtype=float)
+        least, d = self.min_clearance_of(p, trace.tcp_rotation, box)
+        goal, obstacle = self.step_rewards(p, d)
+        per_step = goal + obstacle
+        steps = int(round(self.duration / self.sim_config.tree_period))
+        reward = float(per_step[1:].sum())  # the steps after t = 0
+        if episode.success:
+            # The arm holds the goal pose for the rest of the horizon (the simulation stops).
+            reward += max(steps - (len(per_step) - 1), 0) * float(per_step[-1]) + self.success_reward
+        goal_distance = float(np.linalg.norm(p[-1] - self.goal))
+        feasible = bool(episode.success and least >= self.min_clearance)
+        finish = float(episode.finish_time) if episode.success and episode.finish_time is not None else self.duration
+        metrics = {
+            "total_reward": reward,
+            "finish_time_s": finish,
+            "min_clearance_m": least,
+            "goal_distance_m": goal_distance,
+        }
+        return reward, feasible, metrics
+
+    def constraint(self, result: TaskResult) -> float:
+        """<= 0 feasible: min_clearance - clearance (m) on success; otherwise the clearance
+        shortfall plus the final distance beyond the goal tolerance plus 0.01 (> 0)."""
+        shortfall = self.min_clearance - result.metrics["min_clearance_m"]
+        if result.success:
+            return float(shortfall)
+        beyond = max(result.metrics["goal_distance_m"] - self.goal_tolerance, 0.0)
+        return float(max(shortfall, 0.0) + beyond + 0.01)
+
+
+TASK = ObstacleTask

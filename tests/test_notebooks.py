@@ -1,0 +1,24 @@
+"""Every notebook in notebooks/ runs top to bottom (small settings) without an error."""
+
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbclient import NotebookClient
+
+NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
+def test_notebook_executes(path, tmp_path, monkeypatch):
+    nb = nbformat.read(path, as_version=4)
+    # Small settings for the studies; outputs go to a temporary folder, not the checkout.
+    monkeypatch.setenv("BTMG_NOTEBOOK_SCALE", "small")
+    client = NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}})
+    client.execute()
+    outputs = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]
+    assert not [o for o in outputs if o.get("output_type") == "error"]
+    if path.name.startswith("01_"):
+        kinds = {k for o in outputs for k in o.get("data", {})}
+        assert "image/png" in kinds and "text/html" in kinds
+        assert (tmp_path / "out" / "quickstart.html").stat().st_size > 100_000
