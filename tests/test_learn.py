@@ -142,3 +142,24 @@ def test_cli_learn_and_dataset(tmp_path):
     assert out.returncode == 0 and "feasible_fraction" in out.stdout and export.exists()
     out = subprocess.run([sys.executable, "-m", "btmg_oc.cli", "dataset", str(tmp_path / "nope.journal")], capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "no such file" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_cli_fit_and_query_on_a_campaign(tmp_path):
+    storage = tmp_path / "c.journal"
+    V = get_task("obstacle").sample_variations(3, "lhs", seed=4)
+    run_campaign("obstacle", V, n_iterations=8, storage=storage, executor="serial", seed=0, progress=False,
+                 settings=BOSettings(n_iterations=8, n_startup=4))
+    model = tmp_path / "obstacle.model"
+    cli = [sys.executable, "-m", "btmg_oc.cli"]
+    out = subprocess.run([*cli, "fit", str(storage), "--out", str(model)], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert "fitted perf" in out.stdout and "fitted nn" in out.stdout and model.stat().st_size > 0
+    query = [*cli, "query", str(model), "--variation", "obstacle_height=0.2", "obstacle_width=0.15", "obstacle_position=0.29"]
+    out = subprocess.run([*query, "--simulate"], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert "predicted reward" in out.stdout and "simulated:" in out.stdout and "threshold_1" in out.stdout
+    out = subprocess.run([*query, "--method", "nn"], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0 and "nn: theta for" in out.stdout
+    out = subprocess.run([*cli, "query", str(model), "--variation", "obstacle_height=2.0", "obstacle_width=0.15", "obstacle_position=0.29"],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 2 and "variation[0] (obstacle_height): expected a value in" in out.stderr
