@@ -53,11 +53,12 @@ def figures(quick: bool = False) -> list[Figure]:
         out.append(Figure("learn", f"{name}: one variation, {n} iterations", wall, wall, wall, "s", 1, f"budget {budget} s at 120; {res.n_feasible} feasible"))
     with tempfile.TemporaryDirectory() as tmp:
         V = get_task("obstacle").sample_variations(4, "lhs", seed=0)
-        iters = 8 if quick else 20
+        iters = 8 if quick else 30
         rates = {}
         for workers in (1, 2):
+            # Both as worker processes with one thread each (the campaign's local executor).
             storage = Path(tmp) / f"w{workers}.journal"
-            res = run_campaign("obstacle", V, n_iterations=iters, storage=storage, executor="serial" if workers == 1 else "local",
+            res = run_campaign("obstacle", V, n_iterations=iters, storage=storage, executor="local",
                                workers=workers, seed=0, progress=False, settings=BOSettings(n_iterations=iters))
             rates[workers] = 4 * iters / res.wall_time
             out.append(Figure("learn", f"campaign throughput, {workers} worker(s)", rates[workers], rates[workers], rates[workers], "trials/s", 1, f"4 variations x {iters}"))

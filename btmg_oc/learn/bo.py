@@ -101,7 +101,9 @@ def learn_variation(
     if storage is not None and not isinstance(storage, optuna.storages.BaseStorage):
         storage = open_storage(storage)
     name = study_name or f"{task.name}-{'-'.join(f'{x:.4f}' for x in v)}"
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    # Optuna logs every trial and the GP sampler's "already converged" notes: the progress
+    # bars say what matters.
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
     study = optuna.create_study(storage=storage, study_name=name, direction="maximize", load_if_exists=True)
     attrs = study.user_attrs
     if "variation" in attrs and not np.allclose(attrs["variation"], v):

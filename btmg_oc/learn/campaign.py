@@ -34,6 +34,20 @@ class CampaignResult:
     wall_time: float  # s
 
 
+def _one_thread_per_worker() -> None:
+    """Worker initialiser: one BLAS and one torch thread per process, so that K workers on K
+    cores do not oversubscribe them (the GP sampler's torch would use every core each)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # the GP sampler's dependency; without it only BLAS matters
+        pass
+
+
 def _learn_job(task_name: str, storage: str, index: int, variation: list[float], settings: BOSettings, seed: int) -> VariationResult:
     """One variation's study, run to completion (in a worker process)."""
     task = get_task(task_name)
@@ -139,7 +153,8 @@ def run_campaign(
                 results.append(_learn_job(*job))
                 bars.poll()
         elif executor == "local":
-            with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn")) as pool:
+            with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn"),
+                                     initializer=_one_thread_per_worker) as pool:
                 futures = [pool.submit(_learn_job, *job) for job in jobs]
                 while wait_futures(futures, timeout=1.0).not_done:
                     bars.poll()
@@ -158,6 +173,7 @@ def _run_dask(jobs, scheduler: str | None, workers: int, bars: _Progress) -> lis
     if scheduler is None:
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None)
         client = Client(cluster)
+        client.run(_one_thread_per_worker)
     else:
         try:
             client = Client(scheduler, timeout=10)

@@ -267,6 +267,21 @@ class PushTask(Task):
             and orientation_error_deg < self.max_orientation_error
         )
 
+    def constraint(self, result) -> float:
+        """<= 0 exactly when feasible: the larger of the position error beyond its limit (m)
+        and the orientation error beyond its limit (scaled so that 30 deg counts as 11 mm);
+        a failed tree adds 0.01. A graded value gives the BO's constraint model a slope to
+        follow where a binary one is flat (with +-1, the GP sampler found no feasible θ in 120
+        trials on the nominal variation, where 5 % of uniform samples are feasible)."""
+        extra = self.shifts[result.shift].extra_position_tolerance if result.shift in self.shifts else 0.0
+        pos = result.metrics["position_error_m"] - (self.max_position_error + extra)
+        scale = self.max_position_error / self.max_orientation_error
+        ori = (result.metrics["orientation_error_deg"] - self.max_orientation_error) * scale
+        value = max(pos, ori)
+        if not result.success:
+            value = max(value, 0.0) + 0.01
+        return float(value) if result.feasible else float(max(value, 1e-9))
+
     def score(self, episode: EpisodeResult, variation: np.ndarray, shift: Shift) -> tuple[float, bool, dict[str, float]]:
         poses = episode.trace.object_poses[OBJECT]
         finite = np.flatnonzero(np.all(np.isfinite(poses), axis=1))
