@@ -146,3 +146,17 @@ def test_batched_numpy_path_agrees_with_casadi(perf):
         assert abs(-float(value) - mean[i]) < 1e-8 * max(1.0, abs(mean[i]))
         np.testing.assert_allclose(-np.asarray(grad).ravel(), gmean[i], rtol=1e-8, atol=1e-8)
         assert abs(float(m) - margin[i]) < 1e-8
+
+
+def test_theta_at_a_bound_stays_within_it(data, monkeypatch):
+    # Bounds whose unit-box corner does not round-trip exactly: -0.2 + 1.0 * 0.3 > 0.1 in floats.
+    import dataclasses
+
+    table = data.table.copy()
+    table[["theta:x", "theta:y"]] = -0.2 + 0.3 * table[["theta:x", "theta:y"]]
+    shifted = dataclasses.replace(data, theta_bounds=np.array([[-0.2, 0.1], [-0.2, 0.1]]), table=table)
+    model = PerF(reward_model=FAST_GP).fit(shifted)
+    # Every start ends on the upper corner of the unit box.
+    monkeypatch.setattr(model, "_solve_lbfgs", lambda starts, v_u: np.ones_like(starts))
+    theta = model.query([0.5, 0.5]).theta
+    assert np.all(theta <= 0.1) and np.allclose(theta, 0.1)

@@ -203,7 +203,9 @@ class PerF(BaseEstimator):
             candidates = self._solve_lbfgs(starts, v_u)
         else:
             candidates = np.array([self._solve_ipopt(x0, v_u) for x0 in starts])
-        theta = self.theta_bounds_[:, 0] + candidates * (self.theta_bounds_[:, 1] - self.theta_bounds_[:, 0])
+        lo, hi = self.theta_bounds_[:, 0], self.theta_bounds_[:, 1]
+        # Clipped in physical units too: lo + 1.0 * (hi - lo) can round to just above hi.
+        theta = np.clip(lo + candidates * (hi - lo), lo, hi)
         X = self._scale(theta, np.repeat(v[None], len(theta), axis=0))
         margin = self.feasibility_model_.decision_function(X)
         if self.kappa > 0:
