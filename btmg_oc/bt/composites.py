@@ -112,9 +112,12 @@ class ControlNode(BtNode, py_trees.composites.Composite):
                 self._halt_child(child)
 
 
-class Sequence(ControlNode):
-    """Tick children in order while they succeed. A RUNNING child is resumed next tick
-    (earlier children are not re-ticked); a FAILURE halts all and restarts at child 0."""
+class _InOrder(ControlNode):
+    """Tick children in order while they return the other status than `STOP_ON`; a RUNNING
+    child is resumed next tick (earlier children are not re-ticked); `STOP_ON` halts all and
+    restarts at child 0 next time. Sequence and Fallback are its two mirror images."""
+
+    STOP_ON: Status
 
     def _reset_memory(self) -> None:
         self._index = 0
@@ -125,14 +128,21 @@ class Sequence(ControlNode):
             status = yield from self._tick_child(children[self._index])
             if status == Status.RUNNING:
                 return Status.RUNNING
-            if status == Status.FAILURE:
+            if status == self.STOP_ON:
                 self._reset_children()
                 self._index = 0
-                return Status.FAILURE
+                return status
             self._index += 1
         self._reset_children()
         self._index = 0
-        return Status.SUCCESS
+        return Status.SUCCESS if self.STOP_ON == Status.FAILURE else Status.FAILURE
+
+
+class Sequence(_InOrder):
+    """Tick children in order while they succeed. A RUNNING child is resumed next tick
+    (earlier children are not re-ticked); a FAILURE halts all and restarts at child 0."""
+
+    STOP_ON = Status.FAILURE
 
 
 class SequenceWithMemory(ControlNode):
@@ -196,27 +206,11 @@ class ReactiveSequence(ControlNode):
         return Status.SUCCESS
 
 
-class Fallback(ControlNode):
+class Fallback(_InOrder):
     """Tick children in order while they fail. A RUNNING child is resumed next tick (earlier
     children are not re-ticked); a SUCCESS halts all and restarts at child 0 next time."""
 
-    def _reset_memory(self) -> None:
-        self._index = 0
-
-    def _tick_children(self) -> TickGen:
-        children = self.children
-        while self._index < len(children):
-            status = yield from self._tick_child(children[self._index])
-            if status == Status.RUNNING:
-                return Status.RUNNING
-            if status == Status.SUCCESS:
-                self._reset_children()
-                self._index = 0
-                return Status.SUCCESS
-            self._index += 1
-        self._reset_children()
-        self._index = 0
-        return Status.FAILURE
+    STOP_ON = Status.SUCCESS
 
 
 class ReactiveFallback(ControlNode):
