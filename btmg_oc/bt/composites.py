@@ -189,9 +189,12 @@ class SequenceWithMemory(ControlNode):
         return Status.SUCCESS
 
 
-class ReactiveSequence(ControlNode):
+class _Reactive(ControlNode):
     """Tick from child 0 on every tick. A RUNNING child halts every other child (a running
-    later child whose earlier sibling became RUNNING again); a FAILURE halts all."""
+    later child whose earlier sibling became RUNNING again); `STOP_ON` halts all. Reactive
+    Sequence and Fallback are its two mirror images."""
+
+    STOP_ON: Status
 
     def _tick_children(self) -> TickGen:
         for index, child in enumerate(self.children):
@@ -199,11 +202,18 @@ class ReactiveSequence(ControlNode):
             if status == Status.RUNNING:
                 self._halt_others(index)
                 return Status.RUNNING
-            if status == Status.FAILURE:
+            if status == self.STOP_ON:
                 self._reset_children()
-                return Status.FAILURE
+                return status
         self._reset_children()
-        return Status.SUCCESS
+        return Status.SUCCESS if self.STOP_ON == Status.FAILURE else Status.FAILURE
+
+
+class ReactiveSequence(_Reactive):
+    """Tick from child 0 on every tick. A RUNNING child halts every other child (a running
+    later child whose earlier sibling became RUNNING again); a FAILURE halts all."""
+
+    STOP_ON = Status.FAILURE
 
 
 class Fallback(_InOrder):
@@ -213,21 +223,11 @@ class Fallback(_InOrder):
     STOP_ON = Status.SUCCESS
 
 
-class ReactiveFallback(ControlNode):
+class ReactiveFallback(_Reactive):
     """Tick from child 0 on every tick. A RUNNING child halts every other child (a running
     later child whose earlier sibling became RUNNING); a SUCCESS halts all."""
 
-    def _tick_children(self) -> TickGen:
-        for index, child in enumerate(self.children):
-            status = yield from self._tick_child(child)
-            if status == Status.RUNNING:
-                self._halt_others(index)
-                return Status.RUNNING
-            if status == Status.SUCCESS:
-                self._reset_children()
-                return Status.SUCCESS
-        self._reset_children()
-        return Status.FAILURE
+    STOP_ON = Status.SUCCESS
 
 
 class Parallel(ControlNode):
