@@ -66,14 +66,40 @@ def cmd_ik(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_study(args: argparse.Namespace) -> int:
+    from btmg_oc.study.config import KNOWN_TASKS, StudyConfig, load_config
+    from btmg_oc.study.protocol import run_study
+
+    config = load_config(args.config) if args.config else StudyConfig()
+    if args.task != "all":
+        if args.task not in KNOWN_TASKS:
+            raise BtmgError(f"task: expected one of {', '.join(KNOWN_TASKS)} or all, got {args.task!r}")
+        config = config.with_tasks((args.task,))
+    if args.workers is not None and args.workers < 1:
+        raise BtmgError(f"--workers: expected a positive integer, got {args.workers}")
+    run = run_study(config, args.out, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet)
+    if run.episodes.empty:
+        print(f"no episodes recorded in {args.out}")
+        return 0
+    print((run.out / "table1.md").read_text())
+    print((run.out / "timing.md").read_text())
+    print(f"{len(run.episodes)} episodes in {run.out} ({run.wall_time:.0f} s): episodes.parquet/.csv, table1.md/.tex, "
+          "*_boxplots.png/.svg, timing.md/.csv, machine.json")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from btmg_oc.study.demo import demo_settings_from_env, run_demo
 
     for name in ("train", "iterations", "test"):
-        if getattr(args, name) < 1:
-            raise BtmgError(f"--{name}: expected a positive integer, got {getattr(args, name)}")
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise BtmgError(f"--{name}: expected a positive integer, got {value}")
+    if not args.from_scratch and (args.train is not None or args.iterations is not None):
+        raise BtmgError("--train/--iterations: only with --from-scratch (the default demo uses the shipped 20 x 120 dataset)")
     settings = demo_settings_from_env(
-        task=args.task, n_train=args.train, n_iterations=args.iterations, n_test=args.test, seed=args.seed, out=args.out, workers=args.workers
+        task=args.task, from_scratch=args.from_scratch, n_train=args.train or 4, n_iterations=args.iterations or 25,
+        n_test=args.test, seed=args.seed, out=args.out, workers=args.workers,
     )
     run_demo(settings, progress=not args.quiet)
     return 0
@@ -250,16 +276,25 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"btmg-oc {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    demo = sub.add_parser("demo", help="the main job: the PerF pipeline at a small scale (learn, fit, query, simulate)")
-    demo.add_argument("--task", default="obstacle", help="obstacle (default) or push")
-    demo.add_argument("--train", type=int, default=4, help="training variations (default 4)")
-    demo.add_argument("--iterations", type=int, default=25, help="BO trials per training variation (default 25)")
-    demo.add_argument("--test", type=int, default=5, help="unseen test variations (default 5)")
+    study = sub.add_parser("study", help="the paper's protocol: campaigns, methods, episodes, Table I, box plots, timing")
+    study.add_argument("task", help="obstacle, push or all (the config's tasks)")
+    study.add_argument("--config", help="TOML or YAML study config (default: the paper's protocol, 5 x 20/20 x 120)")
+    study.add_argument("--out", required=True, help="run folder; rerunning the same command continues it")
+    study.add_argument("--workers", type=int, help="campaign processes (default: the number of cores; 1 runs in this process)")
+    study.add_argument("--scheduler", help="address of a Dask scheduler (tcp://host:8786) for the campaigns")
+    study.add_argument("--quiet", action="store_true", help="no progress bars")
+    study.set_defaults(handler=cmd_study)
+
+    demo = sub.add_parser("demo", help="the main job: PerF and the baselines on the shipped obstacle campaign (query, simulate, table, plots)")
+    demo.add_argument("--task", default="obstacle", help="obstacle (default; the shipped dataset) or push (with --from-scratch)")
+    demo.add_argument("--from-scratch", action="store_true", help="learn the training variations by BO first, at a small scale")
+    demo.add_argument("--train", type=int, help="with --from-scratch: training variations (default 4)")
+    demo.add_argument("--iterations", type=int, help="with --from-scratch: BO trials per training variation (default 25)")
+    demo.add_argument("--test", type=int, help="unseen test variations (default 20; 5 with --from-scratch)")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--workers", type=int, help="campaign processes (default 2)")
     demo.add_argument("--out", default="out/demo", help="run folder (default out/demo); rerunning resumes its campaign")
     demo.add_argument("--quiet", action="store_true")
-    demo.add_argument("--from-scratch", action="store_true", help="(the only mode until a full-scale dataset ships)")
     demo.set_defaults(handler=cmd_demo)
 
     robot = sub.add_parser("robot", help="print a robot's joints, limits and frames")

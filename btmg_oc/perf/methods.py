@@ -15,7 +15,9 @@ from btmg_oc.perf.perf import PerF
 # name -> a fresh unfitted estimator
 FACTORIES = {
     "perf": lambda: PerF(mode="paper", optimizer="lbfgs"),
-    "perf-smooth": lambda: PerF(mode="smooth", optimizer="ipopt", constraint=True, kappa=0.5),
+    # No LCB term (kappa=0) by default: the GP standard deviation costs O(n^2) per evaluation,
+    # about a minute per IPOPT query on a 2400-point campaign (measured), against ~1 s without.
+    "perf-smooth": lambda: PerF(mode="smooth", optimizer="ipopt", constraint=True),
     "direct": Direct,
     "nn": NearestNeighbor,
     "single": SinglePolicy,

@@ -1,51 +1,61 @@
-"""The demo: the whole PerF pipeline at a small scale on one task.
+"""The demo, the README's main job: PerF and the baselines on the obstacle task.
 
-Learn a few training variations by constrained BO (every trial kept), fit PerF and the
-baselines on all evaluations, query unseen test variations, simulate every answer and
-print the success and metric table; write a box plot and one Meshcat recording.
+By default it fits PerF (both modes), Direct, Nearest Neighbor and Single Policy on the
+shipped full-scale campaign (`problems/obstacle/datasets/campaign_20x120_seed0.parquet`: 20
+training variations x 120 BO trials, made by `btmg-oc learn obstacle --variations 20
+--iterations 120 --seed 0`), queries unseen test variations, simulates every answer, prints
+the success and metric table and writes the box plots and one Meshcat recording.
+`from_scratch=True` first learns a few training variations by BO itself (small scale).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
+from tqdm import tqdm
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn import BOSettings, Dataset, run_campaign
 from btmg_oc.perf.methods import fit_methods
+from btmg_oc.resources import data_dir
+from btmg_oc.study.protocol import episode_row, test_variations
+from btmg_oc.study.report import plot_boxes, table_markdown
 from btmg_oc.tasks import get_task
+
+SHIPPED = {"obstacle": "obstacle/datasets/campaign_20x120_seed0.parquet"}
+
+
+def shipped_dataset_path(task: str) -> Path:
+    """The shipped full-scale campaign of `task` (Parquet)."""
+    if task not in SHIPPED:
+        raise BtmgError(f"task: a full-scale dataset ships for {', '.join(SHIPPED)} only, not {task!r}; use --from-scratch")
+    return data_dir("problems") / SHIPPED[task]
 
 
 @dataclass(frozen=True)
 class DemoSettings:
-    """task; n_train training variations x n_iterations BO trials; n_test unseen variations;
-    seed; out: the run folder; workers: processes for the campaign."""
+    """task; from_scratch: learn n_train variations x n_iterations BO trials first (else use
+    the shipped campaign); n_test unseen test variations (None: 20 on the shipped dataset, 5
+    from scratch); seed; out: the run folder; workers: campaign processes; methods."""
 
     task: str = "obstacle"
+    from_scratch: bool = False
     n_train: int = 4
     n_iterations: int = 25
-    n_test: int = 5
+    n_test: int | None = None
     seed: int = 0
     out: str = "out/demo"
     workers: int = 2
-    methods: tuple[str, ...] = ("perf", "direct", "nn", "single")
+    methods: tuple[str, ...] = ("perf", "perf-smooth", "direct", "nn", "single")
 
-
-def _test_variations(task, n: int, seed: int, train: np.ndarray) -> np.ndarray:
-    """n LHS variations, none closer than 2 % of the box diagonal to a training variation."""
-    span = task.variation_space.upper - task.variation_space.lower
-    out, k = [], 0
-    while len(out) < n:
-        for v in task.sample_variations(n, "lhs", seed=seed + 1000 + k):
-            if np.min(np.linalg.norm((train - v) / span, axis=1)) > 0.02 * np.sqrt(len(v)) and len(out) < n:
-                out.append(v)
-        k += 1
-    return np.array(out)
+    @property
+    def test_count(self) -> int:
+        return self.n_test if self.n_test is not None else (5 if self.from_scratch else 20)
 
 
 def run_demo(settings: DemoSettings = DemoSettings(), progress: bool = True) -> pd.DataFrame:
@@ -54,69 +64,54 @@ def run_demo(settings: DemoSettings = DemoSettings(), progress: bool = True) -> 
     out = Path(settings.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    V_train = task.sample_variations(settings.n_train, "lhs", seed=settings.seed)
-    V_test = _test_variations(task, settings.n_test, settings.seed, V_train)
-    storage = out / "campaign.journal"
-    executor = "serial" if settings.workers == 1 else "local"
-    campaign = run_campaign(settings.task, V_train, n_iterations=settings.n_iterations, storage=storage, executor=executor,
-                            workers=settings.workers, seed=settings.seed, progress=progress,
-                            settings=BOSettings(n_iterations=settings.n_iterations, n_startup=min(10, settings.n_iterations)))
-    data = Dataset.from_storage(storage, task=settings.task)
-    data.save(out / "dataset.parquet")
-    t_learn = time.perf_counter() - t0
+    if settings.from_scratch:
+        storage = out / "campaign.journal"
+        V = task.sample_variations(settings.n_train, "lhs", seed=settings.seed)
+        campaign = run_campaign(settings.task, V, n_iterations=settings.n_iterations, storage=storage,
+                                executor="serial" if settings.workers == 1 else "local", workers=settings.workers,
+                                seed=settings.seed, progress=progress,
+                                settings=BOSettings(n_iterations=settings.n_iterations, n_startup=min(10, settings.n_iterations)))
+        data = Dataset.from_storage(storage, task=settings.task)
+        data.save(out / "dataset.parquet")
+        source = (f"learned here: {settings.n_train} training variations x {settings.n_iterations} BO trials "
+                  f"in {campaign.wall_time:.0f} s")
+    else:
+        path = shipped_dataset_path(settings.task)
+        data = Dataset.load(path)
+        source = f"shipped dataset {path.name}"
+    V_train = data.T[0]
+    V_test = test_variations(task, settings.test_count, settings.seed, V_train)
+    print(f"{task.name}: {source}; {len(data.table)} evaluations of {len(V_train)} training variations; "
+          f"{len(V_test)} unseen test variations, seed {settings.seed}")
     methods = fit_methods(data, settings.methods)
+    print("training: " + ", ".join(f"{n} {s:.2f} s" for n, s in methods.fit_times.items()))
+
     rows = []
     recording = out / "perf_first_test_variation.html"
+    bar = tqdm(total=len(V_test) * len(settings.methods), desc="query + simulate", unit="episode", disable=not progress, dynamic_ncols=True)
     for i, v in enumerate(V_test):
         for name in settings.methods:
-            q = methods.get(name).query(v)
+            kwargs = {"seed": settings.seed + i} if name.startswith("perf") else {}
+            q = methods.get(name).query(v, **kwargs)
             record = recording if (i == 0 and name == "perf") else None
-            result = task.evaluate(q.theta, v, seed=settings.seed, record=record)
-            row = {"test_index": i, "method": name, "feasible": result.feasible, "reward": result.reward, "query_ms": 1e3 * q.wall_time}
-            row.update({f"v:{n}": x for n, x in zip(task.variation_space.names, v)})
-            row.update({f"theta:{n}": x for n, x in zip(task.parameter_space.names, q.theta)})
-            row.update(result.metrics)
-            rows.append(row)
-    table = pd.DataFrame(rows)
-    table.to_csv(out / "episodes.csv", index=False)
-    _plot(table, settings.methods, out / "rewards.png", task.name)
-    summary = summarize(table, settings.methods, list(task.metric_names()) if hasattr(task, "metric_names") else [c for c in rows[0] if c not in ("test_index", "method", "feasible", "reward", "query_ms") and not c.startswith(("v:", "theta:"))])
-    print(f"\n{task.name}: {settings.n_train} training variations x {settings.n_iterations} BO trials ({len(data.table)} evaluations, "
-          f"{campaign.wall_time:.0f} s), {settings.n_test} unseen test variations, seed {settings.seed}")
-    print(f"training: " + ", ".join(f"{n} {s:.2f} s" for n, s in methods.fit_times.items()))
-    print(summary.to_string(float_format=lambda x: f"{x:.4g}"))
-    print(f"\nwrote {out}/episodes.csv, {out}/rewards.png, {recording} ({time.perf_counter() - t0:.0f} s in all, learning {t_learn:.0f} s)")
-    return table
-
-
-def summarize(table: pd.DataFrame, methods, metrics) -> pd.DataFrame:
-    """Success % and median [25th, 75th percentile] of the reward and metrics per method."""
-    out = []
-    for name in methods:
-        sub = table[table["method"] == name]
-        row = {"method": name, "success %": 100.0 * sub["feasible"].mean(), "n": len(sub)}
-        for col in ["reward", *metrics, "query_ms"]:
-            q = sub[col].quantile([0.25, 0.5, 0.75]).to_numpy()
-            row[col] = f"{q[1]:.4g} [{q[0]:.4g}, {q[2]:.4g}]"
-        out.append(row)
-    return pd.DataFrame(out).set_index("method")
-
-
-def _plot(table: pd.DataFrame, methods, path: Path, task: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    data = [table[table["method"] == m]["reward"].to_numpy() for m in methods]
-    success = [100.0 * table[table["method"] == m]["feasible"].mean() for m in methods]
-    ax.boxplot(data, tick_labels=[f"{m}\n{s:.0f} %" for m, s in zip(methods, success)])
-    ax.set_ylabel("episode reward")
-    ax.set_title(f"{task}: unseen test variations (success % under the names)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+            result = task.evaluate(q.theta, v, seed=settings.seed + i, record=record)
+            rows.append(episode_row(task, 0, settings.seed, name, "nominal", i, v, q.theta, result, q.wall_time,
+                                    (q.predicted_reward, q.predicted_feasible)))
+            bar.update(1)
+    bar.close()
+    episodes = pd.DataFrame(rows)
+    episodes.to_csv(out / "episodes.csv", index=False)
+    episodes.to_parquet(out / "episodes.parquet", index=False)
+    table = table_markdown(episodes)
+    (out / "table.md").write_text(table)
+    plots = plot_boxes(episodes, task.name, out / f"{task.name}_boxplots")
+    (out / "fit_times.json").write_text(json.dumps(methods.fit_times, indent=2) + "\n")
+    queries = episodes.groupby("method", sort=False)["query_time_s"].median()
+    print(table.split("\n", 4)[-1])
+    print("median query time: " + ", ".join(f"{m} {1e3 * t:.1f} ms" for m, t in queries.items()))
+    print(f"wrote {out}/episodes.csv, table.md, {', '.join(p.name for p in plots)}, {recording.name} "
+          f"({time.perf_counter() - t0:.0f} s in all)")
+    return episodes
 
 
 def demo_settings_from_env(**overrides) -> DemoSettings:

@@ -161,6 +161,8 @@ class Task(ABC):
     """
 
     name: str = ""
+    # The metrics a study reports (Table I columns), names as in `TaskResult.metrics`.
+    report_metrics: tuple[str, ...] = ("total_reward",)
 
     def __init__(self, config: Mapping[str, object], directory: Path) -> None:
         self.config = config

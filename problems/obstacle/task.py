@@ -92,6 +92,7 @@ class ObstacleBox:
 
 class ObstacleTask(Task):
     name = "obstacle"
+    report_metrics = ("total_reward", "finish_time_s")
 
     def __init__(self, config: Mapping[str, object], directory: Path) -> None:
         super().__init__(config, directory)

@@ -122,6 +122,7 @@ class PushTask(Task):
     """Push the skewed triangular prism from its start (circle) to its goal (triangle)."""
 
     name = "push"
+    report_metrics = ("position_error_m", "orientation_error_deg")
 
     def __init__(self, config: Mapping[str, object], directory: Path) -> None:
         where = "problems/push/config.toml"

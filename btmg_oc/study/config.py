@@ -1,0 +1,137 @@
+"""The study's settings (DESIGN section 7), read from a TOML or YAML file.
+
+A config file holds the keys of `StudyConfig` at its top level, for example::
+
+    tasks = ["obstacle", "push"]
+    repetitions = 5
+    seed = 0
+    n_train = 20
+    n_test = 20
+    n_iterations = 120
+    methods = ["learned", "perf", "perf-smooth", "direct", "nn", "single"]
+    settings = ["nominal", "reality"]
+
+Any key left out takes the paper's value below; an unknown key, a wrong type or a value out
+of range is refused with the key's name and the expected form.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+from btmg_oc.errors import BtmgError
+
+# "learned" runs BO on each test variation; the others are fitted on the training campaign.
+STUDY_METHODS = ("learned", "perf", "perf-smooth", "direct", "nn", "single")
+# "nominal": the simulation the policies were learned in; "reality": the task's shifted one.
+STUDY_SETTINGS = ("nominal", "reality")
+KNOWN_TASKS = ("obstacle", "push")
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """tasks: problems to study; repetitions with seeds seed, seed + 1, ...; n_train training
+    variations (LHS) learned by BO with n_iterations trials each (n_startup random first);
+    n_test test variations away from the training ones; methods and settings compared;
+    learned_iterations: BO trials of the *Learned* baseline per test variation (None: as
+    n_iterations); query_starts: multi-starts of each PerF query."""
+
+    tasks: tuple[str, ...] = KNOWN_TASKS
+    repetitions: int = 5
+    seed: int = 0
+    n_train: int = 20
+    n_test: int = 20
+    n_iterations: int = 120
+    n_startup: int = 10
+    learned_iterations: int | None = None
+    methods: tuple[str, ...] = STUDY_METHODS
+    settings: tuple[str, ...] = STUDY_SETTINGS
+    query_starts: int = 5
+
+    def __post_init__(self) -> None:
+        for name in ("repetitions", "n_train", "n_test", "n_iterations", "n_startup", "query_starts"):
+            _positive_int(name, getattr(self, name))
+        if self.learned_iterations is not None:
+            _positive_int("learned_iterations", self.learned_iterations)
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise BtmgError(f"seed: expected a non-negative integer, got {self.seed!r}")
+        _choices("tasks", self.tasks, KNOWN_TASKS)
+        _choices("methods", self.methods, STUDY_METHODS)
+        _choices("settings", self.settings, STUDY_SETTINGS)
+        if self.n_train < 2 and ("direct" in self.methods or "perf" in self.methods or "perf-smooth" in self.methods):
+            raise BtmgError(f"n_train: expected at least 2 training variations to fit PerF and Direct, got {self.n_train}")
+
+    @property
+    def bo_iterations_learned(self) -> int:
+        return self.learned_iterations or self.n_iterations
+
+    def repetition_seed(self, repetition: int) -> int:
+        return self.seed + repetition
+
+    def with_tasks(self, tasks: tuple[str, ...]) -> StudyConfig:
+        return StudyConfig(**{**asdict(self), "tasks": tuple(tasks)})
+
+    def to_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+
+
+def _positive_int(name: str, value: object) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise BtmgError(f"{name}: expected a positive integer, got {value!r}")
+
+
+def _choices(name: str, values: object, allowed: tuple[str, ...]) -> None:
+    if not isinstance(values, tuple) or not values or not all(isinstance(v, str) for v in values):
+        raise BtmgError(f"{name}: expected a non-empty list of names from {', '.join(allowed)}, got {values!r}")
+    bad = [v for v in values if v not in allowed]
+    if bad:
+        raise BtmgError(f"{name}: unknown {', '.join(map(repr, bad))}; expected names from {', '.join(allowed)}")
+    if len(set(values)) != len(values):
+        raise BtmgError(f"{name}: each name at most once, got {list(values)}")
+
+
+def config_from_dict(data: object, source: str = "config") -> StudyConfig:
+    """A `StudyConfig` from a mapping of its keys (lists for the tuple fields)."""
+    if not isinstance(data, dict):
+        raise BtmgError(f"{source}: expected a table of settings ({', '.join(f.name for f in fields(StudyConfig))}), got {type(data).__name__}")
+    known = {f.name for f in fields(StudyConfig)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise BtmgError(f"{source}: unknown key(s) {', '.join(unknown)}; expected keys from {', '.join(sorted(known))}")
+    values = {}
+    for key, value in data.items():
+        if key in ("tasks", "methods", "settings"):
+            if isinstance(value, str):
+                value = [value]
+            if not isinstance(value, list):
+                raise BtmgError(f"{source}: {key}: expected a list of names, got {value!r}")
+            value = tuple(value)
+        values[key] = value
+    return StudyConfig(**values)
+
+
+def load_config(path: str | Path) -> StudyConfig:
+    """Read a study config from a `.toml`, `.yaml` or `.yml` file."""
+    path = Path(path)
+    if not path.is_file():
+        raise BtmgError(f"--config: no such file {path}")
+    text = path.read_text()
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".toml":
+            data = tomllib.loads(text)
+        elif suffix in (".yaml", ".yml"):
+            import yaml
+
+            data = yaml.safe_load(text) or {}
+        else:
+            raise BtmgError(f"--config {path}: expected a .toml, .yaml or .yml file")
+    except (tomllib.TOMLDecodeError, ValueError) as exc:
+        if isinstance(exc, BtmgError):
+            raise
+        raise BtmgError(f"--config {path}: not valid {suffix[1:].upper()}: {exc}") from None
+    except Exception as exc:  # yaml.YAMLError and its subclasses
+        raise BtmgError(f"--config {path}: not valid YAML: {exc}") from None
+    return config_from_dict(data, source=str(path))

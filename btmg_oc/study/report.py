@@ -1,0 +1,295 @@
+"""A study's outputs from its run folder: the per-episode table (Parquet and CSV), the paper's
+Table I layout (Markdown and LaTeX), box plots like its Figures 4 and 5 (PNG and SVG), the
+timing table and the machine it ran on.
+
+Everything here is computed from the files `btmg_oc.study.protocol` writes, so the report of
+a partial or resumed study is always that of the episodes recorded so far.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from btmg_oc.errors import BtmgError
+
+METHOD_LABELS = {
+    "learned": "Learned",
+    "perf": "PerF",
+    "perf-smooth": "PerF (smooth)",
+    "direct": "Direct",
+    "nn": "Nearest Neighbor",
+    "single": "Single Policy",
+}
+SETTING_LABELS = {"nominal": "simulation", "reality": "shifted simulation"}
+# The paper's timings (section V, i7-10870H laptop), medians in s, for the timing table.
+PAPER_TIMING_S = {
+    "obstacle": {"BO from scratch per variation": 770.0, "PerF training": 66.6, "PerF query": 1.27},
+    "push": {"BO from scratch per variation": 1233.0, "PerF training": 317.0, "PerF query": 5.19},
+}
+# Units shown in labels, from the metric name's suffix.
+_UNITS = {"_m": "m", "_s": "s", "_deg": "deg"}
+
+
+def metric_label(name: str) -> str:
+    for suffix, unit in _UNITS.items():
+        if name.endswith(suffix):
+            return f"{name[: -len(suffix)].replace('_', ' ')} ({unit})"
+    return name.replace("_", " ")
+
+
+def load_episodes(out: str | Path) -> pd.DataFrame:
+    """Every episode recorded under `out` (all tasks and repetitions), in a stable order."""
+    from btmg_oc.study.protocol import read_episodes
+
+    rows = []
+    for path in sorted(Path(out).glob("*/rep*/episodes.jsonl")):
+        rows.extend(read_episodes(path))
+    if not rows:
+        return pd.DataFrame(columns=["task", "repetition", "method", "setting", "test_index", "reward", "feasible"])
+    table = pd.DataFrame.from_records(rows)
+    order = {m: i for i, m in enumerate(METHOD_LABELS)}
+    table["_m"] = table["method"].map(order)
+    table = table.sort_values(["task", "repetition", "setting", "_m", "test_index"], kind="stable").drop(columns="_m")
+    return table.reset_index(drop=True)
+
+
+def report_metrics(task: str, episodes: pd.DataFrame) -> list[str]:
+    from btmg_oc.tasks import get_task
+
+    names = [m for m in get_task(task).report_metrics if f"metric:{m}" in episodes.columns]
+    return names or [c[len("metric:"):] for c in episodes.columns if c.startswith("metric:")][:2]
+
+
+def _ordered(values, labels) -> list[str]:
+    present = set(values)
+    return [k for k in labels if k in present] + sorted(present - set(labels))
+
+
+def result_table(episodes: pd.DataFrame, task: str) -> pd.DataFrame:
+    """One row per (setting, method) of `task`: episodes n, success %, and the median, 25th and
+    75th percentile of each reported metric over all its episodes (feasible or not)."""
+    sub = episodes[episodes["task"] == task]
+    if sub.empty:
+        raise BtmgError(f"task: no episodes of {task!r} in this study")
+    rows = []
+    for setting in _ordered(sub["setting"], SETTING_LABELS):
+        for method in _ordered(sub["method"], METHOD_LABELS):
+            group = sub[(sub["setting"] == setting) & (sub["method"] == method)]
+            if group.empty:
+                continue
+            row = {"setting": setting, "method": method, "n": len(group), "success_pct": 100.0 * group["feasible"].astype(bool).mean()}
+            for m in report_metrics(task, episodes):
+                q = group[f"metric:{m}"].astype(float).quantile([0.25, 0.5, 0.75]).to_numpy()
+                row.update({f"{m}:median": q[1], f"{m}:p25": q[0], f"{m}:p75": q[2]})
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.3g}" if abs(x) < 1000 else f"{x:.0f}"
+
+
+def table_markdown(episodes: pd.DataFrame) -> str:
+    """Table I per task: methods down, settings across; each metric as median [25th, 75th]."""
+    parts = ["# Results (Table I layout)", "",
+             "Median [25th, 75th percentile] over all test episodes of each method (every repetition "
+             "and test variation, feasible or not); success = feasible episodes.", ""]
+    for task in sorted(episodes["task"].unique()):
+        table = result_table(episodes, task)
+        metrics = report_metrics(task, episodes)
+        settings = _ordered(table["setting"], SETTING_LABELS)
+        n_reps = episodes.loc[episodes["task"] == task, "repetition"].nunique()
+        n_test = episodes.loc[episodes["task"] == task, "test_index"].nunique()
+        parts += [f"## {task}", "", f"{n_reps} repetition(s) x {n_test} test variations.", ""]
+        header = ["Method"]
+        for s in settings:
+            header += [f"success % ({SETTING_LABELS.get(s, s)})"] + [f"{metric_label(m)} ({SETTING_LABELS.get(s, s)})" for m in metrics]
+        parts += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for method in _ordered(table["method"], METHOD_LABELS):
+            cells = [METHOD_LABELS.get(method, method)]
+            for s in settings:
+                row = table[(table["setting"] == s) & (table["method"] == method)]
+                if row.empty:
+                    cells += ["–"] * (1 + len(metrics))
+                    continue
+                r = row.iloc[0]
+                cells.append(f"{r['success_pct']:.0f} (n={r['n']})")
+                cells += [f"{_fmt(r[f'{m}:median'])} [{_fmt(r[f'{m}:p25'])}, {_fmt(r[f'{m}:p75'])}]" for m in metrics]
+            parts.append("| " + " | ".join(cells) + " |")
+        parts.append("")
+    return "\n".join(parts)
+
+
+def _tex(text: str) -> str:
+    return text.replace("%", r"\%").replace("_", r"\_").replace("&", r"\&")
+
+
+def table_latex(episodes: pd.DataFrame) -> str:
+    """The same tables as LaTeX `tabular`s (booktabs), one per task."""
+    out = ["% Generated by btmg-oc study; needs \\usepackage{booktabs}."]
+    for task in sorted(episodes["task"].unique()):
+        table = result_table(episodes, task)
+        metrics = report_metrics(task, episodes)
+        settings = _ordered(table["setting"], SETTING_LABELS)
+        width = 1 + len(metrics)
+        out += [f"% task: {task}", r"\begin{tabular}{l" + ("r" * width) * len(settings) + "}", r"\toprule"]
+        out.append(" & " + " & ".join(rf"\multicolumn{{{width}}}{{c}}{{{_tex(SETTING_LABELS.get(s, s))}}}" for s in settings) + r" \\")
+        out.append("Method & " + " & ".join(" & ".join([r"Success \%"] + [_tex(metric_label(m)) for m in metrics]) for _ in settings) + r" \\")
+        out.append(r"\midrule")
+        for method in _ordered(table["method"], METHOD_LABELS):
+            cells = [_tex(METHOD_LABELS.get(method, method))]
+            for s in settings:
+                row = table[(table["setting"] == s) & (table["method"] == method)]
+                if row.empty:
+                    cells += ["--"] * width
+                    continue
+                r = row.iloc[0]
+                cells.append(f"{r['success_pct']:.0f}")
+                cells += [f"{_fmt(r[f'{m}:median'])} [{_fmt(r[f'{m}:p25'])}, {_fmt(r[f'{m}:p75'])}]" for m in metrics]
+            out.append(" & ".join(cells) + r" \\")
+        out += [r"\bottomrule", r"\end{tabular}", ""]
+    return "\n".join(out)
+
+
+def plot_boxes(episodes: pd.DataFrame, task: str, stem: Path) -> list[Path]:
+    """Box plots of each reported metric per method (rows: settings), success % under the
+    method names, like the paper's Figures 4 and 5; written as `stem`.png and `stem`.svg."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sub = episodes[episodes["task"] == task]
+    metrics = report_metrics(task, episodes)
+    settings = _ordered(sub["setting"], SETTING_LABELS)
+    methods = _ordered(sub["method"], METHOD_LABELS)
+    fig, axes = plt.subplots(len(settings), len(metrics), figsize=(4.2 * len(metrics) + 1, 3.4 * len(settings)), squeeze=False)
+    for r, setting in enumerate(settings):
+        here = sub[sub["setting"] == setting]
+        labels = []
+        for method in methods:
+            group = here[here["method"] == method]
+            pct = 100.0 * group["feasible"].astype(bool).mean() if len(group) else float("nan")
+            labels.append(f"{METHOD_LABELS.get(method, method)}\n{pct:.0f} %")
+        for c, metric in enumerate(metrics):
+            ax = axes[r, c]
+            data = [here.loc[here["method"] == m, f"metric:{metric}"].astype(float).to_numpy() for m in methods]
+            ax.boxplot(data, tick_labels=labels, showfliers=True)
+            ax.set_ylabel(metric_label(metric))
+            ax.set_title(f"{task}, {SETTING_LABELS.get(setting, setting)}", fontsize=10)
+            ax.tick_params(axis="x", labelsize=7)
+            ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    paths = []
+    for ext in ("png", "svg"):
+        path = stem.with_suffix(f".{ext}")
+        fig.savefig(path, dpi=130)
+        paths.append(path)
+    plt.close(fig)
+    return paths
+
+
+def _quartiles(values) -> dict[str, float]:
+    v = np.asarray(list(values), dtype=float)
+    if v.size == 0:
+        return {"n": 0, "median": float("nan"), "p25": float("nan"), "p75": float("nan")}
+    q = np.quantile(v, [0.25, 0.5, 0.75])
+    return {"n": int(v.size), "median": float(q[1]), "p25": float(q[0]), "p75": float(q[2])}
+
+
+def timing_table(out: str | Path, episodes: pd.DataFrame) -> pd.DataFrame:
+    """Per task: BO from scratch per variation (the *Learned* runs on test variations, or
+    the training campaign's studies when Learned was not run), PerF training per repetition
+    and PerF query per test variation, each as median and quartiles (s)."""
+    rows = []
+    for task_dir in sorted(p for p in Path(out).iterdir() if p.is_dir() and any(p.glob("rep*"))):
+        task = task_dir.name
+        bo, source = [], "learned"
+        for name in ("bo_learned.json", "bo_train.json"):
+            files = sorted(task_dir.glob(f"rep*/{name}"))
+            if files:
+                bo = [t for f in files for t in json.loads(f.read_text()).values()]
+                source = "Learned on the test variations" if name == "bo_learned.json" else "training campaign"
+                break
+        fits = [json.loads(f.read_text()) for f in sorted(task_dir.glob("rep*/fit.json"))]
+        sub = episodes[episodes["task"] == task] if len(episodes) else episodes
+        entries = [("BO from scratch per variation", "", source, bo)]
+        for method in ("perf", "perf-smooth"):
+            label = METHOD_LABELS[method]
+            train = [f["fit_time_s"][method] for f in fits if method in f["fit_time_s"]]
+            n_points = sorted({f["n_points"] for f in fits})
+            entries.append(("PerF training", label, f"{'/'.join(map(str, n_points))} points", train))
+            # One query per (repetition, test variation), simulated in every setting.
+            q = sub[sub["method"] == method].drop_duplicates(["repetition", "test_index"]) if len(sub) else sub
+            entries.append(("PerF query", label, "per test variation", q["query_time_s"].tolist() if len(q) else []))
+        for what, method, detail, values in entries:
+            if not values:
+                continue
+            rows.append({"task": task, "quantity": what, "method": method, "detail": detail, **_quartiles(values),
+                         "paper_median": PAPER_TIMING_S.get(task, {}).get(what, float("nan"))})
+    return pd.DataFrame(rows)
+
+
+def timing_markdown(timing: pd.DataFrame, machine: dict) -> str:
+    lines = ["# Timing", "", f"Machine: {machine['summary']}.", "",
+             "| Task | Quantity | Method | Over | n | Median (s) | 25th (s) | 75th (s) | Paper median (s) |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in timing.itertuples():
+        lines.append(f"| {r.task} | {r.quantity} | {r.method or '–'} | {r.detail} | {r.n} | {r.median:.3g} | {r.p25:.3g} | {r.p75:.3g} | {r.paper_median:.3g} |")
+    lines += ["", "Paper: i7-10870H laptop (section V). BO time per variation includes the simulations and the sampler."]
+    return "\n".join(lines) + "\n"
+
+
+def machine_info() -> dict:
+    """The machine and the versions of the libraries that set the timings."""
+    versions = {}
+    for package in ("btmg-oc", "drake", "optuna", "scikit-learn", "casadi", "numpy", "torch"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = None
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    try:
+        memory_gib = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    except (ValueError, OSError, AttributeError):
+        memory_gib = float("nan")
+    cores = os.cpu_count()
+    info = {
+        "cpu": cpu, "cores": cores, "memory_gib": round(memory_gib, 1), "platform": platform.platform(),
+        "python": sys.version.split()[0], "versions": versions, "written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+    info["summary"] = f"{cpu}, {cores} cores, {info['memory_gib']} GiB, {info['platform']}, Python {info['python']}"
+    return info
+
+
+def write_report(out: str | Path) -> pd.DataFrame:
+    """Write every output of the study in `out` from what it recorded; return the episodes."""
+    out = Path(out)
+    episodes = load_episodes(out)
+    if episodes.empty:
+        return episodes
+    episodes.to_parquet(out / "episodes.parquet", index=False)
+    episodes.to_csv(out / "episodes.csv", index=False)
+    (out / "table1.md").write_text(table_markdown(episodes))
+    (out / "table1.tex").write_text(table_latex(episodes))
+    for task in sorted(episodes["task"].unique()):
+        plot_boxes(episodes, task, out / f"{task}_boxplots")
+    machine = machine_info()
+    (out / "machine.json").write_text(json.dumps(machine, indent=2) + "\n")
+    timing = timing_table(out, episodes)
+    timing.to_csv(out / "timing.csv", index=False)
+    (out / "timing.md").write_text(timing_markdown(timing, machine))
+    return episodes
