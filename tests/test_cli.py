@@ -42,13 +42,36 @@ def test_bad_input_exits_2_without_traceback(args, message):
     assert "Traceback" not in out.stderr
 
 
-def test_demo_runs_the_pipeline(capsys, tmp_path):
+def test_demo_from_scratch_runs_the_pipeline(capsys, tmp_path):
     out_dir = tmp_path / "demo"
-    assert main(["demo", "--train", "2", "--iterations", "4", "--test", "1", "--workers", "1", "--out", str(out_dir), "--quiet"]) == 0
+    args = ["demo", "--from-scratch", "--train", "2", "--iterations", "4", "--test", "1", "--workers", "1", "--out", str(out_dir), "--quiet"]
+    assert main(args) == 0
     out = capsys.readouterr().out
-    assert "success %" in out and "perf" in out and "direct" in out
-    for name in ("episodes.csv", "rewards.png", "perf_first_test_variation.html", "dataset.parquet", "campaign.journal"):
-        assert (out_dir / name).stat().st_size > 0
+    assert "learned here: 2 training variations x 4 BO trials" in out and "| PerF |" in out and "| Direct |" in out
+    for name in ("episodes.csv", "episodes.parquet", "table.md", "obstacle_boxplots.png", "obstacle_boxplots.svg",
+                 "perf_first_test_variation.html", "dataset.parquet", "campaign.journal"):
+        assert (out_dir / name).stat().st_size > 0, name
+
+
+def test_demo_on_the_shipped_dataset(capsys, tmp_path):
+    """The README's main job, on 2 of its 20 test variations: fits on the shipped 20 x 120
+    campaign, queries, simulates, prints the table and writes the plots and recording."""
+    import pandas as pd
+
+    out_dir = tmp_path / "demo"
+    assert main(["demo", "--test", "2", "--out", str(out_dir), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "shipped dataset campaign_20x120_seed0.parquet; 2400 evaluations of 20 training variations" in out
+    episodes = pd.read_csv(out_dir / "episodes.csv")
+    assert len(episodes) == 2 * 5 and set(episodes["method"]) == {"perf", "perf-smooth", "direct", "nn", "single"}
+    for method, label in (("perf", "PerF"), ("nn", "Nearest Neighbor")):
+        pct = 100.0 * episodes.loc[episodes["method"] == method, "feasible"].mean()
+        assert f"| {label} | {pct:.0f} (n=2) |" in out
+    assert (out_dir / "perf_first_test_variation.html").stat().st_size > 100_000
+    assert main(["demo", "--train", "3"]) == 2
+    assert "only with --from-scratch" in capsys.readouterr().err
+    assert main(["demo", "--task", "push"]) == 2
+    assert "a full-scale dataset ships for obstacle only" in capsys.readouterr().err
 
 
 def test_task_and_episode_commands(capsys):

@@ -22,3 +22,12 @@ def test_notebook_executes(path, tmp_path, monkeypatch):
         kinds = {k for o in outputs for k in o.get("data", {})}
         assert "image/png" in kinds and "text/html" in kinds
         assert (tmp_path / "out" / "quickstart.html").stat().st_size > 100_000
+    if path.name.startswith(("02_", "03_")):
+        task = "obstacle" if path.name.startswith("02_") else "push"
+        study = tmp_path / "out" / f"study-{task}-small"
+        assert (study / "table1.md").is_file() and (study / f"{task}_boxplots.png").is_file()
+        assert "image/png" in {k for o in outputs for k in o.get("data", {})}
+    if path.name.startswith("04_"):
+        kinds = {k for o in outputs for k in o.get("data", {})}
+        assert "image/png" in kinds and "text/html" in kinds
+        assert (tmp_path / "out" / "perf_query.html").stat().st_size > 100_000

@@ -13,6 +13,7 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.svm import SVC
 from sklearn.utils.multiclass import unique_labels
 from sklearn.utils.validation import check_is_fitted, validate_data
+from threadpoolctl import threadpool_limits
 
 KERNELS = ("matern52", "rbf")
 
@@ -54,7 +55,9 @@ class RewardGP(RegressorMixin, BaseEstimator):
             subset = np.sort(rng.choice(n, self.max_fit_points, replace=False))
         seed = None if self.random_state is None else int(self.random_state)
         gp = GaussianProcessRegressor(self._kernel(X.shape[1]), normalize_y=True, n_restarts_optimizer=self.n_restarts, random_state=seed)
-        with warnings.catch_warnings():
+        # One BLAS thread: the fit is many small Cholesky factorisations, which threads barely
+        # speed up and which crawl (15x measured) when other processes hold the cores.
+        with warnings.catch_warnings(), threadpool_limits(1, user_api="blas"):
             # A length scale at its bound means "this input hardly matters": expected, not news.
             warnings.simplefilter("ignore", ConvergenceWarning)
             gp.fit(X[subset], y[subset])

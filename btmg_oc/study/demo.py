@@ -23,7 +23,7 @@ from btmg_oc.errors import BtmgError
 from btmg_oc.learn import BOSettings, Dataset, run_campaign
 from btmg_oc.perf.methods import fit_methods
 from btmg_oc.resources import data_dir
-from btmg_oc.study.protocol import episode_row, test_variations
+from btmg_oc.study.protocol import episode_row, draw_test_variations
 from btmg_oc.study.report import plot_boxes, table_markdown
 from btmg_oc.tasks import get_task
 
@@ -80,7 +80,7 @@ def run_demo(settings: DemoSettings = DemoSettings(), progress: bool = True) -> 
         data = Dataset.load(path)
         source = f"shipped dataset {path.name}"
     V_train = data.T[0]
-    V_test = test_variations(task, settings.test_count, settings.seed, V_train)
+    V_test = draw_test_variations(task, settings.test_count, settings.seed, V_train)
     print(f"{task.name}: {source}; {len(data.table)} evaluations of {len(V_train)} training variations; "
           f"{len(V_test)} unseen test variations, seed {settings.seed}")
     methods = fit_methods(data, settings.methods)

@@ -48,7 +48,7 @@ _SALT_QUERY = 19
 CONFIG_FILE = "study.json"
 
 
-def test_variations(task, n: int, seed: int, train: np.ndarray) -> np.ndarray:
+def draw_test_variations(task, n: int, seed: int, train: np.ndarray) -> np.ndarray:
     """n LHS variations (n, d_v), none closer than 2 % of the unit box's diagonal to a row of
     `train`; drawn in rounds of n with seeds seed + 1000, seed + 1001, ..."""
     span = task.variation_space.upper - task.variation_space.lower
@@ -93,7 +93,7 @@ def plan_repetition(config: StudyConfig, task_name: str, k: int, out: Path) -> R
     task = get_task(task_name)
     s = config.repetition_seed(k)
     train = task.sample_variations(config.n_train, "lhs", seed=s)
-    return Repetition(task_name, k, s, train, test_variations(task, config.n_test, s, train), Path(out) / task_name / f"rep{k}")
+    return Repetition(task_name, k, s, train, draw_test_variations(task, config.n_test, s, train), Path(out) / task_name / f"rep{k}")
 
 
 @dataclass(frozen=True)

@@ -163,16 +163,15 @@ def table_latex(episodes: pd.DataFrame) -> str:
 def plot_boxes(episodes: pd.DataFrame, task: str, stem: Path) -> list[Path]:
     """Box plots of each reported metric per method (rows: settings), success % under the
     method names, like the paper's Figures 4 and 5; written as `stem`.png and `stem`.svg."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # A bare Figure (no pyplot): no global backend switch, so notebooks keep showing plots.
+    from matplotlib.figure import Figure
 
     sub = episodes[episodes["task"] == task]
     metrics = report_metrics(task, episodes)
     settings = _ordered(sub["setting"], SETTING_LABELS)
     methods = _ordered(sub["method"], METHOD_LABELS)
-    fig, axes = plt.subplots(len(settings), len(metrics), figsize=(4.2 * len(metrics) + 1, 3.4 * len(settings)), squeeze=False)
+    fig = Figure(figsize=(4.2 * len(metrics) + 1, 3.4 * len(settings)))
+    axes = fig.subplots(len(settings), len(metrics), squeeze=False)
     for r, setting in enumerate(settings):
         here = sub[sub["setting"] == setting]
         labels = []
@@ -194,7 +193,6 @@ def plot_boxes(episodes: pd.DataFrame, task: str, stem: Path) -> list[Path]:
         path = stem.with_suffix(f".{ext}")
         fig.savefig(path, dpi=130)
         paths.append(path)
-    plt.close(fig)
     return paths
 
 

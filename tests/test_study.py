@@ -1,0 +1,234 @@
+"""The study end to end at a miniature scale: config files, every output of a run folder, the
+tables against the per-episode data, and resuming after a SIGKILL."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from btmg_oc.cli import main
+from btmg_oc.errors import BtmgError
+from btmg_oc.study.config import StudyConfig, config_from_dict, load_config
+from btmg_oc.study.protocol import plan_repetition, draw_test_variations
+from btmg_oc.study.report import METHOD_LABELS, SETTING_LABELS, metric_label
+from btmg_oc.tasks import get_task
+
+MINI = """\
+tasks = ["obstacle"]
+repetitions = 1
+seed = 3
+n_train = 2
+n_test = 2
+n_iterations = 4
+n_startup = 2
+"""
+METHODS = ("learned", "perf", "perf-smooth", "direct", "nn", "single")
+SETTINGS = ("nominal", "reality")
+
+
+def _run(config: Path, out: Path, *extra: str) -> int:
+    return main(["study", "obstacle", "--config", str(config), "--out", str(out), "--workers", "1", "--quiet", *extra])
+
+
+@pytest.fixture(scope="module")
+def mini(tmp_path_factory):
+    """A finished miniature study: (config path, run folder)."""
+    root = tmp_path_factory.mktemp("study")
+    config = root / "mini.toml"
+    config.write_text(MINI)
+    out = root / "run"
+    assert _run(config, out) == 0
+    return config, out
+
+
+def test_config_files_and_bad_input(tmp_path):
+    toml = tmp_path / "a.toml"
+    toml.write_text(MINI)
+    yaml = tmp_path / "a.yaml"
+    yaml.write_text("tasks: [obstacle]\nrepetitions: 1\nseed: 3\nn_train: 2\nn_test: 2\nn_iterations: 4\nn_startup: 2\n")
+    assert load_config(toml) == load_config(yaml) == StudyConfig(tasks=("obstacle",), repetitions=1, seed=3, n_train=2, n_test=2, n_iterations=4, n_startup=2)
+    assert StudyConfig() == StudyConfig(repetitions=5, n_train=20, n_test=20, n_iterations=120, methods=METHODS, settings=SETTINGS)
+    for data, message in [
+        ({"n_trains": 3}, "unknown key(s) n_trains"),
+        ({"repetitions": "five"}, "repetitions: expected a positive integer, got 'five'"),
+        ({"methods": ["perf", "magic"]}, "methods: unknown 'magic'"),
+        ({"tasks": "stack"}, "tasks: unknown 'stack'"),
+        ({"settings": []}, "settings: expected a non-empty list"),
+        ({"seed": -1}, "seed: expected a non-negative integer"),
+        ({"n_train": 1}, "n_train: expected at least 2"),
+    ]:
+        with pytest.raises(BtmgError, match=re.escape(message)):
+            config_from_dict(data)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("repetitions = [")
+    with pytest.raises(BtmgError, match="not valid TOML"):
+        load_config(bad)
+    foreign = tmp_path / "a.json"
+    foreign.write_text("{}")
+    with pytest.raises(BtmgError, match="expected a .toml, .yaml or .yml file"):
+        load_config(foreign)
+    # The CLI: one line, exit 2, no traceback.
+    proc = subprocess.run([sys.executable, "-m", "btmg_oc.cli", "study", "obstacle", "--config", str(bad), "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "not valid TOML" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_test_variations_stay_away_from_training():
+    task = get_task("push")
+    config = StudyConfig(n_train=20, n_test=20)
+    rep = plan_repetition(config, "push", 0, Path("unused"))
+    # The training variations are those of `btmg-oc learn push --variations 20 --seed 0`.
+    np.testing.assert_array_equal(rep.train, task.sample_variations(20, "lhs", seed=0))
+    span = task.variation_space.upper - task.variation_space.lower
+    gaps = np.linalg.norm((rep.test[:, None, :] - rep.train[None]) / span, axis=-1)
+    assert rep.test.shape == (20, 4) and gaps.min() > 0.02 * np.sqrt(4)
+    for v in rep.test:
+        task.check_variation(v)  # inside the task's (non-box) domain
+    np.testing.assert_array_equal(rep.test, draw_test_variations(task, 20, 0, rep.train))
+    # Another repetition: other seed, other variations.
+    assert not np.allclose(plan_repetition(config, "push", 1, Path("unused")).train, rep.train)
+
+
+def test_mini_study_writes_every_output(mini):
+    _, out = mini
+    for name in ("episodes.parquet", "episodes.csv", "table1.md", "table1.tex", "obstacle_boxplots.png", "obstacle_boxplots.svg",
+                 "timing.md", "timing.csv", "machine.json", "study.json"):
+        assert (out / name).stat().st_size > 0, name
+    rep = out / "obstacle" / "rep0"
+    for name in ("train.journal", "train.parquet", "learned.journal", "episodes.jsonl", "fit.json", "bo_learned.json"):
+        assert (rep / name).stat().st_size > 0, name
+    episodes = pd.read_parquet(out / "episodes.parquet")
+    csv = pd.read_csv(out / "episodes.csv")
+    assert len(episodes) == len(csv) == 2 * len(METHODS) * len(SETTINGS)
+    assert not episodes.duplicated(["repetition", "method", "setting", "test_index"]).any()
+    assert set(episodes["method"]) == set(METHODS) and set(episodes["setting"]) == set(SETTINGS)
+    np.testing.assert_allclose(csv["reward"], episodes["reward"])
+    for column in ("theta:via_1_x", "v:obstacle_height", "metric:total_reward", "metric:finish_time_s", "feasible", "query_time_s", "episode_wall_time_s"):
+        assert column in episodes.columns, column
+    # Every method's θ̂ lies in the parameter box; a method answers the same θ̂ in both settings.
+    task = get_task("obstacle")
+    theta = episodes[[f"theta:{n}" for n in task.parameter_space.names]].to_numpy()
+    assert (theta >= task.parameter_space.lower - 1e-12).all() and (theta <= task.parameter_space.upper + 1e-12).all()
+    paired = episodes.pivot_table(index=["method", "test_index"], columns="setting", values="theta:via_1_x")
+    np.testing.assert_array_equal(paired["nominal"], paired["reality"])
+    # Learned answers θ* of its own BO study of the test variation.
+    from btmg_oc.learn import Dataset
+
+    _, learned_theta, _ = Dataset.from_storage(rep / "learned.journal").T
+    got = episodes[(episodes["method"] == "learned") & (episodes["setting"] == "nominal")].sort_values("test_index")
+    np.testing.assert_allclose(got[[f"theta:{n}" for n in task.parameter_space.names]].to_numpy(), learned_theta)
+    # Plots: a real PNG of a sensible size and a well-formed SVG.
+    from PIL import Image
+
+    width, height = Image.open(out / "obstacle_boxplots.png").size
+    assert width > 600 and height > 400
+    assert ET.parse(out / "obstacle_boxplots.svg").getroot().tag.endswith("svg")
+    machine = json.loads((out / "machine.json").read_text())
+    assert machine["cores"] == os.cpu_count() and machine["versions"]["drake"]
+    timing = pd.read_csv(out / "timing.csv")
+    assert set(timing["quantity"]) == {"BO from scratch per variation", "PerF training", "PerF query"}
+    bo = timing[timing["quantity"] == "BO from scratch per variation"].iloc[0]
+    assert bo["n"] == 2 and bo["median"] > 0
+
+
+def _markdown_rows(text: str) -> dict[str, list[str]]:
+    rows = {}
+    for line in text.splitlines():
+        if line.startswith("| ") and not line.startswith("| Method"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            rows[cells[0]] = cells[1:]
+    return rows
+
+
+def test_tables_match_the_episodes(mini):
+    _, out = mini
+    episodes = pd.read_csv(out / "episodes.csv")
+    rows = _markdown_rows((out / "table1.md").read_text())
+    tex = (out / "table1.tex").read_text()
+    metrics = get_task("obstacle").report_metrics
+    header = next(line for line in (out / "table1.md").read_text().splitlines() if line.startswith("| Method"))
+    for setting in SETTINGS:
+        assert f"success % ({SETTING_LABELS[setting]})" in header
+        for m in metrics:
+            assert f"{metric_label(m)} ({SETTING_LABELS[setting]})" in header
+    for method in METHODS:
+        cells = rows[METHOD_LABELS[method]]
+        tex_line = next(line for line in tex.splitlines() if line.startswith(METHOD_LABELS[method].replace("%", r"\%") + " &"))
+        for s, setting in enumerate(SETTINGS):
+            group = episodes[(episodes["method"] == method) & (episodes["setting"] == setting)]
+            block = cells[s * (1 + len(metrics)):(s + 1) * (1 + len(metrics))]
+            success = 100.0 * group["feasible"].mean()
+            assert block[0] == f"{success:.0f} (n={len(group)})"
+            for cell, m in zip(block[1:], metrics):
+                median, p25, p75 = (float(x) for x in re.match(r"(\S+) \[(\S+), (\S+)\]", cell).groups())
+                q = group[f"metric:{m}"].quantile([0.25, 0.5, 0.75]).to_numpy()
+                np.testing.assert_allclose([p25, median, p75], q, rtol=6e-3, atol=1e-3)
+                assert cell in tex_line
+            assert f"& {success:.0f} &" in tex_line + " "
+
+
+def test_rerun_reuses_everything_and_refuses_other_settings(mini, tmp_path, capsys):
+    config, out = mini
+    before = (out / "obstacle" / "rep0" / "episodes.jsonl").read_text()
+    from btmg_oc.learn import Dataset
+
+    def trials():
+        return [len(Dataset.from_storage(out / "obstacle" / "rep0" / f"{name}.journal").table) for name in ("train", "learned")]
+
+    counts = trials()
+    assert counts == [2 * 4, 2 * 4]
+    t0 = time.perf_counter()
+    assert _run(config, out) == 0
+    # Nothing re-run: no episode appended, no trial added (the fits are skipped too).
+    assert (out / "obstacle" / "rep0" / "episodes.jsonl").read_text() == before
+    assert trials() == counts
+    assert time.perf_counter() - t0 < 60
+    other = tmp_path / "other.toml"
+    other.write_text(MINI.replace("n_iterations = 4", "n_iterations = 5"))
+    capsys.readouterr()
+    assert _run(other, out) == 2
+    assert "holds a study with other settings (n_iterations: 4 there, 5 now); use another --out" in capsys.readouterr().err
+
+
+def test_study_resumes_after_sigkill(mini, tmp_path):
+    """Kill the study process while it simulates the test episodes; rerun; the results equal
+    the uninterrupted run's and nothing is duplicated."""
+    config, reference = mini
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "btmg_oc.cli", "study", "obstacle", "--config", str(config), "--out", str(out), "--workers", "1", "--quiet"]
+    log = out / "obstacle" / "rep0" / "episodes.jsonl"
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:
+            if log.is_file() and log.read_text().count("\n") >= 5:
+                os.killpg(proc.pid, signal.SIGKILL)
+                break
+            time.sleep(0.05)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "the study finished before it could be interrupted"
+    partial = log.read_text().count("\n")
+    assert 5 <= partial < 24
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    got = pd.read_parquet(out / "episodes.parquet")
+    want = pd.read_parquet(reference / "episodes.parquet")
+    assert len(got) == len(want) == 24 and not got.duplicated(["method", "setting", "test_index"]).any()
+    keys = ["method", "setting", "test_index"]
+    got, want = got.sort_values(keys).reset_index(drop=True), want.sort_values(keys).reset_index(drop=True)
+    columns = [c for c in want.columns if c.startswith(("v:", "theta:", "metric:")) or c in ("reward", "feasible", *keys)]
+    pd.testing.assert_frame_equal(got[columns], want[columns])
+    assert (out / "table1.md").read_text() == (reference / "table1.md").read_text()
