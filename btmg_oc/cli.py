@@ -77,7 +77,18 @@ def cmd_study(args: argparse.Namespace) -> int:
         config = config.with_tasks((args.task,))
     if args.workers is not None and args.workers < 1:
         raise BtmgError(f"--workers: expected a positive integer, got {args.workers}")
-    run = run_study(config, args.out, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet)
+    if args.report_only:
+        from pathlib import Path
+
+        from btmg_oc.study.protocol import StudyRun
+        from btmg_oc.study.report import write_report
+
+        if not (Path(args.out) / "study.json").is_file():
+            raise BtmgError(f"--out {args.out}: holds no study (no study.json)")
+        t0 = time.perf_counter()
+        run = StudyRun(Path(args.out), write_report(args.out), time.perf_counter() - t0)
+    else:
+        run = run_study(config, args.out, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet)
     if run.episodes.empty:
         print(f"no episodes recorded in {args.out}")
         return 0
@@ -283,6 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--workers", type=int, help="campaign processes (default: the number of cores; 1 runs in this process)")
     study.add_argument("--scheduler", help="address of a Dask scheduler (tcp://host:8786) for the campaigns")
     study.add_argument("--quiet", action="store_true", help="no progress bars")
+    study.add_argument("--report-only", action="store_true", help="only rewrite the tables and plots from what --out holds")
     study.set_defaults(handler=cmd_study)
 
     demo = sub.add_parser("demo", help="the main job: PerF and the baselines on the shipped obstacle campaign (query, simulate, table, plots)")

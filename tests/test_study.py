@@ -194,6 +194,10 @@ def test_rerun_reuses_everything_and_refuses_other_settings(mini, tmp_path, caps
     assert (out / "obstacle" / "rep0" / "episodes.jsonl").read_text() == before
     assert trials() == counts
     assert time.perf_counter() - t0 < 60
+    table = (out / "table1.md").read_text()
+    (out / "table1.md").unlink()
+    assert _run(config, out, "--report-only") == 0
+    assert (out / "table1.md").read_text() == table
     other = tmp_path / "other.toml"
     other.write_text(MINI.replace("n_iterations = 4", "n_iterations = 5"))
     capsys.readouterr()

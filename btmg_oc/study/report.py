@@ -29,6 +29,8 @@ METHOD_LABELS = {
     "nn": "Nearest Neighbor",
     "single": "Single Policy",
 }
+# Short names for the box plots' axes (six methods side by side).
+PLOT_LABELS = {"learned": "Learned", "perf": "PerF", "perf-smooth": "PerF-S", "direct": "Direct", "nn": "NN", "single": "Single"}
 SETTING_LABELS = {"nominal": "simulation", "reality": "shifted simulation"}
 # The paper's timings (section V, i7-10870H laptop), medians in s, for the timing table.
 PAPER_TIMING_S = {
@@ -178,14 +180,14 @@ def plot_boxes(episodes: pd.DataFrame, task: str, stem: Path) -> list[Path]:
         for method in methods:
             group = here[here["method"] == method]
             pct = 100.0 * group["feasible"].astype(bool).mean() if len(group) else float("nan")
-            labels.append(f"{METHOD_LABELS.get(method, method)}\n{pct:.0f} %")
+            labels.append(f"{PLOT_LABELS.get(method, method)}\n{pct:.0f} %")
         for c, metric in enumerate(metrics):
             ax = axes[r, c]
             data = [here.loc[here["method"] == m, f"metric:{metric}"].astype(float).to_numpy() for m in methods]
             ax.boxplot(data, tick_labels=labels, showfliers=True)
             ax.set_ylabel(metric_label(metric))
             ax.set_title(f"{task}, {SETTING_LABELS.get(setting, setting)}", fontsize=10)
-            ax.tick_params(axis="x", labelsize=7)
+            ax.tick_params(axis="x", labelsize=8)
             ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     paths = []
