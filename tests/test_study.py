@@ -236,3 +236,19 @@ def test_study_resumes_after_sigkill(mini, tmp_path):
     columns = [c for c in want.columns if c.startswith(("v:", "theta:", "metric:")) or c in ("reward", "feasible", *keys)]
     pd.testing.assert_frame_equal(got[columns], want[columns])
     assert (out / "table1.md").read_text() == (reference / "table1.md").read_text()
+
+
+def test_study_campaigns_on_a_dask_cluster(mini, tmp_path):
+    """`--scheduler`: the BO campaigns run on a real Dask cluster on loopback; the study's
+    results equal those of local processes."""
+    from distributed import LocalCluster
+
+    config, reference = mini
+    out = tmp_path / "run"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None) as cluster:
+        assert _run(config, out, "--scheduler", cluster.scheduler_address) == 0
+    keys = ["method", "setting", "test_index"]
+    got = pd.read_parquet(out / "episodes.parquet").sort_values(keys).reset_index(drop=True)
+    want = pd.read_parquet(reference / "episodes.parquet").sort_values(keys).reset_index(drop=True)
+    columns = [c for c in want.columns if c.startswith(("theta:", "metric:")) or c in ("reward", "feasible", *keys)]
+    pd.testing.assert_frame_equal(got[columns], want[columns])
