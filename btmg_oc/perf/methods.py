@@ -15,9 +15,10 @@ from btmg_oc.perf.perf import PerF
 # name -> a fresh unfitted estimator
 FACTORIES = {
     "perf": lambda: PerF(mode="paper", optimizer="lbfgs"),
-    # No LCB term (kappa=0) by default: the GP standard deviation costs O(n^2) per evaluation,
-    # about a minute per IPOPT query on a 2400-point campaign (measured), against ~1 s without.
-    "perf-smooth": lambda: PerF(mode="smooth", optimizer="ipopt", constraint=True),
+    # The smooth surrogate (sigmoid of the SVM margin), by L-BFGS, without the LCB term: on a
+    # 2400-point campaign IPOPT with exact Hessians took up to 166 s per query (kappa=0) and
+    # the O(n^2) GP standard deviation about a minute per start (measured); both stay options.
+    "perf-smooth": lambda: PerF(mode="smooth", optimizer="lbfgs"),
     "direct": Direct,
     "nn": NearestNeighbor,
     "single": SinglePolicy,
