@@ -103,7 +103,7 @@ def test_test_variations_stay_away_from_training():
 def test_mini_study_writes_every_output(mini):
     _, out = mini
     for name in ("episodes.parquet", "episodes.csv", "table1.md", "table1.tex", "obstacle_boxplots.png", "obstacle_boxplots.svg",
-                 "timing.md", "timing.csv", "machine.json", "study.json"):
+                 "timing.md", "timing.csv", "machine.json", "study.json", "comparison.md"):
         assert (out / name).stat().st_size > 0, name
     rep = out / "obstacle" / "rep0"
     for name in ("train.journal", "train.parquet", "learned.journal", "episodes.jsonl", "fit.json", "bo_learned.json"):
@@ -134,6 +134,9 @@ def test_mini_study_writes_every_output(mini):
     width, height = Image.open(out / "obstacle_boxplots.png").size
     assert width > 600 and height > 400
     assert ET.parse(out / "obstacle_boxplots.svg").getroot().tag.endswith("svg")
+    # The paper's Table I beside ours: its Learned obstacle reward in simulation, and our row.
+    comparison = (out / "comparison.md").read_text()
+    assert "| Learned | " in comparison and "5050 [4467, 5531]" in comparison
     machine = json.loads((out / "machine.json").read_text())
     assert machine["cores"] == os.cpu_count() and machine["versions"]["drake"]
     timing = pd.read_csv(out / "timing.csv")

@@ -37,6 +37,40 @@ PAPER_TIMING_S = {
     "obstacle": {"BO from scratch per variation": 770.0, "PerF training": 66.6, "PerF query": 1.27},
     "push": {"BO from scratch per variation": 1233.0, "PerF training": 317.0, "PerF query": 5.19},
 }
+# The paper's Table I and success rates (section V), for the side-by-side comparison: per task,
+# setting ("nominal" = its simulation, "reality" = its real robot) and method, the success %
+# (None: only in its figures) and (median, 25th, 75th) per metric. Single Policy and Direct
+# were not run on the real robot.
+PAPER_TABLE1 = {
+    "obstacle": {
+        "nominal": {
+            "learned": (89, {"total_reward": (5050, 4467, 5531), "finish_time_s": (5.7, 5.3, 7.3)}),
+            "perf": (87, {"total_reward": (5013, 4290, 5462), "finish_time_s": (5.9, 5.3, 7.5)}),
+            "nn": (71, {"total_reward": (4834, 3607, 5357), "finish_time_s": (6.1, 5.4, 12)}),
+            "direct": (67, {"total_reward": (4594, 2635, 5143), "finish_time_s": (7.0, 5.9, 12)}),
+            "single": (None, {"total_reward": (4496, -200, 5184), "finish_time_s": (7.6, 5.7, 12)}),
+        },
+        "reality": {
+            "learned": (None, {"total_reward": (4963, 4357, 5414), "finish_time_s": (5.8, 5.4, 7.4)}),
+            "perf": (None, {"total_reward": (4966, 4238, 5426), "finish_time_s": (6.1, 5.4, 7.8)}),
+            "nn": (None, {"total_reward": (4782, 3625, 5327), "finish_time_s": (6.1, 5.5, 12)}),
+        },
+    },
+    "push": {
+        "nominal": {
+            "learned": (97, {"position_error_m": (0.002, 0.002, 0.003), "orientation_error_deg": (0.15, 0.07, 0.33)}),
+            "perf": (86, {"position_error_m": (0.006, 0.004, 0.009), "orientation_error_deg": (0.16, 0.07, 0.34)}),
+            "nn": (52, {"position_error_m": (0.011, 0.007, 0.083), "orientation_error_deg": (0.18, 0.08, 29.48)}),
+            "direct": (65, {"position_error_m": (0.007, 0.005, 0.014), "orientation_error_deg": (0.11, 0.06, 0.26)}),
+            "single": (38, {"position_error_m": (0.016, 0.007, 0.123), "orientation_error_deg": (0.29, 0.1, 45.76)}),
+        },
+        "reality": {
+            "learned": (None, {"position_error_m": (0.01, 0.007, 0.014), "orientation_error_deg": (1.51, 0.98, 2.76)}),
+            "perf": (None, {"position_error_m": (0.009, 0.007, 0.012), "orientation_error_deg": (1.42, 0.94, 2.74)}),
+            "nn": (None, {"position_error_m": (0.016, 0.01, 0.028), "orientation_error_deg": (2.58, 1.18, 6.23)}),
+        },
+    },
+}
 # Units shown in labels, from the metric name's suffix.
 _UNITS = {"_m": "m", "_s": "s", "_deg": "deg"}
 
@@ -127,6 +161,43 @@ def table_markdown(episodes: pd.DataFrame) -> str:
                 cells.append(f"{r['success_pct']:.0f} (n={r['n']})")
                 cells += [f"{_fmt(r[f'{m}:median'])} [{_fmt(r[f'{m}:p25'])}, {_fmt(r[f'{m}:p75'])}]" for m in metrics]
             parts.append("| " + " | ".join(cells) + " |")
+        parts.append("")
+    return "\n".join(parts)
+
+
+def comparison_markdown(episodes: pd.DataFrame) -> str:
+    """Ours beside the paper's Table I, per task and metric: success % and median [25th, 75th]
+    in our simulation beside the paper's, our shifted simulation beside its real robot."""
+    parts = ["# Beside the paper's Table I", "",
+             "Ours: this run folder. Paper: Table I and section V (its \"reality\" is the real robot; "
+             "ours is the shifted simulation). \"–\": not reported or not run.", ""]
+
+    def cell(q) -> str:
+        return "–" if q is None else f"{_fmt(q[0])} [{_fmt(q[1])}, {_fmt(q[2])}]"
+
+    for task in sorted(episodes["task"].unique()):
+        table = result_table(episodes, task)
+        paper = PAPER_TABLE1.get(task, {})
+        metrics = report_metrics(task, episodes)
+        header = ["Method", "success % ours", "paper", "ours shifted"]
+        for m in metrics:
+            header += [f"{metric_label(m)} ours", "paper", "ours shifted", "paper real robot"]
+        parts += [f"## {task}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for method in _ordered(table["method"], METHOD_LABELS):
+            ours = {s: table[(table["setting"] == s) & (table["method"] == method)] for s in ("nominal", "reality")}
+            theirs = {s: paper.get(s, {}).get(method) for s in ("nominal", "reality")}
+
+            def success(s):
+                return "–" if ours[s].empty else f"{ours[s].iloc[0]['success_pct']:.0f}"
+
+            row = [METHOD_LABELS.get(method, method), success("nominal"),
+                   "–" if theirs["nominal"] is None or theirs["nominal"][0] is None else f"{theirs['nominal'][0]}", success("reality")]
+            for m in metrics:
+                for s in ("nominal", "reality"):
+                    r = ours[s]
+                    row.append("–" if r.empty else cell((r.iloc[0][f"{m}:median"], r.iloc[0][f"{m}:p25"], r.iloc[0][f"{m}:p75"])))
+                    row.append(cell(None if theirs[s] is None else theirs[s][1].get(m)))
+            parts.append("| " + " | ".join(row) + " |")
         parts.append("")
     return "\n".join(parts)
 
@@ -285,6 +356,7 @@ def write_report(out: str | Path) -> pd.DataFrame:
     episodes.to_csv(out / "episodes.csv", index=False)
     (out / "table1.md").write_text(table_markdown(episodes))
     (out / "table1.tex").write_text(table_latex(episodes))
+    (out / "comparison.md").write_text(comparison_markdown(episodes))
     for task in sorted(episodes["task"].unique()):
         plot_boxes(episodes, task, out / f"{task}_boxplots")
     machine = machine_info()
