@@ -152,15 +152,20 @@ def run_repetition(config: StudyConfig, rep: Repetition, workers: int, scheduler
     task = get_task(rep.task)
     rep.folder.mkdir(parents=True, exist_ok=True)
     executor = "dask" if scheduler else ("serial" if workers == 1 else "local")
-    tag = f"{rep.task} rep {rep.index}"
+    # Episodes are recorded only after both campaigns finished: when all are there, nothing
+    # of this repetition is left to run (nor any journal to read again).
+    done = {(r["method"], r["setting"], r["test_index"]) for r in read_episodes(rep.episodes_file)}
+    todo = [(i, m) for i in range(len(rep.test)) for m in config.methods
+            if any((m, s, i) not in done for s in config.settings)]
+    if not todo:
+        return
 
     # 1. training campaign -> K, E, T
-    dataset_file = rep.folder / "train.parquet"
     run_campaign(rep.task, rep.train, n_iterations=config.n_iterations, storage=rep.train_storage, executor=executor,
                  workers=workers, scheduler=scheduler, seed=rep.seed, progress=progress,
                  settings=BOSettings(config.n_iterations, min(config.n_startup, config.n_iterations)))
     train = Dataset.from_storage(rep.train_storage, task=rep.task)
-    train.save(dataset_file)
+    train.save(rep.folder / "train.parquet")
     _write_bo_times(rep.train_storage, rep.folder / "bo_train.json")
 
     # 2. Learned: BO on each test variation
@@ -175,11 +180,6 @@ def run_repetition(config: StudyConfig, rep: Repetition, workers: int, scheduler
         bo_times = _write_bo_times(rep.learned_storage, rep.folder / "bo_learned.json")
 
     # 3. queries and episodes, skipping those already recorded
-    done = {(r["method"], r["setting"], r["test_index"]) for r in read_episodes(rep.episodes_file)}
-    todo = [(i, m) for i in range(len(rep.test)) for m in config.methods
-            if any((m, s, i) not in done for s in config.settings)]
-    if not todo:
-        return
     fitted = {}
     fit_file = rep.folder / "fit.json"
     others = [m for m in config.methods if m != "learned"]
@@ -190,7 +190,7 @@ def run_repetition(config: StudyConfig, rep: Repetition, workers: int, scheduler
         if not fit_file.is_file():  # the first fit's times; a resumed run refits the same models
             fit_file.write_text(json.dumps({"fit_time_s": fitted.fit_times, "n_points": len(train.table)}, indent=2) + "\n")
     n_episodes = sum(1 for i, m in todo for s in config.settings if (m, s, i) not in done)
-    bar = tqdm(total=n_episodes, desc=f"{tag} episodes", unit="episode", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(total=n_episodes, desc=f"{rep.task} rep {rep.index} episodes", unit="episode", disable=not progress, dynamic_ncols=True)
     with open(rep.episodes_file, "a") as log:
         for i, method in todo:
             v = rep.test[i]

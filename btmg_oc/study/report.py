@@ -116,6 +116,7 @@ def result_table(episodes: pd.DataFrame, task: str) -> pd.DataFrame:
     sub = episodes[episodes["task"] == task]
     if sub.empty:
         raise BtmgError(f"task: no episodes of {task!r} in this study")
+    metrics = report_metrics(task, episodes)
     rows = []
     for setting in _ordered(sub["setting"], SETTING_LABELS):
         for method in _ordered(sub["method"], METHOD_LABELS):
@@ -123,7 +124,7 @@ def result_table(episodes: pd.DataFrame, task: str) -> pd.DataFrame:
             if group.empty:
                 continue
             row = {"setting": setting, "method": method, "n": len(group), "success_pct": 100.0 * group["feasible"].astype(bool).mean()}
-            for m in report_metrics(task, episodes):
+            for m in metrics:
                 q = group[f"metric:{m}"].astype(float).quantile([0.25, 0.5, 0.75]).to_numpy()
                 row.update({f"{m}:median": q[1], f"{m}:p25": q[0], f"{m}:p75": q[2]})
             rows.append(row)
