@@ -220,3 +220,127 @@ def test_xml_and_python_trees_tick_identically():
     # the descent takes over (halting to_via_2 under its Timeout) before via 2 is reached
     assert len(targets_xml) == 3
     np.testing.assert_allclose(targets_xml[1][0], [0.0, 0.05, 0.40])  # via_2 + offset
+
+
+# ---------------------------------------------------------------- MoveTo.rotation_tolerance
+
+
+def rotation_about(axis, angle: float) -> np.ndarray:
+    """Rodrigues' formula, written out here so the test does not lean on the code under test."""
+    k = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+class TurningMotion(PointMotion):
+    """A PointMotion whose TCP orientation does not jump to the target: each `step` turns it
+    by `turn` rad about the remaining error's axis (world frame), as a slow wrist would."""
+
+    def __init__(self, start, rotation, turn: float) -> None:
+        super().__init__(start, rotation=rotation)
+        self.turn = turn
+        self.target_rotation: np.ndarray | None = None
+        self.rotation_reads = 0
+
+    def tcp_rotation(self) -> np.ndarray:
+        self.rotation_reads += 1
+        return super().tcp_rotation()
+
+    def set_target(self, position, rotation) -> None:
+        keep = self.rotation.copy()
+        super().set_target(position, rotation)
+        self.rotation = keep  # undo PointMotion's jump
+        if rotation is not None:
+            self.target_rotation = np.asarray(rotation, dtype=float).copy()
+
+    def step(self, dt: float) -> None:
+        super().step(dt)
+        if self.target_rotation is not None:
+            E = self.target_rotation @ self.rotation.T  # world-frame error
+            angle = np.arccos(np.clip((np.trace(E) - 1) / 2, -1, 1))
+            if angle <= self.turn:
+                self.rotation = self.target_rotation.copy()
+            else:
+                axis = np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
+                self.rotation = rotation_about(axis, self.turn) @ self.rotation
+
+
+def tick_until_done(tree: BehaviorTree, motion: PointMotion, steps: int = 50) -> list[Status]:
+    statuses = []
+    for k in range(steps):
+        statuses.append(tree.tick(now=k * 0.01))
+        if statuses[-1] != R:
+            break
+        motion.step(0.01)
+    return statuses
+
+
+def test_move_to_rotation_tolerance_waits_for_the_orientation():
+    # The TCP is at the target position from the start, turned 0.3 rad about world z from the
+    # target orientation (roll;pitch;yaw = 0;0;0, the identity); it turns 0.05 rad per step.
+    start = rotation_about([0, 0, 1], 0.3)
+    # Position only (the default): SUCCESS at once, the orientation is never even read.
+    motion = TurningMotion([0.5, 0, 0.3], start, turn=0.05)
+    tree = BehaviorTree(MoveTo(position="0.5;0;0.3", rotation="0;0;0"), motion=motion)
+    assert tick_until_done(tree, motion) == [S]
+    assert motion.rotation_reads == 0
+    # With rotation_tolerance = 0.12 rad: errors 0.30, 0.25, 0.20, 0.15 are too large, 0.10 is in.
+    motion = TurningMotion([0.5, 0, 0.3], start, turn=0.05)
+    move = MoveTo(position="0.5;0;0.3", rotation="0;0;0", rotation_tolerance=0.12)
+    tree = BehaviorTree(move, motion=motion)
+    assert tick_until_done(tree, motion) == [R, R, R, R, S]
+    np.testing.assert_allclose(move.target_rotation, np.eye(3))
+    # Both must hold: far in position but well aligned is not arrival.
+    motion = PointMotion([0.5, 0.1, 0.3], speed=1e-3, rotation=np.eye(3))
+    tree = BehaviorTree(MoveTo(position="0.5;0;0.3", rotation="0;0;0", rotation_tolerance=0.5),
+                        motion=motion)
+    assert [tree.tick(now=t) for t in (0.0, 0.01)] == [R, R]
+
+
+@pytest.mark.parametrize("axis", [[1, 0, 0], [0, 1, 0], [0.3, -0.5, 0.8]])
+def test_move_to_rotation_error_is_the_angle_between_orientations(axis):
+    # TCP = target turned by 0.2 rad about an axis of the TCP's own frame (R_target @ exp):
+    # the angle is the same whichever frame the difference is written in (inclusive bound).
+    target = rotation_about([1, 1, 0], 0.7)  # any orientation, world frame
+    tcp = target @ rotation_about(axis, 0.2)
+    for tolerance, expected in ((0.19, R), (0.2 + 1e-9, S), (0.21, S)):
+        motion = PointMotion([0, 0, 0], rotation=tcp)
+        motion.set_target = lambda position, rotation: None  # hold the TCP where it is
+        move = MoveTo(position="0;0;0", rotation=target, rotation_tolerance=tolerance)
+        assert BehaviorTree(move, motion=motion).tick(now=0.0) == expected, tolerance
+
+
+def test_move_to_rotation_tolerance_in_xml_from_blackboard_and_timeout():
+    xml = """<root BTCPP_format="4"><BehaviorTree ID="T">
+      <MoveTo name="align" position="0.5;0;0.3" rotation="down" rotation_tolerance="{rot_tol}"
+              timeout="0.05"/>
+    </BehaviorTree></root>"""
+    start = rotation_about([1, 0, 0], 0.4) @ ROTATION_DOWN  # 0.4 rad off "down"
+    motion = TurningMotion([0.5, 0, 0.3], start, turn=0.05)
+    tree = load_tree_from_string(xml, blackboard={"rot_tol": 0.01}, motion=motion)
+    statuses = tick_until_done(tree, motion)
+    assert statuses == [R] * 5 + [F]  # 0.4 rad at 0.05 rad per step: not there by 0.05 s
+    assert tree.find("align").feedback_message == "not within 0.005 m and 0.01 rad after 0.05 s"
+    motion = TurningMotion([0.5, 0, 0.3], start, turn=0.05)
+    tree = load_tree_from_string(xml, blackboard={"rot_tol": 0.21}, motion=motion)
+    assert tick_until_done(tree, motion) == [R, R, R, R, S]  # 0.40, 0.35, 0.30, 0.25 rad, then 0.20
+
+
+def test_move_to_rotation_tolerance_errors():
+    motion = PointMotion([0, 0, 0])
+    with pytest.raises(BtmgError, match=r"<MoveTo name='m'>: port 'rotation_tolerance': needs an "
+                                        r"explicit target orientation in port 'rotation'"):
+        BehaviorTree(MoveTo("m", position="0;0;0", rotation_tolerance=0.1), motion=motion).tick(now=0.0)
+    with pytest.raises(BtmgError, match=r"port 'rotation_tolerance': expected a value >= 0"):
+        BehaviorTree(MoveTo(position="0;0;0", rotation="down", rotation_tolerance=-0.1),
+                     motion=motion).tick(now=0.0)
+    with pytest.raises(BtmgError, match=r"port 'rotation_tolerance': expected a float \(rad\)"):
+        MoveTo(position="0;0;0", rotation="down", rotation_tolerance="small")
+
+    class Broken(PointMotion):
+        def tcp_rotation(self) -> np.ndarray:
+            return np.full((3, 3), np.nan)
+
+    with pytest.raises(BtmgError, match=r"tcp_rotation\(\): expected a finite 3x3 rotation matrix"):
+        BehaviorTree(MoveTo(position="0;0;0", rotation="down", rotation_tolerance=0.1),
+                     motion=Broken([0, 0, 0])).tick(now=0.0)

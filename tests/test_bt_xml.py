@@ -11,6 +11,7 @@ import pytest
 from btmg_oc.bt import (
     ActionNode,
     BehaviorTree,
+    ConditionNode,
     MoveTo,
     Parallel,
     PortType,
@@ -254,6 +255,151 @@ def test_python_node_built_by_tag():
     assert isinstance(node, TcpAbove) and node.get_input("threshold") == 0.3
     with pytest.raises(BtmgError, match="unknown node type 'Nope'"):
         default_registry().create("Nope")
+
+
+# ---------------------------------------------------------------- the paper's node types
+
+# The tags and ports of the paper's own obstacle tree (BehaviorTree.CPP v3,
+# behavior-tree-policy-learning res/BTs/bt_obstacle.xml, DESIGN section 10): a ReactiveFallback
+# over an end-effector goal check, two ReactiveSequences of a threshold condition and a
+# SetMGGoal, and a last SetMGGoal. Written here with our own names and values; the node
+# types are minimal stand-ins, registered for this test only, and the end-effector position
+# comes in on the blackboard as the paper's policy writes it.
+PAPER_SHAPED_V3 = """\
+<root main_tree_to_execute = "ObstacleTree">
+  <BehaviorTree ID="ObstacleTree">
+    <ReactiveFallback name="avoid">
+      <EEPositionDistance name="arrived" threshold="0.02"
+          target_x="0.55" target_y="-0.3" target_z="0.12"
+          ee_x="{ee_x}" ee_y="{ee_y}" ee_z="{ee_z}"/>
+      <ReactiveSequence name="descend">
+        <EEYThreshold name="past_obstacle" threshold="{y_threshold}" ee_y="{ee_y}" above="false"/>
+        <SetMGGoal name="goal_to_target"
+            mp_param_x="{mp_3_x}" mp_param_y="{mp_3_y}" mp_param_z="{mp_3_z}"
+            mg_trans_x="{mg_trans_x}" mg_trans_y="{mg_trans_y}" mg_trans_z="{mg_trans_z}"/>
+      </ReactiveSequence>
+      <ReactiveSequence name="cross">
+        <EEZThreshold name="high_enough" threshold="{z_threshold}" ee_z="{ee_z}" above="true"/>
+        <SetMGGoal name="goal_to_via_2"
+            mp_param_x="{mp_2_x}" mp_param_y="{mp_2_y}" mp_param_z="{mp_2_z}"
+            mg_trans_x="{mg_trans_x}" mg_trans_y="{mg_trans_y}" mg_trans_z="{mg_trans_z}"/>
+      </ReactiveSequence>
+      <SetMGGoal name="goal_to_via_1"
+          mp_param_x="{mp_1_x}" mp_param_y="{mp_1_y}" mp_param_z="{mp_1_z}"
+          mg_trans_x="{mg_trans_x}" mg_trans_y="{mg_trans_y}" mg_trans_z="{mg_trans_z}"/>
+    </ReactiveFallback>
+  </BehaviorTree>
+</root>
+"""
+
+
+class EEPositionDistance(ConditionNode):
+    """SUCCESS when |ee - target| <= threshold (m, world)."""
+
+    PORTS = (
+        input_port("threshold", PortType.FLOAT, unit="m"),
+        *(input_port(f"target_{a}", PortType.FLOAT, unit="m") for a in "xyz"),
+        *(input_port(f"ee_{a}", PortType.FLOAT, unit="m") for a in "xyz"),
+    )
+
+    def check(self) -> bool:
+        ee = np.array([self.get_input(f"ee_{a}") for a in "xyz"])
+        target = np.array([self.get_input(f"target_{a}") for a in "xyz"])
+        return float(np.linalg.norm(ee - target)) <= self.get_input("threshold")
+
+
+def _axis_threshold(axis: str) -> type[ConditionNode]:
+    class AxisThreshold(ConditionNode):
+        PORTS = (
+            input_port("threshold", PortType.FLOAT, unit="m"),
+            input_port(f"ee_{axis}", PortType.FLOAT, unit="m"),
+            input_port("above", PortType.BOOL, default=True),
+        )
+
+        def check(self) -> bool:
+            value, threshold = self.get_input(f"ee_{axis}"), self.get_input("threshold")
+            return value > threshold if self.get_input("above") else value < threshold
+
+    AxisThreshold.__name__ = AxisThreshold.__qualname__ = f"EE{axis.upper()}Threshold"
+    return AxisThreshold
+
+
+class SetMGGoal(ActionNode):
+    """Sets the motion generator's goal, mg_trans + mp_param (m), on the blackboard entry
+    `mg_goal`, and stays RUNNING while the reactive tree keeps choosing it."""
+
+    PORTS = tuple(input_port(f"{p}_{a}", PortType.FLOAT, unit="m") for p in ("mp_param", "mg_trans") for a in "xyz")
+
+    def __init__(self, name=None, **kwargs) -> None:
+        super().__init__(name, **kwargs)
+        self.halts = 0
+
+    def update(self) -> Status:
+        goal = [self.get_input(f"mg_trans_{a}") + self.get_input(f"mp_param_{a}") for a in "xyz"]
+        self.blackboard.set("mg_goal", np.array(goal))
+        return Status.RUNNING
+
+    def on_halt(self) -> None:
+        self.halts += 1
+
+
+def test_paper_obstacle_tree_v3_with_its_own_node_types():
+    reg = default_registry()
+    for cls in (EEPositionDistance, _axis_threshold("y"), _axis_threshold("z"), SetMGGoal):
+        reg.register(cls)
+    assert {"EEPositionDistance", "EEYThreshold", "EEZThreshold", "SetMGGoal"} <= set(reg.tags())
+    # Task frame at the target; via 1 up and back, via 2 over the obstacle, then the target.
+    trans = {"mg_trans_x": 0.55, "mg_trans_y": -0.3, "mg_trans_z": 0.12}
+    params = {"mp_1_x": 0.0, "mp_1_y": 0.45, "mp_1_z": 0.25,
+              "mp_2_x": 0.0, "mp_2_y": 0.15, "mp_2_z": 0.22,
+              "mp_3_x": 0.0, "mp_3_y": 0.0, "mp_3_z": 0.0}
+    board = {**trans, **params, "y_threshold": -0.1, "z_threshold": 0.3}
+    tree = load_tree_from_string(PAPER_SHAPED_V3, registry=reg, blackboard=board)
+    assert tree.tree_id == "ObstacleTree"
+    root = tree.root
+    assert isinstance(root, ReactiveFallback)
+    assert [type(c).__name__ for c in root.children] == \
+        ["EEPositionDistance", "ReactiveSequence", "ReactiveSequence", "SetMGGoal"]
+    assert [type(c).__name__ for c in root.children[1].children] == ["EEYThreshold", "SetMGGoal"]
+    assert [type(c).__name__ for c in root.children[2].children] == ["EEZThreshold", "SetMGGoal"]
+    assert root.children[1].children[0].get_input("above") is False
+    via_1, via_2, target = (tree.find(n) for n in ("goal_to_via_1", "goal_to_via_2", "goal_to_target"))
+
+    def tick(t: float, ee) -> Status:
+        for axis, value in zip("xyz", ee):
+            tree.blackboard.set(f"ee_{axis}", value)
+        return tree.tick(now=t)
+
+    def goal(i: int) -> list[float]:
+        return [trans[f"mg_trans_{a}"] + params[f"mp_{i}_{a}"] for a in "xyz"]
+
+    # Start: low and on the far side of both thresholds -> the last SetMGGoal (via 1).
+    assert tick(0.0, (0.55, 0.3, 0.12)) == Status.RUNNING
+    assert tree.active_node == "avoid/goal_to_via_1"
+    np.testing.assert_allclose(tree.blackboard.get("mg_goal"), goal(1))
+    # Above z_threshold -> the "cross" branch takes over and via 1 is halted.
+    assert tick(0.1, (0.55, 0.2, 0.32)) == Status.RUNNING
+    assert tree.active_node == "avoid/cross/goal_to_via_2" and via_1.halts == 1
+    np.testing.assert_allclose(tree.blackboard.get("mg_goal"), goal(2))
+    # Past y_threshold (below it, above="false") -> "descend", checked before "cross".
+    assert tick(0.2, (0.55, -0.15, 0.32)) == Status.RUNNING
+    assert tree.active_node == "avoid/descend/goal_to_target" and via_2.halts == 1
+    np.testing.assert_allclose(tree.blackboard.get("mg_goal"), goal(3))
+    # Coming down below z_threshold does not switch back: the y condition still holds.
+    assert tick(0.3, (0.55, -0.25, 0.2)) == Status.RUNNING
+    assert tree.active_node == "avoid/descend/goal_to_target"
+    # Back beyond y_threshold but low again: the fallback's last child once more.
+    assert tick(0.4, (0.55, -0.05, 0.2)) == Status.RUNNING
+    assert tree.active_node == "avoid/goal_to_via_1" and target.halts == 1
+    # Within 0.02 m of the target: the goal check succeeds and so does the tree.
+    tick(0.5, (0.55, -0.2, 0.2))
+    assert tick(0.6, (0.55, -0.29, 0.125)) == Status.SUCCESS
+    assert tree.active_node is None and target.halts == 2
+    # The same file without the extra node types is refused, naming the tag and its line.
+    with pytest.raises(BtmgError) as exc:
+        load_tree_from_string(PAPER_SHAPED_V3, blackboard=board)
+    assert_error(exc, tree="ObstacleTree", node="EEPositionDistance",
+                 line=line_of(PAPER_SHAPED_V3, "<EEPositionDistance"), message="unknown node")
 
 
 # ---------------------------------------------------------------- errors: tree, node, line

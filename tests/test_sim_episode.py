@@ -1,12 +1,17 @@
 """Closed-loop episodes in Drake: reaching, holding, pushing with contact, failures, determinism."""
 
+import re
+from contextlib import contextmanager
+
 import numpy as np
 import pytest
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RollPitchYaw
+from pydrake.systems.framework import EventStatus
 
 from btmg_oc import BtmgError
 from btmg_oc.bt.composites import Sequence
+from btmg_oc.bt.leaves import Sleep
 from btmg_oc.bt.motion_nodes import MoveTo
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.mg import ImpedanceGains
@@ -167,3 +172,79 @@ def test_bad_input(free_runner):
         EpisodeRunner(Scene(), controller="threads")
     with pytest.raises(BtmgError, match="mass expected a positive number of kg"):
         Scene(bodies=(FreeBody("b", Box((0.1, 0.1, 0.1)), mass=-1.0, position=(0.5, 0, 0.05)),))
+
+
+@contextmanager
+def nan_in_state(runner: EpisodeRunner, t: float, index: int):
+    """Write NaN into entry `index` of the plant's state [q; v] at simulated time `t`, from
+    inside Drake's `AdvanceTo` (a simulator monitor runs after every step), as a plant that
+    diverges there would. Yields the times at which it struck (one entry)."""
+    struck: list[float] = []
+
+    def monitor(root):
+        if not struck and root.get_time() >= t - 1e-6:
+            state = runner.plant.GetMyContextFromRoot(root).get_mutable_discrete_state_vector()
+            state.SetAtIndex(index, np.nan)
+            struck.append(root.get_time())
+        return EventStatus.Succeeded()
+
+    simulator = runner._simulator  # test-only access: the runner exposes no simulator
+    simulator.set_monitor(monitor)
+    try:
+        yield struck
+    finally:
+        simulator.clear_monitor()
+
+
+@pytest.fixture(scope="module", params=["stepped", "system"])
+def any_runner(request):
+    runner = EpisodeRunner(Scene(), controller=request.param)
+    assert runner.plant.num_positions() == 7  # the free scene's state is the arm's [q; v]
+    return runner
+
+
+# Where the NaN lands decides what notices it first. At t = 0.2 s, a tree tick (every 5th
+# control step): MoveTo reads a NaN TCP and raises BtmgError; a tree that does not read the TCP
+# (Sleep) lets the impedance law refresh its damping (every 10th step) and numpy's eigh raises
+# LinAlgError. At t = 0.204 s, between ticks: the law returns a NaN torque and Drake refuses it.
+@pytest.mark.parametrize("t_nan, tree, raised", [
+    (0.2, lambda: MoveTo("reach", position="0.6;0.1;0.2"), "BtmgError: tree 'MainTree', node <MoveTo name='reach'>"),
+    (0.2, lambda: Sleep("nap", msec=5000), "LinAlgError"),
+    (0.204, lambda: Sleep("nap", msec=5000), "RuntimeError: Actuation input port"),
+], ids=["tree-reads-nan-tcp", "law-linalg-error", "drake-refuses-nan-torque"])
+def test_nan_state_mid_episode_ends_it_as_diverged(any_runner, t_nan, tree, raised):
+    with nan_in_state(any_runner, t_nan, index=2) as struck:  # joint 3's position
+        result = any_runner.run(BehaviorTree(tree()), duration=2.0)
+    assert struck, "the state was never poisoned"
+    assert not result.success and result.finish_time is None
+    assert result.failure_reason == "diverged"
+    assert result.detail.startswith(f"the state became NaN or inf by t = {t_nan:.3f} s"), result.detail
+    assert raised in result.detail
+    assert result.duration == pytest.approx(t_nan, abs=1e-9)
+    tr = result.trace  # ends with the last tick before the NaN, all finite
+    assert tr.t[-1] < t_nan and np.isfinite(tr.q).all() and np.isfinite(tr.v).all()
+    # The runner is not left broken: the next episode starts from the scene's initial state.
+    after = any_runner.run(BehaviorTree(MoveTo("hold", position="0.6;0.1;0.2", hold=True)), duration=0.1)
+    assert after.failure_reason == "time-out" and np.isfinite(after.trace.q).all()
+
+
+def test_error_from_a_healthy_state_is_not_taken_for_divergence(any_runner):
+    # A genuine mistake (a blackboard key never set, met at t = 0.1 s) must stay visible.
+    tree = BehaviorTree(Sequence("s", children=[Sleep("nap", msec=100), MoveTo("go", position="{nowhere}")]))
+    with pytest.raises(BtmgError, match="blackboard key 'nowhere' was never set"):
+        any_runner.run(tree, duration=1.0)
+
+
+@pytest.mark.parametrize("controller", ["stepped", "system"])
+def test_interpenetrating_start_pose_ends_the_episode_as_diverged(controller):
+    # The box starts 30 mm deep in the table (its bottom at z = -0.03 m): more than the
+    # configured max_penetration (10 mm) at the first check, one tree period in.
+    box = FreeBody("box", Box((0.15, 0.15, 0.07)), mass=2.5, position=(0.6, 0.0, 0.005))
+    config = SimConfig()
+    runner = EpisodeRunner(Scene(bodies=(box,)), config, controller=controller)
+    result = runner.run(BehaviorTree(MoveTo("hold", position="0.45;0.2;0.4", hold=True)), duration=2.0)
+    assert not result.success and result.failure_reason == "diverged"
+    m = re.fullmatch(r"bodies interpenetrated by (\d+\.\d) mm at t = 0\.020 s", result.detail)
+    assert m, result.detail
+    assert float(m.group(1)) > 1e3 * config.max_penetration
+    assert result.duration == pytest.approx(config.tree_period)

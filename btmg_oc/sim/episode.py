@@ -4,12 +4,16 @@
 visualizer when asked) and runs any number of episodes on it, each from the scene's initial
 state. The controller runs in one of two equivalent ways: "stepped" (default) calls the
 `ControlLaw` once per control period and holds its torque on the plant's actuation port while
-Drake advances, which costs a few microseconds per period; "system" wires a `BtmgController`
-into the diagram, the Drake-native form, whose periodic event costs about 50 us more per
-period in pydrake (measured, see benchmarks/). Both apply torque k, computed from the state at
-t_k = k * control_period, over [t_k, t_k+1), and give the same trajectory (tested). An episode ends when the tree succeeds or fails, when the simulation
-diverges (NaN, runaway joint velocities, deep penetration) or reaches a joint limit, or at
-the time limit; it never raises out of `run` for a physical failure, it reports it.
+Drake advances; "system" wires a `BtmgController` into the diagram, the Drake-native form,
+which is slightly slower in pydrake (a Python event per period; the figures are in
+benchmarks/README.md). Both apply torque k, computed from the state at t_k = k *
+control_period, over [t_k, t_k+1), and give the same trajectory (tested). An episode ends when
+the tree succeeds or fails, when the simulation diverges (NaN, runaway joint velocities, deep
+penetration) or reaches a joint limit, or at the time limit; it never raises out of `run` for
+a physical failure, it reports it. A diverged state also ends the episode when something
+downstream of it raises first (the tree reading a NaN TCP, the impedance law's linear
+algebra, Drake refusing a NaN torque, a contact solver that did not converge); an exception
+raised from a healthy, finite state is a genuine error and propagates.
 """
 
 from __future__ import annotations
@@ -206,8 +210,11 @@ class EpisodeRunner:
                         control(step)
                 else:
                     sim.AdvanceTo(last * period)
-            except RuntimeError as exc:  # a solver failure is a diverged simulation
-                reason, detail = "diverged", f"Drake stopped at t = {root.get_time():.3f} s: {str(exc).splitlines()[0]}"
+            except Exception as exc:  # diverged, or a genuine error that is raised again
+                problem = self._divergence(exc, plant_context)
+                if problem is None:
+                    raise
+                reason, detail = problem
                 break
             t_tick = last * period
             recorder.sample(t_tick, plant_context, law)
@@ -256,6 +263,26 @@ class EpisodeRunner:
         sim.Initialize()
         sim.AdvanceTo(duration)
         return time.perf_counter() - wall0
+
+    def _divergence(self, exc: Exception, plant_context) -> tuple[str, str] | None:
+        """("diverged", detail) when `exc`, raised while stepping, comes from a diverged
+        simulation; None when it is a genuine error, to be raised.
+
+        Diverged: the plant's state is NaN or inf (whatever raised, the tree reading the TCP,
+        the impedance law's linear algebra or Drake refusing a NaN torque, only followed it), or
+        Drake itself failed (a RuntimeError: a contact solver that did not converge, a NaN on
+        an input port). Only the exceptional path reads the state here, so a normal episode
+        computes exactly what it did without this check.
+        """
+        t = plant_context.get_time()
+        text = str(exc).strip()
+        message = f"{type(exc).__name__}: {text.splitlines()[0] if text else '(no message)'}"
+        x = self._plant.GetPositionsAndVelocities(plant_context)
+        if not np.all(np.isfinite(x)):
+            return "diverged", f"the state became NaN or inf by t = {t:.3f} s, and stepping on from it raised {message}"
+        if isinstance(exc, RuntimeError):  # Drake's own failure
+            return "diverged", f"Drake stopped at t = {t:.3f} s: {text.splitlines()[0] if text else message}"
+        return None
 
     def _check(self, plant_context) -> tuple[str, str] | None:
         cfg = self.config

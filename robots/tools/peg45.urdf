@@ -3,11 +3,12 @@
   Tool peg45: a cubic peg with 45 mm sides and 0.10 m long, mounted on the flange along its z
   axis; the frame `tcp` is the centre of the peg's tip face, z pointing out of the tool.
   Solid aluminium (2700 kg/m^3): m = 2700 * 0.045 * 0.045 * 0.10 = 0.5468 kg; inertia of a
-  box about its centre, m/12 (b^2 + c^2).
+  box about its centre, m/12 (b^2 + c^2). The visual material `peg_aluminium` is only its
+  colour; friction and the contact model are set on the collision geometry below.
   The root link is welded to the arm's `flange` frame by btmg_oc.robot.
 -->
 <robot name="peg45" xmlns:drake="http://drake.mit.edu">
-  <material name="peg_steel"><color rgba="0.75 0.75 0.78 1.0"/></material>
+  <material name="peg_aluminium"><color rgba="0.75 0.75 0.78 1.0"/></material>
   <link name="peg45">
     <inertial>
       <origin xyz="0 0 0.05"/>
@@ -17,12 +18,12 @@
     <visual>
       <origin xyz="0 0 0.05"/>
       <geometry><box size="0.045 0.045 0.10"/></geometry>
-      <material name="peg_steel"/>
+      <material name="peg_aluminium"/>
     </visual>
     <collision>
       <origin xyz="0 0 0.05"/>
       <geometry><box size="0.045 0.045 0.10"/></geometry>
-      <!-- Read by Drake only: steel on the objects' plastic or wood, and a rigid peg under
+      <!-- Read by Drake only: aluminium on the objects' plastic or wood, and a rigid peg under
            hydroelastic contact. -->
       <drake:proximity_properties>
         <drake:mu_static value="0.4"/>
