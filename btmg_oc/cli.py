@@ -145,8 +145,9 @@ def cmd_task(args: argparse.Namespace) -> int:
 
 
 def cmd_episode(args: argparse.Namespace) -> int:
-    from btmg_oc.tasks import get_task
+    from btmg_oc.tasks import check_record_path, get_task
 
+    check_record_path(args.record, "--record")  # before any simulation (Task.evaluate checks it too)
     task = get_task(args.task)
     v = _complete(task.variation_space, _assignments(args.variation, "variation"), task.nominal_variation, "variation")
     theta = _complete(task.parameter_space, _assignments(args.theta, "theta"), task.reference_theta, "theta")
@@ -236,6 +237,10 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
     from pathlib import Path
 
+    out = Path(args.out)  # checked before fitting, which takes a while
+    if out.is_dir() or not out.parent.is_dir():
+        raise BtmgError(f"--out: expected a model file path in an existing folder, got {args.out!r}"
+                        + (": it is a folder" if out.is_dir() else f": no folder {str(out.parent)!r}"))
     source = Path(args.storage)
     data = Dataset.load(source) if source.suffix in (".parquet", ".csv") else Dataset.from_storage(args.storage, task=args.task)
     names = METHOD_NAMES if args.method == "all" else (args.method,)
@@ -250,7 +255,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
 def cmd_query(args: argparse.Namespace) -> int:
     from btmg_oc.perf import load_model
+    from btmg_oc.tasks import check_record_path
 
+    check_record_path(args.record, "--record")
     methods = load_model(args.model)
     model = methods.get(args.method)
     names = model.variation_names_

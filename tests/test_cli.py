@@ -33,6 +33,7 @@ def test_ik_prints_solution(capsys):
         (["robot", "--robot", "ur5"], "robot: expected one of ['iiwa14']"),
         (["ik", "0.5", "0", "0.2", "--q0", "0", "0"], "q0: expected 7 finite values (rad)"),
         (["ik", "0.5", "nan", "0.2"], "position: expected 3 finite values (m), got NaN or inf"),
+        (["fit", "no-such-campaign.journal", "--out", "no-such-folder/m.model"], "--out: expected a model file path in an existing folder"),
     ],
 )
 def test_bad_input_exits_2_without_traceback(args, message):
@@ -84,3 +85,63 @@ def test_task_and_episode_commands(capsys):
     assert out.returncode == 2 and "--theta nonsense: unknown name" in out.stderr
     out = run_cli("episode", "push", "--variation", "start_x=abc")
     assert out.returncode == 2 and "expected a number" in out.stderr
+
+
+def test_task_push_prints_spaces_with_bounds_and_units(capsys):
+    import re
+
+    from btmg_oc.tasks import get_task
+
+    assert main(["task", "push"]) == 0
+    out = capsys.readouterr().out
+    assert "variation v (4-D)" in out and "parameters theta (4-D)" in out and "episode limit 12 s" in out
+    assert "start_offset_y     [-0.11, -0.08] m" in out and "start_x            [0.47, 0.63] m" in out
+    task = get_task("push")
+    for p in (*task.variation_space.extrinsic, *task.parameter_space.extrinsic):
+        assert re.search(rf"^  {p.name}\s+\[{p.lower:g}, {p.upper:g}\] {p.unit} ", out, re.M), p.name
+
+
+def test_push_episode_with_options_and_recording(capsys, tmp_path, monkeypatch):
+    """`episode push` with a variation, a θ entry, seed, shift and a recording (relative path,
+    its folder made): the printed values are the ones given, and consistent with each other."""
+    import re
+
+    monkeypatch.chdir(tmp_path)
+    args = ["episode", "push", "--variation", "start_x=0.5", "--theta", "start_offset_x=-0.03",
+            "--seed", "1", "--shift", "reality", "--record", "tmp/x.html"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "task push, seed 1, shift reality" in out
+    assert "variation: start_x=0.5, start_y=-0.14, goal_x=0.55, goal_y=0.186667" in out
+    assert "theta:     start_offset_x=-0.03, start_offset_y=-0.1, goal_offset_x=-0.031, goal_offset_y=-0.075" in out
+    metrics = {m[0]: float(m[1]) for m in re.findall(r"^  (\w+)\s+(\S+)$", out, re.M)}
+    assert set(metrics) == {"position_error_m", "orientation_error_deg", "total_reward"}
+    reward, feasible = re.search(r"^reward (\S+), feasible (yes|no)$", out, re.M).groups()
+    assert float(reward) == pytest.approx(metrics["total_reward"], abs=0.006)
+    success = "episode:   success" in out
+    # reality: the push task allows 4 mm more than the nominal 11 mm
+    expected = success and metrics["position_error_m"] < 0.015 and metrics["orientation_error_deg"] < 30.0
+    assert (feasible == "yes") == expected
+    assert "recording written to tmp/x.html" in out
+    html = (tmp_path / "tmp" / "x.html").read_text()
+    assert len(html) > 100_000 and html.lstrip().startswith("<!DOCTYPE html>") and html.rstrip().endswith("</html>")
+    assert not re.search(r"<script[^>]*\ssrc=", html), "a self-contained recording loads no external script"
+
+
+def test_bad_record_path_fails_before_the_episode(tmp_path, capsys, monkeypatch):
+    from btmg_oc.errors import BtmgError
+    from btmg_oc.tasks import get_task
+
+    blocker = tmp_path / "afile"
+    blocker.write_text("")
+    out = run_cli("episode", "obstacle", "--record", str(blocker / "sub" / "x.html"))
+    assert out.returncode == 2 and "Traceback" not in out.stderr and out.stdout == ""
+    assert out.stderr.count("\n") == 1
+    assert "--record: expected a writable file path for the HTML recording (FILE.html, in a folder)" in out.stderr
+    assert f"{str(blocker)!r} is a file, not a folder" in out.stderr
+    assert main(["episode", "push", "--record", str(tmp_path)]) == 2
+    assert "--record: expected" in capsys.readouterr().err
+    task = get_task("push")
+    monkeypatch.setattr(task, "runner", lambda *a, **k: pytest.fail("simulated despite a bad record path"))
+    with pytest.raises(BtmgError, match=r"^record: expected .*is a file, not a folder"):
+        task.evaluate(task.reference_theta, task.nominal_variation, record=blocker / "x.html")

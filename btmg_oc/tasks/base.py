@@ -10,6 +10,7 @@ task documents. Units SI.
 from __future__ import annotations
 
 import dataclasses
+import os
 from abc import ABC, abstractmethod
 from collections import OrderedDict
 from collections.abc import Mapping
@@ -130,6 +131,33 @@ class TaskResult:
     @property
     def wall_time(self) -> float:
         return self.episode.wall_time
+
+
+RECORD_FORM = "a writable file path for the HTML recording (FILE.html, in a folder)"
+
+
+def check_record_path(record: object, field: str = "record") -> Path | None:
+    """`record` as a `Path` a recording can be written to, checked before an episode runs (so
+    a bad path fails at once, not after the simulation): not a folder, its nearest existing
+    parent a writable folder (missing folders below it are made when the recording is
+    written). None stays None. Raises `BtmgError` naming `field` otherwise."""
+    if record is None:
+        return None
+    if not isinstance(record, str | os.PathLike) or not str(record).strip():
+        raise BtmgError(f"{field}: expected {RECORD_FORM}, got {record!r}")
+    path = Path(record)
+    if path.is_dir():
+        raise BtmgError(f"{field}: expected {RECORD_FORM}, got {str(record)!r}: it is a folder")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise BtmgError(f"{field}: expected {RECORD_FORM}, got {str(record)!r}: the file is not writable")
+    for parent in path.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise BtmgError(f"{field}: expected {RECORD_FORM}, got {str(record)!r}: {str(parent)!r} is a file, not a folder")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise BtmgError(f"{field}: expected {RECORD_FORM}, got {str(record)!r}: folder {str(parent)!r} is not writable")
+            break
+    return path
 
 
 def space_from_config(entries: Mapping[str, Mapping[str, object]], label: str, where: str) -> ParameterSpace:
@@ -272,10 +300,12 @@ class Task(ABC):
         meshcat: Meshcat | None = None,
     ) -> TaskResult:
         """Run θ on variation v and score it. `shift="reality"` applies the shifted setting;
-        `record` writes a Meshcat HTML recording; `meshcat` shows it live (real time)."""
+        `record` writes a Meshcat HTML recording (its path is checked before the episode
+        runs); `meshcat` shows it live (real time)."""
         th = self.check_theta(theta)
         v = self.check_variation(variation)
         shift_name, perturbation = self.shift_named(shift)
+        record = check_record_path(record)
         scene = perturbation.apply_scene(self.scene(v))
         config = perturbation.apply_config(self.sim_config)
         if meshcat is not None:
