@@ -25,7 +25,8 @@
   drives' harmonic gears have joint friction of this order; the published description has
   none). Drake integrates it implicitly. It keeps the light wrist's rotational mode stable under
   a Cartesian impedance law computed every 4 ms: without it (or with 0.5) that mode grows
-  into a limit cycle or diverges for some targets (measured; see the runtime issue's note).
+  into a limit cycle for some targets (measured by `python -m benchmarks.sim_sweep`; the
+  table is in docs/runtime.md).
 
   Geometry: primitives only (cylinders and spheres sized to the arm's housings), so Drake
   needs no meshes and contact queries stay fast.
