@@ -2,6 +2,7 @@
 and on a Dask LocalCluster, resumption after SIGKILL, datasets K, E, T."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -38,8 +39,17 @@ def test_small_campaign_end_to_end(task_name, tmp_path):
     for i, res in enumerate(result.variations):
         np.testing.assert_allclose(theta_star[i], res.best_theta)
         assert flags[i] == res.best_feasible
-    # Every trial kept its metrics and wall time.
-    assert all(f"metric:{m}" in data.table for m in ("total_reward",))
+    # Every trial kept the task's own metrics and its wall time.
+    own = {"obstacle": ("finish_time_s",), "push": ("position_error_m", "orientation_error_deg")}[task_name]
+    assert set(own) <= set(task.report_metrics)
+    for m in ("total_reward", *own):
+        column = data.table[f"metric:{m}"]
+        assert column.notna().all(), m
+    if task_name == "obstacle":
+        assert ((data.table["metric:finish_time_s"] > 0) & (data.table["metric:finish_time_s"] <= task.duration + 1e-9)).all()
+    else:
+        assert (data.table["metric:position_error_m"] >= 0).all()
+        assert data.table["metric:orientation_error_deg"].between(0, 180).all()
     assert (data.table["wall_time_s"] > 0).all()
     for suffix in (".parquet", ".csv"):
         path = data.save(tmp_path / f"d{suffix}")
@@ -47,6 +57,7 @@ def test_small_campaign_end_to_end(task_name, tmp_path):
 
 
 def _count_finished(storage) -> int:
+    """Trials in the storage (the running ones too)."""
     import optuna
 
     total = 0
@@ -55,41 +66,255 @@ def _count_finished(storage) -> int:
     return total
 
 
-def test_resume_after_sigkill_matches_uninterrupted_run(tmp_path):
-    args = ["learn", "obstacle", "--variations", "2", "--iterations", "12", "--startup", "4", "--workers", "1", "--seed", "5", "--quiet"]
-    killed = tmp_path / "killed.journal"
-    proc = subprocess.Popen([sys.executable, "-m", "btmg_oc.cli", *args, "--storage", str(killed)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+CLI = [sys.executable, "-m", "btmg_oc.cli"]
+# The resume tests' campaign: 2 obstacle variations x 12 iterations.
+SIGKILL_ARGS = ["learn", "obstacle", "--variations", "2", "--iterations", "12", "--startup", "4", "--seed", "5", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted_12(tmp_path_factory):
+    """The resume tests' campaign run without interruption (on 2 workers: the executor does not
+    change the trials)."""
+    clean = tmp_path_factory.mktemp("clean") / "clean.journal"
+    out = subprocess.run([*CLI, *SIGKILL_ARGS, "--workers", "2", "--storage", str(clean)], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    return Dataset.from_storage(clean)
+
+
+def _children(pid: int) -> list[int]:
+    """Living child processes of `pid` (Linux /proc)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid and fields[0] != "Z":
+                out.append(int(entry))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has stopped for good
+    except OSError:
+        return False
+
+
+def _kill_part_way(args, storage, at_least: int) -> list[int]:
+    """Start the CLI campaign, SIGKILL it once `at_least` trials are in `storage`; its child
+    processes at that moment."""
+    proc = subprocess.Popen([*CLI, *args, "--storage", str(storage)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
-    while time.time() < deadline and (not killed.exists() or _count_finished(killed) < 8):
+    while time.time() < deadline and proc.poll() is None and (not storage.exists() or _count_finished(storage) < at_least):
         time.sleep(0.2)
+    assert proc.poll() is None, "the campaign ended before it could be killed"
+    children = _children(proc.pid)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    partial = Dataset.from_storage(killed)
-    assert 5 <= len(partial.table) < 24  # killed part-way through the campaign
-    out = subprocess.run([sys.executable, "-m", "btmg_oc.cli", *args, "--storage", str(killed)], capture_output=True, text=True, timeout=600)
-    assert out.returncode == 0, out.stderr
-    resumed = Dataset.from_storage(killed)
-    clean = tmp_path / "clean.journal"
-    out = subprocess.run([sys.executable, "-m", "btmg_oc.cli", *args, "--storage", str(clean)], capture_output=True, text=True, timeout=600)
-    assert out.returncode == 0, out.stderr
-    uninterrupted = Dataset.from_storage(clean)
-    assert len(resumed.table) == 24
+    return children
+
+
+def _check_resumed(partial: Dataset, resumed: Dataset, uninterrupted: Dataset, n_trials: int) -> None:
+    assert len(resumed.table) == n_trials
+    assert not resumed.table.duplicated(["variation_index", "trial_index"]).any()
     # Nothing finished before the kill was re-run or lost: the resumed dataset starts with it.
-    head = resumed.table.merge(partial.table[["variation_index", "trial_index"]], on=["variation_index", "trial_index"])
-    assert len(head) == len(partial.table)
+    keys = ["variation_index", "trial_index"]
+    head = resumed.table.merge(partial.table[keys], on=keys)
+    assert head.equals(partial.table)  # the very same records, wall times included
     assert COMPARED(resumed).equals(COMPARED(uninterrupted))
 
 
-def test_dask_local_cluster_campaign(tmp_path):
+# The small campaign of the executor tests: 2 obstacle variations x 6 iterations.
+V6 = np.array([[0.20, 0.30, 0.285], [0.10, 0.15, 0.295]])  # obstacle_height, _width, _position
+SETTINGS6 = BOSettings(n_iterations=6, n_startup=3)
+ARGS6 = ["learn", "obstacle", "--iterations", "6", "--startup", "3", "--seed", "0", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def serial_6(tmp_path_factory):
+    """The executor tests' campaign, run in this process: what every executor must give."""
+    storage = tmp_path_factory.mktemp("serial") / "serial.journal"
+    run_campaign("obstacle", V6, n_iterations=6, storage=storage, executor="serial", seed=0, progress=False, settings=SETTINGS6)
+    return Dataset.from_storage(storage)
+
+
+def test_cli_variations_csv_on_an_rdb_url(tmp_path, serial_6):
+    """`btmg-oc learn --variations-file FILE.csv` with 2 local workers writing to an SQLite URL,
+    then `btmg-oc dataset URL --export`: the serial run's trials."""
+    import pandas as pd
+
+    names = get_task("obstacle").variation_space.names
+    csv = tmp_path / "variations.csv"
+    pd.DataFrame(V6, columns=list(names)).to_csv(csv, index=False, float_format="%.17g")
+    url = f"sqlite:///{tmp_path / 'campaign.db'}"
+    out = subprocess.run([*CLI, *ARGS6, "--variations-file", str(csv), "--workers", "2", "--storage", url],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert "obstacle-v000" in out.stdout and "obstacle-v001" in out.stdout
+    data = Dataset.from_storage(url)
+    assert COMPARED(data).equals(COMPARED(serial_6))
+    export = tmp_path / "k.csv"
+    out = subprocess.run([*CLI, "dataset", url, "--export", str(export)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "12 evaluations over 2 variations" in out.stdout
+    assert Dataset.load(export).equals(data)
+
+
+def test_dask_local_cluster_campaign_from_cli_and_json(tmp_path, serial_6):
+    """`btmg-oc learn --variations-file FILE.json --dask --workers 2`: a real LocalCluster on
+    loopback (in the CLI's process) runs the campaign; the serial run's trials."""
+    import json
+
+    names = get_task("obstacle").variation_space.names
+    spec = tmp_path / "variations.json"
+    spec.write_text(json.dumps([dict(zip(names, row)) for row in V6.tolist()]))
     storage = tmp_path / "dask.journal"
-    V = get_task("obstacle").sample_variations(2, "lhs", seed=2)
-    result = run_campaign("obstacle", V, n_iterations=6, storage=storage, executor="dask", workers=2, seed=0, progress=False,
-                          settings=BOSettings(n_iterations=6, n_startup=3))
-    assert [r.n_trials for r in result.variations] == [6, 6]
-    serial = tmp_path / "serial.journal"
-    run_campaign("obstacle", V, n_iterations=6, storage=serial, executor="serial", seed=0, progress=False,
-                 settings=BOSettings(n_iterations=6, n_startup=3))
-    assert COMPARED(Dataset.from_storage(storage)).equals(COMPARED(Dataset.from_storage(serial)))
+    out = subprocess.run([*CLI, *ARGS6, "--variations-file", str(spec), "--dask", "--workers", "2", "--storage", str(storage)],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert re.search(r"obstacle-v000 +\d+/6 ", out.stdout) and re.search(r"obstacle-v001 +\d+/6 ", out.stdout), out.stdout
+    assert COMPARED(Dataset.from_storage(storage)).equals(COMPARED(serial_6))
+
+
+def _bar_counts(err: str, desc: str, total: int) -> list[tuple[int, str]]:
+    """(count, line) of every rendering of the tqdm bar `desc` in captured stderr."""
+    out = []
+    for seg in err.replace("\n", "\r").split("\r"):
+        m = re.match(rf"{re.escape(desc)}:.*\| (\d+)/{total} \[", seg)
+        if m:
+            out.append((int(m.group(1)), seg))
+    return out
+
+
+def test_serial_progress_moves_with_every_trial(tmp_path, capsys):
+    run_campaign("obstacle", V6, n_iterations=3, storage=tmp_path / "p.journal", executor="serial", seed=0, progress=True,
+                 settings=BOSettings(n_iterations=3, n_startup=1, sampler="random"))
+    err = capsys.readouterr().err
+    for name in ("obstacle-v000", "obstacle-v001"):  # a bar of its own, trial by trial
+        seen = _bar_counts(err, name, 3)
+        counts = [c for c, _ in seen]
+        assert {1, 2, 3} <= set(counts) and counts == sorted(counts), (name, err)
+        assert any(re.search(r"trial/s|s/trial", line) and "best_feasible=" in line and "feasible=" in line for c, line in seen if c > 1)
+    counts = [c for c, _ in _bar_counts(err, "obstacle campaign", 6)]
+    assert {2, 4, 5, 6} <= set(counts) and counts == sorted(counts), err  # not only once per variation
+
+
+def test_orphaned_worker_exits():
+    """The portable half of "workers die with the campaign": a worker whose parent is not the
+    campaign process any more exits (after its trial; Linux kills it at once besides)."""
+    code = "import btmg_oc.learn.campaign as c; c._PARENT_PID = {pid}; c._exit_if_orphaned(); print('alive')"
+    out = subprocess.run([sys.executable, "-c", code.format(pid=os.getpid())], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "alive", out.stderr  # its parent is this process
+    out = subprocess.run([sys.executable, "-c", code.format(pid=1)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1 and out.stdout == "", out.stderr
+
+
+def test_workers_must_be_a_positive_integer(tmp_path):
+    storage = tmp_path / "w.journal"
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(BtmgError, match=r"workers: expected a positive integer \(or None: the number of cores\), got"):
+            run_campaign("obstacle", V6, n_iterations=2, storage=storage, workers=bad, progress=False)
+    assert not storage.exists()  # refused before anything was written
+    out = subprocess.run([*CLI, *ARGS6, "--variations", "1", "--workers", "0", "--storage", str(storage)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "workers: expected a positive integer" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_resume_after_sigkill_matches_uninterrupted_run(tmp_path, uninterrupted_12):
+    args = [*SIGKILL_ARGS, "--workers", "1"]
+    killed = tmp_path / "killed.journal"
+    _kill_part_way(args, killed, 8)
+    partial = Dataset.from_storage(killed)
+    assert 5 <= len(partial.table) < 24  # killed part-way through the campaign
+    out = subprocess.run([*CLI, *args, "--storage", str(killed)], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    _check_resumed(partial, Dataset.from_storage(killed), uninterrupted_12, 24)
+
+
+def test_resume_after_sigkill_with_two_workers(tmp_path, uninterrupted_12):
+    """SIGKILL of a campaign on 2 local worker processes: the workers die with it (none goes on
+    writing to the journal to race the rerun), and the rerun completes the same trials."""
+    args = [*SIGKILL_ARGS, "--workers", "2"]
+    killed = tmp_path / "killed.journal"
+    children = _kill_part_way(args, killed, 8)
+    assert len(children) >= 2  # the two workers (and multiprocessing's resource tracker)
+    deadline = time.time() + 10
+    while time.time() < deadline and any(map(_alive, children)):
+        time.sleep(0.1)
+    assert not [pid for pid in children if _alive(pid)], "worker processes outlived the killed campaign"
+    size = killed.stat().st_size
+    time.sleep(1.0)
+    assert killed.stat().st_size == size  # nobody writes any more
+    partial = Dataset.from_storage(killed)
+    assert 2 <= len(partial.table) < 24
+    out = subprocess.run([*CLI, *args, "--storage", str(killed)], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    _check_resumed(partial, Dataset.from_storage(killed), uninterrupted_12, 24)
+
+
+def test_study_missing_attributes_is_refused_then_repaired(tmp_path):
+    """A kill while a study's attributes were written one by one (the former order wrote the
+    variation index last): the dataset refuses such a study, naming it; rerunning the
+    campaign writes what is missing and gives the uninterrupted run's trials."""
+    import optuna
+
+    from btmg_oc.learn.bo import _derived_seed
+
+    task = get_task("obstacle")
+    V = task.sample_variations(3, "lhs", seed=7)
+    settings = BOSettings(n_iterations=1, n_startup=1, sampler="random")
+    storage = tmp_path / "c.journal"
+    run_campaign("obstacle", V[:1], n_iterations=1, storage=storage, executor="serial", seed=0, progress=False, settings=settings)
+    # obstacle-v001: everything but its index, with a finished trial.
+    learn_variation(task, V[1], n_iterations=1, seed=_derived_seed(0, 1, 3), storage=storage, study_name="obstacle-v001",
+                    settings=settings)
+    # obstacle-v002: killed right after its first attributes, no trial.
+    half = optuna.create_study(storage=open_storage(storage), study_name="obstacle-v002", direction="maximize")
+    half.set_user_attr("task", "obstacle")
+    half.set_user_attr("variation", V[2].tolist())
+    with pytest.raises(BtmgError, match="study 'obstacle-v001': has no variation index"):
+        Dataset.from_storage(storage)
+    run_campaign("obstacle", V, n_iterations=1, storage=storage, executor="serial", seed=0, progress=False, settings=settings)
+    attrs = [optuna.load_study(study_name=f"obstacle-v00{i}", storage=open_storage(storage)).user_attrs for i in range(3)]
+    assert [a["index"] for a in attrs] == [0, 1, 2]
+    assert all(a.keys() == attrs[0].keys() for a in attrs)
+    repaired = Dataset.from_storage(storage)
+    assert repaired.table["variation_index"].tolist() == [0, 1, 2]
+    clean = tmp_path / "clean.journal"
+    run_campaign("obstacle", V, n_iterations=1, storage=clean, executor="serial", seed=0, progress=False, settings=settings)
+    assert COMPARED(repaired).equals(COMPARED(Dataset.from_storage(clean)))
+    # A half-written study is left out while it has no finished trial, and refused, named, once it has.
+    other = open_storage(tmp_path / "other.journal")
+    half = optuna.create_study(storage=other, study_name="obstacle-v000", direction="maximize")
+    half.set_user_attr("task", "obstacle")
+    with pytest.raises(BtmgError, match="holds no btmg-oc study"):
+        Dataset.from_storage(other)
+    half.add_trial(optuna.trial.create_trial(params={}, distributions={}, value=1.0))
+    with pytest.raises(BtmgError, match="study 'obstacle-v000': lacks the attribute.*variation, variation_names"):
+        Dataset.from_storage(other)
+    # A study without its index and without trials, beside indexed ones, is left out.
+    lone = open_storage(tmp_path / "lone.journal")
+    first = optuna.create_study(storage=lone, study_name="obstacle-v000", direction="maximize")
+    for key, value in attrs[0].items():
+        first.set_user_attr(key, value)
+    for t in optuna.load_study(study_name="obstacle-v000", storage=open_storage(storage)).get_trials():
+        first.add_trial(t)
+    empty = optuna.create_study(storage=lone, study_name="obstacle-v001", direction="maximize")
+    for key, value in attrs[1].items():
+        if key != "index":
+            empty.set_user_attr(key, value)
+    assert Dataset.from_storage(lone).table.equals(repaired.table.iloc[:1])
+    # Two studies of one index.
+    twice = open_storage(tmp_path / "twice.journal")
+    for name in ("obstacle-v000", "obstacle-v000-copy"):
+        copy = optuna.create_study(storage=twice, study_name=name, direction="maximize")
+        for key, value in attrs[0].items():
+            copy.set_user_attr(key, value)
+    with pytest.raises(BtmgError, match="study 'obstacle-v000-copy': variation index 0 is also that of study 'obstacle-v000'"):
+        Dataset.from_storage(twice)
 
 
 def test_same_seed_same_dataset_and_seed_matters(tmp_path):

@@ -80,6 +80,34 @@ def _finished(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
     return [t for t in study.get_trials(deepcopy=False) if t.state == TrialState.COMPLETE]
 
 
+def _write_study_attrs(study: optuna.Study, task: Task, v: np.ndarray, seed: int, settings: BOSettings, index: int | None) -> None:
+    """The study's own attributes (storage.STUDY_ATTRS, and `index` in a campaign), written
+    before its first trial; on a resumed study, the ones a killed process left unwritten.
+    "task" comes last: a study that has it has all the others."""
+    name = study.study_name
+    expected = {
+        "index": None if index is None else int(index),
+        "variation": v.tolist(),
+        "variation_names": list(task.variation_space.names),
+        "theta_names": list(task.parameter_space.names),
+        "variation_bounds": task.variation_space.bounds.tolist(),
+        "theta_bounds": task.parameter_space.bounds.tolist(),
+        "seed": int(seed),
+        "sampler": settings.sampler,
+        "task": task.name,
+    }
+    attrs = study.user_attrs
+    if "task" in attrs and attrs["task"] != task.name:
+        raise BtmgError(f"study {name!r}: belongs to task {attrs['task']!r}, not {task.name!r}")
+    if "variation" in attrs and not np.allclose(attrs["variation"], v):
+        raise BtmgError(f"study {name!r}: already holds variation {attrs['variation']}, not {v.tolist()}")
+    if index is not None and "index" in attrs and attrs["index"] != int(index):
+        raise BtmgError(f"study {name!r}: already holds variation index {attrs['index']}, not {int(index)}")
+    for key, value in expected.items():
+        if key not in attrs and value is not None:
+            study.set_user_attr(key, value)
+
+
 def learn_variation(
     task: Task,
     variation: object,
@@ -105,20 +133,7 @@ def learn_variation(
     # bars say what matters.
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     study = optuna.create_study(storage=storage, study_name=name, direction="maximize", load_if_exists=True)
-    attrs = study.user_attrs
-    if "variation" in attrs and not np.allclose(attrs["variation"], v):
-        raise BtmgError(f"study {name!r}: already holds variation {attrs['variation']}, not {v.tolist()}")
-    if "variation" not in attrs:
-        study.set_user_attr("task", task.name)
-        study.set_user_attr("variation", v.tolist())
-        study.set_user_attr("variation_names", list(task.variation_space.names))
-        study.set_user_attr("theta_names", list(task.parameter_space.names))
-        study.set_user_attr("variation_bounds", task.variation_space.bounds.tolist())
-        study.set_user_attr("theta_bounds", task.parameter_space.bounds.tolist())
-        study.set_user_attr("seed", int(seed))
-        study.set_user_attr("sampler", settings.sampler)
-        if index is not None:
-            study.set_user_attr("index", int(index))
+    _write_study_attrs(study, task, v, seed, settings, index)
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING)):
         # Left by a killed process: its evaluation never finished and is redone below.
         study.tell(t.number, state=TrialState.FAIL)

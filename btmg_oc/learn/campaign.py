@@ -3,8 +3,13 @@ local processes, a Dask cluster, or in this process; with progress bars; resumab
 
 from __future__ import annotations
 
+import ctypes
+import numbers
+import os
+import signal
+import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, wait as wait_futures
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -48,17 +53,49 @@ def _one_thread_per_worker() -> None:
         pass
 
 
-def _learn_job(task_name: str, storage: str, index: int, variation: list[float], settings: BOSettings, seed: int) -> VariationResult:
-    """One variation's study, run to completion (in a worker process)."""
+_PARENT_PID: int | None = None  # in a local worker process: the campaign process's id
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def _local_worker_init(parent_pid: int) -> None:
+    """Initialiser of the local worker processes: they die with the campaign process, so that
+    a killed campaign leaves none writing to its storage (a rerun would race them). On Linux
+    the kernel kills them (PR_SET_PDEATHSIG; it fires when the thread that started the worker
+    ends, and run_campaign starts them in its own thread and waits there); elsewhere, and for a
+    parent already gone when this runs, a worker exits once it finds itself orphaned (checked
+    after every trial)."""
+    global _PARENT_PID
+    _PARENT_PID = parent_pid
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):  # no prctl: the check after each trial remains
+            pass
+    _exit_if_orphaned()
+    _one_thread_per_worker()
+
+
+def _exit_if_orphaned(_trial: object = None) -> None:
+    if _PARENT_PID is not None and os.getppid() != _PARENT_PID:
+        os._exit(1)  # the campaign process is gone; its rerun redoes this worker's open trial
+
+
+def _learn_job(task_name: str, storage: str, index: int, variation: list[float], settings: BOSettings, seed: int,
+               on_trial: Callable[[optuna.trial.FrozenTrial], None] | None = None) -> VariationResult:
+    """One variation's study, run to completion (in a worker process, or in this one)."""
     task = get_task(task_name)
     return learn_variation(
         task, variation, n_iterations=settings.n_iterations, seed=_derived_seed(seed, index, 3),
         storage=storage, study_name=study_name_for(task_name, index), settings=settings, index=index,
+        on_trial=on_trial if on_trial is not None else _exit_if_orphaned,
     )
 
 
 class _Progress:
-    """Overall and per-variation progress bars, polled from the storage (works for any executor)."""
+    """Overall and per-variation progress bars (trials, trials per second, ETA, best feasible
+    reward and feasible trials so far), polled from the storage: works for any executor. The
+    serial executor polls after every trial, the others every second."""
 
     def __init__(self, storage: str, task: str, n_variations: int, n_iterations: int, enabled: bool) -> None:
         self.enabled = enabled
@@ -67,38 +104,55 @@ class _Progress:
         self.storage = open_storage(storage)
         self.names = [study_name_for(task, i) for i in range(n_variations)]
         self.n_iterations = n_iterations
-        self.total = tqdm(total=n_variations * n_iterations, desc=f"{task} campaign", unit="trial", position=0, dynamic_ncols=True)
+        self.done: dict[str, tuple[int, int, float]] = {}  # finished studies: (trials, feasible, best feasible)
+        self.counts = {name: n for name, (n, _, _) in self._stats().items()}  # trials already there (a resumed campaign)
+        # `initial`: the rates and ETAs count only the trials run now.
+        self.total = tqdm(total=n_variations * n_iterations, initial=sum(self.counts.values()), desc=f"{task} campaign",
+                          unit="trial", position=0, dynamic_ncols=True)
         self.bars: dict[str, tqdm] = {}
-        self.counts = dict.fromkeys(self.names, 0)
+
+    def _stats(self) -> dict[str, tuple[int, int, float]]:
+        existing = {s.study_name for s in optuna.get_all_study_summaries(self.storage, include_best_trial=False)}
+        out = {}
+        for name in self.names:
+            if name in self.done:
+                out[name] = self.done[name]
+                continue
+            if name not in existing:
+                out[name] = (0, 0, -np.inf)
+                continue
+            trials = optuna.load_study(study_name=name, storage=self.storage).get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+            feas = [t.value for t in trials if t.user_attrs.get("feasible")]
+            out[name] = (len(trials), len(feas), max(feas, default=-np.inf))
+            if len(trials) >= self.n_iterations:  # no more trials this run
+                self.done[name] = out[name]
+        return out
 
     def poll(self) -> None:
         if not self.enabled:
             return
-        existing = {s.study_name for s in optuna.get_all_study_summaries(self.storage, include_best_trial=False)}
-        best, feasible = -np.inf, 0
-        for name in self.names:
-            if name not in existing:
-                continue
-            trials = optuna.load_study(study_name=name, storage=self.storage).get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-            n = len(trials)
-            feas = [t for t in trials if t.user_attrs.get("feasible")]
-            feasible += len(feas)
-            if feas:
-                best = max(best, max(t.value for t in feas))
+        stats = self._stats()
+        for name, (n, n_feas, v_best) in stats.items():
             if n != self.counts[name]:
                 self.total.update(n - self.counts[name])
                 self.counts[name] = n
-            if 0 < n < self.n_iterations or (n == self.n_iterations and name in self.bars):
+            if 0 < n < self.n_iterations or (n >= self.n_iterations and name in self.bars):
                 bar = self.bars.get(name)
-                if bar is None:
-                    bar = self.bars[name] = tqdm(total=self.n_iterations, desc=name, unit="trial", position=len(self.bars) + 1, leave=False, dynamic_ncols=True)
+                new = bar is None
+                if new:
+                    # initial=n: its rate counts from now (the trial that made it appear took unknown time).
+                    bar = self.bars[name] = tqdm(total=self.n_iterations, initial=n, desc=name, unit="trial",
+                                                 position=len(self.bars) + 1, leave=False, dynamic_ncols=True)
+                bar.set_postfix(best_feasible=f"{v_best:.1f}", feasible=n_feas, refresh=False)
                 bar.update(n - bar.n)
-                v_best = max((t.value for t in feas), default=float("nan"))
-                bar.set_postfix(best_feasible=f"{v_best:.1f}", feasible=len(feas))
-                if n == self.n_iterations:
+                finished = n >= self.n_iterations
+                if new or finished:
+                    bar.refresh()  # tqdm skips a redraw so soon after the last: its first and final counts
+                if finished:
                     bar.close()
                     del self.bars[name]
-        self.total.set_postfix(best_feasible=f"{best:.1f}", feasible=feasible)
+        best = max((b for _, _, b in stats.values()), default=-np.inf)
+        self.total.set_postfix(best_feasible=f"{best:.1f}", feasible=sum(f for _, f, _ in stats.values()))
 
     def close(self) -> None:
         if self.enabled:
@@ -127,9 +181,12 @@ def run_campaign(
     or "serial" (this process). Rerunning the same call continues unfinished studies and
     leaves finished trials alone; the results are the same as an uninterrupted run's.
     """
-    import os
-
     check_choice(executor, EXECUTORS, "executor")
+    if workers is None:
+        workers = os.cpu_count() or 1
+    elif isinstance(workers, bool) or not isinstance(workers, numbers.Integral) or workers < 1:
+        raise BtmgError(f"workers: expected a positive integer (or None: the number of cores), got {workers!r}")
+    workers = int(workers)
     task_obj = get_task(task)
     V = np.atleast_2d(np.asarray(variations, dtype=float))
     if V.shape[0] < 1 or V.shape[1] != task_obj.variation_space.dim:
@@ -140,21 +197,18 @@ def run_campaign(
         settings = BOSettings(n_iterations=n_iterations, n_startup=settings.n_startup, sampler=settings.sampler)
     storage = str(storage)
     open_storage(storage)  # validates the path or URL before any worker starts
-    workers = workers or os.cpu_count() or 1
-    if not (isinstance(workers, int) and workers >= 1):
-        raise BtmgError(f"workers: expected a positive integer, got {workers!r}")
     jobs = [(task, storage, i, v, settings, seed) for i, v in enumerate(rows)]
     t0 = time.perf_counter()
     bars = _Progress(storage, task, len(rows), n_iterations, progress)
     try:
         if executor == "serial":
             results = []
-            for job in jobs:
-                results.append(_learn_job(*job))
+            for job in jobs:  # the bars move with every trial
+                results.append(_learn_job(*job, on_trial=lambda _trial: bars.poll()))
                 bars.poll()
         elif executor == "local":
             with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn"),
-                                     initializer=_one_thread_per_worker) as pool:
+                                     initializer=_local_worker_init, initargs=(os.getpid(),)) as pool:
                 futures = [pool.submit(_learn_job, *job) for job in jobs]
                 while wait_futures(futures, timeout=1.0).not_done:
                     bars.poll()

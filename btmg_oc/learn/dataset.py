@@ -20,7 +20,7 @@ import pyarrow.parquet as pq
 from optuna.trial import TrialState
 
 from btmg_oc.errors import BtmgError
-from btmg_oc.learn.storage import open_storage
+from btmg_oc.learn.storage import STUDY_ATTRS, open_storage
 
 FORMAT = "btmg-oc dataset v1"
 _META_KEY = b"btmg_oc.dataset"
@@ -105,11 +105,13 @@ class Dataset:
         summaries = [s for s in optuna.get_all_study_summaries(storage, include_best_trial=False) if "task" in s.user_attrs]
         if task is not None:
             summaries = [s for s in summaries if s.user_attrs["task"] == task]
+        summaries = [s for s in summaries if _complete_study(s, storage)]
         if not summaries:
             raise BtmgError("storage: holds no btmg-oc study" + (f" of task {task!r}" if task else ""))
         tasks = {s.user_attrs["task"] for s in summaries}
         if len(tasks) > 1:
             raise BtmgError(f"storage: holds studies of several tasks {sorted(tasks)}; name one with task=")
+        summaries = _indexed(summaries, storage)
         first = summaries[0].user_attrs
         v_names, th_names = tuple(first["variation_names"]), tuple(first["theta_names"])
         summaries.sort(key=lambda s: (s.user_attrs.get("index", 10**9), s.study_name))
@@ -209,6 +211,46 @@ class Dataset:
             and np.array_equal(self.theta_bounds, other.theta_bounds)
             and self.table.reset_index(drop=True).equals(other.table.reset_index(drop=True))
         )
+
+
+def _has_finished_trial(summary: optuna.study.StudySummary, storage: optuna.storages.BaseStorage) -> bool:
+    study = optuna.load_study(study_name=summary.study_name, storage=storage)
+    return bool(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
+
+
+def _complete_study(summary: optuna.study.StudySummary, storage: optuna.storages.BaseStorage) -> bool:
+    """Whether a btmg-oc study has all its attributes. One a killed process left without
+    some of them is skipped while it holds no finished trial (its campaign writes them when
+    rerun), and refused otherwise, since its rows could not be placed."""
+    missing = [k for k in STUDY_ATTRS if k not in summary.user_attrs]
+    if not missing:
+        return True
+    if not _has_finished_trial(summary, storage):
+        return False
+    raise BtmgError(f"study {summary.study_name!r}: lacks the attribute(s) {', '.join(missing)} that its campaign writes "
+                    "before any trial; rerun the campaign to repair it")
+
+
+def _indexed(summaries, storage: optuna.storages.BaseStorage) -> list:
+    """A campaign's studies each carry their variation's index: all of them or none (studies
+    run on their own, numbered in name order), and no index twice. A study without one among
+    indexed ones is skipped while it has no finished trial, refused otherwise."""
+    indexed = [s for s in summaries if "index" in s.user_attrs]
+    if indexed and len(indexed) < len(summaries):
+        for s in summaries:
+            if "index" not in s.user_attrs and _has_finished_trial(s, storage):
+                raise BtmgError(f"study {s.study_name!r}: has no variation index, unlike the other studies of its campaign "
+                                f"(such as {indexed[0].study_name!r}); rerun the campaign to repair it")
+        summaries = indexed
+    seen: dict[int, str] = {}
+    for s in indexed:
+        i = s.user_attrs["index"]
+        if not (isinstance(i, int) and i >= 0):
+            raise BtmgError(f"study {s.study_name!r}: variation index expected a non-negative integer, got {i!r}")
+        if i in seen:
+            raise BtmgError(f"study {s.study_name!r}: variation index {i} is also that of study {seen[i]!r}")
+        seen[i] = s.study_name
+    return summaries
 
 
 def _ordered(table: pd.DataFrame, v_names, th_names) -> pd.DataFrame:

@@ -11,6 +11,8 @@ from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
 from btmg_oc.errors import BtmgError
 
 RDB_SCHEMES = ("sqlite", "postgresql", "mysql")
+# User attributes every btmg-oc study has (a campaign's also has "index"); "task" is written last.
+STUDY_ATTRS = ("variation", "variation_names", "theta_names", "variation_bounds", "theta_bounds", "task")
 
 
 def open_storage(storage: str | Path, create: bool = True) -> optuna.storages.BaseStorage:
