@@ -180,16 +180,20 @@ def _read_variations(path: str, task) -> np.ndarray:
     if not file.is_file():
         raise BtmgError(f"--variations-file: no such file {path!r}")
     names = task.variation_space.names
+    form = f"a CSV with columns {', '.join(names)} or a JSON list of rows"
     try:
         if file.suffix == ".json":
             rows = json.loads(file.read_text())
-            return np.array([[row[n] for n in names] if isinstance(row, dict) else row for row in rows], dtype=float)
-        import pandas as pd
+            V = np.array([[row[n] for n in names] if isinstance(row, dict) else row for row in rows], dtype=float)
+        else:
+            import pandas as pd
 
-        frame = pd.read_csv(file)
-        return frame[list(names)].to_numpy(dtype=float)
+            V = pd.read_csv(file)[list(names)].to_numpy(dtype=float)
     except (ValueError, KeyError, TypeError) as exc:
-        raise BtmgError(f"--variations-file {path}: expected a CSV with columns {', '.join(names)} or a JSON list of rows ({exc})") from None
+        raise BtmgError(f"--variations-file {path}: expected {form} ({exc})") from None
+    if V.ndim != 2 or V.shape[0] == 0 or V.shape[1] != len(names):
+        raise BtmgError(f"--variations-file {path}: expected {form}, one or more rows of {len(names)} values, got shape {V.shape}")
+    return V
 
 
 def cmd_learn(args: argparse.Namespace) -> int:

@@ -43,6 +43,17 @@ def test_bad_input_exits_2_without_traceback(args, message):
     assert "Traceback" not in out.stderr
 
 
+@pytest.mark.parametrize("name, text", [("empty.json", "[]"), ("header_only.csv", "obstacle_height,obstacle_width,obstacle_position\n")])
+def test_learn_refuses_a_variations_file_without_rows(tmp_path, name, text):
+    file = tmp_path / name
+    file.write_text(text)
+    out = run_cli("learn", "obstacle", "--variations-file", str(file), "--iterations", "3", "--storage", str(tmp_path / "c.journal"))
+    assert out.returncode == 2
+    assert "--variations-file" in out.stderr and "one or more rows of 3 values" in out.stderr
+    assert "Traceback" not in out.stderr
+    assert not (tmp_path / "c.journal").exists()
+
+
 def test_demo_from_scratch_runs_the_pipeline(capsys, tmp_path):
     out_dir = tmp_path / "demo"
     args = ["demo", "--from-scratch", "--train", "2", "--iterations", "4", "--test", "1", "--workers", "1", "--out", str(out_dir), "--quiet"]
