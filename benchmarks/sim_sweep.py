@@ -23,38 +23,27 @@ the resting height of that box over REST_DURATION s with the robot held clear (b
 nominal 35.0 mm), a centred push of a box with its COM at its centre (y = 0: should not
 turn), and the 7 cm off-centre push, with and without support spheres.
 
-Two settings are not in the public configuration, so this script builds them without
-changing the package, by swapping what `EpisodeRunner` calls while it builds its diagram
-(`_variant`): joint damping (it lives in robots/iiwa14/iiwa14.urdf) by a robot whose merged
-URDF has `<dynamics damping=...>` replaced, and "no support spheres" by an empty
-`support_points` and no table/main-shape collision filter. Both are checked on the built
-plant. A `Scene`/`SimConfig` switch for each would make this unnecessary.
+Joint damping and the support spheres are `SimConfig.joint_damping` and
+`SimConfig.support_spheres`; `make_runner` checks both on the built plant.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import os
-import re
 import time
 import traceback
 from dataclasses import dataclass
-from unittest import mock
 
 import numpy as np
-import pinocchio as pin
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RollPitchYaw
 
-import btmg_oc.sim.episode as episode_module
-import btmg_oc.sim.scene as scene_module
 from benchmarks.harness import machine
 from benchmarks.sim import PUSH_SCENE, push_and_hold
 from btmg_oc.bt.motion_nodes import MoveTo
 from btmg_oc.bt.tree import BehaviorTree
-from btmg_oc.robot import Description, load_robot
 from btmg_oc.sim.config import SimConfig
 from btmg_oc.sim.episode import EpisodeRunner
 from btmg_oc.sim.scene import Box, FreeBody, Scene
@@ -102,40 +91,11 @@ SUPPORT_ROWS = (
 )
 
 
-# -- building runners for settings outside the public configuration -----------------------
-def _damped_loader(damping: float):
-    def load(name: str = "iiwa14", tool: str | None = "peg45"):
-        robot = load_robot(name, tool)
-        urdf, n = re.subn(r'(<dynamics\b[^>]*?\bdamping=")[^"]*(")', rf"\g<1>{damping!r}\g<2>", robot.description.urdf)
-        if n != robot.nq:
-            raise RuntimeError(f"expected {robot.nq} <dynamics damping=...> elements in the URDF, found {n}")
-        model = pin.buildModelFromXML(urdf)
-        description = Description(robot.description.robot, robot.description.tool, urdf)
-        return dataclasses.replace(robot, description=description, model=model, data=model.createData())
-
-    return load
-
-
-def _filters_without_supports(plant, scene_graph, robot_instance, handles, supports):
-    scene_module.apply_collision_filters(plant, scene_graph, robot_instance, handles, supports=False)
-
-
-@contextlib.contextmanager
-def _variant(damping: float | None, supports: bool):
-    with contextlib.ExitStack() as stack:
-        if damping is not None:
-            stack.enter_context(mock.patch.object(episode_module, "load_robot", _damped_loader(damping)))
-        if not supports:
-            stack.enter_context(mock.patch.object(scene_module, "support_points", lambda shape: np.zeros((0, 3))))
-            stack.enter_context(mock.patch.object(episode_module, "apply_collision_filters", _filters_without_supports))
-        yield
-
-
+# -- building runners -----------------------------------------------------------------------
 def make_runner(scene: Scene, config: SimConfig, damping: float | None = None, supports: bool = True) -> EpisodeRunner:
     """An `EpisodeRunner` of `scene`, with every robot joint's damping set to `damping`
     (N*m*s/rad, None: the URDF's) and, under point contact, with or without support spheres."""
-    with _variant(damping, supports):
-        runner = EpisodeRunner(scene, config)
+    runner = EpisodeRunner(scene, dataclasses.replace(config, joint_damping=damping, support_spheres=supports))
     plant = runner.plant
     if damping is not None:
         for i in plant.GetJointIndices():

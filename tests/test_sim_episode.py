@@ -174,6 +174,26 @@ def test_bad_input(free_runner):
         Scene(bodies=(FreeBody("b", Box((0.1, 0.1, 0.1)), mass=-1.0, position=(0.5, 0, 0.05)),))
 
 
+def test_joint_damping_and_support_spheres_switches():
+    box = Scene(bodies=(FreeBody("box", Box((0.15, 0.15, 0.07)), mass=2.5, position=(0.6, 0.0, 0.035)),))
+    default, changed = EpisodeRunner(box), EpisodeRunner(box, SimConfig(joint_damping=0.25, support_spheres=False))
+    for runner, damping, shapes in ((default, 1.0, 5), (changed, 0.25, 1)):  # 4 corner spheres + the box
+        plant = runner.plant
+        joints = [plant.get_joint(i) for i in plant.GetJointIndices() if plant.get_joint(i).num_velocities() == 1]
+        assert len(joints) == 7 and all(np.allclose(j.default_damping_vector(), damping) for j in joints)
+        assert len(plant.GetCollisionGeometriesForBody(plant.GetBodyByName("box"))) == shapes
+    # Without its spheres the box's own face meets the table at one point and sinks (docs/runtime.md).
+    def hold():
+        return BehaviorTree(MoveTo("hold", position="0.3;0.3;0.4", hold=True))
+
+    sunk = {name: r.run(hold(), duration=0.6).trace.object_poses["box"][-1, 2] for name, r in (("with", default), ("without", changed))}
+    assert abs(sunk["with"] - 0.035) < 5e-4 and 0.035 - sunk["without"] > 2e-3
+    with pytest.raises(BtmgError, match="SimConfig.joint_damping: expected a non-negative number"):
+        SimConfig(joint_damping=-1.0)
+    with pytest.raises(BtmgError, match="SimConfig.support_spheres: expected True or False"):
+        SimConfig(support_spheres="no")
+
+
 @contextmanager
 def nan_in_state(runner: EpisodeRunner, t: float, index: int):
     """Write NaN into entry `index` of the plant's state [q; v] at simulated time `t`, from

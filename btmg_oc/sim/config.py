@@ -26,10 +26,15 @@ class SimConfig:
     (rad) end an episode as diverged / at a joint limit. position_noise (rad) and
     velocity_noise (rad/s) are standard deviations of the controller's sensing noise;
     actuation_delay: control periods between computing and applying a torque.
+    joint_damping: viscous damping of every robot joint in the simulated plant (N*m*s/rad);
+    None keeps the robot description's (1.0 for the iiwa 14). support_spheres: under point
+    contact, free bodies rest on small spheres at the corners of their bottom face (see
+    `btmg_oc.sim.scene.support_points`); False lets their own bottom face touch the table.
+    Both exist to measure why the defaults were chosen (`python -m benchmarks.sim_sweep`).
     """
 
-    # 4 ms plant step and 250 Hz impedance law: chosen by measurement (see benchmarks/ and the
-    # runtime issue's note). Pushing gives the same object motion at 1, 2 and 4 ms, and
+    # 4 ms plant step and 250 Hz impedance law: chosen by measurement (benchmarks/sim_sweep.py,
+    # table in docs/runtime.md). Pushing gives the same object motion at 1, 2 and 4 ms, and
     # holding is stable over the workspace; the episode costs half of the 2 ms setting.
     time_step: float = 0.004
     control_period: float = 0.004
@@ -45,6 +50,8 @@ class SimConfig:
     velocity_noise: float = 0.0
     actuation_delay: int = 0
     record_contacts: bool = False
+    joint_damping: float | None = None
+    support_spheres: bool = True
 
     def __post_init__(self) -> None:
         for name in ("time_step", "control_period", "tree_period", "max_penetration", "velocity_factor"):
@@ -61,6 +68,12 @@ class SimConfig:
             raise BtmgError(
                 f"SimConfig.contact_approximation: expected one of {CONTACT_APPROXIMATIONS}, got {self.contact_approximation!r}"
             )
+        if self.joint_damping is not None and not (
+            isinstance(self.joint_damping, (int, float)) and np.isfinite(self.joint_damping) and self.joint_damping >= 0
+        ):
+            raise BtmgError(f"SimConfig.joint_damping: expected a non-negative number (N*m*s/rad) or None, got {self.joint_damping!r}")
+        if not isinstance(self.support_spheres, bool):
+            raise BtmgError(f"SimConfig.support_spheres: expected True or False, got {self.support_spheres!r}")
         if not (isinstance(self.actuation_delay, int) and self.actuation_delay >= 0):
             raise BtmgError(f"SimConfig.actuation_delay: expected an integer >= 0 (control periods), got {self.actuation_delay!r}")
         _ratio(self.control_period, self.time_step, "control_period", "time_step")

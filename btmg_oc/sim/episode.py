@@ -113,11 +113,17 @@ class EpisodeRunner:
         )
         plant, scene_graph = AddMultibodyPlant(plant_config, builder)
         robot_instance = add_robot(plant, self.robot.description)
+        if cfg.joint_damping is not None:
+            for index in plant.GetJointIndices(robot_instance):
+                joint = plant.get_mutable_joint(index)
+                if joint.num_velocities() == 1:
+                    joint.set_default_damping_vector([cfg.joint_damping])
         hydro = cfg.contact_model != "point"
-        handles = add_scene_objects(plant, self.scene, hydroelastic=hydro)
+        supports = not hydro and cfg.support_spheres
+        handles = add_scene_objects(plant, self.scene, hydroelastic=hydro, supports=supports)
         self._bodies = handles.bodies
         plant.Finalize()
-        apply_collision_filters(plant, scene_graph, robot_instance, handles, supports=not hydro)
+        apply_collision_filters(plant, scene_graph, robot_instance, handles, supports=supports)
         controller = None
         if self.controller_mode == "system":
             controller = builder.AddSystem(BtmgController(self.robot, cfg))

@@ -268,14 +268,15 @@ def support_points(shape: Shape) -> np.ndarray:
 SUPPORT_RADIUS = 0.001  # m, radius of the support spheres
 
 
-def add_scene_objects(plant: MultibodyPlant, scene: Scene, hydroelastic: bool) -> SceneHandles:
+def add_scene_objects(plant: MultibodyPlant, scene: Scene, hydroelastic: bool, supports: bool | None = None) -> SceneHandles:
     """Add the table, props and free bodies of `scene` to `plant` (not yet finalized).
 
     With `hydroelastic`, props and the table get rigid and free bodies compliant hydroelastic
-    properties (modulus `scene.hydroelastic_modulus`). Under point contact each free body also
-    gets support spheres (see `support_points`), and its main shape stops touching the table
-    (`apply_collision_filters`).
+    properties (modulus `scene.hydroelastic_modulus`). With `supports` (default: under point
+    contact) each free body also gets support spheres (see `support_points`), and its main
+    shape stops touching the table (`apply_collision_filters` with the same `supports`).
     """
+    supports = not hydroelastic if supports is None else supports
     world = plant.world_body()
     contact = (scene.point_stiffness, scene.dissipation)
     table_geometry = None
@@ -311,7 +312,7 @@ def add_scene_objects(plant: MultibodyPlant, scene: Scene, hydroelastic: bool) -
         shape = _drake_shape(spec.shape, spec.name)
         props = _proximity(spec.friction, scene.hydroelastic_modulus, hydroelastic, spec.shape, *contact)
         main_geometries.append(plant.RegisterCollisionGeometry(body, RigidTransform(), shape, spec.name, props))
-        if not hydroelastic:
+        if supports:
             centre = np.r_[centroid[:2], 0.0]
             for i, point in enumerate(support_points(spec.shape)):
                 inward = centre - np.r_[point[:2], 0.0]
