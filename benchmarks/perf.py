@@ -1,15 +1,29 @@
-"""PerF training time against dataset size for the GP-fitting options, with held-out accuracy,
-and query latency per optimiser.
+"""PerF training time and held-out accuracy per option of fitting the reward GP, and query
+latency per optimiser.
 
-The data is a synthetic campaign shaped like the obstacle task's (θ 6-D, v 3-D, 120
-evaluations per variation, two thirds concentrated near the optimum as BO concentrates them,
-a feasibility boundary through θ space, noisy rewards), so that sizes beyond a real campaign
-can be measured; the accuracy is measured on held-out variations.
+1. The shipped obstacle campaign (`problems/obstacle/datasets/campaign_20x120_seed0.parquet`,
+   20 variations x 120 evaluations = 2400 points, θ 6-D, v 3-D), per option of `RewardGP`:
+   the wall time of `PerF.fit` on all 2400 points (the CPU time in the note) and the accuracy
+   by leave-variations-out cross-validation: 5 folds of 4 variations (variation i is held
+   out in fold i mod 5), the out-of-fold predictions of all folds pooled: R² of the reward on
+   all held-out points and on the held-out feasible ones (against the raw rewards, also where
+   an option winsorises its training targets), balanced accuracy of the feasibility.
+2. Synthetic campaigns shaped like the obstacle task's (θ 6-D, v 3-D, 120 evaluations per
+   variation, two thirds concentrated near the optimum as BO concentrates them, a
+   feasibility boundary through θ space, noisy rewards), so that sizes beyond a real
+   campaign can be measured. Sizes are whole variations: 5, 9, 20, 40 variations = 600,
+   1080, 2400, 4800 points; the accuracy is measured on 5 other variations.
+3. `fit_methods` for every method on the real campaign (PerF's two modes share one fit).
+4. Query latency (median over test variations) per mode and optimiser: obstacle, the default
+   PerF on the real campaign (budget 50 ms); push-shaped, a synthetic campaign with θ 4-D,
+   v 4-D, 20 variations x 120 = 2400 points (budget 200 ms).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -19,81 +33,182 @@ from sklearn.metrics import balanced_accuracy_score, r2_score
 from benchmarks.harness import Figure
 from btmg_oc.learn.dataset import Dataset, _ordered
 from btmg_oc.perf import PerF, RewardGP
+from btmg_oc.perf.methods import METHOD_NAMES, fit_methods
 
-D_THETA, D_V, PER_VARIATION = 6, 3, 120
+PER_VARIATION = 120
+CAMPAIGN = Path(__file__).resolve().parents[1] / "problems" / "obstacle" / "datasets" / "campaign_20x120_seed0.parquet"
+N_FOLDS = 5
 
 
-def _optimum(V: np.ndarray) -> np.ndarray:
-    A = np.linspace(-0.3, 0.3, D_THETA * D_V).reshape(D_THETA, D_V)
+def _default_label() -> str:
+    gp = RewardGP()
+    return (f"default ({gp.kernel}, subsample {gp.max_fit_points}, {gp.n_restarts} restarts"
+            + (f", winsorised at q={gp.clip_quantile:g}" if gp.clip_quantile is not None else "") + ")")
+
+
+# On the real campaign. The previous default (600 points, 1 restart) took 24 s here: kept as
+# the reference the current default was chosen against. Measured once beside these (same
+# folds, `RewardGP` seed 0): winsorised at q=0.01 R2 0.397 / feasible -0.264; at q=0.2 (which
+# clips 4.7 % of the feasible rewards) 0.224 / 0.670; 600 points at q=0.05 0.340 / -0.202.
+REAL_OPTIONS = {
+    "Matern, subsample 600, 1 restart (previous default)": RewardGP(max_fit_points=600, n_restarts=1, clip_quantile=None),
+    "Matern, subsample 600, 0 restarts": RewardGP(max_fit_points=600, n_restarts=0, clip_quantile=None),
+    "Matern, subsample 300, 0 restarts": RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=None),
+    "RBF, subsample 600, 0 restarts": RewardGP(kernel="rbf", max_fit_points=600, n_restarts=0, clip_quantile=None),
+    "Matern, subsample 300, 0 restarts, winsorised at q=0.05": RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=0.05),
+    "Matern, subsample 300, 0 restarts, winsorised at q=0.1": RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=0.1),
+    "Matern, subsample 600, 0 restarts, winsorised at q=0.1": RewardGP(max_fit_points=600, n_restarts=0, clip_quantile=0.1),
+}
+
+SYNTHETIC_OPTIONS = {
+    "subsample 600 + condition on all": RewardGP(max_fit_points=600, n_restarts=0, clip_quantile=None),
+    "subsample 600, RBF": RewardGP(kernel="rbf", max_fit_points=600, n_restarts=0, clip_quantile=None),
+    "full ARD fit (all points)": RewardGP(max_fit_points=None, n_restarts=0, clip_quantile=None),
+}
+
+
+def _same(a: RewardGP, b: RewardGP) -> bool:
+    return a.get_params() == b.get_params()
+
+
+def _with_default(options: dict) -> dict:
+    """The options with the default marked (or added first where it is none of them)."""
+    default = RewardGP()
+    out, found = {}, False
+    for name, gp in options.items():
+        if _same(gp, default):
+            name, found = f"{name} = default", True
+        out[name] = gp
+    return out if found else {_default_label(): default, **out}
+
+
+# -- synthetic campaigns ---------------------------------------------------------------------
+def _optimum(V: np.ndarray, d_theta: int) -> np.ndarray:
+    A = np.linspace(-0.3, 0.3, d_theta * V.shape[1]).reshape(d_theta, V.shape[1])
     return 0.5 + 0.4 * np.tanh((V - 0.5) @ A.T * 2.0)
 
 
 def _reward(T: np.ndarray, V: np.ndarray) -> np.ndarray:
-    return 5000.0 * np.exp(-np.sum((T - _optimum(V)) ** 2, -1) / (2 * 0.25**2))
+    return 5000.0 * np.exp(-np.sum((T - _optimum(V, T.shape[1])) ** 2, -1) / (2 * 0.25**2))
 
 
 def _feasible(T: np.ndarray, V: np.ndarray) -> np.ndarray:
     return T[:, 0] + 0.5 * T[:, 1] > 0.3 + 0.4 * V[:, 0]
 
 
-def campaign(n_variations: int, seed: int = 0) -> Dataset:
+def campaign(n_variations: int, seed: int = 0, d_theta: int = 6, d_v: int = 3, name: str = "synthetic-obstacle-shape") -> Dataset:
+    """A synthetic campaign of `n_variations` x 120 evaluations (θ `d_theta`-D, v `d_v`-D)."""
     rng = np.random.default_rng(seed)
-    V = qmc.LatinHypercube(d=D_V, seed=seed).random(n_variations)
+    V = qmc.LatinHypercube(d=d_v, seed=seed).random(n_variations)
     rows = []
     for i, v in enumerate(V):
         n_local = 2 * PER_VARIATION // 3
-        T = np.vstack([rng.random((PER_VARIATION - n_local, D_THETA)), np.clip(_optimum(v[None]) + 0.12 * rng.standard_normal((n_local, D_THETA)), 0, 1)])
+        T = np.vstack([rng.random((PER_VARIATION - n_local, d_theta)), np.clip(_optimum(v[None], d_theta) + 0.12 * rng.standard_normal((n_local, d_theta)), 0, 1)])
         Vi = np.repeat(v[None], PER_VARIATION, 0)
         r = _reward(T, Vi) + rng.normal(0.0, 150.0, PER_VARIATION)
         f = _feasible(T, Vi)
         for k in range(PER_VARIATION):
             row = {"variation_index": i, "study": f"syn-v{i:03d}", "trial_index": k, "reward": r[k], "feasible": bool(f[k]), "wall_time_s": 0.0, "failure_reason": ""}
-            row.update({f"v:v{j}": v[j] for j in range(D_V)})
-            row.update({f"theta:t{j}": T[k, j] for j in range(D_THETA)})
+            row.update({f"v:v{j}": v[j] for j in range(d_v)})
+            row.update({f"theta:t{j}": T[k, j] for j in range(d_theta)})
             rows.append(row)
-    vn, tn = tuple(f"v{j}" for j in range(D_V)), tuple(f"t{j}" for j in range(D_THETA))
-    bounds_v, bounds_t = np.tile([0.0, 1.0], (D_V, 1)), np.tile([0.0, 1.0], (D_THETA, 1))
-    return Dataset("synthetic-obstacle-shape", vn, tn, _ordered(pd.DataFrame(rows), vn, tn), bounds_v, bounds_t)
+    vn, tn = tuple(f"v{j}" for j in range(d_v)), tuple(f"t{j}" for j in range(d_theta))
+    bounds_v, bounds_t = np.tile([0.0, 1.0], (d_v, 1)), np.tile([0.0, 1.0], (d_theta, 1))
+    return Dataset(name, vn, tn, _ordered(pd.DataFrame(rows), vn, tn), bounds_v, bounds_t)
 
 
-OPTIONS = {
-    "subsample 300 + condition on all": RewardGP(max_fit_points=300, n_restarts=0),
-    "subsample 600 + condition on all": RewardGP(max_fit_points=600, n_restarts=0),
-    "subsample 600, RBF": RewardGP(kernel="rbf", max_fit_points=600, n_restarts=0),
-    "full ARD fit (all points)": RewardGP(max_fit_points=None, n_restarts=0),
-}
+# -- measurements ------------------------------------------------------------------------------
+def _timed_fit(model: PerF, data: Dataset) -> tuple[PerF, float, float]:
+    t0, c0 = time.perf_counter(), time.process_time()
+    model.fit(data)
+    return model, time.perf_counter() - t0, time.process_time() - c0
 
 
-def figures(quick: bool = False) -> list[Figure]:
-    sizes = (500, 1000) if quick else (500, 1000, 2400, 4800)
+def cross_validate(data: Dataset, reward_model: RewardGP, n_folds: int = N_FOLDS) -> tuple[float, float, float]:
+    """(R² all, R² feasible, balanced accuracy) of the pooled out-of-fold predictions, the
+    variations held out by fold (variation i in fold i mod n_folds)."""
+    V, Th, r = data.K
+    f = data.feasible
+    fold = data.table["variation_index"].to_numpy() % n_folds
+    pred, pred_f = np.empty(len(r)), np.empty(len(r), dtype=bool)
+    for k in range(n_folds):
+        hold = fold == k
+        train = dataclasses.replace(data, table=data.table[~hold].reset_index(drop=True))
+        model = PerF(reward_model=reward_model).fit(train)
+        pred[hold] = model.predict_reward(Th[hold], V[hold])
+        pred_f[hold] = model.predict_feasible(Th[hold], V[hold])
+    return r2_score(r, pred), r2_score(r[f], pred[f]), balanced_accuracy_score(f, pred_f)
+
+
+def real_campaign_figures(quick: bool) -> tuple[list[Figure], Dataset, PerF]:
+    data = Dataset.load(CAMPAIGN)
+    options = _with_default(REAL_OPTIONS)
+    if quick:
+        options = {k: v for k, v in options.items() if _same(v, RewardGP())}
+    out, default_model = [], None
+    for name, gp in options.items():
+        model, wall, cpu = _timed_fit(PerF(reward_model=gp), data)
+        if _same(gp, RewardGP()):
+            default_model = model
+        r2, r2_feasible, bacc = cross_validate(data, gp)
+        out.append(Figure("perf", f"real obstacle campaign: train {name}, {len(data.table)} points", wall, wall, wall, "s", 1,
+                          f"CPU {cpu:.2f} s; leave-4-variations-out x{N_FOLDS}: R2 {r2:.3f}, R2 feasible {r2_feasible:.3f}, "
+                          f"feasibility balanced acc {bacc:.3f}; budget 7 s"))
+    return out, data, default_model
+
+
+def synthetic_size_figures(quick: bool) -> list[Figure]:
+    n_variations = (5, 9) if quick else (5, 9, 20, 40)
     held_out = campaign(5, seed=99)
     Vh, Th, rh = held_out.K
     fh = held_out.feasible
     out = []
-    for name, gp in OPTIONS.items():
-        for n in sizes:
-            if name.startswith("full") and n > (1000 if quick else 2400):
-                continue  # O(n^3) per optimiser step: 80 s at 2400 here, far beyond the budget at 4800
-            data = campaign(n // PER_VARIATION + (n % PER_VARIATION > 0))
-            model = PerF(reward_model=gp)
-            t0 = time.perf_counter()
-            model.fit(data)
-            seconds = time.perf_counter() - t0
+    for name, gp in _with_default(SYNTHETIC_OPTIONS).items():
+        for n_var in n_variations:
+            if name.startswith("full") and n_var > 9:
+                continue  # O(n^3) per optimiser step: 57-80 s measured at 2400 points, far beyond the budget
+            data = campaign(n_var)
+            model, wall, cpu = _timed_fit(PerF(reward_model=gp), data)
             r2 = r2_score(rh, model.predict_reward(Th, Vh))
             bacc = balanced_accuracy_score(fh, model.predict_feasible(Th, Vh))
-            out.append(Figure("perf", f"train {name}, {len(data.table)} points", seconds, seconds, seconds, "s", 1,
-                              f"held-out R2 {r2:.3f}, feasibility balanced acc {bacc:.3f}"))
-    data = campaign(20)
-    model = PerF(reward_model=OPTIONS["subsample 600 + condition on all"]).fit(data)
-    tests = qmc.LatinHypercube(d=D_V, seed=7).random(10 if quick else 40)
-    for optimizer in ("lbfgs", "ipopt"):
-        for mode in ("paper", "smooth"):
-            if optimizer == "ipopt" and mode == "paper":
-                continue  # IPOPT always optimises the smooth surrogate
-            m = PerF(reward_model=model.reward_model, mode=mode, optimizer=optimizer)
-            m.__dict__.update({k: v for k, v in model.__dict__.items() if k.endswith("_")})
-            m._build()
-            m.query(tests[0])
-            times = np.array([m.query(v).wall_time for v in tests]) * 1e3
-            out.append(Figure("perf", f"query {mode} / {optimizer}, 2400 points", float(np.median(times)), float(np.percentile(times, 25)), float(np.percentile(times, 75)), "ms", len(tests), "budget 50 ms obstacle"))
+            out.append(Figure("perf", f"synthetic: train {name}, {n_var} variations = {len(data.table)} points", wall, wall, wall, "s", 1,
+                              f"CPU {cpu:.2f} s; held-out R2 {r2:.3f}, feasibility balanced acc {bacc:.3f}"))
+    return out
+
+
+def fit_methods_figure(data: Dataset) -> Figure:
+    # Learned only records the task when fitted (it learns at query time): left out, so that
+    # importing the simulator for it is not timed here.
+    names = tuple(n for n in METHOD_NAMES if n != "learned")
+    t0 = time.perf_counter()
+    methods = fit_methods(data, names)
+    wall = time.perf_counter() - t0
+    parts = ", ".join(f"{n} {s:.2f} s" + (f" (shares {methods.shared[n]}'s fit)" if n in methods.shared else "") for n, s in methods.fit_times.items())
+    return Figure("perf", f"real obstacle campaign: fit_methods, {', '.join(names)}", wall, wall, wall, "s", 1, parts)
+
+
+def query_figures(model: PerF, label: str, budget_ms: int, n_tests: int, seed: int) -> list[Figure]:
+    tests = qmc.LatinHypercube(d=len(model.variation_names_), seed=seed).random(n_tests)
+    tests = model.variation_bounds_[:, 0] + tests * np.ptp(model.variation_bounds_, axis=1)
+    out = []
+    for mode, optimizer in (("paper", "lbfgs"), ("smooth", "lbfgs"), ("smooth", "ipopt")):
+        # IPOPT always optimises the smooth surrogate; at about 1-2 s a query on the real
+        # campaign it is timed on half the test variations.
+        m = PerF(**{**model.get_params(deep=False), "mode": mode, "optimizer": optimizer}).fit_like(model)
+        runs = tests if optimizer == "lbfgs" else tests[: max(1, len(tests) // 2)]
+        m.query(runs[0])
+        times = np.array([m.query(v).wall_time for v in runs]) * 1e3
+        out.append(Figure("perf", f"query {mode} / {optimizer}, {label}", float(np.median(times)), float(np.percentile(times, 25)),
+                          float(np.percentile(times, 75)), "ms", len(runs), f"budget {budget_ms} ms"))
+    return out
+
+
+def figures(quick: bool = False) -> list[Figure]:
+    real, data, default_model = real_campaign_figures(quick)
+    out = real + synthetic_size_figures(quick)
+    out.append(fit_methods_figure(data))
+    n_tests = 6 if quick else 30
+    out += query_figures(default_model, f"obstacle (real campaign, {len(data.table)} points)", 50, n_tests, seed=7)
+    push = PerF().fit(campaign(20, seed=1, d_theta=4, d_v=4, name="synthetic-push-shape"))
+    out += query_figures(push, f"push-shaped (synthetic, θ 4-D, v 4-D, {push.n_train_} points)", 200, n_tests, seed=8)
     return out

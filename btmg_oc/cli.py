@@ -247,7 +247,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
                         + (": it is a folder" if out.is_dir() else f": no folder {str(out.parent)!r}"))
     source = Path(args.storage)
     data = Dataset.load(source) if source.suffix in (".parquet", ".csv") else Dataset.from_storage(args.storage, task=args.task)
-    names = METHOD_NAMES if args.method == "all" else (args.method,)
+    # "all": the methods fitted on the campaign; "learned" has nothing to fit (it runs BO per query).
+    names = tuple(m for m in METHOD_NAMES if m != "learned") if args.method == "all" else (args.method,)
     methods = fit_methods(data, names)
     save_model(methods, args.out)
     print(f"task {data.task}: {len(data.table)} evaluations of {len(set(data.table['variation_index']))} variations")
@@ -258,11 +259,11 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
 
 def cmd_query(args: argparse.Namespace) -> int:
-    from btmg_oc.perf import load_model
+    from btmg_oc.perf.methods import load_methods
     from btmg_oc.tasks import check_record_path
 
     check_record_path(args.record, "--record")
-    methods = load_model(args.model)
+    methods = load_methods(args.model)
     model = methods.get(args.method)
     names = model.variation_names_
     given = _assignments(args.variation, "variation")

@@ -1,5 +1,9 @@
 """PerF and the baselines on a synthetic contextual problem with a known optimum (no simulator)."""
 
+import pickle
+from pathlib import Path
+
+import casadi as ca
 import numpy as np
 import pytest
 from scipy.stats import qmc
@@ -7,10 +11,12 @@ from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from btmg_oc import BtmgError
 from btmg_oc.perf import Direct, FeasibilitySVM, NearestNeighbor, PerF, RewardGP, SinglePolicy, load_model, save_model
-from btmg_oc.perf.methods import fit_methods
-from synthetic import synthetic_dataset, theta_star
+from btmg_oc.perf import persistence
+from btmg_oc.perf.methods import MethodSet, fit_methods, load_methods, make_method
+from synthetic import synthetic_dataset, theta_star, theta_star_outside
 
-FAST_GP = RewardGP(max_fit_points=300, n_restarts=0)
+FAST_GP = RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=None)
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @parametrize_with_checks([RewardGP(max_fit_points=50, n_restarts=0), FeasibilitySVM()])
@@ -29,15 +35,40 @@ def perf(data):
 
 
 @pytest.fixture(scope="module")
+def perf_rbf(data):
+    return PerF(reward_model=RewardGP(kernel="rbf", max_fit_points=300, n_restarts=0, clip_quantile=None)).fit(data)
+
+
+@pytest.fixture(params=["matern52", "rbf"])
+def perf_kernel(request, perf, perf_rbf):
+    """The fitted PerF with either kernel of `RewardGP`."""
+    model = perf if request.param == "matern52" else perf_rbf
+    assert type(model.reward_model_.gp_.kernel_.k1.k2).__name__ == {"matern52": "Matern", "rbf": "RBF"}[request.param]
+    return model
+
+
+def casadi_derivatives(model: PerF) -> ca.Function:
+    """(θ_u, v_u) -> mean, d mean/dθ, margin, d margin/dθ, smooth surrogate, its θ-gradient and
+    θ-Hessian, all from the exported CasADi expressions."""
+    d_th, d_v = len(model.theta_names_), len(model.variation_names_)
+    th, v = ca.MX.sym("th", d_th), ca.MX.sym("v", d_v)
+    mean, _, margin = model._models(ca.vertcat(th, v))
+    smooth, _ = model._smooth(th, v)
+    hess, grad = ca.hessian(smooth, th)
+    return ca.Function("derivatives", [th, v], [mean, ca.gradient(mean, th), margin, ca.gradient(margin, th), smooth, grad, hess])
+
+
+@pytest.fixture(scope="module")
 def test_variations():
     return qmc.LatinHypercube(d=2, seed=9).random(12)
 
 
-def test_casadi_export_matches_sklearn(perf):
+def test_casadi_export_matches_sklearn(perf_kernel):
+    perf = perf_kernel
     X = np.random.default_rng(0).random((50, 4))
     mean, std = perf.reward_model_.predict(X, return_std=True)
     margin = perf.feasibility_model_.decision_function(X)
-    smooth = PerF(reward_model=FAST_GP, kappa=1.0)  # with the GP's standard deviation exported
+    smooth = PerF(reward_model=perf.reward_model, kappa=1.0)  # with the GP's standard deviation exported
     smooth.__dict__.update({k: v for k, v in perf.__dict__.items() if k.endswith("_")})
     smooth._build()
     for i, x in enumerate(X):
@@ -51,6 +82,24 @@ def test_casadi_export_matches_sklearn(perf):
     h = 1e-6
     fd = [(float(perf._objective(th + h * e, v_u)[0]) - float(perf._objective(th - h * e, v_u)[0])) / (2 * h) for e in np.eye(2)]
     np.testing.assert_allclose(np.asarray(grad).ravel(), fd, rtol=1e-5, atol=1e-6)
+
+
+def test_casadi_hessian_matches_differences_of_the_exact_gradient(data, perf_kernel):
+    # The smooth surrogate with the LCB term: GP mean and standard deviation, sigmoid of the margin.
+    model = PerF(reward_model=perf_kernel.reward_model, mode="smooth", kappa=0.5)
+    model.__dict__.update({k: v for k, v in perf_kernel.__dict__.items() if k.endswith("_")})
+    model._build()
+    F = casadi_derivatives(model)
+    rng = np.random.default_rng(4)
+    h = 1e-5
+    for th, v_u in zip(rng.uniform(0.1, 0.9, (4, 2)), rng.random((4, 2))):
+        out = F(th, v_u)
+        value, grad, hess = float(out[4]), np.asarray(out[5]).ravel(), np.asarray(out[6])
+        assert value == pytest.approx(float(model.surrogate(th, v_u)[0]), rel=1e-8, abs=1e-8)
+        fd = np.column_stack([(np.asarray(F(th + h * e, v_u)[5]) - np.asarray(F(th - h * e, v_u)[5])).ravel() / (2 * h) for e in np.eye(2)])
+        scale = max(1.0, np.abs(hess).max())
+        np.testing.assert_allclose(hess, fd, rtol=1e-5, atol=1e-5 * scale)
+        np.testing.assert_allclose(hess, hess.T, rtol=1e-10, atol=1e-10 * scale)
 
 
 def mean_error(model, variations) -> float:
@@ -75,22 +124,102 @@ def test_query_selection_rule_and_feasibility(perf, test_variations):
         assert q.surrogate == pytest.approx(q.predicted_reward)  # no penalty when predicted feasible
 
 
-@pytest.mark.parametrize("model", [PerF(reward_model=FAST_GP, mode="smooth", optimizer="ipopt", constraint=True, kappa=0.5), PerF(reward_model=FAST_GP, mode="smooth")])
-def test_smooth_modes(data, model, test_variations):
-    model.fit(data)
+@pytest.fixture(scope="module")
+def small_data():
+    # 480 points: IPOPT with the GP's standard deviation in the objective (O(n^2) per
+    # evaluation, exact Hessians) took about 15 s a query on the 1200 points of `data`.
+    return synthetic_dataset(n_variations=8, n_random=20, n_local=40)
+
+
+@pytest.mark.parametrize("model, dataset", [(PerF(reward_model=FAST_GP, mode="smooth", optimizer="ipopt", constraint=True, kappa=0.5), "small_data"),
+                                            (PerF(reward_model=FAST_GP, mode="smooth"), "data")])
+def test_smooth_modes(request, model, dataset, test_variations):
+    model.fit(request.getfixturevalue(dataset))
     assert mean_error(model, test_variations[:6]) < 0.15
     q = model.query(test_variations[0])
     assert q.margin > 0
 
 
-def test_queries_respect_bounds_and_seed(perf, data):
+def test_baselines_answer_within_bounds(perf, data):
     rng = np.random.default_rng(3)
     for v in rng.random((5, 2)):
         for model in (perf, Direct().fit(data), NearestNeighbor().fit(data), SinglePolicy().fit(data)):
             theta = model.query(v).theta
             assert np.all(theta >= 0.0) and np.all(theta <= 1.0)
+
+
+@pytest.fixture(scope="module")
+def perf_outside():
+    """PerF on a problem whose reward peaks beyond the upper bound of x."""
+    return PerF(reward_model=FAST_GP).fit(synthetic_dataset(seed=1, optimum=theta_star_outside))
+
+
+@pytest.mark.parametrize("optimizer", ["lbfgs", "ipopt"])
+def test_an_optimum_outside_the_box_is_answered_on_its_bound(perf_outside, monkeypatch, optimizer):
+    import btmg_oc.perf.perf as perf_module
+
+    model = perf_outside
+    # Starts well inside the box only (not the training θ*, which sit on the bound here).
+    interior = np.array([0.55, 0.2]) + np.array([0.3, 0.6]) * qmc.LatinHypercube(d=2, seed=2).random(6)
+    monkeypatch.setattr(PerF, "_starts", lambda self, v_u, n_starts, seed: interior)
+    raw = []  # the optimiser's own answers (unit box), before any clipping
+    if optimizer == "lbfgs":
+        real_minimize = perf_module.minimize
+
+        def recording_minimize(*args, **kwargs):
+            res = real_minimize(*args, **kwargs)
+            raw.append(res.x.reshape(-1, 2))
+            return res
+
+        monkeypatch.setattr(perf_module, "minimize", recording_minimize)
+    else:
+        model._solve_ipopt(np.full(2, 0.5), np.full(2, 0.5))  # builds the solver
+        solver = model._ipopt
+
+        def recording_solver(**kwargs):
+            sol = solver(**kwargs)
+            raw.append(np.asarray(sol["x"]).reshape(1, -1))
+            return sol
+
+        monkeypatch.setattr(model, "_ipopt", recording_solver)
+    for v in ([0.2, 0.3], [0.8, 0.6]):
+        raw.clear()
+        q = model.query(v, optimizer=optimizer)
+        raw_x = np.vstack(raw)
+        assert raw_x.shape == interior.shape and np.all(interior[:, 0] <= 0.85)
+        # The optimiser's results respect the box (L-BFGS-B exactly; IPOPT relaxes bounds by
+        # 1e-8 by default, which the clip after it removes); the chosen one went to the x bound.
+        tol = 0.0 if optimizer == "lbfgs" else 1e-7
+        assert np.all(raw_x >= -tol) and np.all(raw_x <= 1.0 + tol), raw_x
+        best = raw_x[np.argmin(np.linalg.norm(raw_x - q.theta, axis=1))]
+        np.testing.assert_allclose(best, q.theta, rtol=0, atol=max(tol, 1e-12))
+        assert abs(best[0] - 1.0) < 1e-7 and q.theta[0] > 1.0 - 1e-7, raw_x
+        assert abs(q.theta[1] - theta_star_outside(np.asarray(v))[1]) < 0.1, q.theta
+        assert np.all(q.theta >= 0.0) and np.all(q.theta <= 1.0)
+
+
+def test_the_seed_reaches_the_start_points(perf, monkeypatch):
     v = np.array([0.42, 0.17])
-    np.testing.assert_array_equal(perf.query(v, seed=5).theta, perf.query(v, seed=5).theta)
+    real_starts = PerF._starts
+    seen = []
+
+    def recording_starts(self, v_u, n_starts, seed):
+        starts = real_starts(self, v_u, n_starts, seed)
+        seen.append((seed, starts))
+        return starts
+
+    monkeypatch.setattr(PerF, "_starts", recording_starts)
+    a, b, c, default = perf.query(v, seed=5), perf.query(v, seed=5), perf.query(v, seed=6), perf.query(v)
+    assert [s for s, _ in seen] == [5, 5, 6, perf.random_state]
+    np.testing.assert_array_equal(seen[0][1], seen[1][1])
+    np.testing.assert_array_equal(a.theta, b.theta)
+    # The first 3 starts are the θ* of the nearest training variations, the rest drawn by the seed.
+    np.testing.assert_array_equal(seen[0][1][:3], seen[2][1][:3])
+    assert not np.allclose(seen[0][1][3:], seen[2][1][3:])
+    assert not np.allclose(seen[0][1][3:], seen[3][1][3:])
+    # Nothing else is random: a query with recorded starts answers the same.
+    monkeypatch.setattr(PerF, "_starts", lambda self, v_u, n_starts, seed: seen[2][1])
+    np.testing.assert_array_equal(perf.query(v, seed=123).theta, c.theta)
 
 
 def test_baselines_behave_as_defined(data):
@@ -133,19 +262,87 @@ def test_persistence_round_trip_and_bad_files(tmp_path):
         load_model(tmp_path / "none.btmg")
     with pytest.raises(BtmgError, match="method: expected one of the fitted methods"):
         loaded.get("magic")
+    assert isinstance(load_methods(path, task="synthetic"), MethodSet)
 
 
-def test_batched_numpy_path_agrees_with_casadi(perf):
+def _write_model_file(path: Path, header: dict, model: object) -> Path:
+    with path.open("wb") as f:
+        f.write(persistence._MAGIC)
+        pickle.dump({"header": header, "model": model}, f)
+    return path
+
+
+def test_persistence_checks_format_and_kind(tmp_path):
+    data = synthetic_dataset(n_variations=5, n_random=20, n_local=20)
+    single = NearestNeighbor().fit(data)
+    header = {"format": persistence.FORMAT, "task": "synthetic", "class": "NearestNeighbor", "sklearn": "x"}
+    old = _write_model_file(tmp_path / "old.btmg", dict(header, format="btmg-oc model v0"), single)
+    with pytest.raises(BtmgError, match=r"old\.btmg'.*format 'btmg-oc model v0', expected 'btmg-oc model v1'"):
+        load_model(old)
+    mislabelled = _write_model_file(tmp_path / "mislabelled.btmg", dict(header, **{"class": "MethodSet"}), single)
+    with pytest.raises(BtmgError, match="corrupted .the header names a MethodSet, the file holds a NearestNeighbor"):
+        load_model(mislabelled)
+    # A bare saved model where a fitted set (what `btmg-oc fit` writes) is expected.
+    bare = save_model(single, tmp_path / "bare.btmg")
+    assert isinstance(load_model(bare, expected=NearestNeighbor), NearestNeighbor)
+    with pytest.raises(BtmgError, match=r"bare\.btmg'.*holds a NearestNeighbor, expected a MethodSet"):
+        load_methods(bare)
+    with pytest.raises(BtmgError, match="holds a NearestNeighbor, expected a PerF or Direct"):
+        load_model(bare, expected=(PerF, Direct))
+
+
+def test_fit_methods_fits_perf_once_for_both_modes():
+    data = synthetic_dataset(n_variations=5, n_random=20, n_local=20)
+    methods = fit_methods(data, ("perf", "perf-smooth", "nn"))
+    paper, smooth = methods.get("perf"), methods.get("perf-smooth")
+    assert methods.shared == {"perf-smooth": "perf"} and methods.fit_times["perf-smooth"] == methods.fit_times["perf"]
+    assert smooth.reward_model_ is paper.reward_model_ and smooth.feasibility_model_ is paper.feasibility_model_
+    assert (paper.mode, smooth.mode) == ("paper", "smooth")
+    # Exactly what fitting perf-smooth on its own gives.
+    alone = make_method("perf-smooth").fit(data)
+    for v in ([0.3, 0.7], [0.9, 0.1]):
+        np.testing.assert_array_equal(smooth.query(v).theta, alone.query(v).theta)
+        np.testing.assert_array_equal(smooth.surrogate([0.5, 0.5], v), alone.surrogate([0.5, 0.5], v))
+    with pytest.raises(BtmgError, match="fitted: expected a PerF fitted with the same settings"):
+        PerF(mu=5.0, mode="smooth").fit_like(paper)
+
+
+def test_learned_runs_a_short_study_on_the_variation():
+    from btmg_oc.learn import Dataset
+    from btmg_oc.learn.learned import Learned
+
+    data = Dataset.load(ROOT / "problems" / "obstacle" / "datasets" / "campaign_20x120_seed0.parquet")
+    model = make_method("learned")
+    assert isinstance(model, Learned)
+    model.set_params(n_iterations=4, n_startup=2).fit(data)
+    v = data.variation_bounds.mean(axis=1)
+    q = model.query(v)
+    lo, hi = data.theta_bounds[:, 0], data.theta_bounds[:, 1]
+    assert q.method == "learned" and q.theta.shape == (len(data.theta_names),)
+    assert np.all(q.theta >= lo) and np.all(q.theta <= hi)
+    assert np.isfinite(q.predicted_reward) and isinstance(q.predicted_feasible, bool)
+    with pytest.raises(BtmgError, match="variation: expected 3 finite values"):
+        model.query(v[:2])
+
+
+def test_batched_numpy_path_agrees_with_casadi(perf_kernel):
+    perf = perf_kernel
+    assert perf._batched is not None and perf._batched.kind == perf.reward_model.kernel
+    F = casadi_derivatives(perf)
     rng = np.random.default_rng(1)
     v_u = rng.random(2)
     theta = rng.random((6, 2))
     perf._batched.prepare(v_u)
-    mean, gmean, margin, _ = perf._batched(theta)
+    mean, gmean, margin, gmargin = perf._batched(theta)
     for i, th in enumerate(theta):
         value, grad, m = perf._objective(th, v_u)
         assert abs(-float(value) - mean[i]) < 1e-8 * max(1.0, abs(mean[i]))
         np.testing.assert_allclose(-np.asarray(grad).ravel(), gmean[i], rtol=1e-8, atol=1e-8)
         assert abs(float(m) - margin[i]) < 1e-8
+        out = F(th, v_u)
+        np.testing.assert_allclose(np.asarray(out[1]).ravel(), gmean[i], rtol=1e-8, atol=1e-8)
+        np.testing.assert_allclose(np.asarray(out[3]).ravel(), gmargin[i], rtol=1e-8, atol=1e-8)
+    assert np.abs(gmargin).max() > 1e-3  # the margin's gradient is not trivially zero here
 
 
 def test_theta_at_a_bound_stays_within_it(data, monkeypatch):

@@ -30,8 +30,8 @@ class Learned(BaseEstimator):
         if not isinstance(dataset, Dataset):
             raise BtmgError(f"dataset: expected a btmg_oc.learn.Dataset, got {type(dataset).__name__}")
         self.task_ = dataset.task
-        self.variation_names_ = dataset.variation_names
-        self.variation_bounds_ = dataset.variation_bounds.copy()
+        self.theta_names_, self.variation_names_ = dataset.theta_names, dataset.variation_names
+        self.theta_bounds_, self.variation_bounds_ = dataset.theta_bounds.copy(), dataset.variation_bounds.copy()
         return self
 
     def query(self, v, **_: object) -> QueryResult:

@@ -1,10 +1,12 @@
 """The surrogate's value and θ-gradient in NumPy, batched over query starts.
 
-The same kernel expansions as `btmg_oc.perf.export` (the tests check both agree to 1e-8),
-arranged for queries: v is fixed during a query, so its share of every squared distance to
-the training points is computed once, and all starts are evaluated in one vectorised pass.
-This keeps an L-BFGS-B query on a campaign-sized model within milliseconds, where one call
-of the CasADi function costs about a millisecond from Python.
+The same kernel expansions as `btmg_oc.perf.export`, for the Matérn 5/2 and RBF kernels of
+`RewardGP` (the tests check that the mean, the margin and both θ-gradients agree with the
+CasADi expressions to 1e-8, for either kernel), arranged for queries: v is fixed during a
+query, so its share of every squared distance to the training points is computed once, and
+all starts are evaluated in one vectorised pass. On the obstacle campaign (2400 points) one
+pass over all 8 starts of a query costs about what one call of the CasADi function for a
+single start costs from Python (about 1.5 ms each, measured).
 """
 
 from __future__ import annotations

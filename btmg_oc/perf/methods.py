@@ -11,6 +11,14 @@ from btmg_oc.errors import BtmgError
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.perf.baselines import Direct, NearestNeighbor, SinglePolicy
 from btmg_oc.perf.perf import PerF
+from btmg_oc.perf.persistence import load_model
+
+
+def _learned() -> BaseEstimator:
+    from btmg_oc.learn.learned import Learned  # imports the tasks (and Drake) only when used
+
+    return Learned()
+
 
 # name -> a fresh unfitted estimator
 FACTORIES = {
@@ -22,6 +30,8 @@ FACTORIES = {
     "direct": Direct,
     "nn": NearestNeighbor,
     "single": SinglePolicy,
+    # BO on the queried variation itself (a full study of simulated trials per query).
+    "learned": _learned,
 }
 METHOD_NAMES = tuple(FACTORIES)
 
@@ -34,12 +44,15 @@ def make_method(name: str) -> BaseEstimator:
 
 @dataclass
 class MethodSet:
-    """Fitted methods of one task, by name, with their training times (s)."""
+    """Fitted methods of one task, by name, with their training times (s). A method in
+    `shared` took its fitted models from the method named there (PerF variants that differ
+    only in their query settings); its fit time is that method's."""
 
     task_: str
     models: dict[str, BaseEstimator] = field(default_factory=dict)
     fit_times: dict[str, float] = field(default_factory=dict)
     n_train: int = 0
+    shared: dict[str, str] = field(default_factory=dict)
 
     def get(self, name: str) -> BaseEstimator:
         if name not in self.models:
@@ -48,11 +61,27 @@ class MethodSet:
 
 
 def fit_methods(dataset: Dataset, names: list[str] | tuple[str, ...] = METHOD_NAMES) -> MethodSet:
-    """Fit each named method on `dataset`."""
+    """Fit each named method on `dataset`; PerF variants with the same fit settings ("perf"
+    and "perf-smooth") are fitted once and share the models."""
     out = MethodSet(dataset.task, n_train=len(dataset.table))
     for name in names:
         model = make_method(name)
+        twin = None
+        if isinstance(model, PerF):
+            twin = next((n for n, m in out.models.items() if isinstance(m, PerF) and n not in out.shared
+                         and m.fit_settings() == model.fit_settings()), None)
+        if twin is not None:
+            out.models[name] = model.fit_like(out.models[twin])
+            out.fit_times[name] = out.fit_times[twin]
+            out.shared[name] = twin
+            continue
         t0 = time.perf_counter()
         out.models[name] = model.fit(dataset)
         out.fit_times[name] = time.perf_counter() - t0
     return out
+
+
+def load_methods(path, task: str | None = None) -> MethodSet:
+    """The `MethodSet` in a file written by `btmg-oc fit` (`save_model(fit_methods(...))`);
+    any other file, a single saved model included, gives `BtmgError` naming it."""
+    return load_model(path, task, expected=MethodSet)

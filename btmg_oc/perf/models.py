@@ -28,15 +28,26 @@ class RewardGP(RegressorMixin, BaseEstimator):
 
     Parameters: kernel ("matern52" | "rbf"), n_restarts (optimiser restarts),
     max_fit_points (None: all), noise_level (initial white-noise variance, in normalised
-    units), random_state.
+    units), clip_quantile (None: off; q in [0, 0.5): targets below the q-quantile of the
+    training targets are raised to it before fitting, i.e. the lower tail is winsorised, so
+    that a few catastrophic rewards do not set the scale of the whole fit), random_state.
+
+    The defaults (Matérn 5/2, hyperparameters on 300 points without restarts, the lowest 10 %
+    of the rewards raised to the 10th percentile) were chosen on the shipped obstacle campaign
+    (2400 points; rewards -56075 to 5532, median 4479; the 10th percentile, 1943, lies below
+    all but 0.1 % of the feasible rewards) by `python -m benchmarks --only perf`: PerF trains in
+    2.5 s (budget 7 s) with leave-4-variations-out R² 0.36 on all held-out points and 0.34 on
+    the feasible ones, where the previous 600 points with 1 restart took 24 s for R² -0.65 and
+    -5.08, and 600 or 300 points unclipped 6 s / 2 s for -0.40 / -0.92 and 0.03 / -1.27.
     """
 
-    def __init__(self, kernel: str = "matern52", n_restarts: int = 1, max_fit_points: int | None = 600,
-                 noise_level: float = 1e-2, random_state: int | None = 0) -> None:
+    def __init__(self, kernel: str = "matern52", n_restarts: int = 0, max_fit_points: int | None = 300,
+                 noise_level: float = 1e-2, clip_quantile: float | None = 0.1, random_state: int | None = 0) -> None:
         self.kernel = kernel
         self.n_restarts = n_restarts
         self.max_fit_points = max_fit_points
         self.noise_level = noise_level
+        self.clip_quantile = clip_quantile
         self.random_state = random_state
 
     def _kernel(self, d: int):
@@ -48,6 +59,11 @@ class RewardGP(RegressorMixin, BaseEstimator):
 
     def fit(self, X, y):
         X, y = validate_data(self, X, y, y_numeric=True)
+        if self.clip_quantile is not None:
+            if not 0.0 <= self.clip_quantile < 0.5:
+                raise ValueError(f"clip_quantile: expected None or a number in [0, 0.5), got {self.clip_quantile!r}")
+            self.clip_value_ = float(np.quantile(y, self.clip_quantile))
+            y = np.maximum(y, self.clip_value_)
         rng = np.random.default_rng(self.random_state)
         n = X.shape[0]
         subset = np.arange(n)

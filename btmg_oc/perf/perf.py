@@ -30,6 +30,9 @@ from btmg_oc.validation import as_vector, check_choice
 
 MODES = ("paper", "smooth")
 OPTIMIZERS = ("lbfgs", "ipopt")
+# Settings that act only when querying (in `_build` and the solvers), not on the fitted models:
+# PerF estimators that differ only in these can share one fit (`PerF.fit_like`).
+QUERY_SETTINGS = ("mode", "tau", "kappa", "constraint", "optimizer", "n_starts")
 
 
 @dataclass(frozen=True)
@@ -102,6 +105,30 @@ class PerF(BaseEstimator):
         self.train_variations_ = self._unit(Vt, self.variation_bounds_)
         self.train_theta_star_ = self._unit(theta_star, self.theta_bounds_)
         self.n_train_ = len(r)
+        self._build()
+        return self
+
+    def fit_settings(self) -> dict:
+        """The settings that decide the fitted state (all but `QUERY_SETTINGS`), comparable
+        with ==: two PerF with equal fit settings fit the same models on the same data."""
+        out = {}
+        for key, value in self.get_params(deep=False).items():
+            if key not in QUERY_SETTINGS:
+                out[key] = (type(value).__name__, value.get_params()) if isinstance(value, BaseEstimator) else value
+        return out
+
+    def fit_like(self, fitted: PerF) -> PerF:
+        """Take the fitted models of `fitted` (a PerF fitted with the same `fit_settings`)
+        instead of fitting them again; only the query settings differ. The models are shared,
+        not copied. Returns self."""
+        if not isinstance(fitted, PerF):
+            raise BtmgError(f"fitted: expected a fitted PerF, got {type(fitted).__name__}")
+        check_is_fitted(fitted, "reward_model_")
+        if fitted.fit_settings() != self.fit_settings():
+            raise BtmgError("fitted: expected a PerF fitted with the same settings but for mode, tau, kappa, constraint, optimizer and n_starts")
+        check_choice(self.mode, MODES, "mode")
+        check_choice(self.optimizer, OPTIMIZERS, "optimizer")
+        self.__dict__.update({k: v for k, v in vars(fitted).items() if k.endswith("_") and not k.startswith("_")})
         self._build()
         return self
 

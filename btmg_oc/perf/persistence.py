@@ -28,8 +28,9 @@ def save_model(model: object, path: str | Path) -> Path:
     return path
 
 
-def load_model(path: str | Path, task: str | None = None) -> object:
-    """Read a model written by `save_model`; `task` (if given) must match the model's task."""
+def load_model(path: str | Path, task: str | None = None, expected: type | tuple[type, ...] | None = None) -> object:
+    """Read a model written by `save_model`; `task` (if given) must match the model's task and
+    `expected` (if given, a class or classes) the kind of object the file holds."""
     path = Path(path)
     if not path.is_file():
         raise BtmgError(f"model: no such file {str(path)!r}")
@@ -41,8 +42,16 @@ def load_model(path: str | Path, task: str | None = None) -> object:
             header, model = payload["header"], payload["model"]
         except Exception as exc:  # unpickling a damaged file raises many types
             raise BtmgError(f"model {str(path)!r}: corrupted ({type(exc).__name__}: {exc})") from None
-    if header.get("format") != FORMAT:
-        raise BtmgError(f"model {str(path)!r}: format {header.get('format')!r}, expected {FORMAT!r}")
-    if task is not None and header["task"] != task:
-        raise BtmgError(f"model {str(path)!r}: fitted for task {header['task']!r}, not {task!r}")
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        found = header.get("format") if isinstance(header, dict) else None
+        raise BtmgError(f"model {str(path)!r}: format {found!r}, expected {FORMAT!r}")
+    if header.get("class") != type(model).__name__:
+        raise BtmgError(f"model {str(path)!r}: corrupted (the header names a {header.get('class')}, the file holds a {type(model).__name__})")
+    if expected is not None:
+        kinds = expected if isinstance(expected, tuple) else (expected,)
+        if not isinstance(model, kinds):
+            names = " or ".join(k.__name__ for k in kinds)
+            raise BtmgError(f"model {str(path)!r}: holds a {header['class']}, expected a {names}")
+    if task is not None and header.get("task") != task:
+        raise BtmgError(f"model {str(path)!r}: fitted for task {header.get('task')!r}, not {task!r}")
     return model
