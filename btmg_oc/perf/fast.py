@@ -4,9 +4,9 @@ The same kernel expansions as `btmg_oc.perf.export`, for the Matérn 5/2 and RBF
 `RewardGP` (the tests check that the mean, the margin and both θ-gradients agree with the
 CasADi expressions to 1e-8, for either kernel), arranged for queries: v is fixed during a
 query, so its share of every squared distance to the training points is computed once, and
-all starts are evaluated in one vectorised pass. On the obstacle campaign (2400 points) one
-pass over all 8 starts of a query costs about what one call of the CasADi function for a
-single start costs from Python (about 1.5 ms each, measured).
+all starts are evaluated in one vectorised pass, the squared distances and the gradients as
+matrix products (no (starts x points x d) temporaries). Its cost is dominated by the kernel's
+exponentials, one per (start, training point) and (start, support vector).
 """
 
 from __future__ import annotations
@@ -54,16 +54,20 @@ class BatchedSurrogate:
         """Fix v (unit box) for the following evaluations."""
         d = self.d
         vs = v_u * self.inv_ls[d:]
-        self.gp_v = np.sum((self.Xs[:, d:] - vs) ** 2, axis=1)  # (n,)
+        # |x - X_i|^2 = |x_θ|^2 - 2 x_θ.X_iθ + (|X_iθ|^2 + |v - X_iv|^2): the θ-free part once per v.
+        self.Xt = np.ascontiguousarray(self.Xs[:, :d])  # (n, d)
+        self.gp_c = np.sum(self.Xt**2, axis=1) + np.sum((self.Xs[:, d:] - vs) ** 2, axis=1)  # (n,)
         if self.constant_margin is None:
-            self.sv_v = np.sum((self.SV[:, d:] - v_u) ** 2, axis=1)  # (m,)
+            self.SVt = np.ascontiguousarray(self.SV[:, :d])  # (m, d)
+            self.sv_c = np.sum(self.SVt**2, axis=1) + np.sum((self.SV[:, d:] - v_u) ** 2, axis=1)  # (m,)
 
     def __call__(self, theta_u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(mean (S,), d mean / d θ (S, d), margin (S,), d margin / d θ (S, d)) at θ (S, d)."""
         d = self.d
         ts = theta_u * self.inv_ls[:d]  # (S, d)
-        diff = ts[:, None, :] - self.Xs[None, :, :d]  # (S, n, d)
-        r2 = np.einsum("snd,snd->sn", diff, diff) + self.gp_v[None, :]
+        # Squared distances and gradients by matrix products (no (S, n, d) temporaries).
+        r2 = np.sum(ts**2, axis=1)[:, None] - 2.0 * (ts @ self.Xt.T) + self.gp_c[None, :]
+        np.maximum(r2, 0.0, out=r2)
         if self.kind == "matern52":
             r = np.sqrt(r2) * SQRT5
             e = np.exp(-r)
@@ -75,12 +79,14 @@ class BatchedSurrogate:
             w = -k
         scale = self.amplitude * self.y_std
         mean = self.y_mean + scale * k @ self.alpha
-        grad = scale * np.einsum("sn,snd->sd", w * self.alpha[None, :], diff) * self.inv_ls[:d]
+        wa = w * self.alpha[None, :]  # sum_i wa_i (ts - X_i) = ts sum_i wa_i - wa X
+        grad = scale * (ts * wa.sum(axis=1)[:, None] - wa @ self.Xt) * self.inv_ls[:d]
         if self.constant_margin is not None:
             S = theta_u.shape[0]
             return mean, grad, np.full(S, self.constant_margin), np.zeros((S, d))
-        dsv = theta_u[:, None, :] - self.SV[None, :, :d]  # (S, m, d)
-        ksv = np.exp(-self.gamma * (np.einsum("smd,smd->sm", dsv, dsv) + self.sv_v[None, :]))
+        q = np.sum(theta_u**2, axis=1)[:, None] - 2.0 * (theta_u @ self.SVt.T) + self.sv_c[None, :]
+        ksv = np.exp(-self.gamma * np.maximum(q, 0.0))
         margin = ksv @ self.coef + self.intercept
-        gmargin = -2.0 * self.gamma * np.einsum("sm,smd->sd", ksv * self.coef[None, :], dsv)
+        kc = ksv * self.coef[None, :]
+        gmargin = -2.0 * self.gamma * (theta_u * kc.sum(axis=1)[:, None] - kc @ self.SVt)
         return mean, grad, margin, gmargin
