@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import platform
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -44,9 +43,10 @@ def timed_figure(group: str, name: str, fn: Callable[[], object], repeat: int, u
 
 
 def machine() -> str:
-    import os
+    """The CPU model, cores, memory, OS and Python (the study's `machine.json` summary)."""
+    from btmg_oc.study.report import machine_info
 
-    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    return machine_info()["summary"]
 
 
 def format_table(figures: list[Figure]) -> str:
