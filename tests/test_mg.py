@@ -124,6 +124,14 @@ def test_impedance_is_a_cartesian_spring(robot):
 Q_OFF_POSTURE = np.asarray(IIWA_READY_POSTURE) + np.array([0.3, -0.2, 0.4, 0.25, -0.3, 0.2, 0.5])
 
 
+def _tcp_pose_and_jacobian(robot, q):
+    """A fresh Pinocchio data at q, the TCP pose and its Jacobian (world-aligned axes)."""
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, q)
+    J = pin.computeFrameJacobian(robot.model, data, q, robot.tcp_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    return data, data.oMf[robot.tcp_frame_id], J
+
+
 def test_impedance_nullspace_posture_term_leaves_the_task_alone(robot):
     # The TCP at its set point, at rest, the joints away from the posture: only the null-space
     # term acts. The controller's definition (module docstring): tau - g = N^T K_n (q_n - q)
@@ -135,10 +143,7 @@ def test_impedance_nullspace_posture_term_leaves_the_task_alone(robot):
     gains = ImpedanceGains(nullspace_stiffness=k_n, nullspace_damping=0.0)
     ctrl = CartesianImpedanceController(robot, gains, posture=IIWA_READY_POSTURE)
     q = Q_OFF_POSTURE
-    data = robot.model.createData()
-    pin.framesForwardKinematics(robot.model, data, q)
-    pose = data.oMf[robot.tcp_frame_id]
-    J = pin.computeFrameJacobian(robot.model, data, q, robot.tcp_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    data, pose, J = _tcp_pose_and_jacobian(robot, q)
     g = pin.computeGeneralizedGravity(robot.model, data, q)
     tau_null = ctrl.torque(q, np.zeros(7), pose.translation.copy(), pose.rotation.copy()) - g
     tau_0 = k_n * (np.asarray(IIWA_READY_POSTURE) - q)  # the posture spring before projection
@@ -162,10 +167,7 @@ def test_impedance_damping_is_critical_for_the_operational_space_inertia(robot, 
     # against D measured from the controller's torques: at the set point with the null space
     # off, tau - g = -J^T D (J v), so a joint velocity with J v = s e_i gives column i of D.
     q = Q_OFF_POSTURE
-    data = robot.model.createData()
-    pin.framesForwardKinematics(robot.model, data, q)
-    pose = data.oMf[robot.tcp_frame_id]
-    J = pin.computeFrameJacobian(robot.model, data, q, robot.tcp_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    data, pose, J = _tcp_pose_and_jacobian(robot, q)
     M = pin.crba(robot.model, data, q)
     M = np.triu(M) + np.triu(M, 1).T  # CRBA fills the upper triangle
     g = pin.computeGeneralizedGravity(robot.model, data, q)
