@@ -23,6 +23,12 @@ class Figure:
     note: str = ""
 
 
+def samples_figure(group: str, name: str, samples, unit: str, note: str = "") -> Figure:
+    """A row from measured samples: their median and quartiles, n their count."""
+    x = np.asarray(samples, dtype=float)
+    return Figure(group, name, float(np.median(x)), float(np.percentile(x, 25)), float(np.percentile(x, 75)), unit, x.size, note)
+
+
 def time_calls(fn: Callable[[], object], repeat: int, warmup: int = 3, scale: float = 1e6) -> tuple[float, float, float, int]:
     """Median, 25th and 75th percentile of `repeat` calls of `fn` (seconds * `scale`)."""
     for _ in range(warmup):

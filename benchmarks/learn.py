@@ -12,7 +12,7 @@ import numpy as np
 import optuna
 from optuna.distributions import FloatDistribution
 
-from benchmarks.harness import Figure
+from benchmarks.harness import Figure, samples_figure
 from btmg_oc.learn import BOSettings, Dataset, learn_variation, open_storage, run_campaign
 from btmg_oc.learn.bo import _make_sampler
 from btmg_oc.tasks import get_task
@@ -43,7 +43,7 @@ def figures(quick: bool = False) -> list[Figure]:
     for lo, hi in ((10, 30), (30, 60), (60, 120)):
         if hi <= n:
             seg = t[lo:hi] * 1e3
-            out.append(Figure("learn", f"GP sampler ask+tell, trials {lo}-{hi}", float(np.median(seg)), float(np.percentile(seg, 25)), float(np.percentile(seg, 75)), "ms", hi - lo))
+            out.append(samples_figure("learn", f"GP sampler ask+tell, trials {lo}-{hi}", seg, "ms"))
     for name in ("obstacle", "push"):
         task = get_task(name)
         t0 = time.perf_counter()

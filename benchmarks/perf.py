@@ -30,10 +30,10 @@ import pandas as pd
 from scipy.stats import qmc
 from sklearn.metrics import balanced_accuracy_score, r2_score
 
-from benchmarks.harness import Figure
+from benchmarks.harness import Figure, samples_figure
 from btmg_oc.learn.dataset import Dataset, _ordered
 from btmg_oc.perf import PerF, RewardGP
-from btmg_oc.perf.methods import METHOD_NAMES, fit_methods
+from btmg_oc.perf.methods import CAMPAIGN_METHODS, fit_methods
 
 PER_VARIATION = 120
 CAMPAIGN = Path(__file__).resolve().parents[1] / "problems" / "obstacle" / "datasets" / "campaign_20x120_seed0.parquet"
@@ -177,9 +177,7 @@ def synthetic_size_figures(quick: bool) -> list[Figure]:
 
 
 def fit_methods_figure(data: Dataset) -> Figure:
-    # Learned only records the task when fitted (it learns at query time): left out, so that
-    # importing the simulator for it is not timed here.
-    names = tuple(n for n in METHOD_NAMES if n != "learned")
+    names = CAMPAIGN_METHODS  # Learned fits nothing (it learns at query time)
     t0 = time.perf_counter()
     methods = fit_methods(data, names)
     wall = time.perf_counter() - t0
@@ -198,8 +196,7 @@ def query_figures(model: PerF, label: str, budget_ms: int, n_tests: int, seed: i
         runs = tests if optimizer == "lbfgs" else tests[: max(1, len(tests) // 2)]
         m.query(runs[0])
         times = np.array([m.query(v).wall_time for v in runs]) * 1e3
-        out.append(Figure("perf", f"query {mode} / {optimizer}, {label}", float(np.median(times)), float(np.percentile(times, 25)),
-                          float(np.percentile(times, 75)), "ms", len(runs), f"budget {budget_ms} ms"))
+        out.append(samples_figure("perf", f"query {mode} / {optimizer}, {label}", times, "ms", f"budget {budget_ms} ms"))
     return out
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from benchmarks.harness import Figure, time_calls, timed_figure
+from benchmarks.harness import Figure, samples_figure, time_calls, timed_figure
 from btmg_oc.bt.composites import ReactiveFallback, Sequence
 from btmg_oc.bt.motion_nodes import MoveTo, TcpAbove, TcpNear
 from btmg_oc.bt.tree import BehaviorTree
@@ -56,15 +56,13 @@ def _episode_figures(label: str, scene: Scene, tree_factory, repeat: int, config
         walls["stepped"].append(stepped.run(tree_factory(), duration=DURATION).wall_time)
         walls["system"].append(system.run(tree_factory(), duration=DURATION).wall_time)
         walls["open"].append(stepped.run_open_loop(DURATION))
-    med = {k: float(np.median(v)) for k, v in walls.items()}
     note = f"dt {1e3 * config.time_step:g} ms, control {1e3 * config.control_period:g} ms, {config.contact_approximation}"
     figs = []
     for key, name in (("stepped", "episode, stepped controller"), ("system", "episode, controller as Drake system"), ("open", "Drake alone, constant input")):
-        v = np.asarray(walls[key])
-        figs.append(Figure("sim", f"{label}: {name}", med[key], float(np.percentile(v, 25)), float(np.percentile(v, 75)), "s", repeat, note))
+        figs.append(samples_figure("sim", f"{label}: {name}", walls[key], "s", note))
     for key in ("stepped", "system"):
         ratios = np.asarray(walls[key]) / np.asarray(walls["open"])
-        figs.append(Figure("sim", f"{label}: ratio {key} / Drake alone", float(np.median(ratios)), float(np.percentile(ratios, 25)), float(np.percentile(ratios, 75)), "x", repeat, "budget 1.3x"))
+        figs.append(samples_figure("sim", f"{label}: ratio {key} / Drake alone", ratios, "x", "budget 1.3x"))
     return figs
 
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from benchmarks.harness import Figure
+from benchmarks.harness import Figure, samples_figure
 from btmg_oc.bt.xml_loader import parse_document
 from btmg_oc.tasks import Task, available_tasks, get_task
 
@@ -76,13 +76,11 @@ def _rows(name: str, task: Task, shift: str | None, repeat: int, full: bool) -> 
     else:
         label = "reference θ"
         note = f"{limit}; this run stops at success; feasible {sum(r.feasible for r in results)}/{repeat}"
-    out = [Figure("tasks", f"{name} episode, {label}, {setting}, {np.median(simulated):.2f} s simulated", float(np.median(walls)),
-                  float(np.percentile(walls, 25)), float(np.percentile(walls, 75)), "s", repeat, note)]
+    out = [samples_figure("tasks", f"{name} episode, {label}, {setting}, {np.median(simulated):.2f} s simulated", walls, "s", note)]
     if full:
         per = walls / simulated
         per_note = f"budget {budget / task.duration:.4g} s/s ({budget:g} s / {task.duration:g} s)" if budget is not None else "no budget"
-        out.append(Figure("tasks", f"{name} episode, {label}, {setting}: wall per simulated second", float(np.median(per)),
-                          float(np.percentile(per, 25)), float(np.percentile(per, 75)), "s/s", repeat, per_note))
+        out.append(samples_figure("tasks", f"{name} episode, {label}, {setting}: wall per simulated second", per, "s/s", per_note))
     return out
 
 

@@ -237,7 +237,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 def cmd_fit(args: argparse.Namespace) -> int:
     from btmg_oc.learn import Dataset
     from btmg_oc.perf import save_model
-    from btmg_oc.perf.methods import METHOD_NAMES, fit_methods
+    from btmg_oc.perf.methods import CAMPAIGN_METHODS, fit_methods
 
     from pathlib import Path
 
@@ -247,8 +247,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
                         + (": it is a folder" if out.is_dir() else f": no folder {str(out.parent)!r}"))
     source = Path(args.storage)
     data = Dataset.load(source) if source.suffix in (".parquet", ".csv") else Dataset.from_storage(args.storage, task=args.task)
-    # "all": the methods fitted on the campaign; "learned" has nothing to fit (it runs BO per query).
-    names = tuple(m for m in METHOD_NAMES if m != "learned") if args.method == "all" else (args.method,)
+    names = CAMPAIGN_METHODS if args.method == "all" else (args.method,)
     methods = fit_methods(data, names)
     save_model(methods, args.out)
     print(f"task {data.task}: {len(data.table)} evaluations of {len(set(data.table['variation_index']))} variations")

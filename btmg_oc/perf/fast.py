@@ -36,6 +36,8 @@ class BatchedSurrogate:
         ls = np.array(np.broadcast_to(np.asarray(base.length_scale, dtype=float), (X.shape[1],)))
         self.d = d_theta
         self.Xs = X / ls
+        self.Xt = np.ascontiguousarray(self.Xs[:, :d_theta])  # (n, d): the θ part
+        self.Xt2 = np.sum(self.Xt**2, axis=1)
         self.inv_ls = 1.0 / ls
         self.alpha = np.asarray(gp.alpha_, dtype=float).reshape(-1)
         self.y_mean = float(np.atleast_1d(gp._y_train_mean)[0])
@@ -46,6 +48,8 @@ class BatchedSurrogate:
         else:
             self.constant_margin = None
             self.SV = np.asarray(svc.support_vectors_, dtype=float)
+            self.SVt = np.ascontiguousarray(self.SV[:, :d_theta])  # (m, d)
+            self.SVt2 = np.sum(self.SVt**2, axis=1)
             self.coef = np.asarray(svc.dual_coef_, dtype=float).reshape(-1)
             self.gamma = float(svc._gamma)
             self.intercept = float(svc.intercept_[0])
@@ -55,11 +59,9 @@ class BatchedSurrogate:
         d = self.d
         vs = v_u * self.inv_ls[d:]
         # |x - X_i|^2 = |x_θ|^2 - 2 x_θ.X_iθ + (|X_iθ|^2 + |v - X_iv|^2): the θ-free part once per v.
-        self.Xt = np.ascontiguousarray(self.Xs[:, :d])  # (n, d)
-        self.gp_c = np.sum(self.Xt**2, axis=1) + np.sum((self.Xs[:, d:] - vs) ** 2, axis=1)  # (n,)
+        self.gp_c = self.Xt2 + np.sum((self.Xs[:, d:] - vs) ** 2, axis=1)  # (n,)
         if self.constant_margin is None:
-            self.SVt = np.ascontiguousarray(self.SV[:, :d])  # (m, d)
-            self.sv_c = np.sum(self.SVt**2, axis=1) + np.sum((self.SV[:, d:] - v_u) ** 2, axis=1)  # (m,)
+            self.sv_c = self.SVt2 + np.sum((self.SV[:, d:] - v_u) ** 2, axis=1)  # (m,)
 
     def __call__(self, theta_u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(mean (S,), d mean / d θ (S, d), margin (S,), d margin / d θ (S, d)) at θ (S, d)."""

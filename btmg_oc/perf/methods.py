@@ -34,6 +34,8 @@ FACTORIES = {
     "learned": _learned,
 }
 METHOD_NAMES = tuple(FACTORIES)
+# The methods fitted on a training campaign; "learned" fits nothing (it runs BO per query).
+CAMPAIGN_METHODS = tuple(n for n in METHOD_NAMES if n != "learned")
 
 
 def make_method(name: str) -> BaseEstimator:
@@ -60,7 +62,7 @@ class MethodSet:
         return self.models[name]
 
 
-def fit_methods(dataset: Dataset, names: list[str] | tuple[str, ...] = METHOD_NAMES) -> MethodSet:
+def fit_methods(dataset: Dataset, names: list[str] | tuple[str, ...] = CAMPAIGN_METHODS) -> MethodSet:
     """Fit each named method on `dataset`; PerF variants with the same fit settings ("perf"
     and "perf-smooth") are fitted once and share the models."""
     out = MethodSet(dataset.task, n_train=len(dataset.table))

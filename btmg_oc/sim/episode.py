@@ -296,7 +296,6 @@ class EpisodeRunner:
         t = plant_context.get_time()
         if not np.all(np.isfinite(x)):
             return "diverged", f"the state became NaN or inf at t = {t:.3f} s"
-        nq = self.robot.nq
         q = self._plant.GetPositions(plant_context, self._robot_instance)
         v = self._plant.GetVelocities(plant_context, self._robot_instance)
         over = np.abs(v) > cfg.velocity_factor * self.robot.limits.velocity

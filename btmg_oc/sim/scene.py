@@ -268,15 +268,14 @@ def support_points(shape: Shape) -> np.ndarray:
 SUPPORT_RADIUS = 0.001  # m, radius of the support spheres
 
 
-def add_scene_objects(plant: MultibodyPlant, scene: Scene, hydroelastic: bool, supports: bool | None = None) -> SceneHandles:
+def add_scene_objects(plant: MultibodyPlant, scene: Scene, hydroelastic: bool, supports: bool) -> SceneHandles:
     """Add the table, props and free bodies of `scene` to `plant` (not yet finalized).
 
     With `hydroelastic`, props and the table get rigid and free bodies compliant hydroelastic
-    properties (modulus `scene.hydroelastic_modulus`). With `supports` (default: under point
-    contact) each free body also gets support spheres (see `support_points`), and its main
-    shape stops touching the table (`apply_collision_filters` with the same `supports`).
+    properties (modulus `scene.hydroelastic_modulus`). With `supports` (point contact only)
+    each free body also gets support spheres (see `support_points`), and its main shape stops
+    touching the table (`apply_collision_filters` with the same `supports`).
     """
-    supports = not hydroelastic if supports is None else supports
     world = plant.world_body()
     contact = (scene.point_stiffness, scene.dissipation)
     table_geometry = None
