@@ -144,9 +144,29 @@ def cmd_task(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rollouts(args: argparse.Namespace) -> dict[str, int]:
+    """--rollouts K, checked, as keyword arguments of `Task.evaluate` (none for K = 1, so that
+    a task overriding `evaluate` without rollouts runs as before)."""
+    from btmg_oc.tasks.base import check_rollouts
+
+    k = check_rollouts(args.rollouts, "--rollouts")
+    return {} if k == 1 else {"rollouts": k}
+
+
+def _print_rollouts(result) -> None:
+    if not result.rollouts:
+        return
+    print(f"{result.n_rollouts} rollouts (reward the mean, feasible only if every rollout is; metrics the means):")
+    for i, r in enumerate(result.rollouts):
+        err = r.metrics.get("position_error_m")
+        extra = f", position error {1e3 * err:.2f} mm" if err is not None else ""
+        print(f"  rollout {i}: reward {r.reward:.2f}, feasible {'yes' if r.feasible else 'no'}{extra}")
+
+
 def cmd_episode(args: argparse.Namespace) -> int:
     from btmg_oc.tasks import check_record_path, get_task
 
+    rollouts = _rollouts(args)
     check_record_path(args.record, "--record")  # before any simulation (Task.evaluate checks it too)
     task = get_task(args.task)
     v = _complete(task.variation_space, _assignments(args.variation, "variation"), task.nominal_variation, "variation")
@@ -157,12 +177,14 @@ def cmd_episode(args: argparse.Namespace) -> int:
 
         meshcat = Meshcat()
         print(f"Meshcat live view: {meshcat.web_url()} (the episode runs in real time)")
-    result = task.evaluate(theta, v, seed=args.seed, shift=args.shift, record=args.record, meshcat=meshcat)
+    result = task.evaluate(theta, v, seed=args.seed, shift=args.shift, record=args.record, meshcat=meshcat, **rollouts)
     print(f"task {task.name}, seed {args.seed}, shift {result.shift or 'none'}")
     print("variation: " + ", ".join(f"{n}={x:g}" for n, x in zip(task.variation_space.names, result.variation)))
     print("theta:     " + ", ".join(f"{n}={x:g}" for n, x in zip(task.parameter_space.names, result.theta)))
     ep = result.episode
-    print(f"episode:   {'success' if ep.success else 'failed (' + str(ep.failure_reason) + ')'}: {ep.detail}; wall {ep.wall_time:.2f} s")
+    first = " (rollout 0)" if result.rollouts else ""
+    print(f"episode{first}:{' ' if first else '   '}{'success' if ep.success else 'failed (' + str(ep.failure_reason) + ')'}: {ep.detail}; wall {ep.wall_time:.2f} s")
+    _print_rollouts(result)
     for name, value in result.metrics.items():
         print(f"  {name:<24} {value:.6g}")
     print(f"reward {result.reward:.2f}, feasible {'yes' if result.feasible else 'no'}")
@@ -200,6 +222,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
     from btmg_oc.learn import BOSettings, run_campaign
     from btmg_oc.tasks import get_task
 
+    rollouts = _rollouts(args).get("rollouts", 1)
     task = get_task(args.task)
     if args.variations_file:
         V = _read_variations(args.variations_file, task)
@@ -208,7 +231,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
             raise BtmgError(f"--variations: expected a positive integer, got {args.variations}")
         V = task.sample_variations(args.variations, "lhs", seed=args.seed)
     executor = "dask" if (args.scheduler or args.dask) else ("serial" if args.workers == 1 else "local")
-    settings = BOSettings(n_iterations=args.iterations, n_startup=args.startup, sampler=args.sampler)
+    settings = BOSettings(n_iterations=args.iterations, n_startup=args.startup, sampler=args.sampler, rollouts=rollouts)
     result = run_campaign(
         args.task, V, n_iterations=args.iterations, storage=args.storage, executor=executor,
         workers=args.workers, scheduler=args.scheduler, seed=args.seed, settings=settings, progress=not args.quiet,
@@ -261,6 +284,7 @@ def cmd_query(args: argparse.Namespace) -> int:
     from btmg_oc.perf.methods import load_methods
     from btmg_oc.tasks import check_record_path
 
+    rollouts = _rollouts(args)
     check_record_path(args.record, "--record")
     methods = load_methods(args.model)
     model = methods.get(args.method)
@@ -283,8 +307,9 @@ def cmd_query(args: argparse.Namespace) -> int:
     if q.predicted_reward is not None:
         print(f"predicted reward {q.predicted_reward:.2f}, predicted feasible {'yes' if q.predicted_feasible else 'no'}")
     if args.simulate or args.record:
-        result = task.evaluate(q.theta, v, seed=args.seed, record=args.record)
+        result = task.evaluate(q.theta, v, seed=args.seed, record=args.record, **rollouts)
         print(f"simulated: {result.episode.detail}; reward {result.reward:.2f}, feasible {'yes' if result.feasible else 'no'}")
+        _print_rollouts(result)
         for name, value in result.metrics.items():
             print(f"  {name:<24} {value:.6g}")
     return 0
@@ -346,6 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     episode.add_argument("--shift", choices=("reality",), help="the shifted simulation")
     episode.add_argument("--record", metavar="FILE.html", help="write a Meshcat recording")
     episode.add_argument("--meshcat", action="store_true", help="live view in Meshcat (real time)")
+    episode.add_argument("--rollouts", type=int, default=1, metavar="K", help="score θ (rollout 0 is shown/recorded) over K rollouts: rollout 0 as without, 1..K-1 with the task's start randomisation; mean reward, feasible only if all are (default 1)")
     episode.set_defaults(handler=cmd_episode)
 
     learn = sub.add_parser("learn", help="learn θ for training variations by constrained BO (a campaign)")
@@ -361,6 +387,7 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--seed", type=int, default=0)
     learn.add_argument("--startup", type=int, default=10, help="random start-up trials per variation (default 10)")
     learn.add_argument("--sampler", choices=("gp", "tpe", "random"), default="gp")
+    learn.add_argument("--rollouts", type=int, default=1, metavar="K", help="score each trial's θ over K rollouts: rollout 0 as without, 1..K-1 with the task's start randomisation; mean reward, feasible only if all are (default 1)")
     learn.add_argument("--quiet", action="store_true", help="no progress bars")
     learn.set_defaults(handler=cmd_learn)
 
@@ -387,6 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
     query.add_argument("--simulate", action="store_true", help="also simulate θ̂ and print the metrics")
     query.add_argument("--record", metavar="FILE.html", help="simulate and write a Meshcat recording")
     query.add_argument("--seed", type=int, default=0)
+    query.add_argument("--rollouts", type=int, default=1, metavar="K", help="with --simulate: score θ̂ over K rollouts: rollout 0 as without, 1..K-1 with the task's start randomisation; mean reward, feasible only if all are (default 1)")
     query.set_defaults(handler=cmd_query)
     return parser
 

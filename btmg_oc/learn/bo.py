@@ -13,6 +13,7 @@ redone; no finished trial is ever repeated.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -24,7 +25,7 @@ from optuna.trial import TrialState
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.storage import open_storage
-from btmg_oc.tasks.base import Task
+from btmg_oc.tasks.base import Task, check_rollouts
 from btmg_oc.validation import check_choice
 
 SAMPLERS = ("gp", "tpe", "random")
@@ -33,11 +34,15 @@ SAMPLERS = ("gp", "tpe", "random")
 @dataclass(frozen=True)
 class BOSettings:
     """n_iterations: evaluations per variation (paper: 120); n_startup: random ones first;
-    sampler: "gp" (Optuna's GPSampler), "tpe" or "random" (the baselines of the benchmark)."""
+    sampler: "gp" (Optuna's GPSampler), "tpe" or "random" (the baselines of the benchmark);
+    rollouts: K, the rollouts each evaluation scores θ over (`Task.evaluate(..., rollouts=K)`:
+    mean reward, feasible only if all are; 1: one episode). Kept with the study: a study is
+    resumed only with its own K."""
 
     n_iterations: int = 120
     n_startup: int = 10
     sampler: str = "gp"
+    rollouts: int = 1
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_iterations, int) and self.n_iterations >= 1):
@@ -45,6 +50,7 @@ class BOSettings:
         if not (isinstance(self.n_startup, int) and self.n_startup >= 1):
             raise BtmgError(f"n_startup: expected a positive integer, got {self.n_startup!r}")
         check_choice(self.sampler, SAMPLERS, "sampler")
+        check_rollouts(self.rollouts)
 
 
 @dataclass(frozen=True)
@@ -94,11 +100,19 @@ def _write_study_attrs(study: optuna.Study, task: Task, v: np.ndarray, seed: int
         "theta_bounds": task.parameter_space.bounds.tolist(),
         "seed": int(seed),
         "sampler": settings.sampler,
+        "rollouts": int(settings.rollouts),
         "task": task.name,
     }
     attrs = study.user_attrs
     if "task" in attrs and attrs["task"] != task.name:
         raise BtmgError(f"study {name!r}: belongs to task {attrs['task']!r}, not {task.name!r}")
+    # A study written before rollouts were kept scored one rollout per trial.
+    stored = attrs.get("rollouts", 1 if "task" in attrs else None)
+    if stored is not None and stored != settings.rollouts:
+        raise BtmgError(
+            f"study {name!r}: its trials score {stored} rollout(s) per evaluation, not {settings.rollouts}; "
+            f"resume it with rollouts={stored} (--rollouts {stored}) or use another storage"
+        )
     if "variation" in attrs and not np.allclose(attrs["variation"], v):
         raise BtmgError(f"study {name!r}: already holds variation {attrs['variation']}, not {v.tolist()}")
     if index is not None and "index" in attrs and attrs["index"] != int(index):
@@ -124,7 +138,7 @@ def learn_variation(
     `index`: the variation's place in a campaign (kept with the study)."""
     settings = settings or BOSettings(n_iterations=n_iterations)
     if settings.n_iterations != n_iterations:
-        settings = BOSettings(n_iterations=n_iterations, n_startup=settings.n_startup, sampler=settings.sampler)
+        settings = dataclasses.replace(settings, n_iterations=n_iterations)
     v = task.check_variation(variation)
     if storage is not None and not isinstance(storage, optuna.storages.BaseStorage):
         storage = open_storage(storage)
@@ -145,14 +159,18 @@ def learn_variation(
         trial = study.ask(distributions)
         theta = np.array([trial.params[n] for n in space.names])
         t0 = time.perf_counter()
-        result = task.evaluate(theta, v, seed=_derived_seed(seed, done, 2) % (2**31))
+        # K = 1 calls evaluate as before (a task overriding evaluate need not know rollouts).
+        extra = {"rollouts": settings.rollouts} if settings.rollouts != 1 else {}
+        result = task.evaluate(theta, v, seed=_derived_seed(seed, done, 2) % (2**31), **extra)
         wall = time.perf_counter() - t0
         trial.set_user_attr("feasible", bool(result.feasible))
         trial.set_user_attr("metrics", {k: float(x) for k, x in result.metrics.items()})
         trial.set_user_attr("wall_time_s", wall)
         trial.set_user_attr("index", done)
         trial.set_user_attr("failure_reason", result.failure_reason)
-        trial.set_constraint("feasibility", float(task.constraint(result)))
+        if result.rollouts:
+            trial.set_user_attr("rollout_rewards", [float(r) for r in result.rollout_rewards])
+        trial.set_constraint("feasibility", float(task.rollout_constraint(result)))
         frozen = study.tell(trial, result.reward)
         done += 1
         if on_trial is not None:

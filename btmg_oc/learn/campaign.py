@@ -4,6 +4,7 @@ local processes, a Dask cluster, or in this process; with progress bars; resumab
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import numbers
 import os
 import signal
@@ -180,6 +181,8 @@ def run_campaign(
     cluster at `scheduler`, or an in-process LocalCluster of `workers` processes when None),
     or "serial" (this process). Rerunning the same call continues unfinished studies and
     leaves finished trials alone; the results are the same as an uninterrupted run's.
+    `settings.rollouts` (K) scores every trial over K rollouts; a storage whose studies were
+    run with another K is refused.
     """
     check_choice(executor, EXECUTORS, "executor")
     if workers is None:
@@ -194,9 +197,9 @@ def run_campaign(
     rows = [task_obj.check_variation(v).tolist() for v in V]
     settings = settings or BOSettings(n_iterations=n_iterations)
     if settings.n_iterations != n_iterations:
-        settings = BOSettings(n_iterations=n_iterations, n_startup=settings.n_startup, sampler=settings.sampler)
+        settings = dataclasses.replace(settings, n_iterations=n_iterations)
     storage = str(storage)
-    open_storage(storage)  # validates the path or URL before any worker starts
+    _check_resumable(open_storage(storage), task, len(rows), settings)  # validates the path or URL before any worker starts
     jobs = [(task, storage, i, v, settings, seed) for i, v in enumerate(rows)]
     t0 = time.perf_counter()
     bars = _Progress(storage, task, len(rows), n_iterations, progress)
@@ -218,6 +221,20 @@ def run_campaign(
     finally:
         bars.close()
     return CampaignResult(task, storage, tuple(results), time.perf_counter() - t0)
+
+
+def _check_resumable(store, task: str, n: int, settings: BOSettings) -> None:
+    """Refuse at once (not in a worker) to continue a study of this campaign that scored
+    another number of rollouts per trial (`learn_variation` checks it again)."""
+    names = {study_name_for(task, i) for i in range(n)}
+    for summary in optuna.get_all_study_summaries(store, include_best_trial=False):
+        attrs = summary.user_attrs
+        if summary.study_name in names and "task" in attrs and attrs.get("rollouts", 1) != settings.rollouts:
+            stored = attrs.get("rollouts", 1)
+            raise BtmgError(
+                f"study {summary.study_name!r}: its trials score {stored} rollout(s) per evaluation, not {settings.rollouts}; "
+                f"resume it with rollouts={stored} (--rollouts {stored}) or use another storage"
+            )
 
 
 def _run_dask(jobs, scheduler: str | None, workers: int, bars: _Progress) -> list[VariationResult]:

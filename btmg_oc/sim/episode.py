@@ -19,7 +19,8 @@ raised from a healthy, finite state is a genuine error and propagates.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -162,22 +163,35 @@ class EpisodeRunner:
         seed: int = 0,
         record: str | Path | None = None,
         realtime: bool = False,
+        q0: np.ndarray | None = None,
+        body_positions: Mapping[str, Sequence[float]] | None = None,
     ) -> EpisodeResult:
         """Run one episode of `tree` for at most `duration` s of simulated time.
 
         `seed` drives the sensing noise; `record` writes a self-contained Meshcat HTML
         recording there (needs a runner built with a Meshcat); `realtime` paces the
-        simulation at wall-clock speed for a live view.
+        simulation at wall-clock speed for a live view. `q0` (rad) starts the robot there
+        instead of at `scene.q0` (and is the impedance law's posture, as `scene.q0` is
+        otherwise); `body_positions` {name: (x, y, z) m} moves free bodies' initial positions
+        (orientation as in the scene): per-episode start randomisation on one built diagram.
         """
         if not (np.isfinite(duration) and duration > 0):
             raise BtmgError(f"duration: expected a positive number of seconds, got {duration!r}")
         if record is not None and self._visualizer is None:
             raise BtmgError("record: this runner has no Meshcat; build it with EpisodeRunner(..., meshcat=Meshcat())")
+        start = self._start_overrides(q0, body_positions)
         cfg = self.config
-        law = ControlLaw(self.robot, cfg, tree, posture=np.asarray(self.scene.q0, dtype=float), seed=seed)
+        posture = np.asarray(self.scene.q0 if q0 is None else start[0], dtype=float)
+        law = ControlLaw(self.robot, cfg, tree, posture=posture, seed=seed)
         sim = self._simulator
         root = sim.get_mutable_context()
         root.SetTimeStateAndParametersFrom(self._initial_context)
+        if q0 is not None or body_positions:
+            start_context = self._plant.GetMyMutableContextFromRoot(root)
+            if q0 is not None:
+                self._plant.SetPositions(start_context, self._robot_instance, start[0])
+            for body, pose in start[1].items():
+                self._plant.SetFreeBodyPose(start_context, body, pose)
         sim.set_target_realtime_rate(1.0 if realtime else 0.0)
         if self._visualizer is not None:
             self._visualizer.DeleteRecording()
@@ -250,6 +264,26 @@ class EpisodeRunner:
             wall_time=wall,
             trace=recorder.trace(),
         )
+
+    def _start_overrides(self, q0, body_positions) -> tuple[np.ndarray | None, dict]:
+        """Checked per-episode start overrides: (q0 or None, {body: RigidTransform})."""
+        q = None
+        if q0 is not None:
+            q = np.asarray(q0, dtype=float).reshape(-1)
+            if q.size != self.robot.nq or not np.all(np.isfinite(q)):
+                raise BtmgError(f"q0: expected {self.robot.nq} finite joint positions (rad), got {q0!r}")
+            if not self.robot.limits.contains(q):
+                raise BtmgError("q0: expected joint positions within the robot's limits")
+        poses = {}
+        specs = {spec.name: spec for spec in self.scene.bodies}
+        for name, position in (body_positions or {}).items():
+            if name not in specs:
+                raise BtmgError(f"body_positions: unknown free body {name!r}; expected some of {sorted(specs)}")
+            p = np.asarray(position, dtype=float).reshape(-1)
+            if p.size != 3 or not np.all(np.isfinite(p)):
+                raise BtmgError(f"body_positions[{name!r}]: expected 3 finite numbers (m), got {position!r}")
+            poses[self._bodies[name]] = initial_body_pose(replace(specs[name], position=tuple(p)))
+        return q, poses
 
     def run_open_loop(self, duration: float, torque: np.ndarray | None = None) -> float:
         """Step the plant alone for `duration` s holding a constant `torque` (N*m; default the

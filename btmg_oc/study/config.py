@@ -10,6 +10,7 @@ A config file holds the keys of `StudyConfig` at its top level, for example::
     n_iterations = 120
     methods = ["learned", "perf", "perf-smooth", "direct", "nn", "single"]
     settings = ["nominal", "reality"]
+    rollouts = 1
 
 Any key left out takes the paper's value below; an unknown key, a wrong type or a value out
 of range is refused with the key's name and the expected form.
@@ -36,7 +37,9 @@ class StudyConfig:
     variations (LHS) learned by BO with n_iterations trials each (n_startup random first);
     n_test test variations away from the training ones; methods and settings compared;
     learned_iterations: BO trials of the *Learned* baseline per test variation (None: as
-    n_iterations); query_starts: multi-starts of each PerF query."""
+    n_iterations); query_starts: multi-starts of each PerF query; rollouts: K, the rollouts
+    every θ is scored over (the training campaigns, Learned's BO, and each answer's episode
+    in each setting: `Task.evaluate(..., rollouts=K)`; 1: one episode)."""
 
     tasks: tuple[str, ...] = KNOWN_TASKS
     repetitions: int = 5
@@ -49,9 +52,10 @@ class StudyConfig:
     methods: tuple[str, ...] = STUDY_METHODS
     settings: tuple[str, ...] = STUDY_SETTINGS
     query_starts: int = 5
+    rollouts: int = 1
 
     def __post_init__(self) -> None:
-        for name in ("repetitions", "n_train", "n_test", "n_iterations", "n_startup", "query_starts"):
+        for name in ("repetitions", "n_train", "n_test", "n_iterations", "n_startup", "query_starts", "rollouts"):
             _positive_int(name, getattr(self, name))
         if self.learned_iterations is not None:
             _positive_int("learned_iterations", self.learned_iterations)

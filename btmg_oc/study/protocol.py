@@ -13,6 +13,11 @@ Per task and repetition k (seed s_k = seed + k), in `OUT/<task>/rep<k>/`:
 5. every answer simulated in each setting ("nominal", "reality" = the task's shift), one
    line per episode appended to `episodes.jsonl` as soon as it finishes.
 
+With `rollouts = K > 1` every evaluation (the campaigns' trials, Learned's, each answer in
+each setting) scores θ over K rollouts (`Task.evaluate(..., rollouts=K)`): a line then holds
+the mean reward, the AND of the feasibilities and the mean metrics (with the task's worst
+cases) of the K rollouts.
+
 Rerunning the same command continues: the BO campaigns resume from their journals (no
 finished trial is re-run), and episodes already in `episodes.jsonl` are kept, not re-run.
 Episode seeds depend on (s_k, test variation, setting) only, so every method meets the same
@@ -46,6 +51,8 @@ _SALT_LEARNED = 13
 _SALT_EPISODE = 17
 _SALT_QUERY = 19
 CONFIG_FILE = "study.json"
+# Config keys added after run folders were written, with the value those folders used.
+_ADDED_KEYS = {"rollouts": 1}
 
 
 def draw_test_variations(task, n: int, seed: int, train: np.ndarray) -> np.ndarray:
@@ -138,6 +145,7 @@ def _check_or_write_config(config: StudyConfig, out: Path) -> None:
             theirs = json.loads(path.read_text())["config"]
         except (ValueError, KeyError, TypeError):
             raise BtmgError(f"--out {out}: {path.name} is not a study record; use an empty folder") from None
+        theirs = {**_ADDED_KEYS, **theirs}  # a record from before a key was added holds its default
         diff = [k for k in mine if mine[k] != theirs.get(k)]
         if diff:
             detail = "; ".join(f"{k}: {theirs.get(k)!r} there, {mine[k]!r} now" for k in diff)
@@ -163,7 +171,7 @@ def run_repetition(config: StudyConfig, rep: Repetition, workers: int, scheduler
     # 1. training campaign -> K, E, T
     run_campaign(rep.task, rep.train, n_iterations=config.n_iterations, storage=rep.train_storage, executor=executor,
                  workers=workers, scheduler=scheduler, seed=rep.seed, progress=progress,
-                 settings=BOSettings(config.n_iterations, min(config.n_startup, config.n_iterations)))
+                 settings=BOSettings(config.n_iterations, min(config.n_startup, config.n_iterations), rollouts=config.rollouts))
     train = Dataset.from_storage(rep.train_storage, task=rep.task)
     train.save(rep.folder / "train.parquet")
     _write_bo_times(rep.train_storage, rep.folder / "bo_train.json")
@@ -174,7 +182,7 @@ def run_repetition(config: StudyConfig, rep: Repetition, workers: int, scheduler
         n_it = config.bo_iterations_learned
         run_campaign(rep.task, rep.test, n_iterations=n_it, storage=rep.learned_storage, executor=executor,
                      workers=workers, scheduler=scheduler, seed=_derived_seed(rep.seed, 0, _SALT_LEARNED), progress=progress,
-                     settings=BOSettings(n_it, min(config.n_startup, n_it)))
+                     settings=BOSettings(n_it, min(config.n_startup, n_it), rollouts=config.rollouts))
         learned = Dataset.from_storage(rep.learned_storage, task=rep.task)
         _, learned_theta, _ = learned.T
         bo_times = _write_bo_times(rep.learned_storage, rep.folder / "bo_learned.json")
@@ -205,7 +213,8 @@ def run_repetition(config: StudyConfig, rep: Repetition, workers: int, scheduler
                 if (method, setting, i) in done:
                     continue
                 shift = None if setting == "nominal" else setting
-                result = task.evaluate(theta, v, seed=_derived_seed(rep.seed, i, _SALT_EPISODE + STUDY_SETTINGS.index(setting)), shift=shift)
+                extra = {"rollouts": config.rollouts} if config.rollouts != 1 else {}
+                result = task.evaluate(theta, v, seed=_derived_seed(rep.seed, i, _SALT_EPISODE + STUDY_SETTINGS.index(setting)), shift=shift, **extra)
                 row = episode_row(task, rep.index, rep.seed, method, setting, i, v, theta, result, query_time, predicted)
                 log.write(json.dumps(row) + "\n")
                 log.flush()

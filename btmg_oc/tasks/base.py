@@ -13,7 +13,7 @@ import dataclasses
 import os
 from abc import ABC, abstractmethod
 from collections import OrderedDict
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -114,11 +114,28 @@ class TaskResult:
     theta: np.ndarray
     variation: np.ndarray
     shift: str | None
-    episode: EpisodeResult = field(repr=False)
+    episode: EpisodeResult = field(repr=False)  # the first rollout's episode
+    # K > 1 (`Task.evaluate(..., rollouts=K)`): the K single-rollout results, the first one
+    # started as a K = 1 evaluation starts; () for K = 1 (then this result is the rollout).
+    rollouts: tuple[TaskResult, ...] = field(default=(), repr=False)
 
     @property
     def trace(self) -> Trace:
         return self.episode.trace
+
+    @property
+    def n_rollouts(self) -> int:
+        return max(1, len(self.rollouts))
+
+    @property
+    def rollout_rewards(self) -> tuple[float, ...]:
+        """Each rollout's reward ((reward,) for K = 1); `reward` is their mean."""
+        return tuple(r.reward for r in self.rollouts) if self.rollouts else (self.reward,)
+
+    @property
+    def rollout_feasible(self) -> tuple[bool, ...]:
+        """Each rollout's feasibility; `feasible` is their AND."""
+        return tuple(r.feasible for r in self.rollouts) if self.rollouts else (self.feasible,)
 
     @property
     def success(self) -> bool:
@@ -130,6 +147,9 @@ class TaskResult:
 
     @property
     def wall_time(self) -> float:
+        """s of simulation: the episode's, or the sum over the rollouts for K > 1."""
+        if self.rollouts:
+            return float(sum(r.episode.wall_time for r in self.rollouts))
         return self.episode.wall_time
 
 
@@ -180,6 +200,33 @@ def space_from_config(entries: Mapping[str, Mapping[str, object]], label: str, w
     return ParameterSpace(tuple(params), label=label)
 
 
+JITTER_DISTRIBUTIONS = ("uniform", "clipped-normal")
+# Salts of the rollouts' derived seeds (numpy SeedSequence([seed, rollout, salt])).
+_SALT_ROLLOUT_NOISE = 1
+_SALT_ROLLOUT_START = 2
+
+
+def check_rollouts(rollouts: object, field: str = "rollouts") -> int:
+    """K as an int >= 1; raises `BtmgError` naming `field` otherwise."""
+    if isinstance(rollouts, bool) or not isinstance(rollouts, int | np.integer) or rollouts < 1:
+        raise BtmgError(f"{field}: expected a positive integer (rollouts per evaluation), got {rollouts!r}")
+    return int(rollouts)
+
+
+def rollout_seeds(seed: int, rollout: int) -> tuple[int, np.random.Generator]:
+    """(episode seed, start-randomisation generator) of rollout i >= 1 of an evaluation with
+    episode seed `seed`; rollout 0 is the plain episode (seed `seed`, nominal start)."""
+    noise = int(np.random.SeedSequence([int(seed), int(rollout), _SALT_ROLLOUT_NOISE]).generate_state(1)[0]) % (2**31)
+    return noise, np.random.default_rng(np.random.SeedSequence([int(seed), int(rollout), _SALT_ROLLOUT_START]))
+
+
+def _jitter_setting(episode: Mapping[str, object], key: str, where: str) -> float:
+    value = episode.get(key, 0.0)
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (np.isfinite(value) and value >= 0):
+        raise BtmgError(f"{where}.{key}: expected a non-negative number of m, got {value!r}")
+    return float(value)
+
+
 class Task(ABC):
     """A BTMG task: what varies (v), what is learned (θ_e), and how an episode is scored.
 
@@ -208,7 +255,18 @@ class Task(ABC):
         gains = ImpedanceGains(**sim.pop("gains", {}))
         self.sim_config = SimConfig(gains=gains, **sim)
         self.shifts = {name: Shift.from_mapping(values, f"{where} [shift.{name}]") for name, values in config.get("shift", {}).items()}  # type: ignore[union-attr]
+        # Start randomisation of rollouts 1..K-1 of `evaluate(..., rollouts=K)` ([episode]):
+        # start_jitter (m) offsets the robot's TCP start in x and y, object_jitter (m) the free
+        # bodies' start positions in x and y; jitter_distribution says how each offset is drawn.
+        episode = config["episode"]  # type: ignore[index]
+        ew = f"{where} [episode]"
+        self.start_jitter = _jitter_setting(episode, "start_jitter", ew)  # type: ignore[arg-type]
+        self.object_jitter = _jitter_setting(episode, "object_jitter", ew)  # type: ignore[arg-type]
+        self.jitter_distribution = str(episode.get("jitter_distribution", "uniform"))  # type: ignore[union-attr]
+        if self.jitter_distribution not in JITTER_DISTRIBUTIONS:
+            raise BtmgError(f"{ew}.jitter_distribution: expected one of {', '.join(JITTER_DISTRIBUTIONS)}, got {self.jitter_distribution!r}")
         self._runners: OrderedDict[tuple, EpisodeRunner] = OrderedDict()
+        self._start_ik: dict[tuple, tuple] = {}
 
     # -- spaces and sampling -----------------------------------------------------------
     def check_theta(self, theta: object) -> np.ndarray:
@@ -277,6 +335,18 @@ class Task(ABC):
         """
         return -1.0 if result.feasible else 1.0
 
+    def rollout_constraint(self, result: TaskResult) -> float:
+        """`constraint` of a result of any K: for K > 1 the largest over its rollouts (the
+        worst rollout), which is <= 0 exactly when every rollout, so the result, is feasible."""
+        if result.rollouts:
+            return float(max(self.constraint(r) for r in result.rollouts))
+        return float(self.constraint(result))
+
+    def aggregate_metrics(self, results: Sequence[TaskResult]) -> dict[str, float]:
+        """The metrics of a K-rollout result: each metric's mean over the rollouts (tasks add
+        worst cases, e.g. the push task's `max_position_error_m`)."""
+        return {k: float(np.mean([r.metrics[k] for r in results])) for k in results[0].metrics}
+
     # -- running -----------------------------------------------------------------------
     def runner(self, scene: Scene, config: SimConfig, visual: bool = False) -> EpisodeRunner:
         """A cached `EpisodeRunner` for the scene (the last few scenes are kept)."""
@@ -298,10 +368,22 @@ class Task(ABC):
         shift: str | Shift | None = None,
         record: str | Path | None = None,
         meshcat: Meshcat | None = None,
+        *,
+        rollouts: int = 1,
     ) -> TaskResult:
         """Run θ on variation v and score it. `shift="reality"` applies the shifted setting;
         `record` writes a Meshcat HTML recording (its path is checked before the episode
-        runs); `meshcat` shows it live (real time)."""
+        runs); `meshcat` shows it live (real time).
+
+        `rollouts=K` scores θ over K rollouts (robust scoring, as SkiREIL's
+        `evals_per_param_config`): rollout 0 is the K = 1 episode (episode seed `seed`,
+        nominal start); rollout i >= 1 has the episode seed and start randomisation of
+        `rollout_seeds(seed, i)` ([episode] start_jitter / object_jitter), so the same seed
+        gives the same result and the rollouts of K are the first K of K + 1. The result: reward
+        the mean, feasible the AND, metrics `aggregate_metrics` (means, with worst cases),
+        `episode` the first rollout's (the one recorded or shown), `rollouts` all K. K = 1 is
+        exactly the single episode of before."""
+        rollouts = check_rollouts(rollouts)
         th = self.check_theta(theta)
         v = self.check_variation(variation)
         shift_name, perturbation = self.shift_named(shift)
@@ -315,7 +397,57 @@ class Task(ABC):
             runner = self.runner(scene, config, visual=record is not None)
             episode = runner.run(self.tree(th, v), duration=self.duration, seed=seed, record=record)
         reward, feasible, metrics = self.score(episode, v, perturbation)
-        return TaskResult(float(reward), bool(feasible), metrics, th, v, shift_name, episode)
+        first = TaskResult(float(reward), bool(feasible), metrics, th, v, shift_name, episode)
+        if rollouts == 1:
+            return first
+        results = [first]
+        if meshcat is not None or record is not None:  # only the first rollout is shown or recorded
+            runner = self.runner(scene, config, visual=False)
+        for i in range(1, rollouts):
+            noise_seed, rng = rollout_seeds(seed, i)
+            q0, bodies = self.start_randomisation(scene, runner, rng)
+            ep = runner.run(self.tree(th, v), duration=self.duration, seed=noise_seed, q0=q0, body_positions=bodies)
+            r, f, m = self.score(ep, v, perturbation)
+            results.append(TaskResult(float(r), bool(f), m, th, v, shift_name, ep))
+        return TaskResult(
+            float(np.mean([r.reward for r in results])), all(r.feasible for r in results), self.aggregate_metrics(results),
+            th, v, shift_name, episode, rollouts=tuple(results),
+        )
+
+    def _jitter(self, rng: np.random.Generator, size: float) -> np.ndarray:
+        """An (x, y) offset of at most `size` m per axis: uniform in [-size, size], or (as
+        SkiREIL) normal with std `size` clipped to [-size, size]."""
+        if self.jitter_distribution == "uniform":
+            return rng.uniform(-size, size, 2)
+        return np.clip(rng.normal(0.0, size, 2), -size, size)
+
+    def start_randomisation(self, scene: Scene, runner: EpisodeRunner, rng: np.random.Generator) -> tuple[np.ndarray | None, dict[str, tuple[float, float, float]]]:
+        """(q0 or None, {free body: start position}) of a randomised rollout: the TCP start of
+        `scene.q0` moved by an offset of [episode] start_jitter in x and y, same orientation
+        (tool down as at q0), solved by the project's IK (warm start and posture q0); each
+        free body's start moved by an offset of object_jitter in x and y. Zero settings leave
+        that part nominal; the draws are made in this order whatever is zero, so setting one
+        does not change the other's offsets."""
+        dq = self._jitter(rng, self.start_jitter)
+        q0 = None
+        if self.start_jitter > 0:
+            robot = runner.robot
+            key = (scene.robot, scene.tool, tuple(scene.q0))
+            if key not in self._start_ik:
+                from btmg_oc.robot.ik import InverseKinematics
+
+                base = np.asarray(scene.q0, dtype=float)
+                pose = robot.frame_pose(base)
+                self._start_ik[key] = (InverseKinematics(robot, posture=base), base, pose.translation.copy(), pose.rotation.copy())
+            ik, base, p0, R0 = self._start_ik[key]
+            q0 = ik.solve(p0 + np.r_[dq, 0.0], R0, q0=base).q
+        bodies = {}
+        for body in scene.bodies:
+            d = self._jitter(rng, self.object_jitter)
+            if self.object_jitter > 0:
+                x, y, z = body.position
+                bodies[body.name] = (float(x + d[0]), float(y + d[1]), float(z))
+        return q0, bodies
 
     def describe(self) -> str:
         """The spaces with bounds and units, as text."""

@@ -283,6 +283,14 @@ class PushTask(Task):
             value = max(value, 0.0) + 0.01
         return float(value) if result.feasible else float(max(value, 1e-9))
 
+    def aggregate_metrics(self, results) -> dict[str, float]:
+        """The means over the rollouts, and the worst rollout's errors: `max_position_error_m`
+        and `max_orientation_error_deg` (feasibility needs every rollout within the limits)."""
+        metrics = super().aggregate_metrics(results)
+        metrics["max_position_error_m"] = float(max(r.metrics["position_error_m"] for r in results))
+        metrics["max_orientation_error_deg"] = float(max(r.metrics["orientation_error_deg"] for r in results))
+        return metrics
+
     def score(self, episode: EpisodeResult, variation: np.ndarray, shift: Shift) -> tuple[float, bool, dict[str, float]]:
         poses = episode.trace.object_poses[OBJECT]
         finite = np.flatnonzero(np.all(np.isfinite(poses), axis=1))
