@@ -13,6 +13,7 @@ from btmg_oc import BtmgError
 from btmg_oc.perf import Direct, FeasibilitySVM, NearestNeighbor, PerF, RewardGP, SinglePolicy, load_model, save_model
 from btmg_oc.perf import persistence
 from btmg_oc.perf.methods import MethodSet, fit_methods, load_methods, make_method
+from btmg_oc.perf.perf import Candidates
 from synthetic import synthetic_dataset, theta_star, theta_star_outside
 
 FAST_GP = RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=None)
@@ -304,7 +305,10 @@ def test_fit_methods_fits_perf_once_for_both_modes():
         np.testing.assert_array_equal(smooth.query(v).theta, alone.query(v).theta)
         np.testing.assert_array_equal(smooth.surrogate([0.5, 0.5], v), alone.surrogate([0.5, 0.5], v))
     with pytest.raises(BtmgError, match="fitted: expected a PerF fitted with the same settings"):
-        PerF(mu=5.0, mode="smooth").fit_like(paper)
+        PerF(random_state=1, mode="smooth").fit_like(paper)
+    # mu, reward_cap and kappa_select act only at query time: they share the fit too.
+    shared = PerF(mu="0.5*std", reward_cap=None, kappa_select=1.0).fit_like(paper)
+    assert shared.reward_model_ is paper.reward_model_ and shared.mu_ == pytest.approx(0.5 * np.std(data.reward)) and shared.cap_ is None
 
 
 def test_learned_runs_a_short_study_on_the_variation():
@@ -353,7 +357,7 @@ def test_theta_at_a_bound_stays_within_it(data, monkeypatch):
     table[["theta:x", "theta:y"]] = -0.2 + 0.3 * table[["theta:x", "theta:y"]]
     shifted = dataclasses.replace(data, theta_bounds=np.array([[-0.2, 0.1], [-0.2, 0.1]]), table=table)
     model = PerF(reward_model=FAST_GP).fit(shifted)
-    # Every start ends on the upper corner of the unit box.
-    monkeypatch.setattr(model, "_solve_lbfgs", lambda starts, v_u: np.ones_like(starts))
+    # Every evaluated point lies on the upper corner of the unit box.
+    monkeypatch.setattr(model, "_solve_lbfgs", lambda starts, v_u: Candidates(np.ones_like(starts), np.zeros(len(starts)), np.ones(len(starts)), np.arange(len(starts))))
     theta = model.query([0.5, 0.5]).theta
     assert np.all(theta <= 0.1) and np.allclose(theta, 0.1)

@@ -20,13 +20,19 @@ def _learned() -> BaseEstimator:
     return Learned()
 
 
+# The query settings of the study's two PerF methods, on top of PerF's defaults (mu "auto" =
+# `btmg_oc.perf.perf.MU_AUTO`, reward_cap "observed", kappa_select 0): the one place to switch
+# them once `python -m benchmarks.query_choice` has measured the choice on a campaign. They
+# act only at query time, so both methods still share one fit.
+PERF_QUERY: dict = {}
+
 # name -> a fresh unfitted estimator
 FACTORIES = {
-    "perf": lambda: PerF(mode="paper", optimizer="lbfgs"),
+    "perf": lambda: PerF(mode="paper", optimizer="lbfgs", **PERF_QUERY),
     # The smooth surrogate (sigmoid of the SVM margin), by L-BFGS, without the LCB term: on a
     # 2400-point campaign IPOPT with exact Hessians took up to 166 s per query (kappa=0) and
     # the O(n^2) GP standard deviation about a minute per start (measured); both stay options.
-    "perf-smooth": lambda: PerF(mode="smooth", optimizer="lbfgs"),
+    "perf-smooth": lambda: PerF(mode="smooth", optimizer="lbfgs", **PERF_QUERY),
     "direct": Direct,
     "nn": NearestNeighbor,
     "single": SinglePolicy,

@@ -1,12 +1,15 @@
 """PerF: one surrogate over (θ, v) from every evaluation of every training variation; a new
 variation's θ̂ by optimising it, with no new trials (paper section IV).
 
-    surrogate(θ, v) = r̂(θ, v) - (1 - f̂(θ, v)) * mu   [- kappa * σ̂(θ, v)]
+    surrogate(θ, v) = min(r̂(θ, v) - kappa * σ̂(θ, v), cap) - (1 - f̂(θ, v)) * mu
 
 r̂ is the GP's mean reward, σ̂ its standard deviation, f̂ the feasibility: binary (the SVM's
-prediction; mode "paper") or sigmoid(margin / tau) (mode "smooth"). Queries start L-BFGS-B
-(or IPOPT) from several points of the θ box and pick, by the paper's rule, the best
-predicted reward among the results predicted feasible.
+prediction; mode "paper") or sigmoid(margin / tau) (mode "smooth"); cap (`reward_cap`) the
+largest training reward by default, so that the optimiser is not drawn to, and the selection
+does not prefer, a predicted reward above anything observed. Queries run L-BFGS-B (or IPOPT)
+from several points of the θ box, each start its own problem with its own stopping test, and
+answer, by the paper's rule, the best (capped) predicted reward among every point evaluated
+on the way that is predicted feasible (the highest surrogate value where none is).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from scipy.optimize import minimize
 from scipy.stats import qmc
 from sklearn.base import BaseEstimator, clone
 from sklearn.utils.validation import check_is_fitted
+from threadpoolctl import threadpool_limits
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.dataset import Dataset
@@ -30,9 +34,19 @@ from btmg_oc.validation import as_vector, check_choice
 
 MODES = ("paper", "smooth")
 OPTIMIZERS = ("lbfgs", "ipopt")
+# The named infeasibility penalties (reward units), from the training rewards: "range" their
+# full range (max - min), "std" their standard deviation; "K*range" / "K*std" a multiple.
+MU_BASES = ("range", "std")
+# What mu="auto" means: the full range, the penalty PerF always used here (61,607 on the
+# shipped obstacle campaign, where the std is 2,120). The paper asks for "a small factor";
+# which one serves best is measured by `python -m benchmarks.query_choice` and set here.
+MU_AUTO = "range"
 # Settings that act only when querying (in `_build` and the solvers), not on the fitted models:
 # PerF estimators that differ only in these can share one fit (`PerF.fit_like`).
-QUERY_SETTINGS = ("mode", "tau", "kappa", "constraint", "optimizer", "n_starts")
+QUERY_SETTINGS = ("mu", "mode", "tau", "kappa", "kappa_select", "reward_cap", "constraint", "optimizer", "n_starts")
+# L-BFGS-B per start: its iteration limit and tolerances (on the objective in units of the
+# training rewards' range, so that they mean the same for any task and any mu).
+LBFGS_OPTIONS = {"maxiter": 100, "ftol": 1e-7, "gtol": 1e-6}
 
 
 @dataclass(frozen=True)
@@ -40,12 +54,24 @@ class QueryResult:
     """θ̂ for a variation, with what the model predicts for it (None where a method has no model)."""
 
     theta: np.ndarray
-    predicted_reward: float | None
+    predicted_reward: float | None  # the GP's mean at θ̂ (not capped)
     predicted_feasible: bool | None
     margin: float | None  # SVM decision value, > 0 predicted feasible
-    surrogate: float | None
+    surrogate: float | None  # the surrogate at θ̂ (capped, penalised)
     wall_time: float  # s
     method: str
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """Points of the unit θ box a query evaluated (all starts, all iterates): `theta_u` (N, d),
+    `estimate` (N,) the capped reward estimate min(r̂ - kappa σ̂, cap) (reward units, no
+    feasibility term), `margin` (N,) the SVM decision value, `start` (N,) the start's index."""
+
+    theta_u: np.ndarray
+    estimate: np.ndarray
+    margin: np.ndarray
+    start: np.ndarray
 
 
 def check_variation_vector(v: object, bounds: np.ndarray, names, field: str = "variation") -> np.ndarray:
@@ -57,15 +83,59 @@ def check_variation_vector(v: object, bounds: np.ndarray, names, field: str = "v
     return x
 
 
+_MU_EXPECTED = ("mu: expected a positive number (reward units), 'auto', 'range', 'std', or 'K*range' / 'K*std' "
+                "with K a positive number (e.g. '0.5*std')")
+
+
+def parse_mu(mu: object) -> tuple[float, str | None]:
+    """(factor, base) of a `mu` setting: (mu, None) for a number, (K, "range" | "std") for a
+    named choice ("auto" is `MU_AUTO`); else `BtmgError` naming the field and the forms."""
+    if isinstance(mu, (int, float, np.integer, np.floating)) and not isinstance(mu, bool):
+        if not (np.isfinite(mu) and mu > 0):
+            raise BtmgError(f"{_MU_EXPECTED}, got {mu!r}")
+        return float(mu), None
+    if not isinstance(mu, str):
+        raise BtmgError(f"{_MU_EXPECTED}, got {mu!r}")
+    text = MU_AUTO if mu.strip() == "auto" else mu.strip()
+    factor, star, base = text.rpartition("*")
+    try:
+        k = float(factor) if star else 1.0
+    except ValueError:
+        raise BtmgError(f"{_MU_EXPECTED}, got {mu!r}") from None
+    if base.strip() not in MU_BASES or not (np.isfinite(k) and k > 0):
+        raise BtmgError(f"{_MU_EXPECTED}, got {mu!r}")
+    return k, base.strip()
+
+
+def check_reward_cap(cap: object) -> None:
+    """`reward_cap` is "observed", None or a finite number, else `BtmgError`."""
+    if cap is None or (isinstance(cap, str) and cap == "observed"):
+        return
+    if isinstance(cap, (int, float, np.integer, np.floating)) and not isinstance(cap, bool) and np.isfinite(cap):
+        return
+    raise BtmgError(f"reward_cap: expected 'observed' (the largest training reward), a finite number (reward units) or None (off), got {cap!r}")
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-x))
+
+
 class PerF(BaseEstimator):
     """The PerF model (scikit-learn style: settings here, `fit(dataset)`, learned state in `*_`).
 
     Parameters
     ----------
-    mu: the infeasibility penalty (reward units), or "auto": the range of the training rewards.
+    mu: the infeasibility penalty: a positive number (reward units) or named from the
+        training rewards: "range" (max - min), "std" (standard deviation), "K*range" or
+        "K*std" (K times it, e.g. "0.5*std"); "auto" is `MU_AUTO` ("range").
     mode: "paper" (binary f̂, L-BFGS) or "smooth" (sigmoid of the SVM margin).
-    tau: margin scale of the smooth f̂. kappa: weight of the GP's standard deviation
-        (a lower confidence bound; 0 = off). constraint: with IPOPT, also require margin >= 0.
+    tau: margin scale of the smooth f̂. kappa: weight of the GP's standard deviation in the
+        optimised surrogate (a lower confidence bound; 0 = off; costs O(n^2) per evaluation).
+    kappa_select: weight of the GP's standard deviation in the final choice only, among the
+        best point of each start (a few O(n^2) evaluations per query; 0 = off).
+    reward_cap: "observed" (the largest training reward), a number (reward units) or None
+        (off): the reward estimate is clipped at it while optimising and ranking.
+    constraint: with IPOPT, also require margin >= 0.
     optimizer: "lbfgs" or "ipopt"; n_starts: starts per query (plus the θ* of the nearest
         training variations); reward_model / feasibility_model: the estimators (default
         `RewardGP()` and `FeasibilitySVM()`); random_state: seeds fits and start points.
@@ -74,7 +144,7 @@ class PerF(BaseEstimator):
     def __init__(self, mu: float | str = "auto", mode: str = "paper", tau: float = 0.5, kappa: float = 0.0,
                  constraint: bool = False, optimizer: str = "lbfgs", n_starts: int = 5,
                  reward_model: RewardGP | None = None, feasibility_model: FeasibilitySVM | None = None,
-                 random_state: int = 0) -> None:
+                 random_state: int = 0, reward_cap: float | str | None = "observed", kappa_select: float = 0.0) -> None:
         self.mu = mu
         self.mode = mode
         self.tau = tau
@@ -85,11 +155,12 @@ class PerF(BaseEstimator):
         self.reward_model = reward_model
         self.feasibility_model = feasibility_model
         self.random_state = random_state
+        self.reward_cap = reward_cap
+        self.kappa_select = kappa_select
 
     # -- fitting -----------------------------------------------------------------------
     def fit(self, dataset: Dataset) -> PerF:
-        check_choice(self.mode, MODES, "mode")
-        check_choice(self.optimizer, OPTIMIZERS, "optimizer")
+        self._check_query_settings()
         if not isinstance(dataset, Dataset):
             raise BtmgError(f"dataset: expected a btmg_oc.learn.Dataset, got {type(dataset).__name__}")
         self.task_ = dataset.task
@@ -100,13 +171,24 @@ class PerF(BaseEstimator):
         X = self._scale(Th, V)
         self.reward_model_ = clone(self.reward_model if self.reward_model is not None else RewardGP(random_state=self.random_state)).fit(X, r)
         self.feasibility_model_ = clone(self.feasibility_model if self.feasibility_model is not None else FeasibilitySVM()).fit(X, f.astype(int))
-        self.mu_ = float(np.ptp(r)) if self.mu == "auto" else float(self.mu)
+        # The training rewards' scale, for the named mu and the cap (raw rewards, reward units).
+        self.reward_range_, self.reward_std_, self.reward_max_ = float(np.ptp(r)), float(np.std(r)), float(np.max(r))
         Vt, theta_star, _ = dataset.T
         self.train_variations_ = self._unit(Vt, self.variation_bounds_)
         self.train_theta_star_ = self._unit(theta_star, self.theta_bounds_)
         self.n_train_ = len(r)
         self._build()
         return self
+
+    def _check_query_settings(self) -> None:
+        check_choice(self.mode, MODES, "mode")
+        check_choice(self.optimizer, OPTIMIZERS, "optimizer")
+        parse_mu(self.mu)
+        check_reward_cap(self.reward_cap)
+        for name in ("kappa", "kappa_select"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not (np.isfinite(value) and value >= 0):
+                raise BtmgError(f"{name}: expected a number >= 0 (0 = off), got {value!r}")
 
     def fit_settings(self) -> dict:
         """The settings that decide the fitted state (all but `QUERY_SETTINGS`), comparable
@@ -125,28 +207,35 @@ class PerF(BaseEstimator):
             raise BtmgError(f"fitted: expected a fitted PerF, got {type(fitted).__name__}")
         check_is_fitted(fitted, "reward_model_")
         if fitted.fit_settings() != self.fit_settings():
-            raise BtmgError("fitted: expected a PerF fitted with the same settings but for mode, tau, kappa, constraint, optimizer and n_starts")
-        check_choice(self.mode, MODES, "mode")
-        check_choice(self.optimizer, OPTIMIZERS, "optimizer")
+            raise BtmgError(f"fitted: expected a PerF fitted with the same settings but for {', '.join(QUERY_SETTINGS)}")
+        self._check_query_settings()
         self.__dict__.update({k: v for k, v in vars(fitted).items() if k.endswith("_") and not k.startswith("_")})
         self._build()
         return self
 
     def _build(self) -> None:
+        """The query settings resolved against the fitted state (`mu_`, `cap_`) and the
+        surrogate's evaluators (CasADi, and the batched NumPy one where the kernel allows)."""
+        factor, base = parse_mu(self.mu)
+        self.mu_ = factor if base is None else factor * {"range": self.reward_range_, "std": self.reward_std_}[base]
+        self.cap_ = None if self.reward_cap is None else self.reward_max_ if self.reward_cap == "observed" else float(self.reward_cap)
         d_th, d_v = len(self.theta_names_), len(self.variation_names_)
         F = model_function(self.reward_model_, self.feasibility_model_, d_th + d_v, with_std=self.kappa > 0)
         th, v = ca.MX.sym("theta_u", d_th), ca.MX.sym("v_u", d_v)
         mean, std, margin = F(ca.vertcat(th, v))
+        estimate = mean - self.kappa * std
+        if self.cap_ is not None:
+            estimate = ca.fmin(estimate, self.cap_)
         f_smooth = 1.0 / (1.0 + ca.exp(-margin / self.tau))
-        smooth = mean - self.kappa * std - (1.0 - f_smooth) * self.mu_
-        # paper mode: L-BFGS follows r̂ - kappa σ̂ (the binary penalty has zero gradient almost
-        # everywhere); the penalty is added to the value at evaluation.
-        core = smooth if self.mode == "smooth" else mean - self.kappa * std
+        smooth = estimate - (1.0 - f_smooth) * self.mu_
+        # paper mode: L-BFGS follows the (capped) r̂ - kappa σ̂ (the binary penalty has zero
+        # gradient almost everywhere); the penalty is added to the value at evaluation.
+        core = smooth if self.mode == "smooth" else estimate
         self._models = F
         self._objective = ca.Function("objective", [th, v], [-core, -ca.gradient(core, th), margin])
+        self._evaluate = ca.Function("evaluate", [th, v], [-core, -ca.gradient(core, th), margin, estimate])
         self._smooth = ca.Function("smooth", [th, v], [smooth, margin])
         self._ipopt = None
-        self._mapped: dict = {}
         try:
             self._batched = BatchedSurrogate(self.reward_model_, self.feasibility_model_, d_th)
         except ValueError:  # a kernel without a NumPy expansion: the CasADi path serves
@@ -154,13 +243,15 @@ class PerF(BaseEstimator):
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        for key in ("_models", "_objective", "_smooth", "_ipopt", "_mapped", "_batched"):
+        for key in ("_models", "_objective", "_evaluate", "_smooth", "_ipopt", "_batched"):
             state.pop(key, None)
         return state
 
     def __setstate__(self, state):
         self.__dict__.update(state)
         if hasattr(self, "reward_model_"):
+            if not hasattr(self, "reward_max_"):
+                raise BtmgError("model: a PerF saved by an older btmg-oc (without the training rewards' range, std and maximum); fit it again")
             self._build()
 
     # -- scaling -----------------------------------------------------------------------
@@ -202,12 +293,20 @@ class PerF(BaseEstimator):
         return self.feasibility_model_.decision_function(self._inputs(theta, v))
 
     def surrogate(self, theta, v) -> np.ndarray:
-        """r̂ - (1 - f̂) mu [- kappa σ̂], with f̂ binary (paper) or sigmoid(margin / tau) (smooth)."""
+        """min(r̂ - kappa σ̂, cap) - (1 - f̂) mu, with f̂ binary (paper) or sigmoid(margin / tau)
+        (smooth) and cap `cap_` (none where `reward_cap` is None); reward units."""
         X = self._inputs(theta, v)
         mean, std = self.reward_model_.predict(X, return_std=True)
         margin = self.feasibility_model_.decision_function(X)
-        f = (margin > 0).astype(float) if self.mode == "paper" else 1.0 / (1.0 + np.exp(-margin / self.tau))
-        return mean - self.kappa * std - (1.0 - f) * self.mu_
+        return self._penalised(self._capped(mean - self.kappa * std), margin)
+
+    def _capped(self, estimate: np.ndarray) -> np.ndarray:
+        return estimate if self.cap_ is None else np.minimum(estimate, self.cap_)
+
+    def _penalised(self, estimate: np.ndarray, margin: np.ndarray) -> np.ndarray:
+        """The surrogate from the capped reward estimate and the SVM margin."""
+        f = (margin > 0).astype(float) if self.mode == "paper" else _sigmoid(margin / self.tau)
+        return estimate - (1.0 - f) * self.mu_
 
     # -- queries -----------------------------------------------------------------------
     def _starts(self, v_u: np.ndarray, n_starts: int, seed: int) -> np.ndarray:
@@ -217,8 +316,8 @@ class PerF(BaseEstimator):
         return np.vstack([self.train_theta_star_[nearest], starts])
 
     def query(self, v, optimizer: str | None = None, n_starts: int | None = None, seed: int | None = None) -> QueryResult:
-        """θ̂ for variation v: multi-start optimisation of the surrogate over the θ box, then
-        the best predicted reward among the predicted-feasible results."""
+        """θ̂ for variation v: each start optimises the surrogate over the θ box on its own,
+        then `select` picks among every point evaluated on the way."""
         check_is_fitted(self, "reward_model_")
         t0 = time.perf_counter()
         v = check_variation_vector(v, self.variation_bounds_, self.variation_names_)
@@ -226,67 +325,104 @@ class PerF(BaseEstimator):
         n_starts = int(n_starts or self.n_starts)
         v_u = self._unit(v, self.variation_bounds_)
         starts = self._starts(v_u, n_starts, self.random_state if seed is None else seed)
-        if optimizer == "lbfgs":
-            candidates = self._solve_lbfgs(starts, v_u)
-        else:
-            candidates = np.array([self._solve_ipopt(x0, v_u) for x0 in starts])
+        # One BLAS thread: the evaluations are small matrix products, which threads do not speed
+        # up but double the CPU time of (measured), and crawl when other processes hold the cores.
+        with threadpool_limits(1, user_api="blas"):
+            if optimizer == "lbfgs":
+                candidates = self._solve_lbfgs(starts, v_u)
+            else:  # IPOPT reports its solution only: the starts and the solutions are the candidates
+                points = np.vstack([starts, [self._solve_ipopt(x0, v_u) for x0 in starts]])
+                _, _, margin, estimate = self._evaluator(v_u)(points)
+                candidates = Candidates(points, estimate, margin, np.tile(np.arange(len(starts)), 2))
+            best = self.select(candidates, v_u)
         lo, hi = self.theta_bounds_[:, 0], self.theta_bounds_[:, 1]
         # Clipped in physical units too: lo + 1.0 * (hi - lo) can round to just above hi.
-        theta = np.clip(lo + candidates * (hi - lo), lo, hi)
-        X = self._scale(theta, np.repeat(v[None], len(theta), axis=0))
-        margin = self.feasibility_model_.decision_function(X)
+        theta = np.clip(lo + np.clip(candidates.theta_u[best], 0.0, 1.0) * (hi - lo), lo, hi)
+        X = self._scale(theta, v)
+        margin = float(self.feasibility_model_.decision_function(X)[0])
         if self.kappa > 0:
-            mean, std = self.reward_model_.predict(X, return_std=True)
+            mean, std = (float(a[0]) for a in self.reward_model_.predict(X, return_std=True))
         else:  # the standard deviation costs O(n^2) per point: only when it is used
-            mean, std = self.reward_model_.predict(X), 0.0
-        feasible = margin > 0
-        f = feasible.astype(float) if self.mode == "paper" else 1.0 / (1.0 + np.exp(-margin / self.tau))
-        surrogate = mean - self.kappa * std - (1.0 - f) * self.mu_
-        score = np.where(feasible, mean, -np.inf) if feasible.any() else surrogate
-        best = int(np.argmax(score))
-        return QueryResult(theta[best], float(mean[best]), bool(feasible[best]), float(margin[best]), float(surrogate[best]),
-                           time.perf_counter() - t0, f"perf-{self.mode}-{optimizer}")
+            mean, std = float(self.reward_model_.predict(X)[0]), 0.0
+        surrogate = float(self._penalised(self._capped(np.array([mean - self.kappa * std])), np.array([margin]))[0])
+        return QueryResult(theta, mean, bool(margin > 0), margin, surrogate, time.perf_counter() - t0, f"perf-{self.mode}-{optimizer}")
 
-    def _solve_lbfgs(self, starts: np.ndarray, v_u: np.ndarray) -> np.ndarray:
-        """All starts at once: L-BFGS-B on the sum of the independent per-start objectives,
-        evaluated in one batched pass (`BatchedSurrogate`, or the mapped CasADi function when
-        the GP's standard deviation is part of the objective)."""
-        n, d = starts.shape
+    def select(self, candidates: Candidates, v_u: np.ndarray) -> int:
+        """Index of the answer among `candidates` (the paper's rule, over every evaluated
+        point): among those predicted feasible (margin > 0) the highest capped reward
+        estimate; where none is, the highest surrogate value. Ties (points at the cap) go to
+        the larger margin. With `kappa_select` > 0 the best point of each start is ranked
+        instead by that score minus kappa_select σ̂ (σ̂ costs O(n^2) a point: a few here)."""
+        feasible = candidates.margin > 0
+        if feasible.any():
+            score = np.where(feasible, candidates.estimate, -np.inf)
+        else:
+            score = self._penalised(candidates.estimate, candidates.margin)
+        # lexsort: the last key is the primary one; the last index holds the maximum.
+        order = np.lexsort((candidates.margin, score))
+        if self.kappa_select == 0:
+            return int(order[-1])
+        # The best point of each start (the last of its points in `order`), finite scores only.
+        ranked = order[np.isfinite(score[order])]
+        _, last = np.unique(candidates.start[ranked][::-1], return_index=True)
+        top = ranked[::-1][last]
+        X = np.hstack([candidates.theta_u[top], np.repeat(v_u[None], len(top), axis=0)])
+        std = self.reward_model_.predict(X, return_std=True)[1]
+        lcb = score[top] - self.kappa_select * std
+        return int(top[np.lexsort((candidates.margin[top], lcb))[-1]])
+
+    def _evaluator(self, v_u: np.ndarray):
+        """For v (unit box): θ_u (S, d) -> (objective to minimise (S,) without the paper
+        mode's binary penalty, its θ-gradient (S, d), margin (S,), capped reward estimate
+        (S,)); by `BatchedSurrogate` or, with kappa > 0 (the GP's σ̂ is part of the
+        objective) or a kernel it cannot expand, the CasADi function."""
         if self.kappa == 0 and self._batched is not None:
             fast = self._batched
             fast.prepare(v_u)
+            cap = self.cap_
 
-            def values(X):
+            def evaluate(X: np.ndarray):
                 mean, gmean, margin, gmargin = fast(X)
+                if cap is not None and np.any(mean > cap):  # above the cap the estimate is flat
+                    above = mean > cap
+                    mean, gmean = np.where(above, cap, mean), np.where(above[:, None], 0.0, gmean)
                 if self.mode == "smooth":
-                    f = 1.0 / (1.0 + np.exp(-margin / self.tau))
+                    f = _sigmoid(margin / self.tau)
                     value = mean - (1.0 - f) * self.mu_
                     grad = gmean + (self.mu_ / self.tau) * (f * (1.0 - f))[:, None] * gmargin
-                    return -value, -grad, margin
-                return -mean, -gmean, margin
-        else:
-            key = ("map", n)
-            if self._mapped.get(key) is None:
-                self._mapped[key] = self._objective.map(n)
-            mapped = self._mapped[key]
-            V = np.repeat(v_u[:, None], n, axis=1)
+                    return -value, -grad, margin, mean
+                return -mean, -gmean, margin, mean
+            return evaluate
+        F = self._evaluate
 
-            def values(X):
-                value, grad, margin = mapped(X.T, V)
-                return np.asarray(value).ravel(), np.asarray(grad).T, np.asarray(margin).ravel()
+        def evaluate(X: np.ndarray):
+            out = [F(x, v_u) for x in X]
+            value, margin, estimate = (np.array([float(o[i]) for o in out]) for i in (0, 2, 3))
+            return value, np.array([np.asarray(o[1]).ravel() for o in out]), margin, estimate
+        return evaluate
 
-        # In units of the penalty, so that the stopping tolerances mean the same for any task.
-        unit = 1.0 / max(self.mu_, 1e-12)
+    def _solve_lbfgs(self, starts: np.ndarray, v_u: np.ndarray) -> Candidates:
+        """Each start its own L-BFGS-B problem (own line searches and stopping test: a start
+        stuck on the binary penalty stops alone), every evaluated point recorded."""
+        evaluate = self._evaluator(v_u)
+        d = starts.shape[1]
+        # In units of the training rewards' range, so that the tolerances mean the same for any
+        # task and any mu.
+        unit = 1.0 / max(self.reward_range_, 1e-12)
+        paper = self.mode == "paper"
+        points, estimates, margins, index = [], [], [], []
+        for i, x0 in enumerate(starts):
+            def objective(x: np.ndarray) -> tuple[float, np.ndarray]:
+                value, grad, margin, estimate = evaluate(x[None, :])
+                points.append(x.copy())
+                estimates.append(estimate[0])
+                margins.append(margin[0])
+                index.append(i)
+                penalty = self.mu_ if paper and margin[0] <= 0 else 0.0
+                return unit * (float(value[0]) + penalty), unit * grad[0]
 
-        def f(x):
-            value, grad, margin = values(x.reshape(n, d))
-            if self.mode == "paper":
-                value = value + self.mu_ * (margin <= 0)
-            return unit * float(value.sum()), unit * np.ascontiguousarray(grad).ravel()
-
-        res = minimize(f, starts.ravel(), jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * (n * d),
-                       options={"maxiter": 100, "ftol": 1e-7, "gtol": 1e-6})
-        return np.clip(res.x.reshape(n, d), 0.0, 1.0)
+            minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * d, options=LBFGS_OPTIONS)
+        return Candidates(np.clip(np.array(points), 0.0, 1.0), np.array(estimates), np.array(margins), np.array(index))
 
     def _solve_ipopt(self, x0: np.ndarray, v_u: np.ndarray) -> np.ndarray:
         if self._ipopt is None:

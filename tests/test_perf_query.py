@@ -1,0 +1,240 @@
+"""The PerF query: independent starts, the best evaluated point, the reward cap, mu's forms,
+and the query-choice benchmark (on synthetic campaigns, no simulator)."""
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+import btmg_oc.perf.perf as perf_module
+from btmg_oc import BtmgError
+from btmg_oc.perf import PerF, RewardGP
+from btmg_oc.perf.perf import LBFGS_OPTIONS, Candidates
+from synthetic import synthetic_dataset
+
+FAST_GP = RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=None)
+
+
+def infeasible_peak(v):
+    """The reward peaks at (0.5, 0.1), on the infeasible side of y >= 0.15 + 0.2 x."""
+    return np.broadcast_to(np.array([0.5, 0.1]), np.shape(v)).copy()
+
+
+@pytest.fixture(scope="module")
+def data():
+    return synthetic_dataset(n_variations=6, n_random=30, n_local=30)
+
+
+@pytest.fixture(scope="module")
+def perf(data):
+    return PerF(reward_model=FAST_GP).fit(data)
+
+
+@pytest.fixture(scope="module")
+def perf_boundary():
+    return PerF(reward_model=FAST_GP).fit(synthetic_dataset(n_variations=6, n_random=30, n_local=30, optimum=infeasible_peak))
+
+
+def just_feasible(model: PerF, x: float, v_u: np.ndarray) -> np.ndarray:
+    """A point at θ_x = x just above the SVM's boundary (bisection on θ_y)."""
+    lo, hi = 0.0, 1.0
+    assert model.margin([x, lo], v_u)[0] <= 0 < model.margin([x, hi], v_u)[0]
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if model.margin([x, mid], v_u)[0] > 0 else (mid, hi)
+    return np.array([x, hi + 1e-3])
+
+
+def summed_lbfgs(model: PerF, starts: np.ndarray, v_u: np.ndarray) -> np.ndarray:
+    """The former query: one L-BFGS-B on the sum of all starts' paper-mode objectives."""
+    evaluate, (n, d) = model._evaluator(v_u), starts.shape
+    unit = 1.0 / model.reward_range_
+
+    def f(x):
+        value, grad, margin, _ = evaluate(x.reshape(n, d))
+        return unit * float((value + model.mu_ * (margin <= 0)).sum()), unit * grad.ravel()
+
+    return minimize(f, starts.ravel(), jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * (n * d), options=LBFGS_OPTIONS).x.reshape(n, d)
+
+
+def test_a_start_on_the_penalty_does_not_stall_the_others(perf_boundary):
+    model, v_u = perf_boundary, np.array([0.5, 0.5])
+    # B sits just inside the predicted-feasible side with r̂ rising across the boundary: any
+    # step takes it across (+mu), so a shared line search stalls A, far inside.
+    a, b = np.array([0.7, 0.55]), just_feasible(model, 0.5, v_u)
+    starts = np.array([a, b])
+    summed = summed_lbfgs(model, starts, v_u)
+    c = model._solve_lbfgs(starts, v_u)
+    a_alone = c.theta_u[c.start == 0][-1]
+    r_summed, r_alone = model.predict_reward(np.array([summed[0], a_alone]), v_u)
+    assert model.margin(a_alone, v_u)[0] > 0 and model.margin(summed[0], v_u)[0] > 0
+    assert r_alone > r_summed + 30.0, (r_summed, r_alone)  # (the reward peaks at 100)
+    # Each start of the joint query is exactly that start run alone.
+    for i, x0 in enumerate(starts):
+        lone = model._solve_lbfgs(x0[None], v_u)
+        np.testing.assert_array_equal(c.theta_u[c.start == i], lone.theta_u)
+        np.testing.assert_array_equal(c.estimate[c.start == i], lone.estimate)
+
+
+def test_each_start_is_its_own_problem_in_a_query(perf, monkeypatch):
+    calls = []
+    real = perf_module.minimize
+
+    def recording(fun, x0, **kwargs):
+        res = real(fun, x0, **kwargs)
+        calls.append((np.array(x0), res))
+        return res
+
+    monkeypatch.setattr(perf_module, "minimize", recording)
+    v = np.array([0.3, 0.6])
+    perf.query(v)
+    starts = perf._starts(v, perf.n_starts, perf.random_state)
+    assert len(calls) == len(starts) and all(x0.shape == (2,) for x0, _ in calls)
+    np.testing.assert_array_equal(np.array([x0 for x0, _ in calls]), starts)
+
+
+def test_the_answer_is_the_best_feasible_point_evaluated(perf, monkeypatch):
+    recorded = []
+    real = PerF._solve_lbfgs
+
+    def recording(self, starts, v_u):
+        c = real(self, starts, v_u)
+        recorded.append(c)
+        return c
+
+    monkeypatch.setattr(PerF, "_solve_lbfgs", recording)
+    for v in ([0.2, 0.8], [0.7, 0.4], [0.9, 0.1]):
+        q = perf.query(v)
+        c = recorded[-1]
+        # The starts themselves are candidates; and the recorded values are the model's.
+        np.testing.assert_array_equal(c.theta_u[np.r_[True, np.diff(c.start) != 0]], perf._starts(np.asarray(v), perf.n_starts, perf.random_state))
+        np.testing.assert_allclose(c.margin, perf.margin(c.theta_u, v), atol=1e-8)
+        np.testing.assert_allclose(c.estimate, np.minimum(perf.predict_reward(c.theta_u, v), perf.cap_), rtol=1e-9, atol=1e-8)
+        feasible = c.margin > 0
+        assert feasible.any() and q.predicted_feasible
+        best = c.estimate[feasible].max()
+        assert min(q.predicted_reward, perf.cap_) == pytest.approx(best, rel=1e-9)
+        # At least as good as the best final point of any start (the former rule).
+        finals = np.array([c.theta_u[c.start == i][-1] for i in np.unique(c.start)])
+        final_feasible = perf.margin(finals, v) > 0
+        assert min(q.predicted_reward, perf.cap_) >= np.minimum(perf.predict_reward(finals, v), perf.cap_)[final_feasible].max() - 1e-9
+
+
+def test_select_rule_on_made_up_candidates(perf):
+    v_u = np.array([0.5, 0.5])
+    theta = np.linspace(0.1, 0.9, 10)[:, None] * np.ones(2)
+    estimate = np.array([5.0, 9.0, 7.0, 3.0, 8.0, 1.0, 2.0, 9.0, 0.0, 4.0])
+    margin = np.array([1.0, -0.1, 0.5, 2.0, 0.2, 1.0, 1.0, 0.3, -1.0, 0.7])
+    start = np.repeat(np.arange(5), 2)
+    # Feasible points only: 9.0 at index 7 (index 1 is higher but predicted infeasible).
+    assert perf.select(Candidates(theta, estimate, margin, start), v_u) == 7
+    # A tie (as at the cap) goes to the larger margin.
+    assert perf.select(Candidates(theta, np.where(margin > 0, 9.0, 10.0), margin, start), v_u) == 3
+    # None feasible: the highest surrogate value, estimate - (1 - f) mu: the smooth f counts.
+    none = -np.abs(margin) - 0.01
+    assert perf.select(Candidates(theta, estimate, none, start), v_u) == 1  # 9.0 at 1 and 7: the larger margin
+    smooth = PerF(reward_model=FAST_GP, mode="smooth", mu=100.0, tau=0.5).fit_like(perf)
+    near = np.array([-3.0, -3.0, -0.02, -3.0, -3.0, -3.0, -3.0, -3.0, -3.0, -3.0])
+    assert smooth.select(Candidates(theta, estimate, near, start), v_u) == 2  # 7 - 51 beats 9 - 100
+
+
+def test_kappa_select_ranks_each_starts_best_by_a_lower_bound(perf, monkeypatch):
+    v_u = np.array([0.5, 0.5])
+    theta = np.array([[0.5, 0.5], [0.45, 0.55], [0.02, 0.98], [0.0, 1.0]])
+    # Start 1's best (index 3, a corner far from any data: large σ̂) ties start 0's.
+    c = Candidates(theta, np.array([10.0, 9.0, 1.0, 10.0]), np.array([1.0, 1.0, 1.0, 0.5]), np.array([0, 0, 1, 1]))
+    std = perf.reward_model_.predict(np.hstack([theta, np.repeat(v_u[None], 4, 0)]), return_std=True)[1]
+    assert std[3] > std[0]
+    assert perf.select(c, v_u) == 0  # the tie goes to the larger margin anyway
+    lcb = PerF(reward_model=FAST_GP, kappa_select=1.0).fit_like(perf)
+    assert lcb.select(c, v_u) == 0
+    c2 = Candidates(theta, np.array([10.0, 9.0, 1.0, 10.0 + 0.5 * (std[3] - std[0])]), c.margin, c.start)
+    assert perf.select(c2, v_u) == 3 and lcb.select(c2, v_u) == 0
+
+
+def test_the_reward_cap_clips_the_estimate(perf, data):
+    assert perf.reward_cap == "observed" and perf.cap_ == data.reward.max()
+    uncapped = PerF(reward_model=FAST_GP, reward_cap=None).fit_like(perf)
+    v = np.array([0.4, 0.4])
+    theta = np.random.default_rng(2).random((40, 2))
+    raw = uncapped.surrogate(theta, v)
+    cap = float(np.quantile(raw, 0.7))  # a cap that some points exceed
+    capped = PerF(reward_model=FAST_GP, reward_cap=cap).fit_like(perf)
+    above = raw > cap
+    assert above.any() and (~above).any()
+    feasible = perf.predict_feasible(theta, v)
+    np.testing.assert_allclose(capped.surrogate(theta, v)[feasible], np.minimum(raw, cap)[feasible], rtol=1e-12)
+    # The optimiser sees the cap: a flat estimate (zero gradient) above it, in both evaluators.
+    v_u = perf._unit(v, perf.variation_bounds_)
+    value, grad, _, estimate = capped._evaluator(v_u)(theta)
+    assert np.all(estimate <= cap) and np.all(grad[estimate == cap] == 0.0)
+    with_std = PerF(reward_model=FAST_GP, reward_cap=cap, kappa=1e-9).fit_like(perf)
+    _, grad_ca, _, estimate_ca = with_std._evaluator(v_u)(theta)
+    np.testing.assert_allclose(estimate_ca, estimate, rtol=1e-6)
+    np.testing.assert_allclose(grad_ca[above], 0.0, atol=1e-12)
+    # And the answer: never ranked above the cap; its reported reward is the GP's own mean.
+    q = capped.query(v)
+    assert q.surrogate <= cap and q.predicted_reward == pytest.approx(float(perf.predict_reward(q.theta, v)[0]))
+
+
+def test_mu_forms(perf, data):
+    r = data.reward
+    for mu, expected in ((3.5, 3.5), ("range", np.ptp(r)), ("std", np.std(r)), ("0.5*std", 0.5 * np.std(r)),
+                         ("2*range", 2 * np.ptp(r)), ("auto", np.ptp(r) if perf_module.MU_AUTO == "range" else None)):
+        model = PerF(reward_model=FAST_GP, mu=mu).fit_like(perf)
+        if expected is not None:
+            assert model.mu_ == pytest.approx(expected)
+        assert model.fit_settings() == perf.fit_settings()  # a query setting: the fit is shared
+
+
+@pytest.mark.parametrize("mu", [0.0, -1.0, np.nan, np.inf, True, None, "big", "2*foo", "x*std", "*std", "-1*std", "0*range", "std*2", [1.0]])
+def test_bad_mu(perf, data, mu):
+    with pytest.raises(BtmgError, match=r"^mu: expected a positive number \(reward units\), 'auto', 'range', 'std', or 'K\*range' / 'K\*std'"):
+        PerF(reward_model=FAST_GP, mu=mu).fit_like(perf)
+    with pytest.raises(BtmgError, match="^mu: expected"):
+        PerF(reward_model=FAST_GP, mu=mu).fit(data)
+
+
+@pytest.mark.parametrize("setting, value, fragment", [("reward_cap", "max", "reward_cap: expected 'observed'"), ("reward_cap", np.nan, "reward_cap: expected"),
+                                                      ("reward_cap", True, "reward_cap: expected"), ("kappa_select", -1.0, "kappa_select: expected a number >= 0"),
+                                                      ("kappa", "big", "kappa: expected a number >= 0")])
+def test_bad_query_settings(perf, setting, value, fragment):
+    with pytest.raises(BtmgError, match=fragment):
+        PerF(reward_model=FAST_GP, **{setting: value}).fit_like(perf)
+
+
+def test_query_choice_benchmark_on_a_synthetic_campaign(tmp_path, monkeypatch):
+    from benchmarks import query_choice
+
+    data = synthetic_dataset(n_variations=4, n_random=15, n_local=15)
+    path = data.save(tmp_path / "c.parquet")
+    monkeypatch.setattr(query_choice, "PerF", lambda **kw: PerF(reward_model=FAST_GP, **kw))
+    settings = query_choice.settings_grid(mus=("range", "std"), guards={"off": {"reward_cap": None}, "cap": {"reward_cap": "observed"}})
+    monkeypatch.setattr(query_choice, "settings_grid", lambda: settings)
+    table = query_choice.main([str(path), "--folds", "2", "--out", str(tmp_path / "t.md")])
+    assert (tmp_path / "t.md").read_text() == table
+    assert "leave-2-variations-out x2" in table and "Held-out GP R2" in table
+    lines = [line for line in table.splitlines() if line.startswith("| ")]
+    assert len(lines) == 1 + len(settings) + len(query_choice.REFERENCES)
+    assert all(line.split(" | ")[1] == "4" for line in lines[1:])  # every variation answered once
+    with pytest.raises(BtmgError, match=r"folds: expected an integer in \[2, 4\]"):
+        query_choice.fold_of_variation(data, 5)
+
+
+def test_an_iterate_better_than_every_final_point_is_the_answer(perf, monkeypatch):
+    v = np.array([0.5, 0.5])
+    grid = np.stack(np.meshgrid(np.linspace(0, 1, 41), np.linspace(0, 1, 41)), -1).reshape(-1, 2)
+    score = np.where(perf.margin(grid, v) > 0, np.minimum(perf.predict_reward(grid, v), perf.cap_), -np.inf)
+    peak = grid[np.argmax(score)]  # the best predicted-feasible point of the grid
+    starts = perf._starts(v, perf.n_starts, perf.random_state)
+    assert score.max() > np.minimum(perf.predict_reward(starts, v), perf.cap_).max() + 1.0
+
+    def wandering(fun, x0, **kwargs):
+        """An optimiser that passes the peak on the way and ends where it started."""
+        for x in (x0, peak, x0):
+            fun(np.array(x, dtype=float))
+        return None
+
+    monkeypatch.setattr(perf_module, "minimize", wandering)
+    q = perf.query(v)
+    np.testing.assert_allclose(q.theta, peak, rtol=0, atol=1e-12)
+    assert q.predicted_feasible
