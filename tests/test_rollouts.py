@@ -1,7 +1,7 @@
 """Robust scoring over K rollouts (`Task.evaluate(..., rollouts=K)`): K = 1 is the single
 episode of before, bit for bit; K > 1 is deterministic per seed, rollout 0 is the K = 1
-episode, rollouts 1..K-1 start from the task's randomised start (push: the TCP start moved by
-up to 7 mm in x and y); reward the mean, feasible the AND, metrics the means with the worst
+episode, rollouts 1..K-1 start from the task's randomised start (push: the object's start moved by
+up to 7 mm in x and y, as the authors'; optionally the robot's TCP start); reward the mean, feasible the AND, metrics the means with the worst
 position error; bad K is refused with the field's name, on the CLI with exit status 2; the BO
 settings, its studies and the study config carry K. About 10 push episodes (~0.5 s each)."""
 
@@ -68,20 +68,34 @@ def test_k_rollouts_mean_and_and(task, single, robust):
     assert robust.wall_time == pytest.approx(sum(r.episode.wall_time for r in robust.rollouts))
 
 
-def test_randomised_starts_move_the_tcp_by_at_most_the_jitter(task, robust):
-    assert task.start_jitter == 0.007 and task.jitter_distribution == "clipped-normal"
-    robot = task.runner(task.scene(task.nominal_variation), task.sim_config).robot
+def test_randomised_starts_move_the_object_by_at_most_the_jitter(task, robust):
+    assert task.object_jitter == 0.007 and task.start_jitter == 0.0 and task.jitter_distribution == "clipped-normal"
     q0 = np.asarray(task.scene(task.nominal_variation).q0)
-    nominal = robot.frame_pose(q0)
+    (name,) = robust.episode.trace.object_poses
+    nominal = robust.rollouts[0].episode.trace.object_poses[name][0]
     for i, r in enumerate(robust.rollouts):
-        q = r.episode.trace.q[0]
-        pose = robot.frame_pose(q)
-        d = pose.translation - nominal.translation
+        assert np.array_equal(r.episode.trace.q[0], q0)  # the robot starts where it always does
+        start = r.episode.trace.object_poses[name][0]
+        d = start[:3] - nominal[:3]
         if i == 0:
-            assert np.array_equal(q, q0)
             continue
         assert np.all(np.abs(d[:2]) <= 0.007 + 1e-9) and np.linalg.norm(d[:2]) > 1e-4
-        assert abs(d[2]) < 1e-7 and np.allclose(pose.rotation, nominal.rotation, atol=1e-7)  # tool orientation kept
+        assert abs(d[2]) < 1e-3 and np.allclose(start[3:], nominal[3:], atol=1e-3)  # on the table, orientation kept
+
+
+def test_randomised_tcp_start_moves_the_tcp_by_at_most_the_jitter(task):
+    from btmg_oc.tasks.registry import get_task as load
+
+    moved = load("push")
+    moved.start_jitter, moved.object_jitter = 0.007, 0.0
+    r = moved.evaluate(task.reference_theta, task.nominal_variation, seed=5, rollouts=2)
+    robot = moved.runner(moved.scene(task.nominal_variation), moved.sim_config).robot
+    q0 = np.asarray(moved.scene(task.nominal_variation).q0)
+    nominal = robot.frame_pose(q0)
+    pose = robot.frame_pose(r.rollouts[1].episode.trace.q[0])
+    d = pose.translation - nominal.translation
+    assert np.all(np.abs(d[:2]) <= 0.007 + 1e-9) and np.linalg.norm(d[:2]) > 1e-4
+    assert abs(d[2]) < 1e-7 and np.allclose(pose.rotation, nominal.rotation, atol=1e-7)  # tool orientation kept
 
 
 def test_k_rollouts_are_deterministic_for_a_seed(task, robust):
@@ -121,7 +135,7 @@ def test_object_jitter_moves_the_object_start(task, monkeypatch):
     th, v = task.reference_theta, task.nominal_variation
     ep = runner.run(task.tree(th, v), duration=0.02, q0=q0, body_positions=bodies)
     assert np.allclose(ep.trace.object_poses["prism"][0, :2], moved[:2], atol=1e-6)
-    assert np.array_equal(ep.trace.q[0], q0)
+    assert q0 is None and np.array_equal(ep.trace.q[0], scene.q0)  # start_jitter 0: the robot's start kept
     with pytest.raises(BtmgError, match="body_positions: unknown free body 'cube'"):
         runner.run(task.tree(th, v), duration=0.02, body_positions={"cube": (0, 0, 0)})
     with pytest.raises(BtmgError, match="q0: expected 7"):

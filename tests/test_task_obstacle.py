@@ -225,17 +225,23 @@ def test_reward_terms(task):
     path = _over_the_top(task, v, 0.12)
     failed = task.score(_episode(task, path, success=False), v, None)
     assert not failed[1] and failed[2]["finish_time_s"] == task.duration
-    # success: the fixed reward plus the rest of the 12 s horizon held at the final pose
+    # success: the rest of the 12 s horizon held at the final pose, each step with the finish reward
     _, d = task.min_clearance_of(path, np.broadcast_to(ROTATION_DOWN, (len(path), 3, 3)), task.obstacle_box(v))
-    g, o = task.step_rewards(path, d)
+    g, o, tb = task.step_rewards(path, d)
     remaining = 600 - (len(path) - 1)
-    assert far[0] == pytest.approx(failed[0] + remaining * (g[-1] + o[-1]) + task.success_reward)
+    assert far[0] == pytest.approx(failed[0] + remaining * (g[-1] + o[-1] + tb[-1] + task.finish_reward))
     assert far[2]["finish_time_s"] == pytest.approx(0.02 * (len(path) - 1))
-    # shapes: Gaussian goal term, inverse-square obstacle term
-    g0, o0 = task.step_rewards(task.goal[None], np.array([0.0]))
+    # finishing earlier earns more: the same path, with the tree succeeding 1 s (50 samples
+    # held at the goal) later, misses 50 finish rewards
+    late = np.vstack([path, np.repeat(path[-1:], 50, axis=0)])
+    late_reward = task.score(_episode(task, late), v, None)[0]
+    assert far[0] - late_reward == pytest.approx(50 * task.finish_reward)
+    # shapes: Gaussian goal term, inverse-square obstacle and table terms
+    g0, o0, t0 = task.step_rewards(task.goal[None], np.array([0.0]))
     assert g0[0] == pytest.approx(task.goal_weight)
     assert o0[0] == pytest.approx(-task.obstacle_weight / task.obstacle_offset**2)
-    _, o1 = task.step_rewards(task.goal[None], np.array([0.07]))
+    assert t0[0] == pytest.approx(-task.table_weight / (task.goal[2] + task.table_offset) ** 2)
+    _, o1, _ = task.step_rewards(task.goal[None], np.array([0.07]))
     assert o1[0] == pytest.approx(-task.obstacle_weight / 0.1**2)
 
 
@@ -268,14 +274,14 @@ def test_via_points_through_the_obstacle_are_infeasible(task):
     # threshold 1 below the start: straight to via 2, which lies inside a tall obstacle
     tall = [0.3, 0.3, 0.29]
     box = task.obstacle_box(tall)
-    via_2 = task.to_world(-0.2, 0.25)
+    via_2 = task.to_world(-0.2, 0.10)
     assert np.all(np.abs((via_2 - box.centre) @ box.rotation) < box.half)
-    r = task.evaluate([0.1, 0.0, -0.5, 0.25, -0.2, 0.25], tall)
+    r = task.evaluate([-0.05, 0.0, -0.5, 0.25, -0.2, 0.10], tall)
     assert not r.feasible
     assert r.metrics["min_clearance_m"] < 0.01
     assert task.constraint(r) > 0
     # on the nominal obstacle: descending while still above it cuts its far top edge
-    r = task.evaluate([0.1, -0.25, -0.5, 0.25, 0.0, 0.25], task.nominal_variation)
+    r = task.evaluate([0.1, -0.3, -0.42, 0.20, 0.0, 0.20], task.nominal_variation)
     assert not r.feasible and r.metrics["min_clearance_m"] < 0.03
     assert task.constraint(r) > 0
 
@@ -320,7 +326,7 @@ def test_start_configuration_reaches_the_start_pose(task):
     pose = load_robot("iiwa14", "peg45").frame_pose(task.start_q)
     assert np.linalg.norm(pose.translation - task.start) < 1e-3
     assert np.abs(pose.rotation - ROTATION_DOWN).max() < 1e-2
-    np.testing.assert_allclose(task.to_task(task.start), [-0.6, 0.0, 0.2], atol=1e-12)
+    np.testing.assert_allclose(task.to_task(task.start), [-0.574, 0.0, 0.048], atol=1e-12)
 
 
 @pytest.mark.parametrize("n", [10, 20])
@@ -342,7 +348,7 @@ def test_bad_theta_and_variation_name_the_field(task):
     v, th = task.nominal_variation, task.reference_theta
     with pytest.raises(BtmgError, match=r"theta: expected 6 values"):
         task.evaluate(th[:5], v)
-    with pytest.raises(BtmgError, match=r"theta\[2\] \(via_1_x\): expected a value in \[-0\.6, -0\.35\] m"):
+    with pytest.raises(BtmgError, match=r"theta\[2\] \(via_1_x\): expected a value in \[-0\.65, 0\.05\] m"):
         task.evaluate(np.r_[th[:2], 0.5, th[3:]], v)
     with pytest.raises(BtmgError, match=r"theta\[0\] \(threshold_1\): expected a finite value"):
         task.evaluate(np.r_[np.nan, th[1:]], v)

@@ -2,9 +2,10 @@
 over a box obstacle to a goal on the table; docs/tasks/obstacle.md describes it in full.
 
 Frames. `world`: robot base at the origin, table top z = 0. `task`: origin at the goal
-(`[scene] goal`), x along the motion direction (`[scene] motion_direction`, horizontal; world
-+y by default), z up (world +z), y = z x x (world -x by default). The start lies
-`start_distance` before the goal (task x = -0.6 m) at `start_height` (task z = 0.2 m).
+(`[scene] goal`, 0.10 m above the table), x along the motion direction (`[scene]
+motion_direction`, horizontal; world +y by default), z up (world +z), y = z x x (world -x by
+default). The start lies `start_distance` before the goal (task x = -0.574 m) at
+`start_height` (task z = 0.048 m): the authors' obstacle skill on our table.
 
 Variation v = (obstacle height, width along x, centre distance before the goal), m: a box
 standing on the table, centred on the motion plane, `obstacle_depth` across it.
@@ -14,9 +15,10 @@ it is past task x = threshold_2 (`tree.xml`).
 
 Score (per 20 ms trace step over the 12 s horizon): a Gaussian goal-distance term, an
 inverse-square obstacle term in the exact clearance between the tool box and the obstacle box
-(`geometry.py`), a fixed success reward; after success the remaining steps are scored at the
-final pose. Feasible: the tree succeeded and the clearance never fell below 40 mm, the minimum
-taken over the trace samples and over the straight motion between them.
+(`geometry.py`), an inverse-square table term in the TCP's height; after success the remaining
+steps are scored at the final pose, each with a finish reward. Feasible: the tree succeeded
+and the clearance never fell below 40 mm, the minimum taken over the trace samples and over
+the straight motion between them.
 """
 
 from __future__ import annotations
@@ -110,7 +112,9 @@ class ObstacleTask(Task):
             self.goal_sigma = float(rw["goal_sigma"])  # type: ignore[index]
             self.obstacle_weight = float(rw["obstacle_weight"])  # type: ignore[index]
             self.obstacle_offset = float(rw["obstacle_offset"])  # type: ignore[index]
-            self.success_reward = float(rw["success_reward"])  # type: ignore[index]
+            self.table_weight = float(rw["table_weight"])  # type: ignore[index]
+            self.table_offset = float(rw["table_offset"])  # type: ignore[index]
+            self.finish_reward = float(rw["finish_reward"])  # type: ignore[index]
             self.min_clearance = float(config["feasibility"]["min_clearance"])  # type: ignore[index]
         except KeyError as exc:
             raise BtmgError(f"{where}: missing {exc.args[0]!r}") from None
@@ -201,11 +205,11 @@ class ObstacleTask(Task):
                     return self.obstacle_shifts[name]
         return ObstacleShift()
 
-    def evaluate(self, theta, variation, seed=0, shift=None, record=None, meshcat=None) -> TaskResult:  # noqa: D102
+    def evaluate(self, theta, variation, seed=0, shift=None, record=None, meshcat=None, **kwargs) -> TaskResult:  # noqa: D102
         _, perturbation = self.shift_named(shift)
         self._scene_obstacle_shift = self.obstacle_shift_for(perturbation)
         try:
-            return super().evaluate(theta, variation, seed=seed, shift=shift, record=record, meshcat=meshcat)
+            return super().evaluate(theta, variation, seed=seed, shift=shift, record=record, meshcat=meshcat, **kwargs)
         finally:
             self._scene_obstacle_shift = ObstacleShift()
 
@@ -237,25 +241,29 @@ class ObstacleTask(Task):
             least = min(least, float(swept.min()))
         return least, d
 
-    def step_rewards(self, tcp_position: np.ndarray, clearance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(goal term, obstacle term) per sample."""
-        dist2 = np.sum((np.asarray(tcp_position) - self.goal) ** 2, axis=-1)
+    def step_rewards(self, tcp_position: np.ndarray, clearance: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(goal term, obstacle term, table term) per sample; the table term uses the TCP's
+        height above the table top (z = 0), the tool pointing down."""
+        p = np.asarray(tcp_position, dtype=float)
+        dist2 = np.sum((p - self.goal) ** 2, axis=-1)
         goal = self.goal_weight * np.exp(-0.5 * dist2 / self.goal_sigma**2)
         obstacle = -self.obstacle_weight / (np.maximum(clearance, 0.0) + self.obstacle_offset) ** 2
-        return goal, obstacle
+        table = -self.table_weight / (np.maximum(p[..., 2], 0.0) + self.table_offset) ** 2
+        return goal, obstacle, table
 
     def score(self, episode: EpisodeResult, variation: np.ndarray, shift: Shift) -> tuple[float, bool, dict[str, float]]:
         trace = episode.trace
         box = self.obstacle_box(variation, self.obstacle_shift_for(shift))
         p = np.asarray(trace.tcp_position, dtype=float)
         least, d = self.min_clearance_of(p, trace.tcp_rotation, box)
-        goal, obstacle = self.step_rewards(p, d)
-        per_step = goal + obstacle
+        goal, obstacle, table = self.step_rewards(p, d)
+        per_step = goal + obstacle + table
         steps = int(round(self.duration / self.sim_config.tree_period))
         reward = float(per_step[1:].sum())  # the steps after t = 0
         if episode.success:
-            # The arm holds the goal pose for the rest of the horizon (the simulation stops).
-            reward += max(steps - (len(per_step) - 1), 0) * float(per_step[-1]) + self.success_reward
+            # The arm holds the goal pose for the rest of the horizon (the simulation stops
+            # at success), each of those steps also earning the finish reward.
+            reward += max(steps - (len(per_step) - 1), 0) * (float(per_step[-1]) + self.finish_reward)
         goal_distance = float(np.linalg.norm(p[-1] - self.goal))
         feasible = bool(episode.success and least >= self.min_clearance)
         finish = float(episode.finish_time) if episode.success and episode.finish_time is not None else self.duration
