@@ -22,6 +22,7 @@ balanced accuracy, pooled over the folds (the models are the same for every sett
 from __future__ import annotations
 
 import argparse
+import sys
 import dataclasses
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -33,19 +34,21 @@ from tqdm import tqdm
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn import Dataset
-from btmg_oc.perf import NearestNeighbor, PerF
+from btmg_oc.perf import NearestNeighbor, PerF, RewardGP
 
 MUS = ("range", "std", "0.5*std", "2*std")
 GUARDS = {"off": {"reward_cap": None}, "cap": {"reward_cap": "observed"},
           "cap+LCB": {"reward_cap": "observed", "kappa_select": 1.0}}
 MODES = ("paper", "smooth")
+THRESHOLDS = (0.0,)  # SVM margin thresholds (`PerF(margin_threshold=...)`)
 REFERENCES = ("nn (nearest training θ*)", "own θ* (held-out campaign)")
 
 
-def settings_grid(mus=MUS, guards=GUARDS, modes=MODES) -> dict[str, dict]:
-    """label -> PerF query settings, for every (mode, mu, guard)."""
-    return {f"{mode}, mu={mu}, guard={g}": {"mode": mode, "mu": mu, **params}
-            for mode in modes for mu in mus for g, params in guards.items()}
+def settings_grid(mus=MUS, guards=GUARDS, modes=MODES, thresholds=THRESHOLDS) -> dict[str, dict]:
+    """label -> PerF query settings, for every (mode, mu, guard, margin threshold)."""
+    return {f"{mode}, mu={mu}, guard={g}" + (f", margin>{m:g}" if len(thresholds) > 1 or m else ""):
+            {"mode": mode, "mu": mu, "margin_threshold": float(m), **params}
+            for mode in modes for mu in mus for g, params in guards.items() for m in thresholds}
 
 
 def fold_of_variation(dataset: Dataset, folds: int) -> dict[int, int]:
@@ -57,7 +60,7 @@ def fold_of_variation(dataset: Dataset, folds: int) -> dict[int, int]:
 
 
 def cross_query(dataset: Dataset, folds: int = 5, settings: dict[str, dict] | None = None,
-                progress: bool = True) -> tuple[list[dict], dict[str, float]]:
+                progress: bool = True, reward_model: RewardGP | None = None) -> tuple[list[dict], dict[str, float]]:
     """Rows (one per setting and held-out variation: setting, fold, variation, v, theta,
     predicted_reward, predicted_feasible, query_ms) and the pooled held-out model scores
     (r2, r2_feasible, balanced_accuracy)."""
@@ -75,10 +78,10 @@ def cross_query(dataset: Dataset, folds: int = 5, settings: dict[str, dict] | No
     for k in range(folds):
         hold = point_fold == k
         train = dataclasses.replace(dataset, table=table[~hold].reset_index(drop=True))
-        base = PerF().fit(train)
+        base = PerF(reward_model=reward_model).fit(train)
         pred_r[hold] = base.predict_reward(Th[hold], V[hold])
         pred_f[hold] = base.predict_feasible(Th[hold], V[hold])
-        models = {label: PerF(**params).fit_like(base) for label, params in settings.items()}
+        models = {label: PerF(reward_model=reward_model, **params).fit_like(base) for label, params in settings.items()}
         nn = NearestNeighbor().fit(train)
         for j in sorted(i for i, fk in fold.items() if fk == k):
             v = V[np.flatnonzero(table["variation_index"].to_numpy() == j)[0]]
@@ -180,12 +183,19 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument("--simulate", action="store_true", help="run each answer on its held-out variation (seed 0)")
     parser.add_argument("--workers", type=int, default=1, help="processes for the simulations")
     parser.add_argument("--out", type=Path, help="also write the table to this Markdown file")
+    parser.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES, help="PerF modes of the grid")
+    parser.add_argument("--mus", nargs="+", default=list(MUS), help="mu settings of the grid (PerF's forms)")
+    parser.add_argument("--guards", nargs="+", default=list(GUARDS), choices=list(GUARDS), help="guards of the grid")
+    parser.add_argument("--thresholds", nargs="+", type=float, default=list(THRESHOLDS), help="SVM margin thresholds of the grid")
+    parser.add_argument("--clip-quantile", type=float, help="the reward GP's clip_quantile (default: RewardGP's)")
     args = parser.parse_args(argv)
     if args.workers < 1:
         parser.error("--workers: expected an integer >= 1")
     data = Dataset.load(args.dataset)
     t0 = time.perf_counter()
-    rows, scores = cross_query(data, args.folds)
+    grid = settings_grid(tuple(args.mus), {g: GUARDS[g] for g in args.guards}, tuple(args.modes), tuple(args.thresholds))
+    gp = None if args.clip_quantile is None else RewardGP(clip_quantile=args.clip_quantile)
+    rows, scores = cross_query(data, args.folds, grid, reward_model=gp)
     if args.simulate:
         simulate(rows, data.task, args.workers)
     n_var = data.table["variation_index"].nunique()
@@ -194,7 +204,8 @@ def main(argv: list[str] | None = None) -> str:
               f"leave-{n_var // args.folds}-variations-out x{args.folds} ({time.perf_counter() - t0:.0f} s). "
               f"Held-out GP R2 {scores['r2']:.3f} (feasible points {scores['r2_feasible']:.3f}), SVM balanced accuracy "
               f"{scores['balanced_accuracy']:.3f}. Training rewards: max {r.max():.0f}, std {r.std():.0f}, range {np.ptp(r):.0f}.")
-    table = markdown(summarise(rows), header)
+    command = "python -m benchmarks.query_choice " + " ".join(argv if argv is not None else sys.argv[1:])
+    table = markdown(summarise(rows), header) + f"\n\nCommand: `{command}`.\n"
     print(table)
     if args.out:
         args.out.write_text(table)

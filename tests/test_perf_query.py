@@ -24,14 +24,15 @@ def data():
     return synthetic_dataset(n_variations=6, n_random=30, n_local=30)
 
 
+# margin_threshold 0: these tests place points against the SVM's own boundary (margin 0).
 @pytest.fixture(scope="module")
 def perf(data):
-    return PerF(reward_model=FAST_GP).fit(data)
+    return PerF(reward_model=FAST_GP, margin_threshold=0.0).fit(data)
 
 
 @pytest.fixture(scope="module")
 def perf_boundary():
-    return PerF(reward_model=FAST_GP).fit(synthetic_dataset(n_variations=6, n_random=30, n_local=30, optimum=infeasible_peak))
+    return PerF(reward_model=FAST_GP, margin_threshold=0.0, mu="range").fit(synthetic_dataset(n_variations=6, n_random=30, n_local=30, optimum=infeasible_peak))
 
 
 def just_feasible(model: PerF, x: float, v_u: np.ndarray) -> np.ndarray:
@@ -207,14 +208,16 @@ def test_query_choice_benchmark_on_a_synthetic_campaign(tmp_path, monkeypatch):
 
     data = synthetic_dataset(n_variations=4, n_random=15, n_local=15)
     path = data.save(tmp_path / "c.parquet")
-    monkeypatch.setattr(query_choice, "PerF", lambda **kw: PerF(reward_model=FAST_GP, **kw))
-    settings = query_choice.settings_grid(mus=("range", "std"), guards={"off": {"reward_cap": None}, "cap": {"reward_cap": "observed"}})
-    monkeypatch.setattr(query_choice, "settings_grid", lambda: settings)
-    table = query_choice.main([str(path), "--folds", "2", "--out", str(tmp_path / "t.md")])
+    monkeypatch.setattr(query_choice, "PerF", lambda reward_model=None, **kw: PerF(reward_model=FAST_GP, **kw))
+    settings = query_choice.settings_grid(mus=("range", "std"), guards={"off": {"reward_cap": None}, "cap": {"reward_cap": "observed"}},
+                                          thresholds=(0.0, 1.0))
+    table = query_choice.main([str(path), "--folds", "2", "--out", str(tmp_path / "t.md"), "--mus", "range", "std",
+                               "--guards", "off", "cap", "--thresholds", "0", "1"])
     assert (tmp_path / "t.md").read_text() == table
     assert "leave-2-variations-out x2" in table and "Held-out GP R2" in table
     lines = [line for line in table.splitlines() if line.startswith("| ")]
     assert len(lines) == 1 + len(settings) + len(query_choice.REFERENCES)
+    assert sum("margin>1" in line for line in lines) == len(settings) // 2
     assert all(line.split(" | ")[1] == "4" for line in lines[1:])  # every variation answered once
     with pytest.raises(BtmgError, match=r"folds: expected an integer in \[2, 4\]"):
         query_choice.fold_of_variation(data, 5)
@@ -238,3 +241,29 @@ def test_an_iterate_better_than_every_final_point_is_the_answer(perf, monkeypatc
     q = perf.query(v)
     np.testing.assert_allclose(q.theta, peak, rtol=0, atol=1e-12)
     assert q.predicted_feasible
+
+
+def test_a_margin_threshold_keeps_the_answer_inside_the_predicted_feasible_region(perf_boundary, data):
+    # The reward peaks on the infeasible side: with threshold 0 the answer sits near the SVM's
+    # boundary; with a threshold it must lie at least that far inside, and its reported
+    # feasibility follows the threshold.
+    v = data.T[0][0]
+    on_edge = PerF(reward_model=FAST_GP, margin_threshold=0.0).fit_like(perf_boundary).query(v)
+    inside = PerF(reward_model=FAST_GP, margin_threshold=1.0).fit_like(perf_boundary).query(v)
+    assert on_edge.predicted_feasible and inside.predicted_feasible
+    assert inside.margin > 1.0 > on_edge.margin > 0.0
+    assert inside.predicted_reward < on_edge.predicted_reward  # the price of the margin
+    # the threshold shifts the margin everywhere the query uses it: surrogate, evaluators
+    model = PerF(reward_model=FAST_GP, mode="smooth", margin_threshold=1.0).fit_like(perf_boundary)
+    theta = on_edge.theta
+    X = model._inputs(theta, v)
+    decision = model.feasibility_model_.decision_function(X)
+    mean = np.minimum(model.reward_model_.predict(X), model.cap_)
+    expected = mean - (1.0 - 1.0 / (1.0 + np.exp(-(decision - 1.0) / model.tau))) * model.mu_
+    np.testing.assert_allclose(model.surrogate(theta, v), expected, rtol=1e-9)
+
+
+@pytest.mark.parametrize("value", [np.nan, "0.5", True])
+def test_bad_margin_threshold(perf, value):
+    with pytest.raises(BtmgError, match="margin_threshold: expected a finite number"):
+        PerF(reward_model=FAST_GP, margin_threshold=value).fit_like(perf)

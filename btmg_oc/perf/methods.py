@@ -21,9 +21,9 @@ def _learned() -> BaseEstimator:
 
 
 # The query settings of the study's two PerF methods, on top of PerF's defaults (mu "auto" =
-# `btmg_oc.perf.perf.MU_AUTO`, reward_cap "observed", kappa_select 0): the one place to switch
-# them once `python -m benchmarks.query_choice` has measured the choice on a campaign. They
-# act only at query time, so both methods still share one fit.
+# `btmg_oc.perf.perf.MU_AUTO` = 2*std, reward_cap "observed", margin_threshold 1,
+# kappa_select 0, all measured by `python -m benchmarks.query_choice`: docs/perf_query.md):
+# the one place to switch them. They act only at query time, so both methods share one fit.
 PERF_QUERY: dict = {}
 
 # name -> a fresh unfitted estimator

@@ -34,11 +34,15 @@ class RewardGP(RegressorMixin, BaseEstimator):
 
     The defaults (Matérn 5/2, hyperparameters on 300 points without restarts, the lowest 10 %
     of the rewards raised to the 10th percentile) were chosen on the shipped obstacle campaign
-    (2400 points; rewards -56075 to 5532, median 4479; the 10th percentile, 1943, lies below
-    all but 0.1 % of the feasible rewards) by `python -m benchmarks --only perf`: PerF trains in
-    2.5 s (budget 7 s) with leave-4-variations-out R² 0.36 on all held-out points and 0.34 on
-    the feasible ones, where the previous 600 points with 1 restart took 24 s for R² -0.65 and
-    -5.08, and 600 or 300 points unclipped 6 s / 2 s for -0.40 / -0.92 and 0.03 / -1.27.
+    (2400 points, half of them infeasible: time-outs and collisions down to -26,000, feasible
+    rewards 4,900 to 6,600) by what the query needs, measured on held-out variations
+    (docs/perf_query.md; `python -m benchmarks.model_choice` and `python -m
+    benchmarks.query_choice`). Raising more of the lower tail fits the feasible points better
+    (R² on them 0.51 at q = 0.45 against -8.1 at q = 0.1) but hides the cliff at the
+    feasibility boundary from the GP, whose mean then rises right up to the boundary: the
+    answers hug it, and true success on held-out variations fell from 75 % to 60 % (paper
+    mode) and from 85 % to 80 % (smooth). Hyperparameters on 600 points cost 2.5 times the
+    training time for little gain.
     """
 
     def __init__(self, kernel: str = "matern52", n_restarts: int = 0, max_fit_points: int | None = 300,

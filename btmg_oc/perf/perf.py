@@ -37,13 +37,16 @@ OPTIMIZERS = ("lbfgs", "ipopt")
 # The named infeasibility penalties (reward units), from the training rewards: "range" their
 # full range (max - min), "std" their standard deviation; "K*range" / "K*std" a multiple.
 MU_BASES = ("range", "std")
-# What mu="auto" means: the full range, the penalty PerF always used here (61,607 on the
-# shipped obstacle campaign, where the std is 2,120). The paper asks for "a small factor";
-# which one serves best is measured by `python -m benchmarks.query_choice` and set here.
-MU_AUTO = "range"
+# What mu="auto" means: twice the standard deviation of the training rewards (6,700 on the
+# shipped obstacle campaign, where the range is 33,000), the paper's "small factor". Chosen by
+# `python -m benchmarks.query_choice` on that campaign (docs/perf_query.md): on held-out
+# variations the true success was the same with 2*std as with the range (paper mode 80 %,
+# smooth 90 %, margin threshold 1), so the paper's small factor is kept.
+MU_AUTO = "2*std"
 # Settings that act only when querying (in `_build` and the solvers), not on the fitted models:
 # PerF estimators that differ only in these can share one fit (`PerF.fit_like`).
-QUERY_SETTINGS = ("mu", "mode", "tau", "kappa", "kappa_select", "reward_cap", "constraint", "optimizer", "n_starts")
+QUERY_SETTINGS = ("mu", "mode", "tau", "kappa", "kappa_select", "reward_cap", "margin_threshold", "constraint", "optimizer",
+                  "n_starts")
 # L-BFGS-B per start: its iteration limit and tolerances (on the objective in units of the
 # training rewards' range, so that they mean the same for any task and any mu).
 LBFGS_OPTIONS = {"maxiter": 100, "ftol": 1e-7, "gtol": 1e-6}
@@ -135,7 +138,12 @@ class PerF(BaseEstimator):
         best point of each start (a few O(n^2) evaluations per query; 0 = off).
     reward_cap: "observed" (the largest training reward), a number (reward units) or None
         (off): the reward estimate is clipped at it while optimising and ranking.
-    constraint: with IPOPT, also require margin >= 0.
+    margin_threshold: the SVM decision value above which a θ counts as predicted feasible (0:
+        the SVM's own boundary; default 1, measured in docs/perf_query.md). Everywhere the query uses the margin (the binary f̂, the
+        smooth f̂ = sigmoid((margin - threshold) / tau), the IPOPT constraint, the choice
+        among candidates) it uses the margin less this threshold: the answers stay that far
+        inside the predicted-feasible region instead of on its boundary, where the SVM errs.
+    constraint: with IPOPT, also require margin >= margin_threshold.
     optimizer: "lbfgs" or "ipopt"; n_starts: starts per query (plus the θ* of the nearest
         training variations); reward_model / feasibility_model: the estimators (default
         `RewardGP()` and `FeasibilitySVM()`); random_state: seeds fits and start points.
@@ -144,7 +152,8 @@ class PerF(BaseEstimator):
     def __init__(self, mu: float | str = "auto", mode: str = "paper", tau: float = 0.5, kappa: float = 0.0,
                  constraint: bool = False, optimizer: str = "lbfgs", n_starts: int = 5,
                  reward_model: RewardGP | None = None, feasibility_model: FeasibilitySVM | None = None,
-                 random_state: int = 0, reward_cap: float | str | None = "observed", kappa_select: float = 0.0) -> None:
+                 random_state: int = 0, reward_cap: float | str | None = "observed", kappa_select: float = 0.0,
+                 margin_threshold: float = 1.0) -> None:
         self.mu = mu
         self.mode = mode
         self.tau = tau
@@ -157,6 +166,7 @@ class PerF(BaseEstimator):
         self.random_state = random_state
         self.reward_cap = reward_cap
         self.kappa_select = kappa_select
+        self.margin_threshold = margin_threshold
 
     # -- fitting -----------------------------------------------------------------------
     def fit(self, dataset: Dataset) -> PerF:
@@ -185,6 +195,9 @@ class PerF(BaseEstimator):
         check_choice(self.optimizer, OPTIMIZERS, "optimizer")
         parse_mu(self.mu)
         check_reward_cap(self.reward_cap)
+        threshold = self.margin_threshold
+        if isinstance(threshold, bool) or not isinstance(threshold, (int, float, np.integer, np.floating)) or not np.isfinite(threshold):
+            raise BtmgError(f"margin_threshold: expected a finite number (SVM decision units; 0 = the SVM's boundary), got {threshold!r}")
         for name in ("kappa", "kappa_select"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not (np.isfinite(value) and value >= 0):
@@ -222,7 +235,8 @@ class PerF(BaseEstimator):
         d_th, d_v = len(self.theta_names_), len(self.variation_names_)
         F = model_function(self.reward_model_, self.feasibility_model_, d_th + d_v, with_std=self.kappa > 0)
         th, v = ca.MX.sym("theta_u", d_th), ca.MX.sym("v_u", d_v)
-        mean, std, margin = F(ca.vertcat(th, v))
+        mean, std, decision = F(ca.vertcat(th, v))
+        margin = decision - self.margin_threshold
         estimate = mean - self.kappa * std
         if self.cap_ is not None:
             estimate = ca.fmin(estimate, self.cap_)
@@ -297,7 +311,7 @@ class PerF(BaseEstimator):
         (smooth) and cap `cap_` (none where `reward_cap` is None); reward units."""
         X = self._inputs(theta, v)
         mean, std = self.reward_model_.predict(X, return_std=True)
-        margin = self.feasibility_model_.decision_function(X)
+        margin = self.feasibility_model_.decision_function(X) - self.margin_threshold
         return self._penalised(self._capped(mean - self.kappa * std), margin)
 
     def _capped(self, estimate: np.ndarray) -> np.ndarray:
@@ -340,16 +354,17 @@ class PerF(BaseEstimator):
         theta = np.clip(lo + np.clip(candidates.theta_u[best], 0.0, 1.0) * (hi - lo), lo, hi)
         X = self._scale(theta, v)
         margin = float(self.feasibility_model_.decision_function(X)[0])
+        inside = margin - self.margin_threshold
         if self.kappa > 0:
             mean, std = (float(a[0]) for a in self.reward_model_.predict(X, return_std=True))
         else:  # the standard deviation costs O(n^2) per point: only when it is used
             mean, std = float(self.reward_model_.predict(X)[0]), 0.0
-        surrogate = float(self._penalised(self._capped(np.array([mean - self.kappa * std])), np.array([margin]))[0])
-        return QueryResult(theta, mean, bool(margin > 0), margin, surrogate, time.perf_counter() - t0, f"perf-{self.mode}-{optimizer}")
+        surrogate = float(self._penalised(self._capped(np.array([mean - self.kappa * std])), np.array([inside]))[0])
+        return QueryResult(theta, mean, bool(inside > 0), margin, surrogate, time.perf_counter() - t0, f"perf-{self.mode}-{optimizer}")
 
     def select(self, candidates: Candidates, v_u: np.ndarray) -> int:
         """Index of the answer among `candidates` (the paper's rule, over every evaluated
-        point): among those predicted feasible (margin > 0) the highest capped reward
+        point; margins less `margin_threshold`): among those predicted feasible (> 0) the highest capped reward
         estimate; where none is, the highest surrogate value. Ties (points at the cap) go to
         the larger margin. With `kappa_select` > 0 the best point of each start is ranked
         instead by that score minus kappa_select σ̂ (σ̂ costs O(n^2) a point: a few here)."""
@@ -382,7 +397,8 @@ class PerF(BaseEstimator):
             cap = self.cap_
 
             def evaluate(X: np.ndarray):
-                mean, gmean, margin, gmargin = fast(X)
+                mean, gmean, decision, gmargin = fast(X)
+                margin = decision - self.margin_threshold
                 if cap is not None and np.any(mean > cap):  # above the cap the estimate is flat
                     above = mean > cap
                     mean, gmean = np.where(above, cap, mean), np.where(above[:, None], 0.0, gmean)
