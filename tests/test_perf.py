@@ -337,13 +337,17 @@ def test_batched_numpy_path_agrees_with_casadi(perf_kernel):
     v_u = rng.random(2)
     theta = rng.random((6, 2))
     perf._batched.prepare(v_u)
+    # The batched path gives the SVM's own decision value; the objective's margin is that less
+    # margin_threshold (default 1, so the two differ), as the query's evaluator applies it.
+    assert perf.margin_threshold == 1.0
     mean, gmean, margin, gmargin = perf._batched(theta)
     for i, th in enumerate(theta):
         value, grad, m = perf._objective(th, v_u)
         assert abs(-float(value) - mean[i]) < 1e-8 * max(1.0, abs(mean[i]))
         np.testing.assert_allclose(-np.asarray(grad).ravel(), gmean[i], rtol=1e-8, atol=1e-8)
-        assert abs(float(m) - margin[i]) < 1e-8
+        assert abs(float(m) - (margin[i] - perf.margin_threshold)) < 1e-8
         out = F(th, v_u)
+        assert abs(float(out[2]) - margin[i]) < 1e-8
         np.testing.assert_allclose(np.asarray(out[1]).ravel(), gmean[i], rtol=1e-8, atol=1e-8)
         np.testing.assert_allclose(np.asarray(out[3]).ravel(), gmargin[i], rtol=1e-8, atol=1e-8)
     assert np.abs(gmargin).max() > 1e-3  # the margin's gradient is not trivially zero here
