@@ -32,6 +32,7 @@ from btmg_oc.learn import Dataset
 from btmg_oc.perf.baselines import SinglePolicy
 from btmg_oc.study.protocol import draw_test_variations
 from btmg_oc.tasks import get_task
+from benchmarks.harness import emit
 
 LEVELS = (("low", 0.1), ("middle", 0.5), ("high", 0.9))
 BOUND_TOLERANCE = 0.01  # share of a parameter's range counted as "on the bound"
@@ -136,10 +137,7 @@ def main() -> None:
     command = f"python -m benchmarks.discrimination {args.task}" + (f" --dataset {args.dataset}" if args.dataset else "") + \
         f" --samples {args.samples} --test {args.test} --workers {args.workers}"
     text = report(summary) + f"\n\nCommand: `{command}` ({time.perf_counter() - t0:.0f} s wall).\n"
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    emit(text, args.out)
 
 
 if __name__ == "__main__":

@@ -65,3 +65,14 @@ def format_table(figures: list[Figure]) -> str:
             f"| {f.group} | {f.name} | {f.median:.4g} | {f.p25:.4g} | {f.p75:.4g} | {f.unit} | {f.n} | {f.note} |"
         )
     return "\n".join(lines)
+
+
+def emit(text: str, out=None) -> None:
+    """Print a benchmark's report and, with `out` (a path), also write it there."""
+    print(text)
+    if out:
+        from pathlib import Path
+
+        path = Path(out)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)

@@ -44,6 +44,7 @@ from btmg_oc.learn import Dataset
 from btmg_oc.learn.bo import BOSettings, _derived_seed
 from btmg_oc.learn.campaign import _one_thread_per_worker, run_campaign
 from btmg_oc.tasks import get_task
+from benchmarks.harness import emit
 
 SETTINGS = ("nominal", "reality", "reality xR", "nominal xR")  # (a), (b), (c), (d)
 
@@ -250,10 +251,7 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     res = run(args)
     text = report(res, args, command, time.perf_counter() - t0)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    emit(text, args.out)
 
 
 if __name__ == "__main__":

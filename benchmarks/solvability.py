@@ -16,6 +16,7 @@ import numpy as np
 from tqdm import tqdm
 
 from btmg_oc.tasks import get_task
+from benchmarks.harness import emit
 
 
 def _evaluate_chunk(args: tuple[str, np.ndarray, np.ndarray]) -> list[tuple[bool, float]]:
@@ -66,10 +67,7 @@ def main() -> None:
     variations, results = solvability(args.task, args.variations, args.samples, args.workers)
     text = table(args.task, variations, results)
     text += f"\n\nCommand: `python -m benchmarks.solvability {args.task} --variations {args.variations} --samples {args.samples} --workers {args.workers}` ({time.perf_counter() - t0:.0f} s wall).\n"
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    emit(text, args.out)
 
 
 if __name__ == "__main__":
