@@ -130,9 +130,13 @@ def test_select_rule_on_made_up_candidates(perf):
     assert perf.select(Candidates(theta, estimate, margin, start), v_u) == 7
     # A tie (as at the cap) goes to the larger margin.
     assert perf.select(Candidates(theta, np.where(margin > 0, 9.0, 10.0), margin, start), v_u) == 3
-    # None feasible: the highest surrogate value, estimate - (1 - f) mu: the smooth f counts.
+    # None feasible, paper mode: the largest margin (the most likely feasible), not the
+    # highest estimate (index 1 or 7, 9.0).
     none = -np.abs(margin) - 0.01
-    assert perf.select(Candidates(theta, estimate, none, start), v_u) == 1  # 9.0 at 1 and 7: the larger margin
+    assert perf.select(Candidates(theta, estimate, none, start), v_u) == 1  # margin -0.11, the largest
+    none[4] = -0.05
+    assert perf.select(Candidates(theta, estimate, none, start), v_u) == 4
+    # Smooth mode: the highest surrogate value, estimate - (1 - f) mu: the smooth f counts.
     smooth = PerF(reward_model=FAST_GP, mode="smooth", mu=100.0, tau=0.5).fit_like(perf)
     near = np.array([-3.0, -3.0, -0.02, -3.0, -3.0, -3.0, -3.0, -3.0, -3.0, -3.0])
     assert smooth.select(Candidates(theta, estimate, near, start), v_u) == 2  # 7 - 51 beats 9 - 100

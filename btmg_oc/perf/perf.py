@@ -365,12 +365,18 @@ class PerF(BaseEstimator):
     def select(self, candidates: Candidates, v_u: np.ndarray) -> int:
         """Index of the answer among `candidates` (the paper's rule, over every evaluated
         point; margins less `margin_threshold`): among those predicted feasible (> 0) the highest capped reward
-        estimate; where none is, the highest surrogate value. Ties (points at the cap) go to
+        estimate; where none is, the largest margin (paper mode) or the highest surrogate
+        value (smooth mode). Ties (points at the cap) go to
         the larger margin. With `kappa_select` > 0 the best point of each start is ranked
         instead by that score minus kappa_select σ̂ (σ̂ costs O(n^2) a point: a few here)."""
         feasible = candidates.margin > 0
         if feasible.any():
             score = np.where(feasible, candidates.estimate, -np.inf)
+        elif self.mode == "paper":
+            # The binary surrogate is r̂ - mu at every candidate: its maximum would be the most
+            # optimistic of points all predicted infeasible. The largest margin is the one
+            # most likely feasible instead.
+            score = candidates.margin
         else:
             score = self._penalised(candidates.estimate, candidates.margin)
         # lexsort: the last key is the primary one; the last index holds the maximum.
