@@ -1,4 +1,4 @@
-"""Episode wall time of each task, nominal and shifted (DESIGN section 8 budgets: obstacle
+"""Episode wall time of each task, nominal and shifted (the project's budgets: obstacle
 <= 0.25 s, push <= 1.0 s for a 12 s episode).
 
 Two kinds of rows per task and setting, both the reference θ on the nominal variation:
@@ -22,7 +22,7 @@ from benchmarks.harness import Figure, samples_figure
 from btmg_oc.bt.xml_loader import parse_document
 from btmg_oc.tasks import Task, available_tasks, get_task
 
-#: DESIGN section 8: wall-time budget (s) of one 12 s episode (tasks not named: no budget).
+#: The project's wall-time budget (s) of one 12 s episode (tasks not named: no budget).
 BUDGET = {"obstacle": 0.25, "push": 1.0}
 
 

@@ -260,7 +260,7 @@ def test_python_node_built_by_tag():
 # ---------------------------------------------------------------- the paper's node types
 
 # The tags and ports of the paper's own obstacle tree (BehaviorTree.CPP v3,
-# behavior-tree-policy-learning res/BTs/bt_obstacle.xml, DESIGN section 10): a ReactiveFallback
+# behavior-tree-policy-learning res/BTs/bt_obstacle.xml): a ReactiveFallback
 # over an end-effector goal check, two ReactiveSequences of a threshold condition and a
 # SetMGGoal, and a last SetMGGoal. Written here with our own names and values; the node
 # types are minimal stand-ins, registered for this test only, and the end-effector position

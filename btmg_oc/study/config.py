@@ -1,4 +1,4 @@
-"""The study's settings (DESIGN section 7), read from a TOML or YAML file.
+"""The study's settings (paper section V), read from a TOML or YAML file.
 
 A config file holds the keys of `StudyConfig` at its top level, for example::
 

@@ -1,4 +1,4 @@
-"""The paper's protocol (DESIGN section 7), run into one resumable folder.
+"""The paper's protocol (paper section V), run into one resumable folder.
 
 Per task and repetition k (seed s_k = seed + k), in `OUT/<task>/rep<k>/`:
 

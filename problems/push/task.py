@@ -1,6 +1,6 @@
 """Push task: push a right-angled triangular prism from a start pose to a goal pose.
 
-Paper section V ("Push task") and DESIGN section 6. Frames: `world` (robot base at the
+Paper section V ("Push task"); docs/tasks/push.md. Frames: `world` (robot base at the
 origin, z up, table top z = 0). The object frame has its origin at the centroid of the
 triangular footprint, half-way up the prism, its x axis along the 0.30 m leg and its y axis
 along the 0.15 m leg; the object's *position* is that origin's (x, y) in `world`, its
