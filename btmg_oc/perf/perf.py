@@ -246,7 +246,6 @@ class PerF(BaseEstimator):
         # gradient almost everywhere); the penalty is added to the value at evaluation.
         core = smooth if self.mode == "smooth" else estimate
         self._models = F
-        self._objective = ca.Function("objective", [th, v], [-core, -ca.gradient(core, th), margin])
         self._evaluate = ca.Function("evaluate", [th, v], [-core, -ca.gradient(core, th), margin, estimate])
         self._smooth = ca.Function("smooth", [th, v], [smooth, margin])
         self._ipopt = None
@@ -257,7 +256,7 @@ class PerF(BaseEstimator):
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        for key in ("_models", "_objective", "_evaluate", "_smooth", "_ipopt", "_batched"):
+        for key in ("_models", "_evaluate", "_smooth", "_ipopt", "_batched"):
             state.pop(key, None)
         return state
 
