@@ -14,7 +14,7 @@ from optuna.distributions import FloatDistribution
 
 from benchmarks.harness import Figure, samples_figure
 from btmg_oc.learn import BOSettings, Dataset, learn_variation, open_storage, run_campaign
-from btmg_oc.learn.bo import _make_sampler
+from btmg_oc.learn.bo import make_sampler
 from btmg_oc.tasks import get_task
 
 
@@ -27,7 +27,7 @@ def _sampler_overhead(n_trials: int, settings: BOSettings) -> np.ndarray:
     times = []
     for k in range(n_trials):
         t0 = time.perf_counter()
-        study.sampler = _make_sampler(settings, k)
+        study.sampler = make_sampler(settings, k)
         trial = study.ask(dist)
         x = np.array(list(trial.params.values()))
         trial.set_constraint("feasibility", float(x[0] - 0.8))
@@ -47,7 +47,7 @@ def figures(quick: bool = False) -> list[Figure]:
     for name in ("obstacle", "push"):
         task = get_task(name)
         t0 = time.perf_counter()
-        res = learn_variation(task, task.nominal_variation, n_iterations=n, seed=0, settings=BOSettings(n_iterations=n))
+        res = learn_variation(task, task.nominal_variation, seed=0, settings=BOSettings(n_iterations=n))
         wall = time.perf_counter() - t0
         budget = {"obstacle": 77, "push": 123}[name]
         out.append(Figure("learn", f"{name}: one variation, {n} iterations", wall, wall, wall, "s", 1, f"budget {budget} s at 120; {res.n_feasible} feasible"))
@@ -58,7 +58,7 @@ def figures(quick: bool = False) -> list[Figure]:
         for workers in (1, 2):
             # Both as worker processes with one thread each (the campaign's local executor).
             storage = Path(tmp) / f"w{workers}.journal"
-            res = run_campaign("obstacle", V, n_iterations=iters, storage=storage, executor="local",
+            res = run_campaign("obstacle", V, storage=storage, executor="local",
                                workers=workers, seed=0, progress=False, settings=BOSettings(n_iterations=iters))
             rates[workers] = 4 * iters / res.wall_time
             out.append(Figure("learn", f"campaign throughput, {workers} worker(s)", rates[workers], rates[workers], rates[workers], "trials/s", 1, f"4 variations x {iters}"))
@@ -70,7 +70,7 @@ def figures(quick: bool = False) -> list[Figure]:
         for sampler in best:
             for i, v in enumerate(V):
                 storage = open_storage(Path(tempfile.mkdtemp()) / "bo.journal")
-                learn_variation(task, v, n_iterations=120, seed=i, storage=storage, settings=BOSettings(n_iterations=120, sampler=sampler))
+                learn_variation(task, v, seed=i, storage=storage, settings=BOSettings(n_iterations=120, sampler=sampler))
                 table = Dataset.from_storage(storage).table
                 r = np.where(table["feasible"], table["reward"], -np.inf)
                 best[sampler].append([np.max(r[:k]) for k in (30, 60, 120)])

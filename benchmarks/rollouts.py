@@ -41,7 +41,8 @@ import numpy as np
 from tqdm import tqdm
 
 from btmg_oc.learn import Dataset
-from btmg_oc.learn.bo import BOSettings, _derived_seed
+from btmg_oc.learn.bo import BOSettings
+from btmg_oc.seeds import derived_seed
 from btmg_oc.learn.campaign import _one_thread_per_worker, run_campaign
 from btmg_oc.tasks import get_task
 from benchmarks.harness import emit
@@ -53,8 +54,8 @@ def training_episode_seeds(seed: int, n_variations: int, n_iterations: int) -> s
     """The episode seeds `run_campaign(seed=seed)` gives its trials (bo.learn_variation)."""
     out = set()
     for i in range(n_variations):
-        s = _derived_seed(seed, i, 3)
-        out.update(_derived_seed(s, k, 2) % (2**31) for k in range(n_iterations))
+        s = derived_seed(seed, i, 3)
+        out.update(derived_seed(s, k, 2) % (2**31) for k in range(n_iterations))
     return out
 
 
@@ -91,7 +92,7 @@ def _evaluate_job(args: tuple[str, int, int, np.ndarray, np.ndarray, int, int]) 
 def train(name: str, variations: np.ndarray, k: int, args, storage: Path) -> tuple[Dataset, float]:
     settings = BOSettings(n_iterations=args.iterations, n_startup=args.startup, sampler="gp", rollouts=k)
     t0 = time.perf_counter()
-    run_campaign(name, variations, n_iterations=args.iterations, storage=storage, executor="local",
+    run_campaign(name, variations, storage=storage, executor="local",
                  workers=args.workers, seed=args.seed, settings=settings, progress=True)
     wall = time.perf_counter() - t0
     ds = Dataset.from_storage(storage, task=name)

@@ -11,12 +11,7 @@ import numpy as np
 
 from btmg_oc import __version__
 from btmg_oc.errors import BtmgError
-
-
-def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
-    import pinocchio as pin
-
-    return pin.rpy.rpyToMatrix(*map(float, rpy))
+from btmg_oc.rotations import rpy_to_matrix
 
 
 def _print_pose(label: str, translation: np.ndarray, rotation: np.ndarray) -> None:
@@ -53,7 +48,7 @@ def cmd_ik(args: argparse.Namespace) -> int:
     from btmg_oc.robot import InverseKinematics, load_robot
 
     robot = load_robot(args.robot, tool=None if args.tool == "none" else args.tool)
-    rotation: object = "down" if args.rpy is None else _rpy_matrix(args.rpy)
+    rotation: object = "down" if args.rpy is None else rpy_to_matrix(*map(float, args.rpy))
     ik = InverseKinematics(robot)
     result = ik.solve(args.position, rotation, q0=args.q0, seed=args.seed)
     print("q [rad]: " + " ".join(f"{v: .6f}" for v in result.q))
@@ -67,13 +62,14 @@ def cmd_ik(args: argparse.Namespace) -> int:
 
 
 def cmd_study(args: argparse.Namespace) -> int:
-    from btmg_oc.study.config import KNOWN_TASKS, StudyConfig, load_config
+    from btmg_oc.study.config import StudyConfig, load_config
+    from btmg_oc.tasks.registry import available_tasks
     from btmg_oc.study.protocol import run_study
 
     config = load_config(args.config) if args.config else StudyConfig()
     if args.task != "all":
-        if args.task not in KNOWN_TASKS:
-            raise BtmgError(f"task: expected one of {', '.join(KNOWN_TASKS)} or all, got {args.task!r}")
+        if args.task not in available_tasks():
+            raise BtmgError(f"task: expected one of {', '.join(available_tasks())} or all, got {args.task!r}")
         config = config.with_tasks((args.task,))
     if args.workers is not None and args.workers < 1:
         raise BtmgError(f"--workers: expected a positive integer, got {args.workers}")
@@ -233,7 +229,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
     executor = "dask" if (args.scheduler or args.dask) else ("serial" if args.workers == 1 else "local")
     settings = BOSettings(n_iterations=args.iterations, n_startup=args.startup, sampler=args.sampler, rollouts=rollouts)
     result = run_campaign(
-        args.task, V, n_iterations=args.iterations, storage=args.storage, executor=executor,
+        args.task, V, storage=args.storage, executor=executor,
         workers=args.workers, scheduler=args.scheduler, seed=args.seed, settings=settings, progress=not args.quiet,
     )
     print(f"{len(result.variations)} variations x {args.iterations} iterations in {result.wall_time:.1f} s -> {args.storage}")

@@ -50,3 +50,12 @@ def check_choice(value: object, choices: Sequence[str], field: str) -> str:
     if not isinstance(value, str) or value not in choices:
         raise BtmgError(f"{field}: expected one of {', '.join(map(repr, choices))}, got {value!r}")
     return value
+
+
+def check_variation_vector(v: object, bounds: np.ndarray, names: Sequence[str], field: str = "variation") -> np.ndarray:
+    """v as a finite vector within `bounds` ((d, 2) lower, upper), else `BtmgError` naming the entry."""
+    x = as_vector(v, bounds.shape[0], field)
+    for i, (lo, hi) in enumerate(bounds):
+        if not lo <= x[i] <= hi:
+            raise BtmgError(f"{field}[{i}] ({names[i]}): expected a value in [{lo:g}, {hi:g}], got {x[i]:g}")
+    return x

@@ -23,7 +23,7 @@ def test_small_campaign_end_to_end(task_name, tmp_path):
     task = get_task(task_name)
     V = task.sample_variations(3, "lhs", seed=0)
     storage = tmp_path / "c.journal"
-    result = run_campaign(task_name, V, n_iterations=15, storage=storage, executor="local", workers=2, seed=1, progress=False,
+    result = run_campaign(task_name, V, storage=storage, executor="local", workers=2, seed=1, progress=False,
                           settings=BOSettings(n_iterations=15, n_startup=5))
     assert [r.n_trials for r in result.variations] == [15, 15, 15]
     data = Dataset.from_storage(storage)
@@ -138,7 +138,7 @@ ARGS6 = ["learn", "obstacle", "--iterations", "6", "--startup", "3", "--seed", "
 def serial_6(tmp_path_factory):
     """The executor tests' campaign, run in this process: what every executor must give."""
     storage = tmp_path_factory.mktemp("serial") / "serial.journal"
-    run_campaign("obstacle", V6, n_iterations=6, storage=storage, executor="serial", seed=0, progress=False, settings=SETTINGS6)
+    run_campaign("obstacle", V6, storage=storage, executor="serial", seed=0, progress=False, settings=SETTINGS6)
     return Dataset.from_storage(storage)
 
 
@@ -191,7 +191,7 @@ def _bar_counts(err: str, desc: str, total: int) -> list[tuple[int, str]]:
 
 
 def test_serial_progress_moves_with_every_trial(tmp_path, capsys):
-    run_campaign("obstacle", V6, n_iterations=3, storage=tmp_path / "p.journal", executor="serial", seed=0, progress=True,
+    run_campaign("obstacle", V6, storage=tmp_path / "p.journal", executor="serial", seed=0, progress=True,
                  settings=BOSettings(n_iterations=3, n_startup=1, sampler="random"))
     err = capsys.readouterr().err
     for name in ("obstacle-v000", "obstacle-v001"):  # a bar of its own, trial by trial
@@ -217,7 +217,7 @@ def test_workers_must_be_a_positive_integer(tmp_path):
     storage = tmp_path / "w.journal"
     for bad in (0, -1, 1.5, True, "2"):
         with pytest.raises(BtmgError, match=r"workers: expected a positive integer \(or None: the number of cores\), got"):
-            run_campaign("obstacle", V6, n_iterations=2, storage=storage, workers=bad, progress=False)
+            run_campaign("obstacle", V6, settings=BOSettings(2), storage=storage, workers=bad, progress=False)
     assert not storage.exists()  # refused before anything was written
     out = subprocess.run([*CLI, *ARGS6, "--variations", "1", "--workers", "0", "--storage", str(storage)], capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "workers: expected a positive integer" in out.stderr and "Traceback" not in out.stderr
@@ -261,15 +261,15 @@ def test_study_missing_attributes_is_refused_then_repaired(tmp_path):
     campaign writes what is missing and gives the uninterrupted run's trials."""
     import optuna
 
-    from btmg_oc.learn.bo import _derived_seed
+    from btmg_oc.seeds import derived_seed
 
     task = get_task("obstacle")
     V = task.sample_variations(3, "lhs", seed=7)
     settings = BOSettings(n_iterations=1, n_startup=1, sampler="random")
     storage = tmp_path / "c.journal"
-    run_campaign("obstacle", V[:1], n_iterations=1, storage=storage, executor="serial", seed=0, progress=False, settings=settings)
+    run_campaign("obstacle", V[:1], storage=storage, executor="serial", seed=0, progress=False, settings=settings)
     # obstacle-v001: everything but its index, with a finished trial.
-    learn_variation(task, V[1], n_iterations=1, seed=_derived_seed(0, 1, 3), storage=storage, study_name="obstacle-v001",
+    learn_variation(task, V[1], seed=derived_seed(0, 1, 3), storage=storage, study_name="obstacle-v001",
                     settings=settings)
     # obstacle-v002: killed right after its first attributes, no trial.
     half = optuna.create_study(storage=open_storage(storage), study_name="obstacle-v002", direction="maximize")
@@ -277,14 +277,14 @@ def test_study_missing_attributes_is_refused_then_repaired(tmp_path):
     half.set_user_attr("variation", V[2].tolist())
     with pytest.raises(BtmgError, match="study 'obstacle-v001': has no variation index"):
         Dataset.from_storage(storage)
-    run_campaign("obstacle", V, n_iterations=1, storage=storage, executor="serial", seed=0, progress=False, settings=settings)
+    run_campaign("obstacle", V, storage=storage, executor="serial", seed=0, progress=False, settings=settings)
     attrs = [optuna.load_study(study_name=f"obstacle-v00{i}", storage=open_storage(storage)).user_attrs for i in range(3)]
     assert [a["index"] for a in attrs] == [0, 1, 2]
     assert all(a.keys() == attrs[0].keys() for a in attrs)
     repaired = Dataset.from_storage(storage)
     assert repaired.table["variation_index"].tolist() == [0, 1, 2]
     clean = tmp_path / "clean.journal"
-    run_campaign("obstacle", V, n_iterations=1, storage=clean, executor="serial", seed=0, progress=False, settings=settings)
+    run_campaign("obstacle", V, storage=clean, executor="serial", seed=0, progress=False, settings=settings)
     assert COMPARED(repaired).equals(COMPARED(Dataset.from_storage(clean)))
     # A half-written study is left out while it has no finished trial, and refused, named, once it has.
     other = open_storage(tmp_path / "other.journal")
@@ -323,7 +323,7 @@ def test_same_seed_same_dataset_and_seed_matters(tmp_path):
     runs = []
     for name, seed in (("a", 3), ("b", 3), ("c", 4)):
         storage = open_storage(tmp_path / f"{name}.journal")
-        learn_variation(task, v, n_iterations=8, seed=seed, storage=storage, settings=BOSettings(n_iterations=8, n_startup=3))
+        learn_variation(task, v, seed=seed, storage=storage, settings=BOSettings(n_iterations=8, n_startup=3))
         runs.append(Dataset.from_storage(storage))
     assert COMPARED(runs[0]).equals(COMPARED(runs[1]))
     assert not np.array_equal(runs[0].Theta, runs[2].Theta)
@@ -353,7 +353,7 @@ def test_bad_storage_and_datasets(tmp_path):
     with pytest.raises(BtmgError, match="not a btmg-oc dataset or corrupted"):
         Dataset.load(other)
     with pytest.raises(BtmgError, match="variations: expected rows of 3 values"):
-        run_campaign("obstacle", [[0.1, 0.2]], n_iterations=2, storage=tmp_path / "x.journal", progress=False)
+        run_campaign("obstacle", [[0.1, 0.2]], settings=BOSettings(2), storage=tmp_path / "x.journal", progress=False)
 
 
 def test_cli_learn_and_dataset(tmp_path):
@@ -372,7 +372,7 @@ def test_cli_learn_and_dataset(tmp_path):
 def test_cli_fit_and_query_on_a_campaign(tmp_path):
     storage = tmp_path / "c.journal"
     V = get_task("obstacle").sample_variations(3, "lhs", seed=4)
-    run_campaign("obstacle", V, n_iterations=8, storage=storage, executor="serial", seed=0, progress=False,
+    run_campaign("obstacle", V, storage=storage, executor="serial", seed=0, progress=False,
                  settings=BOSettings(n_iterations=8, n_startup=4))
     model = tmp_path / "obstacle.model"
     cli = [sys.executable, "-m", "btmg_oc.cli"]

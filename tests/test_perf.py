@@ -311,7 +311,7 @@ def test_fit_methods_fits_perf_once_for_both_modes():
     assert shared.reward_model_ is paper.reward_model_ and shared.mu_ == pytest.approx(0.5 * np.std(data.reward)) and shared.cap_ is None
 
 
-def test_learned_runs_a_short_study_on_the_variation():
+def test_learned_runs_a_short_study_on_the_variation(tmp_path):
     from btmg_oc.learn import Dataset
     from btmg_oc.learn.learned import Learned
 
@@ -324,9 +324,27 @@ def test_learned_runs_a_short_study_on_the_variation():
     lo, hi = data.theta_bounds[:, 0], data.theta_bounds[:, 1]
     assert q.method == "learned" and q.theta.shape == (len(data.theta_names),)
     assert np.all(q.theta >= lo) and np.all(q.theta <= hi)
-    assert np.isfinite(q.predicted_reward) and isinstance(q.predicted_feasible, bool)
+    assert q.predicted_reward is None and q.predicted_feasible is None  # Learned has no model
     with pytest.raises(BtmgError, match="variation: expected 3 finite values"):
         model.query(v[:2])
+    # A batch is one campaign: the answers are its studies' θ*, timed by their trials.
+    with pytest.raises(BtmgError, match="storage: Learned.query_batch needs a storage"):
+        model.query_batch([v])
+    storage = tmp_path / "learned.journal"
+    V = np.array([v, data.variation_bounds[:, 0] + 0.25 * np.ptp(data.variation_bounds, axis=1)])
+    answers = model.set_params(storage=storage, n_iterations=3).query_batch(V)
+    _, theta_star, _ = Dataset.from_storage(storage, task="obstacle").T
+    assert [a.method for a in answers] == ["learned", "learned"]
+    assert np.array_equal(np.array([a.theta for a in answers]), theta_star)
+    assert all(a.wall_time > 0 for a in answers)
+
+
+@pytest.mark.parametrize("name", ["perf", "perf-smooth", "direct", "nn", "single", "learned"])
+def test_an_unfitted_method_raises_not_fitted_error(name):
+    from sklearn.exceptions import NotFittedError
+
+    with pytest.raises(NotFittedError, match="not fitted yet"):
+        make_method(name).query([0.0, 0.0, 0.0])
 
 
 def test_batched_numpy_path_agrees_with_casadi(perf_kernel):

@@ -176,11 +176,11 @@ def test_cli_refuses_zero_rollouts(args, capsys):
 def test_a_study_resumes_only_with_its_rollouts(task):
     storage = optuna.storages.InMemoryStorage()
     v = task.nominal_variation
-    learn_variation(task, v, n_iterations=1, storage=storage, study_name="s", settings=BOSettings(1, 1, "random"))
+    learn_variation(task, v, storage=storage, study_name="s", settings=BOSettings(1, 1, "random"))
     study = optuna.load_study(study_name="s", storage=storage)
     assert study.user_attrs["rollouts"] == 1
     with pytest.raises(BtmgError, match=r"study 's': its trials score 1 rollout\(s\) per evaluation, not 2"):
-        learn_variation(task, v, n_iterations=2, storage=storage, study_name="s", settings=BOSettings(2, 1, "random", rollouts=2))
+        learn_variation(task, v, storage=storage, study_name="s", settings=BOSettings(2, 1, "random", rollouts=2))
     assert len(study.get_trials()) == 1  # nothing ran
 
 

@@ -14,7 +14,7 @@ pytestmark = pytest.mark.slow
 def test_bo_at_paper_budget_finds_feasible_theta(task_name, tmp_path):
     task = get_task(task_name)
     v = task.sample_variations(1, "lhs", seed=21)[0]
-    result = learn_variation(task, v, n_iterations=120, seed=0, storage=open_storage(tmp_path / "s.journal"))
+    result = learn_variation(task, v, settings=BOSettings(120), seed=0, storage=open_storage(tmp_path / "s.journal"))
     assert result.best_feasible and result.n_feasible >= 10
     check = task.evaluate(result.best_theta, v, seed=1)
     assert check.feasible
@@ -24,7 +24,7 @@ def test_perf_on_a_real_campaign_answers_unseen_variations(tmp_path):
     storage = tmp_path / "c.journal"
     task = get_task("obstacle")
     V = task.sample_variations(6, "lhs", seed=3)
-    run_campaign("obstacle", V, n_iterations=40, storage=storage, workers=2, seed=0, progress=False, settings=BOSettings(n_iterations=40))
+    run_campaign("obstacle", V, storage=storage, workers=2, seed=0, progress=False, settings=BOSettings(n_iterations=40))
     model = PerF().fit(Dataset.from_storage(storage))
     unseen = task.sample_variations(4, "lhs", seed=77)
     feasible = [task.evaluate(model.query(v).theta, v).feasible for v in unseen]

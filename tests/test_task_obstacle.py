@@ -296,6 +296,12 @@ def test_reality_shift_runs_and_changes_the_episode(task, reference):
     real = task.obstacle_box(task.nominal_variation, task.obstacle_shifts["reality"])
     nominal = task.obstacle_box(task.nominal_variation)
     np.testing.assert_allclose(2 * (real.half - nominal.half), [0.004, 0.004, 0.003])
+    # The scene of the shifted setting holds the real obstacle; the task object keeps no state.
+    (prop,) = task.scene(task.nominal_variation, task.shifts["reality"]).props
+    np.testing.assert_allclose(prop.shape.size, 2 * real.half)
+    np.testing.assert_allclose(prop.position, real.centre)
+    (prop,) = task.scene(task.nominal_variation).props
+    np.testing.assert_allclose(prop.shape.size, 2 * nominal.half)
 
 
 # ---------------------------------------------------------------- structure, sampling, input

@@ -16,7 +16,7 @@ class ReachTask(Task):
 
     name = "reach"
 
-    def scene(self, variation):
+    def scene(self, variation, shift=None):
         return Scene(bodies=(FreeBody("marker", Box((0.04, 0.04, 0.04)), 0.2, (0.3, -0.4, 0.02), friction=Friction(0.6, 0.5)),))
 
     def tree(self, theta, variation):
@@ -133,5 +133,5 @@ def test_bad_config_names_the_field():
     with pytest.raises(BtmgError, match="config.toml: missing 'nominal'"):
         ReachTask(broken, Path("."))
     broken = dict(CONFIG, theta={"via_height": {"lower": 0.1}})
-    with pytest.raises(BtmgError, match=r"\[theta\].via_height: missing 'upper'"):
+    with pytest.raises(BtmgError, match=r"\[theta.via_height\]: missing 'upper'"):
         ReachTask(broken, Path("."))

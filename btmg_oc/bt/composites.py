@@ -1,9 +1,10 @@
-"""Control nodes with BehaviorTree.CPP's ticking semantics, on py_trees' tick machinery.
+"""Control nodes of the BTMG skills' trees, with BehaviorTree.CPP's ticking semantics, on
+py_trees' tick machinery.
 
 py_trees' Sequence/Selector differ from BehaviorTree.CPP (e.g. its memoryless Selector re-ticks
 from the first child but keeps no index; its Sequence with memory resets on FAILURE the way
 BT.CPP's plain Sequence does, and neither halts like BT.CPP), so each control node here is its
-own `py_trees.composites.Composite` subclass. In the tables, "halt" is py_trees'
+own `py_trees.composites.Composite` subclass. In the table, "halt" is py_trees'
 `stop(Status.INVALID)`; BehaviorTree.CPP resets every child (halts the running ones, returns
 the others to IDLE/INVALID) when a control node finishes.
 
@@ -11,30 +12,25 @@ the others to IDLE/INVALID) when a control node finishes.
 node                child FAILURE                  child RUNNING
 =================== ============================== ============================================
 Sequence            FAILURE; restart at child 0    RUNNING; resume this child next tick
-SequenceWithMemory  FAILURE; retry this child      RUNNING; resume this child next tick
 ReactiveSequence    FAILURE; restart at child 0    RUNNING; halt the others; restart at 0
 Fallback            tick the next child            RUNNING; resume this child next tick
 ReactiveFallback    tick the next child            RUNNING; halt the others; restart at 0
 =================== ============================== ============================================
 
-Parallel ticks every child that has not completed since it started; it succeeds when
-`success_count` children succeeded and fails when `failure_count` failed or success became
-impossible (counts below zero count from the number of children, -1 = all).
+BehaviorTree.CPP's other control nodes (SequenceWithMemory, Parallel) are in
+`btmg_oc.bt.cpp_compat`, on the `ControlNode` base defined here.
 """
 
 from __future__ import annotations
 
 import abc
-from collections.abc import Generator, Sequence as SequenceType
+from collections.abc import Sequence as SequenceType
 
 import py_trees
 from py_trees.behaviour import Behaviour
 from py_trees.common import Status
 
-from btmg_oc.bt.node import BtNode, NodeKind, NodeSource
-from btmg_oc.bt.ports import PortType, input_port
-
-TickGen = Generator[Behaviour, None, Status]
+from btmg_oc.bt.node import BtNode, NodeKind, NodeSource, TickGen
 
 
 class ControlNode(BtNode, py_trees.composites.Composite):
@@ -145,50 +141,6 @@ class Sequence(_InOrder):
     STOP_ON = Status.FAILURE
 
 
-class SequenceWithMemory(ControlNode):
-    """Like `Sequence`, but a FAILURE does not restart: the next tick retries the failed child
-    (children that succeeded are not ticked again). BT.CPP v3 calls it SequenceStar.
-
-    `reset_on_halt`: whether a halt from outside forgets the index. BehaviorTree.CPP v3's
-    SequenceStar resets it; v4's SequenceWithMemory keeps it (the default here); the XML
-    loader picks the one that matches the file's format.
-    """
-
-    def __init__(
-        self,
-        name: str | None = None,
-        children: SequenceType[Behaviour] = (),
-        *,
-        source: NodeSource | None = None,
-        reset_on_halt: bool = False,
-        **ports: object,
-    ) -> None:
-        self.reset_on_halt = bool(reset_on_halt)
-        super().__init__(name, children, source=source, **ports)
-
-    def _reset_memory(self) -> None:
-        self._index = 0
-
-    def _reset_memory_on_halt(self) -> bool:
-        return self.reset_on_halt
-
-    def _tick_children(self) -> TickGen:
-        children = self.children
-        if self._index >= len(children):  # children were removed since the last tick
-            self._index = 0
-        while self._index < len(children):
-            status = yield from self._tick_child(children[self._index])
-            if status == Status.RUNNING:
-                return Status.RUNNING
-            if status == Status.FAILURE:
-                self._reset_children(self._index)  # keep the index: retry this child
-                return Status.FAILURE
-            self._index += 1
-        self._reset_children()
-        self._index = 0
-        return Status.SUCCESS
-
-
 class _Reactive(ControlNode):
     """Tick from child 0 on every tick. A RUNNING child halts every other child (a running
     later child whose earlier sibling became RUNNING again); `STOP_ON` halts all. Reactive
@@ -228,60 +180,3 @@ class ReactiveFallback(_Reactive):
     later child whose earlier sibling became RUNNING); a SUCCESS halts all."""
 
     STOP_ON = Status.SUCCESS
-
-
-class Parallel(ControlNode):
-    """Tick all children that have not completed yet, in order, on every tick.
-
-    Ports: `success_count` (default -1: all children), `failure_count` (default 1). A count
-    c < 0 means n + c + 1 for n children (Python-style, as BT.CPP v4). SUCCESS once enough
-    children succeeded; FAILURE once `failure_count` failed or success became impossible.
-    Either way the running children are halted. Thresholds are checked after each child.
-    """
-
-    PORTS = (
-        input_port("success_count", PortType.INT, default=-1,
-                   description="children that must succeed (negative: n + c + 1)"),
-        input_port("failure_count", PortType.INT, default=1,
-                   description="children whose failure fails the node (negative: n + c + 1)"),
-    )
-
-    def _reset_memory(self) -> None:
-        self._completed: set[int] = set()
-        self._successes = 0
-        self._failures = 0
-
-    def _threshold(self, port: str) -> int:
-        value = int(self.get_input(port))  # type: ignore[call-overload]
-        n = len(self.children)
-        required = max(n + value + 1, 0) if value < 0 else value
-        if required > n:
-            raise self.error(
-                f"port {port!r} = {value} needs {required} children, but there are only {n}"
-            )
-        return required
-
-    def _tick_children(self) -> TickGen:
-        n = len(self.children)
-        need_success = self._threshold("success_count")
-        need_failure = self._threshold("failure_count")
-        for index, child in enumerate(self.children):
-            if index not in self._completed:
-                status = yield from self._tick_child(child)
-                if status == Status.SUCCESS:
-                    self._completed.add(index)
-                    self._successes += 1
-                elif status == Status.FAILURE:
-                    self._completed.add(index)
-                    self._failures += 1
-            if self._successes >= need_success:
-                self._finish()
-                return Status.SUCCESS
-            if n - self._failures < need_success or self._failures == need_failure:
-                self._finish()
-                return Status.FAILURE
-        return Status.RUNNING
-
-    def _finish(self) -> None:
-        self._reset_memory()
-        self._reset_children()

@@ -14,8 +14,7 @@ import math
 import numpy as np
 from py_trees.common import Status
 
-from btmg_oc.bt.decorators import CLOCK_EPS
-from btmg_oc.bt.node import ActionNode, BtNode, ConditionNode
+from btmg_oc.bt.node import CLOCK_EPS, ActionNode, BtNode, ConditionNode
 from btmg_oc.bt.ports import PortType, input_port, output_port
 
 

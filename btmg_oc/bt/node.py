@@ -13,14 +13,18 @@ they are halted while RUNNING (BehaviorTree.CPP calls `halt()` only on running n
 from __future__ import annotations
 
 import abc
-from collections.abc import Mapping
+from collections.abc import Generator, Mapping
 from dataclasses import dataclass
 from enum import Enum
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar, Protocol
 
+import numpy as np
 import py_trees
+from py_trees.behaviour import Behaviour
 from py_trees.common import Status
 
+from btmg_oc.bt.blackboard import Blackboard
+from btmg_oc.bt.motion_interface import MotionInterface
 from btmg_oc.bt.ports import (
     BlackboardRef,
     LiteralValue,
@@ -30,10 +34,34 @@ from btmg_oc.bt.ports import (
 )
 from btmg_oc.errors import BtmgError
 
-if TYPE_CHECKING:
-    from btmg_oc.bt.blackboard import Blackboard
-    from btmg_oc.bt.motion_interface import MotionInterface
-    from btmg_oc.bt.tree import BehaviorTree
+# What py_trees' tick() generators yield (the nodes ticked) and, here, return (the status).
+TickGen = Generator[Behaviour, None, Status]
+
+# Ticks land on float sums of the step (0.1 s may be 0.09999999999999999): a deadline that
+# is within this much of the clock counts as reached.
+CLOCK_EPS = 1e-9
+
+
+class TreeContext(Protocol):
+    """What a node uses of the `BehaviorTree` it belongs to.
+
+    `btmg_oc.bt.tree` builds on this module, so nodes name their tree by this protocol
+    rather than by importing `BehaviorTree` (no import cycle, not even for type checking).
+    """
+
+    @property
+    def now(self) -> float:
+        """The tree clock (simulated time, s) of the current tick."""
+        ...
+
+    @property
+    def motion(self) -> MotionInterface | None:
+        """The robot, for motion-skill nodes; None when the tree has none."""
+        ...
+
+    def tcp_position(self) -> np.ndarray:
+        """The TCP position (3,) m in `world`, read once per tick."""
+        ...
 
 
 class NodeKind(Enum):
@@ -92,7 +120,7 @@ class BtNode:
     status: Status
     source: NodeSource | None
     _bindings: dict[str, PortBinding]
-    _tree: BehaviorTree | None
+    _tree: TreeContext | None
     _board: Blackboard | None
     _tree_id: str | None
 
@@ -168,7 +196,7 @@ class BtNode:
 
     # ------------------------------------------------------------------ tree access
 
-    def _attach(self, tree: BehaviorTree, board: Blackboard, tree_id: str | None) -> None:
+    def _attach(self, tree: TreeContext, board: Blackboard, tree_id: str | None) -> None:
         if self._tree is not None and self._tree is not tree:
             raise self.error("already belongs to another BehaviorTree; build a new node")
         self._tree = tree
@@ -177,7 +205,7 @@ class BtNode:
             self._tree_id = tree_id  # built in Python: the tree (or SubTree) it sits in
 
     @property
-    def tree(self) -> BehaviorTree:
+    def tree(self) -> TreeContext:
         if self._tree is None:
             raise self.error("is not part of a BehaviorTree; wrap the root in BehaviorTree(root)")
         return self._tree

@@ -153,7 +153,7 @@ class ParameterSpace:
         raise BtmgError(f"name: no parameter {name!r} (parameters: "
                         f"{', '.join(p.name for p in self.parameters)})")
 
-    def validate(self, theta: Sequence[float] | np.ndarray | Mapping[str, float]) -> np.ndarray:
+    def validate(self, theta: object) -> np.ndarray:
         """θ as a float array of length `dim`, checked; a mapping is taken by name."""
         expected = f"{self.dim} values ({', '.join(self.names)})"
         if isinstance(theta, Mapping):

@@ -21,6 +21,7 @@ from enum import Enum
 import numpy as np
 
 from btmg_oc.errors import BtmgError
+from btmg_oc.rotations import rpy_to_matrix
 
 
 class PortType(Enum):
@@ -74,20 +75,6 @@ _AXES = {
 _TRUE = {"true", "1"}
 _FALSE = {"false", "0"}
 _REF = re.compile(r"^\s*\{(.*)\}\s*$", re.DOTALL)
-
-
-def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Rotation matrix R = Rz(yaw) @ Ry(pitch) @ Rx(roll), angles in rad (fixed axes x, y, z)."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
 
 
 @dataclass(frozen=True)

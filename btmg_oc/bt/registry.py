@@ -12,7 +12,7 @@ from types import MappingProxyType
 
 from py_trees.behaviour import Behaviour
 
-from btmg_oc.bt import composites, decorators, leaves, motion_nodes
+from btmg_oc.bt import composites, cpp_compat, motion_nodes
 from btmg_oc.bt.node import BtNode, NodeKind, NodeSource
 from btmg_oc.errors import BtmgError
 
@@ -147,38 +147,41 @@ class NodeRegistry:
 
 
 def default_registry() -> NodeRegistry:
-    """A new registry with BehaviorTree.CPP's built-in nodes and the motion-skill nodes."""
+    """A new registry with the motion-skill nodes and BehaviorTree.CPP's built-in nodes: the
+    core ones the tasks' trees use and the rest of the standard library (`cpp_compat`), so
+    that any BehaviorTree.CPP XML written against the standard nodes loads."""
     reg = NodeRegistry()
-    # control nodes
+    # core: control nodes
     reg.register(composites.Sequence)
-    reg.register(composites.SequenceWithMemory, formats=(4,),
-                 hint="BehaviorTree.CPP v3 calls it SequenceStar")
-    reg.register(composites.SequenceWithMemory, "SequenceStar", options={"reset_on_halt": True},
-                 formats=(3,), hint="BehaviorTree.CPP v4 renamed it SequenceWithMemory")
     reg.register(composites.ReactiveSequence)
     reg.register(composites.Fallback)
     reg.register(composites.ReactiveFallback)
-    reg.register(composites.Parallel,
-                 renames={3: {"success_threshold": "success_count",
-                              "failure_threshold": "failure_count"}})
-    # decorators
-    reg.register(decorators.Inverter)
-    reg.register(decorators.ForceSuccess)
-    reg.register(decorators.ForceFailure)
-    reg.register(decorators.Repeat)
-    reg.register(decorators.RetryUntilSuccessful)
-    reg.register(decorators.RetryUntilSuccessful, "RetryUntilSuccesful", formats=(3,),
-                 hint="the v3 spelling; BehaviorTree.CPP v4 spells it RetryUntilSuccessful")
-    reg.register(decorators.Timeout)
-    # generic leaves
-    reg.register(leaves.AlwaysSuccess)
-    reg.register(leaves.AlwaysFailure)
-    reg.register(leaves.Sleep)
-    # motion skills
+    # core: motion skills
     reg.register(motion_nodes.TcpAbove)
     reg.register(motion_nodes.TcpBelow)
     reg.register(motion_nodes.TcpPast)
     reg.register(motion_nodes.TcpNear)
     reg.register(motion_nodes.MoveTo)
     reg.register(motion_nodes.GetTcpPosition)
+    # BehaviorTree.CPP compatibility: control nodes
+    reg.register(cpp_compat.SequenceWithMemory, formats=(4,),
+                 hint="BehaviorTree.CPP v3 calls it SequenceStar")
+    reg.register(cpp_compat.SequenceWithMemory, "SequenceStar", options={"reset_on_halt": True},
+                 formats=(3,), hint="BehaviorTree.CPP v4 renamed it SequenceWithMemory")
+    reg.register(cpp_compat.Parallel,
+                 renames={3: {"success_threshold": "success_count",
+                              "failure_threshold": "failure_count"}})
+    # BehaviorTree.CPP compatibility: decorators
+    reg.register(cpp_compat.Inverter)
+    reg.register(cpp_compat.ForceSuccess)
+    reg.register(cpp_compat.ForceFailure)
+    reg.register(cpp_compat.Repeat)
+    reg.register(cpp_compat.RetryUntilSuccessful)
+    reg.register(cpp_compat.RetryUntilSuccessful, "RetryUntilSuccesful", formats=(3,),
+                 hint="the v3 spelling; BehaviorTree.CPP v4 spells it RetryUntilSuccessful")
+    reg.register(cpp_compat.Timeout)
+    # BehaviorTree.CPP compatibility: generic leaves
+    reg.register(cpp_compat.AlwaysSuccess)
+    reg.register(cpp_compat.AlwaysFailure)
+    reg.register(cpp_compat.Sleep)
     return reg

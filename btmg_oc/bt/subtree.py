@@ -15,8 +15,8 @@ from collections.abc import Mapping
 from py_trees.behaviour import Behaviour
 
 from btmg_oc.bt.blackboard import Blackboard
-from btmg_oc.bt.decorators import DecoratorNode, TickGen
-from btmg_oc.bt.node import NodeKind, NodeSource
+from btmg_oc.bt.decorators import DecoratorNode
+from btmg_oc.bt.node import NodeKind, NodeSource, TickGen
 from btmg_oc.bt.ports import parse_reference
 from btmg_oc.errors import BtmgError
 

@@ -13,7 +13,6 @@ redone; no finished trial is ever repeated.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ from optuna.trial import TrialState
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.storage import open_storage
+from btmg_oc.seeds import derived_seed
 from btmg_oc.tasks.base import Task, check_rollouts
 from btmg_oc.validation import check_choice
 
@@ -66,16 +66,21 @@ class VariationResult:
     n_feasible: int
 
 
-def _derived_seed(seed: int, index: int, salt: int) -> int:
-    return int(np.random.SeedSequence([seed, index, salt]).generate_state(1)[0])
-
-
-def _make_sampler(settings: BOSettings, seed: int) -> optuna.samplers.BaseSampler:
+def make_sampler(settings: BOSettings, seed: int) -> optuna.samplers.BaseSampler:
+    """The Optuna sampler of `settings.sampler`, seeded with `seed`."""
     if settings.sampler == "random":
         return optuna.samplers.RandomSampler(seed=seed)
     if settings.sampler == "tpe":
         return optuna.samplers.TPESampler(seed=seed, n_startup_trials=settings.n_startup)
     return optuna.samplers.GPSampler(seed=seed, n_startup_trials=settings.n_startup, deterministic_objective=False)
+
+
+def as_settings(settings: object) -> BOSettings:
+    if settings is None:
+        return BOSettings()
+    if not isinstance(settings, BOSettings):
+        raise BtmgError(f"settings: expected a BOSettings (n_iterations, n_startup, sampler, rollouts), got {type(settings).__name__}")
+    return settings
 
 
 def study_name_for(task: str, index: int) -> str:
@@ -125,20 +130,17 @@ def _write_study_attrs(study: optuna.Study, task: Task, v: np.ndarray, seed: int
 def learn_variation(
     task: Task,
     variation: object,
-    n_iterations: int = 120,
+    settings: BOSettings | None = None,
     seed: int = 0,
     storage: str | optuna.storages.BaseStorage | None = None,
     study_name: str | None = None,
-    settings: BOSettings | None = None,
     on_trial: Callable[[optuna.trial.FrozenTrial], None] | None = None,
     index: int | None = None,
 ) -> VariationResult:
-    """Run (or resume) the BO study of one variation until it has `n_iterations` finished
-    trials. `storage`: a journal path, an RDB URL, an opened storage, or None (in memory);
+    """Run (or resume) the BO study of one variation until it has `settings.n_iterations`
+    finished trials (`settings` default: `BOSettings()`, 120 trials). `storage`: a journal path, an RDB URL, an opened storage, or None (in memory);
     `index`: the variation's place in a campaign (kept with the study)."""
-    settings = settings or BOSettings(n_iterations=n_iterations)
-    if settings.n_iterations != n_iterations:
-        settings = dataclasses.replace(settings, n_iterations=n_iterations)
+    settings = as_settings(settings)
     v = task.check_variation(variation)
     if storage is not None and not isinstance(storage, optuna.storages.BaseStorage):
         storage = open_storage(storage)
@@ -155,13 +157,13 @@ def learn_variation(
     distributions = {p.name: FloatDistribution(p.lower, p.upper) for p in space.extrinsic}
     done = len(_finished(study))
     while done < settings.n_iterations:
-        study.sampler = _make_sampler(settings, _derived_seed(seed, done, 1))
+        study.sampler = make_sampler(settings, derived_seed(seed, done, 1))
         trial = study.ask(distributions)
         theta = np.array([trial.params[n] for n in space.names])
         t0 = time.perf_counter()
         # K = 1 calls evaluate as before (a task overriding evaluate need not know rollouts).
         extra = {"rollouts": settings.rollouts} if settings.rollouts != 1 else {}
-        result = task.evaluate(theta, v, seed=_derived_seed(seed, done, 2) % (2**31), **extra)
+        result = task.evaluate(theta, v, seed=derived_seed(seed, done, 2) % (2**31), **extra)
         wall = time.perf_counter() - t0
         trial.set_user_attr("feasible", bool(result.feasible))
         trial.set_user_attr("metrics", {k: float(x) for k, x in result.metrics.items()})

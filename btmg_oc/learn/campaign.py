@@ -4,7 +4,6 @@ local processes, a Dask cluster, or in this process; with progress bars; resumab
 from __future__ import annotations
 
 import ctypes
-import dataclasses
 import numbers
 import os
 import signal
@@ -22,8 +21,9 @@ from optuna.trial import TrialState
 from tqdm import tqdm
 
 from btmg_oc.errors import BtmgError
-from btmg_oc.learn.bo import BOSettings, VariationResult, _derived_seed, learn_variation, study_name_for
+from btmg_oc.learn.bo import BOSettings, VariationResult, as_settings, learn_variation, study_name_for
 from btmg_oc.learn.storage import open_storage
+from btmg_oc.seeds import derived_seed
 from btmg_oc.tasks.registry import get_task
 from btmg_oc.validation import check_choice
 
@@ -87,8 +87,8 @@ def _learn_job(task_name: str, storage: str, index: int, variation: list[float],
     """One variation's study, run to completion (in a worker process, or in this one)."""
     task = get_task(task_name)
     return learn_variation(
-        task, variation, n_iterations=settings.n_iterations, seed=_derived_seed(seed, index, 3),
-        storage=storage, study_name=study_name_for(task_name, index), settings=settings, index=index,
+        task, variation, settings, seed=derived_seed(seed, index, 3),
+        storage=storage, study_name=study_name_for(task_name, index), index=index,
         on_trial=on_trial if on_trial is not None else _exit_if_orphaned,
     )
 
@@ -166,16 +166,16 @@ class _Progress:
 def run_campaign(
     task: str,
     variations: Sequence[Sequence[float]] | np.ndarray,
-    n_iterations: int = 120,
+    settings: BOSettings | None = None,
     storage: str | Path = "campaign.journal",
     executor: str = "local",
     workers: int | None = None,
     scheduler: str | None = None,
     seed: int = 0,
-    settings: BOSettings | None = None,
     progress: bool = True,
 ) -> CampaignResult:
-    """Learn every variation (rows of `variations`) with its own BO study in `storage`.
+    """Learn every variation (rows of `variations`) with its own BO study in `storage`, each
+    to `settings.n_iterations` finished trials (`settings` default: `BOSettings()`).
 
     executor: "local" (processes; `workers`, default the number of cores), "dask" (the
     cluster at `scheduler`, or an in-process LocalCluster of `workers` processes when None),
@@ -185,6 +185,7 @@ def run_campaign(
     run with another K is refused.
     """
     check_choice(executor, EXECUTORS, "executor")
+    settings = as_settings(settings)
     if workers is None:
         workers = os.cpu_count() or 1
     elif isinstance(workers, bool) or not isinstance(workers, numbers.Integral) or workers < 1:
@@ -195,14 +196,11 @@ def run_campaign(
     if V.shape[0] < 1 or V.shape[1] != task_obj.variation_space.dim:
         raise BtmgError(f"variations: expected rows of {task_obj.variation_space.dim} values ({', '.join(task_obj.variation_space.names)}), got shape {V.shape}")
     rows = [task_obj.check_variation(v).tolist() for v in V]
-    settings = settings or BOSettings(n_iterations=n_iterations)
-    if settings.n_iterations != n_iterations:
-        settings = dataclasses.replace(settings, n_iterations=n_iterations)
     storage = str(storage)
     _check_resumable(open_storage(storage), task, len(rows), settings)  # validates the path or URL before any worker starts
     jobs = [(task, storage, i, v, settings, seed) for i, v in enumerate(rows)]
     t0 = time.perf_counter()
-    bars = _Progress(storage, task, len(rows), n_iterations, progress)
+    bars = _Progress(storage, task, len(rows), settings.n_iterations, progress)
     try:
         if executor == "serial":
             results = []
@@ -264,3 +262,14 @@ def _run_dask(jobs, scheduler: str | None, workers: int, bars: _Progress) -> lis
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def study_wall_times(storage: str | Path | optuna.storages.BaseStorage) -> dict[str, float]:
+    """Wall time (s) of each BO study in `storage`: the sum of its finished trials' durations
+    (sampling and simulation), which stays right across an interruption."""
+    store = storage if isinstance(storage, optuna.storages.BaseStorage) else open_storage(storage, create=False)
+    times = {}
+    for summary in optuna.get_all_study_summaries(store, include_best_trial=False):
+        trials = optuna.load_study(study_name=summary.study_name, storage=store).get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+        times[summary.study_name] = float(sum((t.datetime_complete - t.datetime_start).total_seconds() for t in trials))
+    return times

@@ -4,43 +4,69 @@ upper reference, at the cost of a full BO study of simulated trials per query)."
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
-from sklearn.base import BaseEstimator
-from sklearn.utils.validation import check_is_fitted
 
 from btmg_oc.errors import BtmgError
-from btmg_oc.learn.bo import BOSettings, learn_variation
+from btmg_oc.learn.bo import BOSettings, learn_variation, study_name_for
+from btmg_oc.learn.campaign import run_campaign, study_wall_times
 from btmg_oc.learn.dataset import Dataset
-from btmg_oc.perf.perf import QueryResult, check_variation_vector
+from btmg_oc.learn.method import AdaptationMethod, QueryResult
 from btmg_oc.tasks.registry import get_task
 
 
-class Learned(BaseEstimator):
-    """`query(v)` learns θ for v by constrained BO (`n_iterations` episodes) and returns the
-    best feasible θ found. `storage`: where its studies are kept (None: in memory)."""
+class Learned(AdaptationMethod):
+    """`query(v)` learns θ for v by constrained BO and answers the best feasible θ found (the
+    best overall where none is); `query_batch(V)` learns many variations as one campaign.
 
-    def __init__(self, n_iterations: int = 120, n_startup: int = 10, seed: int = 0, storage: str | None = None) -> None:
+    n_iterations, n_startup, rollouts: the BO settings (`BOSettings`); seed: the campaign's
+    seed; storage: where the studies are kept (a journal path or an RDB URL; None: in memory,
+    `query` only); executor, workers, scheduler, progress: how `query_batch` runs its campaign
+    (`run_campaign`). Its answers carry no prediction: Learned has no model.
+    """
+
+    def __init__(self, n_iterations: int = 120, n_startup: int = 10, seed: int = 0, storage: str | Path | None = None,
+                 rollouts: int = 1, executor: str = "serial", workers: int | None = None, scheduler: str | None = None,
+                 progress: bool = False) -> None:
         self.n_iterations = n_iterations
         self.n_startup = n_startup
         self.seed = seed
         self.storage = storage
+        self.rollouts = rollouts
+        self.executor = executor
+        self.workers = workers
+        self.scheduler = scheduler
+        self.progress = progress
+
+    def settings(self) -> BOSettings:
+        return BOSettings(self.n_iterations, min(self.n_startup, self.n_iterations), rollouts=self.rollouts)
 
     def fit(self, dataset: Dataset) -> Learned:
-        if not isinstance(dataset, Dataset):
-            raise BtmgError(f"dataset: expected a btmg_oc.learn.Dataset, got {type(dataset).__name__}")
-        self.task_ = dataset.task
-        self.theta_names_, self.variation_names_ = dataset.theta_names, dataset.variation_names
-        self.theta_bounds_, self.variation_bounds_ = dataset.theta_bounds.copy(), dataset.variation_bounds.copy()
+        """Keep the task and its spaces; Learned learns nothing from a campaign."""
+        self.settings()  # bad settings fail here, before any query
+        self._fit_spaces(dataset)
         return self
 
     def query(self, v, **_: object) -> QueryResult:
-        check_is_fitted(self, "task_")
         t0 = time.perf_counter()
-        v = check_variation_vector(v, self.variation_bounds_, self.variation_names_)
-        task = get_task(self.task_)
+        v = self._check_variation(v)
         name = f"learned-{self.task_}-" + "-".join(f"{x:.5f}" for x in v) + f"-s{self.seed}"
-        result = learn_variation(task, v, n_iterations=self.n_iterations, seed=self.seed, storage=self.storage,
-                                 study_name=name, settings=BOSettings(self.n_iterations, self.n_startup))
-        return QueryResult(np.asarray(result.best_theta), result.best_reward, result.best_feasible, None, None,
-                           time.perf_counter() - t0, "learned")
+        storage = None if self.storage is None else str(self.storage)
+        result = learn_variation(get_task(self.task_), v, self.settings(), seed=self.seed, storage=storage, study_name=name)
+        return self._answer(result.best_theta, t0, "learned")
+
+    def query_batch(self, variations) -> list[QueryResult]:
+        """θ for each row of `variations` (n, d_v), learned as one campaign in `storage` (study
+        i named `study_name_for(task, i)`; resumed where it stopped). Each answer's wall time
+        is its study's: the sum of its trials' durations, right across an interruption."""
+        self._check_fitted()
+        if self.storage is None:
+            raise BtmgError("storage: Learned.query_batch needs a storage (a journal path or an RDB URL), got None")
+        V = np.atleast_2d(np.asarray(variations, dtype=float))
+        rows = [self._check_variation(v) for v in V]
+        campaign = run_campaign(self.task_, rows, self.settings(), storage=self.storage, executor=self.executor,
+                                workers=self.workers, scheduler=self.scheduler, seed=self.seed, progress=self.progress)
+        times = study_wall_times(self.storage)
+        return [QueryResult(r.best_theta, None, None, None, None, times[study_name_for(self.task_, i)], "learned")
+                for i, r in enumerate(campaign.variations)]

@@ -7,37 +7,26 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from sklearn.base import BaseEstimator
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
-from sklearn.utils.validation import check_is_fitted
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.dataset import Dataset
-from btmg_oc.perf.perf import QueryResult, check_variation_vector
+from btmg_oc.learn.method import AdaptationMethod, QueryResult, from_unit
 
 
-class _FromT(BaseEstimator):
+class _FromT(AdaptationMethod):
     """Shared fitting of the baselines that use T (v, θ*) only."""
 
     def _fit_t(self, dataset: Dataset) -> None:
-        if not isinstance(dataset, Dataset):
-            raise BtmgError(f"dataset: expected a btmg_oc.learn.Dataset, got {type(dataset).__name__}")
-        self.task_ = dataset.task
-        self.theta_names_, self.variation_names_ = dataset.theta_names, dataset.variation_names
-        self.theta_bounds_, self.variation_bounds_ = dataset.theta_bounds.copy(), dataset.variation_bounds.copy()
+        self._fit_spaces(dataset)
         V, theta_star, flags = dataset.T
-        self.train_variations_ = (V - self.variation_bounds_[:, 0]) / np.ptp(self.variation_bounds_, axis=1)
+        self.train_variations_ = self._variation_unit(V)
         self.train_theta_star_ = theta_star
         self.train_feasible_ = flags
 
     def _v_unit(self, v) -> np.ndarray:
-        check_is_fitted(self, "train_theta_star_")
-        v = check_variation_vector(v, self.variation_bounds_, self.variation_names_)
-        return (v - self.variation_bounds_[:, 0]) / np.ptp(self.variation_bounds_, axis=1)
-
-    def _result(self, theta: np.ndarray, t0: float, method: str) -> QueryResult:
-        return QueryResult(np.clip(theta, self.theta_bounds_[:, 0], self.theta_bounds_[:, 1]), None, None, None, None, time.perf_counter() - t0, method)
+        return self._variation_unit(self._check_variation(v))
 
 
 class Direct(_FromT):
@@ -51,14 +40,15 @@ class Direct(_FromT):
         self._fit_t(dataset)
         d = self.train_variations_.shape[1]
         kernel = ConstantKernel(1.0, (1e-3, 1e3)) * Matern(np.full(d, 0.5), (1e-2, 1e2), nu=2.5) + WhiteKernel(1e-2, (1e-8, 1.0))
-        Y = (self.train_theta_star_ - self.theta_bounds_[:, 0]) / np.ptp(self.theta_bounds_, axis=1)
+        Y = self._theta_unit(self.train_theta_star_)
         self.gp_ = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=self.n_restarts, random_state=self.random_state).fit(self.train_variations_, Y)
         return self
 
     def query(self, v, **_: object) -> QueryResult:
         t0 = time.perf_counter()
-        y = np.atleast_2d(self.gp_.predict(self._v_unit(v)[None]))[0]
-        return self._result(self.theta_bounds_[:, 0] + y * np.ptp(self.theta_bounds_, axis=1), t0, "direct")
+        v_u = self._v_unit(v)  # first: an unfitted Direct raises NotFittedError, not AttributeError
+        y = np.atleast_2d(self.gp_.predict(v_u[None]))[0]
+        return self._answer(from_unit(y, self.theta_bounds_), t0, "direct")
 
 
 class NearestNeighbor(_FromT):
@@ -70,8 +60,9 @@ class NearestNeighbor(_FromT):
 
     def query(self, v, **_: object) -> QueryResult:
         t0 = time.perf_counter()
-        i = int(np.argmin(np.linalg.norm(self.train_variations_ - self._v_unit(v), axis=1)))
-        return self._result(self.train_theta_star_[i], t0, "nn")
+        v_u = self._v_unit(v)
+        i = int(np.argmin(np.linalg.norm(self.train_variations_ - v_u, axis=1)))
+        return self._answer(self.train_theta_star_[i], t0, "nn")
 
 
 class SinglePolicy(_FromT):
@@ -96,5 +87,5 @@ class SinglePolicy(_FromT):
 
     def query(self, v, **_: object) -> QueryResult:
         t0 = time.perf_counter()
-        self._v_unit(v)
-        return self._result(self.theta_, t0, "single")
+        self._check_variation(v)
+        return self._answer(self.theta_, t0, "single")

@@ -1,23 +1,18 @@
-"""The methods compared by the study, by name, and a fitted set of them kept in one file."""
+"""The registry of adaptation methods (one table: name, factory, labels, fitted on a campaign or
+not) and a fitted set of them kept in one file."""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-
-from sklearn.base import BaseEstimator
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.dataset import Dataset
+from btmg_oc.learn.method import AdaptationMethod
 from btmg_oc.perf.baselines import Direct, NearestNeighbor, SinglePolicy
 from btmg_oc.perf.perf import PerF
 from btmg_oc.perf.persistence import load_model
-
-
-def _learned() -> BaseEstimator:
-    from btmg_oc.learn.learned import Learned  # imports the tasks (and Drake) only when used
-
-    return Learned()
 
 
 # The query settings of the study's two PerF methods, on top of PerF's defaults (mu "auto" =
@@ -26,28 +21,55 @@ def _learned() -> BaseEstimator:
 # the one place to switch them. They act only at query time, so both methods share one fit.
 PERF_QUERY: dict = {}
 
-# name -> a fresh unfitted estimator
-FACTORIES = {
-    "perf": lambda: PerF(mode="paper", optimizer="lbfgs", **PERF_QUERY),
+
+def _learned() -> AdaptationMethod:
+    from btmg_oc.learn.learned import Learned  # it imports the tasks (and Drake): only when used
+
+    return Learned()
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """One adaptation method of the registry: its `name` (CLI and records), a `factory` of a
+    fresh unfitted instance, its `label` (tables) and `short_label` (plot axes), and whether it
+    is `fitted_on_campaign` (False: Learned, which runs BO per query instead)."""
+
+    name: str
+    factory: Callable[[], AdaptationMethod]
+    label: str
+    short_label: str
+    fitted_on_campaign: bool = True
+
+
+# The registry, in the order of every table and plot.
+METHODS: tuple[MethodSpec, ...] = (
+    # BO on the queried variation itself (a full study of simulated trials per query).
+    MethodSpec("learned", _learned, "Learned", "Learned", fitted_on_campaign=False),
+    MethodSpec("perf", lambda: PerF(mode="paper", optimizer="lbfgs", **PERF_QUERY), "PerF", "PerF"),
     # The smooth surrogate (sigmoid of the SVM margin), by L-BFGS, without the LCB term: on a
     # 2400-point campaign IPOPT with exact Hessians took up to 166 s per query (kappa=0) and
     # the O(n^2) GP standard deviation about a minute per start (measured); both stay options.
-    "perf-smooth": lambda: PerF(mode="smooth", optimizer="lbfgs", **PERF_QUERY),
-    "direct": Direct,
-    "nn": NearestNeighbor,
-    "single": SinglePolicy,
-    # BO on the queried variation itself (a full study of simulated trials per query).
-    "learned": _learned,
-}
-METHOD_NAMES = tuple(FACTORIES)
-# The methods fitted on a training campaign; "learned" fits nothing (it runs BO per query).
-CAMPAIGN_METHODS = tuple(n for n in METHOD_NAMES if n != "learned")
+    MethodSpec("perf-smooth", lambda: PerF(mode="smooth", optimizer="lbfgs", **PERF_QUERY), "PerF (smooth)", "PerF-S"),
+    MethodSpec("direct", Direct, "Direct", "Direct"),
+    MethodSpec("nn", NearestNeighbor, "Nearest Neighbor", "NN"),
+    MethodSpec("single", SinglePolicy, "Single Policy", "Single"),
+)
+METHOD_NAMES = tuple(m.name for m in METHODS)
+CAMPAIGN_METHODS = tuple(m.name for m in METHODS if m.fitted_on_campaign)
+METHOD_LABELS = {m.name: m.label for m in METHODS}
+SHORT_LABELS = {m.name: m.short_label for m in METHODS}
 
 
-def make_method(name: str) -> BaseEstimator:
-    if name not in FACTORIES:
-        raise BtmgError(f"method: expected one of {', '.join(METHOD_NAMES)}, got {name!r}")
-    return FACTORIES[name]()
+def method_spec(name: str) -> MethodSpec:
+    for spec in METHODS:
+        if spec.name == name:
+            return spec
+    raise BtmgError(f"method: expected one of {', '.join(METHOD_NAMES)}, got {name!r}")
+
+
+def make_method(name: str) -> AdaptationMethod:
+    """A fresh unfitted instance of the method `name`."""
+    return method_spec(name).factory()
 
 
 @dataclass
@@ -57,12 +79,12 @@ class MethodSet:
     only in their query settings); its fit time is that method's."""
 
     task_: str
-    models: dict[str, BaseEstimator] = field(default_factory=dict)
+    models: dict[str, AdaptationMethod] = field(default_factory=dict)
     fit_times: dict[str, float] = field(default_factory=dict)
     n_train: int = 0
     shared: dict[str, str] = field(default_factory=dict)
 
-    def get(self, name: str) -> BaseEstimator:
+    def get(self, name: str) -> AdaptationMethod:
         if name not in self.models:
             raise BtmgError(f"method: expected one of the fitted methods {', '.join(self.models)}, got {name!r}")
         return self.models[name]

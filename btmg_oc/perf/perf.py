@@ -22,11 +22,11 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.stats import qmc
 from sklearn.base import BaseEstimator, clone
-from sklearn.utils.validation import check_is_fitted
 from threadpoolctl import threadpool_limits
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.dataset import Dataset
+from btmg_oc.learn.method import AdaptationMethod, QueryResult
 from btmg_oc.perf.export import model_function
 from btmg_oc.perf.fast import BatchedSurrogate
 from btmg_oc.perf.models import FeasibilitySVM, RewardGP
@@ -44,25 +44,12 @@ MU_BASES = ("range", "std")
 # smooth 90 %, margin threshold 1), so the paper's small factor is kept.
 MU_AUTO = "2*std"
 # Settings that act only when querying (in `_build` and the solvers), not on the fitted models:
-# PerF estimators that differ only in these can share one fit (`PerF.fit_like`).
+# PerF models that differ only in these can share one fit (`PerF.fit_like`).
 QUERY_SETTINGS = ("mu", "mode", "tau", "kappa", "kappa_select", "reward_cap", "margin_threshold", "constraint", "optimizer",
                   "n_starts")
 # L-BFGS-B per start: its iteration limit and tolerances (on the objective in units of the
 # training rewards' range, so that they mean the same for any task and any mu).
 LBFGS_OPTIONS = {"maxiter": 100, "ftol": 1e-7, "gtol": 1e-6}
-
-
-@dataclass(frozen=True)
-class QueryResult:
-    """θ̂ for a variation, with what the model predicts for it (None where a method has no model)."""
-
-    theta: np.ndarray
-    predicted_reward: float | None  # the GP's mean at θ̂ (not capped)
-    predicted_feasible: bool | None
-    margin: float | None  # SVM decision value, > 0 predicted feasible
-    surrogate: float | None  # the surrogate at θ̂ (capped, penalised)
-    wall_time: float  # s
-    method: str
 
 
 @dataclass(frozen=True)
@@ -75,15 +62,6 @@ class Candidates:
     estimate: np.ndarray
     margin: np.ndarray
     start: np.ndarray
-
-
-def check_variation_vector(v: object, bounds: np.ndarray, names, field: str = "variation") -> np.ndarray:
-    """v as a finite vector within `bounds` ((d, 2)), else `BtmgError` naming the entry."""
-    x = as_vector(v, bounds.shape[0], field)
-    for i, (lo, hi) in enumerate(bounds):
-        if not lo <= x[i] <= hi:
-            raise BtmgError(f"{field}[{i}] ({names[i]}): expected a value in [{lo:g}, {hi:g}], got {x[i]:g}")
-    return x
 
 
 _MU_EXPECTED = ("mu: expected a positive number (reward units), 'auto', 'range', 'std', or 'K*range' / 'K*std' "
@@ -119,12 +97,28 @@ def check_reward_cap(cap: object) -> None:
     raise BtmgError(f"reward_cap: expected 'observed' (the largest training reward), a finite number (reward units) or None (off), got {cap!r}")
 
 
-def _sigmoid(x: np.ndarray) -> np.ndarray:
-    return 1.0 / (1.0 + np.exp(-x))
+# The surrogate, in three parts that NumPy and CasADi (`xp`: either module) both evaluate.
+def reward_estimate(mean, std, kappa: float, cap: float | None, xp=np):
+    """min(r̂ - kappa σ̂, cap): the reward the query trusts (reward units; no cap where None)."""
+    estimate = mean - kappa * std
+    return estimate if cap is None else xp.fmin(estimate, cap)
 
 
-class PerF(BaseEstimator):
-    """The PerF model (scikit-learn style: settings here, `fit(dataset)`, learned state in `*_`).
+def feasibility(margin, mode: str, tau: float, xp=np):
+    """f̂ from the SVM margin (less the threshold): 1 where it is > 0, else 0 (mode "paper",
+    NumPy only: it has no gradient), or sigmoid(margin / tau) (mode "smooth")."""
+    if mode == "paper":
+        return (margin > 0).astype(float)
+    return 1.0 / (1.0 + xp.exp(-margin / tau))
+
+
+def surrogate_value(estimate, f, mu: float):
+    """The surrogate from the reward estimate and f̂: estimate - (1 - f̂) mu (reward units)."""
+    return estimate - (1.0 - f) * mu
+
+
+class PerF(AdaptationMethod):
+    """The PerF model (an `AdaptationMethod`: settings here, `fit(dataset)`, learned state in `*_`).
 
     Parameters
     ----------
@@ -171,11 +165,7 @@ class PerF(BaseEstimator):
     # -- fitting -----------------------------------------------------------------------
     def fit(self, dataset: Dataset) -> PerF:
         self._check_query_settings()
-        if not isinstance(dataset, Dataset):
-            raise BtmgError(f"dataset: expected a btmg_oc.learn.Dataset, got {type(dataset).__name__}")
-        self.task_ = dataset.task
-        self.theta_names_, self.variation_names_ = dataset.theta_names, dataset.variation_names
-        self.theta_bounds_, self.variation_bounds_ = dataset.theta_bounds.copy(), dataset.variation_bounds.copy()
+        self._fit_spaces(dataset)
         V, Th, r = dataset.K
         f = dataset.feasible
         X = self._scale(Th, V)
@@ -184,8 +174,8 @@ class PerF(BaseEstimator):
         # The training rewards' scale, for the named mu and the cap (raw rewards, reward units).
         self.reward_range_, self.reward_std_, self.reward_max_ = float(np.ptp(r)), float(np.std(r)), float(np.max(r))
         Vt, theta_star, _ = dataset.T
-        self.train_variations_ = self._unit(Vt, self.variation_bounds_)
-        self.train_theta_star_ = self._unit(theta_star, self.theta_bounds_)
+        self.train_variations_ = self._variation_unit(Vt)
+        self.train_theta_star_ = self._theta_unit(theta_star)
         self.n_train_ = len(r)
         self._build()
         return self
@@ -218,7 +208,7 @@ class PerF(BaseEstimator):
         not copied. Returns self."""
         if not isinstance(fitted, PerF):
             raise BtmgError(f"fitted: expected a fitted PerF, got {type(fitted).__name__}")
-        check_is_fitted(fitted, "reward_model_")
+        fitted._check_fitted()
         if fitted.fit_settings() != self.fit_settings():
             raise BtmgError(f"fitted: expected a PerF fitted with the same settings but for {', '.join(QUERY_SETTINGS)}")
         self._check_query_settings()
@@ -237,11 +227,8 @@ class PerF(BaseEstimator):
         th, v = ca.MX.sym("theta_u", d_th), ca.MX.sym("v_u", d_v)
         mean, std, decision = F(ca.vertcat(th, v))
         margin = decision - self.margin_threshold
-        estimate = mean - self.kappa * std
-        if self.cap_ is not None:
-            estimate = ca.fmin(estimate, self.cap_)
-        f_smooth = 1.0 / (1.0 + ca.exp(-margin / self.tau))
-        smooth = estimate - (1.0 - f_smooth) * self.mu_
+        estimate = reward_estimate(mean, std, self.kappa, self.cap_, xp=ca)
+        smooth = surrogate_value(estimate, feasibility(margin, "smooth", self.tau, xp=ca), self.mu_)
         # paper mode: L-BFGS follows the (capped) r̂ - kappa σ̂ (the binary penalty has zero
         # gradient almost everywhere); the penalty is added to the value at evaluation.
         core = smooth if self.mode == "smooth" else estimate
@@ -268,15 +255,11 @@ class PerF(BaseEstimator):
             self._build()
 
     # -- scaling -----------------------------------------------------------------------
-    @staticmethod
-    def _unit(x: np.ndarray, bounds: np.ndarray) -> np.ndarray:
-        return (np.asarray(x, dtype=float) - bounds[:, 0]) / (bounds[:, 1] - bounds[:, 0])
-
     def _scale(self, theta: np.ndarray, v: np.ndarray) -> np.ndarray:
-        return np.hstack([self._unit(np.atleast_2d(theta), self.theta_bounds_), self._unit(np.atleast_2d(v), self.variation_bounds_)])
+        return np.hstack([self._theta_unit(np.atleast_2d(theta)), self._variation_unit(np.atleast_2d(v))])
 
     def _inputs(self, theta, v) -> np.ndarray:
-        check_is_fitted(self, "reward_model_")
+        self._check_fitted()
         theta = np.atleast_2d(np.asarray(theta, dtype=float))
         v = np.atleast_2d(np.asarray(v, dtype=float))
         if theta.shape[1] != len(self.theta_names_):
@@ -311,15 +294,11 @@ class PerF(BaseEstimator):
         X = self._inputs(theta, v)
         mean, std = self.reward_model_.predict(X, return_std=True)
         margin = self.feasibility_model_.decision_function(X) - self.margin_threshold
-        return self._penalised(self._capped(mean - self.kappa * std), margin)
-
-    def _capped(self, estimate: np.ndarray) -> np.ndarray:
-        return estimate if self.cap_ is None else np.minimum(estimate, self.cap_)
+        return self._penalised(reward_estimate(mean, std, self.kappa, self.cap_), margin)
 
     def _penalised(self, estimate: np.ndarray, margin: np.ndarray) -> np.ndarray:
-        """The surrogate from the capped reward estimate and the SVM margin."""
-        f = (margin > 0).astype(float) if self.mode == "paper" else _sigmoid(margin / self.tau)
-        return estimate - (1.0 - f) * self.mu_
+        """The surrogate from the capped reward estimate and the SVM margin (less the threshold)."""
+        return surrogate_value(estimate, feasibility(margin, self.mode, self.tau), self.mu_)
 
     # -- queries -----------------------------------------------------------------------
     def _starts(self, v_u: np.ndarray, n_starts: int, seed: int) -> np.ndarray:
@@ -331,12 +310,11 @@ class PerF(BaseEstimator):
     def query(self, v, optimizer: str | None = None, n_starts: int | None = None, seed: int | None = None) -> QueryResult:
         """θ̂ for variation v: each start optimises the surrogate over the θ box on its own,
         then `select` picks among every point evaluated on the way."""
-        check_is_fitted(self, "reward_model_")
         t0 = time.perf_counter()
-        v = check_variation_vector(v, self.variation_bounds_, self.variation_names_)
+        v = self._check_variation(v)
         optimizer = check_choice(optimizer or self.optimizer, OPTIMIZERS, "optimizer")
         n_starts = int(n_starts or self.n_starts)
-        v_u = self._unit(v, self.variation_bounds_)
+        v_u = self._variation_unit(v)
         starts = self._starts(v_u, n_starts, self.random_state if seed is None else seed)
         # One BLAS thread: the evaluations are small matrix products, which threads do not speed
         # up but double the CPU time of (measured), and crawl when other processes hold the cores.
@@ -348,9 +326,7 @@ class PerF(BaseEstimator):
                 _, _, margin, estimate = self._evaluator(v_u)(points)
                 candidates = Candidates(points, estimate, margin, np.tile(np.arange(len(starts)), 2))
             best = self.select(candidates, v_u)
-        lo, hi = self.theta_bounds_[:, 0], self.theta_bounds_[:, 1]
-        # Clipped in physical units too: lo + 1.0 * (hi - lo) can round to just above hi.
-        theta = np.clip(lo + np.clip(candidates.theta_u[best], 0.0, 1.0) * (hi - lo), lo, hi)
+        theta = self._theta_from_unit(candidates.theta_u[best])
         X = self._scale(theta, v)
         margin = float(self.feasibility_model_.decision_function(X)[0])
         inside = margin - self.margin_threshold
@@ -358,8 +334,9 @@ class PerF(BaseEstimator):
             mean, std = (float(a[0]) for a in self.reward_model_.predict(X, return_std=True))
         else:  # the standard deviation costs O(n^2) per point: only when it is used
             mean, std = float(self.reward_model_.predict(X)[0]), 0.0
-        surrogate = float(self._penalised(self._capped(np.array([mean - self.kappa * std])), np.array([inside]))[0])
-        return QueryResult(theta, mean, bool(inside > 0), margin, surrogate, time.perf_counter() - t0, f"perf-{self.mode}-{optimizer}")
+        surrogate = float(self._penalised(reward_estimate(np.array([mean]), np.array([std]), self.kappa, self.cap_),
+                                          np.array([inside]))[0])
+        return self._answer(theta, t0, f"perf-{self.mode}-{optimizer}", mean, bool(inside > 0), margin, surrogate)
 
     def select(self, candidates: Candidates, v_u: np.ndarray) -> int:
         """Index of the answer among `candidates` (the paper's rule, over every evaluated
@@ -408,8 +385,8 @@ class PerF(BaseEstimator):
                     above = mean > cap
                     mean, gmean = np.where(above, cap, mean), np.where(above[:, None], 0.0, gmean)
                 if self.mode == "smooth":
-                    f = _sigmoid(margin / self.tau)
-                    value = mean - (1.0 - f) * self.mu_
+                    f = feasibility(margin, "smooth", self.tau)
+                    value = surrogate_value(mean, f, self.mu_)
                     grad = gmean + (self.mu_ / self.tau) * (f * (1.0 - f))[:, None] * gmargin
                     return -value, -grad, margin, mean
                 return -mean, -gmean, margin, mean

@@ -32,6 +32,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.errors import BtmgError
+from btmg_oc.robot.description import tool_links
 from btmg_oc.robot.model import Robot, load_robot
 from btmg_oc.sim.config import SimConfig
 from btmg_oc.sim.controller import BtmgController, ControlLaw
@@ -383,7 +384,7 @@ class _TraceRecorder:
         results = plant.get_contact_results_output_port().Eval(plant_context)
         totals = {name: np.zeros(3) for name in self.forces}
         index = {body.index(): name for name, body in r._bodies.items()}
-        tool_bodies = {plant.GetBodyByName(n, r._robot_instance).index() for n in ("peg45",) if plant.HasBodyNamed(n, r._robot_instance)}
+        tool_bodies = {plant.GetBodyByName(n, r._robot_instance).index() for n in tool_links(r.scene.tool) if plant.HasBodyNamed(n, r._robot_instance)}
         inspector = r._scene_graph.model_inspector()
 
         def add(body_index, force):

@@ -23,12 +23,13 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from btmg_oc.errors import BtmgError
+from btmg_oc.perf.methods import METHOD_NAMES
+from btmg_oc.tasks.registry import available_tasks
 
-# "learned" runs BO on each test variation; the others are fitted on the training campaign.
-STUDY_METHODS = ("learned", "perf", "perf-smooth", "direct", "nn", "single")
 # "nominal": the simulation the policies were learned in; "reality": the task's shifted one.
 STUDY_SETTINGS = ("nominal", "reality")
-KNOWN_TASKS = ("obstacle", "push")
+# The paper's two tasks, the default; any task of `problems/` can be studied.
+PAPER_TASKS = ("obstacle", "push")
 
 
 @dataclass(frozen=True)
@@ -41,7 +42,7 @@ class StudyConfig:
     every θ is scored over (the training campaigns, Learned's BO, and each answer's episode
     in each setting: `Task.evaluate(..., rollouts=K)`; 1: one episode)."""
 
-    tasks: tuple[str, ...] = KNOWN_TASKS
+    tasks: tuple[str, ...] = PAPER_TASKS
     repetitions: int = 5
     seed: int = 0
     n_train: int = 20
@@ -49,7 +50,7 @@ class StudyConfig:
     n_iterations: int = 120
     n_startup: int = 10
     learned_iterations: int | None = None
-    methods: tuple[str, ...] = STUDY_METHODS
+    methods: tuple[str, ...] = METHOD_NAMES
     settings: tuple[str, ...] = STUDY_SETTINGS
     query_starts: int = 5
     rollouts: int = 1
@@ -61,8 +62,8 @@ class StudyConfig:
             _positive_int("learned_iterations", self.learned_iterations)
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
             raise BtmgError(f"seed: expected a non-negative integer, got {self.seed!r}")
-        _choices("tasks", self.tasks, KNOWN_TASKS)
-        _choices("methods", self.methods, STUDY_METHODS)
+        _choices("tasks", self.tasks, tuple(available_tasks()))
+        _choices("methods", self.methods, METHOD_NAMES)
         _choices("settings", self.settings, STUDY_SETTINGS)
         if self.n_train < 2 and ("direct" in self.methods or "perf" in self.methods or "perf-smooth" in self.methods):
             raise BtmgError(f"n_train: expected at least 2 training variations to fit PerF and Direct, got {self.n_train}")

@@ -23,7 +23,8 @@ from btmg_oc.errors import BtmgError
 from btmg_oc.learn import BOSettings, Dataset, run_campaign
 from btmg_oc.perf.methods import fit_methods
 from btmg_oc.resources import data_dir
-from btmg_oc.study.protocol import episode_row, draw_test_variations
+from btmg_oc.study.protocol import draw_test_variations
+from btmg_oc.study.records import episode_row
 from btmg_oc.study.report import plot_boxes, table_markdown
 from btmg_oc.tasks import get_task
 
@@ -67,7 +68,7 @@ def run_demo(settings: DemoSettings = DemoSettings(), progress: bool = True) -> 
     if settings.from_scratch:
         storage = out / "campaign.journal"
         V = task.sample_variations(settings.n_train, "lhs", seed=settings.seed)
-        campaign = run_campaign(settings.task, V, n_iterations=settings.n_iterations, storage=storage,
+        campaign = run_campaign(settings.task, V, storage=storage,
                                 executor="serial" if settings.workers == 1 else "local", workers=settings.workers,
                                 seed=settings.seed, progress=progress,
                                 settings=BOSettings(n_iterations=settings.n_iterations, n_startup=min(10, settings.n_iterations)))

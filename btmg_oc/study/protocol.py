@@ -33,17 +33,20 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import optuna
 import pandas as pd
-from optuna.trial import TrialState
 from tqdm import tqdm
 
 from btmg_oc.errors import BtmgError
-from btmg_oc.learn.bo import BOSettings, _derived_seed, study_name_for
-from btmg_oc.learn.campaign import run_campaign
+from btmg_oc.learn.bo import BOSettings
+from btmg_oc.learn.campaign import run_campaign, study_wall_times
 from btmg_oc.learn.dataset import Dataset
-from btmg_oc.learn.storage import open_storage
+from btmg_oc.learn.learned import Learned
+from btmg_oc.learn.method import QueryResult
+from btmg_oc.perf.methods import MethodSet, fit_methods
+from btmg_oc.seeds import derived_seed
 from btmg_oc.study.config import STUDY_SETTINGS, StudyConfig
+from btmg_oc.study.records import episode_row, read_episodes
+from btmg_oc.study.report import write_report
 from btmg_oc.tasks import get_task
 
 # Salts of the derived seeds (numpy SeedSequence([s_k, index, salt])).
@@ -120,8 +123,6 @@ def run_study(
     progress: bool = True,
 ) -> StudyRun:
     """Run (or continue) the study of `config` in `out`, then write the tables and plots."""
-    from btmg_oc.study.report import write_report
-
     t0 = time.perf_counter()
     out = Path(out)
     _check_or_write_config(config, out)
@@ -157,9 +158,9 @@ def _check_or_write_config(config: StudyConfig, out: Path) -> None:
 
 
 def run_repetition(config: StudyConfig, rep: Repetition, workers: int, scheduler: str | None, progress: bool) -> None:
-    task = get_task(rep.task)
+    """Run (or continue) one repetition: the training campaign, Learned's BO, the fits, then
+    every episode not yet in `episodes.jsonl`."""
     rep.folder.mkdir(parents=True, exist_ok=True)
-    executor = "dask" if scheduler else ("serial" if workers == 1 else "local")
     # Episodes are recorded only after both campaigns finished: when all are there, nothing
     # of this repetition is left to run (nor any journal to read again).
     done = {(r["method"], r["setting"], r["test_index"]) for r in read_episodes(rep.episodes_file)}
@@ -167,99 +168,92 @@ def run_repetition(config: StudyConfig, rep: Repetition, workers: int, scheduler
             if any((m, s, i) not in done for s in config.settings)]
     if not todo:
         return
-
-    # 1. training campaign -> K, E, T
-    run_campaign(rep.task, rep.train, n_iterations=config.n_iterations, storage=rep.train_storage, executor=executor,
-                 workers=workers, scheduler=scheduler, seed=rep.seed, progress=progress,
-                 settings=BOSettings(config.n_iterations, min(config.n_startup, config.n_iterations), rollouts=config.rollouts))
-    train = Dataset.from_storage(rep.train_storage, task=rep.task)
-    train.save(rep.folder / "train.parquet")
-    _write_bo_times(rep.train_storage, rep.folder / "bo_train.json")
-
-    # 2. Learned: BO on each test variation
-    learned_theta = None
+    run = _Runner(executor="dask" if scheduler else ("serial" if workers == 1 else "local"), workers=workers,
+                  scheduler=scheduler, progress=progress)
+    train = _train(config, rep, run)
+    answers = {}
     if "learned" in config.methods:
-        n_it = config.bo_iterations_learned
-        run_campaign(rep.task, rep.test, n_iterations=n_it, storage=rep.learned_storage, executor=executor,
-                     workers=workers, scheduler=scheduler, seed=_derived_seed(rep.seed, 0, _SALT_LEARNED), progress=progress,
-                     settings=BOSettings(n_it, min(config.n_startup, n_it), rollouts=config.rollouts))
-        learned = Dataset.from_storage(rep.learned_storage, task=rep.task)
-        _, learned_theta, _ = learned.T
-        bo_times = _write_bo_times(rep.learned_storage, rep.folder / "bo_learned.json")
-
-    # 3. queries and episodes, skipping those already recorded
-    fitted = {}
-    fit_file = rep.folder / "fit.json"
+        answers["learned"] = _learned_answers(config, rep, train, run)
     others = [m for m in config.methods if m != "learned"]
     if any(m != "learned" for _, m in todo):
-        from btmg_oc.perf.methods import fit_methods
+        fitted = _fit(train, others, rep.folder / "fit.json")
+        for name in others:
+            answers[name] = _query(config, rep, fitted.get(name), name, [i for i, m in todo if m == name])
+    _simulate(config, rep, todo, done, answers, progress)
 
-        fitted = fit_methods(train, others)
-        if not fit_file.is_file():  # the first fit's times; a resumed run refits the same models
-            fit_file.write_text(json.dumps({"fit_time_s": fitted.fit_times, "n_points": len(train.table)}, indent=2) + "\n")
+
+@dataclass(frozen=True)
+class _Runner:
+    """How the repetition's campaigns run (`run_campaign`'s executor settings)."""
+
+    executor: str
+    workers: int
+    scheduler: str | None
+    progress: bool
+
+
+def _train(config: StudyConfig, rep: Repetition, run: _Runner) -> Dataset:
+    """Stage 1: the training campaign -> the datasets K, E, T (`train.parquet`)."""
+    settings = BOSettings(config.n_iterations, min(config.n_startup, config.n_iterations), rollouts=config.rollouts)
+    run_campaign(rep.task, rep.train, settings, storage=rep.train_storage, executor=run.executor, workers=run.workers,
+                 scheduler=run.scheduler, seed=rep.seed, progress=run.progress)
+    train = Dataset.from_storage(rep.train_storage, task=rep.task)
+    train.save(rep.folder / "train.parquet")
+    _write_json(rep.folder / "bo_train.json", study_wall_times(rep.train_storage))
+    return train
+
+
+def _learned_answers(config: StudyConfig, rep: Repetition, train: Dataset, run: _Runner) -> dict[int, QueryResult]:
+    """Stage 2: Learned, BO on each test variation (`learned.journal`); its θ* the answers."""
+    learned = Learned(config.bo_iterations_learned, config.n_startup, seed=derived_seed(rep.seed, 0, _SALT_LEARNED),
+                      storage=rep.learned_storage, rollouts=config.rollouts, executor=run.executor, workers=run.workers,
+                      scheduler=run.scheduler, progress=run.progress).fit(train)
+    answers = learned.query_batch(rep.test)
+    _write_json(rep.folder / "bo_learned.json", study_wall_times(rep.learned_storage))
+    return dict(enumerate(answers))
+
+
+def _fit(train: Dataset, names: list[str], fit_file: Path) -> MethodSet:
+    """Stage 3: the methods fitted on the training campaign (`fit.json`: the first fit's times;
+    a resumed run refits the same models)."""
+    fitted = fit_methods(train, names)
+    if not fit_file.is_file():
+        _write_json(fit_file, {"fit_time_s": fitted.fit_times, "n_points": len(train.table)}, sort_keys=False)
+    return fitted
+
+
+def _query(config: StudyConfig, rep: Repetition, model, name: str, indices: list[int]) -> dict[int, QueryResult]:
+    """Stage 4: the fitted method's answers for the test variations `indices`."""
+    out = {}
+    for i in indices:
+        kwargs = {"n_starts": config.query_starts, "seed": derived_seed(rep.seed, i, _SALT_QUERY)} if name.startswith("perf") else {}
+        out[i] = model.query(rep.test[i], **kwargs)
+    return out
+
+
+def _simulate(config: StudyConfig, rep: Repetition, todo: list[tuple[int, str]], done: set, answers: dict, progress: bool) -> None:
+    """Stage 5: every answer simulated in each setting not yet recorded, a line appended to
+    `episodes.jsonl` as each finishes."""
+    task = get_task(rep.task)
     n_episodes = sum(1 for i, m in todo for s in config.settings if (m, s, i) not in done)
     bar = tqdm(total=n_episodes, desc=f"{rep.task} rep {rep.index} episodes", unit="episode", disable=not progress, dynamic_ncols=True)
+    extra = {"rollouts": config.rollouts} if config.rollouts != 1 else {}
     with open(rep.episodes_file, "a") as log:
         for i, method in todo:
-            v = rep.test[i]
-            if method == "learned":
-                theta, query_time, predicted = learned_theta[i], bo_times[study_name_for(rep.task, i)], (None, None)
-            else:
-                model = fitted.get(method)
-                kwargs = {"n_starts": config.query_starts, "seed": _derived_seed(rep.seed, i, _SALT_QUERY)} if method.startswith("perf") else {}
-                q = model.query(v, **kwargs)
-                theta, query_time, predicted = q.theta, q.wall_time, (q.predicted_reward, q.predicted_feasible)
+            q = answers[method][i]
             for setting in config.settings:
                 if (method, setting, i) in done:
                     continue
                 shift = None if setting == "nominal" else setting
-                extra = {"rollouts": config.rollouts} if config.rollouts != 1 else {}
-                result = task.evaluate(theta, v, seed=_derived_seed(rep.seed, i, _SALT_EPISODE + STUDY_SETTINGS.index(setting)), shift=shift, **extra)
-                row = episode_row(task, rep.index, rep.seed, method, setting, i, v, theta, result, query_time, predicted)
+                seed = derived_seed(rep.seed, i, _SALT_EPISODE + STUDY_SETTINGS.index(setting))
+                result = task.evaluate(q.theta, rep.test[i], seed=seed, shift=shift, **extra)
+                row = episode_row(task, rep.index, rep.seed, method, setting, i, rep.test[i], q.theta, result, q.wall_time,
+                                  (q.predicted_reward, q.predicted_feasible))
                 log.write(json.dumps(row) + "\n")
                 log.flush()
                 bar.update(1)
     bar.close()
 
 
-def episode_row(task, repetition: int, seed: int, method: str, setting: str, test_index: int, v: np.ndarray,
-                theta: np.ndarray, result, query_time: float, predicted: tuple[float | None, bool | None]) -> dict:
-    """One evaluated answer as a flat record (the columns of `episodes.parquet`)."""
-    row = {"task": task.name, "repetition": repetition, "seed": seed, "method": method, "setting": setting, "test_index": test_index}
-    row.update({f"v:{n}": float(x) for n, x in zip(task.variation_space.names, v)})
-    row.update({f"theta:{n}": float(x) for n, x in zip(task.parameter_space.names, theta)})
-    row.update({"reward": float(result.reward), "feasible": bool(result.feasible)})
-    row.update({f"metric:{k}": float(x) for k, x in result.metrics.items()})
-    row.update({
-        "query_time_s": float(query_time), "episode_wall_time_s": float(result.wall_time),
-        "predicted_reward": None if predicted[0] is None else float(predicted[0]),
-        "predicted_feasible": None if predicted[1] is None else bool(predicted[1]),
-        "failure_reason": result.failure_reason or "",
-    })
-    return row
-
-
-def read_episodes(path: Path) -> list[dict]:
-    """The episodes recorded so far; a last line cut short by an interruption is dropped."""
-    if not path.is_file():
-        return []
-    rows = []
-    with open(path) as f:
-        for line in f:
-            try:
-                rows.append(json.loads(line))
-            except ValueError:
-                continue
-    return rows
-
-
-def _write_bo_times(storage: Path, path: Path) -> dict[str, float]:
-    """Wall time (s) of each BO study in `storage`: the sum of its trials' durations (sampling
-    and simulation), which stays right across an interruption; written to `path` too."""
-    store = open_storage(storage, create=False)
-    times = {}
-    for summary in optuna.get_all_study_summaries(store, include_best_trial=False):
-        trials = optuna.load_study(study_name=summary.study_name, storage=store).get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-        times[summary.study_name] = float(sum((t.datetime_complete - t.datetime_start).total_seconds() for t in trials))
-    path.write_text(json.dumps(times, indent=2, sort_keys=True) + "\n")
-    return times
+def _write_json(path: Path, data: dict, sort_keys: bool = True) -> None:
+    path.write_text(json.dumps(data, indent=2, sort_keys=sort_keys) + "\n")

@@ -20,17 +20,9 @@ import numpy as np
 import pandas as pd
 
 from btmg_oc.errors import BtmgError
+from btmg_oc.perf.methods import METHOD_LABELS, SHORT_LABELS
+from btmg_oc.study.records import read_episodes
 
-METHOD_LABELS = {
-    "learned": "Learned",
-    "perf": "PerF",
-    "perf-smooth": "PerF (smooth)",
-    "direct": "Direct",
-    "nn": "Nearest Neighbor",
-    "single": "Single Policy",
-}
-# Short names for the box plots' axes (six methods side by side).
-PLOT_LABELS = {"learned": "Learned", "perf": "PerF", "perf-smooth": "PerF-S", "direct": "Direct", "nn": "NN", "single": "Single"}
 SETTING_LABELS = {"nominal": "simulation", "reality": "shifted simulation"}
 # The paper's timings (section V, i7-10870H laptop), medians in s, for the timing table.
 PAPER_TIMING_S = {
@@ -84,8 +76,6 @@ def metric_label(name: str) -> str:
 
 def load_episodes(out: str | Path) -> pd.DataFrame:
     """Every episode recorded under `out` (all tasks and repetitions), in a stable order."""
-    from btmg_oc.study.protocol import read_episodes
-
     rows = []
     for path in sorted(Path(out).glob("*/rep*/episodes.jsonl")):
         rows.extend(read_episodes(path))
@@ -252,7 +242,7 @@ def plot_boxes(episodes: pd.DataFrame, task: str, stem: Path) -> list[Path]:
         for method in methods:
             group = here[here["method"] == method]
             pct = 100.0 * group["feasible"].astype(bool).mean() if len(group) else float("nan")
-            labels.append(f"{PLOT_LABELS.get(method, method)}\n{pct:.0f} %")
+            labels.append(f"{SHORT_LABELS.get(method, method)}\n{pct:.0f} %")
         for c, metric in enumerate(metrics):
             ax = axes[r, c]
             data = [here.loc[here["method"] == m, f"metric:{metric}"].astype(float).to_numpy() for m in methods]

@@ -24,6 +24,8 @@ from scipy.stats import qmc
 from btmg_oc.bt.parameters import Parameter, ParameterSpace
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.errors import BtmgError
+from btmg_oc.seeds import derived_seed
+from btmg_oc.tasks.config import ConfigTable
 from btmg_oc.mg.impedance import ImpedanceGains
 from btmg_oc.sim.config import SimConfig
 from btmg_oc.sim.episode import EpisodeResult, EpisodeRunner, Trace
@@ -57,14 +59,25 @@ class Shift:
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, object], where: str) -> Shift:
+        """A shift from a config table ({name: value} of the fields above; absent ones keep
+        their defaults), with errors naming `where` and the key."""
+        table = ConfigTable(values, where)
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - names)
         if unknown:
             raise BtmgError(f"{where}: unknown shift setting {unknown[0]!r}; expected some of {sorted(names)}")
-        kwargs = dict(values)
-        if "com_offset" in kwargs:
-            kwargs["com_offset"] = tuple(float(x) for x in kwargs["com_offset"])  # type: ignore[union-attr]
-        return cls(**kwargs)  # type: ignore[arg-type]
+        kwargs: dict[str, object] = {}
+        for name in values:
+            if name == "com_offset":
+                kwargs[name] = tuple(float(x) for x in table.vector(name, 3, "m"))
+            elif name == "actuation_delay":
+                delay = table.raw(name)
+                if isinstance(delay, bool) or not isinstance(delay, int) or delay < 0:
+                    raise BtmgError(f"{where}.{name}: expected a non-negative integer (control periods), got {delay!r}")
+                kwargs[name] = delay
+            else:
+                kwargs[name] = table.number(name, non_negative=True)
+        return cls(**kwargs)  # type: ignore[arg-type]  # the keys are the fields, checked above
 
     def apply_scene(self, scene: Scene) -> Scene:
         def fr(f: Friction) -> Friction:
@@ -180,23 +193,20 @@ def check_record_path(record: object, field: str = "record") -> Path | None:
     return path
 
 
-def space_from_config(entries: Mapping[str, Mapping[str, object]], label: str, where: str) -> ParameterSpace:
-    """A ParameterSpace from a config table {name: {lower, upper, unit, key?, description?}}."""
+def space_from_config(table: ConfigTable, label: str) -> ParameterSpace:
+    """A ParameterSpace from a config table {name: {lower, upper, unit?, key?, description?}}."""
     params = []
-    for name, spec in entries.items():
-        try:
-            params.append(
-                Parameter(
-                    name=name,
-                    lower=float(spec["lower"]),  # type: ignore[arg-type]
-                    upper=float(spec["upper"]),  # type: ignore[arg-type]
-                    unit=str(spec.get("unit", "")),
-                    key=spec.get("key"),  # type: ignore[arg-type]
-                    description=str(spec.get("description", "")),
-                )
+    for name, spec in table.tables().items():
+        params.append(
+            Parameter(
+                name=name,
+                lower=spec.number("lower"),
+                upper=spec.number("upper"),
+                unit=spec.string("unit", default=""),
+                key=spec.string("key", default=None),
+                description=spec.string("description", default=""),
             )
-        except KeyError as exc:
-            raise BtmgError(f"{where}.{name}: missing {exc.args[0]!r} (expected lower, upper, unit)") from None
+        )
     return ParameterSpace(tuple(params), label=label)
 
 
@@ -216,15 +226,27 @@ def check_rollouts(rollouts: object, field: str = "rollouts") -> int:
 def rollout_seeds(seed: int, rollout: int) -> tuple[int, np.random.Generator]:
     """(episode seed, start-randomisation generator) of rollout i >= 1 of an evaluation with
     episode seed `seed`; rollout 0 is the plain episode (seed `seed`, nominal start)."""
-    noise = int(np.random.SeedSequence([int(seed), int(rollout), _SALT_ROLLOUT_NOISE]).generate_state(1)[0]) % (2**31)
+    noise = derived_seed(seed, rollout, _SALT_ROLLOUT_NOISE) % (2**31)
     return noise, np.random.default_rng(np.random.SeedSequence([int(seed), int(rollout), _SALT_ROLLOUT_START]))
 
 
-def _jitter_setting(episode: Mapping[str, object], key: str, where: str) -> float:
-    value = episode.get(key, 0.0)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not (np.isfinite(value) and value >= 0):
-        raise BtmgError(f"{where}.{key}: expected a non-negative number of m, got {value!r}")
-    return float(value)
+def sim_config_from(table: ConfigTable) -> SimConfig:
+    """The simulation settings of a [sim] table (its [sim.gains] the impedance gains); absent
+    keys keep `SimConfig`'s defaults, unknown ones are refused by name."""
+    values = table.mapping()
+    gains = table.table("gains", required=False).mapping()
+    values.pop("gains", None)
+    for cls, given, where in ((ImpedanceGains, gains, f"{table.where[:-1]}.gains]"), (SimConfig, values, table.where)):
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(given) - known)
+        if unknown:
+            raise BtmgError(f"{where}: unknown key {unknown[0]!r}; expected some of {', '.join(sorted(known - {'gains'}))}")
+    try:
+        return SimConfig(gains=ImpedanceGains(**gains), **values)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, BtmgError):
+            raise
+        raise BtmgError(f"{table.where}: {exc}") from None
 
 
 class Task(ABC):
@@ -242,40 +264,33 @@ class Task(ABC):
     def __init__(self, config: Mapping[str, object], directory: Path) -> None:
         self.config = config
         self.directory = directory
-        where = f"problems/{self.name}/config.toml"
-        try:
-            self.variation_space = space_from_config(config["variation"], "variation", f"{where} [variation]")  # type: ignore[arg-type]
-            self.parameter_space = space_from_config(config["theta"], "theta", f"{where} [theta]")  # type: ignore[arg-type]
-            self.duration = float(config["episode"]["duration"])  # type: ignore[index]
-            self.nominal_variation = self.check_variation(config["nominal"]["variation"])  # type: ignore[index]
-            self.reference_theta = self.check_theta(config["nominal"]["theta"])  # type: ignore[index]
-        except KeyError as exc:
-            raise BtmgError(f"{where}: missing {exc.args[0]!r}") from None
-        sim = dict(config.get("sim", {}))  # type: ignore[arg-type]
-        gains = ImpedanceGains(**sim.pop("gains", {}))
-        self.sim_config = SimConfig(gains=gains, **sim)
-        self.shifts = {name: Shift.from_mapping(values, f"{where} [shift.{name}]") for name, values in config.get("shift", {}).items()}  # type: ignore[union-attr]
+        root = ConfigTable.of_task(config, self.name)
+        self.variation_space = space_from_config(root.table("variation"), "variation")
+        self.parameter_space = space_from_config(root.table("theta"), "theta")
+        episode = root.table("episode")
+        self.duration = episode.number("duration", positive=True)
+        nominal = root.table("nominal")
+        self.nominal_variation = self.check_variation(nominal.raw("variation"))
+        self.reference_theta = self.check_theta(nominal.raw("theta"))
+        self.sim_config = sim_config_from(root.table("sim", required=False))
+        self.shifts = {name: Shift.from_mapping(t.mapping(), t.where) for name, t in root.table("shift", required=False).tables().items()}
         # Start randomisation of rollouts 1..K-1 of `evaluate(..., rollouts=K)` ([episode]):
         # start_jitter (m) offsets the robot's TCP start in x and y, object_jitter (m) the free
         # bodies' start positions in x and y; jitter_distribution says how each offset is drawn.
-        episode = config["episode"]  # type: ignore[index]
-        ew = f"{where} [episode]"
-        self.start_jitter = _jitter_setting(episode, "start_jitter", ew)  # type: ignore[arg-type]
-        self.object_jitter = _jitter_setting(episode, "object_jitter", ew)  # type: ignore[arg-type]
-        self.jitter_distribution = str(episode.get("jitter_distribution", "uniform"))  # type: ignore[union-attr]
-        if self.jitter_distribution not in JITTER_DISTRIBUTIONS:
-            raise BtmgError(f"{ew}.jitter_distribution: expected one of {', '.join(JITTER_DISTRIBUTIONS)}, got {self.jitter_distribution!r}")
+        self.start_jitter = episode.number("start_jitter", 0.0, non_negative=True)
+        self.object_jitter = episode.number("object_jitter", 0.0, non_negative=True)
+        self.jitter_distribution = episode.string("jitter_distribution", "uniform", choices=JITTER_DISTRIBUTIONS)
         self._runners: OrderedDict[tuple, EpisodeRunner] = OrderedDict()
         self._start_ik: dict[tuple, tuple] = {}
 
     # -- spaces and sampling -----------------------------------------------------------
     def check_theta(self, theta: object) -> np.ndarray:
         """θ as a vector within the parameter bounds (a mapping by name is accepted)."""
-        return self.parameter_space.validate(theta)  # type: ignore[arg-type]
+        return self.parameter_space.validate(theta)
 
     def check_variation(self, variation: object) -> np.ndarray:
         """v as a vector within the variation bounds and the task's domain."""
-        v = self.variation_space.validate(variation)  # type: ignore[arg-type]
+        v = self.variation_space.validate(variation)
         self.check_variation_domain(v)
         return v
 
@@ -316,8 +331,11 @@ class Task(ABC):
 
     # -- what a task defines -----------------------------------------------------------
     @abstractmethod
-    def scene(self, variation: np.ndarray) -> Scene:
-        """The physical scene of variation v (validated)."""
+    def scene(self, variation: np.ndarray, shift: Shift | None = None) -> Scene:
+        """The physical scene of variation v (validated) in the setting `shift` (None: the
+        nominal one). A task puts its own part of a shift here (the obstacle task: the real
+        obstacle's size and place); `evaluate` then applies the shift's generic perturbations
+        (friction, masses, centres of mass) on top."""
 
     @abstractmethod
     def tree(self, theta: np.ndarray, variation: np.ndarray) -> BehaviorTree:
@@ -388,7 +406,7 @@ class Task(ABC):
         v = self.check_variation(variation)
         shift_name, perturbation = self.shift_named(shift)
         record = check_record_path(record)
-        scene = perturbation.apply_scene(self.scene(v))
+        scene = perturbation.apply_scene(self.scene(v, perturbation))
         config = perturbation.apply_config(self.sim_config)
         if meshcat is not None:
             runner = EpisodeRunner(scene, config, meshcat=meshcat)

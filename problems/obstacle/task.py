@@ -23,9 +23,7 @@ the straight motion between them.
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,34 +33,23 @@ import numpy as np
 from btmg_oc.bt import Blackboard, load_tree
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.errors import BtmgError
+from btmg_oc.robot.description import tool_box
 from btmg_oc.robot.model import load_robot
 from btmg_oc.sim.episode import EpisodeResult
 from btmg_oc.sim.scene import Box, Prop, Scene
 from btmg_oc.tasks.base import Shift, Task, TaskResult
+from btmg_oc.tasks.config import ConfigTable
+from btmg_oc.tasks.registry import load_sibling
 from btmg_oc.validation import as_vector
 
 
-def _load_sibling(name: str):
-    """Import problems/obstacle/<name>.py (this file is loaded by path, not as a package)."""
-    module_name = f"btmg_oc_problems.obstacle_{name}"
-    module = sys.modules.get(module_name)
-    if module is None:
-        spec = importlib.util.spec_from_file_location(module_name, Path(__file__).with_name(f"{name}.py"))
-        module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
-        sys.modules[module_name] = module
-        spec.loader.exec_module(module)  # type: ignore[union-attr]
-    return module
-
-
-geometry = _load_sibling("geometry")
+geometry = load_sibling(__file__, "geometry")
 box_distance = geometry.box_distance
 swept_min_distance = geometry.swept_min_distance
 
-#: The tool: the 45 mm square peg, 0.10 m long; `tcp` is the centre of its tip face and the
-#: peg extends from there along -z of the tcp frame (up, with the tool pointing down).
-PEG_HALF = np.array([0.0225, 0.0225, 0.05])
-PEG_LENGTH = 0.10
 OBSTACLE_COLOR = (0.35, 0.45, 0.75, 1.0)
+# The robot and tool of every scene (`Scene`'s defaults).
+SCENE_ROBOT, SCENE_TOOL = Scene.robot, Scene.tool
 
 
 @dataclass(frozen=True)
@@ -74,12 +61,12 @@ class ObstacleShift:
     centre_offset: float = 0.0
 
     @classmethod
-    def from_mapping(cls, values: Mapping[str, object], where: str) -> ObstacleShift:
-        unknown = sorted(set(values) - {"size_delta", "centre_offset"})
+    def from_table(cls, table: ConfigTable) -> ObstacleShift:
+        unknown = sorted(set(table.values) - {"size_delta", "centre_offset"})
         if unknown:
-            raise BtmgError(f"{where}: unknown setting {unknown[0]!r}; expected size_delta, centre_offset")
-        size = tuple(float(x) for x in as_vector(values.get("size_delta", (0.0, 0.0, 0.0)), 3, f"{where}.size_delta", "m"))
-        return cls(size, float(values.get("centre_offset", 0.0)))  # type: ignore[arg-type]
+            raise BtmgError(f"{table.where}: unknown setting {unknown[0]!r}; expected size_delta, centre_offset")
+        dx, dy, dz = (float(x) for x in table.vector("size_delta", 3, "m", default=(0.0, 0.0, 0.0)))
+        return cls((dx, dy, dz), table.number("centre_offset", 0.0))
 
 
 @dataclass(frozen=True)
@@ -98,28 +85,24 @@ class ObstacleTask(Task):
 
     def __init__(self, config: Mapping[str, object], directory: Path) -> None:
         super().__init__(config, directory)
-        where = f"problems/{self.name}/config.toml"
-        try:
-            scene = config["scene"]
-            rw = config["reward"]
-            self.goal = as_vector(scene["goal"], 3, f"{where} [scene] goal", "m")  # type: ignore[index]
-            direction = as_vector(scene["motion_direction"], 3, f"{where} [scene] motion_direction")  # type: ignore[index]
-            self.start_distance = float(scene["start_distance"])  # type: ignore[index]
-            self.start_height = float(scene["start_height"])  # type: ignore[index]
-            self.obstacle_depth = float(scene["obstacle_depth"])  # type: ignore[index]
-            self.goal_tolerance = float(scene["goal_tolerance"])  # type: ignore[index]
-            self.goal_weight = float(rw["goal_weight"])  # type: ignore[index]
-            self.goal_sigma = float(rw["goal_sigma"])  # type: ignore[index]
-            self.obstacle_weight = float(rw["obstacle_weight"])  # type: ignore[index]
-            self.obstacle_offset = float(rw["obstacle_offset"])  # type: ignore[index]
-            self.table_weight = float(rw["table_weight"])  # type: ignore[index]
-            self.table_offset = float(rw["table_offset"])  # type: ignore[index]
-            self.finish_reward = float(rw["finish_reward"])  # type: ignore[index]
-            self.min_clearance = float(config["feasibility"]["min_clearance"])  # type: ignore[index]
-        except KeyError as exc:
-            raise BtmgError(f"{where}: missing {exc.args[0]!r}") from None
+        root = ConfigTable.of_task(config, self.name)
+        scene, rw = root.table("scene"), root.table("reward")
+        self.goal = scene.vector("goal", 3, "m")
+        direction = scene.vector("motion_direction", 3)
+        self.start_distance = scene.number("start_distance", positive=True)
+        self.start_height = scene.number("start_height")
+        self.obstacle_depth = scene.number("obstacle_depth", positive=True)
+        self.goal_tolerance = scene.number("goal_tolerance", positive=True)
+        self.goal_weight = rw.number("goal_weight", non_negative=True)
+        self.goal_sigma = rw.number("goal_sigma", positive=True)
+        self.obstacle_weight = rw.number("obstacle_weight", non_negative=True)
+        self.obstacle_offset = rw.number("obstacle_offset", positive=True)
+        self.table_weight = rw.number("table_weight", non_negative=True)
+        self.table_offset = rw.number("table_offset", positive=True)
+        self.finish_reward = rw.number("finish_reward")
+        self.min_clearance = root.table("feasibility").number("min_clearance", non_negative=True)
         if abs(direction[2]) > 1e-9 or np.linalg.norm(direction) < 1e-9:
-            raise BtmgError(f"{where} [scene] motion_direction: expected a horizontal vector, got {direction.tolist()}")
+            raise BtmgError(f"{scene.where}.motion_direction: expected a horizontal vector, got {direction.tolist()}")
         # Task frame axes in world.
         self.ex = direction / np.linalg.norm(direction)
         self.ez = np.array([0.0, 0.0, 1.0])
@@ -127,15 +110,16 @@ class ObstacleTask(Task):
         self.frame = np.column_stack([self.ex, self.ey, self.ez])  # task -> world rotation
         self.start = self.to_world(-self.start_distance, self.start_height)
         self.obstacle_shifts = {
-            name: ObstacleShift.from_mapping(values, f"{where} [obstacle_shift.{name}]")
-            for name, values in config.get("obstacle_shift", {}).items()  # type: ignore[union-attr]
+            name: ObstacleShift.from_table(t) for name, t in root.table("obstacle_shift", required=False).tables().items()
         }
         unknown = sorted(set(self.obstacle_shifts) - set(self.shifts))
         if unknown:
-            raise BtmgError(f"{where} [obstacle_shift.{unknown[0]}]: expected a [shift.{unknown[0]}] table beside it")
-        self.start_q = self._start_configuration(scene.get("start_q"), where)  # type: ignore[union-attr]
+            raise BtmgError(f"{root.where} [obstacle_shift.{unknown[0]}]: expected a [shift.{unknown[0]}] table beside it")
+        # The tool's collision box in the tcp frame (the 45 mm peg: it extends 0.10 m from the
+        # tcp, the centre of its tip face, along -z of tcp).
+        self.tool = tool_box(SCENE_TOOL)
+        self.start_q = self._start_configuration(scene.raw("start_q", None), scene.where)
         self.tree_xml = (directory / "tree.xml").read_text()
-        self._scene_obstacle_shift = ObstacleShift()
         # the nominal reference must be feasible; checked by the tests, not at load (it costs an episode)
 
     # -- frames ------------------------------------------------------------------------
@@ -148,11 +132,11 @@ class ObstacleTask(Task):
         return (np.asarray(points, dtype=float) - self.goal) @ self.frame
 
     def _start_configuration(self, start_q: object, where: str) -> np.ndarray:
-        robot = load_robot("iiwa14", "peg45")
+        robot = load_robot(SCENE_ROBOT, SCENE_TOOL)
         from btmg_oc.bt import ROTATION_DOWN
 
         if start_q is not None:
-            q = robot.check_q(start_q, f"{where} [scene] start_q")
+            q = robot.check_q(start_q, f"{where}.start_q")
             pose = robot.frame_pose(q)
             if np.linalg.norm(pose.translation - self.start) <= 1e-3 and np.abs(pose.rotation - ROTATION_DOWN).max() <= 1e-2:
                 return q
@@ -170,8 +154,10 @@ class ObstacleTask(Task):
         centre[2] = 0.5 * size[2]  # standing on the table (z = 0)
         return ObstacleBox(centre, self.frame.copy(), 0.5 * size)
 
-    def scene(self, variation: np.ndarray) -> Scene:
-        box = self.obstacle_box(variation, self._scene_obstacle_shift)
+    def scene(self, variation: np.ndarray, shift: Shift | None = None) -> Scene:
+        """The table-less scene of v: the obstacle box (the real one under `shift`) and the
+        robot at its start configuration."""
+        box = self.obstacle_box(variation, self.obstacle_shift_for(shift))
         yaw = math.atan2(self.ex[1], self.ex[0])
         prop = Prop("obstacle", Box(tuple(float(x) for x in 2 * box.half)), tuple(float(x) for x in box.centre), rpy=(0.0, 0.0, yaw), color=OBSTACLE_COLOR)
         return Scene(props=(prop,), q0=tuple(float(x) for x in self.start_q))
@@ -205,23 +191,15 @@ class ObstacleTask(Task):
                     return self.obstacle_shifts[name]
         return ObstacleShift()
 
-    def evaluate(self, theta, variation, seed=0, shift=None, record=None, meshcat=None, **kwargs) -> TaskResult:  # noqa: D102
-        _, perturbation = self.shift_named(shift)
-        self._scene_obstacle_shift = self.obstacle_shift_for(perturbation)
-        try:
-            return super().evaluate(theta, variation, seed=seed, shift=shift, record=record, meshcat=meshcat, **kwargs)
-        finally:
-            self._scene_obstacle_shift = ObstacleShift()
-
     def tool_boxes(self, tcp_position: np.ndarray, tcp_rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Centres (N, 3) and rotations (N, 3, 3) of the peg box at each sample."""
         R = np.asarray(tcp_rotation, dtype=float)
-        return np.asarray(tcp_position, dtype=float) - 0.5 * PEG_LENGTH * R[:, :, 2], R
+        return np.asarray(tcp_position, dtype=float) + R @ self.tool.centre, R
 
     def clearances(self, tcp_position: np.ndarray, tcp_rotation: np.ndarray, box: ObstacleBox) -> np.ndarray:
         """Exact signed distance (m) from the peg to the obstacle at each sample."""
         centres, R = self.tool_boxes(tcp_position, tcp_rotation)
-        return box_distance(centres, R, PEG_HALF, box.centre, box.rotation, box.half)
+        return box_distance(centres, R, self.tool.half, box.centre, box.rotation, box.half)
 
     def min_clearance_of(self, tcp_position: np.ndarray, tcp_rotation: np.ndarray, box: ObstacleBox) -> tuple[float, np.ndarray]:
         """(least clearance over the samples and the straight motion between them, per-sample
@@ -237,7 +215,7 @@ class ObstacleTask(Task):
         bound = 0.5 * (d[:-1] + d[1:] - chord)
         k = np.flatnonzero(bound < least)
         if k.size:
-            swept = swept_min_distance(centres[k], centres[k + 1], R[k], PEG_HALF, box.centre, box.rotation, box.half)
+            swept = swept_min_distance(centres[k], centres[k + 1], R[k], self.tool.half, box.centre, box.rotation, box.half)
             least = min(least, float(swept.min()))
         return least, d
 

@@ -24,51 +24,19 @@ from btmg_oc.errors import BtmgError
 from btmg_oc.sim.episode import EpisodeResult
 from btmg_oc.sim.scene import Box, FreeBody, Friction, Prism, Scene, Table
 from btmg_oc.tasks.base import Shift, Task
+from btmg_oc.tasks.config import ConfigTable
 
 OBJECT = "prism"
 DOMAIN_EPS = 1e-9  # m, slack of the domain checks for points on a region's boundary
 
 
-def _floats(value: object, n: int, where: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise BtmgError(f"{where}: expected {n} numbers, got {value!r}") from None
-    if arr.size != n or not np.all(np.isfinite(arr)):
-        raise BtmgError(f"{where}: expected {n} finite numbers, got {value!r}")
-    return arr
-
-
-def _table(config: Mapping[str, object], name: str, where: str) -> Mapping[str, object]:
-    table = config.get(name)
-    if not isinstance(table, Mapping):
-        raise BtmgError(f"{where}: missing table [{name}]")
-    return table
-
-
-def _get(table: Mapping[str, object], key: str, where: str) -> object:
-    if key not in table:
-        raise BtmgError(f"{where}: missing {key!r}")
-    return table[key]
-
-
-def _number(table: Mapping[str, object], key: str, where: str, positive: bool = False) -> float:
-    value = _get(table, key, where)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
-        raise BtmgError(f"{where}.{key}: expected a number, got {value!r}")
-    if positive and not value > 0:
-        raise BtmgError(f"{where}.{key}: expected a positive number, got {value!r}")
-    return float(value)
-
-
-def _friction(table: Mapping[str, object], where: str) -> Friction:
-    spec = _get(table, "friction", where)
-    if not isinstance(spec, Mapping):
-        raise BtmgError(f"{where}.friction: expected {{ static = ..., dynamic = ... }}, got {spec!r}")
-    static = _number(spec, "static", f"{where}.friction", positive=True)
-    dynamic = _number(spec, "dynamic", f"{where}.friction", positive=True)
+def _friction(table: ConfigTable) -> Friction:
+    """The `friction = { static = ..., dynamic = ... }` entry of a table."""
+    spec = table.table("friction")
+    static = spec.number("static", positive=True)
+    dynamic = spec.number("dynamic", positive=True)
     if dynamic > static:
-        raise BtmgError(f"{where}.friction: expected dynamic <= static, got {dynamic:g} > {static:g}")
+        raise BtmgError(f"{spec.where}: expected dynamic <= static, got {dynamic:g} > {static:g}")
     return Friction(static, dynamic)
 
 
@@ -86,21 +54,22 @@ def orientation_error(quaternion: np.ndarray, goal_yaw: float) -> float:
     return float(2.0 * np.arccos(min(1.0, dot)))
 
 
-def composite_object(config: Mapping[str, object], where: str) -> tuple[Prism, float, np.ndarray, np.ndarray]:
+def composite_object(table: ConfigTable) -> tuple[Prism, float, np.ndarray, np.ndarray]:
     """(footprint prism, mass kg, centre of mass m, inertia about the COM kg*m^2), all in the
     object frame, of a uniform prism body with a box insert (config table [object])."""
-    a, b = _floats(_get(config, "legs", where), 2, f"{where}.legs")
-    h = _number(config, "height", where, positive=True)
+    where = table.where
+    a, b = table.vector("legs", 2, "m")
+    h = table.number("height", positive=True)
     if not (a > 0 and b > 0):
         raise BtmgError(f"{where}.legs: expected two positive lengths (m), got {[a, b]}")
     # Right angle at the origin of the leg frame; shift so that the footprint centroid is the
     # object frame's origin.
     c = np.array([a / 3.0, b / 3.0])
     prism = Prism(tuple((float(x), float(y)) for x, y in np.array([[0.0, 0.0], [a, 0.0], [0.0, b]]) - c), h)
-    m_body = _number(config, "body_mass", where, positive=True)
-    m_ins = _number(config, "insert_mass", where, positive=True)
-    size = _floats(_get(config, "insert_size", where), 3, f"{where}.insert_size")
-    p_ins = _floats(_get(config, "insert_center", where), 3, f"{where}.insert_center")
+    m_body = table.number("body_mass", positive=True)
+    m_ins = table.number("insert_mass", positive=True)
+    size = table.vector("insert_size", 3, "m")
+    p_ins = table.vector("insert_center", 3, "m")
     # The insert must lie inside the prism: its 8 corners in the footprint and the height.
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * size / 2 + p_ins
     uv = (corners[:, :2] + c) / [a, b]
@@ -125,45 +94,40 @@ class PushTask(Task):
     report_metrics = ("position_error_m", "orientation_error_deg")
 
     def __init__(self, config: Mapping[str, object], directory: Path) -> None:
-        where = "problems/push/config.toml"
-        region = _table(config, "region", where)
-        rw = f"{where} [region]"
-        self.start_center = _floats(_get(region, "start_center", rw), 2, f"{rw}.start_center")
-        self.start_radius = 0.5 * _number(region, "start_diameter", rw, positive=True)
-        tri = _floats(_get(region, "goal_triangle", rw), 6, f"{rw}.goal_triangle").reshape(3, 2)
+        root = ConfigTable.of_task(config, self.name)
+        region = root.table("region")
+        self.start_center = region.vector("start_center", 2, "m")
+        self.start_radius = 0.5 * region.number("start_diameter", positive=True)
+        tri = region.vector("goal_triangle", 6, "m").reshape(3, 2)
         e1, e2 = tri[1] - tri[0], tri[2] - tri[0]
         if not e1[0] * e2[1] - e1[1] * e2[0] > 0:
-            raise BtmgError(f"{rw}.goal_triangle: expected three counter-clockwise vertices of a non-degenerate triangle")
+            raise BtmgError(f"{region.where}.goal_triangle: expected three counter-clockwise vertices of a non-degenerate triangle")
         self.goal_triangle = tri
-        self.start_yaw = _number(region, "start_yaw", rw)
-        self.goal_yaw = _number(region, "goal_yaw", rw)
-        ow = f"{where} [object]"
-        obj = _table(config, "object", where)
-        self.prism, self.object_mass, self.object_com, self.object_inertia = composite_object(obj, ow)
-        self.object_friction = _friction(obj, ow)
-        self.table_friction = _friction(_table(config, "table", where), f"{where} [table]")
-        tw = f"{where} [tree]"
-        tree_cfg = _table(config, "tree", where)
-        self.approach_height = _number(tree_cfg, "approach_height", tw, positive=True)
-        self.push_height = _number(tree_cfg, "push_height", tw, positive=True)
-        self.retreat_height = _number(tree_cfg, "retreat_height", tw, positive=True)
-        rew = _table(config, "reward", where)
-        ww = f"{where} [reward]"
-        self.position_weight = _number(rew, "position_weight", ww, positive=True)
-        self.orientation_weight = _number(rew, "orientation_weight", ww, positive=True)
-        self.position_width = _number(rew, "position_width", ww, positive=True)
-        self.orientation_width = _number(rew, "orientation_width", ww, positive=True)
-        feas = _table(config, "feasibility", where)
-        fw = f"{where} [feasibility]"
-        self.max_position_error = _number(feas, "max_position_error", fw, positive=True)
-        self.max_orientation_error = _number(feas, "max_orientation_error", fw, positive=True)
+        self.start_yaw = region.number("start_yaw")
+        self.goal_yaw = region.number("goal_yaw")
+        obj = root.table("object")
+        self.prism, self.object_mass, self.object_com, self.object_inertia = composite_object(obj)
+        self.object_friction = _friction(obj)
+        self.table_friction = _friction(root.table("table"))
+        tree_cfg = root.table("tree")
+        self.approach_height = tree_cfg.number("approach_height", positive=True)
+        self.push_height = tree_cfg.number("push_height", positive=True)
+        self.retreat_height = tree_cfg.number("retreat_height", positive=True)
+        rew = root.table("reward")
+        self.position_weight = rew.number("position_weight", positive=True)
+        self.orientation_weight = rew.number("orientation_weight", positive=True)
+        self.position_width = rew.number("position_width", positive=True)
+        self.orientation_width = rew.number("orientation_width", positive=True)
+        feas = root.table("feasibility")
+        self.max_position_error = feas.number("max_position_error", positive=True)
+        self.max_orientation_error = feas.number("max_orientation_error", positive=True)
         super().__init__(config, directory)
         names = ("start_x", "start_y", "goal_x", "goal_y")
         if self.variation_space.names != names:
-            raise BtmgError(f"{where} [variation]: expected the entries {', '.join(names)} in this order")
+            raise BtmgError(f"{root.where} [variation]: expected the entries {', '.join(names)} in this order")
         if self.parameter_space.dim != 4:
-            raise BtmgError(f"{where} [theta]: expected 4 entries (start and goal offsets, x and y)")
-        self._check_regions_within_bounds(where)
+            raise BtmgError(f"{root.where} [theta]: expected 4 entries (start and goal offsets, x and y)")
+        self._check_regions_within_bounds(root.where)
         self.document = read_document(directory / "tree.xml")
 
     # -- variation domain ----------------------------------------------------------------
@@ -227,7 +191,9 @@ class PushTask(Task):
             friction=self.object_friction,
         )
 
-    def scene(self, variation: np.ndarray) -> Scene:
+    def scene(self, variation: np.ndarray, shift: Shift | None = None) -> Scene:
+        """The object at v's start on the table; a shift's perturbations here are all generic
+        (friction, mass, centre of mass: applied by `evaluate`)."""
         v = np.asarray(variation, dtype=float)
         return Scene(bodies=(self.object_body(v[:2], self.start_yaw),), table=Table(friction=self.table_friction))
 

@@ -1,4 +1,5 @@
-"""Decorators against BehaviorTree.CPP's documented semantics (scripted children)."""
+"""BehaviorTree.CPP compatibility nodes (`btmg_oc.bt.cpp_compat`) against BehaviorTree.CPP's
+documented semantics (scripted children), and their registration for XML loading."""
 
 from __future__ import annotations
 
@@ -9,20 +10,155 @@ from btmg_oc.bt import (
     ForceFailure,
     ForceSuccess,
     Inverter,
+    Parallel,
     ReactiveSequence,
     Repeat,
     RetryUntilSuccessful,
+    SequenceWithMemory,
     Status,
     Timeout,
+    cpp_compat,
+    default_registry,
 )
 from btmg_oc.bt.testing import ScriptedAction
 from btmg_oc.errors import BtmgError
 
 S, F, R, INVALID = Status.SUCCESS, Status.FAILURE, Status.RUNNING, Status.INVALID
 
+# The tags of BehaviorTree.CPP's standard nodes that are not core (v3 spellings included).
+COMPAT_TAGS = (
+    "SequenceWithMemory", "SequenceStar", "Parallel", "Inverter", "ForceSuccess",
+    "ForceFailure", "Repeat", "RetryUntilSuccessful", "RetryUntilSuccesful", "Timeout",
+    "AlwaysSuccess", "AlwaysFailure", "Sleep",
+)
+
 
 def tick_at(tree: BehaviorTree, *times: float) -> list[Status]:
     return [tree.tick(now=t) for t in times]
+
+
+def run(tree: BehaviorTree, n: int, dt: float = 0.01) -> list[Status]:
+    """Tick `n` times, `dt` s apart, continuing the tree's clock."""
+    out = []
+    for _ in range(n):
+        out.append(tree.tick(now=tree.now + dt if tree.tick_count else 0.0))
+    return out
+
+
+# ---------------------------------------------------------------- registration
+
+
+def test_default_registry_registers_the_compat_nodes_from_cpp_compat():
+    reg = default_registry()
+    for tag in COMPAT_TAGS:
+        assert reg.get(tag).cls.__module__ == "btmg_oc.bt.cpp_compat", tag
+    core = set(reg.tags()) - set(COMPAT_TAGS)
+    assert core == {"Sequence", "ReactiveSequence", "Fallback", "ReactiveFallback", "TcpAbove",
+                    "TcpBelow", "TcpPast", "TcpNear", "MoveTo", "GetTcpPosition"}
+    assert all(reg.get(tag).cls.__module__ != "btmg_oc.bt.cpp_compat" for tag in core)
+
+
+def test_leaves_module_still_gives_the_generic_leaves():
+    from btmg_oc.bt import leaves
+
+    assert (leaves.AlwaysSuccess, leaves.AlwaysFailure, leaves.Sleep) == (
+        cpp_compat.AlwaysSuccess, cpp_compat.AlwaysFailure, cpp_compat.Sleep)
+
+
+# ---------------------------------------------------------------- SequenceWithMemory
+
+
+def test_sequence_with_memory_failure_retries_same_child():
+    a = ScriptedAction("a", "S")
+    b = ScriptedAction("b", "FS")
+    c = ScriptedAction("c", "S")
+    tree = BehaviorTree(SequenceWithMemory("seq", [a, b, c]))
+    assert run(tree, 2) == [F, S]
+    assert (a.ticks, b.ticks, c.ticks) == (1, 2, 1)  # a, already done, is not ticked again
+
+
+def test_sequence_with_memory_resumes_running_child():
+    a, b = ScriptedAction("a", "S"), ScriptedAction("b", "RS")
+    tree = BehaviorTree(SequenceWithMemory("seq", [a, b]))
+    assert run(tree, 2) == [R, S]
+    assert (a.ticks, b.ticks) == (1, 2)
+    run(tree, 1)  # after SUCCESS the index is reset
+    assert a.ticks == 2
+
+
+@pytest.mark.parametrize(("reset_on_halt", "a_ticks"), [(False, 1), (True, 2)])
+def test_sequence_with_memory_halt_keeps_index_unless_asked(reset_on_halt, a_ticks):
+    # BT.CPP v4 SequenceWithMemory keeps the index on halt; v3 SequenceStar resets it.
+    a, b = ScriptedAction("a", "S"), ScriptedAction("b", "R")
+    tree = BehaviorTree(SequenceWithMemory("seq", [a, b], reset_on_halt=reset_on_halt))
+    run(tree, 1)
+    tree.halt()
+    assert b.halts == 1
+    run(tree, 1)
+    assert a.ticks == a_ticks
+
+
+# ---------------------------------------------------------------- Parallel
+
+
+def test_parallel_default_needs_all_successes_and_skips_completed_children():
+    a, b = ScriptedAction("a", "S"), ScriptedAction("b", "RRS")
+    tree = BehaviorTree(Parallel("par", [a, b]))
+    assert run(tree, 3) == [R, R, S]
+    assert (a.ticks, b.ticks) == (1, 3)  # a completed: not ticked again
+
+
+def test_parallel_runs_children_concurrently():
+    a, b = ScriptedAction("a", "R"), ScriptedAction("b", "R")
+    tree = BehaviorTree(Parallel("par", [a, b]))
+    run(tree, 2)
+    assert (a.ticks, b.ticks) == (2, 2)
+    assert [n.name for n in tree.running_leaves()] == ["a", "b"]
+    assert tree.active_node == "par/a"
+
+
+def test_parallel_failure_count_reached_halts_running_children():
+    a, b = ScriptedAction("a", "RF"), ScriptedAction("b", "R")
+    tree = BehaviorTree(Parallel("par", [a, b]))
+    assert run(tree, 2) == [R, F]
+    assert b.halts == 1
+    assert b.ticks == 1  # thresholds are checked after each child: b is not ticked again
+
+
+def test_parallel_success_count_one_halts_the_rest():
+    a, b = ScriptedAction("a", "R"), ScriptedAction("b", "RS")
+    tree = BehaviorTree(Parallel("par", [a, b], success_count=1))
+    assert run(tree, 2) == [R, S]
+    assert a.halts == 1
+
+
+def test_parallel_fails_when_success_becomes_impossible():
+    a, b, c = ScriptedAction("a", "F"), ScriptedAction("b", "RF"), ScriptedAction("c", "R")
+    tree = BehaviorTree(Parallel("par", [a, b, c], success_count=2, failure_count=3))
+    assert run(tree, 2) == [R, F]  # 2 failed of 3: two successes can no longer happen
+    assert c.halts == 1
+
+
+def test_parallel_negative_counts_count_from_the_number_of_children():
+    a, b, c = ScriptedAction("a", "S"), ScriptedAction("b", "S"), ScriptedAction("c", "R")
+    tree = BehaviorTree(Parallel("par", [a, b, c], success_count=-2))  # 3 - 2 + 1 = 2
+    assert run(tree, 1) == [S]
+    assert c.ticks == 0  # the threshold was met after b, before c's turn
+
+
+def test_parallel_counts_from_the_blackboard():
+    a, b = ScriptedAction("a", "S"), ScriptedAction("b", "R")
+    tree = BehaviorTree(Parallel("par", [a, b], success_count="{need}"), {"need": "1"})
+    assert run(tree, 1) == [S]
+
+
+def test_parallel_threshold_above_children_is_refused_naming_node():
+    tree = BehaviorTree(Parallel("par", [ScriptedAction("a", "S")], success_count=2))
+    with pytest.raises(BtmgError, match=r"node <Parallel name='par'>.*success_count"):
+        run(tree, 1)
+
+
+# ------------------------------------------------ Inverter, ForceSuccess, ForceFailure
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,95 @@
+"""What every adaptation method shares: the answer it gives (`QueryResult`) and the base class
+`AdaptationMethod` that holds the task's spaces from `fit(dataset)`, scales to and from the
+unit box and checks that the method was fitted.
+
+An adaptation method maps a new variation v to parameters θ̂. It follows scikit-learn's
+conventions (settings in `__init__`, `get_params` / `set_params` / `clone`, learned state in
+attributes ending in `_`, `NotFittedError` when used unfitted) but is not a scikit-learn
+estimator: `fit` takes a campaign `Dataset`, because the methods need which evaluations belong
+to which training variation (the views K, E and T) and their feasibility, which an `(X, y)`
+pair does not carry. The surrogate models inside PerF (`btmg_oc.perf.models`) are scikit-learn
+estimators in full and pass `sklearn.utils.estimator_checks`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from sklearn.base import BaseEstimator
+from sklearn.exceptions import NotFittedError
+
+from btmg_oc.errors import BtmgError
+from btmg_oc.learn.dataset import Dataset
+from btmg_oc.validation import check_variation_vector
+
+
+@dataclass(frozen=True)
+class QueryResult:
+    """θ̂ for a variation, with what the model predicts for it (None where a method has no model)."""
+
+    theta: np.ndarray
+    predicted_reward: float | None  # the GP's mean at θ̂ (not capped)
+    predicted_feasible: bool | None
+    margin: float | None  # SVM decision value, > 0 predicted feasible
+    surrogate: float | None  # the surrogate at θ̂ (capped, penalised)
+    wall_time: float  # s
+    method: str
+
+
+def to_unit(x: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """x (physical units, (..., d)) in the unit box of `bounds` ((d, 2) lower, upper)."""
+    return (np.asarray(x, dtype=float) - bounds[:, 0]) / (bounds[:, 1] - bounds[:, 0])
+
+
+def from_unit(u: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """The inverse of `to_unit`: unit-box coordinates back to physical units."""
+    return bounds[:, 0] + np.asarray(u, dtype=float) * (bounds[:, 1] - bounds[:, 0])
+
+
+class AdaptationMethod(BaseEstimator):
+    """Base of PerF, the baselines and Learned: `fit(dataset)` -> self, `query(v)` -> `QueryResult`.
+
+    `_fit_spaces(dataset)` keeps the task and its spaces (`task_`, `theta_names_`,
+    `variation_names_`, `theta_bounds_`, `variation_bounds_`); `_check_fitted()` raises
+    scikit-learn's `NotFittedError` before that.
+    """
+
+    def _fit_spaces(self, dataset: Dataset) -> None:
+        if not isinstance(dataset, Dataset):
+            raise BtmgError(f"dataset: expected a btmg_oc.learn.Dataset, got {type(dataset).__name__}")
+        self.task_ = dataset.task
+        self.theta_names_, self.variation_names_ = dataset.theta_names, dataset.variation_names
+        self.theta_bounds_, self.variation_bounds_ = dataset.theta_bounds.copy(), dataset.variation_bounds.copy()
+
+    def __sklearn_is_fitted__(self) -> bool:
+        return hasattr(self, "task_")
+
+    def _check_fitted(self) -> None:
+        if not self.__sklearn_is_fitted__():
+            raise NotFittedError(f"This {type(self).__name__} is not fitted yet; call fit(dataset) first")
+
+    def _check_variation(self, v: object) -> np.ndarray:
+        """v as a vector within the fitted variation box (physical units), else `BtmgError`."""
+        self._check_fitted()
+        return check_variation_vector(v, self.variation_bounds_, self.variation_names_)
+
+    def _theta_unit(self, theta: np.ndarray) -> np.ndarray:
+        return to_unit(theta, self.theta_bounds_)
+
+    def _variation_unit(self, v: np.ndarray) -> np.ndarray:
+        return to_unit(v, self.variation_bounds_)
+
+    def _theta_from_unit(self, u: np.ndarray) -> np.ndarray:
+        """θ in physical units from unit-box coordinates, clipped to the bounds (lo + 1.0 * (hi
+        - lo) can round to just above hi)."""
+        lo, hi = self.theta_bounds_[:, 0], self.theta_bounds_[:, 1]
+        return np.clip(from_unit(np.clip(u, 0.0, 1.0), self.theta_bounds_), lo, hi)
+
+    def _answer(self, theta: np.ndarray, t0: float, method: str, predicted_reward: float | None = None,
+                predicted_feasible: bool | None = None, margin: float | None = None,
+                surrogate: float | None = None) -> QueryResult:
+        """A `QueryResult` for θ (clipped to the bounds), timed from `t0` (`time.perf_counter`)."""
+        theta = np.clip(np.asarray(theta, dtype=float), self.theta_bounds_[:, 0], self.theta_bounds_[:, 1])
+        return QueryResult(theta, predicted_reward, predicted_feasible, margin, surrogate, time.perf_counter() - t0, method)
