@@ -19,6 +19,8 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	bash tests/setup_browser.sh
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest
 
 test-slow: $(STAMP)

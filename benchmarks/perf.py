@@ -31,7 +31,7 @@ from scipy.stats import qmc
 from sklearn.metrics import balanced_accuracy_score, r2_score
 
 from benchmarks.harness import Figure, samples_figure
-from btmg_oc.learn.dataset import Dataset, _ordered
+from btmg_oc.learn.dataset import Dataset
 from btmg_oc.perf import PerF, RewardGP
 from btmg_oc.perf.methods import CAMPAIGN_METHODS, fit_methods
 
@@ -114,7 +114,7 @@ def campaign(n_variations: int, seed: int = 0, d_theta: int = 6, d_v: int = 3, n
             rows.append(row)
     vn, tn = tuple(f"v{j}" for j in range(d_v)), tuple(f"t{j}" for j in range(d_theta))
     bounds_v, bounds_t = np.tile([0.0, 1.0], (d_v, 1)), np.tile([0.0, 1.0], (d_theta, 1))
-    return Dataset(name, vn, tn, _ordered(pd.DataFrame(rows), vn, tn), bounds_v, bounds_t)
+    return Dataset.from_table(name, vn, tn, pd.DataFrame(rows), bounds_v, bounds_t)
 
 
 # -- measurements ------------------------------------------------------------------------------
@@ -133,7 +133,7 @@ def cross_validate(data: Dataset, reward_model: RewardGP, n_folds: int = N_FOLDS
     pred, pred_f = np.empty(len(r)), np.empty(len(r), dtype=bool)
     for k in range(n_folds):
         hold = fold == k
-        train = dataclasses.replace(data, table=data.table[~hold].reset_index(drop=True))
+        train = data.subset(~hold)
         model = PerF(reward_model=reward_model).fit(train)
         pred[hold] = model.predict_reward(Th[hold], V[hold])
         pred_f[hold] = model.predict_feasible(Th[hold], V[hold])

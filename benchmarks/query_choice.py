@@ -77,7 +77,7 @@ def cross_query(dataset: Dataset, folds: int = 5, settings: dict[str, dict] | No
     bar = tqdm(total=len(fold) * (len(settings) + len(REFERENCES)), desc="queries", unit="query", disable=not progress)
     for k in range(folds):
         hold = point_fold == k
-        train = dataclasses.replace(dataset, table=table[~hold].reset_index(drop=True))
+        train = dataset.subset(~hold)
         base = PerF(reward_model=reward_model).fit(train)
         pred_r[hold] = base.predict_reward(Th[hold], V[hold])
         pred_f[hold] = base.predict_feasible(Th[hold], V[hold])

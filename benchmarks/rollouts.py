@@ -97,7 +97,7 @@ def train(name: str, variations: np.ndarray, k: int, args, storage: Path) -> tup
     wall = time.perf_counter() - t0
     ds = Dataset.from_storage(storage, task=name)
     # A journal run further before (more iterations) keeps its extra trials: use the first ones.
-    ds = dataclasses.replace(ds, table=ds.table[ds.table["trial_index"] < args.iterations].reset_index(drop=True))
+    ds = ds.subset(lambda t: t["trial_index"] < args.iterations)
     return ds, wall
 
 

@@ -50,7 +50,7 @@ def cmd_ik(args: argparse.Namespace) -> int:
     robot = load_robot(args.robot, tool=None if args.tool == "none" else args.tool)
     rotation: object = "down" if args.rpy is None else rpy_to_matrix(*map(float, args.rpy))
     ik = InverseKinematics(robot)
-    result = ik.solve(args.position, rotation, q0=args.q0, seed=args.seed)
+    result = ik.solve([args.x, args.y, args.z], rotation, q0=args.q0, seed=args.seed)
     print("q [rad]: " + " ".join(f"{v: .6f}" for v in result.q))
     pose = robot.frame_pose(result.q)
     _print_pose("tcp", pose.translation, pose.rotation)
@@ -311,13 +311,21 @@ def cmd_query(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="btmg-oc",
-        description="Behavior Trees and Motion Generators: learn, adapt (PerF) and simulate robot skills.",
-    )
-    parser.add_argument("--version", action="version", version=f"btmg-oc {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+_ROLLOUTS_HELP = ("rollout 0 as without, 1..K-1 with the task's start randomisation; mean reward, feasible only if all are "
+                  "(default 1)")
+
+
+def _add_rollouts(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument("--rollouts", type=int, default=1, metavar="K", help=f"{what} over K rollouts: {_ROLLOUTS_HELP}")
+
+
+def _add_robot_and_tool(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--robot", default="iiwa14")
+    parser.add_argument("--tool", default="peg45", help="a tool in robots/tools, or 'none'")
+
+
+def _add_study(sub) -> None:
+    """The `study` command."""
 
     study = sub.add_parser("study", help="the paper's protocol: campaigns, methods, episodes, Table I, box plots, timing")
     study.add_argument("task", help="obstacle, push or all (the config's tasks)")
@@ -329,6 +337,9 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--report-only", action="store_true", help="only rewrite the tables and plots from what --out holds")
     study.set_defaults(handler=cmd_study)
 
+
+def _add_demo(sub) -> None:
+    """The `demo` command."""
     demo = sub.add_parser("demo", help="the main job: PerF and the baselines on the shipped obstacle campaign (query, simulate, table, plots)")
     demo.add_argument("--task", default="obstacle", help="obstacle (default; the shipped dataset) or push (with --from-scratch)")
     demo.add_argument("--from-scratch", action="store_true", help="learn the training variations by BO first, at a small scale")
@@ -341,24 +352,36 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--quiet", action="store_true")
     demo.set_defaults(handler=cmd_demo)
 
+
+def _add_robot(sub) -> None:
+    """The `robot` command."""
     robot = sub.add_parser("robot", help="print a robot's joints, limits and frames")
-    robot.add_argument("--robot", default="iiwa14")
-    robot.add_argument("--tool", default="peg45", help="a tool in robots/tools, or 'none'")
+    _add_robot_and_tool(robot)
     robot.set_defaults(handler=cmd_robot)
 
+
+def _add_ik(sub) -> None:
+    """The `ik` command."""
     ik = sub.add_parser("ik", help="inverse kinematics for a TCP pose")
-    ik.add_argument("position", type=float, nargs=3, metavar=("X", "Y", "Z"), help="TCP position in world (m)")
+    # Three positionals, not one of nargs=3: argparse cannot print a tuple metavar's help.
+    for axis in "xyz":
+        ik.add_argument(axis, type=float, metavar=axis.upper(), help=f"TCP {axis} in world (m)")
     ik.add_argument("--rpy", type=float, nargs=3, metavar=("R", "P", "Y"), help="TCP orientation (rad); default: tool down")
     ik.add_argument("--q0", type=float, nargs="+", help="warm start (rad)")
     ik.add_argument("--seed", type=int, default=0)
-    ik.add_argument("--robot", default="iiwa14")
-    ik.add_argument("--tool", default="peg45", help="a tool in robots/tools, or 'none'")
+    _add_robot_and_tool(ik)
     ik.set_defaults(handler=cmd_ik)
 
+
+def _add_task(sub) -> None:
+    """The `task` command."""
     task = sub.add_parser("task", help="print a task's variation and parameter spaces")
     task.add_argument("task", help="a task of problems/ (obstacle, push)")
     task.set_defaults(handler=cmd_task)
 
+
+def _add_episode(sub) -> None:
+    """The `episode` command."""
     episode = sub.add_parser("episode", help="run one episode of a task and print its metrics")
     episode.add_argument("task", help="a task of problems/ (obstacle, push)")
     episode.add_argument("--variation", nargs="+", metavar="NAME=VALUE", help="variation entries (default: the nominal variation)")
@@ -367,9 +390,12 @@ def build_parser() -> argparse.ArgumentParser:
     episode.add_argument("--shift", choices=("reality",), help="the shifted simulation")
     episode.add_argument("--record", metavar="FILE.html", help="write a Meshcat recording")
     episode.add_argument("--meshcat", action="store_true", help="live view in Meshcat (real time)")
-    episode.add_argument("--rollouts", type=int, default=1, metavar="K", help="score θ (rollout 0 is shown/recorded) over K rollouts: rollout 0 as without, 1..K-1 with the task's start randomisation; mean reward, feasible only if all are (default 1)")
+    _add_rollouts(episode, "score θ (rollout 0 is shown/recorded)")
     episode.set_defaults(handler=cmd_episode)
 
+
+def _add_learn(sub) -> None:
+    """The `learn` command."""
     learn = sub.add_parser("learn", help="learn θ for training variations by constrained BO (a campaign)")
     learn.add_argument("task", help="a task of problems/ (obstacle, push)")
     group = learn.add_mutually_exclusive_group(required=True)
@@ -383,16 +409,22 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--seed", type=int, default=0)
     learn.add_argument("--startup", type=int, default=10, help="random start-up trials per variation (default 10)")
     learn.add_argument("--sampler", choices=("gp", "tpe", "random"), default="gp")
-    learn.add_argument("--rollouts", type=int, default=1, metavar="K", help="score each trial's θ over K rollouts: rollout 0 as without, 1..K-1 with the task's start randomisation; mean reward, feasible only if all are (default 1)")
+    _add_rollouts(learn, "score each trial's θ")
     learn.add_argument("--quiet", action="store_true", help="no progress bars")
     learn.set_defaults(handler=cmd_learn)
 
+
+def _add_dataset(sub) -> None:
+    """The `dataset` command."""
     dataset = sub.add_parser("dataset", help="summarise a campaign's storage; export the datasets K, E, T")
     dataset.add_argument("storage", help="journal file path or Optuna RDB URL")
     dataset.add_argument("--task", help="the task, when the storage holds several")
     dataset.add_argument("--export", metavar="FILE.parquet|FILE.csv", help="write every evaluation to this file")
     dataset.set_defaults(handler=cmd_dataset)
 
+
+def _add_fit(sub) -> None:
+    """The `fit` command."""
     from btmg_oc.perf.methods import METHOD_NAMES
 
     fit = sub.add_parser("fit", help="fit PerF and the baselines on a campaign's evaluations")
@@ -402,6 +434,11 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--task", help="the task, when the storage holds several")
     fit.set_defaults(handler=cmd_fit)
 
+
+def _add_query(sub) -> None:
+    """The `query` command."""
+    from btmg_oc.perf.methods import METHOD_NAMES
+
     query = sub.add_parser("query", help="θ̂ for a new variation from a fitted model")
     query.add_argument("model", help="a file written by `btmg-oc fit`")
     query.add_argument("--variation", nargs="+", required=True, metavar="NAME=VALUE")
@@ -410,8 +447,22 @@ def build_parser() -> argparse.ArgumentParser:
     query.add_argument("--simulate", action="store_true", help="also simulate θ̂ and print the metrics")
     query.add_argument("--record", metavar="FILE.html", help="simulate and write a Meshcat recording")
     query.add_argument("--seed", type=int, default=0)
-    query.add_argument("--rollouts", type=int, default=1, metavar="K", help="with --simulate: score θ̂ over K rollouts: rollout 0 as without, 1..K-1 with the task's start randomisation; mean reward, feasible only if all are (default 1)")
+    _add_rollouts(query, "with --simulate: score θ̂")
     query.set_defaults(handler=cmd_query)
+
+
+_COMMANDS = (_add_study, _add_demo, _add_robot, _add_ik, _add_task, _add_episode, _add_learn, _add_dataset, _add_fit, _add_query)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="btmg-oc",
+        description="Behavior Trees and Motion Generators: learn, adapt (PerF) and simulate robot skills.",
+    )
+    parser.add_argument("--version", action="version", version=f"btmg-oc {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for add in _COMMANDS:
+        add(sub)
     return parser
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 from scipy.stats import qmc
 
-from btmg_oc.learn.dataset import Dataset, _ordered
+from btmg_oc.learn.dataset import Dataset
 
 BOUNDS = np.array([[0.0, 1.0], [0.0, 1.0]])
 
@@ -46,5 +46,4 @@ def synthetic_dataset(n_variations: int = 10, n_random: int = 40, n_local: int =
                 "theta:x": t[0], "theta:y": t[1], "reward": float(reward(t, v, optimum) + rng.normal(0.0, noise)),
                 "feasible": bool(feasible(t, v)), "wall_time_s": 0.0, "failure_reason": "",
             })
-    table = _ordered(pd.DataFrame(rows), ("a", "b"), ("x", "y"))
-    return Dataset("synthetic", ("a", "b"), ("x", "y"), table, BOUNDS.copy(), BOUNDS.copy())
+    return Dataset.from_table("synthetic", ("a", "b"), ("x", "y"), pd.DataFrame(rows), BOUNDS.copy(), BOUNDS.copy())

@@ -10,6 +10,7 @@ from scipy.stats import qmc
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from btmg_oc import BtmgError
+from btmg_oc.learn.dataset import Dataset
 from btmg_oc.perf import Direct, FeasibilitySVM, NearestNeighbor, PerF, RewardGP, SinglePolicy, load_model, save_model
 from btmg_oc.perf import persistence
 from btmg_oc.perf.methods import MethodSet, fit_methods, load_methods, make_method
@@ -383,3 +384,21 @@ def test_theta_at_a_bound_stays_within_it(data, monkeypatch):
     monkeypatch.setattr(model, "_solve_lbfgs", lambda starts, v_u: Candidates(np.ones_like(starts), np.zeros(len(starts)), np.ones(len(starts)), np.arange(len(starts))))
     theta = model.query([0.5, 0.5]).theta
     assert np.all(theta <= 0.1) and np.allclose(theta, 0.1)
+
+
+def test_dataset_subset_and_from_table():
+    data = synthetic_dataset(n_variations=4, n_random=5, n_local=5, seed=3)
+    early = data.subset(lambda t: t["trial_index"] < 4)
+    assert len(early.table) == 16 and early.table["trial_index"].max() == 3
+    assert early.task == data.task and np.array_equal(early.theta_bounds, data.theta_bounds)
+    same = data.subset(np.ones(len(data.table), dtype=bool))
+    assert same.equals(data)
+    with pytest.raises(BtmgError, match="rows: expected a boolean mask of 40 rows"):
+        data.subset(np.arange(3))
+    # from_table orders the columns and rows whatever order they come in.
+    shuffled = data.table.sample(frac=1.0, random_state=0)[list(reversed(data.table.columns))]
+    rebuilt = Dataset.from_table(data.task, data.variation_names, data.theta_names, shuffled, data.variation_bounds, data.theta_bounds)
+    assert rebuilt.equals(data)
+    with pytest.raises(BtmgError, match="table: missing column"):
+        Dataset.from_table(data.task, data.variation_names, data.theta_names, data.table.drop(columns="reward"),
+                           data.variation_bounds, data.theta_bounds)

@@ -11,7 +11,8 @@ _EXPORTS = {
     "BOSettings": "bo", "SAMPLERS": "bo", "VariationResult": "bo", "learn_variation": "bo",
     "study_name_for": "bo", "summarize_study": "bo",
     "CampaignResult": "campaign", "EXECUTORS": "campaign", "run_campaign": "campaign",
-    "Dataset": "dataset", "open_storage": "storage", "Learned": "learned",
+    "Dataset": "dataset", "open_storage": "storage", "Learned": "learned", "study_wall_times": "campaign",
+    "AdaptationMethod": "method", "QueryResult": "method",
 }
 
 __all__ = sorted(_EXPORTS)

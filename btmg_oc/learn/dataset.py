@@ -98,6 +98,36 @@ class Dataset:
 
     # -- building ----------------------------------------------------------------------
     @classmethod
+    def from_table(cls, task: str, variation_names, theta_names, table: pd.DataFrame, variation_bounds,
+                   theta_bounds) -> Dataset:
+        """A Dataset from a table of evaluations (the columns of `table`: variation_index,
+        study, trial_index, v:<name>, theta:<name>, reward, feasible, metric:* (optional),
+        wall_time_s, failure_reason), its columns put in order and its rows sorted; bounds
+        (d, 2) lower, upper. A missing column is an error naming it."""
+        v_names, th_names = tuple(variation_names), tuple(theta_names)
+        needed = [*_BASE_COLUMNS, *(f"v:{n}" for n in v_names), *(f"theta:{n}" for n in th_names)]
+        missing = [c for c in needed if c not in table.columns]
+        if missing:
+            raise BtmgError(f"table: missing column(s) {', '.join(missing)}")
+        vb, tb = np.asarray(variation_bounds, dtype=float), np.asarray(theta_bounds, dtype=float)
+        if vb.shape != (len(v_names), 2) or tb.shape != (len(th_names), 2):
+            raise BtmgError(f"bounds: expected ({len(v_names)}, 2) and ({len(th_names)}, 2) arrays of lower, upper, "
+                            f"got {vb.shape} and {tb.shape}")
+        return cls(task, v_names, th_names, _ordered(table, v_names, th_names), vb, tb)
+
+    def subset(self, rows) -> Dataset:
+        """The evaluations selected by `rows` (a boolean mask over `table`'s rows, or a
+        function of `table` that returns one), as a Dataset of the same task and spaces:
+        e.g. ``data.subset(lambda t: t["trial_index"] < 30)``."""
+        mask = rows(self.table) if callable(rows) else rows
+        mask = np.asarray(mask)
+        if mask.dtype != bool or mask.shape != (len(self.table),):
+            raise BtmgError(f"rows: expected a boolean mask of {len(self.table)} rows (or a function giving one), "
+                            f"got {mask.dtype} of shape {mask.shape}")
+        return Dataset(self.task, self.variation_names, self.theta_names, self.table[mask].reset_index(drop=True),
+                       self.variation_bounds.copy(), self.theta_bounds.copy())
+
+    @classmethod
     def from_storage(cls, storage: str | Path | optuna.storages.BaseStorage, task: str | None = None) -> Dataset:
         """Every finished trial of every btmg-oc study in `storage` (of `task` if given)."""
         if not isinstance(storage, optuna.storages.BaseStorage):

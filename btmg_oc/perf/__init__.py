@@ -2,7 +2,8 @@
 
 from btmg_oc.perf.baselines import Direct, NearestNeighbor, SinglePolicy
 from btmg_oc.perf.models import FeasibilitySVM, RewardGP
-from btmg_oc.perf.perf import MODES, OPTIMIZERS, PerF, QueryResult
+from btmg_oc.learn.method import QueryResult
+from btmg_oc.perf.perf import MODES, OPTIMIZERS, PerF
 from btmg_oc.perf.persistence import load_model, save_model
 
 __all__ = ["Direct", "FeasibilitySVM", "MODES", "NearestNeighbor", "OPTIMIZERS", "PerF", "QueryResult", "RewardGP", "SinglePolicy", "load_model", "save_model"]

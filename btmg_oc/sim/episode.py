@@ -181,23 +181,48 @@ class EpisodeRunner:
         if record is not None and self._visualizer is None:
             raise BtmgError("record: this runner has no Meshcat; build it with EpisodeRunner(..., meshcat=Meshcat())")
         start = self._start_overrides(q0, body_positions)
-        cfg = self.config
         posture = np.asarray(self.scene.q0 if q0 is None else start[0], dtype=float)
-        law = ControlLaw(self.robot, cfg, tree, posture=posture, seed=seed)
+        law = ControlLaw(self.robot, self.config, tree, posture=posture, seed=seed)
+        root = self._reset(start, record is not None, realtime)
+        wall0 = time.perf_counter()
+        reason, detail, recorder = self._advance(law, root, duration)
+        wall = time.perf_counter() - wall0
+        if record is not None:
+            self._write_recording(Path(record))
+        return EpisodeResult(
+            success=reason is None,
+            finish_time=law.finish_time if reason is None else None,
+            failure_reason=reason,
+            detail=detail,
+            duration=float(root.get_time()),
+            wall_time=wall,
+            trace=recorder.trace(),
+        )
+
+    def _reset(self, start: tuple[np.ndarray | None, dict], recording: bool, realtime: bool):
+        """The simulator's context back at the initial state, with the episode's start
+        overrides applied and the recording (if any) begun; returns the root context."""
         sim = self._simulator
         root = sim.get_mutable_context()
         root.SetTimeStateAndParametersFrom(self._initial_context)
-        if q0 is not None or body_positions:
+        q0, bodies = start
+        if q0 is not None or bodies:
             start_context = self._plant.GetMyMutableContextFromRoot(root)
             if q0 is not None:
-                self._plant.SetPositions(start_context, self._robot_instance, start[0])
-            for body, pose in start[1].items():
+                self._plant.SetPositions(start_context, self._robot_instance, q0)
+            for body, pose in bodies.items():
                 self._plant.SetFreeBodyPose(start_context, body, pose)
         sim.set_target_realtime_rate(1.0 if realtime else 0.0)
         if self._visualizer is not None:
             self._visualizer.DeleteRecording()
-            if record is not None:
+            if recording:
                 self._visualizer.StartRecording(set_transforms_while_recording=realtime)
+        return root
+
+    def _advance(self, law: ControlLaw, root, duration: float) -> tuple[str | None, str, _TraceRecorder]:
+        """Simulate tick by tick until the tree ends, the episode fails or `duration` (s)
+        passes: (failure reason or None on success, detail, the recorded trace)."""
+        sim, cfg = self._simulator, self.config
         plant, instance = self._plant, self._robot_instance
         plant_context = plant.GetMyMutableContextFromRoot(root)
         stepped = self._controller is None
@@ -205,7 +230,6 @@ class EpisodeRunner:
             actuation = plant.get_actuation_input_port(instance).FixValue(plant_context, np.zeros(self.robot.nq))
         else:
             self._controller.start(law)
-        wall0 = time.perf_counter()
         sim.Initialize()
         recorder = _TraceRecorder(self, record_contacts=cfg.record_contacts)
         nq = self.robot.nq
@@ -221,7 +245,6 @@ class EpisodeRunner:
         recorder.sample(0.0, plant_context, law)
         per_tick = cfg.control_steps_per_tick
         n_steps = int(np.ceil(duration / period - 1e-9))
-        reason, detail = "time-out", f"the tree was still running at the time limit ({duration:g} s)"
         for k in range(1, int(np.ceil(n_steps / per_tick)) + 1):
             last = min(k * per_tick, n_steps)
             try:
@@ -235,36 +258,22 @@ class EpisodeRunner:
                 problem = self._divergence(exc, plant_context)
                 if problem is None:
                     raise
-                reason, detail = problem
-                break
-            t_tick = last * period
-            recorder.sample(t_tick, plant_context, law)
+                return (*problem, recorder)
+            recorder.sample(last * period, plant_context, law)
             problem = self._check(plant_context)
             if problem is not None:
-                reason, detail = problem
-                break
+                return (*problem, recorder)
             if law.status == Status.SUCCESS:
-                reason, detail = None, f"the tree succeeded at t = {law.finish_time:.3f} s"
-                break
+                return None, f"the tree succeeded at t = {law.finish_time:.3f} s", recorder
             if law.status == Status.FAILURE:
-                reason, detail = "tree failure", f"the tree failed at t = {root.get_time():.3f} s (last active node: {law.active_node})"
-                break
-        wall = time.perf_counter() - wall0
-        if record is not None:
-            self._visualizer.StopRecording()
-            self._visualizer.PublishRecording()
-            path = Path(record)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(self.meshcat.StaticHtml())
-        return EpisodeResult(
-            success=reason is None,
-            finish_time=law.finish_time if reason is None else None,
-            failure_reason=reason,
-            detail=detail,
-            duration=float(root.get_time()),
-            wall_time=wall,
-            trace=recorder.trace(),
-        )
+                return "tree failure", f"the tree failed at t = {root.get_time():.3f} s (last active node: {law.active_node})", recorder
+        return "time-out", f"the tree was still running at the time limit ({duration:g} s)", recorder
+
+    def _write_recording(self, path: Path) -> None:
+        self._visualizer.StopRecording()
+        self._visualizer.PublishRecording()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(self.meshcat.StaticHtml())
 
     def _start_overrides(self, q0, body_positions) -> tuple[np.ndarray | None, dict]:
         """Checked per-episode start overrides: (q0 or None, {body: RigidTransform})."""
