@@ -1,1 +1,2 @@
-"""Benchmarks of the project's performance budgets (benchmarks/README.md): `python -m benchmarks` prints the figures table."""
+"""Benchmarks of the project's performance budgets (benchmarks/README.md): `python -m benchmarks` prints the
+figures table."""

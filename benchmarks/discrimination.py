@@ -28,11 +28,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from benchmarks.harness import emit
 from btmg_oc.learn import Dataset
 from btmg_oc.perf.baselines import SinglePolicy
 from btmg_oc.study.protocol import draw_test_variations
 from btmg_oc.tasks import get_task
-from benchmarks.harness import emit
 
 LEVELS = (("low", 0.1), ("middle", 0.5), ("high", 0.9))
 BOUND_TOLERANCE = 0.01  # share of a parameter's range counted as "on the bound"
@@ -73,9 +73,13 @@ def measure(name: str, dataset: Dataset | None, n_samples: int, n_test: int, wor
     if dataset is not None:
         Vt, theta_star, _ = dataset.T
         lo, hi = task.parameter_space.lower, task.parameter_space.upper
-        on_bound = (np.abs(theta_star - lo) <= BOUND_TOLERANCE * (hi - lo)) | (np.abs(theta_star - hi) <= BOUND_TOLERANCE * (hi - lo))
+        on_bound = (np.abs(theta_star - lo) <= BOUND_TOLERANCE * (hi - lo)) | (
+            np.abs(theta_star - hi) <= BOUND_TOLERANCE * (hi - lo)
+        )
         summary["on_bound_share"] = float(on_bound.mean())
-        summary["on_bound_per_parameter"] = dict(zip(task.parameter_space.names, on_bound.mean(axis=0).round(3).tolist()))
+        summary["on_bound_per_parameter"] = dict(
+            zip(task.parameter_space.names, on_bound.mean(axis=0).round(3).tolist())
+        )
         for j, v in enumerate(Vt):
             jobs.append((f"best:{j}", name, v, theta_star[j]))
         low, high = int(np.argmin(Vt[:, 0])), int(np.argmax(Vt[:, 0]))
@@ -87,11 +91,16 @@ def measure(name: str, dataset: Dataset | None, n_samples: int, n_test: int, wor
             jobs.append((f"single:{j}", name, v, single.query(v).theta))
     results: dict[str, list] = {}
     total = sum(len(np.atleast_2d(j[3])) for j in jobs)
-    with ProcessPoolExecutor(max_workers=workers) as pool, tqdm(total=total, desc=f"{name} episodes", unit="ep", dynamic_ncols=True) as bar:
+    with (
+        ProcessPoolExecutor(max_workers=workers) as pool,
+        tqdm(total=total, desc=f"{name} episodes", unit="ep", dynamic_ncols=True) as bar,
+    ):
         for (key, *_), out in zip(jobs, pool.map(_evaluate, [j[1:] for j in jobs])):
             results.setdefault(key, []).extend(out)
             bar.update(len(out))
-    summary["random_feasible"] = {label: float(np.mean([f for f, _, _ in results[f"random:{label}"]])) for label, _ in LEVELS}
+    summary["random_feasible"] = {
+        label: float(np.mean([f for f, _, _ in results[f"random:{label}"]])) for label, _ in LEVELS
+    }
     summary["random_feasible_median"] = float(np.median(list(summary["random_feasible"].values())))
     if dataset is not None:
         best = [results[f"best:{j}"][0] for j in range(len(dataset.T[0]))]
@@ -99,20 +108,32 @@ def measure(name: str, dataset: Dataset | None, n_samples: int, n_test: int, wor
         summary["best_margin_median"] = float(np.median([margin_of(m, c) for _, m, c in best]))
         summary["low_fails_on_high"] = not results["low_on_high"][0][0]
         summary["midpoint_fails_on_high"] = not results["midpoint_on_high"][0][0]
-        summary["single_success"] = float(np.mean([f for f, _, _ in (results[f"single:{j}"][0] for j in range(n_test))]))
+        summary["single_success"] = float(
+            np.mean([f for f, _, _ in (results[f"single:{j}"][0] for j in range(n_test))])
+        )
     return summary
 
 
 def report(s: dict) -> str:
-    rows = [("random-θ feasible, " + label + f" (v = {np.round(s['levels'][label], 3).tolist()})", f"{100 * x:.1f} %")
-            for label, x in s["random_feasible"].items()]
+    rows = [
+        ("random-θ feasible, " + label + f" (v = {np.round(s['levels'][label], 3).tolist()})", f"{100 * x:.1f} %")
+        for label, x in s["random_feasible"].items()
+    ]
     rows.append(("random-θ feasible, median of the three", f"{100 * s['random_feasible_median']:.1f} %"))
     if "on_bound_share" in s:
         rows += [
-            ("θ* coordinates on a bound", f"{100 * s['on_bound_share']:.1f} % ({', '.join(f'{k} {100 * x:.0f} %' for k, x in s['on_bound_per_parameter'].items())})"),
+            (
+                "θ* coordinates on a bound",
+                f"{100 * s['on_bound_share']:.1f} % "
+                f"({', '.join(f'{k} {100 * x:.0f} %' for k, x in s['on_bound_per_parameter'].items())})",
+            ),
             ("θ* re-simulated feasible", f"{100 * s['best_feasible_share']:.0f} %"),
             ("median θ* margin (min clearance, m; else -constraint)", f"{s['best_margin_median']:.4f}"),
-            (f"θ* of the lowest training v fails on the highest ({np.round(s['low_variation'], 3).tolist()} → {np.round(s['high_variation'], 3).tolist()})", str(s["low_fails_on_high"])),
+            (
+                "θ* of the lowest training v fails on the highest "
+                f"({np.round(s['low_variation'], 3).tolist()} → {np.round(s['high_variation'], 3).tolist()})",
+                str(s["low_fails_on_high"]),
+            ),
             ("midpoint of the two θ* fails on the highest", str(s["midpoint_fails_on_high"])),
             ("Single Policy success on unseen variations", f"{100 * s['single_success']:.0f} %"),
         ]
@@ -132,10 +153,17 @@ def main() -> None:
     t0 = time.perf_counter()
     dataset = None
     if args.dataset is not None:
-        dataset = Dataset.from_storage(args.dataset, task=args.task) if args.dataset.suffix in (".journal", ".log", ".db") else Dataset.load(args.dataset)
+        dataset = (
+            Dataset.from_storage(args.dataset, task=args.task)
+            if args.dataset.suffix in (".journal", ".log", ".db")
+            else Dataset.load(args.dataset)
+        )
     summary = measure(args.task, dataset, args.samples, args.test, args.workers)
-    command = f"python -m benchmarks.discrimination {args.task}" + (f" --dataset {args.dataset}" if args.dataset else "") + \
-        f" --samples {args.samples} --test {args.test} --workers {args.workers}"
+    command = (
+        f"python -m benchmarks.discrimination {args.task}"
+        + (f" --dataset {args.dataset}" if args.dataset else "")
+        + f" --samples {args.samples} --test {args.test} --workers {args.workers}"
+    )
     text = report(summary) + f"\n\nCommand: `{command}` ({time.perf_counter() - t0:.0f} s wall).\n"
     emit(text, args.out)
 

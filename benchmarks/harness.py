@@ -26,10 +26,14 @@ class Figure:
 def samples_figure(group: str, name: str, samples, unit: str, note: str = "") -> Figure:
     """A row from measured samples: their median and quartiles, n their count."""
     x = np.asarray(samples, dtype=float)
-    return Figure(group, name, float(np.median(x)), float(np.percentile(x, 25)), float(np.percentile(x, 75)), unit, x.size, note)
+    return Figure(
+        group, name, float(np.median(x)), float(np.percentile(x, 25)), float(np.percentile(x, 75)), unit, x.size, note
+    )
 
 
-def time_calls(fn: Callable[[], object], repeat: int, warmup: int = 3, scale: float = 1e6) -> tuple[float, float, float, int]:
+def time_calls(
+    fn: Callable[[], object], repeat: int, warmup: int = 3, scale: float = 1e6
+) -> tuple[float, float, float, int]:
     """Median, 25th and 75th percentile of `repeat` calls of `fn` (seconds * `scale`)."""
     for _ in range(warmup):
         fn()
@@ -42,7 +46,9 @@ def time_calls(fn: Callable[[], object], repeat: int, warmup: int = 3, scale: fl
     return float(np.median(samples)), float(np.percentile(samples, 25)), float(np.percentile(samples, 75)), repeat
 
 
-def timed_figure(group: str, name: str, fn: Callable[[], object], repeat: int, unit: str = "us", note: str = "") -> Figure:
+def timed_figure(
+    group: str, name: str, fn: Callable[[], object], repeat: int, unit: str = "us", note: str = ""
+) -> Figure:
     scale = {"us": 1e6, "ms": 1e3, "s": 1.0}[unit]
     median, p25, p75, n = time_calls(fn, repeat, scale=scale)
     return Figure(group, name, median, p25, p75, unit, n, note)

@@ -50,7 +50,18 @@ def figures(quick: bool = False) -> list[Figure]:
         res = learn_variation(task, task.nominal_variation, seed=0, settings=BOSettings(n_iterations=n))
         wall = time.perf_counter() - t0
         budget = {"obstacle": 77, "push": 123}[name]
-        out.append(Figure("learn", f"{name}: one variation, {n} iterations", wall, wall, wall, "s", 1, f"budget {budget} s at 120; {res.n_feasible} feasible"))
+        out.append(
+            Figure(
+                "learn",
+                f"{name}: one variation, {n} iterations",
+                wall,
+                wall,
+                wall,
+                "s",
+                1,
+                f"budget {budget} s at 120; {res.n_feasible} feasible",
+            )
+        )
     with tempfile.TemporaryDirectory() as tmp:
         V = get_task("obstacle").sample_variations(4, "lhs", seed=0)
         iters = 8 if quick else 30
@@ -58,11 +69,41 @@ def figures(quick: bool = False) -> list[Figure]:
         for workers in (1, 2):
             # Both as worker processes with one thread each (the campaign's local executor).
             storage = Path(tmp) / f"w{workers}.journal"
-            res = run_campaign("obstacle", V, storage=storage, executor="local",
-                               workers=workers, seed=0, progress=False, settings=BOSettings(n_iterations=iters))
+            res = run_campaign(
+                "obstacle",
+                V,
+                storage=storage,
+                executor="local",
+                workers=workers,
+                seed=0,
+                progress=False,
+                settings=BOSettings(n_iterations=iters),
+            )
             rates[workers] = 4 * iters / res.wall_time
-            out.append(Figure("learn", f"campaign throughput, {workers} worker(s)", rates[workers], rates[workers], rates[workers], "trials/s", 1, f"4 variations x {iters}"))
-        out.append(Figure("learn", "throughput ratio 2 workers / 1", rates[2] / rates[1], rates[2] / rates[1], rates[2] / rates[1], "x", 1, "budget >= 1.8x"))
+            out.append(
+                Figure(
+                    "learn",
+                    f"campaign throughput, {workers} worker(s)",
+                    rates[workers],
+                    rates[workers],
+                    rates[workers],
+                    "trials/s",
+                    1,
+                    f"4 variations x {iters}",
+                )
+            )
+        out.append(
+            Figure(
+                "learn",
+                "throughput ratio 2 workers / 1",
+                rates[2] / rates[1],
+                rates[2] / rates[1],
+                rates[2] / rates[1],
+                "x",
+                1,
+                "budget >= 1.8x",
+            )
+        )
     if not quick:
         task = get_task("obstacle")
         V = task.sample_variations(5, "lhs", seed=11)
@@ -70,7 +111,9 @@ def figures(quick: bool = False) -> list[Figure]:
         for sampler in best:
             for i, v in enumerate(V):
                 storage = open_storage(Path(tempfile.mkdtemp()) / "bo.journal")
-                learn_variation(task, v, seed=i, storage=storage, settings=BOSettings(n_iterations=120, sampler=sampler))
+                learn_variation(
+                    task, v, seed=i, storage=storage, settings=BOSettings(n_iterations=120, sampler=sampler)
+                )
                 table = Dataset.from_storage(storage).table
                 r = np.where(table["feasible"], table["reward"], -np.inf)
                 best[sampler].append([np.max(r[:k]) for k in (30, 60, 120)])
@@ -80,6 +123,16 @@ def figures(quick: bool = False) -> list[Figure]:
                 col = rows[:, j]
                 finite = col[np.isfinite(col)]
                 med = float(np.median(finite)) if finite.size else float("nan")
-                out.append(Figure("learn", f"best feasible reward after {k} trials, {sampler}", med, float(np.percentile(finite, 25)) if finite.size else med,
-                                  float(np.percentile(finite, 75)) if finite.size else med, "reward", len(col), f"{finite.size}/5 variations with a feasible trial"))
+                out.append(
+                    Figure(
+                        "learn",
+                        f"best feasible reward after {k} trials, {sampler}",
+                        med,
+                        float(np.percentile(finite, 25)) if finite.size else med,
+                        float(np.percentile(finite, 75)) if finite.size else med,
+                        "reward",
+                        len(col),
+                        f"{finite.size}/5 variations with a feasible trial",
+                    )
+                )
     return out

@@ -45,15 +45,26 @@ def main(argv: list[str] | None = None) -> str:
     args = parser.parse_args(argv)
     data = Dataset.load(args.dataset)
     default = RewardGP()
-    lines = [f"Model settings on {args.dataset.name} ({len(data.table)} points), leave-variations-out x{args.folds}.", "",
-             "| reward GP (Matérn 5/2, 0 restarts) | held-out R² | R² on feasible points | wall per fold (s) |", "|---|---|---|---|"]
+    lines = [
+        f"Model settings on {args.dataset.name} ({len(data.table)} points), leave-variations-out x{args.folds}.",
+        "",
+        "| reward GP (Matérn 5/2, 0 restarts) | held-out R² | R² on feasible points | wall per fold (s) |",
+        "|---|---|---|---|",
+    ]
     for q, n in GP_GRID:
         t0 = time.perf_counter()
         r2, r2f, _ = cross_validate(data, RewardGP(clip_quantile=q, max_fit_points=n), args.folds)
         mark = " (default)" if (q, n) == (default.clip_quantile, default.max_fit_points) else ""
-        lines.append(f"| winsorised at q={q:g}, {n} fit points{mark} | {r2:.3f} | {r2f:.3f} | {(time.perf_counter() - t0) / args.folds:.1f} |")
+        lines.append(
+            f"| winsorised at q={q:g}, {n} fit points{mark} | {r2:.3f} | {r2f:.3f} | "
+            f"{(time.perf_counter() - t0) / args.folds:.1f} |"
+        )
         print(lines[-1], flush=True)
-    lines += ["", "| feasibility SVM (RBF, class-weighted) | balanced accuracy | precision of 'feasible' |", "|---|---|---|"]
+    lines += [
+        "",
+        "| feasibility SVM (RBF, class-weighted) | balanced accuracy | precision of 'feasible' |",
+        "|---|---|---|",
+    ]
     svm = FeasibilitySVM()
     for C, g in SVM_GRID:
         ba, prec = svm_scores(data, C, g, args.folds)

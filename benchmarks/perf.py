@@ -21,7 +21,6 @@ latency per optimiser.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 
@@ -42,8 +41,11 @@ N_FOLDS = 5
 
 def _default_label() -> str:
     gp = RewardGP()
-    return (f"default ({gp.kernel}, subsample {gp.max_fit_points}, {gp.n_restarts} restarts"
-            + (f", winsorised at q={gp.clip_quantile:g}" if gp.clip_quantile is not None else "") + ")")
+    return (
+        f"default ({gp.kernel}, subsample {gp.max_fit_points}, {gp.n_restarts} restarts"
+        + (f", winsorised at q={gp.clip_quantile:g}" if gp.clip_quantile is not None else "")
+        + ")"
+    )
 
 
 # On the real campaign. The previous default (600 points, 1 restart) took 24 s here: kept as
@@ -51,13 +53,21 @@ def _default_label() -> str:
 # folds, `RewardGP` seed 0): winsorised at q=0.01 R2 0.397 / feasible -0.264; at q=0.2 (which
 # clips 4.7 % of the feasible rewards) 0.224 / 0.670; 600 points at q=0.05 0.340 / -0.202.
 REAL_OPTIONS = {
-    "Matern, subsample 600, 1 restart (previous default)": RewardGP(max_fit_points=600, n_restarts=1, clip_quantile=None),
+    "Matern, subsample 600, 1 restart (previous default)": RewardGP(
+        max_fit_points=600, n_restarts=1, clip_quantile=None
+    ),
     "Matern, subsample 600, 0 restarts": RewardGP(max_fit_points=600, n_restarts=0, clip_quantile=None),
     "Matern, subsample 300, 0 restarts": RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=None),
     "RBF, subsample 600, 0 restarts": RewardGP(kernel="rbf", max_fit_points=600, n_restarts=0, clip_quantile=None),
-    "Matern, subsample 300, 0 restarts, winsorised at q=0.05": RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=0.05),
-    "Matern, subsample 300, 0 restarts, winsorised at q=0.1": RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=0.1),
-    "Matern, subsample 600, 0 restarts, winsorised at q=0.1": RewardGP(max_fit_points=600, n_restarts=0, clip_quantile=0.1),
+    "Matern, subsample 300, 0 restarts, winsorised at q=0.05": RewardGP(
+        max_fit_points=300, n_restarts=0, clip_quantile=0.05
+    ),
+    "Matern, subsample 300, 0 restarts, winsorised at q=0.1": RewardGP(
+        max_fit_points=300, n_restarts=0, clip_quantile=0.1
+    ),
+    "Matern, subsample 600, 0 restarts, winsorised at q=0.1": RewardGP(
+        max_fit_points=600, n_restarts=0, clip_quantile=0.1
+    ),
 }
 
 SYNTHETIC_OPTIONS = {
@@ -96,19 +106,34 @@ def _feasible(T: np.ndarray, V: np.ndarray) -> np.ndarray:
     return T[:, 0] + 0.5 * T[:, 1] > 0.3 + 0.4 * V[:, 0]
 
 
-def campaign(n_variations: int, seed: int = 0, d_theta: int = 6, d_v: int = 3, name: str = "synthetic-obstacle-shape") -> Dataset:
+def campaign(
+    n_variations: int, seed: int = 0, d_theta: int = 6, d_v: int = 3, name: str = "synthetic-obstacle-shape"
+) -> Dataset:
     """A synthetic campaign of `n_variations` x 120 evaluations (θ `d_theta`-D, v `d_v`-D)."""
     rng = np.random.default_rng(seed)
     V = qmc.LatinHypercube(d=d_v, seed=seed).random(n_variations)
     rows = []
     for i, v in enumerate(V):
         n_local = 2 * PER_VARIATION // 3
-        T = np.vstack([rng.random((PER_VARIATION - n_local, d_theta)), np.clip(_optimum(v[None], d_theta) + 0.12 * rng.standard_normal((n_local, d_theta)), 0, 1)])
+        T = np.vstack(
+            [
+                rng.random((PER_VARIATION - n_local, d_theta)),
+                np.clip(_optimum(v[None], d_theta) + 0.12 * rng.standard_normal((n_local, d_theta)), 0, 1),
+            ]
+        )
         Vi = np.repeat(v[None], PER_VARIATION, 0)
         r = _reward(T, Vi) + rng.normal(0.0, 150.0, PER_VARIATION)
         f = _feasible(T, Vi)
         for k in range(PER_VARIATION):
-            row = {"variation_index": i, "study": f"syn-v{i:03d}", "trial_index": k, "reward": r[k], "feasible": bool(f[k]), "wall_time_s": 0.0, "failure_reason": ""}
+            row = {
+                "variation_index": i,
+                "study": f"syn-v{i:03d}",
+                "trial_index": k,
+                "reward": r[k],
+                "feasible": bool(f[k]),
+                "wall_time_s": 0.0,
+                "failure_reason": "",
+            }
             row.update({f"v:v{j}": v[j] for j in range(d_v)})
             row.update({f"theta:t{j}": T[k, j] for j in range(d_theta)})
             rows.append(row)
@@ -151,9 +176,19 @@ def real_campaign_figures(quick: bool) -> tuple[list[Figure], Dataset, PerF]:
         if _same(gp, RewardGP()):
             default_model = model
         r2, r2_feasible, bacc = cross_validate(data, gp)
-        out.append(Figure("perf", f"real obstacle campaign: train {name}, {len(data.table)} points", wall, wall, wall, "s", 1,
-                          f"CPU {cpu:.2f} s; leave-4-variations-out x{N_FOLDS}: R2 {r2:.3f}, R2 feasible {r2_feasible:.3f}, "
-                          f"feasibility balanced acc {bacc:.3f}; budget 7 s"))
+        out.append(
+            Figure(
+                "perf",
+                f"real obstacle campaign: train {name}, {len(data.table)} points",
+                wall,
+                wall,
+                wall,
+                "s",
+                1,
+                f"CPU {cpu:.2f} s; leave-4-variations-out x{N_FOLDS}: R2 {r2:.3f}, R2 feasible {r2_feasible:.3f}, "
+                f"feasibility balanced acc {bacc:.3f}; budget 7 s",
+            )
+        )
     return out, data, default_model
 
 
@@ -171,8 +206,18 @@ def synthetic_size_figures(quick: bool) -> list[Figure]:
             model, wall, cpu = _timed_fit(PerF(reward_model=gp), data)
             r2 = r2_score(rh, model.predict_reward(Th, Vh))
             bacc = balanced_accuracy_score(fh, model.predict_feasible(Th, Vh))
-            out.append(Figure("perf", f"synthetic: train {name}, {n_var} variations = {len(data.table)} points", wall, wall, wall, "s", 1,
-                              f"CPU {cpu:.2f} s; held-out R2 {r2:.3f}, feasibility balanced acc {bacc:.3f}"))
+            out.append(
+                Figure(
+                    "perf",
+                    f"synthetic: train {name}, {n_var} variations = {len(data.table)} points",
+                    wall,
+                    wall,
+                    wall,
+                    "s",
+                    1,
+                    f"CPU {cpu:.2f} s; held-out R2 {r2:.3f}, feasibility balanced acc {bacc:.3f}",
+                )
+            )
     return out
 
 
@@ -181,7 +226,10 @@ def fit_methods_figure(data: Dataset) -> Figure:
     t0 = time.perf_counter()
     methods = fit_methods(data, names)
     wall = time.perf_counter() - t0
-    parts = ", ".join(f"{n} {s:.2f} s" + (f" (shares {methods.shared[n]}'s fit)" if n in methods.shared else "") for n, s in methods.fit_times.items())
+    parts = ", ".join(
+        f"{n} {s:.2f} s" + (f" (shares {methods.shared[n]}'s fit)" if n in methods.shared else "")
+        for n, s in methods.fit_times.items()
+    )
     return Figure("perf", f"real obstacle campaign: fit_methods, {', '.join(names)}", wall, wall, wall, "s", 1, parts)
 
 
@@ -196,7 +244,9 @@ def query_figures(model: PerF, label: str, budget_ms: int, n_tests: int, seed: i
         runs = tests if optimizer == "lbfgs" else tests[: max(1, len(tests) // 2)]
         m.query(runs[0])
         times = np.array([m.query(v).wall_time for v in runs]) * 1e3
-        out.append(samples_figure("perf", f"query {mode} / {optimizer}, {label}", times, "ms", f"budget {budget_ms} ms"))
+        out.append(
+            samples_figure("perf", f"query {mode} / {optimizer}, {label}", times, "ms", f"budget {budget_ms} ms")
+        )
     return out
 
 

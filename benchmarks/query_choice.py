@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import dataclasses
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -37,8 +36,11 @@ from btmg_oc.learn import Dataset
 from btmg_oc.perf import NearestNeighbor, PerF, RewardGP
 
 MUS = ("range", "std", "0.5*std", "2*std")
-GUARDS = {"off": {"reward_cap": None}, "cap": {"reward_cap": "observed"},
-          "cap+LCB": {"reward_cap": "observed", "kappa_select": 1.0}}
+GUARDS = {
+    "off": {"reward_cap": None},
+    "cap": {"reward_cap": "observed"},
+    "cap+LCB": {"reward_cap": "observed", "kappa_select": 1.0},
+}
 MODES = ("paper", "smooth")
 THRESHOLDS = (0.0,)  # SVM margin thresholds (`PerF(margin_threshold=...)`)
 REFERENCES = ("nn (nearest training θ*)", "own θ* (held-out campaign)")
@@ -46,9 +48,18 @@ REFERENCES = ("nn (nearest training θ*)", "own θ* (held-out campaign)")
 
 def settings_grid(mus=MUS, guards=GUARDS, modes=MODES, thresholds=THRESHOLDS) -> dict[str, dict]:
     """label -> PerF query settings, for every (mode, mu, guard, margin threshold)."""
-    return {f"{mode}, mu={mu}, guard={g}" + (f", margin>{m:g}" if len(thresholds) > 1 or m else ""):
-            {"mode": mode, "mu": mu, "margin_threshold": float(m), **params}
-            for mode in modes for mu in mus for g, params in guards.items() for m in thresholds}
+    return {
+        f"{mode}, mu={mu}, guard={g}" + (f", margin>{m:g}" if len(thresholds) > 1 or m else ""): {
+            "mode": mode,
+            "mu": mu,
+            "margin_threshold": float(m),
+            **params,
+        }
+        for mode in modes
+        for mu in mus
+        for g, params in guards.items()
+        for m in thresholds
+    }
 
 
 def fold_of_variation(dataset: Dataset, folds: int) -> dict[int, int]:
@@ -59,8 +70,13 @@ def fold_of_variation(dataset: Dataset, folds: int) -> dict[int, int]:
     return {int(v): i % folds for i, v in enumerate(ids)}
 
 
-def cross_query(dataset: Dataset, folds: int = 5, settings: dict[str, dict] | None = None,
-                progress: bool = True, reward_model: RewardGP | None = None) -> tuple[list[dict], dict[str, float]]:
+def cross_query(
+    dataset: Dataset,
+    folds: int = 5,
+    settings: dict[str, dict] | None = None,
+    progress: bool = True,
+    reward_model: RewardGP | None = None,
+) -> tuple[list[dict], dict[str, float]]:
     """Rows (one per setting and held-out variation: setting, fold, variation, v, theta,
     predicted_reward, predicted_feasible, query_ms) and the pooled held-out model scores
     (r2, r2_feasible, balanced_accuracy)."""
@@ -93,13 +109,25 @@ def cross_query(dataset: Dataset, folds: int = 5, settings: dict[str, dict] | No
             answers[REFERENCES[0]] = (nn.query(v).theta, time.perf_counter() - t0)
             answers[REFERENCES[1]] = (own[j], 0.0)
             for label, (theta, wall) in answers.items():
-                rows.append({"setting": label, "fold": k, "variation": j, "v": v, "theta": np.asarray(theta, dtype=float),
-                             "predicted_reward": float(base.predict_reward(theta, v)[0]),
-                             "predicted_feasible": bool(base.predict_feasible(theta, v)[0]), "query_ms": 1e3 * wall})
+                rows.append(
+                    {
+                        "setting": label,
+                        "fold": k,
+                        "variation": j,
+                        "v": v,
+                        "theta": np.asarray(theta, dtype=float),
+                        "predicted_reward": float(base.predict_reward(theta, v)[0]),
+                        "predicted_feasible": bool(base.predict_feasible(theta, v)[0]),
+                        "query_ms": 1e3 * wall,
+                    }
+                )
                 bar.update(1)
     bar.close()
-    scores = {"r2": float(r2_score(r, pred_r)), "r2_feasible": float(r2_score(r[f], pred_r[f])) if f.sum() > 1 else float("nan"),
-              "balanced_accuracy": float(balanced_accuracy_score(f, pred_f))}
+    scores = {
+        "r2": float(r2_score(r, pred_r)),
+        "r2_feasible": float(r2_score(r[f], pred_r[f])) if f.sum() > 1 else float("nan"),
+        "balanced_accuracy": float(balanced_accuracy_score(f, pred_f)),
+    }
     return rows, scores
 
 
@@ -131,7 +159,15 @@ def simulate(rows: list[dict], task_name: str, workers: int = 1, progress: bool 
     jobs = list(keys.values())
     if workers > 1:
         with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, initargs=(task_name,)) as pool:
-            results = list(tqdm(pool.map(_simulate, jobs, chunksize=4), total=len(jobs), desc="episodes", unit="episode", disable=not progress))
+            results = list(
+                tqdm(
+                    pool.map(_simulate, jobs, chunksize=4),
+                    total=len(jobs),
+                    desc="episodes",
+                    unit="episode",
+                    disable=not progress,
+                )
+            )
     else:
         _init_worker(task_name)
         results = [_simulate(job) for job in tqdm(jobs, desc="episodes", unit="episode", disable=not progress)]
@@ -147,16 +183,23 @@ def summarise(rows: list[dict]) -> list[dict]:
     out = []
     for label in dict.fromkeys(r["setting"] for r in rows):
         mine = [r for r in rows if r["setting"] == label]
-        s = {"setting": label, "answers": len(mine),
-             "predicted_feasible": float(np.mean([r["predicted_feasible"] for r in mine])),
-             "median_predicted_reward": float(np.median([r["predicted_reward"] for r in mine])),
-             "median_query_ms": float(np.median([r["query_ms"] for r in mine]))}
+        s = {
+            "setting": label,
+            "answers": len(mine),
+            "predicted_feasible": float(np.mean([r["predicted_feasible"] for r in mine])),
+            "median_predicted_reward": float(np.median([r["predicted_reward"] for r in mine])),
+            "median_query_ms": float(np.median([r["query_ms"] for r in mine])),
+        }
         if "true_reward" in mine[0]:
             ran = [r for r in mine if np.isfinite(r["true_reward"])]
-            s.update({"episodes": len(ran),
-                      "success": float(np.mean([r["true_feasible"] for r in ran])) if ran else float("nan"),
-                      "median_true_reward": float(np.median([r["true_reward"] for r in ran])) if ran else float("nan"),
-                      "mean_true_reward": float(np.mean([r["true_reward"] for r in ran])) if ran else float("nan")})
+            s.update(
+                {
+                    "episodes": len(ran),
+                    "success": float(np.mean([r["true_feasible"] for r in ran])) if ran else float("nan"),
+                    "median_true_reward": float(np.median([r["true_reward"] for r in ran])) if ran else float("nan"),
+                    "mean_true_reward": float(np.mean([r["true_reward"] for r in ran])) if ran else float("nan"),
+                }
+            )
         out.append(s)
     return out
 
@@ -168,10 +211,20 @@ def markdown(summary: list[dict], header: str) -> str:
         cols += ["episodes", "true success", "median true reward", "mean true reward"]
     lines = [header, "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for s in summary:
-        cells = [s["setting"], str(s["answers"]), f"{s['predicted_feasible']:.2f}", f"{s['median_predicted_reward']:.0f}",
-                 f"{s['median_query_ms']:.1f}"]
+        cells = [
+            s["setting"],
+            str(s["answers"]),
+            f"{s['predicted_feasible']:.2f}",
+            f"{s['median_predicted_reward']:.0f}",
+            f"{s['median_query_ms']:.1f}",
+        ]
         if simulated:
-            cells += [str(s["episodes"]), f"{s['success']:.2f}", f"{s['median_true_reward']:.0f}", f"{s['mean_true_reward']:.0f}"]
+            cells += [
+                str(s["episodes"]),
+                f"{s['success']:.2f}",
+                f"{s['median_true_reward']:.0f}",
+                f"{s['mean_true_reward']:.0f}",
+            ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -186,24 +239,31 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES, help="PerF modes of the grid")
     parser.add_argument("--mus", nargs="+", default=list(MUS), help="mu settings of the grid (PerF's forms)")
     parser.add_argument("--guards", nargs="+", default=list(GUARDS), choices=list(GUARDS), help="guards of the grid")
-    parser.add_argument("--thresholds", nargs="+", type=float, default=list(THRESHOLDS), help="SVM margin thresholds of the grid")
+    parser.add_argument(
+        "--thresholds", nargs="+", type=float, default=list(THRESHOLDS), help="SVM margin thresholds of the grid"
+    )
     parser.add_argument("--clip-quantile", type=float, help="the reward GP's clip_quantile (default: RewardGP's)")
     args = parser.parse_args(argv)
     if args.workers < 1:
         parser.error("--workers: expected an integer >= 1")
     data = Dataset.load(args.dataset)
     t0 = time.perf_counter()
-    grid = settings_grid(tuple(args.mus), {g: GUARDS[g] for g in args.guards}, tuple(args.modes), tuple(args.thresholds))
+    grid = settings_grid(
+        tuple(args.mus), {g: GUARDS[g] for g in args.guards}, tuple(args.modes), tuple(args.thresholds)
+    )
     gp = None if args.clip_quantile is None else RewardGP(clip_quantile=args.clip_quantile)
     rows, scores = cross_query(data, args.folds, grid, reward_model=gp)
     if args.simulate:
         simulate(rows, data.task, args.workers)
     n_var = data.table["variation_index"].nunique()
     r = data.reward
-    header = (f"PerF query settings on {args.dataset.name} (task {data.task}, {len(r)} points, {n_var} variations), "
-              f"leave-{n_var // args.folds}-variations-out x{args.folds} ({time.perf_counter() - t0:.0f} s). "
-              f"Held-out GP R2 {scores['r2']:.3f} (feasible points {scores['r2_feasible']:.3f}), SVM balanced accuracy "
-              f"{scores['balanced_accuracy']:.3f}. Training rewards: max {r.max():.0f}, std {r.std():.0f}, range {np.ptp(r):.0f}.")
+    header = (
+        f"PerF query settings on {args.dataset.name} (task {data.task}, {len(r)} points, {n_var} variations), "
+        f"leave-{n_var // args.folds}-variations-out x{args.folds} ({time.perf_counter() - t0:.0f} s). "
+        f"Held-out GP R2 {scores['r2']:.3f} (feasible points {scores['r2_feasible']:.3f}), SVM balanced accuracy "
+        f"{scores['balanced_accuracy']:.3f}. Training rewards: max {r.max():.0f}, std {r.std():.0f}, "
+        f"range {np.ptp(r):.0f}."
+    )
     command = "python -m benchmarks.query_choice " + " ".join(argv if argv is not None else sys.argv[1:])
     table = markdown(summarise(rows), header) + f"\n\nCommand: `{command}`.\n"
     print(table)

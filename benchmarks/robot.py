@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 from benchmarks.harness import Figure, timed_figure
-from btmg_oc.robot import IIWA_READY_POSTURE, InverseKinematics, forward_kinematics_function, frame_jacobian_function, load_robot
+from btmg_oc.robot import (
+    IIWA_READY_POSTURE,
+    InverseKinematics,
+    forward_kinematics_function,
+    frame_jacobian_function,
+    load_robot,
+)
 
 
 def figures(quick: bool = False) -> list[Figure]:
@@ -34,8 +40,18 @@ def figures(quick: bool = False) -> list[Figure]:
         ik.solve(target.translation, target.rotation)
 
     out.append(
-        timed_figure("robot", "IK full pose, random reachable target", solve_full, m - 3, unit="ms", note="from the posture, with restarts")
+        timed_figure(
+            "robot",
+            "IK full pose, random reachable target",
+            solve_full,
+            m - 3,
+            unit="ms",
+            note="from the posture, with restarts",
+        )
     )
-    out.append(timed_figure("robot", "IK tool down, table-top target", lambda: ik.solve(next(it_down), "down"), m - 3, unit="ms"))
+    out.append(
+        timed_figure(
+            "robot", "IK tool down, table-top target", lambda: ik.solve(next(it_down), "down"), m - 3, unit="ms"
+        )
+    )
     return out
-

@@ -28,7 +28,6 @@ trials (the sum of their `wall_time_s`, which survives a resume).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import shlex
 import sys
 import tempfile
@@ -40,12 +39,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from benchmarks.harness import emit
 from btmg_oc.learn import Dataset
 from btmg_oc.learn.bo import BOSettings
-from btmg_oc.seeds import derived_seed
 from btmg_oc.learn.campaign import _one_thread_per_worker, run_campaign
+from btmg_oc.seeds import derived_seed
 from btmg_oc.tasks import get_task
-from benchmarks.harness import emit
 
 SETTINGS = ("nominal", "reality", "reality xR", "nominal xR")  # (a), (b), (c), (d)
 
@@ -92,8 +91,16 @@ def _evaluate_job(args: tuple[str, int, int, np.ndarray, np.ndarray, int, int]) 
 def train(name: str, variations: np.ndarray, k: int, args, storage: Path) -> tuple[Dataset, float]:
     settings = BOSettings(n_iterations=args.iterations, n_startup=args.startup, sampler="gp", rollouts=k)
     t0 = time.perf_counter()
-    run_campaign(name, variations, storage=storage, executor="local",
-                 workers=args.workers, seed=args.seed, settings=settings, progress=True)
+    run_campaign(
+        name,
+        variations,
+        storage=storage,
+        executor="local",
+        workers=args.workers,
+        seed=args.seed,
+        settings=settings,
+        progress=True,
+    )
     wall = time.perf_counter() - t0
     ds = Dataset.from_storage(storage, task=name)
     # A journal run further before (more iterations) keeps its extra trials: use the first ones.
@@ -119,19 +126,32 @@ def run(args) -> dict:
         if V.shape[0] != len(variations) or not np.allclose(V, variations):
             raise SystemExit(f"{storage}: its variations differ from this command's; use another --storage-dir")
         counts = ds.table.groupby("variation_index").agg(trials=("reward", "size"), feasible=("feasible", "sum"))
-        best_reward = [float(ds.table[(ds.table.variation_index == i) & (ds.table.feasible == f)]["reward"].max())
-                       for i, f in enumerate(found)]
+        best_reward = [
+            float(ds.table[(ds.table.variation_index == i) & (ds.table.feasible == f)]["reward"].max())
+            for i, f in enumerate(found)
+        ]
         per_k[k] = {
-            "storage": str(storage), "bo_wall_s": wall, "trial_time_s": float(ds.table["wall_time_s"].sum()),
-            "theta_star": theta_star, "found": found, "trials": counts["trials"].tolist(),
-            "feasible_trials": counts["feasible"].tolist(), "best_training_reward": best_reward, "eval": {},
+            "storage": str(storage),
+            "bo_wall_s": wall,
+            "trial_time_s": float(ds.table["wall_time_s"].sum()),
+            "theta_star": theta_star,
+            "found": found,
+            "trials": counts["trials"].tolist(),
+            "feasible_trials": counts["feasible"].tolist(),
+            "best_training_reward": best_reward,
+            "eval": {},
         }
-        jobs += [(args.task, k, i, theta_star[i], variations[i], args.eval_seed, args.eval_rollouts) for i in range(len(variations))]
+        jobs += [
+            (args.task, k, i, theta_star[i], variations[i], args.eval_seed, args.eval_rollouts)
+            for i in range(len(variations))
+        ]
     t0 = time.perf_counter()
     n_episodes = len(jobs) * (2 + 2 * args.eval_rollouts)
     with tqdm(total=len(jobs), desc=f"evaluate θ* ({n_episodes} episodes)", unit="θ*") as bar:
         if args.workers > 1:
-            with ProcessPoolExecutor(max_workers=args.workers, mp_context=get_context("spawn"), initializer=_one_thread_per_worker) as pool:
+            with ProcessPoolExecutor(
+                max_workers=args.workers, mp_context=get_context("spawn"), initializer=_one_thread_per_worker
+            ) as pool:
                 for k, i, out in pool.map(_evaluate_job, jobs):
                     per_k[k]["eval"][i] = out
                     bar.update()
@@ -140,8 +160,14 @@ def run(args) -> dict:
                 k, i, out = _evaluate_job(job)
                 per_k[k]["eval"][i] = out
                 bar.update()
-    return {"variations": variations, "per_k": per_k, "eval_wall_s": time.perf_counter() - t0, "storage_dir": str(storage_dir),
-            "theta_names": task.parameter_space.names, "variation_names": task.variation_space.names}
+    return {
+        "variations": variations,
+        "per_k": per_k,
+        "eval_wall_s": time.perf_counter() - t0,
+        "storage_dir": str(storage_dir),
+        "theta_names": task.parameter_space.names,
+        "variation_names": task.variation_space.names,
+    }
 
 
 def _pct(x) -> str:
@@ -158,7 +184,7 @@ def report(res: dict, args, command: str, total_wall: float) -> str:
     per_k = res["per_k"]
     n = len(res["variations"])
     lines = [
-        f"# Rollouts in training: does K carry to \"reality\"? ({args.task})",
+        f'# Rollouts in training: does K carry to "reality"? ({args.task})',
         "",
         f"Command: `{command}` ({_fmt_s(total_wall)} wall in all: BO and evaluation).",
         "",
@@ -168,7 +194,8 @@ def report(res: dict, args, command: str, total_wall: float) -> str:
         f"(b) reality K = 1, (c) reality with {R} rollouts (randomised starts, success = all {R} feasible), "
         f"(d) nominal with {R} rollouts (the training distribution of K > 1; same start draws as (c)).",
         "",
-        f"| K (training) | θ* feasible in training | success (a) nominal | success (b) reality | success (c) reality ×{R} | "
+        "| K (training) | θ* feasible in training | success (a) nominal | success (b) reality | "
+        f"success (c) reality ×{R} | "
         f"rollouts feasible (c) | success (d) nominal ×{R} | rollouts feasible (d) | "
         f"median pos. err. (a) / (b) / (c) / (c) worst, mm | median ori. err. (a) / (b) / (c), deg | "
         f"training wall: BO this run / trial episodes |",
@@ -177,7 +204,7 @@ def report(res: dict, args, command: str, total_wall: float) -> str:
     for k, d in per_k.items():
         ev = [d["eval"][i] for i in range(n)]
 
-        def col(setting, key):
+        def col(setting, key, ev=ev):
             return [e[setting][key] for e in ev]
 
         rf_c = [f for e in ev for f in e["reality xR"]["rollout_feasible"]]
@@ -186,25 +213,38 @@ def report(res: dict, args, command: str, total_wall: float) -> str:
         ori_c = [p for e in ev for p in e["reality xR"]["rollout_orientation_error_deg"]]
         worst_c = [max(e["reality xR"]["rollout_position_error_m"]) for e in ev]
         pos = "{:.1f} / {:.1f} / {:.1f} / {:.1f}".format(
-            1e3 * np.median(col("nominal", "position_error_m")), 1e3 * np.median(col("reality", "position_error_m")),
-            1e3 * np.median(pos_c), 1e3 * np.median(worst_c))
+            1e3 * np.median(col("nominal", "position_error_m")),
+            1e3 * np.median(col("reality", "position_error_m")),
+            1e3 * np.median(pos_c),
+            1e3 * np.median(worst_c),
+        )
         ori = "{:.1f} / {:.1f} / {:.1f}".format(
-            np.median(col("nominal", "orientation_error_deg")), np.median(col("reality", "orientation_error_deg")), np.median(ori_c))
+            np.median(col("nominal", "orientation_error_deg")),
+            np.median(col("reality", "orientation_error_deg")),
+            np.median(ori_c),
+        )
         lines.append(
-            f"| {k} | {int(np.sum(d['found']))}/{n} | {_pct(col('nominal', 'feasible'))} | {_pct(col('reality', 'feasible'))} | "
-            f"{_pct(col('reality xR', 'feasible'))} | {_pct(rf_c)} | {_pct(col('nominal xR', 'feasible'))} | {_pct(rf_d)} | "
+            f"| {k} | {int(np.sum(d['found']))}/{n} | {_pct(col('nominal', 'feasible'))} | "
+            f"{_pct(col('reality', 'feasible'))} | "
+            f"{_pct(col('reality xR', 'feasible'))} | {_pct(rf_c)} | "
+            f"{_pct(col('nominal xR', 'feasible'))} | {_pct(rf_d)} | "
             f"{pos} | {ori} | {_fmt_s(d['bo_wall_s'])} / {_fmt_s(d['trial_time_s'])} |"
         )
     lines += [
         "",
-        f"Position errors of (c) are the median over all {n} × {R} rollouts; \"worst\" is the median over the variations "
-        "of each θ*'s worst rollout. Feasible: within 11 mm and 30° of the goal, 15 mm under \"reality\" "
+        f'Position errors of (c) are the median over all {n} × {R} rollouts; "worst" is the median over the variations '
+        'of each θ*\'s worst rollout. Feasible: within 11 mm and 30° of the goal, 15 mm under "reality" '
         "(its `extra_position_tolerance`), and the tree succeeded.",
         "",
         "Per variation (position errors in mm; (c) and (d): mean reward, feasible rollouts, worst position error):",
         "",
-        "| # | " + " | ".join(res["variation_names"]) + " | K | θ* (" + ", ".join(res["theta_names"]) + ") mm | feasible trials | "
-        "(a) pos. err. | (b) pos. err. | (c) reward | (c) feasible | (c) worst | (d) reward | (d) feasible | (d) worst |",
+        "| # | "
+        + " | ".join(res["variation_names"])
+        + " | K | θ* ("
+        + ", ".join(res["theta_names"])
+        + ") mm | feasible trials | "
+        "(a) pos. err. | (b) pos. err. | (c) reward | (c) feasible | (c) worst | "
+        "(d) reward | (d) feasible | (d) worst |",
         "|---" * (len(res["variation_names"]) + 12) + "|",
     ]
     mismatches = []
@@ -216,16 +256,23 @@ def report(res: dict, args, command: str, total_wall: float) -> str:
                 mismatches.append((k, i))
             th = ", ".join(f"{1e3 * x:.1f}" for x in d["theta_star"][i]) + ("" if d["found"][i] else " (none feasible)")
             lines.append(
-                f"| {i} | " + " | ".join(f"{x:.3f}" for x in v) + f" | {k} | {th} | {d['feasible_trials'][i]}/{d['trials'][i]} | "
+                f"| {i} | "
+                + " | ".join(f"{x:.3f}" for x in v)
+                + f" | {k} | {th} | {d['feasible_trials'][i]}/{d['trials'][i]} | "
                 f"{1e3 * e['nominal']['position_error_m']:.1f} | {1e3 * e['reality']['position_error_m']:.1f} | "
-                f"{c['reward']:.2f} | {sum(c['rollout_feasible'])}/{R} | {1e3 * max(c['rollout_position_error_m']):.1f} | "
-                f"{dd['reward']:.2f} | {sum(dd['rollout_feasible'])}/{R} | {1e3 * max(dd['rollout_position_error_m']):.1f} |"
+                f"{c['reward']:.2f} | {sum(c['rollout_feasible'])}/{R} | "
+                f"{1e3 * max(c['rollout_position_error_m']):.1f} | "
+                f"{dd['reward']:.2f} | {sum(dd['rollout_feasible'])}/{R} | "
+                f"{1e3 * max(dd['rollout_position_error_m']):.1f} |"
             )
     lines += [
         "",
         f"Evaluation: {_fmt_s(res['eval_wall_s'])}. Journals: `{res['storage_dir']}`. "
-        + ("Rollout 0 of every (c) equals its (b) (same seed), as `Task.evaluate` promises."
-           if not mismatches else f"Rollout 0 of (c) DIFFERS from (b) for (K, variation) {mismatches}: a bug in the rollouts code."),
+        + (
+            "Rollout 0 of every (c) equals its (b) (same seed), as `Task.evaluate` promises."
+            if not mismatches
+            else f"Rollout 0 of (c) DIFFERS from (b) for (K, variation) {mismatches}: a bug in the rollouts code."
+        ),
         "",
     ]
     return "\n".join(lines)
@@ -237,7 +284,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--variations", type=int, default=4)
     parser.add_argument("--iterations", type=int, default=40)
     parser.add_argument("--startup", type=int, default=10)
-    parser.add_argument("--k", type=int, nargs="+", default=[1, 7], help="rollouts per trial in training, one campaign each")
+    parser.add_argument(
+        "--k", type=int, nargs="+", default=[1, 7], help="rollouts per trial in training, one campaign each"
+    )
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--seed", type=int, default=3, help="variations' LHS seed and the campaigns' seed")
     parser.add_argument("--eval-seed", type=int, default=7919, help="episode seed of every evaluation")
@@ -245,7 +294,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--storage-dir", help="folder of the journals (resumable); default a new temporary folder")
     parser.add_argument("--out", type=Path, help="also write the report to this Markdown file")
     args = parser.parse_args(argv)
-    if args.variations < 1 or args.iterations < 1 or args.startup < 1 or args.workers < 1 or args.eval_rollouts < 1 or min(args.k) < 1:
+    if (
+        args.variations < 1
+        or args.iterations < 1
+        or args.startup < 1
+        or args.workers < 1
+        or args.eval_rollouts < 1
+        or min(args.k) < 1
+    ):
         parser.error("--variations, --iterations, --startup, --workers, --eval-rollouts and every --k must be positive")
     args.k = list(dict.fromkeys(args.k))
     command = "python -m benchmarks.rollouts " + shlex.join(sys.argv[1:] if argv is None else argv)

@@ -25,26 +25,34 @@ DURATION = 12.0
 
 def reach_and_hold() -> BehaviorTree:
     return BehaviorTree(
-        Sequence("reach", children=[
-            MoveTo("first", position="0.55;0.15;0.25", tolerance=0.003),
-            MoveTo("hold", position="0.65;-0.2;0.1", hold=True),
-        ])
+        Sequence(
+            "reach",
+            children=[
+                MoveTo("first", position="0.55;0.15;0.25", tolerance=0.003),
+                MoveTo("hold", position="0.65;-0.2;0.1", hold=True),
+            ],
+        )
     )
 
 
 def push_and_hold() -> BehaviorTree:
     y = 0.07
     return BehaviorTree(
-        Sequence("push", children=[
-            MoveTo("above", position=f"0.48;{y};0.15"),
-            MoveTo("descend", position=f"0.48;{y};0.025"),
-            MoveTo("push", position=f"0.70;{y};0.025", timeout=6.0),
-            MoveTo("retreat", position=f"0.70;{y};0.15", hold=True),
-        ])
+        Sequence(
+            "push",
+            children=[
+                MoveTo("above", position=f"0.48;{y};0.15"),
+                MoveTo("descend", position=f"0.48;{y};0.025"),
+                MoveTo("push", position=f"0.70;{y};0.025", timeout=6.0),
+                MoveTo("retreat", position=f"0.70;{y};0.15", hold=True),
+            ],
+        )
     )
 
 
-PUSH_SCENE = Scene(bodies=(FreeBody("box", Box((0.15, 0.15, 0.07)), mass=2.5, position=(0.6, 0.0, 0.035), com=(0.03, 0.03, 0.0)),))
+PUSH_SCENE = Scene(
+    bodies=(FreeBody("box", Box((0.15, 0.15, 0.07)), mass=2.5, position=(0.6, 0.0, 0.035), com=(0.03, 0.03, 0.0)),)
+)
 
 
 def _episode_figures(label: str, scene: Scene, tree_factory, repeat: int, config: SimConfig) -> list[Figure]:
@@ -56,9 +64,15 @@ def _episode_figures(label: str, scene: Scene, tree_factory, repeat: int, config
         walls["stepped"].append(stepped.run(tree_factory(), duration=DURATION).wall_time)
         walls["system"].append(system.run(tree_factory(), duration=DURATION).wall_time)
         walls["open"].append(stepped.run_open_loop(DURATION))
-    note = f"dt {1e3 * config.time_step:g} ms, control {1e3 * config.control_period:g} ms, {config.contact_approximation}"
+    note = (
+        f"dt {1e3 * config.time_step:g} ms, control {1e3 * config.control_period:g} ms, {config.contact_approximation}"
+    )
     figs = []
-    for key, name in (("stepped", "episode, stepped controller"), ("system", "episode, controller as Drake system"), ("open", "Drake alone, constant input")):
+    for key, name in (
+        ("stepped", "episode, stepped controller"),
+        ("system", "episode, controller as Drake system"),
+        ("open", "Drake alone, constant input"),
+    ):
         figs.append(samples_figure("sim", f"{label}: {name}", walls[key], "s", note))
     for key in ("stepped", "system"):
         ratios = np.asarray(walls[key]) / np.asarray(walls["open"])
@@ -78,10 +92,16 @@ def figures(quick: bool = False) -> list[Figure]:
     law = ControlLaw(robot, config, reach_and_hold(), posture=IIWA_READY_POSTURE)
     q, v = IIWA_READY_POSTURE.copy(), np.zeros(7)
     counter = iter(range(10**9))
-    out.append(timed_figure("sim", "ControlLaw.step (tree + Ruckig + impedance)", lambda: law.step(next(counter) * 0.002, q, v), n))
+    out.append(
+        timed_figure(
+            "sim", "ControlLaw.step (tree + Ruckig + impedance)", lambda: law.step(next(counter) * 0.002, q, v), n
+        )
+    )
     imp = CartesianImpedanceController(robot, config.gains, posture=IIWA_READY_POSTURE)
     pose = robot.frame_pose(q)
-    out.append(timed_figure("sim", "impedance torque", lambda: imp.torque(q, v, pose.translation, pose.rotation, dt=0.002), n))
+    out.append(
+        timed_figure("sim", "impedance torque", lambda: imp.torque(q, v, pose.translation, pose.rotation, dt=0.002), n)
+    )
     gen = CartesianMotionGenerator(0.002)
     gen.reset(pose.translation, pose.rotation)
     targets = iter([pose.translation + np.array([0.2 * np.sin(k), 0.1, 0.0]) for k in range(n + 10)])
@@ -104,12 +124,27 @@ def figures(quick: bool = False) -> list[Figure]:
             pass
 
     tree = BehaviorTree(
-        ReactiveFallback("root", children=[
-            TcpNear("at_goal", point="0.7;0;0.05", distance=0.01),
-            Sequence("to_goal", children=[TcpAbove("past", axis="x", threshold=0.65), MoveTo("goal", position="0.7;0;0.05", hold=True)]),
-            Sequence("to_via2", children=[TcpAbove("high", axis="z", threshold=0.3), MoveTo("via2", position="0.6;0;0.35", hold=True)]),
-            MoveTo("via1", position="0.45;0;0.35", hold=True),
-        ]),
+        ReactiveFallback(
+            "root",
+            children=[
+                TcpNear("at_goal", point="0.7;0;0.05", distance=0.01),
+                Sequence(
+                    "to_goal",
+                    children=[
+                        TcpAbove("past", axis="x", threshold=0.65),
+                        MoveTo("goal", position="0.7;0;0.05", hold=True),
+                    ],
+                ),
+                Sequence(
+                    "to_via2",
+                    children=[
+                        TcpAbove("high", axis="z", threshold=0.3),
+                        MoveTo("via2", position="0.6;0;0.35", hold=True),
+                    ],
+                ),
+                MoveTo("via1", position="0.45;0;0.35", hold=True),
+            ],
+        ),
         motion=Fixed(),
     )
     clock = iter(range(10**9))

@@ -51,9 +51,7 @@ from tests.test_sim_episode import push_tree, test_peg_pushes_box_along_the_tabl
 
 HYDRO = "hydroelastic_with_fallback"
 # 20 targets: x in 5 steps over the table, left and right, low and high; tool down.
-REACH_TARGETS = tuple(
-    (x, y, z) for x in (0.40, 0.48, 0.56, 0.64, 0.72) for y in (-0.25, 0.25) for z in (0.08, 0.35)
-)
+REACH_TARGETS = tuple((x, y, z) for x in (0.40, 0.48, 0.56, 0.64, 0.72) for y in (-0.25, 0.25) for z in (0.08, 0.35))
 REACH_DURATION = 8.0  # s per target episode
 REACH_WINDOW = 2.0  # s, the last part of it in which the arm must be still
 STABLE_SPEED = 0.05  # rad/s
@@ -75,12 +73,22 @@ class Setting:
 DEFAULT_ROWS = (
     Setting("1/2", "1 ms plant / 2 ms control", SimConfig(time_step=0.001, control_period=0.002)),
     Setting("2/2", "2 ms / 2 ms", SimConfig(time_step=0.002, control_period=0.002)),
-    Setting("4/4-d0.5", "4 ms / 4 ms, joint damping 0.5", SimConfig(time_step=0.004, control_period=0.004), damping=0.5),
+    Setting(
+        "4/4-d0.5", "4 ms / 4 ms, joint damping 0.5", SimConfig(time_step=0.004, control_period=0.004), damping=0.5
+    ),
     Setting("4/4", "**4 ms / 4 ms, joint damping 1.0** (default)", SimConfig()),
     Setting("2/4", "2 ms plant / 4 ms control", SimConfig(time_step=0.002, control_period=0.004)),
-    Setting("2/4-d0.5", "2 ms plant / 4 ms control, joint damping 0.5",
-            SimConfig(time_step=0.002, control_period=0.004), damping=0.5),
-    Setting("hydro-2/2", "hydroelastic, SAP, 2 ms / 2 ms", SimConfig(time_step=0.002, control_period=0.002, contact_model=HYDRO)),
+    Setting(
+        "2/4-d0.5",
+        "2 ms plant / 4 ms control, joint damping 0.5",
+        SimConfig(time_step=0.002, control_period=0.004),
+        damping=0.5,
+    ),
+    Setting(
+        "hydro-2/2",
+        "hydroelastic, SAP, 2 ms / 2 ms",
+        SimConfig(time_step=0.002, control_period=0.002, contact_model=HYDRO),
+    ),
 )
 SUPPORTS_KEY = "supports"  # --rows key of the support-sphere table
 ROW_KEYS = tuple(r.key for r in DEFAULT_ROWS) + (SUPPORTS_KEY,)
@@ -142,14 +150,18 @@ def reach_summary(outcomes: list[ReachOutcome]) -> str:
     good = [o for o in outcomes if o.stable]
     bad = [o for o in outcomes if not o.stable]
     if not bad:
-        return (f"all {n} stable (last {REACH_WINDOW:g} s: ≤ {max(o.peak_speed for o in good):.1g} rad/s, "
-                f"≤ {1e3 * max(o.error for o in good):.1f} mm from the target)")
+        return (
+            f"all {n} stable (last {REACH_WINDOW:g} s: ≤ {max(o.peak_speed for o in good):.1g} rad/s, "
+            f"≤ {1e3 * max(o.error for o in good):.1f} mm from the target)"
+        )
     ends = sorted({o.ended for o in bad if o.ended != "time-out"})
     joints = sorted({o.peak_joint for o in bad})
     speeds = [o.peak_speed for o in bad]
     lo, hi = f"{min(speeds):.2g}", f"{max(speeds):.2g}"
-    text = (f"{len(bad)} of {n} not still: {lo if lo == hi else lo + '–' + hi} rad/s at the end "
-            f"(fastest joint {', '.join(f'J{j}' for j in joints)})")
+    text = (
+        f"{len(bad)} of {n} not still: {lo if lo == hi else lo + '–' + hi} rad/s at the end "
+        f"(fastest joint {', '.join(f'J{j}' for j in joints)})"
+    )
     if ends:
         text += f"; ended: {', '.join(ends)}"
     return text
@@ -251,11 +263,18 @@ def _wall_cell(times: tuple[list[float], list[float]]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.sim_sweep")
     parser.add_argument(
-        "--quick", action="store_true",
+        "--quick",
+        action="store_true",
         help="a smoke run (2 targets held 3 s, too short to settle; one push; one timing run)",
     )
-    parser.add_argument("--rows", nargs="+", choices=ROW_KEYS, default=ROW_KEYS, metavar="ROW",
-                        help=f"run only these rows: {', '.join(ROW_KEYS)} (default: all)")
+    parser.add_argument(
+        "--rows",
+        nargs="+",
+        choices=ROW_KEYS,
+        default=ROW_KEYS,
+        metavar="ROW",
+        help=f"run only these rows: {', '.join(ROW_KEYS)} (default: all)",
+    )
     args = parser.parse_args()
     quick = args.quick
     targets = REACH_TARGETS[:: len(REACH_TARGETS) // 2] if quick else REACH_TARGETS
@@ -266,7 +285,10 @@ def main() -> None:
 
     t_start = time.perf_counter()
     load_start = os.getloadavg()
-    print(f"Machine: {machine()}; load average at start {load_start[0]:.2f} (1 min), {load_start[1]:.2f} (5 min)", flush=True)
+    print(
+        f"Machine: {machine()}; load average at start {load_start[0]:.2f} (1 min), {load_start[1]:.2f} (5 min)",
+        flush=True,
+    )
 
     main_rows = []
     for s in (r for r in DEFAULT_ROWS if r.key in args.rows):
@@ -278,8 +300,12 @@ def main() -> None:
         push = [contact_test_push(push_runner, y, turn) for y, turn in pushes]
         walls = push_wall_time(make_runner(PUSH_SCENE, s.config, s.damping), repeat)
         main_rows.append((s, reach, push, walls))
-        print(f"[{s.label}: {time.perf_counter() - t0:.1f} s] {reach_summary(reach)}; "
-              + "; ".join(_push_cell(p) for p in push) + f"; {_wall_cell(walls)}", flush=True)
+        print(
+            f"[{s.label}: {time.perf_counter() - t0:.1f} s] {reach_summary(reach)}; "
+            + "; ".join(_push_cell(p) for p in push)
+            + f"; {_wall_cell(walls)}",
+            flush=True,
+        )
         for o in reach:
             if not o.stable:
                 print(f"    target {o.target}: {o.ended}, {o.peak_speed:.3g} rad/s at J{o.peak_joint}", flush=True)
@@ -292,7 +318,9 @@ def main() -> None:
             centred = plain_push(make_runner(CENTRED_BOX, config, supports=supports), 0.0)
             off = plain_push(make_runner(PUSH_SCENE, config, supports=supports), PUSHES[0][0])
             support_rows.append((label, "with" if supports else "without", rest, centred, off))
-            print(f"[{label}, {'with' if supports else 'without'} supports: {time.perf_counter() - t0:.1f} s]", flush=True)
+            print(
+                f"[{label}, {'with' if supports else 'without'} supports: {time.perf_counter() - t0:.1f} s]", flush=True
+            )
     if SUPPORTS_KEY in args.rows:
         hydro = SimConfig(time_step=0.002, control_period=0.002, contact_model=HYDRO)
         rest = resting(make_runner(PUSH_SCENE, hydro), rest_duration)
@@ -307,38 +335,56 @@ def main() -> None:
     )
     print()
     rows = "" if tuple(args.rows) == ROW_KEYS else " --rows " + " ".join(args.rows)
-    print(f"`python -m benchmarks.sim_sweep{' --quick' if quick else ''}{rows}`: {total:.0f} s; "
-          f"load average at the end {load_end[0]:.2f} (1 min), {load_end[1]:.2f} (5 min) on {os.cpu_count()} cores")
+    print(
+        f"`python -m benchmarks.sim_sweep{' --quick' if quick else ''}{rows}`: {total:.0f} s; "
+        f"load average at the end {load_end[0]:.2f} (1 min), {load_end[1]:.2f} (5 min) on {os.cpu_count()} cores"
+    )
     if main_rows:
         print()
-        print(f"| setting | reach + hold over {len(targets)} targets | {push_names} | contact test | "
-              "12 s push episode: wall (range), CPU |")
+        print(
+            f"| setting | reach + hold over {len(targets)} targets | {push_names} | contact test | "
+            "12 s push episode: wall (range), CPU |"
+        )
         print("|---|---|" + "---|" * len(pushes) + "---|---:|")
     for s, reach, push, walls in main_rows:
-        print(f"| {s.label} | {reach_summary(reach)} | " + " | ".join(_push_cell(p) for p in push)
-              + f" | {_test_cell(push)} | {_wall_cell(walls)} |")
+        print(
+            f"| {s.label} | {reach_summary(reach)} | "
+            + " | ".join(_push_cell(p) for p in push)
+            + f" | {_test_cell(push)} | {_wall_cell(walls)} |"
+        )
     if support_rows:
         _print_support_table(support_rows, rest_duration)
     med = {s.key: (np.median(w), np.median(c)) for s, _, _, (w, c) in main_rows}
     if "2/2" in med and "hydro-2/2" in med:
         point, hyd = med["2/2"], med["hydro-2/2"]
-        print(f"\nHydroelastic / point contact at 2 ms, 12 s push: wall {hyd[0] / point[0]:.2f}x, CPU {hyd[1] / point[1]:.2f}x")
+        print(
+            f"\nHydroelastic / point contact at 2 ms, 12 s push: wall {hyd[0] / point[0]:.2f}x, "
+            f"CPU {hyd[1] / point[1]:.2f}x"
+        )
     if "2/2" in med and "4/4" in med:
         point, chosen = med["2/2"], med["4/4"]
-        print(f"2 ms / 2 ms over 4 ms / 4 ms, 12 s push: wall {point[0] / chosen[0]:.2f}x, CPU {point[1] / chosen[1]:.2f}x")
+        print(
+            f"2 ms / 2 ms over 4 ms / 4 ms, 12 s push: wall {point[0] / chosen[0]:.2f}x, "
+            f"CPU {point[1] / chosen[1]:.2f}x"
+        )
 
 
 def _print_support_table(support_rows, rest_duration: float) -> None:
     print()
     print("Box resting and pushed, point contact with and without support spheres (SAP):")
     print()
-    print(f"| setting | support spheres | box z at rest, end / lowest ({rest_duration:g} s) | tilt at rest | "
-          "centred box, centred push | off-centre box, pushed 7 cm left of centre |")
+    print(
+        f"| setting | support spheres | box z at rest, end / lowest ({rest_duration:g} s) | tilt at rest | "
+        "centred box, centred push | off-centre box, pushed 7 cm left of centre |"
+    )
     print("|---|---|---|---|---|---|")
     for label, sup, (z_end, z_min, tilt, ended), centred, off in support_rows:
-        print(f"| {label} | {sup} | {1e3 * z_end:.2f} / {1e3 * z_min:.2f} mm{' — ' + ended if ended else ''} | {tilt:.2f}° | "
-              f"{_push_cell(centred)}{'' if centred.passed else ' — ' + centred.failure} | "
-              f"{_push_cell(off)}{'' if off.passed else ' — ' + off.failure} |")
+        print(
+            f"| {label} | {sup} | {1e3 * z_end:.2f} / {1e3 * z_min:.2f} mm{' — ' + ended if ended else ''} | "
+            f"{tilt:.2f}° | "
+            f"{_push_cell(centred)}{'' if centred.passed else ' — ' + centred.failure} | "
+            f"{_push_cell(off)}{'' if off.passed else ' — ' + off.failure} |"
+        )
 
 
 if __name__ == "__main__":

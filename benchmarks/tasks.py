@@ -76,11 +76,23 @@ def _rows(name: str, task: Task, shift: str | None, repeat: int, full: bool) -> 
     else:
         label = "reference θ"
         note = f"{limit}; this run stops at success; feasible {sum(r.feasible for r in results)}/{repeat}"
-    out = [samples_figure("tasks", f"{name} episode, {label}, {setting}, {np.median(simulated):.2f} s simulated", walls, "s", note)]
+    out = [
+        samples_figure(
+            "tasks", f"{name} episode, {label}, {setting}, {np.median(simulated):.2f} s simulated", walls, "s", note
+        )
+    ]
     if full:
         per = walls / simulated
-        per_note = f"budget {budget / task.duration:.4g} s/s ({budget:g} s / {task.duration:g} s)" if budget is not None else "no budget"
-        out.append(samples_figure("tasks", f"{name} episode, {label}, {setting}: wall per simulated second", per, "s/s", per_note))
+        per_note = (
+            f"budget {budget / task.duration:.4g} s/s ({budget:g} s / {task.duration:g} s)"
+            if budget is not None
+            else "no budget"
+        )
+        out.append(
+            samples_figure(
+                "tasks", f"{name} episode, {label}, {setting}: wall per simulated second", per, "s/s", per_note
+            )
+        )
     return out
 
 

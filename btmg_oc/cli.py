@@ -63,8 +63,8 @@ def cmd_ik(args: argparse.Namespace) -> int:
 
 def cmd_study(args: argparse.Namespace) -> int:
     from btmg_oc.study.config import StudyConfig, load_config
-    from btmg_oc.tasks.registry import available_tasks
     from btmg_oc.study.protocol import run_study
+    from btmg_oc.tasks.registry import available_tasks
 
     config = load_config(args.config) if args.config else StudyConfig()
     if args.task != "all":
@@ -90,8 +90,10 @@ def cmd_study(args: argparse.Namespace) -> int:
         return 0
     print((run.out / "table1.md").read_text())
     print((run.out / "timing.md").read_text())
-    print(f"{len(run.episodes)} episodes in {run.out} ({run.wall_time:.0f} s): episodes.parquet/.csv, table1.md/.tex, "
-          "*_boxplots.png/.svg, timing.md/.csv, machine.json")
+    print(
+        f"{len(run.episodes)} episodes in {run.out} ({run.wall_time:.0f} s): episodes.parquet/.csv, table1.md/.tex, "
+        "*_boxplots.png/.svg, timing.md/.csv, machine.json"
+    )
     return 0
 
 
@@ -103,10 +105,18 @@ def cmd_demo(args: argparse.Namespace) -> int:
         if value is not None and value < 1:
             raise BtmgError(f"--{name}: expected a positive integer, got {value}")
     if not args.from_scratch and (args.train is not None or args.iterations is not None):
-        raise BtmgError("--train/--iterations: only with --from-scratch (the default demo uses the shipped 20 x 120 dataset)")
+        raise BtmgError(
+            "--train/--iterations: only with --from-scratch (the default demo uses the shipped 20 x 120 dataset)"
+        )
     settings = demo_settings_from_env(
-        task=args.task, from_scratch=args.from_scratch, n_train=args.train or 4, n_iterations=args.iterations or 25,
-        n_test=args.test, seed=args.seed, out=args.out, workers=args.workers,
+        task=args.task,
+        from_scratch=args.from_scratch,
+        n_train=args.train or 4,
+        n_iterations=args.iterations or 25,
+        n_test=args.test,
+        seed=args.seed,
+        out=args.out,
+        workers=args.workers,
     )
     run_demo(settings, progress=not args.quiet)
     return 0
@@ -179,7 +189,11 @@ def cmd_episode(args: argparse.Namespace) -> int:
     print("theta:     " + ", ".join(f"{n}={x:g}" for n, x in zip(task.parameter_space.names, result.theta)))
     ep = result.episode
     first = " (rollout 0)" if result.rollouts else ""
-    print(f"episode{first}:{' ' if first else '   '}{'success' if ep.success else 'failed (' + str(ep.failure_reason) + ')'}: {ep.detail}; wall {ep.wall_time:.2f} s")
+    print(
+        f"episode{first}:{' ' if first else '   '}"
+        f"{'success' if ep.success else 'failed (' + str(ep.failure_reason) + ')'}: "
+        f"{ep.detail}; wall {ep.wall_time:.2f} s"
+    )
     _print_rollouts(result)
     for name, value in result.metrics.items():
         print(f"  {name:<24} {value:.6g}")
@@ -210,7 +224,9 @@ def _read_variations(path: str, task) -> np.ndarray:
     except (ValueError, KeyError, TypeError) as exc:
         raise BtmgError(f"--variations-file {path}: expected {form} ({exc})") from None
     if V.ndim != 2 or V.shape[0] == 0 or V.shape[1] != len(names):
-        raise BtmgError(f"--variations-file {path}: expected {form}, one or more rows of {len(names)} values, got shape {V.shape}")
+        raise BtmgError(
+            f"--variations-file {path}: expected {form}, one or more rows of {len(names)} values, got shape {V.shape}"
+        )
     return V
 
 
@@ -229,14 +245,28 @@ def cmd_learn(args: argparse.Namespace) -> int:
     executor = "dask" if (args.scheduler or args.dask) else ("serial" if args.workers == 1 else "local")
     settings = BOSettings(n_iterations=args.iterations, n_startup=args.startup, sampler=args.sampler, rollouts=rollouts)
     result = run_campaign(
-        args.task, V, storage=args.storage, executor=executor,
-        workers=args.workers, scheduler=args.scheduler, seed=args.seed, settings=settings, progress=not args.quiet,
+        args.task,
+        V,
+        storage=args.storage,
+        executor=executor,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        seed=args.seed,
+        settings=settings,
+        progress=not args.quiet,
     )
-    print(f"{len(result.variations)} variations x {args.iterations} iterations in {result.wall_time:.1f} s -> {args.storage}")
+    print(
+        f"{len(result.variations)} variations x {args.iterations} iterations in {result.wall_time:.1f} s "
+        f"-> {args.storage}"
+    )
     print(f"{'study':<16}{'feasible':>10}{'best reward':>14}  best theta")
     for r in result.variations:
         flag = "" if r.best_feasible else " (none feasible)"
-        print(f"{r.study_name:<16}{r.n_feasible:>6}/{r.n_trials:<4}{r.best_reward:>13.1f}  " + " ".join(f"{x:.4f}" for x in r.best_theta) + flag)
+        print(
+            f"{r.study_name:<16}{r.n_feasible:>6}/{r.n_trials:<4}{r.best_reward:>13.1f}  "
+            + " ".join(f"{x:.4f}" for x in r.best_theta)
+            + flag
+        )
     return 0
 
 
@@ -254,18 +284,24 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from btmg_oc.learn import Dataset
     from btmg_oc.perf import save_model
     from btmg_oc.perf.methods import CAMPAIGN_METHODS, fit_methods
 
-    from pathlib import Path
-
     out = Path(args.out)  # checked before fitting, which takes a while
     if out.is_dir() or not out.parent.is_dir():
-        raise BtmgError(f"--out: expected a model file path in an existing folder, got {args.out!r}"
-                        + (": it is a folder" if out.is_dir() else f": no folder {str(out.parent)!r}"))
+        raise BtmgError(
+            f"--out: expected a model file path in an existing folder, got {args.out!r}"
+            + (": it is a folder" if out.is_dir() else f": no folder {str(out.parent)!r}")
+        )
     source = Path(args.storage)
-    data = Dataset.load(source) if source.suffix in (".parquet", ".csv") else Dataset.from_storage(args.storage, task=args.task)
+    data = (
+        Dataset.load(source)
+        if source.suffix in (".parquet", ".csv")
+        else Dataset.from_storage(args.storage, task=args.task)
+    )
     names = CAMPAIGN_METHODS if args.method == "all" else (args.method,)
     methods = fit_methods(data, names)
     save_model(methods, args.out)
@@ -289,7 +325,10 @@ def cmd_query(args: argparse.Namespace) -> int:
     missing = [n for n in names if n not in given]
     unknown = [n for n in given if n not in names]
     if unknown or missing:
-        raise BtmgError(f"--variation: expected values for {', '.join(names)}" + (f"; unknown {unknown[0]!r}" if unknown else f"; missing {missing[0]!r}"))
+        raise BtmgError(
+            f"--variation: expected values for {', '.join(names)}"
+            + (f"; unknown {unknown[0]!r}" if unknown else f"; missing {missing[0]!r}")
+        )
     v = np.array([given[n] for n in names])
     kwargs = {"optimizer": args.optimizer} if args.optimizer else {}
     q = model.query(v, **kwargs)
@@ -297,26 +336,37 @@ def cmd_query(args: argparse.Namespace) -> int:
 
     task = get_task(methods.task_)
     units = {p.name: p.unit for p in task.parameter_space.extrinsic}
-    print(f"{q.method}: theta for " + ", ".join(f"{n}={x:g}" for n, x in zip(names, v)) + f" ({1e3 * q.wall_time:.1f} ms)")
+    print(
+        f"{q.method}: theta for " + ", ".join(f"{n}={x:g}" for n, x in zip(names, v)) + f" ({1e3 * q.wall_time:.1f} ms)"
+    )
     for n, x in zip(model.theta_names_, q.theta):
         print(f"  {n:<18} {x: .5f} {units.get(n, '')}")
     if q.predicted_reward is not None:
-        print(f"predicted reward {q.predicted_reward:.2f}, predicted feasible {'yes' if q.predicted_feasible else 'no'}")
+        print(
+            f"predicted reward {q.predicted_reward:.2f}, predicted feasible {'yes' if q.predicted_feasible else 'no'}"
+        )
     if args.simulate or args.record:
         result = task.evaluate(q.theta, v, seed=args.seed, record=args.record, **rollouts)
-        print(f"simulated: {result.episode.detail}; reward {result.reward:.2f}, feasible {'yes' if result.feasible else 'no'}")
+        print(
+            f"simulated: {result.episode.detail}; reward {result.reward:.2f}, "
+            f"feasible {'yes' if result.feasible else 'no'}"
+        )
         _print_rollouts(result)
         for name, value in result.metrics.items():
             print(f"  {name:<24} {value:.6g}")
     return 0
 
 
-_ROLLOUTS_HELP = ("rollout 0 as without, 1..K-1 with the task's start randomisation; mean reward, feasible only if all are "
-                  "(default 1)")
+_ROLLOUTS_HELP = (
+    "rollout 0 as without, 1..K-1 with the task's start randomisation; mean reward, feasible only if all are "
+    "(default 1)"
+)
 
 
 def _add_rollouts(parser: argparse.ArgumentParser, what: str) -> None:
-    parser.add_argument("--rollouts", type=int, default=1, metavar="K", help=f"{what} over K rollouts: {_ROLLOUTS_HELP}")
+    parser.add_argument(
+        "--rollouts", type=int, default=1, metavar="K", help=f"{what} over K rollouts: {_ROLLOUTS_HELP}"
+    )
 
 
 def _add_robot_and_tool(parser: argparse.ArgumentParser) -> None:
@@ -327,24 +377,39 @@ def _add_robot_and_tool(parser: argparse.ArgumentParser) -> None:
 def _add_study(sub) -> None:
     """The `study` command."""
 
-    study = sub.add_parser("study", help="the paper's protocol: campaigns, methods, episodes, Table I, box plots, timing")
+    study = sub.add_parser(
+        "study", help="the paper's protocol: campaigns, methods, episodes, Table I, box plots, timing"
+    )
     study.add_argument("task", help="obstacle, push or all (the config's tasks)")
     study.add_argument("--config", help="TOML or YAML study config (default: the paper's protocol, 5 x 20/20 x 120)")
     study.add_argument("--out", required=True, help="run folder; rerunning the same command continues it")
-    study.add_argument("--workers", type=int, help="campaign processes (default: the number of cores; 1 runs in this process)")
+    study.add_argument(
+        "--workers", type=int, help="campaign processes (default: the number of cores; 1 runs in this process)"
+    )
     study.add_argument("--scheduler", help="address of a Dask scheduler (tcp://host:8786) for the campaigns")
     study.add_argument("--quiet", action="store_true", help="no progress bars")
-    study.add_argument("--report-only", action="store_true", help="only rewrite the tables and plots from what --out holds")
+    study.add_argument(
+        "--report-only", action="store_true", help="only rewrite the tables and plots from what --out holds"
+    )
     study.set_defaults(handler=cmd_study)
 
 
 def _add_demo(sub) -> None:
     """The `demo` command."""
-    demo = sub.add_parser("demo", help="the main job: PerF and the baselines on the shipped obstacle campaign (query, simulate, table, plots)")
-    demo.add_argument("--task", default="obstacle", help="obstacle (default; the shipped dataset) or push (with --from-scratch)")
-    demo.add_argument("--from-scratch", action="store_true", help="learn the training variations by BO first, at a small scale")
+    demo = sub.add_parser(
+        "demo",
+        help="the main job: PerF and the baselines on the shipped obstacle campaign (query, simulate, table, plots)",
+    )
+    demo.add_argument(
+        "--task", default="obstacle", help="obstacle (default; the shipped dataset) or push (with --from-scratch)"
+    )
+    demo.add_argument(
+        "--from-scratch", action="store_true", help="learn the training variations by BO first, at a small scale"
+    )
     demo.add_argument("--train", type=int, help="with --from-scratch: training variations (default 4)")
-    demo.add_argument("--iterations", type=int, help="with --from-scratch: BO trials per training variation (default 25)")
+    demo.add_argument(
+        "--iterations", type=int, help="with --from-scratch: BO trials per training variation (default 25)"
+    )
     demo.add_argument("--test", type=int, help="unseen test variations (default 20; 5 with --from-scratch)")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--workers", type=int, help="campaign processes (default 2)")
@@ -366,7 +431,9 @@ def _add_ik(sub) -> None:
     # Three positionals, not one of nargs=3: argparse cannot print a tuple metavar's help.
     for axis in "xyz":
         ik.add_argument(axis, type=float, metavar=axis.upper(), help=f"TCP {axis} in world (m)")
-    ik.add_argument("--rpy", type=float, nargs=3, metavar=("R", "P", "Y"), help="TCP orientation (rad); default: tool down")
+    ik.add_argument(
+        "--rpy", type=float, nargs=3, metavar=("R", "P", "Y"), help="TCP orientation (rad); default: tool down"
+    )
     ik.add_argument("--q0", type=float, nargs="+", help="warm start (rad)")
     ik.add_argument("--seed", type=int, default=0)
     _add_robot_and_tool(ik)
@@ -384,8 +451,12 @@ def _add_episode(sub) -> None:
     """The `episode` command."""
     episode = sub.add_parser("episode", help="run one episode of a task and print its metrics")
     episode.add_argument("task", help="a task of problems/ (obstacle, push)")
-    episode.add_argument("--variation", nargs="+", metavar="NAME=VALUE", help="variation entries (default: the nominal variation)")
-    episode.add_argument("--theta", nargs="+", metavar="NAME=VALUE", help="parameter entries (default: the reference theta)")
+    episode.add_argument(
+        "--variation", nargs="+", metavar="NAME=VALUE", help="variation entries (default: the nominal variation)"
+    )
+    episode.add_argument(
+        "--theta", nargs="+", metavar="NAME=VALUE", help="parameter entries (default: the reference theta)"
+    )
     episode.add_argument("--seed", type=int, default=0)
     episode.add_argument("--shift", choices=("reality",), help="the shifted simulation")
     episode.add_argument("--record", metavar="FILE.html", help="write a Meshcat recording")
@@ -399,13 +470,21 @@ def _add_learn(sub) -> None:
     learn = sub.add_parser("learn", help="learn θ for training variations by constrained BO (a campaign)")
     learn.add_argument("task", help="a task of problems/ (obstacle, push)")
     group = learn.add_mutually_exclusive_group(required=True)
-    group.add_argument("--variations", type=int, help="number of variations, drawn by Latin hypercube sampling with --seed")
+    group.add_argument(
+        "--variations", type=int, help="number of variations, drawn by Latin hypercube sampling with --seed"
+    )
     group.add_argument("--variations-file", help="CSV (columns: the variation names) or JSON list of variations")
     learn.add_argument("--iterations", type=int, default=120, help="BO iterations per variation (default 120)")
-    learn.add_argument("--storage", required=True, help="journal file path, or an Optuna RDB URL (sqlite:///..., postgresql://...)")
-    learn.add_argument("--workers", type=int, help="worker processes (default: the number of cores; 1 runs in this process)")
+    learn.add_argument(
+        "--storage", required=True, help="journal file path, or an Optuna RDB URL (sqlite:///..., postgresql://...)"
+    )
+    learn.add_argument(
+        "--workers", type=int, help="worker processes (default: the number of cores; 1 runs in this process)"
+    )
     learn.add_argument("--scheduler", help="address of a Dask scheduler (tcp://host:8786)")
-    learn.add_argument("--dask", action="store_true", help="run on an in-process Dask LocalCluster of --workers processes")
+    learn.add_argument(
+        "--dask", action="store_true", help="run on an in-process Dask LocalCluster of --workers processes"
+    )
     learn.add_argument("--seed", type=int, default=0)
     learn.add_argument("--startup", type=int, default=10, help="random start-up trials per variation (default 10)")
     learn.add_argument("--sampler", choices=("gp", "tpe", "random"), default="gp")
@@ -451,7 +530,18 @@ def _add_query(sub) -> None:
     query.set_defaults(handler=cmd_query)
 
 
-_COMMANDS = (_add_study, _add_demo, _add_robot, _add_ik, _add_task, _add_episode, _add_learn, _add_dataset, _add_fit, _add_query)
+_COMMANDS = (
+    _add_study,
+    _add_demo,
+    _add_robot,
+    _add_ik,
+    _add_task,
+    _add_episode,
+    _add_learn,
+    _add_dataset,
+    _add_fit,
+    _add_query,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

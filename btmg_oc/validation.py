@@ -38,10 +38,7 @@ def as_rotation(value: object, field: str, tol: float = 1e-6) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise BtmgError(f"{field}: expected a 3x3 rotation matrix, got NaN or inf")
     if np.abs(arr.T @ arr - np.eye(3)).max() > tol or np.linalg.det(arr) < 0:
-        raise BtmgError(
-            f"{field}: expected a 3x3 rotation matrix (orthonormal, determinant +1) "
-            f"to within {tol:g}"
-        )
+        raise BtmgError(f"{field}: expected a 3x3 rotation matrix (orthonormal, determinant +1) to within {tol:g}")
     return arr
 
 

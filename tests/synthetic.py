@@ -32,18 +32,36 @@ def feasible(theta: np.ndarray, v: np.ndarray) -> np.ndarray:
     return theta[..., 1] >= 0.15 + 0.2 * theta[..., 0]
 
 
-def synthetic_dataset(n_variations: int = 10, n_random: int = 40, n_local: int = 80, noise: float = 20.0, seed: int = 0,
-                      optimum=theta_star) -> Dataset:
+def synthetic_dataset(
+    n_variations: int = 10,
+    n_random: int = 40,
+    n_local: int = 80,
+    noise: float = 20.0,
+    seed: int = 0,
+    optimum=theta_star,
+) -> Dataset:
     """`optimum(v)`: where the reward peaks (local samples gather around it, clipped to the box)."""
     rng = np.random.default_rng(seed)
     V = qmc.LatinHypercube(d=2, seed=seed).random(n_variations)
     rows = []
     for i, v in enumerate(V):
-        th = np.vstack([rng.random((n_random, 2)), np.clip(optimum(v) + 0.12 * rng.standard_normal((n_local, 2)), 0, 1)])
+        th = np.vstack(
+            [rng.random((n_random, 2)), np.clip(optimum(v) + 0.12 * rng.standard_normal((n_local, 2)), 0, 1)]
+        )
         for k, t in enumerate(th):
-            rows.append({
-                "variation_index": i, "study": f"synthetic-v{i:03d}", "trial_index": k, "v:a": v[0], "v:b": v[1],
-                "theta:x": t[0], "theta:y": t[1], "reward": float(reward(t, v, optimum) + rng.normal(0.0, noise)),
-                "feasible": bool(feasible(t, v)), "wall_time_s": 0.0, "failure_reason": "",
-            })
+            rows.append(
+                {
+                    "variation_index": i,
+                    "study": f"synthetic-v{i:03d}",
+                    "trial_index": k,
+                    "v:a": v[0],
+                    "v:b": v[1],
+                    "theta:x": t[0],
+                    "theta:y": t[1],
+                    "reward": float(reward(t, v, optimum) + rng.normal(0.0, noise)),
+                    "feasible": bool(feasible(t, v)),
+                    "wall_time_s": 0.0,
+                    "failure_reason": "",
+                }
+            )
     return Dataset.from_table("synthetic", ("a", "b"), ("x", "y"), pd.DataFrame(rows), BOUNDS.copy(), BOUNDS.copy())

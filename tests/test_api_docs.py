@@ -30,8 +30,9 @@ def _text(fragment: str) -> str:
 
 def test_api_reference_builds_without_warnings(tmp_path):
     out = tmp_path / "api"
-    run = subprocess.run([sys.executable, str(BUILD), str(out)], cwd=tmp_path, capture_output=True, text=True,
-                         timeout=300)
+    run = subprocess.run(
+        [sys.executable, str(BUILD), str(out)], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
     assert run.returncode == 0, run.stderr
     assert "error:" not in run.stderr and "warning" not in run.stderr.lower(), run.stderr
 

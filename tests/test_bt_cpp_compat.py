@@ -27,9 +27,19 @@ S, F, R, INVALID = Status.SUCCESS, Status.FAILURE, Status.RUNNING, Status.INVALI
 
 # The tags of BehaviorTree.CPP's standard nodes that are not core (v3 spellings included).
 COMPAT_TAGS = (
-    "SequenceWithMemory", "SequenceStar", "Parallel", "Inverter", "ForceSuccess",
-    "ForceFailure", "Repeat", "RetryUntilSuccessful", "RetryUntilSuccesful", "Timeout",
-    "AlwaysSuccess", "AlwaysFailure", "Sleep",
+    "SequenceWithMemory",
+    "SequenceStar",
+    "Parallel",
+    "Inverter",
+    "ForceSuccess",
+    "ForceFailure",
+    "Repeat",
+    "RetryUntilSuccessful",
+    "RetryUntilSuccesful",
+    "Timeout",
+    "AlwaysSuccess",
+    "AlwaysFailure",
+    "Sleep",
 )
 
 
@@ -53,8 +63,18 @@ def test_default_registry_registers_the_compat_nodes_from_cpp_compat():
     for tag in COMPAT_TAGS:
         assert reg.get(tag).cls.__module__ == "btmg_oc.bt.cpp_compat", tag
     core = set(reg.tags()) - set(COMPAT_TAGS)
-    assert core == {"Sequence", "ReactiveSequence", "Fallback", "ReactiveFallback", "TcpAbove",
-                    "TcpBelow", "TcpPast", "TcpNear", "MoveTo", "GetTcpPosition"}
+    assert core == {
+        "Sequence",
+        "ReactiveSequence",
+        "Fallback",
+        "ReactiveFallback",
+        "TcpAbove",
+        "TcpBelow",
+        "TcpPast",
+        "TcpNear",
+        "MoveTo",
+        "GetTcpPosition",
+    }
     assert all(reg.get(tag).cls.__module__ != "btmg_oc.bt.cpp_compat" for tag in core)
 
 
@@ -62,7 +82,10 @@ def test_leaves_module_still_gives_the_generic_leaves():
     from btmg_oc.bt import leaves
 
     assert (leaves.AlwaysSuccess, leaves.AlwaysFailure, leaves.Sleep) == (
-        cpp_compat.AlwaysSuccess, cpp_compat.AlwaysFailure, cpp_compat.Sleep)
+        cpp_compat.AlwaysSuccess,
+        cpp_compat.AlwaysFailure,
+        cpp_compat.Sleep,
+    )
 
 
 # ---------------------------------------------------------------- SequenceWithMemory

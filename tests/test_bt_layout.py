@@ -45,7 +45,7 @@ def test_bt_modules_import_each_other_without_cycles():
 
     def visit(module: str, path: tuple[str, ...]) -> None:
         if module in path:
-            cycle = " -> ".join(path[path.index(module):] + (module,))
+            cycle = " -> ".join(path[path.index(module) :] + (module,))
             raise AssertionError(f"import cycle: {cycle}")
         if module in done:
             return

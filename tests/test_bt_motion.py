@@ -55,8 +55,7 @@ def test_tcp_conditions(node, position, expected):
 
 def test_move_to_sets_target_once_and_succeeds_within_tolerance():
     motion = PointMotion([0, 0, 0], speed=1.0)
-    move = MoveTo("move", position="0.1;0;0", offset="0;0;0.05", rotation="down",
-                  tolerance=0.01)
+    move = MoveTo("move", position="0.1;0;0", offset="0;0;0.05", rotation="down", tolerance=0.01)
     tree = BehaviorTree(move, motion=motion)
     statuses = []
     for k in range(20):
@@ -102,8 +101,7 @@ def test_move_to_halt_does_not_touch_the_motion_generator():
 
 def test_move_to_reads_ports_from_blackboard_and_restarts_with_new_target():
     motion = PointMotion([0, 0, 0], speed=100.0)
-    tree = BehaviorTree(Sequence("s", [MoveTo("m", position="{p}")]), {"p": [0.1, 0, 0]},
-                        motion=motion)
+    tree = BehaviorTree(Sequence("s", [MoveTo("m", position="{p}")]), {"p": [0.1, 0, 0]}, motion=motion)
     assert tree.tick(now=0.0) == R
     motion.step(0.01)
     assert tree.tick(now=0.01) == S
@@ -121,9 +119,10 @@ def test_tcp_position_is_read_once_per_tick():
             return super().tcp_position()
 
     motion = Counting([0, 0, 0.5])
-    tree = BehaviorTree(Sequence("s", [TcpAbove(threshold=0.1), TcpNear(point="0;0;0.5",
-                                                                          distance=0.1),
-                                       TcpBelow(threshold=1.0)]), motion=motion)
+    tree = BehaviorTree(
+        Sequence("s", [TcpAbove(threshold=0.1), TcpNear(point="0;0;0.5", distance=0.1), TcpBelow(threshold=1.0)]),
+        motion=motion,
+    )
     assert tree.tick(now=0.0) == S and Counting.calls == 1
     motion.position = np.array([0.0, 0.0, 0.05])
     assert tree.tick(now=0.1) == F and Counting.calls == 2  # a new tick reads it again
@@ -141,8 +140,7 @@ def test_motion_node_errors():
     with pytest.raises(BtmgError, match=r"port 'position': expected 3 floats"):
         MoveTo(position="0;0")
     with pytest.raises(BtmgError, match=r"port 'distance': expected a value >= 0"):
-        BehaviorTree(TcpNear(point="0;0;0", distance=-1.0),
-                     motion=PointMotion([0, 0, 0])).tick(now=0.0)
+        BehaviorTree(TcpNear(point="0;0;0", distance=-1.0), motion=PointMotion([0, 0, 0])).tick(now=0.0)
 
     class Broken(PointMotion):
         def tcp_position(self) -> np.ndarray:
@@ -175,19 +173,29 @@ XML = """<root BTCPP_format="4" main_tree_to_execute="Avoid">
 
 
 def python_tree() -> ReactiveFallback:
-    return ReactiveFallback("avoid", [
-        TcpNear("at_goal", point="{goal}", distance=0.005),
-        ReactiveSequence("descend", [
-            TcpPast("past_2", point="{plane_2}", direction="-y"),
-            MoveTo("to_goal", position="{goal}", rotation="down", hold=True),
-        ]),
-        ReactiveSequence("cross", [
-            TcpAbove("above_1", axis="z", threshold="{threshold_1}"),
-            Timeout(MoveTo("to_via_2", position="{via_2}", offset=[0, 0, 0.02],
-                           tolerance=0.002), "limit", msec=3000),
-        ]),
-        MoveTo("to_via_1", position="{via_1}", hold=True),
-    ])
+    return ReactiveFallback(
+        "avoid",
+        [
+            TcpNear("at_goal", point="{goal}", distance=0.005),
+            ReactiveSequence(
+                "descend",
+                [
+                    TcpPast("past_2", point="{plane_2}", direction="-y"),
+                    MoveTo("to_goal", position="{goal}", rotation="down", hold=True),
+                ],
+            ),
+            ReactiveSequence(
+                "cross",
+                [
+                    TcpAbove("above_1", axis="z", threshold="{threshold_1}"),
+                    Timeout(
+                        MoveTo("to_via_2", position="{via_2}", offset=[0, 0, 0.02], tolerance=0.002), "limit", msec=3000
+                    ),
+                ],
+            ),
+            MoveTo("to_via_1", position="{via_1}", hold=True),
+        ],
+    )
 
 
 def scripted_run(tree: BehaviorTree, motion: PointMotion, steps: int = 600):
@@ -203,8 +211,13 @@ def scripted_run(tree: BehaviorTree, motion: PointMotion, steps: int = 600):
 
 def test_xml_and_python_trees_tick_identically():
     # the TCP starts 0.6 m from the goal along +y; via 2 lies past the plane y = 0.1
-    bb = {"goal": [0.0, 0.0, 0.1], "via_1": [0.0, 0.45, 0.4], "via_2": [0.0, 0.05, 0.38],
-          "threshold_1": 0.3, "plane_2": [0.0, 0.1, 0.0]}
+    bb = {
+        "goal": [0.0, 0.0, 0.1],
+        "via_1": [0.0, 0.45, 0.4],
+        "via_2": [0.0, 0.05, 0.38],
+        "threshold_1": 0.3,
+        "plane_2": [0.0, 0.1, 0.0],
+    }
     m_xml, m_py = PointMotion([0, 0.6, 0.1], speed=0.6), PointMotion([0, 0.6, 0.1], speed=0.6)
     from_xml = load_tree_from_string(XML, blackboard=bb, motion=m_xml)
     from_py = BehaviorTree(python_tree(), bb, motion=m_py, tree_id="Avoid")
@@ -215,8 +228,7 @@ def test_xml_and_python_trees_tick_identically():
     assert trace_xml[-1][0] == S
     active = [a for _, a, _ in trace_xml]
     order = [a for i, a in enumerate(active) if i == 0 or a != active[i - 1]]
-    assert order == ["avoid/to_via_1", "avoid/cross/limit/to_via_2", "avoid/descend/to_goal",
-                     None]
+    assert order == ["avoid/to_via_1", "avoid/cross/limit/to_via_2", "avoid/descend/to_goal", None]
     # the descent takes over (halting to_via_2 under its Timeout) before via 2 is reached
     assert len(targets_xml) == 3
     np.testing.assert_allclose(targets_xml[1][0], [0.0, 0.05, 0.40])  # via_2 + offset
@@ -292,8 +304,7 @@ def test_move_to_rotation_tolerance_waits_for_the_orientation():
     np.testing.assert_allclose(move.target_rotation, np.eye(3))
     # Both must hold: far in position but well aligned is not arrival.
     motion = PointMotion([0.5, 0.1, 0.3], speed=1e-3, rotation=np.eye(3))
-    tree = BehaviorTree(MoveTo(position="0.5;0;0.3", rotation="0;0;0", rotation_tolerance=0.5),
-                        motion=motion)
+    tree = BehaviorTree(MoveTo(position="0.5;0;0.3", rotation="0;0;0", rotation_tolerance=0.5), motion=motion)
     assert [tree.tick(now=t) for t in (0.0, 0.01)] == [R, R]
 
 
@@ -328,12 +339,14 @@ def test_move_to_rotation_tolerance_in_xml_from_blackboard_and_timeout():
 
 def test_move_to_rotation_tolerance_errors():
     motion = PointMotion([0, 0, 0])
-    with pytest.raises(BtmgError, match=r"<MoveTo name='m'>: port 'rotation_tolerance': needs an "
-                                        r"explicit target orientation in port 'rotation'"):
+    with pytest.raises(
+        BtmgError,
+        match=r"<MoveTo name='m'>: port 'rotation_tolerance': needs an "
+        r"explicit target orientation in port 'rotation'",
+    ):
         BehaviorTree(MoveTo("m", position="0;0;0", rotation_tolerance=0.1), motion=motion).tick(now=0.0)
     with pytest.raises(BtmgError, match=r"port 'rotation_tolerance': expected a value >= 0"):
-        BehaviorTree(MoveTo(position="0;0;0", rotation="down", rotation_tolerance=-0.1),
-                     motion=motion).tick(now=0.0)
+        BehaviorTree(MoveTo(position="0;0;0", rotation="down", rotation_tolerance=-0.1), motion=motion).tick(now=0.0)
     with pytest.raises(BtmgError, match=r"port 'rotation_tolerance': expected a float \(rad\)"):
         MoveTo(position="0;0;0", rotation="down", rotation_tolerance="small")
 
@@ -342,5 +355,6 @@ def test_move_to_rotation_tolerance_errors():
             return np.full((3, 3), np.nan)
 
     with pytest.raises(BtmgError, match=r"tcp_rotation\(\): expected a finite 3x3 rotation matrix"):
-        BehaviorTree(MoveTo(position="0;0;0", rotation="down", rotation_tolerance=0.1),
-                     motion=Broken([0, 0, 0])).tick(now=0.0)
+        BehaviorTree(MoveTo(position="0;0;0", rotation="down", rotation_tolerance=0.1), motion=Broken([0, 0, 0])).tick(
+            now=0.0
+        )

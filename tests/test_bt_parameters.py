@@ -27,9 +27,7 @@ def test_space_shape():
     assert SPACE.dim == 4
     assert SPACE.names == ("via_1_y", "via_1_z", "threshold_1", "gain")
     assert SPACE.keys == ("via_1_y", "via1_z", "threshold_1", "gain")
-    np.testing.assert_array_equal(
-        SPACE.bounds, [[0.3, 0.6], [0.1, 0.5], [0.05, 0.4], [100.0, 1000.0]]
-    )
+    np.testing.assert_array_equal(SPACE.bounds, [[0.3, 0.6], [0.1, 0.5], [0.05, 0.4], [100.0, 1000.0]])
     assert SPACE.bounds.shape == (4, 2)
     assert [p.name for p in SPACE.intrinsic] == ["mg_type"]
     assert SPACE["gain"].unit == "N/m"
@@ -43,8 +41,7 @@ def test_bind_writes_blackboard_keys_and_to_dict():
     written = SPACE.bind(np.array(GOOD), bb)
     assert written == {"via_1_y": 0.45, "via1_z": 0.2, "threshold_1": 0.1, "gain": 500.0}
     assert bb.get("via1_z") == 0.2 and "via_1_z" not in bb and "mg_type" not in bb
-    assert SPACE.to_dict(GOOD) == {"via_1_y": 0.45, "via_1_z": 0.2, "threshold_1": 0.1,
-                                   "gain": 500.0}
+    assert SPACE.to_dict(GOOD) == {"via_1_y": 0.45, "via_1_z": 0.2, "threshold_1": 0.1, "gain": 500.0}
     np.testing.assert_array_equal(SPACE.from_dict(SPACE.to_dict(GOOD)), GOOD)
     # bounds are inclusive
     SPACE.validate([0.3, 0.5, 0.05, 1000.0])
@@ -53,23 +50,30 @@ def test_bind_writes_blackboard_keys_and_to_dict():
 @pytest.mark.parametrize(
     ("theta", "message"),
     [
-        ([0.45, 0.2, 0.5, 500.0],
-         r"^theta\[2\] \(threshold_1\): expected a value in \[0.05, 0.4\] m, got 0.5$"),
-        ([0.45, 0.2, 0.1], r"theta: expected 4 values \(via_1_y, via_1_z, threshold_1, gain\), "
-                           r"got 3 values"),
-        ([0.45, float("nan"), 0.1, 500.0],
-         r"theta\[1\] \(via_1_z\): expected a finite value in \[0.1, 0.5\] m, got nan"),
+        ([0.45, 0.2, 0.5, 500.0], r"^theta\[2\] \(threshold_1\): expected a value in \[0.05, 0.4\] m, got 0.5$"),
+        (
+            [0.45, 0.2, 0.1],
+            r"theta: expected 4 values \(via_1_y, via_1_z, threshold_1, gain\), "
+            r"got 3 values",
+        ),
+        (
+            [0.45, float("nan"), 0.1, 500.0],
+            r"theta\[1\] \(via_1_z\): expected a finite value in \[0.1, 0.5\] m, got nan",
+        ),
         ([0.45, 0.2, 0.1, float("inf")], r"theta\[3\] \(gain\): expected a finite value"),
         ([0.45, 0.2, 0.1, 50.0], r"theta\[3\] \(gain\): expected a value in \[100, 1000\] N/m"),
         ([0.45, "0.2", 0.1, 500.0], r"theta\[1\] \(via_1_z\): expected a value in"),
         ([[0.45, 0.2, 0.1, 500.0]], r"theta: expected a flat sequence"),
         ("0.45", r"theta: expected 4 values"),
-        ({"via_1_y": 0.45, "via_1_z": 0.2, "gain": 500.0},
-         r"theta: missing 'threshold_1'; expected the keys via_1_y, via_1_z, threshold_1, gain"),
-        ({"via_1_y": 0.45, "via_1_z": 0.2, "threshold_1": 0.1, "gain": 500.0, "x": 1.0},
-         r"theta: 'x' is unknown"),
-        ({"via_1_y": 0.45, "via_1_z": 0.2, "threshold_1": 0.1, "gain": 500.0, "mg_type": 1.0},
-         r"theta: 'mg_type' is intrinsic, not part of θ"),
+        (
+            {"via_1_y": 0.45, "via_1_z": 0.2, "gain": 500.0},
+            r"theta: missing 'threshold_1'; expected the keys via_1_y, via_1_z, threshold_1, gain",
+        ),
+        ({"via_1_y": 0.45, "via_1_z": 0.2, "threshold_1": 0.1, "gain": 500.0, "x": 1.0}, r"theta: 'x' is unknown"),
+        (
+            {"via_1_y": 0.45, "via_1_z": 0.2, "threshold_1": 0.1, "gain": 500.0, "mg_type": 1.0},
+            r"theta: 'mg_type' is intrinsic, not part of θ",
+        ),
     ],
 )
 def test_refusals_name_field_and_expected_form(theta, message):
@@ -89,8 +93,11 @@ def test_bind_vector_elements():
     assert space.bind([0.3, 0.4], bb) == {"via[1]": 0.3, "via[2]": 0.4}
     np.testing.assert_allclose(bb.get("via"), [0.5, 0.3, 0.4])
     assert before == [0.5, 0.0, 0.0]  # the old value is replaced, not changed in place
-    with pytest.raises(BtmgError, match=r"blackboard\['via'\]: parameter 'via_y' sets element 1; "
-                                        "set the whole vector first"):
+    with pytest.raises(
+        BtmgError,
+        match=r"blackboard\['via'\]: parameter 'via_y' sets element 1; "
+        "set the whole vector first",
+    ):
         space.bind([0.3, 0.4], Blackboard())
     short = Blackboard({"via": [0.5, 0.0]})
     with pytest.raises(BtmgError, match="sets element 2, but the vector has 2 elements"):

@@ -188,8 +188,7 @@ class Positive(ConditionNode):
 
 
 def test_node_ports_defaults_references_and_outputs():
-    tree = BehaviorTree(Sequence("seq", [Echo("e1"), Echo("e2", value="{v}", out="{copy}")]),
-                        {"v": 0.7})
+    tree = BehaviorTree(Sequence("seq", [Echo("e1"), Echo("e2", value="{v}", out="{copy}")]), {"v": 0.7})
     assert tree.tick(now=0.0) == Status.SUCCESS
     assert tree.blackboard.get("echo") == 0.1
     assert tree.blackboard.get("copy") == 0.7
@@ -203,8 +202,11 @@ def test_node_port_errors_name_node_and_port():
     with pytest.raises(BtmgError, match=r"<Positive name='p'>: port 'x': expected a float"):
         Positive("p", x="high")
     tree = BehaviorTree(Positive("p", x="{x}"), tree_id="Check")
-    with pytest.raises(BtmgError, match=r"tree 'Check', node <Positive name='p'>: port 'x' "
-                                        r"= '\{x\}': blackboard key 'x' was never set"):
+    with pytest.raises(
+        BtmgError,
+        match=r"tree 'Check', node <Positive name='p'>: port 'x' "
+        r"= '\{x\}': blackboard key 'x' was never set",
+    ):
         tree.tick(now=0.0)
     tree.blackboard.set("x", "oops")
     with pytest.raises(BtmgError, match=r"port 'x' = '\{x\}': expected a float"):

@@ -77,8 +77,9 @@ def line_of(text: str, needle: str) -> int:
     return text[: text.index(needle)].count("\n") + 1
 
 
-def assert_error(exc: pytest.ExceptionInfo, *, tree: str | None, node: str | None,
-                 line: int | None, message: str) -> None:
+def assert_error(
+    exc: pytest.ExceptionInfo, *, tree: str | None, node: str | None, line: int | None, message: str
+) -> None:
     text = str(exc.value)
     if tree is not None:
         assert f"tree {tree!r}" in text, text
@@ -110,8 +111,7 @@ def test_v3_obstacle_shaped_file_loads_and_runs():
         motion.step(0.01)
         t += 0.01
     assert tree.status == Status.SUCCESS
-    assert seen == ["avoid_root/to_via_1", "avoid_root/2-cross/to_via_2",
-                    "avoid_root/3-descend/to_goal"]
+    assert seen == ["avoid_root/to_via_1", "avoid_root/2-cross/to_via_2", "avoid_root/3-descend/to_goal"]
     assert np.linalg.norm(motion.position - OBSTACLE_BB["goal"]) <= 0.01
 
 
@@ -169,8 +169,7 @@ def test_v3_parallel_threshold_names():
     v4 = xml.replace("<root>", '<root BTCPP_format="4">')
     with pytest.raises(BtmgError) as exc:
         load_tree_from_string(v4)
-    assert_error(exc, tree="T", node="<Parallel name='Parallel'>", line=2,
-                 message="unknown port 'success_threshold'")
+    assert_error(exc, tree="T", node="<Parallel name='Parallel'>", line=2, message="unknown port 'success_threshold'")
 
 
 def test_v4_subtree_remapping_literals_and_autoremap():
@@ -350,16 +349,28 @@ def test_paper_obstacle_tree_v3_with_its_own_node_types():
     assert {"EEPositionDistance", "EEYThreshold", "EEZThreshold", "SetMGGoal"} <= set(reg.tags())
     # Task frame at the target; via 1 up and back, via 2 over the obstacle, then the target.
     trans = {"mg_trans_x": 0.55, "mg_trans_y": -0.3, "mg_trans_z": 0.12}
-    params = {"mp_1_x": 0.0, "mp_1_y": 0.45, "mp_1_z": 0.25,
-              "mp_2_x": 0.0, "mp_2_y": 0.15, "mp_2_z": 0.22,
-              "mp_3_x": 0.0, "mp_3_y": 0.0, "mp_3_z": 0.0}
+    params = {
+        "mp_1_x": 0.0,
+        "mp_1_y": 0.45,
+        "mp_1_z": 0.25,
+        "mp_2_x": 0.0,
+        "mp_2_y": 0.15,
+        "mp_2_z": 0.22,
+        "mp_3_x": 0.0,
+        "mp_3_y": 0.0,
+        "mp_3_z": 0.0,
+    }
     board = {**trans, **params, "y_threshold": -0.1, "z_threshold": 0.3}
     tree = load_tree_from_string(PAPER_SHAPED_V3, registry=reg, blackboard=board)
     assert tree.tree_id == "ObstacleTree"
     root = tree.root
     assert isinstance(root, ReactiveFallback)
-    assert [type(c).__name__ for c in root.children] == \
-        ["EEPositionDistance", "ReactiveSequence", "ReactiveSequence", "SetMGGoal"]
+    assert [type(c).__name__ for c in root.children] == [
+        "EEPositionDistance",
+        "ReactiveSequence",
+        "ReactiveSequence",
+        "SetMGGoal",
+    ]
     assert [type(c).__name__ for c in root.children[1].children] == ["EEYThreshold", "SetMGGoal"]
     assert [type(c).__name__ for c in root.children[2].children] == ["EEZThreshold", "SetMGGoal"]
     assert root.children[1].children[0].get_input("above") is False
@@ -398,8 +409,13 @@ def test_paper_obstacle_tree_v3_with_its_own_node_types():
     # The same file without the extra node types is refused, naming the tag and its line.
     with pytest.raises(BtmgError) as exc:
         load_tree_from_string(PAPER_SHAPED_V3, blackboard=board)
-    assert_error(exc, tree="ObstacleTree", node="EEPositionDistance",
-                 line=line_of(PAPER_SHAPED_V3, "<EEPositionDistance"), message="unknown node")
+    assert_error(
+        exc,
+        tree="ObstacleTree",
+        node="EEPositionDistance",
+        line=line_of(PAPER_SHAPED_V3, "<EEPositionDistance"),
+        message="unknown node",
+    )
 
 
 # ---------------------------------------------------------------- errors: tree, node, line
@@ -415,54 +431,79 @@ def test_malformed_xml_names_line_and_enclosing_node():
 </root>"""
     with pytest.raises(BtmgError) as exc:
         load_tree_from_string(xml)
-    assert_error(exc, tree="T", node="<Sequence name='seq'>", line=5,
-                 message=r"malformed XML at line 5.*mismatched tag")
+    assert_error(
+        exc, tree="T", node="<Sequence name='seq'>", line=5, message=r"malformed XML at line 5.*mismatched tag"
+    )
 
 
 def test_unknown_node_tag():
     xml = OBSTACLE_V3.replace('<TcpAbove   name="above_threshold_1"', '<TcpHigher name="h"')
     with pytest.raises(BtmgError) as exc:
         load_tree_from_string(xml)
-    assert_error(exc, tree="Avoid", node="<TcpHigher name='h'>",
-                 line=line_of(xml, "<TcpHigher"), message="unknown node type 'TcpHigher'")
+    assert_error(
+        exc,
+        tree="Avoid",
+        node="<TcpHigher name='h'>",
+        line=line_of(xml, "<TcpHigher"),
+        message="unknown node type 'TcpHigher'",
+    )
 
 
 def test_missing_required_port():
     xml = OBSTACLE_V3.replace('threshold="{threshold_1}"', "")
     with pytest.raises(BtmgError) as exc:
         load_tree_from_string(xml)
-    assert_error(exc, tree="Avoid", node="<TcpAbove name='above_threshold_1'>",
-                 line=line_of(xml, "<TcpAbove"), message="missing required port 'threshold'")
+    assert_error(
+        exc,
+        tree="Avoid",
+        node="<TcpAbove name='above_threshold_1'>",
+        line=line_of(xml, "<TcpAbove"),
+        message="missing required port 'threshold'",
+    )
 
 
 def test_unknown_extra_port():
     xml = OBSTACLE_V3.replace('distance="0.01"', 'distance="0.01" radius="2"')
     with pytest.raises(BtmgError) as exc:
         load_tree_from_string(xml)
-    assert_error(exc, tree="Avoid", node="<TcpNear name='goal_reached'>",
-                 line=line_of(xml, "<TcpNear"),
-                 message=r"unknown port 'radius' \(ports of TcpNear: point, distance\)")
+    assert_error(
+        exc,
+        tree="Avoid",
+        node="<TcpNear name='goal_reached'>",
+        line=line_of(xml, "<TcpNear"),
+        message=r"unknown port 'radius' \(ports of TcpNear: point, distance\)",
+    )
 
 
 def test_unparsable_literal():
     xml = OBSTACLE_V3.replace('distance="0.01"', 'distance="close"')
     with pytest.raises(BtmgError) as exc:
         load_tree_from_string(xml)
-    assert_error(exc, tree="Avoid", node="<TcpNear name='goal_reached'>",
-                 line=line_of(xml, "<TcpNear"),
-                 message=r"port 'distance': expected a float \(m\), got 'close'")
+    assert_error(
+        exc,
+        tree="Avoid",
+        node="<TcpNear name='goal_reached'>",
+        line=line_of(xml, "<TcpNear"),
+        message=r"port 'distance': expected a float \(m\), got 'close'",
+    )
 
 
 def test_key_never_set_at_tick_time():
-    tree = load_tree_from_string(OBSTACLE_V3, motion=PointMotion([0.5, 0.6, 0.1]),
-                                 blackboard={k: v for k, v in OBSTACLE_BB.items()
-                                             if k != "threshold_2"})
+    tree = load_tree_from_string(
+        OBSTACLE_V3,
+        motion=PointMotion([0.5, 0.6, 0.1]),
+        blackboard={k: v for k, v in OBSTACLE_BB.items() if k != "threshold_2"},
+    )
     with pytest.raises(BtmgError) as exc:
         tree.tick(now=0.0)
-    assert_error(exc, tree="Avoid", node="<TcpBelow name='past_threshold_2'>",
-                 line=line_of(OBSTACLE_V3, "<TcpBelow"),
-                 message=r"port 'threshold' = '\{threshold_2\}': blackboard key 'threshold_2' "
-                         "was never set")
+    assert_error(
+        exc,
+        tree="Avoid",
+        node="<TcpBelow name='past_threshold_2'>",
+        line=line_of(OBSTACLE_V3, "<TcpBelow"),
+        message=r"port 'threshold' = '\{threshold_2\}': blackboard key 'threshold_2' "
+        "was never set",
+    )
 
 
 def test_key_never_set_inside_subtree_names_the_subtree():
@@ -475,8 +516,7 @@ def test_key_never_set_inside_subtree_names_the_subtree():
     tree = load_tree_from_string(xml, blackboard={"t": 0.1}, motion=PointMotion([0, 0, 0]))
     with pytest.raises(BtmgError) as exc:
         tree.tick(now=0.0)  # 't' is the parent's: not remapped, so unseen
-    assert_error(exc, tree="Inner", node="<TcpAbove name='check'>", line=4,
-                 message="blackboard key 't'")
+    assert_error(exc, tree="Inner", node="<TcpAbove name='check'>", line=4, message="blackboard key 't'")
 
 
 def test_unknown_subtree_id():
@@ -489,8 +529,9 @@ def test_unknown_subtree_id():
     </root>"""
     with pytest.raises(BtmgError) as exc:
         load_tree_from_string(xml)
-    assert_error(exc, tree="Main", node="<SubTree name='call'>", line=4,
-                 message=r"unknown SubTree ID 'Missing' \(trees: Main\)")
+    assert_error(
+        exc, tree="Main", node="<SubTree name='call'>", line=4, message=r"unknown SubTree ID 'Missing' \(trees: Main\)"
+    )
 
 
 def test_recursive_subtree():
@@ -500,28 +541,40 @@ def test_recursive_subtree():
     </root>"""
     with pytest.raises(BtmgError) as exc:
         load_tree_from_string(xml)
-    assert_error(exc, tree="B", node="<SubTree name='A'>", line=3,
-                 message=r"includes itself \(A -> B -> A\)")
+    assert_error(exc, tree="B", node="<SubTree name='A'>", line=3, message=r"includes itself \(A -> B -> A\)")
 
 
 @pytest.mark.parametrize(
     ("body", "node", "message"),
     [
         ("<Sequence name='s'/>", "<Sequence name='s'>", "at least one child"),
-        ("<Inverter name='i'><AlwaysSuccess/><AlwaysFailure/></Inverter>",
-         "<Inverter name='i'>", "exactly one child, got 2"),
-        ("<AlwaysSuccess name='a'><AlwaysFailure/></AlwaysSuccess>",
-         "<AlwaysSuccess name='a'>", "takes no children"),
+        (
+            "<Inverter name='i'><AlwaysSuccess/><AlwaysFailure/></Inverter>",
+            "<Inverter name='i'>",
+            "exactly one child, got 2",
+        ),
+        ("<AlwaysSuccess name='a'><AlwaysFailure/></AlwaysSuccess>", "<AlwaysSuccess name='a'>", "takes no children"),
         ("<Action name='x'/>", "<Action name='x'>", "needs ID"),
-        ("<Action ID='Sequence' name='x'><AlwaysSuccess/></Action>", "<Sequence name='x'>",
-         "is a Control node, not a <Action>"),
-        ("<Repeat num_cycles='2' _skipIf='x'><AlwaysSuccess/></Repeat>", "<Repeat name='Repeat'>",
-         "unsupported attribute '_skipIf'"),
-        ("<SequenceWithMemory><AlwaysSuccess/></SequenceWithMemory>",
-         "<SequenceWithMemory name='SequenceWithMemory'>",
-         "not a BehaviorTree.CPP v3 node .BehaviorTree.CPP v3 calls it SequenceStar"),
-        ("<Timeout msec='1.5'><AlwaysSuccess/></Timeout>", "<Timeout name='Timeout'>",
-         "port 'msec': expected an integer"),
+        (
+            "<Action ID='Sequence' name='x'><AlwaysSuccess/></Action>",
+            "<Sequence name='x'>",
+            "is a Control node, not a <Action>",
+        ),
+        (
+            "<Repeat num_cycles='2' _skipIf='x'><AlwaysSuccess/></Repeat>",
+            "<Repeat name='Repeat'>",
+            "unsupported attribute '_skipIf'",
+        ),
+        (
+            "<SequenceWithMemory><AlwaysSuccess/></SequenceWithMemory>",
+            "<SequenceWithMemory name='SequenceWithMemory'>",
+            "not a BehaviorTree.CPP v3 node .BehaviorTree.CPP v3 calls it SequenceStar",
+        ),
+        (
+            "<Timeout msec='1.5'><AlwaysSuccess/></Timeout>",
+            "<Timeout name='Timeout'>",
+            "port 'msec': expected an integer",
+        ),
     ],
 )
 def test_structure_errors(body, node, message):
@@ -535,15 +588,24 @@ def test_structure_errors(body, node, message):
     ("xml", "message"),
     [
         ("<tree/>", "expected <root> as the document element"),
-        ('<root BTCPP_format="5"><BehaviorTree ID="T"><AlwaysSuccess/></BehaviorTree></root>',
-         r'BTCPP_format: expected "3" or "4"'),
-        ('<root main_tree_to_execute="X"><BehaviorTree ID="T"><AlwaysSuccess/></BehaviorTree>'
-         "</root>", r"main_tree_to_execute='X' is not a tree of this file \(trees: T\)"),
-        ('<root><BehaviorTree ID="A"><AlwaysSuccess/></BehaviorTree>'
-         '<BehaviorTree ID="B"><AlwaysSuccess/></BehaviorTree></root>',
-         "main_tree_to_execute is required in a v3 file with several trees"),
-        ('<root><BehaviorTree ID="A"><AlwaysSuccess/></BehaviorTree>'
-         '<BehaviorTree ID="A"><AlwaysSuccess/></BehaviorTree></root>', "defined twice"),
+        (
+            '<root BTCPP_format="5"><BehaviorTree ID="T"><AlwaysSuccess/></BehaviorTree></root>',
+            r'BTCPP_format: expected "3" or "4"',
+        ),
+        (
+            '<root main_tree_to_execute="X"><BehaviorTree ID="T"><AlwaysSuccess/></BehaviorTree></root>',
+            r"main_tree_to_execute='X' is not a tree of this file \(trees: T\)",
+        ),
+        (
+            '<root><BehaviorTree ID="A"><AlwaysSuccess/></BehaviorTree>'
+            '<BehaviorTree ID="B"><AlwaysSuccess/></BehaviorTree></root>',
+            "main_tree_to_execute is required in a v3 file with several trees",
+        ),
+        (
+            '<root><BehaviorTree ID="A"><AlwaysSuccess/></BehaviorTree>'
+            '<BehaviorTree ID="A"><AlwaysSuccess/></BehaviorTree></root>',
+            "defined twice",
+        ),
         ('<root><BehaviorTree ID="A"></BehaviorTree></root>', "exactly one root node, got 0"),
         ("<root/>", "no <BehaviorTree>"),
         ('<root><include path="x.xml"/></root>', "<include> is not supported"),

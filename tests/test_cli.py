@@ -33,7 +33,10 @@ def test_ik_prints_solution(capsys):
         (["robot", "--robot", "ur5"], "robot: expected one of ['iiwa14']"),
         (["ik", "0.5", "0", "0.2", "--q0", "0", "0"], "q0: expected 7 finite values (rad)"),
         (["ik", "0.5", "nan", "0.2"], "position: expected 3 finite values (m), got NaN or inf"),
-        (["fit", "no-such-campaign.journal", "--out", "no-such-folder/m.model"], "--out: expected a model file path in an existing folder"),
+        (
+            ["fit", "no-such-campaign.journal", "--out", "no-such-folder/m.model"],
+            "--out: expected a model file path in an existing folder",
+        ),
     ],
 )
 def test_bad_input_exits_2_without_traceback(args, message):
@@ -43,11 +46,22 @@ def test_bad_input_exits_2_without_traceback(args, message):
     assert "Traceback" not in out.stderr
 
 
-@pytest.mark.parametrize("name, text", [("empty.json", "[]"), ("header_only.csv", "obstacle_height,obstacle_width,obstacle_position\n")])
+@pytest.mark.parametrize(
+    "name, text", [("empty.json", "[]"), ("header_only.csv", "obstacle_height,obstacle_width,obstacle_position\n")]
+)
 def test_learn_refuses_a_variations_file_without_rows(tmp_path, name, text):
     file = tmp_path / name
     file.write_text(text)
-    out = run_cli("learn", "obstacle", "--variations-file", str(file), "--iterations", "3", "--storage", str(tmp_path / "c.journal"))
+    out = run_cli(
+        "learn",
+        "obstacle",
+        "--variations-file",
+        str(file),
+        "--iterations",
+        "3",
+        "--storage",
+        str(tmp_path / "c.journal"),
+    )
     assert out.returncode == 2
     assert "--variations-file" in out.stderr and "one or more rows of 3 values" in out.stderr
     assert "Traceback" not in out.stderr
@@ -56,12 +70,34 @@ def test_learn_refuses_a_variations_file_without_rows(tmp_path, name, text):
 
 def test_demo_from_scratch_runs_the_pipeline(capsys, tmp_path):
     out_dir = tmp_path / "demo"
-    args = ["demo", "--from-scratch", "--train", "2", "--iterations", "4", "--test", "1", "--workers", "1", "--out", str(out_dir), "--quiet"]
+    args = [
+        "demo",
+        "--from-scratch",
+        "--train",
+        "2",
+        "--iterations",
+        "4",
+        "--test",
+        "1",
+        "--workers",
+        "1",
+        "--out",
+        str(out_dir),
+        "--quiet",
+    ]
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "learned here: 2 training variations x 4 BO trials" in out and "| PerF |" in out and "| Direct |" in out
-    for name in ("episodes.csv", "episodes.parquet", "table.md", "obstacle_boxplots.png", "obstacle_boxplots.svg",
-                 "perf_first_test_variation.html", "dataset.parquet", "campaign.journal"):
+    for name in (
+        "episodes.csv",
+        "episodes.parquet",
+        "table.md",
+        "obstacle_boxplots.png",
+        "obstacle_boxplots.svg",
+        "perf_first_test_variation.html",
+        "dataset.parquet",
+        "campaign.journal",
+    ):
         assert (out_dir / name).stat().st_size > 0, name
 
 
@@ -118,8 +154,20 @@ def test_push_episode_with_options_and_recording(capsys, tmp_path, monkeypatch):
     import re
 
     monkeypatch.chdir(tmp_path)
-    args = ["episode", "push", "--variation", "start_x=0.5", "--theta", "start_offset_x=-0.03",
-            "--seed", "1", "--shift", "reality", "--record", "tmp/x.html"]
+    args = [
+        "episode",
+        "push",
+        "--variation",
+        "start_x=0.5",
+        "--theta",
+        "start_offset_x=-0.03",
+        "--seed",
+        "1",
+        "--shift",
+        "reality",
+        "--record",
+        "tmp/x.html",
+    ]
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "task push, seed 1, shift reality" in out

@@ -23,8 +23,16 @@ def test_small_campaign_end_to_end(task_name, tmp_path):
     task = get_task(task_name)
     V = task.sample_variations(3, "lhs", seed=0)
     storage = tmp_path / "c.journal"
-    result = run_campaign(task_name, V, storage=storage, executor="local", workers=2, seed=1, progress=False,
-                          settings=BOSettings(n_iterations=15, n_startup=5))
+    result = run_campaign(
+        task_name,
+        V,
+        storage=storage,
+        executor="local",
+        workers=2,
+        seed=1,
+        progress=False,
+        settings=BOSettings(n_iterations=15, n_startup=5),
+    )
     assert [r.n_trials for r in result.variations] == [15, 15, 15]
     data = Dataset.from_storage(storage)
     assert len(data.table) == 45 and data.task == task_name
@@ -46,7 +54,9 @@ def test_small_campaign_end_to_end(task_name, tmp_path):
         column = data.table[f"metric:{m}"]
         assert column.notna().all(), m
     if task_name == "obstacle":
-        assert ((data.table["metric:finish_time_s"] > 0) & (data.table["metric:finish_time_s"] <= task.duration + 1e-9)).all()
+        assert (
+            (data.table["metric:finish_time_s"] > 0) & (data.table["metric:finish_time_s"] <= task.duration + 1e-9)
+        ).all()
     else:
         assert (data.table["metric:position_error_m"] >= 0).all()
         assert data.table["metric:orientation_error_deg"].between(0, 180).all()
@@ -68,7 +78,19 @@ def _count_finished(storage) -> int:
 
 CLI = [sys.executable, "-m", "btmg_oc.cli"]
 # The resume tests' campaign: 2 obstacle variations x 12 iterations.
-SIGKILL_ARGS = ["learn", "obstacle", "--variations", "2", "--iterations", "12", "--startup", "4", "--seed", "5", "--quiet"]
+SIGKILL_ARGS = [
+    "learn",
+    "obstacle",
+    "--variations",
+    "2",
+    "--iterations",
+    "12",
+    "--startup",
+    "4",
+    "--seed",
+    "5",
+    "--quiet",
+]
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +98,9 @@ def uninterrupted_12(tmp_path_factory):
     """The resume tests' campaign run without interruption (on 2 workers: the executor does not
     change the trials)."""
     clean = tmp_path_factory.mktemp("clean") / "clean.journal"
-    out = subprocess.run([*CLI, *SIGKILL_ARGS, "--workers", "2", "--storage", str(clean)], capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [*CLI, *SIGKILL_ARGS, "--workers", "2", "--storage", str(clean)], capture_output=True, text=True, timeout=600
+    )
     assert out.returncode == 0, out.stderr
     return Dataset.from_storage(clean)
 
@@ -107,9 +131,13 @@ def _alive(pid: int) -> bool:
 def _kill_part_way(args, storage, at_least: int) -> list[int]:
     """Start the CLI campaign, SIGKILL it once `at_least` trials are in `storage`; its child
     processes at that moment."""
-    proc = subprocess.Popen([*CLI, *args, "--storage", str(storage)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [*CLI, *args, "--storage", str(storage)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     deadline = time.time() + 300
-    while time.time() < deadline and proc.poll() is None and (not storage.exists() or _count_finished(storage) < at_least):
+    while (
+        time.time() < deadline and proc.poll() is None and (not storage.exists() or _count_finished(storage) < at_least)
+    ):
         time.sleep(0.2)
     assert proc.poll() is None, "the campaign ended before it could be killed"
     children = _children(proc.pid)
@@ -151,8 +179,12 @@ def test_cli_variations_csv_on_an_rdb_url(tmp_path, serial_6):
     csv = tmp_path / "variations.csv"
     pd.DataFrame(V6, columns=list(names)).to_csv(csv, index=False, float_format="%.17g")
     url = f"sqlite:///{tmp_path / 'campaign.db'}"
-    out = subprocess.run([*CLI, *ARGS6, "--variations-file", str(csv), "--workers", "2", "--storage", url],
-                         capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [*CLI, *ARGS6, "--variations-file", str(csv), "--workers", "2", "--storage", url],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert out.returncode == 0, out.stderr
     assert "obstacle-v000" in out.stdout and "obstacle-v001" in out.stdout
     data = Dataset.from_storage(url)
@@ -173,10 +205,16 @@ def test_dask_local_cluster_campaign_from_cli_and_json(tmp_path, serial_6):
     spec = tmp_path / "variations.json"
     spec.write_text(json.dumps([dict(zip(names, row)) for row in V6.tolist()]))
     storage = tmp_path / "dask.journal"
-    out = subprocess.run([*CLI, *ARGS6, "--variations-file", str(spec), "--dask", "--workers", "2", "--storage", str(storage)],
-                         capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [*CLI, *ARGS6, "--variations-file", str(spec), "--dask", "--workers", "2", "--storage", str(storage)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert out.returncode == 0, out.stderr
-    assert re.search(r"obstacle-v000 +\d+/6 ", out.stdout) and re.search(r"obstacle-v001 +\d+/6 ", out.stdout), out.stdout
+    assert re.search(r"obstacle-v000 +\d+/6 ", out.stdout) and re.search(r"obstacle-v001 +\d+/6 ", out.stdout), (
+        out.stdout
+    )
     assert COMPARED(Dataset.from_storage(storage)).equals(COMPARED(serial_6))
 
 
@@ -191,14 +229,25 @@ def _bar_counts(err: str, desc: str, total: int) -> list[tuple[int, str]]:
 
 
 def test_serial_progress_moves_with_every_trial(tmp_path, capsys):
-    run_campaign("obstacle", V6, storage=tmp_path / "p.journal", executor="serial", seed=0, progress=True,
-                 settings=BOSettings(n_iterations=3, n_startup=1, sampler="random"))
+    run_campaign(
+        "obstacle",
+        V6,
+        storage=tmp_path / "p.journal",
+        executor="serial",
+        seed=0,
+        progress=True,
+        settings=BOSettings(n_iterations=3, n_startup=1, sampler="random"),
+    )
     err = capsys.readouterr().err
     for name in ("obstacle-v000", "obstacle-v001"):  # a bar of its own, trial by trial
         seen = _bar_counts(err, name, 3)
         counts = [c for c, _ in seen]
         assert {1, 2, 3} <= set(counts) and counts == sorted(counts), (name, err)
-        assert any(re.search(r"trial/s|s/trial", line) and "best_feasible=" in line and "feasible=" in line for c, line in seen if c > 1)
+        assert any(
+            re.search(r"trial/s|s/trial", line) and "best_feasible=" in line and "feasible=" in line
+            for c, line in seen
+            if c > 1
+        )
     counts = [c for c, _ in _bar_counts(err, "obstacle campaign", 6)]
     assert {2, 4, 5, 6} <= set(counts) and counts == sorted(counts), err  # not only once per variation
 
@@ -207,7 +256,9 @@ def test_orphaned_worker_exits():
     """The portable half of "workers die with the campaign": a worker whose parent is not the
     campaign process any more exits (after its trial; Linux kills it at once besides)."""
     code = "import btmg_oc.learn.campaign as c; c._PARENT_PID = {pid}; c._exit_if_orphaned(); print('alive')"
-    out = subprocess.run([sys.executable, "-c", code.format(pid=os.getpid())], capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", code.format(pid=os.getpid())], capture_output=True, text=True, timeout=120
+    )
     assert out.returncode == 0 and out.stdout.strip() == "alive", out.stderr  # its parent is this process
     out = subprocess.run([sys.executable, "-c", code.format(pid=1)], capture_output=True, text=True, timeout=120)
     assert out.returncode == 1 and out.stdout == "", out.stderr
@@ -216,11 +267,20 @@ def test_orphaned_worker_exits():
 def test_workers_must_be_a_positive_integer(tmp_path):
     storage = tmp_path / "w.journal"
     for bad in (0, -1, 1.5, True, "2"):
-        with pytest.raises(BtmgError, match=r"workers: expected a positive integer \(or None: the number of cores\), got"):
+        with pytest.raises(
+            BtmgError, match=r"workers: expected a positive integer \(or None: the number of cores\), got"
+        ):
             run_campaign("obstacle", V6, settings=BOSettings(2), storage=storage, workers=bad, progress=False)
     assert not storage.exists()  # refused before anything was written
-    out = subprocess.run([*CLI, *ARGS6, "--variations", "1", "--workers", "0", "--storage", str(storage)], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 2 and "workers: expected a positive integer" in out.stderr and "Traceback" not in out.stderr
+    out = subprocess.run(
+        [*CLI, *ARGS6, "--variations", "1", "--workers", "0", "--storage", str(storage)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert (
+        out.returncode == 2 and "workers: expected a positive integer" in out.stderr and "Traceback" not in out.stderr
+    )
 
 
 def test_resume_after_sigkill_matches_uninterrupted_run(tmp_path, uninterrupted_12):
@@ -269,8 +329,9 @@ def test_study_missing_attributes_is_refused_then_repaired(tmp_path):
     storage = tmp_path / "c.journal"
     run_campaign("obstacle", V[:1], storage=storage, executor="serial", seed=0, progress=False, settings=settings)
     # obstacle-v001: everything but its index, with a finished trial.
-    learn_variation(task, V[1], seed=derived_seed(0, 1, 3), storage=storage, study_name="obstacle-v001",
-                    settings=settings)
+    learn_variation(
+        task, V[1], seed=derived_seed(0, 1, 3), storage=storage, study_name="obstacle-v001", settings=settings
+    )
     # obstacle-v002: killed right after its first attributes, no trial.
     half = optuna.create_study(storage=open_storage(storage), study_name="obstacle-v002", direction="maximize")
     half.set_user_attr("task", "obstacle")
@@ -278,7 +339,9 @@ def test_study_missing_attributes_is_refused_then_repaired(tmp_path):
     with pytest.raises(BtmgError, match="study 'obstacle-v001': has no variation index"):
         Dataset.from_storage(storage)
     run_campaign("obstacle", V, storage=storage, executor="serial", seed=0, progress=False, settings=settings)
-    attrs = [optuna.load_study(study_name=f"obstacle-v00{i}", storage=open_storage(storage)).user_attrs for i in range(3)]
+    attrs = [
+        optuna.load_study(study_name=f"obstacle-v00{i}", storage=open_storage(storage)).user_attrs for i in range(3)
+    ]
     assert [a["index"] for a in attrs] == [0, 1, 2]
     assert all(a.keys() == attrs[0].keys() for a in attrs)
     repaired = Dataset.from_storage(storage)
@@ -313,7 +376,9 @@ def test_study_missing_attributes_is_refused_then_repaired(tmp_path):
         copy = optuna.create_study(storage=twice, study_name=name, direction="maximize")
         for key, value in attrs[0].items():
             copy.set_user_attr(key, value)
-    with pytest.raises(BtmgError, match="study 'obstacle-v000-copy': variation index 0 is also that of study 'obstacle-v000'"):
+    with pytest.raises(
+        BtmgError, match="study 'obstacle-v000-copy': variation index 0 is also that of study 'obstacle-v000'"
+    ):
         Dataset.from_storage(twice)
 
 
@@ -358,33 +423,91 @@ def test_bad_storage_and_datasets(tmp_path):
 
 def test_cli_learn_and_dataset(tmp_path):
     storage = tmp_path / "cli.journal"
-    out = subprocess.run([sys.executable, "-m", "btmg_oc.cli", "learn", "obstacle", "--variations", "1", "--iterations", "4", "--startup", "2",
-                          "--workers", "1", "--storage", str(storage), "--quiet"], capture_output=True, text=True, timeout=300)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "btmg_oc.cli",
+            "learn",
+            "obstacle",
+            "--variations",
+            "1",
+            "--iterations",
+            "4",
+            "--startup",
+            "2",
+            "--workers",
+            "1",
+            "--storage",
+            str(storage),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr
     assert "obstacle-v000" in out.stdout
     export = tmp_path / "k.parquet"
-    out = subprocess.run([sys.executable, "-m", "btmg_oc.cli", "dataset", str(storage), "--export", str(export)], capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-m", "btmg_oc.cli", "dataset", str(storage), "--export", str(export)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0 and "feasible_fraction" in out.stdout and export.exists()
-    out = subprocess.run([sys.executable, "-m", "btmg_oc.cli", "dataset", str(tmp_path / "nope.journal")], capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-m", "btmg_oc.cli", "dataset", str(tmp_path / "nope.journal")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 2 and "no such file" in out.stderr and "Traceback" not in out.stderr
 
 
 def test_cli_fit_and_query_on_a_campaign(tmp_path):
     storage = tmp_path / "c.journal"
     V = get_task("obstacle").sample_variations(3, "lhs", seed=4)
-    run_campaign("obstacle", V, storage=storage, executor="serial", seed=0, progress=False,
-                 settings=BOSettings(n_iterations=8, n_startup=4))
+    run_campaign(
+        "obstacle",
+        V,
+        storage=storage,
+        executor="serial",
+        seed=0,
+        progress=False,
+        settings=BOSettings(n_iterations=8, n_startup=4),
+    )
     model = tmp_path / "obstacle.model"
     cli = [sys.executable, "-m", "btmg_oc.cli"]
     out = subprocess.run([*cli, "fit", str(storage), "--out", str(model)], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert "fitted perf" in out.stdout and "fitted nn" in out.stdout and model.stat().st_size > 0
-    query = [*cli, "query", str(model), "--variation", "obstacle_height=0.2", "obstacle_width=0.15", "obstacle_position=0.29"]
+    query = [
+        *cli,
+        "query",
+        str(model),
+        "--variation",
+        "obstacle_height=0.2",
+        "obstacle_width=0.15",
+        "obstacle_position=0.29",
+    ]
     out = subprocess.run([*query, "--simulate"], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert "predicted reward" in out.stdout and "simulated:" in out.stdout and "threshold_1" in out.stdout
     out = subprocess.run([*query, "--method", "nn"], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0 and "nn: theta for" in out.stdout
-    out = subprocess.run([*cli, "query", str(model), "--variation", "obstacle_height=2.0", "obstacle_width=0.15", "obstacle_position=0.29"],
-                         capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [
+            *cli,
+            "query",
+            str(model),
+            "--variation",
+            "obstacle_height=2.0",
+            "obstacle_width=0.15",
+            "obstacle_position=0.29",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert out.returncode == 2 and "variation[0] (obstacle_height): expected a value in" in out.stderr

@@ -93,7 +93,9 @@ def test_impedance_holds_gravity_at_rest(robot):
 
 
 def test_impedance_is_a_cartesian_spring(robot):
-    gains = ImpedanceGains(translational_stiffness=1200.0, rotational_stiffness=100.0, nullspace_stiffness=0.0, nullspace_damping=0.0)
+    gains = ImpedanceGains(
+        translational_stiffness=1200.0, rotational_stiffness=100.0, nullspace_stiffness=0.0, nullspace_damping=0.0
+    )
     ctrl = CartesianImpedanceController(robot, gains)
     q = IIWA_READY_POSTURE
     pose = robot.frame_pose(q)
@@ -182,8 +184,13 @@ def test_impedance_damping_is_critical_for_the_operational_space_inertia(robot, 
             D[:, i] = -np.linalg.lstsq(J.T, tau - g, rcond=None)[0] / s
         return D
 
-    gains = ImpedanceGains(translational_stiffness=1500.0, rotational_stiffness=120.0, damping_ratio=zeta,
-                           nullspace_stiffness=0.0, nullspace_damping=0.0)
+    gains = ImpedanceGains(
+        translational_stiffness=1500.0,
+        rotational_stiffness=120.0,
+        damping_ratio=zeta,
+        nullspace_stiffness=0.0,
+        nullspace_damping=0.0,
+    )
     D = measured_damping(gains)
     sqrt_K = np.diag(np.sqrt(gains.stiffness))
 
@@ -205,8 +212,15 @@ def test_impedance_damping_is_critical_for_the_operational_space_inertia(robot, 
     # principal direction u of Lambda (apparent mass m) the TCP is a 1-D mass-spring-damper
     # with D u = 2 zeta sqrt(k m) u, damping ratio exactly zeta.
     k = 800.0
-    D_iso = measured_damping(ImpedanceGains(translational_stiffness=k, rotational_stiffness=k, damping_ratio=zeta,
-                                            nullspace_stiffness=0.0, nullspace_damping=0.0))
+    D_iso = measured_damping(
+        ImpedanceGains(
+            translational_stiffness=k,
+            rotational_stiffness=k,
+            damping_ratio=zeta,
+            nullspace_stiffness=0.0,
+            nullspace_damping=0.0,
+        )
+    )
     masses, U = np.linalg.eigh(Lambda)
     for m, u in zip(masses, U.T):
         np.testing.assert_allclose(D_iso @ u, 2.0 * zeta * np.sqrt(k * m) * u, atol=1e-7 * np.abs(D_iso).max())

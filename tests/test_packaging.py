@@ -12,7 +12,8 @@ def test_wheel_ships_data_and_loads_robot(tmp_path):
     wheel_dir = tmp_path / "wheel"
     subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(wheel_dir), str(REPO)],
-        check=True, timeout=300,
+        check=True,
+        timeout=300,
     )
     (wheel,) = wheel_dir.glob("btmg_oc-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
@@ -24,7 +25,8 @@ def test_wheel_ships_data_and_loads_robot(tmp_path):
     site = tmp_path / "site"
     subprocess.run(
         [sys.executable, "-m", "pip", "install", "--no-deps", "--quiet", "--target", str(site), str(wheel)],
-        check=True, timeout=300,
+        check=True,
+        timeout=300,
     )
     code = (
         "import btmg_oc, btmg_oc.resources as r; from btmg_oc.robot import load_robot;"
@@ -32,7 +34,12 @@ def test_wheel_ships_data_and_loads_robot(tmp_path):
     )
     # Run outside the checkout, with the installed copy first on the path.
     out = subprocess.run(
-        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True, timeout=120,
+        [sys.executable, "-c", code],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
         env={"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"},
     )
     file_line, data_line, z_line = out.stdout.split()

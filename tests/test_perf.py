@@ -8,14 +8,23 @@ import numpy as np
 import pytest
 from scipy.stats import qmc
 from sklearn.utils.estimator_checks import parametrize_with_checks
+from synthetic import synthetic_dataset, theta_star, theta_star_outside
 
 from btmg_oc import BtmgError
 from btmg_oc.learn.dataset import Dataset
-from btmg_oc.perf import Direct, FeasibilitySVM, NearestNeighbor, PerF, RewardGP, SinglePolicy, load_model, save_model
-from btmg_oc.perf import persistence
+from btmg_oc.perf import (
+    Direct,
+    FeasibilitySVM,
+    NearestNeighbor,
+    PerF,
+    RewardGP,
+    SinglePolicy,
+    load_model,
+    persistence,
+    save_model,
+)
 from btmg_oc.perf.methods import MethodSet, fit_methods, load_methods, make_method
 from btmg_oc.perf.perf import Candidates
-from synthetic import synthetic_dataset, theta_star, theta_star_outside
 
 FAST_GP = RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=None)
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,7 +66,9 @@ def casadi_derivatives(model: PerF) -> ca.Function:
     mean, _, margin = model._models(ca.vertcat(th, v))
     smooth, _ = model._smooth(th, v)
     hess, grad = ca.hessian(smooth, th)
-    return ca.Function("derivatives", [th, v], [mean, ca.gradient(mean, th), margin, ca.gradient(margin, th), smooth, grad, hess])
+    return ca.Function(
+        "derivatives", [th, v], [mean, ca.gradient(mean, th), margin, ca.gradient(margin, th), smooth, grad, hess]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +93,10 @@ def test_casadi_export_matches_sklearn(perf_kernel):
     v_u, th = np.array([0.3, 0.6]), np.array([0.4, 0.5])
     _, grad, _, _ = perf._evaluate(th, v_u)
     h = 1e-6
-    fd = [(float(perf._evaluate(th + h * e, v_u)[0]) - float(perf._evaluate(th - h * e, v_u)[0])) / (2 * h) for e in np.eye(2)]
+    fd = [
+        (float(perf._evaluate(th + h * e, v_u)[0]) - float(perf._evaluate(th - h * e, v_u)[0])) / (2 * h)
+        for e in np.eye(2)
+    ]
     np.testing.assert_allclose(np.asarray(grad).ravel(), fd, rtol=1e-5, atol=1e-6)
 
 
@@ -96,9 +110,14 @@ def test_casadi_hessian_matches_differences_of_the_exact_gradient(data, perf_ker
     h = 1e-5
     for th, v_u in zip(rng.uniform(0.1, 0.9, (4, 2)), rng.random((4, 2))):
         out = F(th, v_u)
-        value, grad, hess = float(out[4]), np.asarray(out[5]).ravel(), np.asarray(out[6])
+        value, hess = float(out[4]), np.asarray(out[6])
         assert value == pytest.approx(float(model.surrogate(th, v_u)[0]), rel=1e-8, abs=1e-8)
-        fd = np.column_stack([(np.asarray(F(th + h * e, v_u)[5]) - np.asarray(F(th - h * e, v_u)[5])).ravel() / (2 * h) for e in np.eye(2)])
+        fd = np.column_stack(
+            [
+                (np.asarray(F(th + h * e, v_u)[5]) - np.asarray(F(th - h * e, v_u)[5])).ravel() / (2 * h)
+                for e in np.eye(2)
+            ]
+        )
         scale = max(1.0, np.abs(hess).max())
         np.testing.assert_allclose(hess, fd, rtol=1e-5, atol=1e-5 * scale)
         np.testing.assert_allclose(hess, hess.T, rtol=1e-10, atol=1e-10 * scale)
@@ -133,8 +152,13 @@ def small_data():
     return synthetic_dataset(n_variations=8, n_random=20, n_local=40)
 
 
-@pytest.mark.parametrize("model, dataset", [(PerF(reward_model=FAST_GP, mode="smooth", optimizer="ipopt", constraint=True, kappa=0.5), "small_data"),
-                                            (PerF(reward_model=FAST_GP, mode="smooth"), "data")])
+@pytest.mark.parametrize(
+    "model, dataset",
+    [
+        (PerF(reward_model=FAST_GP, mode="smooth", optimizer="ipopt", constraint=True, kappa=0.5), "small_data"),
+        (PerF(reward_model=FAST_GP, mode="smooth"), "data"),
+    ],
+)
 def test_smooth_modes(request, model, dataset, test_variations):
     model.fit(request.getfixturevalue(dataset))
     assert mean_error(model, test_variations[:6]) < 0.15
@@ -211,7 +235,7 @@ def test_the_seed_reaches_the_start_points(perf, monkeypatch):
         return starts
 
     monkeypatch.setattr(PerF, "_starts", recording_starts)
-    a, b, c, default = perf.query(v, seed=5), perf.query(v, seed=5), perf.query(v, seed=6), perf.query(v)
+    a, b, c, _ = perf.query(v, seed=5), perf.query(v, seed=5), perf.query(v, seed=6), perf.query(v)
     assert [s for s, _ in seen] == [5, 5, 6, perf.random_state]
     np.testing.assert_array_equal(seen[0][1], seen[1][1])
     np.testing.assert_array_equal(a.theta, b.theta)
@@ -229,14 +253,23 @@ def test_baselines_behave_as_defined(data):
     nn = NearestNeighbor().fit(data)
     np.testing.assert_array_equal(nn.query(V[3] + 1e-3).theta, theta_star_t[3])
     single = SinglePolicy(index=2).fit(data)
-    assert np.array_equal(single.query([0.1, 0.9]).theta, theta_star_t[2]) and np.array_equal(single.query([0.8, 0.2]).theta, theta_star_t[2])
+    assert np.array_equal(single.query([0.1, 0.9]).theta, theta_star_t[2]) and np.array_equal(
+        single.query([0.8, 0.2]).theta, theta_star_t[2]
+    )
     with pytest.raises(BtmgError, match="index: expected 'center' or an integer in"):
         SinglePolicy(index=99).fit(data)
     direct = Direct().fit(data)
     assert np.linalg.norm(direct.query(V[0]).theta - theta_star_t[0]) < 0.2
 
 
-@pytest.mark.parametrize("v, fragment", [([0.5], "variation: expected 2 finite values"), ([0.5, 1.5], "variation[1] (b): expected a value in [0, 1], got 1.5"), ([np.nan, 0.5], "NaN or inf")])
+@pytest.mark.parametrize(
+    "v, fragment",
+    [
+        ([0.5], "variation: expected 2 finite values"),
+        ([0.5, 1.5], "variation[1] (b): expected a value in [0, 1], got 1.5"),
+        ([np.nan, 0.5], "NaN or inf"),
+    ],
+)
 def test_bad_variation(perf, data, v, fragment):
     for model in (perf, Direct().fit(data), NearestNeighbor().fit(data)):
         with pytest.raises(BtmgError) as info:
@@ -245,7 +278,9 @@ def test_bad_variation(perf, data, v, fragment):
 
 
 def test_persistence_round_trip_and_bad_files(tmp_path):
-    methods = fit_methods(synthetic_dataset(n_variations=5, n_random=20, n_local=20), ("perf", "direct", "nn", "single"))
+    methods = fit_methods(
+        synthetic_dataset(n_variations=5, n_random=20, n_local=20), ("perf", "direct", "nn", "single")
+    )
     path = save_model(methods, tmp_path / "m.btmg")
     loaded = load_model(path, task="synthetic")
     v = np.array([0.3, 0.7])
@@ -309,7 +344,11 @@ def test_fit_methods_fits_perf_once_for_both_modes():
         PerF(random_state=1, mode="smooth").fit_like(paper)
     # mu, reward_cap and kappa_select act only at query time: they share the fit too.
     shared = PerF(mu="0.5*std", reward_cap=None, kappa_select=1.0).fit_like(paper)
-    assert shared.reward_model_ is paper.reward_model_ and shared.mu_ == pytest.approx(0.5 * np.std(data.reward)) and shared.cap_ is None
+    assert (
+        shared.reward_model_ is paper.reward_model_
+        and shared.mu_ == pytest.approx(0.5 * np.std(data.reward))
+        and shared.cap_ is None
+    )
 
 
 def test_learned_runs_a_short_study_on_the_variation(tmp_path):
@@ -381,7 +420,13 @@ def test_theta_at_a_bound_stays_within_it(data, monkeypatch):
     shifted = dataclasses.replace(data, theta_bounds=np.array([[-0.2, 0.1], [-0.2, 0.1]]), table=table)
     model = PerF(reward_model=FAST_GP).fit(shifted)
     # Every evaluated point lies on the upper corner of the unit box.
-    monkeypatch.setattr(model, "_solve_lbfgs", lambda starts, v_u: Candidates(np.ones_like(starts), np.zeros(len(starts)), np.ones(len(starts)), np.arange(len(starts))))
+    monkeypatch.setattr(
+        model,
+        "_solve_lbfgs",
+        lambda starts, v_u: Candidates(
+            np.ones_like(starts), np.zeros(len(starts)), np.ones(len(starts)), np.arange(len(starts))
+        ),
+    )
     theta = model.query([0.5, 0.5]).theta
     assert np.all(theta <= 0.1) and np.allclose(theta, 0.1)
 
@@ -397,8 +442,16 @@ def test_dataset_subset_and_from_table():
         data.subset(np.arange(3))
     # from_table orders the columns and rows whatever order they come in.
     shuffled = data.table.sample(frac=1.0, random_state=0)[list(reversed(data.table.columns))]
-    rebuilt = Dataset.from_table(data.task, data.variation_names, data.theta_names, shuffled, data.variation_bounds, data.theta_bounds)
+    rebuilt = Dataset.from_table(
+        data.task, data.variation_names, data.theta_names, shuffled, data.variation_bounds, data.theta_bounds
+    )
     assert rebuilt.equals(data)
     with pytest.raises(BtmgError, match="table: missing column"):
-        Dataset.from_table(data.task, data.variation_names, data.theta_names, data.table.drop(columns="reward"),
-                           data.variation_bounds, data.theta_bounds)
+        Dataset.from_table(
+            data.task,
+            data.variation_names,
+            data.theta_names,
+            data.table.drop(columns="reward"),
+            data.variation_bounds,
+            data.theta_bounds,
+        )

@@ -4,12 +4,12 @@ and the query-choice benchmark (on synthetic campaigns, no simulator)."""
 import numpy as np
 import pytest
 from scipy.optimize import minimize
+from synthetic import synthetic_dataset
 
 import btmg_oc.perf.perf as perf_module
 from btmg_oc import BtmgError
 from btmg_oc.perf import PerF, RewardGP
 from btmg_oc.perf.perf import LBFGS_OPTIONS, Candidates
-from synthetic import synthetic_dataset
 
 FAST_GP = RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=None)
 
@@ -32,7 +32,9 @@ def perf(data):
 
 @pytest.fixture(scope="module")
 def perf_boundary():
-    return PerF(reward_model=FAST_GP, margin_threshold=0.0, mu="range").fit(synthetic_dataset(n_variations=6, n_random=30, n_local=30, optimum=infeasible_peak))
+    return PerF(reward_model=FAST_GP, margin_threshold=0.0, mu="range").fit(
+        synthetic_dataset(n_variations=6, n_random=30, n_local=30, optimum=infeasible_peak)
+    )
 
 
 def just_feasible(model: PerF, x: float, v_u: np.ndarray) -> np.ndarray:
@@ -54,7 +56,9 @@ def summed_lbfgs(model: PerF, starts: np.ndarray, v_u: np.ndarray) -> np.ndarray
         value, grad, margin, _ = evaluate(x.reshape(n, d))
         return unit * float((value + model.mu_ * (margin <= 0)).sum()), unit * grad.ravel()
 
-    return minimize(f, starts.ravel(), jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * (n * d), options=LBFGS_OPTIONS).x.reshape(n, d)
+    return minimize(
+        f, starts.ravel(), jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * (n * d), options=LBFGS_OPTIONS
+    ).x.reshape(n, d)
 
 
 def test_a_start_on_the_penalty_does_not_stall_the_others(perf_boundary):
@@ -107,9 +111,13 @@ def test_the_answer_is_the_best_feasible_point_evaluated(perf, monkeypatch):
         q = perf.query(v)
         c = recorded[-1]
         # The starts themselves are candidates; and the recorded values are the model's.
-        np.testing.assert_array_equal(c.theta_u[np.r_[True, np.diff(c.start) != 0]], perf._starts(np.asarray(v), perf.n_starts, perf.random_state))
+        np.testing.assert_array_equal(
+            c.theta_u[np.r_[True, np.diff(c.start) != 0]], perf._starts(np.asarray(v), perf.n_starts, perf.random_state)
+        )
         np.testing.assert_allclose(c.margin, perf.margin(c.theta_u, v), atol=1e-8)
-        np.testing.assert_allclose(c.estimate, np.minimum(perf.predict_reward(c.theta_u, v), perf.cap_), rtol=1e-9, atol=1e-8)
+        np.testing.assert_allclose(
+            c.estimate, np.minimum(perf.predict_reward(c.theta_u, v), perf.cap_), rtol=1e-9, atol=1e-8
+        )
         feasible = c.margin > 0
         assert feasible.any() and q.predicted_feasible
         best = c.estimate[feasible].max()
@@ -117,7 +125,10 @@ def test_the_answer_is_the_best_feasible_point_evaluated(perf, monkeypatch):
         # At least as good as the best final point of any start (the former rule).
         finals = np.array([c.theta_u[c.start == i][-1] for i in np.unique(c.start)])
         final_feasible = perf.margin(finals, v) > 0
-        assert min(q.predicted_reward, perf.cap_) >= np.minimum(perf.predict_reward(finals, v), perf.cap_)[final_feasible].max() - 1e-9
+        assert (
+            min(q.predicted_reward, perf.cap_)
+            >= np.minimum(perf.predict_reward(finals, v), perf.cap_)[final_feasible].max() - 1e-9
+        )
 
 
 def test_select_rule_on_made_up_candidates(perf):
@@ -183,25 +194,43 @@ def test_the_reward_cap_clips_the_estimate(perf, data):
 
 def test_mu_forms(perf, data):
     r = data.reward
-    for mu, expected in ((3.5, 3.5), ("range", np.ptp(r)), ("std", np.std(r)), ("0.5*std", 0.5 * np.std(r)),
-                         ("2*range", 2 * np.ptp(r)), ("auto", np.ptp(r) if perf_module.MU_AUTO == "range" else None)):
+    for mu, expected in (
+        (3.5, 3.5),
+        ("range", np.ptp(r)),
+        ("std", np.std(r)),
+        ("0.5*std", 0.5 * np.std(r)),
+        ("2*range", 2 * np.ptp(r)),
+        ("auto", np.ptp(r) if perf_module.MU_AUTO == "range" else None),
+    ):
         model = PerF(reward_model=FAST_GP, mu=mu).fit_like(perf)
         if expected is not None:
             assert model.mu_ == pytest.approx(expected)
         assert model.fit_settings() == perf.fit_settings()  # a query setting: the fit is shared
 
 
-@pytest.mark.parametrize("mu", [0.0, -1.0, np.nan, np.inf, True, None, "big", "2*foo", "x*std", "*std", "-1*std", "0*range", "std*2", [1.0]])
+@pytest.mark.parametrize(
+    "mu", [0.0, -1.0, np.nan, np.inf, True, None, "big", "2*foo", "x*std", "*std", "-1*std", "0*range", "std*2", [1.0]]
+)
 def test_bad_mu(perf, data, mu):
-    with pytest.raises(BtmgError, match=r"^mu: expected a positive number \(reward units\), 'auto', 'range', 'std', or 'K\*range' / 'K\*std'"):
+    with pytest.raises(
+        BtmgError,
+        match=r"^mu: expected a positive number \(reward units\), 'auto', 'range', 'std', or 'K\*range' / 'K\*std'",
+    ):
         PerF(reward_model=FAST_GP, mu=mu).fit_like(perf)
     with pytest.raises(BtmgError, match="^mu: expected"):
         PerF(reward_model=FAST_GP, mu=mu).fit(data)
 
 
-@pytest.mark.parametrize("setting, value, fragment", [("reward_cap", "max", "reward_cap: expected 'observed'"), ("reward_cap", np.nan, "reward_cap: expected"),
-                                                      ("reward_cap", True, "reward_cap: expected"), ("kappa_select", -1.0, "kappa_select: expected a number >= 0"),
-                                                      ("kappa", "big", "kappa: expected a number >= 0")])
+@pytest.mark.parametrize(
+    "setting, value, fragment",
+    [
+        ("reward_cap", "max", "reward_cap: expected 'observed'"),
+        ("reward_cap", np.nan, "reward_cap: expected"),
+        ("reward_cap", True, "reward_cap: expected"),
+        ("kappa_select", -1.0, "kappa_select: expected a number >= 0"),
+        ("kappa", "big", "kappa: expected a number >= 0"),
+    ],
+)
 def test_bad_query_settings(perf, setting, value, fragment):
     with pytest.raises(BtmgError, match=fragment):
         PerF(reward_model=FAST_GP, **{setting: value}).fit_like(perf)
@@ -213,10 +242,29 @@ def test_query_choice_benchmark_on_a_synthetic_campaign(tmp_path, monkeypatch):
     data = synthetic_dataset(n_variations=4, n_random=15, n_local=15)
     path = data.save(tmp_path / "c.parquet")
     monkeypatch.setattr(query_choice, "PerF", lambda reward_model=None, **kw: PerF(reward_model=FAST_GP, **kw))
-    settings = query_choice.settings_grid(mus=("range", "std"), guards={"off": {"reward_cap": None}, "cap": {"reward_cap": "observed"}},
-                                          thresholds=(0.0, 1.0))
-    table = query_choice.main([str(path), "--folds", "2", "--out", str(tmp_path / "t.md"), "--mus", "range", "std",
-                               "--guards", "off", "cap", "--thresholds", "0", "1"])
+    settings = query_choice.settings_grid(
+        mus=("range", "std"),
+        guards={"off": {"reward_cap": None}, "cap": {"reward_cap": "observed"}},
+        thresholds=(0.0, 1.0),
+    )
+    table = query_choice.main(
+        [
+            str(path),
+            "--folds",
+            "2",
+            "--out",
+            str(tmp_path / "t.md"),
+            "--mus",
+            "range",
+            "std",
+            "--guards",
+            "off",
+            "cap",
+            "--thresholds",
+            "0",
+            "1",
+        ]
+    )
     assert (tmp_path / "t.md").read_text() == table
     assert "leave-2-variations-out x2" in table and "Held-out GP R2" in table
     lines = [line for line in table.splitlines() if line.startswith("| ")]

@@ -83,7 +83,10 @@ def test_unreachable_raises(ik, position, rotation, fragment):
         ({"position": [0.5, 0.0]}, "position: expected 3 finite values (m)"),
         ({"position": [0.5, np.inf, 0.2]}, "position: expected 3 finite values (m), got NaN or inf"),
         ({"position": [0.5, 0.0, 0.2], "rotation": "up"}, "rotation: expected 'down' or a 3x3 rotation matrix"),
-        ({"position": [0.5, 0.0, 0.2], "rotation": np.ones((3, 3))}, "rotation: expected a 3x3 rotation matrix (orthonormal"),
+        (
+            {"position": [0.5, 0.0, 0.2], "rotation": np.ones((3, 3))},
+            "rotation: expected a 3x3 rotation matrix (orthonormal",
+        ),
         ({"position": [0.5, 0.0, 0.2], "q0": np.zeros(3)}, "q0: expected 7 finite values (rad)"),
     ],
 )

@@ -132,7 +132,10 @@ def test_bare_flange_has_tcp_at_flange():
         (lambda r: load_robot("ur5"), "robot: expected one of ['iiwa14']"),
         (lambda r: load_robot("iiwa14", tool="gripper"), "tool: expected one of ['peg45']"),
         (lambda r: r.frame_pose(np.zeros(6)), "q: expected 7 finite values (rad), got shape (6,)"),
-        (lambda r: r.gravity([0, 0, np.nan, 0, 0, 0, 0]), "q: expected 7 finite values (rad), got NaN or inf at index [2]"),
+        (
+            lambda r: r.gravity([0, 0, np.nan, 0, 0, 0, 0]),
+            "q: expected 7 finite values (rad), got NaN or inf at index [2]",
+        ),
         (lambda r: r.frame_jacobian(np.zeros(7), reference="body"), "reference: expected one of"),
         (lambda r: r.frame_pose(np.zeros(7), frame="hand"), "frame: expected one of"),
         (lambda r: r.frame_pose("seven"), "q: expected 7 finite values (rad)"),

@@ -1,9 +1,10 @@
 """Robust scoring over K rollouts (`Task.evaluate(..., rollouts=K)`): K = 1 is the single
 episode of before, bit for bit; K > 1 is deterministic per seed, rollout 0 is the K = 1
 episode, rollouts 1..K-1 start from the task's randomised start (push: the object's start moved by
-up to 7 mm in x and y, as the authors'; optionally the robot's TCP start); reward the mean, feasible the AND, metrics the means with the worst
-position error; bad K is refused with the field's name, on the CLI with exit status 2; the BO
-settings, its studies and the study config carry K. About 10 push episodes (~0.5 s each)."""
+up to 7 mm in x and y, as the authors'; optionally the robot's TCP start); reward the mean,
+feasible the AND, metrics the means with the worst position error; bad K is refused with the
+field's name, on the CLI with exit status 2; the BO settings, its studies and the study config
+carry K. About 10 push episodes (~0.5 s each)."""
 
 import json
 
@@ -154,19 +155,24 @@ def test_bad_rollouts_are_refused(task, bad):
 
 def test_bad_jitter_settings_are_refused(task):
     cls = type(task)
-    for key, value, message in (("start_jitter", -0.001, "start_jitter: expected a non-negative number"),
-                                ("object_jitter", "x", "object_jitter: expected a non-negative number"),
-                                ("jitter_distribution", "gauss", "jitter_distribution: expected one of")):
+    for key, value, message in (
+        ("start_jitter", -0.001, "start_jitter: expected a non-negative number"),
+        ("object_jitter", "x", "object_jitter: expected a non-negative number"),
+        ("jitter_distribution", "gauss", "jitter_distribution: expected one of"),
+    ):
         config = {**task.config, "episode": {**task.config["episode"], key: value}}
         with pytest.raises(BtmgError, match=message):
             cls(config, task.directory)
 
 
-@pytest.mark.parametrize("args", [
-    ["episode", "push", "--rollouts", "0"],
-    ["learn", "push", "--variations", "1", "--storage", "unused.journal", "--rollouts", "0"],
-    ["query", "no-such-model", "--variation", "start_x=0.5", "--simulate", "--rollouts", "0"],
-])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["episode", "push", "--rollouts", "0"],
+        ["learn", "push", "--variations", "1", "--storage", "unused.journal", "--rollouts", "0"],
+        ["query", "no-such-model", "--variation", "start_x=0.5", "--simulate", "--rollouts", "0"],
+    ],
+)
 def test_cli_refuses_zero_rollouts(args, capsys):
     assert main(args) == 2
     err = capsys.readouterr().err

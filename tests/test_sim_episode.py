@@ -22,10 +22,13 @@ from btmg_oc.sim.scene import Box, FreeBody, Prism, Scene
 
 def reach_tree() -> BehaviorTree:
     return BehaviorTree(
-        Sequence("reach", children=[
-            MoveTo("first", position="0.55;0.15;0.25", tolerance=0.003),
-            MoveTo("second", position="0.65;-0.2;0.1", tolerance=0.003),
-        ])
+        Sequence(
+            "reach",
+            children=[
+                MoveTo("first", position="0.55;0.15;0.25", tolerance=0.003),
+                MoveTo("second", position="0.65;-0.2;0.1", tolerance=0.003),
+            ],
+        )
     )
 
 
@@ -85,12 +88,15 @@ def yaw_deg(pose_row: np.ndarray) -> float:
 
 def push_tree(y: float) -> BehaviorTree:
     return BehaviorTree(
-        Sequence("push", children=[
-            MoveTo("above", position=f"0.48;{y};0.15"),
-            MoveTo("descend", position=f"0.48;{y};0.025"),
-            MoveTo("push", position=f"0.70;{y};0.025", timeout=6.0),
-            MoveTo("retreat", position=f"0.70;{y};0.15"),
-        ])
+        Sequence(
+            "push",
+            children=[
+                MoveTo("above", position=f"0.48;{y};0.15"),
+                MoveTo("descend", position=f"0.48;{y};0.025"),
+                MoveTo("push", position=f"0.70;{y};0.025", timeout=6.0),
+                MoveTo("retreat", position=f"0.70;{y};0.15"),
+            ],
+        )
     )
 
 
@@ -125,7 +131,9 @@ def test_prism_body_rests_and_has_consistent_inertia():
     # A right-angled triangular prism resting on the table, as in the push task.
     tri = Prism(((0.0, 0.0), (0.30, 0.0), (0.0, 0.15)), 0.07)
     body = FreeBody("prism", tri, mass=2.5, position=(0.55, -0.05, 0.035))
-    result = EpisodeRunner(Scene(bodies=(body,))).run(BehaviorTree(MoveTo("wait", position="0.45;0.3;0.3", hold=True)), duration=1.0)
+    result = EpisodeRunner(Scene(bodies=(body,))).run(
+        BehaviorTree(MoveTo("wait", position="0.45;0.3;0.3", hold=True)), duration=1.0
+    )
     P = result.trace.object_poses["prism"]
     assert np.abs(P[:, :3] - P[0, :3]).max() < 1e-3
     # Centroid and inertia of the triangle: (a/3, b/3) and the textbook second moments.
@@ -182,11 +190,15 @@ def test_joint_damping_and_support_spheres_switches():
         joints = [plant.get_joint(i) for i in plant.GetJointIndices() if plant.get_joint(i).num_velocities() == 1]
         assert len(joints) == 7 and all(np.allclose(j.default_damping_vector(), damping) for j in joints)
         assert len(plant.GetCollisionGeometriesForBody(plant.GetBodyByName("box"))) == shapes
+
     # Without its spheres the box's own face meets the table at one point and sinks (docs/runtime.md).
     def hold():
         return BehaviorTree(MoveTo("hold", position="0.3;0.3;0.4", hold=True))
 
-    sunk = {name: r.run(hold(), duration=0.6).trace.object_poses["box"][-1, 2] for name, r in (("with", default), ("without", changed))}
+    sunk = {
+        name: r.run(hold(), duration=0.6).trace.object_poses["box"][-1, 2]
+        for name, r in (("with", default), ("without", changed))
+    }
     assert abs(sunk["with"] - 0.035) < 5e-4 and 0.035 - sunk["without"] > 2e-3
     with pytest.raises(BtmgError, match="SimConfig.joint_damping: expected a non-negative number"):
         SimConfig(joint_damping=-1.0)
@@ -227,11 +239,19 @@ def any_runner(request):
 # control step): MoveTo reads a NaN TCP and raises BtmgError; a tree that does not read the TCP
 # (Sleep) lets the impedance law refresh its damping (every 10th step) and numpy's eigh raises
 # LinAlgError. At t = 0.204 s, between ticks: the law returns a NaN torque and Drake refuses it.
-@pytest.mark.parametrize("t_nan, tree, raised", [
-    (0.2, lambda: MoveTo("reach", position="0.6;0.1;0.2"), "BtmgError: tree 'MainTree', node <MoveTo name='reach'>"),
-    (0.2, lambda: Sleep("nap", msec=5000), "LinAlgError"),
-    (0.204, lambda: Sleep("nap", msec=5000), "RuntimeError: Actuation input port"),
-], ids=["tree-reads-nan-tcp", "law-linalg-error", "drake-refuses-nan-torque"])
+@pytest.mark.parametrize(
+    "t_nan, tree, raised",
+    [
+        (
+            0.2,
+            lambda: MoveTo("reach", position="0.6;0.1;0.2"),
+            "BtmgError: tree 'MainTree', node <MoveTo name='reach'>",
+        ),
+        (0.2, lambda: Sleep("nap", msec=5000), "LinAlgError"),
+        (0.204, lambda: Sleep("nap", msec=5000), "RuntimeError: Actuation input port"),
+    ],
+    ids=["tree-reads-nan-tcp", "law-linalg-error", "drake-refuses-nan-torque"],
+)
 def test_nan_state_mid_episode_ends_it_as_diverged(any_runner, t_nan, tree, raised):
     with nan_in_state(any_runner, t_nan, index=2) as struck:  # joint 3's position
         result = any_runner.run(BehaviorTree(tree()), duration=2.0)

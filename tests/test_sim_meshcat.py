@@ -12,11 +12,9 @@ from __future__ import annotations
 import base64
 import re
 from html.parser import HTMLParser
-from pathlib import Path
 
 import numpy as np
 import pytest
-
 from browser import blue_mask, brown_mask, find_chromium, orange_mask, screenshot
 
 pytestmark = pytest.mark.timeout(180)
@@ -108,7 +106,9 @@ def test_recording_is_self_contained(recordings):
     # Everything the page's scripts fetch is an inline data: URL (StaticHtml replays the
     # Meshcat commands as `fetch("data:...;base64,...")`); nothing points elsewhere.
     fetched = FETCH.findall(text)
-    assert fetched and all(url.startswith("data:") for url in fetched), [u[:60] for u in fetched if not u.startswith("data:")]
+    assert fetched and all(url.startswith("data:") for url in fetched), [
+        u[:60] for u in fetched if not u.startswith("data:")
+    ]
     # Those inline commands hold the scene and the episode's animation.
     commands = b"".join(base64.b64decode(url.split(",", 1)[1]) for url in fetched if ";base64," in url[:60])
     for needle in (b"set_object", b"set_transform", b"set_animation", b"iiwa", b"table", b"obstacle", b"box"):
@@ -116,7 +116,9 @@ def test_recording_is_self_contained(recordings):
     assert commands.count(b"set_object") >= 5
     # An empty Meshcat embeds none of it.
     assert b"set_animation" not in b"".join(
-        base64.b64decode(url.split(",", 1)[1]) for url in FETCH.findall(empty_html.read_text()) if ";base64," in url[:60]
+        base64.b64decode(url.split(",", 1)[1])
+        for url in FETCH.findall(empty_html.read_text())
+        if ";base64," in url[:60]
     )
 
 
@@ -140,8 +142,13 @@ def test_recording_renders_scene(recordings, chromium, tmp_path):
     # And that geometry has the scene's colours, which the empty viewer lacks (it only has
     # a thin RGB axis triad): the brown table (~26k px here), the orange iiwa links and
     # free box (~1k px), the blue obstacle (~900 px).
-    for name, mask, at_least in (("brown (table)", brown_mask, 0.005 * n), ("orange (robot)", orange_mask, 200), ("blue (obstacle)", blue_mask, 300)):
+    for name, mask, at_least in (
+        ("brown (table)", brown_mask, 0.005 * n),
+        ("orange (robot)", orange_mask, 200),
+        ("blue (obstacle)", blue_mask, 300),
+    ):
         got, base = int(mask(scene).sum()), int(mask(empty).sum())
         assert got >= at_least and got >= 3 * base, (
-            f"{name}: {got} pixels in the scene screenshot (want >= {at_least:.0f} and >= 3x the {base} of an empty Meshcat)"
+            f"{name}: {got} pixels in the scene screenshot "
+            f"(want >= {at_least:.0f} and >= 3x the {base} of an empty Meshcat)"
         )

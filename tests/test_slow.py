@@ -24,7 +24,9 @@ def test_perf_on_a_real_campaign_answers_unseen_variations(tmp_path):
     storage = tmp_path / "c.journal"
     task = get_task("obstacle")
     V = task.sample_variations(6, "lhs", seed=3)
-    run_campaign("obstacle", V, storage=storage, workers=2, seed=0, progress=False, settings=BOSettings(n_iterations=40))
+    run_campaign(
+        "obstacle", V, storage=storage, workers=2, seed=0, progress=False, settings=BOSettings(n_iterations=40)
+    )
     model = PerF().fit(Dataset.from_storage(storage))
     unseen = task.sample_variations(4, "lhs", seed=77)
     feasible = [task.evaluate(model.query(v).theta, v).feasible for v in unseen]

@@ -20,7 +20,7 @@ import pytest
 from btmg_oc.cli import main
 from btmg_oc.errors import BtmgError
 from btmg_oc.study.config import StudyConfig, config_from_dict, load_config
-from btmg_oc.study.protocol import plan_repetition, draw_test_variations
+from btmg_oc.study.protocol import draw_test_variations, plan_repetition
 from btmg_oc.study.report import METHOD_LABELS, SETTING_LABELS, metric_label
 from btmg_oc.tasks import get_task
 
@@ -56,9 +56,17 @@ def test_config_files_and_bad_input(tmp_path):
     toml = tmp_path / "a.toml"
     toml.write_text(MINI)
     yaml = tmp_path / "a.yaml"
-    yaml.write_text("tasks: [obstacle]\nrepetitions: 1\nseed: 3\nn_train: 2\nn_test: 2\nn_iterations: 4\nn_startup: 2\n")
-    assert load_config(toml) == load_config(yaml) == StudyConfig(tasks=("obstacle",), repetitions=1, seed=3, n_train=2, n_test=2, n_iterations=4, n_startup=2)
-    assert StudyConfig() == StudyConfig(repetitions=5, n_train=20, n_test=20, n_iterations=120, methods=METHODS, settings=SETTINGS)
+    yaml.write_text(
+        "tasks: [obstacle]\nrepetitions: 1\nseed: 3\nn_train: 2\nn_test: 2\nn_iterations: 4\nn_startup: 2\n"
+    )
+    assert (
+        load_config(toml)
+        == load_config(yaml)
+        == StudyConfig(tasks=("obstacle",), repetitions=1, seed=3, n_train=2, n_test=2, n_iterations=4, n_startup=2)
+    )
+    assert StudyConfig() == StudyConfig(
+        repetitions=5, n_train=20, n_test=20, n_iterations=120, methods=METHODS, settings=SETTINGS
+    )
     for data, message in [
         ({"n_trains": 3}, "unknown key(s) n_trains"),
         ({"repetitions": "five"}, "repetitions: expected a positive integer, got 'five'"),
@@ -79,8 +87,11 @@ def test_config_files_and_bad_input(tmp_path):
     with pytest.raises(BtmgError, match="expected a .toml, .yaml or .yml file"):
         load_config(foreign)
     # The CLI: one line, exit 2, no traceback.
-    proc = subprocess.run([sys.executable, "-m", "btmg_oc.cli", "study", "obstacle", "--config", str(bad), "--out", str(tmp_path / "o")],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "btmg_oc.cli", "study", "obstacle", "--config", str(bad), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2 and "not valid TOML" in proc.stderr and "Traceback" not in proc.stderr
 
 
@@ -102,8 +113,19 @@ def test_test_variations_stay_away_from_training():
 
 def test_mini_study_writes_every_output(mini):
     _, out = mini
-    for name in ("episodes.parquet", "episodes.csv", "table1.md", "table1.tex", "obstacle_boxplots.png", "obstacle_boxplots.svg",
-                 "timing.md", "timing.csv", "machine.json", "study.json", "comparison.md"):
+    for name in (
+        "episodes.parquet",
+        "episodes.csv",
+        "table1.md",
+        "table1.tex",
+        "obstacle_boxplots.png",
+        "obstacle_boxplots.svg",
+        "timing.md",
+        "timing.csv",
+        "machine.json",
+        "study.json",
+        "comparison.md",
+    ):
         assert (out / name).stat().st_size > 0, name
     rep = out / "obstacle" / "rep0"
     for name in ("train.journal", "train.parquet", "learned.journal", "episodes.jsonl", "fit.json", "bo_learned.json"):
@@ -114,7 +136,15 @@ def test_mini_study_writes_every_output(mini):
     assert not episodes.duplicated(["repetition", "method", "setting", "test_index"]).any()
     assert set(episodes["method"]) == set(METHODS) and set(episodes["setting"]) == set(SETTINGS)
     np.testing.assert_allclose(csv["reward"], episodes["reward"])
-    for column in ("theta:via_1_x", "v:obstacle_height", "metric:total_reward", "metric:finish_time_s", "feasible", "query_time_s", "episode_wall_time_s"):
+    for column in (
+        "theta:via_1_x",
+        "v:obstacle_height",
+        "metric:total_reward",
+        "metric:finish_time_s",
+        "feasible",
+        "query_time_s",
+        "episode_wall_time_s",
+    ):
         assert column in episodes.columns, column
     # Every method's θ̂ lies in the parameter box; a method answers the same θ̂ in both settings.
     task = get_task("obstacle")
@@ -167,10 +197,12 @@ def test_tables_match_the_episodes(mini):
             assert f"{metric_label(m)} ({SETTING_LABELS[setting]})" in header
     for method in METHODS:
         cells = rows[METHOD_LABELS[method]]
-        tex_line = next(line for line in tex.splitlines() if line.startswith(METHOD_LABELS[method].replace("%", r"\%") + " &"))
+        tex_line = next(
+            line for line in tex.splitlines() if line.startswith(METHOD_LABELS[method].replace("%", r"\%") + " &")
+        )
         for s, setting in enumerate(SETTINGS):
             group = episodes[(episodes["method"] == method) & (episodes["setting"] == setting)]
-            block = cells[s * (1 + len(metrics)):(s + 1) * (1 + len(metrics))]
+            block = cells[s * (1 + len(metrics)) : (s + 1) * (1 + len(metrics))]
             success = 100.0 * group["feasible"].mean()
             assert block[0] == f"{success:.0f} (n={len(group)})"
             for cell, m in zip(block[1:], metrics):
@@ -187,7 +219,10 @@ def test_rerun_reuses_everything_and_refuses_other_settings(mini, tmp_path, caps
     from btmg_oc.learn import Dataset
 
     def trials():
-        return [len(Dataset.from_storage(out / "obstacle" / "rep0" / f"{name}.journal").table) for name in ("train", "learned")]
+        return [
+            len(Dataset.from_storage(out / "obstacle" / "rep0" / f"{name}.journal").table)
+            for name in ("train", "learned")
+        ]
 
     counts = trials()
     assert counts == [2 * 4, 2 * 4]
@@ -205,7 +240,9 @@ def test_rerun_reuses_everything_and_refuses_other_settings(mini, tmp_path, caps
     other.write_text(MINI.replace("n_iterations = 4", "n_iterations = 5"))
     capsys.readouterr()
     assert _run(other, out) == 2
-    assert "holds a study with other settings (n_iterations: 4 there, 5 now); use another --out" in capsys.readouterr().err
+    assert (
+        "holds a study with other settings (n_iterations: 4 there, 5 now); use another --out" in capsys.readouterr().err
+    )
 
 
 def test_study_resumes_after_sigkill(mini, tmp_path):
@@ -213,7 +250,20 @@ def test_study_resumes_after_sigkill(mini, tmp_path):
     the uninterrupted run's and nothing is duplicated."""
     config, reference = mini
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "btmg_oc.cli", "study", "obstacle", "--config", str(config), "--out", str(out), "--workers", "1", "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "btmg_oc.cli",
+        "study",
+        "obstacle",
+        "--config",
+        str(config),
+        "--out",
+        str(out),
+        "--workers",
+        "1",
+        "--quiet",
+    ]
     log = out / "obstacle" / "rep0" / "episodes.jsonl"
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
@@ -236,7 +286,9 @@ def test_study_resumes_after_sigkill(mini, tmp_path):
     assert len(got) == len(want) == 24 and not got.duplicated(["method", "setting", "test_index"]).any()
     keys = ["method", "setting", "test_index"]
     got, want = got.sort_values(keys).reset_index(drop=True), want.sort_values(keys).reset_index(drop=True)
-    columns = [c for c in want.columns if c.startswith(("v:", "theta:", "metric:")) or c in ("reward", "feasible", *keys)]
+    columns = [
+        c for c in want.columns if c.startswith(("v:", "theta:", "metric:")) or c in ("reward", "feasible", *keys)
+    ]
     pd.testing.assert_frame_equal(got[columns], want[columns])
     assert (out / "table1.md").read_text() == (reference / "table1.md").read_text()
 
@@ -248,7 +300,9 @@ def test_study_campaigns_on_a_dask_cluster(mini, tmp_path):
 
     config, reference = mini
     out = tmp_path / "run"
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None) as cluster:
+    with LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
         assert _run(config, out, "--scheduler", cluster.scheduler_address) == 0
     keys = ["method", "setting", "test_index"]
     got = pd.read_parquet(out / "episodes.parquet").sort_values(keys).reset_index(drop=True)

@@ -63,8 +63,14 @@ def _qp_distance(ca, Ra, ha, cb, Rb, hb, rng):
         return diff @ diff, 2.0 * M.T @ diff
 
     best = min(
-        minimize(objective, rng.uniform(-1, 1, 6), jac=True, bounds=[(-1, 1)] * 6, method="L-BFGS-B",
-                 options={"ftol": 1e-18, "gtol": 1e-14, "maxiter": 2000}).fun
+        minimize(
+            objective,
+            rng.uniform(-1, 1, 6),
+            jac=True,
+            bounds=[(-1, 1)] * 6,
+            method="L-BFGS-B",
+            options={"ftol": 1e-18, "gtol": 1e-14, "maxiter": 2000},
+        ).fun
         for _ in range(3)  # convex: restarts only guard the solver
     )
     return np.sqrt(max(best, 0.0))
@@ -128,7 +134,10 @@ def test_box_distance_is_vectorised_and_signed(geo):
     assert float(geo.box_distance([0.3, 0.3, 0.3], I, h, [0, 0, 0], I, h)) == pytest.approx(0.1 * np.sqrt(3))
     assert float(geo.box_distance([0.17, 0.05, 0], I, h, [0, 0, 0], I, h)) == pytest.approx(-0.03)
     # crossed edges: a box turned 45 deg about x above another turned 45 deg about y
-    Rx, Ry = Rotation.from_euler("x", 45, degrees=True).as_matrix(), Rotation.from_euler("y", 45, degrees=True).as_matrix()
+    Rx, Ry = (
+        Rotation.from_euler("x", 45, degrees=True).as_matrix(),
+        Rotation.from_euler("y", 45, degrees=True).as_matrix(),
+    )
     d = float(geo.box_distance([0, 0, 0.4], Rx, h, [0, 0, 0], Ry, h))
     assert d == pytest.approx(0.4 - 2 * 0.1 * np.sqrt(2))
 
@@ -161,15 +170,26 @@ def _episode(task, positions, success=True, dt=0.02):
     if success:
         status[-1] = "SUCCESS"
     trace = Trace(
-        t=dt * np.arange(n), q=np.zeros((n, 7)), v=np.zeros((n, 7)), tcp_position=p,
-        tcp_rotation=np.broadcast_to(ROTATION_DOWN, (n, 3, 3)).copy(), setpoint_position=p,
-        tree_status=tuple(status), active_node=(None,) * n, object_poses={}, contact_forces=None,
+        t=dt * np.arange(n),
+        q=np.zeros((n, 7)),
+        v=np.zeros((n, 7)),
+        tcp_position=p,
+        tcp_rotation=np.broadcast_to(ROTATION_DOWN, (n, 3, 3)).copy(),
+        setpoint_position=p,
+        tree_status=tuple(status),
+        active_node=(None,) * n,
+        object_poses={},
+        contact_forces=None,
     )
     t_end = dt * (n - 1)
     return EpisodeResult(
-        success=success, finish_time=t_end if success else None,
-        failure_reason=None if success else "time-out", detail="constructed", duration=t_end,
-        wall_time=0.0, trace=trace,
+        success=success,
+        finish_time=t_end if success else None,
+        failure_reason=None if success else "time-out",
+        detail="constructed",
+        duration=t_end,
+        wall_time=0.0,
+        trace=trace,
     )
 
 
@@ -315,7 +335,9 @@ def test_tree_and_blackboard(task):
     assert [type(c) for c in root.children] == [TcpNear, ReactiveSequence, ReactiveSequence, MoveTo]
     assert [type(c) for c in root.children[1].children] == [TcpPast, MoveTo]
     assert [type(c) for c in root.children[2].children] == [TcpAbove, MoveTo]
-    assert all(m.get_input("hold") for m in (root.children[3], root.children[1].children[1], root.children[2].children[1]))
+    assert all(
+        m.get_input("hold") for m in (root.children[3], root.children[1].children[1], root.children[2].children[1])
+    )
     bb = tree.blackboard
     np.testing.assert_allclose(bb.get("via_1"), task.to_world(th[2], th[3]))
     np.testing.assert_allclose(bb.get("via_2"), task.to_world(th[4], th[5]))
@@ -360,7 +382,9 @@ def test_bad_theta_and_variation_name_the_field(task):
         task.evaluate(np.r_[np.nan, th[1:]], v)
     with pytest.raises(BtmgError, match=r"variation: expected 3 values"):
         task.evaluate(th, v[:2])
-    with pytest.raises(BtmgError, match=r"variation\[0\] \(obstacle_height\): expected a value in \[0\.049, 0\.331\] m"):
+    with pytest.raises(
+        BtmgError, match=r"variation\[0\] \(obstacle_height\): expected a value in \[0\.049, 0\.331\] m"
+    ):
         task.evaluate(th, [0.5, 0.2, 0.3])
     with pytest.raises(BtmgError, match=r"variation\[2\] \(obstacle_position\)"):
         task.scene(np.array([0.1, 0.2, 0.2]))

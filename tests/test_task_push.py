@@ -33,17 +33,30 @@ def episode_ending_at(task, pose: np.ndarray, success: bool = True) -> EpisodeRe
     poses = np.stack([yaw_pose(v[0], v[1], 0.0), pose])
     n = len(poses)
     trace = Trace(
-        t=np.array([0.0, 4.0]), q=np.zeros((n, 7)), v=np.zeros((n, 7)), tcp_position=np.zeros((n, 3)),
-        tcp_rotation=np.tile(np.eye(3), (n, 1, 1)), setpoint_position=np.zeros((n, 3)),
-        tree_status=("RUNNING", "SUCCESS" if success else "FAILURE"), active_node=(None, None),
-        object_poses={"prism": poses}, contact_forces=None,
+        t=np.array([0.0, 4.0]),
+        q=np.zeros((n, 7)),
+        v=np.zeros((n, 7)),
+        tcp_position=np.zeros((n, 3)),
+        tcp_rotation=np.tile(np.eye(3), (n, 1, 1)),
+        setpoint_position=np.zeros((n, 3)),
+        tree_status=("RUNNING", "SUCCESS" if success else "FAILURE"),
+        active_node=(None, None),
+        object_poses={"prism": poses},
+        contact_forces=None,
     )
-    return EpisodeResult(success=success, finish_time=4.0 if success else None,
-                         failure_reason=None if success else "tree failure", detail="constructed",
-                         duration=4.0, wall_time=0.0, trace=trace)
+    return EpisodeResult(
+        success=success,
+        finish_time=4.0 if success else None,
+        failure_reason=None if success else "tree failure",
+        detail="constructed",
+        duration=4.0,
+        wall_time=0.0,
+        trace=trace,
+    )
 
 
 # -- the object and the spaces ----------------------------------------------------------------
+
 
 def test_object_is_the_papers_prism_with_a_skewed_centre_of_mass(task):
     scene = task.scene(task.nominal_variation)
@@ -77,9 +90,16 @@ def test_object_is_the_papers_prism_with_a_skewed_centre_of_mass(task):
 def test_spaces_have_the_papers_dimensions_and_the_reference_is_in_bounds(task):
     assert task.variation_space.names == ("start_x", "start_y", "goal_x", "goal_y")
     assert task.parameter_space.names == ("start_offset_x", "start_offset_y", "goal_offset_x", "goal_offset_y")
-    assert task.parameter_space.keys == ("push_start_offset[0]", "push_start_offset[1]", "push_goal_offset[0]", "push_goal_offset[1]")
+    assert task.parameter_space.keys == (
+        "push_start_offset[0]",
+        "push_start_offset[1]",
+        "push_goal_offset[0]",
+        "push_goal_offset[1]",
+    )
     assert task.duration == 12.0 and 2 * task.start_radius == pytest.approx(0.16)
-    assert np.all(task.reference_theta >= task.parameter_space.lower) and np.all(task.reference_theta <= task.parameter_space.upper)
+    assert np.all(task.reference_theta >= task.parameter_space.lower) and np.all(
+        task.reference_theta <= task.parameter_space.upper
+    )
     text = task.describe()
     assert "start_offset_x" in text and "shifts: reality" in text
 
@@ -130,15 +150,22 @@ def test_tree_binds_the_push_vector(task):
 
 # -- reward and feasibility on constructed final poses -------------------------------------------
 
+
 def test_feasibility_thresholds_on_final_poses(task):
     g = task.nominal_variation[2:]
     nominal, reality = Shift(), task.shifts["reality"]
 
     def score(dx, yaw, shift=nominal, success=True):
-        return task.score(episode_ending_at(task, yaw_pose(g[0] + dx, g[1], yaw), success), task.nominal_variation, shift)
+        return task.score(
+            episode_ending_at(task, yaw_pose(g[0] + dx, g[1], yaw), success), task.nominal_variation, shift
+        )
 
     r, f, m = score(0.0109, 0.0)
-    assert f and m["position_error_m"] == pytest.approx(0.0109) and m["orientation_error_deg"] == pytest.approx(0.0, abs=1e-6)
+    assert (
+        f
+        and m["position_error_m"] == pytest.approx(0.0109)
+        and m["orientation_error_deg"] == pytest.approx(0.0, abs=1e-6)
+    )
     assert not score(0.0111, 0.0)[1]
     assert score(0.0, 29.0)[1] and not score(0.0, 31.0)[1]
     assert score(0.0, -29.0)[2]["orientation_error_deg"] == pytest.approx(29.0)
@@ -181,6 +208,7 @@ def test_orientation_error_counts_a_tilt(task):
 
 # -- in simulation -------------------------------------------------------------------------------
 
+
 def test_reference_theta_is_feasible_on_the_nominal_variation(task, reference):
     nominal, _ = reference
     assert nominal.success, nominal.detail
@@ -190,7 +218,9 @@ def test_reference_theta_is_feasible_on_the_nominal_variation(task, reference):
     assert np.abs(P[:, 2] - 0.035).max() < 2e-3  # stayed on the table, no sinking
     moved = np.linalg.norm(P[-1, :2] - P[0, :2])
     assert moved == pytest.approx(np.linalg.norm(task.nominal_variation[2:] - task.nominal_variation[:2]), abs=0.01)
-    assert set(filter(None, nominal.trace.active_node)) == {f"push_skill/{n}" for n in ("approach", "descend", "push", "retreat")}
+    assert set(filter(None, nominal.trace.active_node)) == {
+        f"push_skill/{n}" for n in ("approach", "descend", "push", "retreat")
+    }
 
 
 @pytest.mark.parametrize(
@@ -223,6 +253,7 @@ def test_reality_shift_runs_and_changes_the_outcome(task, reference):
 
 
 # -- bad input -------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize(
     "theta, variation, fragment",

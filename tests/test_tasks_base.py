@@ -17,29 +17,52 @@ class ReachTask(Task):
     name = "reach"
 
     def scene(self, variation, shift=None):
-        return Scene(bodies=(FreeBody("marker", Box((0.04, 0.04, 0.04)), 0.2, (0.3, -0.4, 0.02), friction=Friction(0.6, 0.5)),))
+        return Scene(
+            bodies=(FreeBody("marker", Box((0.04, 0.04, 0.04)), 0.2, (0.3, -0.4, 0.02), friction=Friction(0.6, 0.5)),)
+        )
 
     def tree(self, theta, variation):
         x, y = variation
-        return BehaviorTree(Sequence("reach", children=[
-            MoveTo("via", position=f"{0.85 * x};{y + theta[1]};{theta[0]}", rotation="down", tolerance=0.01),
-            MoveTo("goal", position=f"{x};{y};0.15", rotation="down", tolerance=0.003),
-        ]))
+        return BehaviorTree(
+            Sequence(
+                "reach",
+                children=[
+                    MoveTo("via", position=f"{0.85 * x};{y + theta[1]};{theta[0]}", rotation="down", tolerance=0.01),
+                    MoveTo("goal", position=f"{x};{y};0.15", rotation="down", tolerance=0.003),
+                ],
+            )
+        )
 
     def score(self, episode, variation, shift):
         error = float(np.linalg.norm(episode.trace.tcp_position[-1, :2] - variation))
         t = episode.finish_time if episode.success else self.duration
-        return -error - 0.01 * t, episode.success and error < 0.005 + shift.extra_position_tolerance, {"goal_error_m": error, "finish_time_s": t}
+        return (
+            -error - 0.01 * t,
+            episode.success and error < 0.005 + shift.extra_position_tolerance,
+            {"goal_error_m": error, "finish_time_s": t},
+        )
 
 
 CONFIG = {
     "variation": {"x": {"lower": 0.45, "upper": 0.7, "unit": "m"}, "y": {"lower": -0.2, "upper": 0.2, "unit": "m"}},
-    "theta": {"via_height": {"lower": 0.15, "upper": 0.45, "unit": "m"}, "via_offset": {"lower": -0.1, "upper": 0.1, "unit": "m"}},
+    "theta": {
+        "via_height": {"lower": 0.15, "upper": 0.45, "unit": "m"},
+        "via_offset": {"lower": -0.1, "upper": 0.1, "unit": "m"},
+    },
     "episode": {"duration": 6.0},
     "nominal": {"variation": [0.6, 0.0], "theta": [0.3, 0.0]},
     "sim": {"tree_period": 0.02, "gains": {"translational_stiffness": 1500.0}},
-    "shift": {"reality": {"friction_scale": 0.8, "object_mass_scale": 1.2, "com_offset": [0.01, 0.0, 0.0],
-                          "stiffness_scale": 0.8, "position_noise": 1e-4, "actuation_delay": 1, "extra_position_tolerance": 0.004}},
+    "shift": {
+        "reality": {
+            "friction_scale": 0.8,
+            "object_mass_scale": 1.2,
+            "com_offset": [0.01, 0.0, 0.0],
+            "stiffness_scale": 0.8,
+            "position_noise": 1e-4,
+            "actuation_delay": 1,
+            "extra_position_tolerance": 0.004,
+        }
+    },
 }
 
 
@@ -57,7 +80,10 @@ def test_spaces_and_describe(task):
 
 @pytest.mark.parametrize("n", [7, 20])
 def test_lhs_stratifies_and_respects_bounds(task, n):
-    for sampler, space in ((task.sample_variations, task.variation_space), (task.sample_parameters, task.parameter_space)):
+    for sampler, space in (
+        (task.sample_variations, task.variation_space),
+        (task.sample_parameters, task.parameter_space),
+    ):
         X = sampler(n, "lhs", seed=3)
         assert X.shape == (n, space.dim)
         assert np.all(X >= space.lower) and np.all(X <= space.upper)

@@ -84,7 +84,6 @@ from btmg_oc.bt.ports import (
 from btmg_oc.bt.registry import NodeRegistry, NodeSpec, default_registry
 from btmg_oc.bt.subtree import SubTree
 from btmg_oc.bt.tree import BehaviorTree
-from btmg_oc.rotations import rpy_to_matrix
 from btmg_oc.bt.xml_loader import (
     BtDocument,
     load_tree,
@@ -93,6 +92,7 @@ from btmg_oc.bt.xml_loader import (
     parse_document,
     read_document,
 )
+from btmg_oc.rotations import rpy_to_matrix
 
 __all__ = [
     "REQUIRED",

@@ -107,9 +107,7 @@ class Blackboard:
         entries = self._entries
         if key in entries and not self._remap_or_auto:  # the common case, read every tick
             value = entries[key]
-            return value if type is None else convert(
-                value, type, size=size, unit=unit, field=f"blackboard[{key!r}]"
-            )
+            return value if type is None else convert(value, type, size=size, unit=unit, field=f"blackboard[{key!r}]")
         board, name = self._owner(key)
         try:
             value = board._entries[name]

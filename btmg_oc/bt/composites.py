@@ -46,9 +46,7 @@ class ControlNode(BtNode, py_trees.composites.Composite):
         source: NodeSource | None = None,
         **ports: object,
     ) -> None:
-        py_trees.composites.Composite.__init__(
-            self, self._resolve_name(name, source), list(children)
-        )
+        py_trees.composites.Composite.__init__(self, self._resolve_name(name, source), list(children))
         self._init_node(source, ports)
         self._reset_memory()
 

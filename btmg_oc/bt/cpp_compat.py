@@ -41,7 +41,6 @@ from btmg_oc.bt.decorators import DecoratorNode
 from btmg_oc.bt.node import CLOCK_EPS, ActionNode, BtNode, NodeSource, TickGen
 from btmg_oc.bt.ports import PortType, input_port
 
-
 # ---------------------------------------------------------------------- control nodes
 
 
@@ -99,10 +98,15 @@ class Parallel(ControlNode):
     """
 
     PORTS = (
-        input_port("success_count", PortType.INT, default=-1,
-                   description="children that must succeed (negative: n + c + 1)"),
-        input_port("failure_count", PortType.INT, default=1,
-                   description="children whose failure fails the node (negative: n + c + 1)"),
+        input_port(
+            "success_count", PortType.INT, default=-1, description="children that must succeed (negative: n + c + 1)"
+        ),
+        input_port(
+            "failure_count",
+            PortType.INT,
+            default=1,
+            description="children whose failure fails the node (negative: n + c + 1)",
+        ),
     )
 
     def _reset_memory(self) -> None:
@@ -115,9 +119,7 @@ class Parallel(ControlNode):
         n = len(self.children)
         required = max(n + value + 1, 0) if value < 0 else value
         if required > n:
-            raise self.error(
-                f"port {port!r} = {value} needs {required} children, but there are only {n}"
-            )
+            raise self.error(f"port {port!r} = {value} needs {required} children, but there are only {n}")
         return required
 
     def _tick_children(self) -> TickGen:

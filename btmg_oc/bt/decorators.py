@@ -32,13 +32,8 @@ class DecoratorNode(BtNode, py_trees.decorators.Decorator):
         **ports: object,
     ) -> None:
         if not isinstance(child, Behaviour):
-            raise BtmgError(
-                f"{type(self).__name__}: child: expected a py_trees Behaviour (a tree node), "
-                f"got {child!r}"
-            )
-        py_trees.decorators.Decorator.__init__(
-            self, name=self._resolve_name(name, source), child=child
-        )
+            raise BtmgError(f"{type(self).__name__}: child: expected a py_trees Behaviour (a tree node), got {child!r}")
+        py_trees.decorators.Decorator.__init__(self, name=self._resolve_name(name, source), child=child)
         self._init_node(source, ports)
         self._reset_memory()
 

@@ -24,9 +24,7 @@ def _tcp_position(node: BtNode) -> np.ndarray:
         raise node.error("needs a MotionInterface; pass motion= to BehaviorTree / load_tree")
     p = node.tree.tcp_position()
     if p.shape != (3,) or not math.isfinite(p[0] + p[1] + p[2]):  # a sum is NaN/inf if any is
-        raise node.error(
-            f"MotionInterface.tcp_position(): expected 3 finite values (m), got {p!r}"
-        )
+        raise node.error(f"MotionInterface.tcp_position(): expected 3 finite values (m), got {p!r}")
     return p
 
 
@@ -59,12 +57,21 @@ class _HalfSpace(ConditionNode):
     """Signed distance of the TCP along `axis`, measured from `origin`, vs `threshold`."""
 
     PORTS = (
-        input_port("axis", PortType.DIRECTION, default="z",
-                   description="direction in `world` along which the distance is measured"),
-        input_port("threshold", PortType.FLOAT, unit="m",
-                   description="signed distance from `origin` along `axis`"),
-        input_port("origin", PortType.VECTOR, unit="m", default="0;0;0", size=3,
-                   description="point in `world` the distance is measured from"),
+        input_port(
+            "axis",
+            PortType.DIRECTION,
+            default="z",
+            description="direction in `world` along which the distance is measured",
+        ),
+        input_port("threshold", PortType.FLOAT, unit="m", description="signed distance from `origin` along `axis`"),
+        input_port(
+            "origin",
+            PortType.VECTOR,
+            unit="m",
+            default="0;0;0",
+            size=3,
+            description="point in `world` the distance is measured from",
+        ),
     )
 
     def signed_distance(self) -> float:
@@ -93,12 +100,11 @@ class TcpPast(ConditionNode):
     with normal `direction`: (p_tcp - point) . direction > threshold."""
 
     PORTS = (
-        input_port("point", PortType.VECTOR, unit="m", size=3,
-                   description="a point of the reference plane, `world`"),
-        input_port("direction", PortType.DIRECTION,
-                   description="the plane's normal, pointing to the side that counts as past"),
-        input_port("threshold", PortType.FLOAT, unit="m", default=0.0,
-                   description="how far past the plane"),
+        input_port("point", PortType.VECTOR, unit="m", size=3, description="a point of the reference plane, `world`"),
+        input_port(
+            "direction", PortType.DIRECTION, description="the plane's normal, pointing to the side that counts as past"
+        ),
+        input_port("threshold", PortType.FLOAT, unit="m", default=0.0, description="how far past the plane"),
     )
 
     def signed_distance(self) -> float:
@@ -147,19 +153,32 @@ class MoveTo(ActionNode):
 
     PORTS = (
         input_port("position", PortType.VECTOR, unit="m", size=3, description="target, `world`"),
-        input_port("offset", PortType.VECTOR, unit="m", default="0;0;0", size=3,
-                   description="added to `position`, `world`"),
-        input_port("rotation", PortType.ROTATION, default="keep",
-                   description="target orientation: keep, down, or roll;pitch;yaw (rad)"),
-        input_port("tolerance", PortType.FLOAT, unit="m", default=0.005,
-                   description="arrival radius"),
-        input_port("rotation_tolerance", PortType.FLOAT, unit="rad", default=math.inf,
-                   description="largest orientation error at arrival (angle of R_target "
-                               "R_tcp^T); inf, the default: position only"),
-        input_port("timeout", PortType.FLOAT, unit="s", default=math.inf,
-                   description="FAILURE when not arrived after this long (tree clock)"),
-        input_port("hold", PortType.BOOL, default=False,
-                   description="stay RUNNING after arrival instead of SUCCESS"),
+        input_port(
+            "offset", PortType.VECTOR, unit="m", default="0;0;0", size=3, description="added to `position`, `world`"
+        ),
+        input_port(
+            "rotation",
+            PortType.ROTATION,
+            default="keep",
+            description="target orientation: keep, down, or roll;pitch;yaw (rad)",
+        ),
+        input_port("tolerance", PortType.FLOAT, unit="m", default=0.005, description="arrival radius"),
+        input_port(
+            "rotation_tolerance",
+            PortType.FLOAT,
+            unit="rad",
+            default=math.inf,
+            description="largest orientation error at arrival (angle of R_target "
+            "R_tcp^T); inf, the default: position only",
+        ),
+        input_port(
+            "timeout",
+            PortType.FLOAT,
+            unit="s",
+            default=math.inf,
+            description="FAILURE when not arrived after this long (tree clock)",
+        ),
+        input_port("hold", PortType.BOOL, default=False, description="stay RUNNING after arrival instead of SUCCESS"),
     )
 
     def __init__(self, name: str | None = None, **kwargs: object) -> None:
@@ -214,8 +233,14 @@ class GetTcpPosition(ActionNode):
     """Write the TCP position (3,) m in `world` to the output port `position`; SUCCESS."""
 
     PORTS = (
-        output_port("position", PortType.VECTOR, unit="m", default="{tcp_position}", size=3,
-                    description="where to write the TCP position"),
+        output_port(
+            "position",
+            PortType.VECTOR,
+            unit="m",
+            default="{tcp_position}",
+            size=3,
+            description="where to write the TCP position",
+        ),
     )
 
     def update(self) -> Status:

@@ -92,7 +92,7 @@ def node_location(
     line: int | None = None,
     file: str | None = None,
 ) -> str:
-    """"file: tree 'T', node <Tag name='n'>, line L" for messages (unknown parts left out)."""
+    """ "file: tree 'T', node <Tag name='n'>, line L" for messages (unknown parts left out)."""
     parts = []
     if tree_id:
         parts.append(f"tree {tree_id!r}")
@@ -180,7 +180,7 @@ class BtNode:
         return self.source.tag if self.source is not None else self.tag()
 
     def where(self) -> str:
-        """"tree 'T', node <Tag name='n'>, line L" (the parts that are known)."""
+        """ "tree 'T', node <Tag name='n'>, line L" (the parts that are known)."""
         source = self.source
         return node_location(
             self.node_tag,
@@ -261,8 +261,9 @@ class BtNode:
 
     def _invalid_child(self, child: py_trees.behaviour.Behaviour) -> BtmgError:
         # BehaviorTree.CPP: "a child node must never return IDLE"
-        return self.error(f"child {child.name!r} returned {child.status.name}; a ticked node must "
-                         "return SUCCESS, FAILURE or RUNNING")
+        return self.error(
+            f"child {child.name!r} returned {child.status.name}; a ticked node must return SUCCESS, FAILURE or RUNNING"
+        )
 
 
 class ActionNode(BtNode, py_trees.behaviour.Behaviour):
@@ -275,8 +276,7 @@ class ActionNode(BtNode, py_trees.behaviour.Behaviour):
 
     KIND = NodeKind.ACTION
 
-    def __init__(self, name: str | None = None, *, source: NodeSource | None = None,
-                 **ports: object) -> None:
+    def __init__(self, name: str | None = None, *, source: NodeSource | None = None, **ports: object) -> None:
         py_trees.behaviour.Behaviour.__init__(self, self._resolve_name(name, source))
         self._init_node(source, ports)
 
@@ -296,8 +296,7 @@ class ConditionNode(BtNode, py_trees.behaviour.Behaviour):
 
     KIND = NodeKind.CONDITION
 
-    def __init__(self, name: str | None = None, *, source: NodeSource | None = None,
-                 **ports: object) -> None:
+    def __init__(self, name: str | None = None, *, source: NodeSource | None = None, **ports: object) -> None:
         py_trees.behaviour.Behaviour.__init__(self, self._resolve_name(name, source))
         self._init_node(source, ports)
 

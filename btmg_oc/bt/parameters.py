@@ -44,20 +44,19 @@ class Parameter:
             raise BtmgError(f"parameter name: expected a non-empty string, got {self.name!r}")
         for bound in ("lower", "upper"):
             value = getattr(self, bound)
-            if isinstance(value, bool) or not isinstance(value, int | float | np.number) \
-                    or not math.isfinite(float(value)):
-                raise BtmgError(f"parameter {self.name!r}: {bound}: expected a finite number, "
-                                f"got {value!r}")
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float | np.number)
+                or not math.isfinite(float(value))
+            ):
+                raise BtmgError(f"parameter {self.name!r}: {bound}: expected a finite number, got {value!r}")
             object.__setattr__(self, bound, float(value))
         if self.lower > self.upper:
-            raise BtmgError(f"parameter {self.name!r}: expected lower <= upper, got "
-                            f"[{self.lower:g}, {self.upper:g}]")
+            raise BtmgError(f"parameter {self.name!r}: expected lower <= upper, got [{self.lower:g}, {self.upper:g}]")
         if self.kind not in KINDS:
-            raise BtmgError(f"parameter {self.name!r}: kind: expected 'intrinsic' or "
-                            f"'extrinsic', got {self.kind!r}")
+            raise BtmgError(f"parameter {self.name!r}: kind: expected 'intrinsic' or 'extrinsic', got {self.kind!r}")
         if self.key is not None and (not isinstance(self.key, str) or not self.key):
-            raise BtmgError(f"parameter {self.name!r}: key: expected a non-empty string or "
-                            f"None, got {self.key!r}")
+            raise BtmgError(f"parameter {self.name!r}: key: expected a non-empty string or None, got {self.key!r}")
 
     @property
     def blackboard_key(self) -> str:
@@ -97,18 +96,19 @@ class ParameterSpace:
         keys = [p.blackboard_key for p in params if p.kind == "extrinsic"]
         dup = next((k for k in keys if keys.count(k) > 1), None)
         if dup is not None:
-            raise BtmgError(f"parameters: two extrinsic parameters bind the blackboard key "
-                            f"{dup!r}")
-        whole = {p.element()[0] for p in params if p.kind == "extrinsic" and
-                 p.element()[1] is None}
-        both = next((p for p in params if p.kind == "extrinsic" and p.element()[1] is not None
-                     and p.element()[0] in whole), None)
+            raise BtmgError(f"parameters: two extrinsic parameters bind the blackboard key {dup!r}")
+        whole = {p.element()[0] for p in params if p.kind == "extrinsic" and p.element()[1] is None}
+        both = next(
+            (p for p in params if p.kind == "extrinsic" and p.element()[1] is not None and p.element()[0] in whole),
+            None,
+        )
         if both is not None:
-            raise BtmgError(f"parameters: {both.name!r} binds an element of "
-                            f"{both.element()[0]!r}, which another parameter binds whole")
+            raise BtmgError(
+                f"parameters: {both.name!r} binds an element of "
+                f"{both.element()[0]!r}, which another parameter binds whole"
+            )
         object.__setattr__(self, "parameters", params)
-        object.__setattr__(self, "extrinsic",
-                           tuple(p for p in params if p.kind == "extrinsic"))
+        object.__setattr__(self, "extrinsic", tuple(p for p in params if p.kind == "extrinsic"))
 
     @classmethod
     def of(cls, *parameters: Parameter) -> ParameterSpace:
@@ -150,8 +150,7 @@ class ParameterSpace:
         for p in self.parameters:
             if p.name == name:
                 return p
-        raise BtmgError(f"name: no parameter {name!r} (parameters: "
-                        f"{', '.join(p.name for p in self.parameters)})")
+        raise BtmgError(f"name: no parameter {name!r} (parameters: {', '.join(p.name for p in self.parameters)})")
 
     def validate(self, theta: object) -> np.ndarray:
         """θ as a float array of length `dim`, checked; a mapping is taken by name."""
@@ -165,26 +164,23 @@ class ParameterSpace:
         except (TypeError, ValueError):
             raise BtmgError(f"{self.label}: expected {expected}, got {theta!r}") from None
         if arr.ndim != 1:
-            raise BtmgError(f"{self.label}: expected a flat sequence of {expected}, got shape "
-                            f"{arr.shape}")
+            raise BtmgError(f"{self.label}: expected a flat sequence of {expected}, got shape {arr.shape}")
         if arr.shape[0] != self.dim:
             raise BtmgError(f"{self.label}: expected {expected}, got {arr.shape[0]} values")
-        return np.array([self._check(i, p, arr[i], self.label) for i, p in enumerate(self.extrinsic)],
-                        dtype=float)
+        return np.array([self._check(i, p, arr[i], self.label) for i, p in enumerate(self.extrinsic)], dtype=float)
 
     def _from_mapping(self, theta: Mapping[str, float]) -> np.ndarray:
         unknown = [k for k in theta if k not in self.names]
         if unknown:
             intrinsic = {p.name for p in self.intrinsic}
             why = "is intrinsic, not part of θ" if unknown[0] in intrinsic else "is unknown"
-            raise BtmgError(f"{self.label}: {unknown[0]!r} {why}; expected the keys "
-                            f"{', '.join(self.names)}")
+            raise BtmgError(f"{self.label}: {unknown[0]!r} {why}; expected the keys {', '.join(self.names)}")
         missing = [n for n in self.names if n not in theta]
         if missing:
-            raise BtmgError(f"{self.label}: missing {missing[0]!r}; expected the keys "
-                            f"{', '.join(self.names)}")
-        return np.array([self._check(i, p, theta[p.name], self.label) for i, p in enumerate(self.extrinsic)],
-                        dtype=float)
+            raise BtmgError(f"{self.label}: missing {missing[0]!r}; expected the keys {', '.join(self.names)}")
+        return np.array(
+            [self._check(i, p, theta[p.name], self.label) for i, p in enumerate(self.extrinsic)], dtype=float
+        )
 
     @staticmethod
     def _check(index: int, p: Parameter, value: object, label: str = "theta") -> float:
@@ -194,14 +190,12 @@ class ParameterSpace:
             raise BtmgError(f"{field_name}: expected {expected}, got {value!r}")
         x = float(value)
         if not math.isfinite(x):
-            raise BtmgError(f"{field_name}: expected a finite value in {p.bounds_text()}, "
-                            f"got {x}")
+            raise BtmgError(f"{field_name}: expected a finite value in {p.bounds_text()}, got {x}")
         if not p.lower <= x <= p.upper:
             raise BtmgError(f"{field_name}: expected {expected}, got {x:g}")
         return x
 
-    def to_dict(self, theta: Sequence[float] | np.ndarray | Mapping[str, float]
-                ) -> dict[str, float]:
+    def to_dict(self, theta: Sequence[float] | np.ndarray | Mapping[str, float]) -> dict[str, float]:
         """{name: value} for θ (checked)."""
         values = self.validate(theta)
         return {p.name: float(v) for p, v in zip(self.extrinsic, values, strict=True)}
@@ -212,8 +206,9 @@ class ParameterSpace:
             raise BtmgError(f"values: expected a mapping name -> value, got {values!r}")
         return self.validate(values)
 
-    def bind(self, theta: Sequence[float] | np.ndarray | Mapping[str, float],
-             blackboard: Blackboard) -> dict[str, float]:
+    def bind(
+        self, theta: Sequence[float] | np.ndarray | Mapping[str, float], blackboard: Blackboard
+    ) -> dict[str, float]:
         """Check θ and write each value to its blackboard key; returns {key: value}.
 
         Nothing is written when θ is refused."""
@@ -228,17 +223,22 @@ class ParameterSpace:
                 continue
             if key not in vectors:
                 if not blackboard.has(key):
-                    raise BtmgError(f"blackboard[{key!r}]: parameter {p.name!r} sets element "
-                                    f"{index}; set the whole vector first")
+                    raise BtmgError(
+                        f"blackboard[{key!r}]: parameter {p.name!r} sets element {index}; set the whole vector first"
+                    )
                 try:
                     vectors[key] = np.array(blackboard.get(key), dtype=float).reshape(-1)
                 except (TypeError, ValueError):
-                    raise BtmgError(f"blackboard[{key!r}]: parameter {p.name!r} sets element "
-                                    f"{index}: expected a vector of floats, got "
-                                    f"{blackboard.get(key)!r}") from None
+                    raise BtmgError(
+                        f"blackboard[{key!r}]: parameter {p.name!r} sets element "
+                        f"{index}: expected a vector of floats, got "
+                        f"{blackboard.get(key)!r}"
+                    ) from None
             if index >= vectors[key].size:
-                raise BtmgError(f"blackboard[{key!r}]: parameter {p.name!r} sets element "
-                                f"{index}, but the vector has {vectors[key].size} elements")
+                raise BtmgError(
+                    f"blackboard[{key!r}]: parameter {p.name!r} sets element "
+                    f"{index}, but the vector has {vectors[key].size} elements"
+                )
         written: dict[str, float] = {}
         for p, v in zip(self.extrinsic, values, strict=True):
             key, index = p.element()

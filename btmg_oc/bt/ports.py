@@ -134,13 +134,9 @@ class Port:
         if not isinstance(self.type, PortType):
             raise BtmgError(f"port {self.name!r}: type must be a PortType, got {self.type!r}")
         if not isinstance(self.direction, PortDirection):
-            raise BtmgError(
-                f"port {self.name!r}: direction must be a PortDirection, got {self.direction!r}"
-            )
+            raise BtmgError(f"port {self.name!r}: direction must be a PortDirection, got {self.direction!r}")
         if not self.name or not isinstance(self.name, str) or self.name.startswith("_"):
-            raise BtmgError(
-                f"port name: expected a non-empty name not starting with '_', got {self.name!r}"
-            )
+            raise BtmgError(f"port name: expected a non-empty name not starting with '_', got {self.name!r}")
         if self.name in ("name", "ID", "source"):
             raise BtmgError(f"port name: {self.name!r} is reserved")
 
@@ -185,9 +181,7 @@ class Port:
         if key is not None:
             return BlackboardRef(key)
         if self.direction is PortDirection.OUTPUT:
-            raise BtmgError(
-                f"an output port must name a blackboard entry like '{{key}}', got {raw!r}"
-            )
+            raise BtmgError(f"an output port must name a blackboard entry like '{{key}}', got {raw!r}")
         return LiteralValue(self.parse(raw))
 
 
@@ -275,8 +269,11 @@ def _split_floats(port: Port, text: str) -> list[float]:
 
 
 def _to_vector(port: Port, value: object) -> np.ndarray:
-    if isinstance(value, np.ndarray) and value.ndim == 1 and value.size > 0 and (
-        port.size is None or value.size == port.size
+    if (
+        isinstance(value, np.ndarray)
+        and value.ndim == 1
+        and value.size > 0
+        and (port.size is None or value.size == port.size)
     ):  # fast path: blackboard entries are read on every tick
         arr = value.astype(float)  # a copy
         if not math.isfinite(float(arr.sum())):
@@ -367,8 +364,9 @@ def as_port_type(kind: PortType | type) -> PortType:
         ) from None
 
 
-def convert(value: object, kind: PortType | type, *, size: int | None = None, unit: str = "",
-            field: str = "value") -> object:
+def convert(
+    value: object, kind: PortType | type, *, size: int | None = None, unit: str = "", field: str = "value"
+) -> object:
     """Convert `value` (a Python value or a string) to `kind`; `BtmgError` names `field`."""
     port = Port("value", as_port_type(kind), unit=unit, size=size)
     try:

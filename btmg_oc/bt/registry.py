@@ -18,8 +18,18 @@ from btmg_oc.errors import BtmgError
 
 # Tags with a fixed meaning in BehaviorTree.CPP XML; no node class may take them.
 RESERVED_TAGS = frozenset(
-    {"root", "BehaviorTree", "TreeNodesModel", "include", "SubTree", "SubTreePlus",
-     "Action", "Condition", "Control", "Decorator"}
+    {
+        "root",
+        "BehaviorTree",
+        "TreeNodesModel",
+        "include",
+        "SubTree",
+        "SubTreePlus",
+        "Action",
+        "Condition",
+        "Control",
+        "Decorator",
+    }
 )
 XML_FORMATS = frozenset({3, 4})
 
@@ -81,8 +91,7 @@ class NodeRegistry:
             cls=cls,
             options=MappingProxyType(dict(options or {})),
             formats=fmts,
-            renames=MappingProxyType({k: MappingProxyType(dict(v))
-                                      for k, v in (renames or {}).items()}),
+            renames=MappingProxyType({k: MappingProxyType(dict(v)) for k, v in (renames or {}).items()}),
             hint=hint,
         )
         self._specs[tag] = spec
@@ -96,8 +105,7 @@ class NodeRegistry:
         try:
             return self._specs[tag]
         except (KeyError, TypeError):
-            raise BtmgError(f"tag: unknown node type {tag!r} (registered: {self.describe()})") \
-                from None
+            raise BtmgError(f"tag: unknown node type {tag!r} (registered: {self.describe()})") from None
 
     def __contains__(self, tag: object) -> bool:
         return tag in self._specs
@@ -134,8 +142,7 @@ class NodeRegistry:
         label = f"<{tag}" + (f" name={name!r}>" if name else ">")
         if kind in (NodeKind.ACTION, NodeKind.CONDITION):
             if children:
-                raise BtmgError(f"{label}: a leaf ({kind.value}) takes no children, got "
-                                f"{len(children)}")
+                raise BtmgError(f"{label}: a leaf ({kind.value}) takes no children, got {len(children)}")
             return spec.cls(name, source=source, **kwargs)  # type: ignore[call-arg]
         if kind is NodeKind.CONTROL:
             if not children:
@@ -164,21 +171,29 @@ def default_registry() -> NodeRegistry:
     reg.register(motion_nodes.MoveTo)
     reg.register(motion_nodes.GetTcpPosition)
     # BehaviorTree.CPP compatibility: control nodes
-    reg.register(cpp_compat.SequenceWithMemory, formats=(4,),
-                 hint="BehaviorTree.CPP v3 calls it SequenceStar")
-    reg.register(cpp_compat.SequenceWithMemory, "SequenceStar", options={"reset_on_halt": True},
-                 formats=(3,), hint="BehaviorTree.CPP v4 renamed it SequenceWithMemory")
-    reg.register(cpp_compat.Parallel,
-                 renames={3: {"success_threshold": "success_count",
-                              "failure_threshold": "failure_count"}})
+    reg.register(cpp_compat.SequenceWithMemory, formats=(4,), hint="BehaviorTree.CPP v3 calls it SequenceStar")
+    reg.register(
+        cpp_compat.SequenceWithMemory,
+        "SequenceStar",
+        options={"reset_on_halt": True},
+        formats=(3,),
+        hint="BehaviorTree.CPP v4 renamed it SequenceWithMemory",
+    )
+    reg.register(
+        cpp_compat.Parallel, renames={3: {"success_threshold": "success_count", "failure_threshold": "failure_count"}}
+    )
     # BehaviorTree.CPP compatibility: decorators
     reg.register(cpp_compat.Inverter)
     reg.register(cpp_compat.ForceSuccess)
     reg.register(cpp_compat.ForceFailure)
     reg.register(cpp_compat.Repeat)
     reg.register(cpp_compat.RetryUntilSuccessful)
-    reg.register(cpp_compat.RetryUntilSuccessful, "RetryUntilSuccesful", formats=(3,),
-                 hint="the v3 spelling; BehaviorTree.CPP v4 spells it RetryUntilSuccessful")
+    reg.register(
+        cpp_compat.RetryUntilSuccessful,
+        "RetryUntilSuccesful",
+        formats=(3,),
+        hint="the v3 spelling; BehaviorTree.CPP v4 spells it RetryUntilSuccessful",
+    )
     reg.register(cpp_compat.Timeout)
     # BehaviorTree.CPP compatibility: generic leaves
     reg.register(cpp_compat.AlwaysSuccess)

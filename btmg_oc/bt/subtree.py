@@ -49,8 +49,7 @@ class SubTree(DecoratorNode):
         self.remap_literals: dict[str, object] = {}
         for key, value in (remap or {}).items():
             if not isinstance(key, str) or not key or key.startswith("_"):
-                raise self.error(f"remapped port: expected a name not starting with '_', "
-                                 f"got {key!r}")
+                raise self.error(f"remapped port: expected a name not starting with '_', got {key!r}")
             try:
                 ref = parse_reference(value, key)
             except BtmgError as exc:

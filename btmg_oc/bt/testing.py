@@ -30,8 +30,7 @@ class ScriptedAction(ActionNode):
     tests can check the order of events across nodes.
     """
 
-    def __init__(self, name: str, script: Iterable[Status | str] | str,
-                 log: list[str] | None = None) -> None:
+    def __init__(self, name: str, script: Iterable[Status | str] | str, log: list[str] | None = None) -> None:
         super().__init__(name)
         items = list(script)  # a string gives its letters
         if not items:
@@ -62,8 +61,9 @@ class PointMotion:
     """A `MotionInterface` whose TCP is a point moving straight to the target at `speed`
     (m/s) each time `step(dt)` is called. Frame `world`, m. Records every `set_target`."""
 
-    def __init__(self, start: Sequence[float] | np.ndarray, speed: float = 0.5,
-                 rotation: np.ndarray | None = None) -> None:
+    def __init__(
+        self, start: Sequence[float] | np.ndarray, speed: float = 0.5, rotation: np.ndarray | None = None
+    ) -> None:
         self.position = as_vector(start, 3, "start", "m").copy()
         if not speed > 0:
             raise BtmgError(f"speed: expected a value > 0 (m/s), got {speed!r}")
@@ -82,12 +82,10 @@ class PointMotion:
         self.target = as_vector(position, 3, "position", "m").copy()
         if rotation is not None:
             self.rotation = np.asarray(rotation, dtype=float).copy()  # reached at once
-        self.targets.append((self.target.copy(), None if rotation is None else
-                             self.rotation.copy()))
+        self.targets.append((self.target.copy(), None if rotation is None else self.rotation.copy()))
 
     def step(self, dt: float) -> None:
         delta = self.target - self.position
         dist = float(np.linalg.norm(delta))
         reach = self.speed * dt
-        self.position = self.target.copy() if dist <= reach else self.position + delta * (
-            reach / dist)
+        self.position = self.target.copy() if dist <= reach else self.position + delta * (reach / dist)

@@ -51,9 +51,7 @@ class BehaviorTree:
         elif isinstance(blackboard, Mapping):
             blackboard = Blackboard(blackboard)
         elif not isinstance(blackboard, Blackboard):
-            raise BtmgError(
-                f"blackboard: expected a Blackboard, a mapping or None, got {blackboard!r}"
-            )
+            raise BtmgError(f"blackboard: expected a Blackboard, a mapping or None, got {blackboard!r}")
         self.root = root
         self.blackboard = blackboard
         self.tree_id = tree_id
@@ -115,9 +113,7 @@ class BehaviorTree:
         if not math.isfinite(t):
             raise BtmgError(f"now: expected a finite time in s, got {now!r}")
         if self._ticked and t < self._now:
-            raise BtmgError(
-                f"now: expected a time >= the previous tick's {self._now:g} s, got {t:g} s"
-            )
+            raise BtmgError(f"now: expected a time >= the previous tick's {self._now:g} s, got {t:g} s")
         self._now = t
         self._ticked = True
         self._tcp = None  # the robot moved since the last tick
@@ -135,8 +131,7 @@ class BehaviorTree:
         interface may run forward kinematics for each call). Read-only."""
         if self._tcp is None:
             if self._motion is None:
-                raise BtmgError("motion: this tree has no MotionInterface; pass motion= to "
-                                "BehaviorTree / load_tree")
+                raise BtmgError("motion: this tree has no MotionInterface; pass motion= to BehaviorTree / load_tree")
             tcp = np.array(self._motion.tcp_position(), dtype=float)
             tcp.setflags(write=False)
             self._tcp = tcp
@@ -211,5 +206,7 @@ class BehaviorTree:
         return py_trees.display.unicode_tree(self.root, show_status=True)
 
     def __repr__(self) -> str:
-        return (f"BehaviorTree(tree_id={self.tree_id!r}, root={self.root.name!r}, "
-                f"status={self.root.status.name}, now={self._now:g})")
+        return (
+            f"BehaviorTree(tree_id={self.tree_id!r}, root={self.root.name!r}, "
+            f"status={self.root.status.name}, now={self._now:g})"
+        )

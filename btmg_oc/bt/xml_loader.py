@@ -72,8 +72,10 @@ def parse_xml(text: str | bytes, filename: str = "<string>") -> XmlElement:
         stack.pop()
 
     def no_dtd(*_args: object) -> None:
-        raise BtmgError(f"{filename}: line {parser.CurrentLineNumber}: a DOCTYPE or entity "
-                        "declaration is not allowed in a tree file")
+        raise BtmgError(
+            f"{filename}: line {parser.CurrentLineNumber}: a DOCTYPE or entity "
+            "declaration is not allowed in a tree file"
+        )
 
     parser.StartElementHandler = start
     parser.EndElementHandler = end
@@ -82,14 +84,13 @@ def parse_xml(text: str | bytes, filename: str = "<string>") -> XmlElement:
     try:
         parser.Parse(text, True)
     except expat.ExpatError as exc:
-        where = f"{filename}: malformed XML at line {exc.lineno}, column {exc.offset + 1}: " \
-                f"{expat.ErrorString(exc.code)}"
+        where = (
+            f"{filename}: malformed XML at line {exc.lineno}, column {exc.offset + 1}: {expat.ErrorString(exc.code)}"
+        )
         if stack:
-            tree_id = next((e.attrib.get("ID") for e in reversed(stack)
-                            if e.tag == "BehaviorTree"), None)
+            tree_id = next((e.attrib.get("ID") for e in reversed(stack) if e.tag == "BehaviorTree"), None)
             inner = stack[-1]
-            opened = node_location(inner.tag, inner.attrib.get("name"), tree_id=tree_id,
-                                   line=inner.line)
+            opened = node_location(inner.tag, inner.attrib.get("name"), tree_id=tree_id, line=inner.line)
             where += f" (inside {opened}, opened there)"
         raise BtmgError(where) from None
     if not top:
@@ -121,8 +122,9 @@ class BtDocument:
         """Build the tree `tree_id` (default: the main tree) with fresh nodes."""
         tree_id = self.main_tree_id if tree_id is None else tree_id
         if tree_id not in self.trees:
-            raise BtmgError(f"{self.filename}: tree_id: no <BehaviorTree ID={tree_id!r}> "
-                            f"(trees: {', '.join(self.trees)})")
+            raise BtmgError(
+                f"{self.filename}: tree_id: no <BehaviorTree ID={tree_id!r}> (trees: {', '.join(self.trees)})"
+            )
         builder = _Builder(self, registry if registry is not None else default_registry())
         root = builder.build_tree(tree_id, ())
         return BehaviorTree(root, blackboard, motion=motion, tree_id=tree_id)
@@ -132,26 +134,27 @@ def parse_document(text: str | bytes, filename: str = "<string>") -> BtDocument:
     """Parse BehaviorTree.CPP XML text; nodes are checked when a tree is built."""
     root = parse_xml(text, filename)
     if root.tag != "root":
-        raise BtmgError(f"{filename}: line {root.line}: expected <root> as the document "
-                        f"element, got <{root.tag}>")
+        raise BtmgError(f"{filename}: line {root.line}: expected <root> as the document element, got <{root.tag}>")
     allowed = {"main_tree_to_execute", "BTCPP_format"}
     extra = [a for a in root.attrib if a not in allowed]
     if extra:
-        raise BtmgError(f"{filename}: line {root.line}: unknown attribute {extra[0]!r} of "
-                        "<root> (expected main_tree_to_execute, BTCPP_format)")
+        raise BtmgError(
+            f"{filename}: line {root.line}: unknown attribute {extra[0]!r} of "
+            "<root> (expected main_tree_to_execute, BTCPP_format)"
+        )
     fmt_text = root.attrib.get("BTCPP_format", "3").strip()
     if fmt_text not in ("3", "4"):
-        raise BtmgError(f"{filename}: line {root.line}: BTCPP_format: expected \"3\" or \"4\", "
-                        f"got {fmt_text!r}")
+        raise BtmgError(f'{filename}: line {root.line}: BTCPP_format: expected "3" or "4", got {fmt_text!r}')
     fmt = int(fmt_text)
     elements = [c for c in root.children if c.tag == "BehaviorTree"]
     for child in root.children:
         if child.tag == "include":
-            raise BtmgError(f"{filename}: line {child.line}: <include> is not supported; put "
-                            "every tree in one file")
+            raise BtmgError(f"{filename}: line {child.line}: <include> is not supported; put every tree in one file")
         if child.tag not in ("BehaviorTree", "TreeNodesModel"):
-            raise BtmgError(f"{filename}: line {child.line}: unexpected <{child.tag}> under "
-                            "<root> (expected <BehaviorTree> or <TreeNodesModel>)")
+            raise BtmgError(
+                f"{filename}: line {child.line}: unexpected <{child.tag}> under "
+                "<root> (expected <BehaviorTree> or <TreeNodesModel>)"
+            )
     if not elements:
         raise BtmgError(f"{filename}: line {root.line}: no <BehaviorTree> in the file")
     trees: dict[str, XmlElement] = {}
@@ -160,29 +163,39 @@ def parse_document(text: str | bytes, filename: str = "<string>") -> BtDocument:
         if tree_id is None and len(elements) == 1:
             tree_id = "MainTree"
         if not tree_id:
-            raise BtmgError(f"{filename}: line {element.line}: <BehaviorTree> needs an ID "
-                            "when the file has several trees")
+            raise BtmgError(
+                f"{filename}: line {element.line}: <BehaviorTree> needs an ID when the file has several trees"
+            )
         if tree_id in trees:
-            raise BtmgError(f"{filename}: line {element.line}: tree {tree_id!r} is defined "
-                            f"twice (first at line {trees[tree_id].line})")
+            raise BtmgError(
+                f"{filename}: line {element.line}: tree {tree_id!r} is defined "
+                f"twice (first at line {trees[tree_id].line})"
+            )
         bad = [a for a in element.attrib if a != "ID" and a not in IGNORED_ATTRIBUTES]
         if bad:
-            raise BtmgError(f"{filename}: tree {tree_id!r}, line {element.line}: unknown "
-                            f"attribute {bad[0]!r} of <BehaviorTree>")
+            raise BtmgError(
+                f"{filename}: tree {tree_id!r}, line {element.line}: unknown attribute {bad[0]!r} of <BehaviorTree>"
+            )
         if len(element.children) != 1:
-            raise BtmgError(f"{filename}: tree {tree_id!r}, line {element.line}: a "
-                            f"<BehaviorTree> needs exactly one root node, got "
-                            f"{len(element.children)}")
+            raise BtmgError(
+                f"{filename}: tree {tree_id!r}, line {element.line}: a "
+                f"<BehaviorTree> needs exactly one root node, got "
+                f"{len(element.children)}"
+            )
         trees[tree_id] = element
     main = root.attrib.get("main_tree_to_execute")
     if main is not None:
         main = main.strip()
         if main not in trees:
-            raise BtmgError(f"{filename}: line {root.line}: main_tree_to_execute={main!r} is "
-                            f"not a tree of this file (trees: {', '.join(trees)})")
+            raise BtmgError(
+                f"{filename}: line {root.line}: main_tree_to_execute={main!r} is "
+                f"not a tree of this file (trees: {', '.join(trees)})"
+            )
     elif fmt == 3 and len(trees) > 1:
-        raise BtmgError(f"{filename}: line {root.line}: main_tree_to_execute is required in a "
-                        f"v3 file with several trees (trees: {', '.join(trees)})")
+        raise BtmgError(
+            f"{filename}: line {root.line}: main_tree_to_execute is required in a "
+            f"v3 file with several trees (trees: {', '.join(trees)})"
+        )
     else:
         main = next(iter(trees))
     return BtDocument(format=fmt, trees=trees, main_tree_id=main, filename=filename)
@@ -208,9 +221,7 @@ def load_tree_from_string(
     filename: str = "<string>",
 ) -> BehaviorTree:
     """Build a `BehaviorTree` from XML text (the main tree unless `tree_id` is given)."""
-    return parse_document(text, filename).build(
-        tree_id, registry=registry, blackboard=blackboard, motion=motion
-    )
+    return parse_document(text, filename).build(tree_id, registry=registry, blackboard=blackboard, motion=motion)
 
 
 def load_tree_from_file(
@@ -222,9 +233,7 @@ def load_tree_from_file(
     motion: MotionInterface | None = None,
 ) -> BehaviorTree:
     """Build a `BehaviorTree` from an XML file (the main tree unless `tree_id` is given)."""
-    return read_document(path).build(
-        tree_id, registry=registry, blackboard=blackboard, motion=motion
-    )
+    return read_document(path).build(tree_id, registry=registry, blackboard=blackboard, motion=motion)
 
 
 def load_tree(
@@ -237,14 +246,10 @@ def load_tree(
 ) -> BehaviorTree:
     """Build a tree from XML text (a string starting with '<') or from a file path."""
     if isinstance(source, bytes) or (isinstance(source, str) and source.lstrip().startswith("<")):
-        return load_tree_from_string(
-            source, tree_id=tree_id, registry=registry, blackboard=blackboard, motion=motion
-        )
+        return load_tree_from_string(source, tree_id=tree_id, registry=registry, blackboard=blackboard, motion=motion)
     if not isinstance(source, str | os.PathLike):
         raise BtmgError(f"source: expected XML text or a file path, got {source!r}")
-    return load_tree_from_file(
-        source, tree_id=tree_id, registry=registry, blackboard=blackboard, motion=motion
-    )
+    return load_tree_from_file(source, tree_id=tree_id, registry=registry, blackboard=blackboard, motion=motion)
 
 
 class _Builder:
@@ -258,23 +263,22 @@ class _Builder:
         # the name the node would get: its name attribute, else (as BT.CPP) its type or the
         # SubTree's ID
         default = element.attrib.get("ID", tag) if tag in ("SubTree", "SubTreePlus") else tag
-        where = node_location(tag, element.attrib.get("name", default), tree_id=tree_id,
-                              line=element.line, file=self.doc.filename)
+        where = node_location(
+            tag, element.attrib.get("name", default), tree_id=tree_id, line=element.line, file=self.doc.filename
+        )
         return BtmgError(f"{where}: {message}")
 
     def build_tree(self, tree_id: str, expanding: tuple[str, ...]) -> Behaviour:
         element = self.doc.trees[tree_id]
         return self.build_node(element.children[0], tree_id, (*expanding, tree_id))
 
-    def build_node(self, element: XmlElement, tree_id: str,
-                   expanding: tuple[str, ...]) -> Behaviour:
+    def build_node(self, element: XmlElement, tree_id: str, expanding: tuple[str, ...]) -> Behaviour:
         tag = element.tag
         attrib = dict(element.attrib)
         if tag in GENERIC_TAGS:
             type_id = attrib.pop("ID", None)
             if not type_id:
-                raise self._error(element, tag, tree_id,
-                                  f"the generic <{tag}> form needs ID=\"<node type>\"")
+                raise self._error(element, tag, tree_id, f'the generic <{tag}> form needs ID="<node type>"')
             if type_id in ("SubTree", "SubTreePlus"):
                 raise self._error(element, tag, tree_id, "write <SubTree ID=...> directly")
             tag = type_id
@@ -286,18 +290,26 @@ class _Builder:
             if key.startswith("_"):
                 if key in IGNORED_ATTRIBUTES:
                     continue
-                raise self._error(element, tag, tree_id, f"unsupported attribute {key!r} "
-                                  "(BehaviorTree.CPP pre/post conditions and scripts are not "
-                                  "supported)")
+                raise self._error(
+                    element,
+                    tag,
+                    tree_id,
+                    f"unsupported attribute {key!r} "
+                    "(BehaviorTree.CPP pre/post conditions and scripts are not "
+                    "supported)",
+                )
             ports[key] = value
         if tag not in self.registry:
-            raise self._error(element, tag, tree_id, f"unknown node type {tag!r} (registered: "
-                              f"{self.registry.describe()}; or a <SubTree ID=...>)")
+            raise self._error(
+                element,
+                tag,
+                tree_id,
+                f"unknown node type {tag!r} (registered: {self.registry.describe()}; or a <SubTree ID=...>)",
+            )
         spec = self.registry.get(tag)
         if self.doc.format not in spec.formats:
             hint = f" ({spec.hint})" if spec.hint else ""
-            raise self._error(element, tag, tree_id, f"<{tag}> is not a BehaviorTree.CPP "
-                              f"v{self.doc.format} node{hint}")
+            raise self._error(element, tag, tree_id, f"<{tag}> is not a BehaviorTree.CPP v{self.doc.format} node{hint}")
         renames = spec.renames.get(self.doc.format, {})
         if renames:
             for key in list(ports):
@@ -305,58 +317,61 @@ class _Builder:
                     ports[renames[key]] = ports.pop(key)
                 elif key in renames.values():
                     old = next(k for k, v in renames.items() if v == key)
-                    raise self._error(element, tag, tree_id, f"unknown port {key!r} (a "
-                                      f"v{self.doc.format} file calls it {old!r})")
+                    raise self._error(
+                        element, tag, tree_id, f"unknown port {key!r} (a v{self.doc.format} file calls it {old!r})"
+                    )
         kind = spec.kind
         if element.children and kind in (NodeKind.ACTION, NodeKind.CONDITION):
-            raise self._error(element, tag, tree_id, f"a leaf ({kind.value}) takes no "
-                              f"children, got {len(element.children)}")
+            raise self._error(
+                element, tag, tree_id, f"a leaf ({kind.value}) takes no children, got {len(element.children)}"
+            )
         if kind is NodeKind.CONTROL and not element.children:
             raise self._error(element, tag, tree_id, "a control node needs at least one child")
         if kind is NodeKind.DECORATOR and len(element.children) != 1:
-            raise self._error(element, tag, tree_id, f"a decorator needs exactly one child, "
-                              f"got {len(element.children)}")
+            raise self._error(
+                element, tag, tree_id, f"a decorator needs exactly one child, got {len(element.children)}"
+            )
         generic = GENERIC_TAGS.get(element.tag)
         if generic is not None and _leafish(generic) != _leafish(kind):
-            raise self._error(element, tag, tree_id, f"{tag!r} is a {kind.value} node, not "
-                              f"a <{element.tag}>")
+            raise self._error(element, tag, tree_id, f"{tag!r} is a {kind.value} node, not a <{element.tag}>")
         children = [self.build_node(child, tree_id, expanding) for child in element.children]
         source = NodeSource(tag=tag, tree_id=tree_id, line=element.line, file=self.doc.filename)
-        return self.registry.create(tag, name=name, ports=ports, children=children,
-                                    source=source)
+        return self.registry.create(tag, name=name, ports=ports, children=children, source=source)
 
-    def _build_subtree(self, element: XmlElement, tag: str, attrib: dict[str, str],
-                       tree_id: str, expanding: tuple[str, ...]) -> Behaviour:
+    def _build_subtree(
+        self, element: XmlElement, tag: str, attrib: dict[str, str], tree_id: str, expanding: tuple[str, ...]
+    ) -> Behaviour:
         fmt = self.doc.format
         if tag == "SubTreePlus" and fmt != 3:
-            raise self._error(element, tag, tree_id, "<SubTreePlus> is BehaviorTree.CPP v3; "
-                              "in v4 <SubTree> takes the same remapping")
+            raise self._error(
+                element, tag, tree_id, "<SubTreePlus> is BehaviorTree.CPP v3; in v4 <SubTree> takes the same remapping"
+            )
         sub_id = attrib.pop("ID", None)
         name = attrib.pop("name", None)
         if not sub_id:
-            raise self._error(element, tag, tree_id, "needs ID=\"<tree ID>\"")
+            raise self._error(element, tag, tree_id, 'needs ID="<tree ID>"')
         if element.children:
             raise self._error(element, tag, tree_id, "a <SubTree> takes no child elements")
         if sub_id not in self.doc.trees:
-            raise self._error(element, tag, tree_id, f"unknown SubTree ID {sub_id!r} (trees: "
-                              f"{', '.join(self.doc.trees)})")
+            raise self._error(
+                element, tag, tree_id, f"unknown SubTree ID {sub_id!r} (trees: {', '.join(self.doc.trees)})"
+            )
         if sub_id in expanding:
             chain = " -> ".join((*expanding, sub_id))
-            raise self._error(element, tag, tree_id, f"SubTree {sub_id!r} includes itself "
-                              f"({chain})")
+            raise self._error(element, tag, tree_id, f"SubTree {sub_id!r} includes itself ({chain})")
         autoremap = False
         shared = False
         v3_plain = fmt == 3 and tag == "SubTree"
-        flags = {"_autoremap": fmt == 4, "__autoremap": tag == "SubTreePlus",
-                 "__shared_blackboard": v3_plain}
+        flags = {"_autoremap": fmt == 4, "__autoremap": tag == "SubTreePlus", "__shared_blackboard": v3_plain}
         remap: dict[str, object] = {}
         for key, value in attrib.items():
             if key in IGNORED_ATTRIBUTES:
                 continue
             if key in flags:
                 if not flags[key]:
-                    raise self._error(element, tag, tree_id, f"attribute {key!r} is not valid "
-                                      f"for <{tag}> in a v{fmt} file")
+                    raise self._error(
+                        element, tag, tree_id, f"attribute {key!r} is not valid for <{tag}> in a v{fmt} file"
+                    )
                 try:
                     flag = bool(_BOOL.parse(value))
                 except BtmgError as exc:
@@ -376,15 +391,19 @@ class _Builder:
                     raise self._error(element, tag, tree_id, f"port {key!r}: {exc}") from None
                 plain = value.strip()
                 if ref is None and (not plain or any(c in plain for c in " {}")):
-                    raise self._error(element, tag, tree_id, f"port {key!r}: expected a "
-                                      f"blackboard key of the parent tree, got {value!r}")
+                    raise self._error(
+                        element,
+                        tag,
+                        tree_id,
+                        f"port {key!r}: expected a blackboard key of the parent tree, got {value!r}",
+                    )
                 value = "{" + (ref if ref is not None else plain) + "}"
             remap[key] = value
         child = self.build_tree(sub_id, expanding)
-        source = NodeSource(tag="SubTree", tree_id=tree_id, line=element.line,
-                            file=self.doc.filename)
-        return SubTree(child, name or sub_id, tree_id=sub_id, remap=remap,
-                       autoremap=autoremap, shared=shared, source=source)
+        source = NodeSource(tag="SubTree", tree_id=tree_id, line=element.line, file=self.doc.filename)
+        return SubTree(
+            child, name or sub_id, tree_id=sub_id, remap=remap, autoremap=autoremap, shared=shared, source=source
+        )
 
 
 def _leafish(kind: NodeKind) -> bool:

@@ -8,11 +8,21 @@ without the simulator behind the BO studies.
 from importlib import import_module
 
 _EXPORTS = {
-    "BOSettings": "bo", "SAMPLERS": "bo", "VariationResult": "bo", "learn_variation": "bo",
-    "study_name_for": "bo", "summarize_study": "bo",
-    "CampaignResult": "campaign", "EXECUTORS": "campaign", "run_campaign": "campaign",
-    "Dataset": "dataset", "open_storage": "storage", "Learned": "learned", "study_wall_times": "campaign",
-    "AdaptationMethod": "method", "QueryResult": "method",
+    "BOSettings": "bo",
+    "SAMPLERS": "bo",
+    "VariationResult": "bo",
+    "learn_variation": "bo",
+    "study_name_for": "bo",
+    "summarize_study": "bo",
+    "CampaignResult": "campaign",
+    "EXECUTORS": "campaign",
+    "run_campaign": "campaign",
+    "Dataset": "dataset",
+    "open_storage": "storage",
+    "Learned": "learned",
+    "study_wall_times": "campaign",
+    "AdaptationMethod": "method",
+    "QueryResult": "method",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -79,7 +79,10 @@ def as_settings(settings: object) -> BOSettings:
     if settings is None:
         return BOSettings()
     if not isinstance(settings, BOSettings):
-        raise BtmgError(f"settings: expected a BOSettings (n_iterations, n_startup, sampler, rollouts), got {type(settings).__name__}")
+        raise BtmgError(
+            "settings: expected a BOSettings (n_iterations, n_startup, sampler, rollouts), "
+            f"got {type(settings).__name__}"
+        )
     return settings
 
 
@@ -91,7 +94,9 @@ def _finished(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
     return [t for t in study.get_trials(deepcopy=False) if t.state == TrialState.COMPLETE]
 
 
-def _write_study_attrs(study: optuna.Study, task: Task, v: np.ndarray, seed: int, settings: BOSettings, index: int | None) -> None:
+def _write_study_attrs(
+    study: optuna.Study, task: Task, v: np.ndarray, seed: int, settings: BOSettings, index: int | None
+) -> None:
     """The study's own attributes (storage.STUDY_ATTRS, and `index` in a campaign), written
     before its first trial; on a resumed study, the ones a killed process left unwritten.
     "task" comes last: a study that has it has all the others."""
@@ -138,8 +143,9 @@ def learn_variation(
     index: int | None = None,
 ) -> VariationResult:
     """Run (or resume) the BO study of one variation until it has `settings.n_iterations`
-    finished trials (`settings` default: `BOSettings()`, 120 trials). `storage`: a journal path, an RDB URL, an opened storage, or None (in memory);
-    `index`: the variation's place in a campaign (kept with the study)."""
+    finished trials (`settings` default: `BOSettings()`, 120 trials). `storage`: a journal
+    path, an RDB URL, an opened storage, or None (in memory); `index`: the variation's place
+    in a campaign (kept with the study)."""
     settings = as_settings(settings)
     v = task.check_variation(variation)
     if storage is not None and not isinstance(storage, optuna.storages.BaseStorage):

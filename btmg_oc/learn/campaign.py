@@ -10,7 +10,8 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, wait as wait_futures
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import wait as wait_futures
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -82,13 +83,25 @@ def _exit_if_orphaned(_trial: object = None) -> None:
         os._exit(1)  # the campaign process is gone; its rerun redoes this worker's open trial
 
 
-def _learn_job(task_name: str, storage: str, index: int, variation: list[float], settings: BOSettings, seed: int,
-               on_trial: Callable[[optuna.trial.FrozenTrial], None] | None = None) -> VariationResult:
+def _learn_job(
+    task_name: str,
+    storage: str,
+    index: int,
+    variation: list[float],
+    settings: BOSettings,
+    seed: int,
+    on_trial: Callable[[optuna.trial.FrozenTrial], None] | None = None,
+) -> VariationResult:
     """One variation's study, run to completion (in a worker process, or in this one)."""
     task = get_task(task_name)
     return learn_variation(
-        task, variation, settings, seed=derived_seed(seed, index, 3),
-        storage=storage, study_name=study_name_for(task_name, index), index=index,
+        task,
+        variation,
+        settings,
+        seed=derived_seed(seed, index, 3),
+        storage=storage,
+        study_name=study_name_for(task_name, index),
+        index=index,
         on_trial=on_trial if on_trial is not None else _exit_if_orphaned,
     )
 
@@ -106,10 +119,18 @@ class _Progress:
         self.names = [study_name_for(task, i) for i in range(n_variations)]
         self.n_iterations = n_iterations
         self.done: dict[str, tuple[int, int, float]] = {}  # finished studies: (trials, feasible, best feasible)
-        self.counts = {name: n for name, (n, _, _) in self._stats().items()}  # trials already there (a resumed campaign)
+        self.counts = {
+            name: n for name, (n, _, _) in self._stats().items()
+        }  # trials already there (a resumed campaign)
         # `initial`: the rates and ETAs count only the trials run now.
-        self.total = tqdm(total=n_variations * n_iterations, initial=sum(self.counts.values()), desc=f"{task} campaign",
-                          unit="trial", position=0, dynamic_ncols=True)
+        self.total = tqdm(
+            total=n_variations * n_iterations,
+            initial=sum(self.counts.values()),
+            desc=f"{task} campaign",
+            unit="trial",
+            position=0,
+            dynamic_ncols=True,
+        )
         self.bars: dict[str, tqdm] = {}
 
     def _stats(self) -> dict[str, tuple[int, int, float]]:
@@ -122,7 +143,9 @@ class _Progress:
             if name not in existing:
                 out[name] = (0, 0, -np.inf)
                 continue
-            trials = optuna.load_study(study_name=name, storage=self.storage).get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+            trials = optuna.load_study(study_name=name, storage=self.storage).get_trials(
+                deepcopy=False, states=(TrialState.COMPLETE,)
+            )
             feas = [t.value for t in trials if t.user_attrs.get("feasible")]
             out[name] = (len(trials), len(feas), max(feas, default=-np.inf))
             if len(trials) >= self.n_iterations:  # no more trials this run
@@ -142,8 +165,15 @@ class _Progress:
                 new = bar is None
                 if new:
                     # initial=n: its rate counts from now (the trial that made it appear took unknown time).
-                    bar = self.bars[name] = tqdm(total=self.n_iterations, initial=n, desc=name, unit="trial",
-                                                 position=len(self.bars) + 1, leave=False, dynamic_ncols=True)
+                    bar = self.bars[name] = tqdm(
+                        total=self.n_iterations,
+                        initial=n,
+                        desc=name,
+                        unit="trial",
+                        position=len(self.bars) + 1,
+                        leave=False,
+                        dynamic_ncols=True,
+                    )
                 bar.set_postfix(best_feasible=f"{v_best:.1f}", feasible=n_feas, refresh=False)
                 bar.update(n - bar.n)
                 finished = n >= self.n_iterations
@@ -194,10 +224,15 @@ def run_campaign(
     task_obj = get_task(task)
     V = np.atleast_2d(np.asarray(variations, dtype=float))
     if V.shape[0] < 1 or V.shape[1] != task_obj.variation_space.dim:
-        raise BtmgError(f"variations: expected rows of {task_obj.variation_space.dim} values ({', '.join(task_obj.variation_space.names)}), got shape {V.shape}")
+        raise BtmgError(
+            f"variations: expected rows of {task_obj.variation_space.dim} values "
+            f"({', '.join(task_obj.variation_space.names)}), got shape {V.shape}"
+        )
     rows = [task_obj.check_variation(v).tolist() for v in V]
     storage = str(storage)
-    _check_resumable(open_storage(storage), task, len(rows), settings)  # validates the path or URL before any worker starts
+    _check_resumable(
+        open_storage(storage), task, len(rows), settings
+    )  # validates the path or URL before any worker starts
     jobs = [(task, storage, i, v, settings, seed) for i, v in enumerate(rows)]
     t0 = time.perf_counter()
     bars = _Progress(storage, task, len(rows), settings.n_iterations, progress)
@@ -208,8 +243,12 @@ def run_campaign(
                 results.append(_learn_job(*job, on_trial=lambda _trial: bars.poll()))
                 bars.poll()
         elif executor == "local":
-            with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn"),
-                                     initializer=_local_worker_init, initargs=(os.getpid(),)) as pool:
+            with ProcessPoolExecutor(
+                max_workers=min(workers, len(jobs)),
+                mp_context=get_context("spawn"),
+                initializer=_local_worker_init,
+                initargs=(os.getpid(),),
+            ) as pool:
                 futures = [pool.submit(_learn_job, *job) for job in jobs]
                 while wait_futures(futures, timeout=1.0).not_done:
                     bars.poll()
@@ -230,7 +269,8 @@ def _check_resumable(store, task: str, n: int, settings: BOSettings) -> None:
         if summary.study_name in names and "task" in attrs and attrs.get("rollouts", 1) != settings.rollouts:
             stored = attrs.get("rollouts", 1)
             raise BtmgError(
-                f"study {summary.study_name!r}: its trials score {stored} rollout(s) per evaluation, not {settings.rollouts}; "
+                f"study {summary.study_name!r}: its trials score {stored} rollout(s) per evaluation, "
+                f"not {settings.rollouts}; "
                 f"resume it with rollouts={stored} (--rollouts {stored}) or use another storage"
             )
 
@@ -240,7 +280,9 @@ def _run_dask(jobs, scheduler: str | None, workers: int, bars: _Progress) -> lis
 
     cluster = None
     if scheduler is None:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None)
+        cluster = LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        )
         client = Client(cluster)
         client.run(_one_thread_per_worker)
     else:
@@ -250,7 +292,9 @@ def _run_dask(jobs, scheduler: str | None, workers: int, bars: _Progress) -> lis
             raise BtmgError(f"scheduler: cannot reach the Dask scheduler at {scheduler!r}: {exc}") from None
     try:
         # pure=False: every job is a distinct piece of work even with equal arguments.
-        futures = [client.submit(_learn_job, *job, pure=False, key=f"learn-{job[0]}-{job[2]}-{time.time_ns()}") for job in jobs]
+        futures = [
+            client.submit(_learn_job, *job, pure=False, key=f"learn-{job[0]}-{job[2]}-{time.time_ns()}") for job in jobs
+        ]
         while True:
             try:
                 wait(futures, timeout=1.0)
@@ -270,6 +314,8 @@ def study_wall_times(storage: str | Path | optuna.storages.BaseStorage) -> dict[
     store = storage if isinstance(storage, optuna.storages.BaseStorage) else open_storage(storage, create=False)
     times = {}
     for summary in optuna.get_all_study_summaries(store, include_best_trial=False):
-        trials = optuna.load_study(study_name=summary.study_name, storage=store).get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+        trials = optuna.load_study(study_name=summary.study_name, storage=store).get_trials(
+            deepcopy=False, states=(TrialState.COMPLETE,)
+        )
         times[summary.study_name] = float(sum((t.datetime_complete - t.datetime_start).total_seconds() for t in trials))
     return times

@@ -80,26 +80,29 @@ class Dataset:
 
     @property
     def metric_names(self) -> tuple[str, ...]:
-        return tuple(c[len("metric:"):] for c in self.table.columns if c.startswith("metric:"))
+        return tuple(c[len("metric:") :] for c in self.table.columns if c.startswith("metric:"))
 
     def summary(self) -> pd.DataFrame:
         """Per variation: trials, feasible fraction, best reward, best feasible reward."""
         g = self.table.groupby("variation_index", sort=True)
-        out = pd.DataFrame({
-            "study": g["study"].first(),
-            "trials": g.size(),
-            "feasible_fraction": g["feasible"].mean(),
-            "best_reward": g["reward"].max(),
-            "best_feasible_reward": self.table[self.table["feasible"]].groupby("variation_index")["reward"].max(),
-        })
+        out = pd.DataFrame(
+            {
+                "study": g["study"].first(),
+                "trials": g.size(),
+                "feasible_fraction": g["feasible"].mean(),
+                "best_reward": g["reward"].max(),
+                "best_feasible_reward": self.table[self.table["feasible"]].groupby("variation_index")["reward"].max(),
+            }
+        )
         for n in self.variation_names:
             out[n] = g[f"v:{n}"].first()
         return out
 
     # -- building ----------------------------------------------------------------------
     @classmethod
-    def from_table(cls, task: str, variation_names, theta_names, table: pd.DataFrame, variation_bounds,
-                   theta_bounds) -> Dataset:
+    def from_table(
+        cls, task: str, variation_names, theta_names, table: pd.DataFrame, variation_bounds, theta_bounds
+    ) -> Dataset:
         """A Dataset from a table of evaluations (the columns of `table`: variation_index,
         study, trial_index, v:<name>, theta:<name>, reward, feasible, metric:* (optional),
         wall_time_s, failure_reason), its columns put in order and its rows sorted; bounds
@@ -111,8 +114,10 @@ class Dataset:
             raise BtmgError(f"table: missing column(s) {', '.join(missing)}")
         vb, tb = np.asarray(variation_bounds, dtype=float), np.asarray(theta_bounds, dtype=float)
         if vb.shape != (len(v_names), 2) or tb.shape != (len(th_names), 2):
-            raise BtmgError(f"bounds: expected ({len(v_names)}, 2) and ({len(th_names)}, 2) arrays of lower, upper, "
-                            f"got {vb.shape} and {tb.shape}")
+            raise BtmgError(
+                f"bounds: expected ({len(v_names)}, 2) and ({len(th_names)}, 2) arrays of lower, upper, "
+                f"got {vb.shape} and {tb.shape}"
+            )
         return cls(task, v_names, th_names, _ordered(table, v_names, th_names), vb, tb)
 
     def subset(self, rows) -> Dataset:
@@ -122,17 +127,27 @@ class Dataset:
         mask = rows(self.table) if callable(rows) else rows
         mask = np.asarray(mask)
         if mask.dtype != bool or mask.shape != (len(self.table),):
-            raise BtmgError(f"rows: expected a boolean mask of {len(self.table)} rows (or a function giving one), "
-                            f"got {mask.dtype} of shape {mask.shape}")
-        return Dataset(self.task, self.variation_names, self.theta_names, self.table[mask].reset_index(drop=True),
-                       self.variation_bounds.copy(), self.theta_bounds.copy())
+            raise BtmgError(
+                f"rows: expected a boolean mask of {len(self.table)} rows (or a function giving one), "
+                f"got {mask.dtype} of shape {mask.shape}"
+            )
+        return Dataset(
+            self.task,
+            self.variation_names,
+            self.theta_names,
+            self.table[mask].reset_index(drop=True),
+            self.variation_bounds.copy(),
+            self.theta_bounds.copy(),
+        )
 
     @classmethod
     def from_storage(cls, storage: str | Path | optuna.storages.BaseStorage, task: str | None = None) -> Dataset:
         """Every finished trial of every btmg-oc study in `storage` (of `task` if given)."""
         if not isinstance(storage, optuna.storages.BaseStorage):
             storage = open_storage(storage, create=False)
-        summaries = [s for s in optuna.get_all_study_summaries(storage, include_best_trial=False) if "task" in s.user_attrs]
+        summaries = [
+            s for s in optuna.get_all_study_summaries(storage, include_best_trial=False) if "task" in s.user_attrs
+        ]
         if task is not None:
             summaries = [s for s in summaries if s.user_attrs["task"] == task]
         summaries = [s for s in summaries if _complete_study(s, storage)]
@@ -150,8 +165,15 @@ class Dataset:
             study = optuna.load_study(study_name=summary.study_name, storage=storage)
             index = int(summary.user_attrs.get("index", order))
             v = summary.user_attrs["variation"]
-            for t in sorted(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)), key=lambda t: t.user_attrs.get("index", t.number)):
-                row = {"variation_index": index, "study": summary.study_name, "trial_index": int(t.user_attrs.get("index", t.number))}
+            for t in sorted(
+                study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)),
+                key=lambda t: t.user_attrs.get("index", t.number),
+            ):
+                row = {
+                    "variation_index": index,
+                    "study": summary.study_name,
+                    "trial_index": int(t.user_attrs.get("index", t.number)),
+                }
                 row.update({f"v:{n}": float(x) for n, x in zip(v_names, v)})
                 row.update({f"theta:{n}": float(t.params[n]) for n in th_names})
                 row["reward"] = float(t.value)
@@ -163,17 +185,29 @@ class Dataset:
         table = pd.DataFrame.from_records(records)
         if table.empty:
             raise BtmgError("storage: its studies hold no finished trial yet")
-        return cls(first["task"], v_names, th_names, _ordered(table, v_names, th_names),
-                   np.asarray(first["variation_bounds"], dtype=float), np.asarray(first["theta_bounds"], dtype=float))
+        return cls(
+            first["task"],
+            v_names,
+            th_names,
+            _ordered(table, v_names, th_names),
+            np.asarray(first["variation_bounds"], dtype=float),
+            np.asarray(first["theta_bounds"], dtype=float),
+        )
 
     # -- files -------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
         """Write to `path` (.parquet or .csv)."""
         path = Path(path)
-        meta = json.dumps({
-            "format": FORMAT, "task": self.task, "variation_names": list(self.variation_names), "theta_names": list(self.theta_names),
-            "variation_bounds": self.variation_bounds.tolist(), "theta_bounds": self.theta_bounds.tolist(),
-        })
+        meta = json.dumps(
+            {
+                "format": FORMAT,
+                "task": self.task,
+                "variation_names": list(self.variation_names),
+                "theta_names": list(self.theta_names),
+                "variation_bounds": self.variation_bounds.tolist(),
+                "theta_bounds": self.theta_bounds.tolist(),
+            }
+        )
         if path.suffix == ".parquet":
             arrow = pa.Table.from_pandas(self.table, preserve_index=False)
             arrow = arrow.replace_schema_metadata({**(arrow.schema.metadata or {}), _META_KEY: meta.encode()})
@@ -228,7 +262,9 @@ class Dataset:
         except BtmgError:
             raise
         except Exception as exc:  # pyarrow, pandas and json raise many types for bad files
-            raise BtmgError(f"dataset {str(path)!r}: not a btmg-oc dataset or corrupted ({type(exc).__name__}: {exc})") from None
+            raise BtmgError(
+                f"dataset {str(path)!r}: not a btmg-oc dataset or corrupted ({type(exc).__name__}: {exc})"
+            ) from None
         return cls(meta["task"], v_names, th_names, _ordered(table, v_names, th_names), vb, tb)
 
     def equals(self, other: Dataset) -> bool:
@@ -257,8 +293,10 @@ def _complete_study(summary: optuna.study.StudySummary, storage: optuna.storages
         return True
     if not _has_finished_trial(summary, storage):
         return False
-    raise BtmgError(f"study {summary.study_name!r}: lacks the attribute(s) {', '.join(missing)} that its campaign writes "
-                    "before any trial; rerun the campaign to repair it")
+    raise BtmgError(
+        f"study {summary.study_name!r}: lacks the attribute(s) {', '.join(missing)} that its campaign writes "
+        "before any trial; rerun the campaign to repair it"
+    )
 
 
 def _indexed(summaries, storage: optuna.storages.BaseStorage) -> list:
@@ -269,8 +307,10 @@ def _indexed(summaries, storage: optuna.storages.BaseStorage) -> list:
     if indexed and len(indexed) < len(summaries):
         for s in summaries:
             if "index" not in s.user_attrs and _has_finished_trial(s, storage):
-                raise BtmgError(f"study {s.study_name!r}: has no variation index, unlike the other studies of its campaign "
-                                f"(such as {indexed[0].study_name!r}); rerun the campaign to repair it")
+                raise BtmgError(
+                    f"study {s.study_name!r}: has no variation index, unlike the other studies of its campaign "
+                    f"(such as {indexed[0].study_name!r}); rerun the campaign to repair it"
+                )
         summaries = indexed
     seen: dict[int, str] = {}
     for s in indexed:
@@ -285,7 +325,18 @@ def _indexed(summaries, storage: optuna.storages.BaseStorage) -> list:
 
 def _ordered(table: pd.DataFrame, v_names, th_names) -> pd.DataFrame:
     metric_cols = sorted(c for c in table.columns if c.startswith("metric:"))
-    cols = ["variation_index", "study", "trial_index", *(f"v:{n}" for n in v_names), *(f"theta:{n}" for n in th_names), "reward", "feasible", *metric_cols, "wall_time_s", "failure_reason"]
+    cols = [
+        "variation_index",
+        "study",
+        "trial_index",
+        *(f"v:{n}" for n in v_names),
+        *(f"theta:{n}" for n in th_names),
+        "reward",
+        "feasible",
+        *metric_cols,
+        "wall_time_s",
+        "failure_reason",
+    ]
     table = table[cols].sort_values(["variation_index", "trial_index"], kind="stable").reset_index(drop=True)
     table["feasible"] = table["feasible"].astype(bool)
     table["failure_reason"] = table["failure_reason"].astype(str)

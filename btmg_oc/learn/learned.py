@@ -26,9 +26,18 @@ class Learned(AdaptationMethod):
     (`run_campaign`). Its answers carry no prediction: Learned has no model.
     """
 
-    def __init__(self, n_iterations: int = 120, n_startup: int = 10, seed: int = 0, storage: str | Path | None = None,
-                 rollouts: int = 1, executor: str = "serial", workers: int | None = None, scheduler: str | None = None,
-                 progress: bool = False) -> None:
+    def __init__(
+        self,
+        n_iterations: int = 120,
+        n_startup: int = 10,
+        seed: int = 0,
+        storage: str | Path | None = None,
+        rollouts: int = 1,
+        executor: str = "serial",
+        workers: int | None = None,
+        scheduler: str | None = None,
+        progress: bool = False,
+    ) -> None:
         self.n_iterations = n_iterations
         self.n_startup = n_startup
         self.seed = seed
@@ -53,7 +62,9 @@ class Learned(AdaptationMethod):
         v = self._check_variation(v)
         name = f"learned-{self.task_}-" + "-".join(f"{x:.5f}" for x in v) + f"-s{self.seed}"
         storage = None if self.storage is None else str(self.storage)
-        result = learn_variation(get_task(self.task_), v, self.settings(), seed=self.seed, storage=storage, study_name=name)
+        result = learn_variation(
+            get_task(self.task_), v, self.settings(), seed=self.seed, storage=storage, study_name=name
+        )
         return self._answer(result.best_theta, t0, "learned")
 
     def query_batch(self, variations) -> list[QueryResult]:
@@ -65,8 +76,19 @@ class Learned(AdaptationMethod):
             raise BtmgError("storage: Learned.query_batch needs a storage (a journal path or an RDB URL), got None")
         V = np.atleast_2d(np.asarray(variations, dtype=float))
         rows = [self._check_variation(v) for v in V]
-        campaign = run_campaign(self.task_, rows, self.settings(), storage=self.storage, executor=self.executor,
-                                workers=self.workers, scheduler=self.scheduler, seed=self.seed, progress=self.progress)
+        campaign = run_campaign(
+            self.task_,
+            rows,
+            self.settings(),
+            storage=self.storage,
+            executor=self.executor,
+            workers=self.workers,
+            scheduler=self.scheduler,
+            seed=self.seed,
+            progress=self.progress,
+        )
         times = study_wall_times(self.storage)
-        return [QueryResult(r.best_theta, None, None, None, None, times[study_name_for(self.task_, i)], "learned")
-                for i, r in enumerate(campaign.variations)]
+        return [
+            QueryResult(r.best_theta, None, None, None, None, times[study_name_for(self.task_, i)], "learned")
+            for i, r in enumerate(campaign.variations)
+        ]

@@ -87,9 +87,18 @@ class AdaptationMethod(BaseEstimator):
         lo, hi = self.theta_bounds_[:, 0], self.theta_bounds_[:, 1]
         return np.clip(from_unit(np.clip(u, 0.0, 1.0), self.theta_bounds_), lo, hi)
 
-    def _answer(self, theta: np.ndarray, t0: float, method: str, predicted_reward: float | None = None,
-                predicted_feasible: bool | None = None, margin: float | None = None,
-                surrogate: float | None = None) -> QueryResult:
+    def _answer(
+        self,
+        theta: np.ndarray,
+        t0: float,
+        method: str,
+        predicted_reward: float | None = None,
+        predicted_feasible: bool | None = None,
+        margin: float | None = None,
+        surrogate: float | None = None,
+    ) -> QueryResult:
         """A `QueryResult` for θ (clipped to the bounds), timed from `t0` (`time.perf_counter`)."""
         theta = np.clip(np.asarray(theta, dtype=float), self.theta_bounds_[:, 0], self.theta_bounds_[:, 1])
-        return QueryResult(theta, predicted_reward, predicted_feasible, margin, surrogate, time.perf_counter() - t0, method)
+        return QueryResult(
+            theta, predicted_reward, predicted_feasible, margin, surrogate, time.perf_counter() - t0, method
+        )

@@ -22,7 +22,10 @@ def open_storage(storage: str | Path, create: bool = True) -> optuna.storages.Ba
     scheme = text.split("://", 1)[0] if "://" in text else None
     if scheme is not None:
         if scheme.split("+", 1)[0] not in RDB_SCHEMES:
-            raise BtmgError(f"storage: expected a journal file path or an RDB URL ({', '.join(s + '://' for s in RDB_SCHEMES)}), got {text!r}")
+            raise BtmgError(
+                "storage: expected a journal file path or an RDB URL "
+                f"({', '.join(s + '://' for s in RDB_SCHEMES)}), got {text!r}"
+            )
         try:
             return RDBStorage(text, engine_kwargs={"pool_pre_ping": True} if not text.startswith("sqlite") else None)
         except Exception as exc:  # SQLAlchemy raises many types for a bad URL or server

@@ -53,7 +53,9 @@ class ImpedanceGains:
         if not (0 < self.torque_scale <= 1):
             raise BtmgError(f"ImpedanceGains.torque_scale: expected a fraction in (0, 1], got {self.torque_scale!r}")
         if int(self.damping_update_steps) < 1:
-            raise BtmgError(f"ImpedanceGains.damping_update_steps: expected an integer >= 1, got {self.damping_update_steps!r}")
+            raise BtmgError(
+                f"ImpedanceGains.damping_update_steps: expected an integer >= 1, got {self.damping_update_steps!r}"
+            )
 
     @property
     def stiffness(self) -> np.ndarray:

@@ -39,9 +39,13 @@ class Direct(_FromT):
     def fit(self, dataset: Dataset) -> Direct:
         self._fit_t(dataset)
         d = self.train_variations_.shape[1]
-        kernel = ConstantKernel(1.0, (1e-3, 1e3)) * Matern(np.full(d, 0.5), (1e-2, 1e2), nu=2.5) + WhiteKernel(1e-2, (1e-8, 1.0))
+        kernel = ConstantKernel(1.0, (1e-3, 1e3)) * Matern(np.full(d, 0.5), (1e-2, 1e2), nu=2.5) + WhiteKernel(
+            1e-2, (1e-8, 1.0)
+        )
         Y = self._theta_unit(self.train_theta_star_)
-        self.gp_ = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=self.n_restarts, random_state=self.random_state).fit(self.train_variations_, Y)
+        self.gp_ = GaussianProcessRegressor(
+            kernel, normalize_y=True, n_restarts_optimizer=self.n_restarts, random_state=self.random_state
+        ).fit(self.train_variations_, Y)
         return self
 
     def query(self, v, **_: object) -> QueryResult:

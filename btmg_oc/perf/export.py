@@ -39,7 +39,9 @@ def _split_kernel(kernel) -> tuple[float, object]:
 
 def _kernel_vector(base, x: ca.MX, X: np.ndarray) -> ca.MX:
     """k(x, X_i) for all rows i, as an (n, 1) MX."""
-    ls = np.array(np.broadcast_to(np.asarray(base.length_scale, dtype=float), (X.shape[1],)))  # a contiguous copy: DM misreads broadcast views
+    ls = np.array(
+        np.broadcast_to(np.asarray(base.length_scale, dtype=float), (X.shape[1],))
+    )  # a contiguous copy: DM misreads broadcast views
     Xs = ca.DM(X / ls)
     xs = x / ca.DM(ls)
     diff = Xs - ca.repmat(xs.T, X.shape[0], 1)
@@ -95,4 +97,6 @@ def model_function(reward: RewardGP, feasibility: FeasibilitySVM, d: int, with_s
     x = ca.MX.sym("x", d)
     mean, std = gp_expressions(reward, x, with_std)
     margin = svm_expression(feasibility, x)
-    return ca.Function("perf_models", [x], [mean, std if std is not None else ca.MX(0.0), margin], ["x"], ["r_mean", "r_std", "margin"])
+    return ca.Function(
+        "perf_models", [x], [mean, std if std is not None else ca.MX(0.0), margin], ["x"], ["r_mean", "r_std", "margin"]
+    )

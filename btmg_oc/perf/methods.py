@@ -14,7 +14,6 @@ from btmg_oc.perf.baselines import Direct, NearestNeighbor, SinglePolicy
 from btmg_oc.perf.perf import PerF
 from btmg_oc.perf.persistence import load_model
 
-
 # The query settings of the study's two PerF methods, on top of PerF's defaults (mu "auto" =
 # `btmg_oc.perf.perf.MU_AUTO` = 2*std, reward_cap "observed", margin_threshold 1,
 # kappa_select 0, all measured by `python -m benchmarks.query_choice`: docs/perf_query.md):
@@ -98,8 +97,14 @@ def fit_methods(dataset: Dataset, names: list[str] | tuple[str, ...] = CAMPAIGN_
         model = make_method(name)
         twin = None
         if isinstance(model, PerF):
-            twin = next((n for n, m in out.models.items() if isinstance(m, PerF) and n not in out.shared
-                         and m.fit_settings() == model.fit_settings()), None)
+            twin = next(
+                (
+                    n
+                    for n, m in out.models.items()
+                    if isinstance(m, PerF) and n not in out.shared and m.fit_settings() == model.fit_settings()
+                ),
+                None,
+            )
         if twin is not None:
             out.models[name] = model.fit_like(out.models[twin])
             out.fit_times[name] = out.fit_times[twin]

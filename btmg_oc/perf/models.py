@@ -7,9 +7,9 @@ import warnings
 
 import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin, RegressorMixin
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Matern, WhiteKernel
-from sklearn.exceptions import ConvergenceWarning
 from sklearn.svm import SVC
 from sklearn.utils.multiclass import unique_labels
 from sklearn.utils.validation import check_is_fitted, validate_data
@@ -45,8 +45,15 @@ class RewardGP(RegressorMixin, BaseEstimator):
     training time for little gain.
     """
 
-    def __init__(self, kernel: str = "matern52", n_restarts: int = 0, max_fit_points: int | None = 300,
-                 noise_level: float = 1e-2, clip_quantile: float | None = 0.1, random_state: int | None = 0) -> None:
+    def __init__(
+        self,
+        kernel: str = "matern52",
+        n_restarts: int = 0,
+        max_fit_points: int | None = 300,
+        noise_level: float = 1e-2,
+        clip_quantile: float | None = 0.1,
+        random_state: int | None = 0,
+    ) -> None:
         self.kernel = kernel
         self.n_restarts = n_restarts
         self.max_fit_points = max_fit_points
@@ -57,8 +64,11 @@ class RewardGP(RegressorMixin, BaseEstimator):
     def _kernel(self, d: int):
         if self.kernel not in KERNELS:
             raise ValueError(f"kernel: expected one of {KERNELS}, got {self.kernel!r}")
-        base = Matern(length_scale=np.full(d, 0.3), length_scale_bounds=(1e-2, 1e2), nu=2.5) if self.kernel == "matern52" \
+        base = (
+            Matern(length_scale=np.full(d, 0.3), length_scale_bounds=(1e-2, 1e2), nu=2.5)
+            if self.kernel == "matern52"
             else RBF(length_scale=np.full(d, 0.3), length_scale_bounds=(1e-2, 1e2))
+        )
         return ConstantKernel(1.0, (1e-3, 1e3)) * base + WhiteKernel(self.noise_level, (1e-8, 1.0))
 
     def fit(self, X, y):
@@ -74,7 +84,9 @@ class RewardGP(RegressorMixin, BaseEstimator):
         if self.max_fit_points is not None and n > self.max_fit_points:
             subset = np.sort(rng.choice(n, self.max_fit_points, replace=False))
         seed = None if self.random_state is None else int(self.random_state)
-        gp = GaussianProcessRegressor(self._kernel(X.shape[1]), normalize_y=True, n_restarts_optimizer=self.n_restarts, random_state=seed)
+        gp = GaussianProcessRegressor(
+            self._kernel(X.shape[1]), normalize_y=True, n_restarts_optimizer=self.n_restarts, random_state=seed
+        )
         # One BLAS thread: the fit is many small Cholesky factorisations, which threads barely
         # speed up and which crawl (15x measured) when other processes hold the cores.
         with warnings.catch_warnings(), threadpool_limits(1, user_api="blas"):
@@ -113,7 +125,10 @@ class FeasibilitySVM(ClassifierMixin, BaseEstimator):
         X, y = validate_data(self, X, y)
         self.classes_ = unique_labels(y)
         if self.classes_.size > 2:
-            raise ValueError(f"Only binary classification is supported. FeasibilitySVM: expected two classes (feasible or not), got {self.classes_.size}")
+            raise ValueError(
+                "Only binary classification is supported. FeasibilitySVM: expected two classes (feasible or not), "
+                f"got {self.classes_.size}"
+            )
         if self.classes_.size == 1:
             self.svc_ = None
             self.constant_ = 1.0 if bool(self.classes_[0]) else -1.0

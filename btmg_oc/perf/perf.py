@@ -30,7 +30,7 @@ from btmg_oc.learn.method import AdaptationMethod, QueryResult
 from btmg_oc.perf.export import model_function
 from btmg_oc.perf.fast import BatchedSurrogate
 from btmg_oc.perf.models import FeasibilitySVM, RewardGP
-from btmg_oc.validation import as_vector, check_choice
+from btmg_oc.validation import check_choice
 
 MODES = ("paper", "smooth")
 OPTIMIZERS = ("lbfgs", "ipopt")
@@ -45,8 +45,18 @@ MU_BASES = ("range", "std")
 MU_AUTO = "2*std"
 # Settings that act only when querying (in `_build` and the solvers), not on the fitted models:
 # PerF models that differ only in these can share one fit (`PerF.fit_like`).
-QUERY_SETTINGS = ("mu", "mode", "tau", "kappa", "kappa_select", "reward_cap", "margin_threshold", "constraint", "optimizer",
-                  "n_starts")
+QUERY_SETTINGS = (
+    "mu",
+    "mode",
+    "tau",
+    "kappa",
+    "kappa_select",
+    "reward_cap",
+    "margin_threshold",
+    "constraint",
+    "optimizer",
+    "n_starts",
+)
 # L-BFGS-B per start: its iteration limit and tolerances (on the objective in units of the
 # training rewards' range, so that they mean the same for any task and any mu).
 LBFGS_OPTIONS = {"maxiter": 100, "ftol": 1e-7, "gtol": 1e-6}
@@ -64,8 +74,10 @@ class Candidates:
     start: np.ndarray
 
 
-_MU_EXPECTED = ("mu: expected a positive number (reward units), 'auto', 'range', 'std', or 'K*range' / 'K*std' "
-                "with K a positive number (e.g. '0.5*std')")
+_MU_EXPECTED = (
+    "mu: expected a positive number (reward units), 'auto', 'range', 'std', or 'K*range' / 'K*std' "
+    "with K a positive number (e.g. '0.5*std')"
+)
 
 
 def parse_mu(mu: object) -> tuple[float, str | None]:
@@ -94,7 +106,10 @@ def check_reward_cap(cap: object) -> None:
         return
     if isinstance(cap, (int, float, np.integer, np.floating)) and not isinstance(cap, bool) and np.isfinite(cap):
         return
-    raise BtmgError(f"reward_cap: expected 'observed' (the largest training reward), a finite number (reward units) or None (off), got {cap!r}")
+    raise BtmgError(
+        "reward_cap: expected 'observed' (the largest training reward), a finite number (reward units) "
+        f"or None (off), got {cap!r}"
+    )
 
 
 # The surrogate, in three parts that NumPy and CasADi (`xp`: either module) both evaluate.
@@ -133,21 +148,33 @@ class PerF(AdaptationMethod):
     reward_cap: "observed" (the largest training reward), a number (reward units) or None
         (off): the reward estimate is clipped at it while optimising and ranking.
     margin_threshold: the SVM decision value above which a θ counts as predicted feasible (0:
-        the SVM's own boundary; default 1, measured in docs/perf_query.md). Everywhere the query uses the margin (the binary f̂, the
-        smooth f̂ = sigmoid((margin - threshold) / tau), the IPOPT constraint, the choice
-        among candidates) it uses the margin less this threshold: the answers stay that far
-        inside the predicted-feasible region instead of on its boundary, where the SVM errs.
+        the SVM's own boundary; default 1, measured in docs/perf_query.md). Everywhere the
+        query uses the margin (the binary f̂, the smooth f̂ = sigmoid((margin - threshold) / tau),
+        the IPOPT constraint, the choice among candidates) it uses the margin less this
+        threshold: the answers stay that far inside the predicted-feasible region instead of
+        on its boundary, where the SVM errs.
     constraint: with IPOPT, also require margin >= margin_threshold.
     optimizer: "lbfgs" or "ipopt"; n_starts: starts per query (plus the θ* of the nearest
         training variations); reward_model / feasibility_model: the estimators (default
         `RewardGP()` and `FeasibilitySVM()`); random_state: seeds fits and start points.
     """
 
-    def __init__(self, mu: float | str = "auto", mode: str = "paper", tau: float = 0.5, kappa: float = 0.0,
-                 constraint: bool = False, optimizer: str = "lbfgs", n_starts: int = 5,
-                 reward_model: RewardGP | None = None, feasibility_model: FeasibilitySVM | None = None,
-                 random_state: int = 0, reward_cap: float | str | None = "observed", kappa_select: float = 0.0,
-                 margin_threshold: float = 1.0) -> None:
+    def __init__(
+        self,
+        mu: float | str = "auto",
+        mode: str = "paper",
+        tau: float = 0.5,
+        kappa: float = 0.0,
+        constraint: bool = False,
+        optimizer: str = "lbfgs",
+        n_starts: int = 5,
+        reward_model: RewardGP | None = None,
+        feasibility_model: FeasibilitySVM | None = None,
+        random_state: int = 0,
+        reward_cap: float | str | None = "observed",
+        kappa_select: float = 0.0,
+        margin_threshold: float = 1.0,
+    ) -> None:
         self.mu = mu
         self.mode = mode
         self.tau = tau
@@ -169,8 +196,12 @@ class PerF(AdaptationMethod):
         V, Th, r = dataset.K
         f = dataset.feasible
         X = self._scale(Th, V)
-        self.reward_model_ = clone(self.reward_model if self.reward_model is not None else RewardGP(random_state=self.random_state)).fit(X, r)
-        self.feasibility_model_ = clone(self.feasibility_model if self.feasibility_model is not None else FeasibilitySVM()).fit(X, f.astype(int))
+        self.reward_model_ = clone(
+            self.reward_model if self.reward_model is not None else RewardGP(random_state=self.random_state)
+        ).fit(X, r)
+        self.feasibility_model_ = clone(
+            self.feasibility_model if self.feasibility_model is not None else FeasibilitySVM()
+        ).fit(X, f.astype(int))
         # The training rewards' scale, for the named mu and the cap (raw rewards, reward units).
         self.reward_range_, self.reward_std_, self.reward_max_ = float(np.ptp(r)), float(np.std(r)), float(np.max(r))
         Vt, theta_star, _ = dataset.T
@@ -186,11 +217,22 @@ class PerF(AdaptationMethod):
         parse_mu(self.mu)
         check_reward_cap(self.reward_cap)
         threshold = self.margin_threshold
-        if isinstance(threshold, bool) or not isinstance(threshold, (int, float, np.integer, np.floating)) or not np.isfinite(threshold):
-            raise BtmgError(f"margin_threshold: expected a finite number (SVM decision units; 0 = the SVM's boundary), got {threshold!r}")
+        if (
+            isinstance(threshold, bool)
+            or not isinstance(threshold, (int, float, np.integer, np.floating))
+            or not np.isfinite(threshold)
+        ):
+            raise BtmgError(
+                "margin_threshold: expected a finite number (SVM decision units; 0 = the SVM's boundary), "
+                f"got {threshold!r}"
+            )
         for name in ("kappa", "kappa_select"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not (np.isfinite(value) and value >= 0):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float, np.integer, np.floating))
+                or not (np.isfinite(value) and value >= 0)
+            ):
                 raise BtmgError(f"{name}: expected a number >= 0 (0 = off), got {value!r}")
 
     def fit_settings(self) -> dict:
@@ -210,7 +252,9 @@ class PerF(AdaptationMethod):
             raise BtmgError(f"fitted: expected a fitted PerF, got {type(fitted).__name__}")
         fitted._check_fitted()
         if fitted.fit_settings() != self.fit_settings():
-            raise BtmgError(f"fitted: expected a PerF fitted with the same settings but for {', '.join(QUERY_SETTINGS)}")
+            raise BtmgError(
+                f"fitted: expected a PerF fitted with the same settings but for {', '.join(QUERY_SETTINGS)}"
+            )
         self._check_query_settings()
         self.__dict__.update({k: v for k, v in vars(fitted).items() if k.endswith("_") and not k.startswith("_")})
         self._build()
@@ -221,7 +265,13 @@ class PerF(AdaptationMethod):
         surrogate's evaluators (CasADi, and the batched NumPy one where the kernel allows)."""
         factor, base = parse_mu(self.mu)
         self.mu_ = factor if base is None else factor * {"range": self.reward_range_, "std": self.reward_std_}[base]
-        self.cap_ = None if self.reward_cap is None else self.reward_max_ if self.reward_cap == "observed" else float(self.reward_cap)
+        self.cap_ = (
+            None
+            if self.reward_cap is None
+            else self.reward_max_
+            if self.reward_cap == "observed"
+            else float(self.reward_cap)
+        )
         d_th, d_v = len(self.theta_names_), len(self.variation_names_)
         F = model_function(self.reward_model_, self.feasibility_model_, d_th + d_v, with_std=self.kappa > 0)
         th, v = ca.MX.sym("theta_u", d_th), ca.MX.sym("v_u", d_v)
@@ -251,7 +301,10 @@ class PerF(AdaptationMethod):
         self.__dict__.update(state)
         if hasattr(self, "reward_model_"):
             if not hasattr(self, "reward_max_"):
-                raise BtmgError("model: a PerF saved by an older btmg-oc (without the training rewards' range, std and maximum); fit it again")
+                raise BtmgError(
+                    "model: a PerF saved by an older btmg-oc (without the training rewards' range, std and maximum); "
+                    "fit it again"
+                )
             self._build()
 
     # -- scaling -----------------------------------------------------------------------
@@ -263,9 +316,15 @@ class PerF(AdaptationMethod):
         theta = np.atleast_2d(np.asarray(theta, dtype=float))
         v = np.atleast_2d(np.asarray(v, dtype=float))
         if theta.shape[1] != len(self.theta_names_):
-            raise BtmgError(f"theta: expected {len(self.theta_names_)} values per row ({', '.join(self.theta_names_)}), got {theta.shape[1]}")
+            raise BtmgError(
+                f"theta: expected {len(self.theta_names_)} values per row "
+                f"({', '.join(self.theta_names_)}), got {theta.shape[1]}"
+            )
         if v.shape[1] != len(self.variation_names_):
-            raise BtmgError(f"variation: expected {len(self.variation_names_)} values per row ({', '.join(self.variation_names_)}), got {v.shape[1]}")
+            raise BtmgError(
+                f"variation: expected {len(self.variation_names_)} values per row "
+                f"({', '.join(self.variation_names_)}), got {v.shape[1]}"
+            )
         if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(v))):
             raise BtmgError("theta, variation: expected finite values")
         if theta.shape[0] != v.shape[0]:
@@ -307,7 +366,9 @@ class PerF(AdaptationMethod):
         nearest = np.argsort(np.linalg.norm(self.train_variations_ - v_u, axis=1))[:3]
         return np.vstack([self.train_theta_star_[nearest], starts])
 
-    def query(self, v, optimizer: str | None = None, n_starts: int | None = None, seed: int | None = None) -> QueryResult:
+    def query(
+        self, v, optimizer: str | None = None, n_starts: int | None = None, seed: int | None = None
+    ) -> QueryResult:
         """θ̂ for variation v: each start optimises the surrogate over the θ box on its own,
         then `select` picks among every point evaluated on the way."""
         t0 = time.perf_counter()
@@ -334,8 +395,11 @@ class PerF(AdaptationMethod):
             mean, std = (float(a[0]) for a in self.reward_model_.predict(X, return_std=True))
         else:  # the standard deviation costs O(n^2) per point: only when it is used
             mean, std = float(self.reward_model_.predict(X)[0]), 0.0
-        surrogate = float(self._penalised(reward_estimate(np.array([mean]), np.array([std]), self.kappa, self.cap_),
-                                          np.array([inside]))[0])
+        surrogate = float(
+            self._penalised(
+                reward_estimate(np.array([mean]), np.array([std]), self.kappa, self.cap_), np.array([inside])
+            )[0]
+        )
         return self._answer(theta, t0, f"perf-{self.mode}-{optimizer}", mean, bool(inside > 0), margin, surrogate)
 
     def select(self, candidates: Candidates, v_u: np.ndarray) -> int:
@@ -390,6 +454,7 @@ class PerF(AdaptationMethod):
                     grad = gmean + (self.mu_ / self.tau) * (f * (1.0 - f))[:, None] * gmargin
                     return -value, -grad, margin, mean
                 return -mean, -gmean, margin, mean
+
             return evaluate
         F = self._evaluate
 
@@ -397,6 +462,7 @@ class PerF(AdaptationMethod):
             out = [F(x, v_u) for x in X]
             value, margin, estimate = (np.array([float(o[i]) for o in out]) for i in (0, 2, 3))
             return value, np.array([np.asarray(o[1]).ravel() for o in out]), margin, estimate
+
         return evaluate
 
     def _solve_lbfgs(self, starts: np.ndarray, v_u: np.ndarray) -> Candidates:
@@ -410,7 +476,8 @@ class PerF(AdaptationMethod):
         paper = self.mode == "paper"
         points, estimates, margins, index = [], [], [], []
         for i, x0 in enumerate(starts):
-            def objective(x: np.ndarray) -> tuple[float, np.ndarray]:
+
+            def objective(x: np.ndarray, i: int = i) -> tuple[float, np.ndarray]:
                 value, grad, margin, estimate = evaluate(x[None, :])
                 points.append(x.copy())
                 estimates.append(estimate[0])

@@ -46,7 +46,10 @@ def load_model(path: str | Path, task: str | None = None, expected: type | tuple
         found = header.get("format") if isinstance(header, dict) else None
         raise BtmgError(f"model {str(path)!r}: format {found!r}, expected {FORMAT!r}")
     if header.get("class") != type(model).__name__:
-        raise BtmgError(f"model {str(path)!r}: corrupted (the header names a {header.get('class')}, the file holds a {type(model).__name__})")
+        raise BtmgError(
+            f"model {str(path)!r}: corrupted (the header names a {header.get('class')}, "
+            f"the file holds a {type(model).__name__})"
+        )
     if expected is not None:
         kinds = expected if isinstance(expected, tuple) else (expected,)
         if not isinstance(model, kinds):

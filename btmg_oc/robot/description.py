@@ -116,7 +116,9 @@ def tool_links(tool: str | None) -> tuple[str, ...]:
     tools = available_tools()
     if tool not in tools:
         raise BtmgError(f"tool: expected one of {tools} or None, got {tool!r}")
-    return tuple(link.get("name") for link in _parse(data_dir("robots") / "tools" / f"{tool}.urdf", "tool").findall("link"))
+    return tuple(
+        link.get("name") for link in _parse(data_dir("robots") / "tools" / f"{tool}.urdf", "tool").findall("link")
+    )
 
 
 def _origin(element: ET.Element | None) -> tuple[np.ndarray, np.ndarray]:

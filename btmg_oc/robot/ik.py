@@ -225,7 +225,9 @@ class InverseKinematics:
 
         def errors(q: np.ndarray) -> tuple[float, float]:
             pose = self.robot.frame_pose(q, self.frame)
-            return float(np.linalg.norm(pose.translation - target_p)), orientation_error(pose.rotation, target_for_error)
+            return float(np.linalg.norm(pose.translation - target_p)), orientation_error(
+                pose.rotation, target_for_error
+            )
 
         for attempt in range(1, self.max_attempts + 1):
             x0 = starts[attempt - 1] if attempt <= len(starts) else rng.uniform(0.9 * lower, 0.9 * upper)
@@ -249,7 +251,9 @@ class InverseKinematics:
         )
 
 
-def solve_ik(robot: Robot, position: object, rotation: object = "down", q0: object | None = None, **settings) -> IKResult:
+def solve_ik(
+    robot: Robot, position: object, rotation: object = "down", q0: object | None = None, **settings
+) -> IKResult:
     """One-off IK: `InverseKinematics(robot, **settings).solve(position, rotation, q0)`.
 
     Build an `InverseKinematics` once and call `solve` repeatedly when solving many targets:

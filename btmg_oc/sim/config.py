@@ -66,16 +66,22 @@ class SimConfig:
             raise BtmgError(f"SimConfig.contact_model: expected one of {CONTACT_MODELS}, got {self.contact_model!r}")
         if self.contact_approximation not in CONTACT_APPROXIMATIONS:
             raise BtmgError(
-                f"SimConfig.contact_approximation: expected one of {CONTACT_APPROXIMATIONS}, got {self.contact_approximation!r}"
+                f"SimConfig.contact_approximation: expected one of {CONTACT_APPROXIMATIONS}, "
+                f"got {self.contact_approximation!r}"
             )
         if self.joint_damping is not None and not (
             isinstance(self.joint_damping, (int, float)) and np.isfinite(self.joint_damping) and self.joint_damping >= 0
         ):
-            raise BtmgError(f"SimConfig.joint_damping: expected a non-negative number (N*m*s/rad) or None, got {self.joint_damping!r}")
+            raise BtmgError(
+                "SimConfig.joint_damping: expected a non-negative number (N*m*s/rad) or None, "
+                f"got {self.joint_damping!r}"
+            )
         if not isinstance(self.support_spheres, bool):
             raise BtmgError(f"SimConfig.support_spheres: expected True or False, got {self.support_spheres!r}")
         if not (isinstance(self.actuation_delay, int) and self.actuation_delay >= 0):
-            raise BtmgError(f"SimConfig.actuation_delay: expected an integer >= 0 (control periods), got {self.actuation_delay!r}")
+            raise BtmgError(
+                f"SimConfig.actuation_delay: expected an integer >= 0 (control periods), got {self.actuation_delay!r}"
+            )
         _ratio(self.control_period, self.time_step, "control_period", "time_step")
         _ratio(self.tree_period, self.control_period, "tree_period", "control_period")
 

@@ -91,7 +91,9 @@ class ControlLaw:
         self.steps += 1
         sp = self.generator.step()
         self.setpoint = sp
-        tau = self.impedance.torque(q, v, sp.position, sp.rotation, sp.velocity, sp.angular_velocity, cfg.control_period)
+        tau = self.impedance.torque(
+            q, v, sp.position, sp.rotation, sp.velocity, sp.angular_velocity, cfg.control_period
+        )
         if cfg.actuation_delay > 0:
             self._pending.append(tau)
             if len(self._pending) > cfg.actuation_delay:

@@ -76,8 +76,6 @@ class EpisodeResult:
     trace: Trace
 
 
-
-
 class EpisodeRunner:
     """Runs episodes of one scene; the Drake diagram is built once per runner.
 
@@ -266,7 +264,11 @@ class EpisodeRunner:
             if law.status == Status.SUCCESS:
                 return None, f"the tree succeeded at t = {law.finish_time:.3f} s", recorder
             if law.status == Status.FAILURE:
-                return "tree failure", f"the tree failed at t = {root.get_time():.3f} s (last active node: {law.active_node})", recorder
+                return (
+                    "tree failure",
+                    f"the tree failed at t = {root.get_time():.3f} s (last active node: {law.active_node})",
+                    recorder,
+                )
         return "time-out", f"the tree was still running at the time limit ({duration:g} s)", recorder
 
     def _write_recording(self, path: Path) -> None:
@@ -393,7 +395,11 @@ class _TraceRecorder:
         results = plant.get_contact_results_output_port().Eval(plant_context)
         totals = {name: np.zeros(3) for name in self.forces}
         index = {body.index(): name for name, body in r._bodies.items()}
-        tool_bodies = {plant.GetBodyByName(n, r._robot_instance).index() for n in tool_links(r.scene.tool) if plant.HasBodyNamed(n, r._robot_instance)}
+        tool_bodies = {
+            plant.GetBodyByName(n, r._robot_instance).index()
+            for n in tool_links(r.scene.tool)
+            if plant.HasBodyNamed(n, r._robot_instance)
+        }
         inspector = r._scene_graph.model_inspector()
 
         def add(body_index, force):

@@ -38,7 +38,11 @@ def plot_side_view(scene: Scene, trace: Trace, ax=None, setpoints: bool = True, 
         corners = np.array([[sx, sy] for sx in (-1, 1) for sy in (-1, 1)]) * half @ R.T + np.asarray(prop.position[:2])
         along = (corners - p[0, :2]) @ u
         z0 = prop.position[2] - 0.5 * prop.shape.size[2]
-        ax.add_patch(Rectangle((along.min(), z0), np.ptp(along), prop.shape.size[2], color=prop.color[:3], alpha=0.6, label=prop.name))
+        ax.add_patch(
+            Rectangle(
+                (along.min(), z0), np.ptp(along), prop.shape.size[2], color=prop.color[:3], alpha=0.6, label=prop.name
+            )
+        )
     ax.axhline(0.0, color="saddlebrown", lw=2, label="table")
     ax.scatter([s[0], s[-1]], [p[0, 2], p[-1, 2]], c=["green", "red"], zorder=3, s=25)
     ax.set_xlabel("along the motion (m)")

@@ -9,20 +9,26 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydrake.common import MemoryFile
 from pydrake.geometry import (
     AddCompliantHydroelasticProperties,
     AddContactMaterial,
     AddRigidHydroelasticProperties,
-    Box as DrakeBox,
     CollisionFilterDeclaration,
-    GeometrySet,
     Convex,
-    Cylinder as DrakeCylinder,
+    GeometrySet,
     InMemoryMesh,
     ProximityProperties,
+)
+from pydrake.geometry import (
+    Box as DrakeBox,
+)
+from pydrake.geometry import (
+    Cylinder as DrakeCylinder,
+)
+from pydrake.geometry import (
     Sphere as DrakeSphere,
 )
-from pydrake.common import MemoryFile
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
 from pydrake.multibody.tree import RotationalInertia, SpatialInertia
@@ -305,7 +311,9 @@ def add_scene_objects(plant: MultibodyPlant, scene: Scene, hydroelastic: bool, s
         else:
             I = np.asarray(spec.inertia, dtype=float)
             if I.shape != (3, 3) or not np.allclose(I, I.T) or np.any(np.linalg.eigvalsh(I) <= 0):
-                raise BtmgError(f"scene body {spec.name!r}: inertia expected a symmetric positive-definite 3x3 (kg*m^2)")
+                raise BtmgError(
+                    f"scene body {spec.name!r}: inertia expected a symmetric positive-definite 3x3 (kg*m^2)"
+                )
         rot = RotationalInertia(I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])
         body = plant.AddRigidBody(spec.name, instance, SpatialInertia.MakeFromCentralInertia(spec.mass, com, rot))
         shape = _drake_shape(spec.shape, spec.name)
@@ -318,7 +326,10 @@ def add_scene_objects(plant: MultibodyPlant, scene: Scene, hydroelastic: bool, s
                 norm = np.linalg.norm(inward)
                 offset = (SUPPORT_RADIUS * inward / norm if norm > 0 else 0.0) + np.array([0.0, 0.0, SUPPORT_RADIUS])
                 plant.RegisterCollisionGeometry(
-                    body, RigidTransform(point + offset), DrakeSphere(SUPPORT_RADIUS), f"{spec.name}_support_{i}",
+                    body,
+                    RigidTransform(point + offset),
+                    DrakeSphere(SUPPORT_RADIUS),
+                    f"{spec.name}_support_{i}",
                     _proximity(spec.friction, None, False, spec.shape, *contact),
                 )
         plant.RegisterVisualGeometry(body, RigidTransform(), shape, f"{spec.name}_visual", np.array(spec.color))
@@ -326,7 +337,9 @@ def add_scene_objects(plant: MultibodyPlant, scene: Scene, hydroelastic: bool, s
     return SceneHandles(bodies, table_geometry, tuple(main_geometries))
 
 
-def apply_collision_filters(plant: MultibodyPlant, scene_graph, robot_instance, handles: SceneHandles, supports: bool) -> None:
+def apply_collision_filters(
+    plant: MultibodyPlant, scene_graph, robot_instance, handles: SceneHandles, supports: bool
+) -> None:
     """Filter contacts that the scene does not model (call after `plant.Finalize()`).
 
     No contact among the robot's own links (self-collision is the real arm's safety layer's
@@ -355,6 +368,19 @@ def initial_body_pose(spec: FreeBody) -> RigidTransform:
 
 
 __all__ = [
-    "Box", "Cylinder", "Friction", "FreeBody", "Prism", "Prop", "Scene", "Shape", "Sphere", "Table",
-    "SceneHandles", "add_scene_objects", "apply_collision_filters", "initial_body_pose", "support_points",
+    "Box",
+    "Cylinder",
+    "Friction",
+    "FreeBody",
+    "Prism",
+    "Prop",
+    "Scene",
+    "Shape",
+    "Sphere",
+    "Table",
+    "SceneHandles",
+    "add_scene_objects",
+    "apply_collision_filters",
+    "initial_body_pose",
+    "support_points",
 ]

@@ -66,7 +66,9 @@ class StudyConfig:
         _choices("methods", self.methods, METHOD_NAMES)
         _choices("settings", self.settings, STUDY_SETTINGS)
         if self.n_train < 2 and ("direct" in self.methods or "perf" in self.methods or "perf-smooth" in self.methods):
-            raise BtmgError(f"n_train: expected at least 2 training variations to fit PerF and Direct, got {self.n_train}")
+            raise BtmgError(
+                f"n_train: expected at least 2 training variations to fit PerF and Direct, got {self.n_train}"
+            )
 
     @property
     def bo_iterations_learned(self) -> int:
@@ -100,7 +102,10 @@ def _choices(name: str, values: object, allowed: tuple[str, ...]) -> None:
 def config_from_dict(data: object, source: str = "config") -> StudyConfig:
     """A `StudyConfig` from a mapping of its keys (lists for the tuple fields)."""
     if not isinstance(data, dict):
-        raise BtmgError(f"{source}: expected a table of settings ({', '.join(f.name for f in fields(StudyConfig))}), got {type(data).__name__}")
+        raise BtmgError(
+            f"{source}: expected a table of settings ({', '.join(f.name for f in fields(StudyConfig))}), "
+            f"got {type(data).__name__}"
+        )
     known = {f.name for f in fields(StudyConfig)}
     unknown = sorted(set(data) - known)
     if unknown:

@@ -34,7 +34,9 @@ SHIPPED = {"obstacle": "obstacle/datasets/campaign_20x120_seed0.parquet"}
 def shipped_dataset_path(task: str) -> Path:
     """The shipped full-scale campaign of `task` (Parquet)."""
     if task not in SHIPPED:
-        raise BtmgError(f"task: a full-scale dataset ships for {', '.join(SHIPPED)} only, not {task!r}; use --from-scratch")
+        raise BtmgError(
+            f"task: a full-scale dataset ships for {', '.join(SHIPPED)} only, not {task!r}; use --from-scratch"
+        )
     return data_dir("problems") / SHIPPED[task]
 
 
@@ -68,36 +70,65 @@ def run_demo(settings: DemoSettings = DemoSettings(), progress: bool = True) -> 
     if settings.from_scratch:
         storage = out / "campaign.journal"
         V = task.sample_variations(settings.n_train, "lhs", seed=settings.seed)
-        campaign = run_campaign(settings.task, V, storage=storage,
-                                executor="serial" if settings.workers == 1 else "local", workers=settings.workers,
-                                seed=settings.seed, progress=progress,
-                                settings=BOSettings(n_iterations=settings.n_iterations, n_startup=min(10, settings.n_iterations)))
+        campaign = run_campaign(
+            settings.task,
+            V,
+            storage=storage,
+            executor="serial" if settings.workers == 1 else "local",
+            workers=settings.workers,
+            seed=settings.seed,
+            progress=progress,
+            settings=BOSettings(n_iterations=settings.n_iterations, n_startup=min(10, settings.n_iterations)),
+        )
         data = Dataset.from_storage(storage, task=settings.task)
         data.save(out / "dataset.parquet")
-        source = (f"learned here: {settings.n_train} training variations x {settings.n_iterations} BO trials "
-                  f"in {campaign.wall_time:.0f} s")
+        source = (
+            f"learned here: {settings.n_train} training variations x {settings.n_iterations} BO trials "
+            f"in {campaign.wall_time:.0f} s"
+        )
     else:
         path = shipped_dataset_path(settings.task)
         data = Dataset.load(path)
         source = f"shipped dataset {path.name}"
     V_train = data.T[0]
     V_test = draw_test_variations(task, settings.test_count, settings.seed, V_train)
-    print(f"{task.name}: {source}; {len(data.table)} evaluations of {len(V_train)} training variations; "
-          f"{len(V_test)} unseen test variations, seed {settings.seed}")
+    print(
+        f"{task.name}: {source}; {len(data.table)} evaluations of {len(V_train)} training variations; "
+        f"{len(V_test)} unseen test variations, seed {settings.seed}"
+    )
     methods = fit_methods(data, settings.methods)
     print("training: " + ", ".join(f"{n} {s:.2f} s" for n, s in methods.fit_times.items()))
 
     rows = []
     recording = out / "perf_first_test_variation.html"
-    bar = tqdm(total=len(V_test) * len(settings.methods), desc="query + simulate", unit="episode", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=len(V_test) * len(settings.methods),
+        desc="query + simulate",
+        unit="episode",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
     for i, v in enumerate(V_test):
         for name in settings.methods:
             kwargs = {"seed": settings.seed + i} if name.startswith("perf") else {}
             q = methods.get(name).query(v, **kwargs)
             record = recording if (i == 0 and name == "perf") else None
             result = task.evaluate(q.theta, v, seed=settings.seed + i, record=record)
-            rows.append(episode_row(task, 0, settings.seed, name, "nominal", i, v, q.theta, result, q.wall_time,
-                                    (q.predicted_reward, q.predicted_feasible)))
+            rows.append(
+                episode_row(
+                    task,
+                    0,
+                    settings.seed,
+                    name,
+                    "nominal",
+                    i,
+                    v,
+                    q.theta,
+                    result,
+                    q.wall_time,
+                    (q.predicted_reward, q.predicted_feasible),
+                )
+            )
             bar.update(1)
     bar.close()
     episodes = pd.DataFrame(rows)
@@ -110,8 +141,10 @@ def run_demo(settings: DemoSettings = DemoSettings(), progress: bool = True) -> 
     queries = episodes.groupby("method", sort=False)["query_time_s"].median()
     print(table.split("\n", 4)[-1])
     print("median query time: " + ", ".join(f"{m} {1e3 * t:.1f} ms" for m, t in queries.items()))
-    print(f"wrote {out}/episodes.csv, table.md, {', '.join(p.name for p in plots)}, {recording.name} "
-          f"({time.perf_counter() - t0:.0f} s in all)")
+    print(
+        f"wrote {out}/episodes.csv, table.md, {', '.join(p.name for p in plots)}, {recording.name} "
+        f"({time.perf_counter() - t0:.0f} s in all)"
+    )
     return episodes
 
 

@@ -103,7 +103,9 @@ def plan_repetition(config: StudyConfig, task_name: str, k: int, out: Path) -> R
     task = get_task(task_name)
     s = config.repetition_seed(k)
     train = task.sample_variations(config.n_train, "lhs", seed=s)
-    return Repetition(task_name, k, s, train, draw_test_variations(task, config.n_test, s, train), Path(out) / task_name / f"rep{k}")
+    return Repetition(
+        task_name, k, s, train, draw_test_variations(task, config.n_test, s, train), Path(out) / task_name / f"rep{k}"
+    )
 
 
 @dataclass(frozen=True)
@@ -164,12 +166,20 @@ def run_repetition(config: StudyConfig, rep: Repetition, workers: int, scheduler
     # Episodes are recorded only after both campaigns finished: when all are there, nothing
     # of this repetition is left to run (nor any journal to read again).
     done = {(r["method"], r["setting"], r["test_index"]) for r in read_episodes(rep.episodes_file)}
-    todo = [(i, m) for i in range(len(rep.test)) for m in config.methods
-            if any((m, s, i) not in done for s in config.settings)]
+    todo = [
+        (i, m)
+        for i in range(len(rep.test))
+        for m in config.methods
+        if any((m, s, i) not in done for s in config.settings)
+    ]
     if not todo:
         return
-    run = _Runner(executor="dask" if scheduler else ("serial" if workers == 1 else "local"), workers=workers,
-                  scheduler=scheduler, progress=progress)
+    run = _Runner(
+        executor="dask" if scheduler else ("serial" if workers == 1 else "local"),
+        workers=workers,
+        scheduler=scheduler,
+        progress=progress,
+    )
     train = _train(config, rep, run)
     answers = {}
     if "learned" in config.methods:
@@ -195,8 +205,17 @@ class _Runner:
 def _train(config: StudyConfig, rep: Repetition, run: _Runner) -> Dataset:
     """Stage 1: the training campaign -> the datasets K, E, T (`train.parquet`)."""
     settings = BOSettings(config.n_iterations, min(config.n_startup, config.n_iterations), rollouts=config.rollouts)
-    run_campaign(rep.task, rep.train, settings, storage=rep.train_storage, executor=run.executor, workers=run.workers,
-                 scheduler=run.scheduler, seed=rep.seed, progress=run.progress)
+    run_campaign(
+        rep.task,
+        rep.train,
+        settings,
+        storage=rep.train_storage,
+        executor=run.executor,
+        workers=run.workers,
+        scheduler=run.scheduler,
+        seed=rep.seed,
+        progress=run.progress,
+    )
     train = Dataset.from_storage(rep.train_storage, task=rep.task)
     train.save(rep.folder / "train.parquet")
     _write_json(rep.folder / "bo_train.json", study_wall_times(rep.train_storage))
@@ -205,9 +224,17 @@ def _train(config: StudyConfig, rep: Repetition, run: _Runner) -> Dataset:
 
 def _learned_answers(config: StudyConfig, rep: Repetition, train: Dataset, run: _Runner) -> dict[int, QueryResult]:
     """Stage 2: Learned, BO on each test variation (`learned.journal`); its θ* the answers."""
-    learned = Learned(config.bo_iterations_learned, config.n_startup, seed=derived_seed(rep.seed, 0, _SALT_LEARNED),
-                      storage=rep.learned_storage, rollouts=config.rollouts, executor=run.executor, workers=run.workers,
-                      scheduler=run.scheduler, progress=run.progress).fit(train)
+    learned = Learned(
+        config.bo_iterations_learned,
+        config.n_startup,
+        seed=derived_seed(rep.seed, 0, _SALT_LEARNED),
+        storage=rep.learned_storage,
+        rollouts=config.rollouts,
+        executor=run.executor,
+        workers=run.workers,
+        scheduler=run.scheduler,
+        progress=run.progress,
+    ).fit(train)
     answers = learned.query_batch(rep.test)
     _write_json(rep.folder / "bo_learned.json", study_wall_times(rep.learned_storage))
     return dict(enumerate(answers))
@@ -226,17 +253,29 @@ def _query(config: StudyConfig, rep: Repetition, model, name: str, indices: list
     """Stage 4: the fitted method's answers for the test variations `indices`."""
     out = {}
     for i in indices:
-        kwargs = {"n_starts": config.query_starts, "seed": derived_seed(rep.seed, i, _SALT_QUERY)} if name.startswith("perf") else {}
+        kwargs = (
+            {"n_starts": config.query_starts, "seed": derived_seed(rep.seed, i, _SALT_QUERY)}
+            if name.startswith("perf")
+            else {}
+        )
         out[i] = model.query(rep.test[i], **kwargs)
     return out
 
 
-def _simulate(config: StudyConfig, rep: Repetition, todo: list[tuple[int, str]], done: set, answers: dict, progress: bool) -> None:
+def _simulate(
+    config: StudyConfig, rep: Repetition, todo: list[tuple[int, str]], done: set, answers: dict, progress: bool
+) -> None:
     """Stage 5: every answer simulated in each setting not yet recorded, a line appended to
     `episodes.jsonl` as each finishes."""
     task = get_task(rep.task)
     n_episodes = sum(1 for i, m in todo for s in config.settings if (m, s, i) not in done)
-    bar = tqdm(total=n_episodes, desc=f"{rep.task} rep {rep.index} episodes", unit="episode", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=n_episodes,
+        desc=f"{rep.task} rep {rep.index} episodes",
+        unit="episode",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
     extra = {"rollouts": config.rollouts} if config.rollouts != 1 else {}
     with open(rep.episodes_file, "a") as log:
         for i, method in todo:
@@ -247,8 +286,19 @@ def _simulate(config: StudyConfig, rep: Repetition, todo: list[tuple[int, str]],
                 shift = None if setting == "nominal" else setting
                 seed = derived_seed(rep.seed, i, _SALT_EPISODE + STUDY_SETTINGS.index(setting))
                 result = task.evaluate(q.theta, rep.test[i], seed=seed, shift=shift, **extra)
-                row = episode_row(task, rep.index, rep.seed, method, setting, i, rep.test[i], q.theta, result, q.wall_time,
-                                  (q.predicted_reward, q.predicted_feasible))
+                row = episode_row(
+                    task,
+                    rep.index,
+                    rep.seed,
+                    method,
+                    setting,
+                    i,
+                    rep.test[i],
+                    q.theta,
+                    result,
+                    q.wall_time,
+                    (q.predicted_reward, q.predicted_feasible),
+                )
                 log.write(json.dumps(row) + "\n")
                 log.flush()
                 bar.update(1)

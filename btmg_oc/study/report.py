@@ -12,7 +12,7 @@ import json
 import os
 import platform
 import sys
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
 
@@ -92,7 +92,7 @@ def report_metrics(task: str, episodes: pd.DataFrame) -> list[str]:
     from btmg_oc.tasks import get_task
 
     names = [m for m in get_task(task).report_metrics if f"metric:{m}" in episodes.columns]
-    return names or [c[len("metric:"):] for c in episodes.columns if c.startswith("metric:")][:2]
+    return names or [c[len("metric:") :] for c in episodes.columns if c.startswith("metric:")][:2]
 
 
 def _ordered(values, labels) -> list[str]:
@@ -113,7 +113,12 @@ def result_table(episodes: pd.DataFrame, task: str) -> pd.DataFrame:
             group = sub[(sub["setting"] == setting) & (sub["method"] == method)]
             if group.empty:
                 continue
-            row = {"setting": setting, "method": method, "n": len(group), "success_pct": 100.0 * group["feasible"].astype(bool).mean()}
+            row = {
+                "setting": setting,
+                "method": method,
+                "n": len(group),
+                "success_pct": 100.0 * group["feasible"].astype(bool).mean(),
+            }
             for m in metrics:
                 q = group[f"metric:{m}"].astype(float).quantile([0.25, 0.5, 0.75]).to_numpy()
                 row.update({f"{m}:median": q[1], f"{m}:p25": q[0], f"{m}:p75": q[2]})
@@ -127,9 +132,13 @@ def _fmt(x: float) -> str:
 
 def table_markdown(episodes: pd.DataFrame) -> str:
     """Table I per task: methods down, settings across; each metric as median [25th, 75th]."""
-    parts = ["# Results (Table I layout)", "",
-             "Median [25th, 75th percentile] over all test episodes of each method (every repetition "
-             "and test variation, feasible or not); success = feasible episodes.", ""]
+    parts = [
+        "# Results (Table I layout)",
+        "",
+        "Median [25th, 75th percentile] over all test episodes of each method (every repetition "
+        "and test variation, feasible or not); success = feasible episodes.",
+        "",
+    ]
     for task in sorted(episodes["task"].unique()):
         table = result_table(episodes, task)
         metrics = report_metrics(task, episodes)
@@ -139,7 +148,9 @@ def table_markdown(episodes: pd.DataFrame) -> str:
         parts += [f"## {task}", "", f"{n_reps} repetition(s) x {n_test} test variations.", ""]
         header = ["Method"]
         for s in settings:
-            header += [f"success % ({SETTING_LABELS.get(s, s)})"] + [f"{metric_label(m)} ({SETTING_LABELS.get(s, s)})" for m in metrics]
+            header += [f"success % ({SETTING_LABELS.get(s, s)})"] + [
+                f"{metric_label(m)} ({SETTING_LABELS.get(s, s)})" for m in metrics
+            ]
         parts += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for method in _ordered(table["method"], METHOD_LABELS):
             cells = [METHOD_LABELS.get(method, method)]
@@ -159,9 +170,13 @@ def table_markdown(episodes: pd.DataFrame) -> str:
 def comparison_markdown(episodes: pd.DataFrame) -> str:
     """Ours beside the paper's Table I, per task and metric: success % and median [25th, 75th]
     in our simulation beside the paper's, our shifted simulation beside its real robot."""
-    parts = ["# Beside the paper's Table I", "",
-             "Ours: this run folder. Paper: Table I and section V (its \"reality\" is the real robot; "
-             "ours is the shifted simulation). \"–\": not reported or not run.", ""]
+    parts = [
+        "# Beside the paper's Table I",
+        "",
+        'Ours: this run folder. Paper: Table I and section V (its "reality" is the real robot; '
+        'ours is the shifted simulation). "–": not reported or not run.',
+        "",
+    ]
 
     def cell(q) -> str:
         return "–" if q is None else f"{_fmt(q[0])} [{_fmt(q[1])}, {_fmt(q[2])}]"
@@ -178,15 +193,23 @@ def comparison_markdown(episodes: pd.DataFrame) -> str:
             ours = {s: table[(table["setting"] == s) & (table["method"] == method)] for s in ("nominal", "reality")}
             theirs = {s: paper.get(s, {}).get(method) for s in ("nominal", "reality")}
 
-            def success(s):
+            def success(s, ours=ours):
                 return "–" if ours[s].empty else f"{ours[s].iloc[0]['success_pct']:.0f}"
 
-            row = [METHOD_LABELS.get(method, method), success("nominal"),
-                   "–" if theirs["nominal"] is None or theirs["nominal"][0] is None else f"{theirs['nominal'][0]}", success("reality")]
+            row = [
+                METHOD_LABELS.get(method, method),
+                success("nominal"),
+                "–" if theirs["nominal"] is None or theirs["nominal"][0] is None else f"{theirs['nominal'][0]}",
+                success("reality"),
+            ]
             for m in metrics:
                 for s in ("nominal", "reality"):
                     r = ours[s]
-                    row.append("–" if r.empty else cell((r.iloc[0][f"{m}:median"], r.iloc[0][f"{m}:p25"], r.iloc[0][f"{m}:p75"])))
+                    row.append(
+                        "–"
+                        if r.empty
+                        else cell((r.iloc[0][f"{m}:median"], r.iloc[0][f"{m}:p25"], r.iloc[0][f"{m}:p75"]))
+                    )
                     row.append(cell(None if theirs[s] is None else theirs[s][1].get(m)))
             parts.append("| " + " | ".join(row) + " |")
         parts.append("")
@@ -206,8 +229,16 @@ def table_latex(episodes: pd.DataFrame) -> str:
         settings = _ordered(table["setting"], SETTING_LABELS)
         width = 1 + len(metrics)
         out += [f"% task: {task}", r"\begin{tabular}{l" + ("r" * width) * len(settings) + "}", r"\toprule"]
-        out.append(" & " + " & ".join(rf"\multicolumn{{{width}}}{{c}}{{{_tex(SETTING_LABELS.get(s, s))}}}" for s in settings) + r" \\")
-        out.append("Method & " + " & ".join(" & ".join([r"Success \%"] + [_tex(metric_label(m)) for m in metrics]) for _ in settings) + r" \\")
+        out.append(
+            " & "
+            + " & ".join(rf"\multicolumn{{{width}}}{{c}}{{{_tex(SETTING_LABELS.get(s, s))}}}" for s in settings)
+            + r" \\"
+        )
+        out.append(
+            "Method & "
+            + " & ".join(" & ".join([r"Success \%"] + [_tex(metric_label(m)) for m in metrics]) for _ in settings)
+            + r" \\"
+        )
         out.append(r"\midrule")
         for method in _ordered(table["method"], METHOD_LABELS):
             cells = [_tex(METHOD_LABELS.get(method, method))]
@@ -296,17 +327,37 @@ def timing_table(out: str | Path, episodes: pd.DataFrame) -> pd.DataFrame:
         for what, method, detail, values in entries:
             if not values:
                 continue
-            rows.append({"task": task, "quantity": what, "method": method, "detail": detail, **_quartiles(values),
-                         "paper_median": PAPER_TIMING_S.get(task, {}).get(what, float("nan"))})
+            rows.append(
+                {
+                    "task": task,
+                    "quantity": what,
+                    "method": method,
+                    "detail": detail,
+                    **_quartiles(values),
+                    "paper_median": PAPER_TIMING_S.get(task, {}).get(what, float("nan")),
+                }
+            )
     return pd.DataFrame(rows)
 
 
 def timing_markdown(timing: pd.DataFrame, machine: dict) -> str:
-    lines = ["# Timing", "", f"Machine: {machine['summary']}.", "",
-             "| Task | Quantity | Method | Over | n | Median (s) | 25th (s) | 75th (s) | Paper median (s) |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Timing",
+        "",
+        f"Machine: {machine['summary']}.",
+        "",
+        "| Task | Quantity | Method | Over | n | Median (s) | 25th (s) | 75th (s) | Paper median (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in timing.itertuples():
-        lines.append(f"| {r.task} | {r.quantity} | {r.method or '–'} | {r.detail} | {r.n} | {r.median:.3g} | {r.p25:.3g} | {r.p75:.3g} | {r.paper_median:.3g} |")
-    lines += ["", "Paper: i7-10870H laptop (section V). BO time per variation includes the simulations and the sampler."]
+        lines.append(
+            f"| {r.task} | {r.quantity} | {r.method or '–'} | {r.detail} | {r.n} | "
+            f"{r.median:.3g} | {r.p25:.3g} | {r.p75:.3g} | {r.paper_median:.3g} |"
+        )
+    lines += [
+        "",
+        "Paper: i7-10870H laptop (section V). BO time per variation includes the simulations and the sampler.",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -330,8 +381,13 @@ def machine_info() -> dict:
         memory_gib = float("nan")
     cores = os.cpu_count()
     info = {
-        "cpu": cpu, "cores": cores, "memory_gib": round(memory_gib, 1), "platform": platform.platform(),
-        "python": sys.version.split()[0], "versions": versions, "written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "cpu": cpu,
+        "cores": cores,
+        "memory_gib": round(memory_gib, 1),
+        "platform": platform.platform(),
+        "python": sys.version.split()[0],
+        "versions": versions,
+        "written": datetime.now(UTC).isoformat(timespec="seconds"),
     }
     info["summary"] = f"{cpu}, {cores} cores, {info['memory_gib']} GiB, {info['platform']}, Python {info['python']}"
     return info

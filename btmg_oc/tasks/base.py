@@ -24,12 +24,12 @@ from scipy.stats import qmc
 from btmg_oc.bt.parameters import Parameter, ParameterSpace
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.errors import BtmgError
-from btmg_oc.seeds import derived_seed
-from btmg_oc.tasks.config import ConfigTable
 from btmg_oc.mg.impedance import ImpedanceGains
+from btmg_oc.seeds import derived_seed
 from btmg_oc.sim.config import SimConfig
 from btmg_oc.sim.episode import EpisodeResult, EpisodeRunner, Trace
 from btmg_oc.sim.scene import Friction, Scene
+from btmg_oc.tasks.config import ConfigTable
 from btmg_oc.validation import check_choice
 
 SAMPLING_METHODS = ("lhs", "uniform")
@@ -95,7 +95,9 @@ class Shift:
             if inertia is not None:
                 inertia = tuple(tuple(self.object_mass_scale * x for x in row) for row in inertia)
             bodies.append(
-                dataclasses.replace(body, mass=body.mass * self.object_mass_scale, com=com, inertia=inertia, friction=fr(body.friction))
+                dataclasses.replace(
+                    body, mass=body.mass * self.object_mass_scale, com=com, inertia=inertia, friction=fr(body.friction)
+                )
             )
         props = tuple(dataclasses.replace(p, friction=fr(p.friction)) for p in scene.props)
         table = None if scene.table is None else dataclasses.replace(scene.table, friction=fr(scene.table.friction))
@@ -186,9 +188,13 @@ def check_record_path(record: object, field: str = "record") -> Path | None:
     for parent in path.absolute().parents:
         if parent.exists():
             if not parent.is_dir():
-                raise BtmgError(f"{field}: expected {RECORD_FORM}, got {str(record)!r}: {str(parent)!r} is a file, not a folder")
+                raise BtmgError(
+                    f"{field}: expected {RECORD_FORM}, got {str(record)!r}: {str(parent)!r} is a file, not a folder"
+                )
             if not os.access(parent, os.W_OK | os.X_OK):
-                raise BtmgError(f"{field}: expected {RECORD_FORM}, got {str(record)!r}: folder {str(parent)!r} is not writable")
+                raise BtmgError(
+                    f"{field}: expected {RECORD_FORM}, got {str(record)!r}: folder {str(parent)!r} is not writable"
+                )
             break
     return path
 
@@ -240,7 +246,9 @@ def sim_config_from(table: ConfigTable) -> SimConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(given) - known)
         if unknown:
-            raise BtmgError(f"{where}: unknown key {unknown[0]!r}; expected some of {', '.join(sorted(known - {'gains'}))}")
+            raise BtmgError(
+                f"{where}: unknown key {unknown[0]!r}; expected some of {', '.join(sorted(known - {'gains'}))}"
+            )
     try:
         return SimConfig(gains=ImpedanceGains(**gains), **values)
     except (TypeError, ValueError) as exc:
@@ -273,7 +281,10 @@ class Task(ABC):
         self.nominal_variation = self.check_variation(nominal.raw("variation"))
         self.reference_theta = self.check_theta(nominal.raw("theta"))
         self.sim_config = sim_config_from(root.table("sim", required=False))
-        self.shifts = {name: Shift.from_mapping(t.mapping(), t.where) for name, t in root.table("shift", required=False).tables().items()}
+        self.shifts = {
+            name: Shift.from_mapping(t.mapping(), t.where)
+            for name, t in root.table("shift", required=False).tables().items()
+        }
         # Start randomisation of rollouts 1..K-1 of `evaluate(..., rollouts=K)` ([episode]):
         # start_jitter (m) offsets the robot's TCP start in x and y, object_jitter (m) the free
         # bodies' start positions in x and y; jitter_distribution says how each offset is drawn.
@@ -294,7 +305,7 @@ class Task(ABC):
         self.check_variation_domain(v)
         return v
 
-    def check_variation_domain(self, v: np.ndarray) -> None:
+    def check_variation_domain(self, v: np.ndarray) -> None:  # noqa: B027  (a hook: the box is the default domain)
         """Raise `BtmgError` when v is inside the bounds but outside the task's domain."""
 
     def variation_from_unit(self, u: np.ndarray) -> np.ndarray:
@@ -342,7 +353,9 @@ class Task(ABC):
         """The BTMG with θ (validated) bound for variation v."""
 
     @abstractmethod
-    def score(self, episode: EpisodeResult, variation: np.ndarray, shift: Shift) -> tuple[float, bool, dict[str, float]]:
+    def score(
+        self, episode: EpisodeResult, variation: np.ndarray, shift: Shift
+    ) -> tuple[float, bool, dict[str, float]]:
         """(reward, feasible, metrics) of an episode."""
 
     def constraint(self, result: TaskResult) -> float:
@@ -428,8 +441,14 @@ class Task(ABC):
             r, f, m = self.score(ep, v, perturbation)
             results.append(TaskResult(float(r), bool(f), m, th, v, shift_name, ep))
         return TaskResult(
-            float(np.mean([r.reward for r in results])), all(r.feasible for r in results), self.aggregate_metrics(results),
-            th, v, shift_name, episode, rollouts=tuple(results),
+            float(np.mean([r.reward for r in results])),
+            all(r.feasible for r in results),
+            self.aggregate_metrics(results),
+            th,
+            v,
+            shift_name,
+            episode,
+            rollouts=tuple(results),
         )
 
     def _jitter(self, rng: np.random.Generator, size: float) -> np.ndarray:
@@ -439,7 +458,9 @@ class Task(ABC):
             return rng.uniform(-size, size, 2)
         return np.clip(rng.normal(0.0, size, 2), -size, size)
 
-    def start_randomisation(self, scene: Scene, runner: EpisodeRunner, rng: np.random.Generator) -> tuple[np.ndarray | None, dict[str, tuple[float, float, float]]]:
+    def start_randomisation(
+        self, scene: Scene, runner: EpisodeRunner, rng: np.random.Generator
+    ) -> tuple[np.ndarray | None, dict[str, tuple[float, float, float]]]:
         """(q0 or None, {free body: start position}) of a randomised rollout: the TCP start of
         `scene.q0` moved by an offset of [episode] start_jitter in x and y, same orientation
         (tool down as at q0), solved by the project's IK (warm start and posture q0); each
@@ -456,7 +477,12 @@ class Task(ABC):
 
                 base = np.asarray(scene.q0, dtype=float)
                 pose = robot.frame_pose(base)
-                self._start_ik[key] = (InverseKinematics(robot, posture=base), base, pose.translation.copy(), pose.rotation.copy())
+                self._start_ik[key] = (
+                    InverseKinematics(robot, posture=base),
+                    base,
+                    pose.translation.copy(),
+                    pose.rotation.copy(),
+                )
             ik, base, p0, R0 = self._start_ik[key]
             q0 = ik.solve(p0 + np.r_[dq, 0.0], R0, q0=base).q
         bodies = {}
@@ -474,8 +500,14 @@ class Task(ABC):
             lines.append(f"{title} ({space.dim}-D):")
             for p in space.extrinsic:
                 lines.append(f"  {p.name:<18} [{p.lower:g}, {p.upper:g}] {p.unit:<4} {p.description}")
-        lines.append("nominal variation: " + ", ".join(f"{n}={x:g}" for n, x in zip(self.variation_space.names, self.nominal_variation)))
-        lines.append("reference theta:   " + ", ".join(f"{n}={x:g}" for n, x in zip(self.parameter_space.names, self.reference_theta)))
+        lines.append(
+            "nominal variation: "
+            + ", ".join(f"{n}={x:g}" for n, x in zip(self.variation_space.names, self.nominal_variation))
+        )
+        lines.append(
+            "reference theta:   "
+            + ", ".join(f"{n}={x:g}" for n, x in zip(self.parameter_space.names, self.reference_theta))
+        )
         if self.shifts:
             lines.append("shifts: " + ", ".join(sorted(self.shifts)))
         return "\n".join(lines)

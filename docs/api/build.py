@@ -63,8 +63,9 @@ def resolve_lazy_exports(module: types.ModuleType) -> list[str]:
             try:
                 namespace[name] = getattr(module, name)
             except Exception:
-                problems.append(f"{module.__name__}.__all__ names {name!r}, which does not resolve:\n"
-                                f"{traceback.format_exc()}")
+                problems.append(
+                    f"{module.__name__}.__all__ names {name!r}, which does not resolve:\n{traceback.format_exc()}"
+                )
     return problems
 
 
@@ -88,7 +89,7 @@ def build(out_dir: Path, package: str = PACKAGE, root: Path = REPO) -> list[str]
                 modules[name] = pdoc.doc.Module.from_name(name)
             except Exception:  # pdoc raises RuntimeError, with the import's error as its cause
                 problems.append(f"{name} does not import:\n{traceback.format_exc()}")
-        for name, module in modules.items():
+        for module in modules.values():
             problems += resolve_lazy_exports(module.obj)
         top = modules.get(package)
         if top is not None and not Path(top.obj.__file__).resolve().is_relative_to(root.resolve()):
@@ -110,8 +111,13 @@ def build(out_dir: Path, package: str = PACKAGE, root: Path = REPO) -> list[str]
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Build the btmg_oc API reference with pdoc.")
-    parser.add_argument("out", nargs="?", type=Path, default=DEFAULT_OUT,
-                        help=f"output folder (default: {DEFAULT_OUT.relative_to(REPO)}/)")
+    parser.add_argument(
+        "out",
+        nargs="?",
+        type=Path,
+        default=DEFAULT_OUT,
+        help=f"output folder (default: {DEFAULT_OUT.relative_to(REPO)}/)",
+    )
     args = parser.parse_args(argv)
     problems = build(args.out)
     for problem in problems:

@@ -97,7 +97,9 @@ def _prepare(centre_a, rotation_a, half_a, centre_b, rotation_b, half_b):
 def _vertex_distance(ca, Ra, ha, cb, Rb, hb) -> np.ndarray:
     """Least distance from a vertex of either box to the other solid box (an upper bound)."""
     va, vb = box_vertices(ca, Ra, ha), box_vertices(cb, Rb, hb)
-    return np.minimum(np.min(point_box_distance(va, cb, Rb, hb), axis=-1), np.min(point_box_distance(vb, ca, Ra, ha), axis=-1))
+    return np.minimum(
+        np.min(point_box_distance(va, cb, Rb, hb), axis=-1), np.min(point_box_distance(vb, ca, Ra, ha), axis=-1)
+    )
 
 
 def _support_edges(c, R, h, n, i):
@@ -151,7 +153,9 @@ def box_distance_enumerated(centre_a, rotation_a, half_a, centre_b, rotation_b, 
     return np.where(overlap >= 0.0, -np.maximum(overlap, 0.0), separated)
 
 
-def swept_min_distance(start, end, rotation, half_a, centre_b, rotation_b, half_b, rounds: int = 4, points: int = 17) -> np.ndarray:
+def swept_min_distance(
+    start, end, rotation, half_a, centre_b, rotation_b, half_b, rounds: int = 4, points: int = 17
+) -> np.ndarray:
     """Least distance (m) between box B and box A translated along the straight line from
     `start` to `end` (centres (k, 3)) with A's `rotation` (k, 3, 3) fixed.
 

@@ -40,8 +40,6 @@ from btmg_oc.sim.scene import Box, Prop, Scene
 from btmg_oc.tasks.base import Shift, Task, TaskResult
 from btmg_oc.tasks.config import ConfigTable
 from btmg_oc.tasks.registry import load_sibling
-from btmg_oc.validation import as_vector
-
 
 geometry = load_sibling(__file__, "geometry")
 box_distance = geometry.box_distance
@@ -110,11 +108,14 @@ class ObstacleTask(Task):
         self.frame = np.column_stack([self.ex, self.ey, self.ez])  # task -> world rotation
         self.start = self.to_world(-self.start_distance, self.start_height)
         self.obstacle_shifts = {
-            name: ObstacleShift.from_table(t) for name, t in root.table("obstacle_shift", required=False).tables().items()
+            name: ObstacleShift.from_table(t)
+            for name, t in root.table("obstacle_shift", required=False).tables().items()
         }
         unknown = sorted(set(self.obstacle_shifts) - set(self.shifts))
         if unknown:
-            raise BtmgError(f"{root.where} [obstacle_shift.{unknown[0]}]: expected a [shift.{unknown[0]}] table beside it")
+            raise BtmgError(
+                f"{root.where} [obstacle_shift.{unknown[0]}]: expected a [shift.{unknown[0]}] table beside it"
+            )
         # The tool's collision box in the tcp frame (the 45 mm peg: it extends 0.10 m from the
         # tcp, the centre of its tip face, along -z of tcp).
         self.tool = tool_box(SCENE_TOOL)
@@ -138,7 +139,10 @@ class ObstacleTask(Task):
         if start_q is not None:
             q = robot.check_q(start_q, f"{where}.start_q")
             pose = robot.frame_pose(q)
-            if np.linalg.norm(pose.translation - self.start) <= 1e-3 and np.abs(pose.rotation - ROTATION_DOWN).max() <= 1e-2:
+            if (
+                np.linalg.norm(pose.translation - self.start) <= 1e-3
+                and np.abs(pose.rotation - ROTATION_DOWN).max() <= 1e-2
+            ):
                 return q
         from btmg_oc.robot.ik import solve_ik
 
@@ -159,7 +163,13 @@ class ObstacleTask(Task):
         robot at its start configuration."""
         box = self.obstacle_box(variation, self.obstacle_shift_for(shift))
         yaw = math.atan2(self.ex[1], self.ex[0])
-        prop = Prop("obstacle", Box(tuple(float(x) for x in 2 * box.half)), tuple(float(x) for x in box.centre), rpy=(0.0, 0.0, yaw), color=OBSTACLE_COLOR)
+        prop = Prop(
+            "obstacle",
+            Box(tuple(float(x) for x in 2 * box.half)),
+            tuple(float(x) for x in box.centre),
+            rpy=(0.0, 0.0, yaw),
+            color=OBSTACLE_COLOR,
+        )
         return Scene(props=(prop,), q0=tuple(float(x) for x in self.start_q))
 
     # -- the tree ----------------------------------------------------------------------
@@ -201,7 +211,9 @@ class ObstacleTask(Task):
         centres, R = self.tool_boxes(tcp_position, tcp_rotation)
         return box_distance(centres, R, self.tool.half, box.centre, box.rotation, box.half)
 
-    def min_clearance_of(self, tcp_position: np.ndarray, tcp_rotation: np.ndarray, box: ObstacleBox) -> tuple[float, np.ndarray]:
+    def min_clearance_of(
+        self, tcp_position: np.ndarray, tcp_rotation: np.ndarray, box: ObstacleBox
+    ) -> tuple[float, np.ndarray]:
         """(least clearance over the samples and the straight motion between them, per-sample
         clearances). Between samples k and k+1 the peg translates along the chord with sample
         k's rotation; the clearance is convex along it, and is searched only where the
@@ -215,11 +227,15 @@ class ObstacleTask(Task):
         bound = 0.5 * (d[:-1] + d[1:] - chord)
         k = np.flatnonzero(bound < least)
         if k.size:
-            swept = swept_min_distance(centres[k], centres[k + 1], R[k], self.tool.half, box.centre, box.rotation, box.half)
+            swept = swept_min_distance(
+                centres[k], centres[k + 1], R[k], self.tool.half, box.centre, box.rotation, box.half
+            )
             least = min(least, float(swept.min()))
         return least, d
 
-    def step_rewards(self, tcp_position: np.ndarray, clearance: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def step_rewards(
+        self, tcp_position: np.ndarray, clearance: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(goal term, obstacle term, table term) per sample; the table term uses the TCP's
         height above the table top (z = 0), the tool pointing down."""
         p = np.asarray(tcp_position, dtype=float)
@@ -229,7 +245,9 @@ class ObstacleTask(Task):
         table = -self.table_weight / (np.maximum(p[..., 2], 0.0) + self.table_offset) ** 2
         return goal, obstacle, table
 
-    def score(self, episode: EpisodeResult, variation: np.ndarray, shift: Shift) -> tuple[float, bool, dict[str, float]]:
+    def score(
+        self, episode: EpisodeResult, variation: np.ndarray, shift: Shift
+    ) -> tuple[float, bool, dict[str, float]]:
         trace = episode.trace
         box = self.obstacle_box(variation, self.obstacle_shift_for(shift))
         p = np.asarray(trace.tcp_position, dtype=float)

@@ -74,7 +74,10 @@ def composite_object(table: ConfigTable) -> tuple[Prism, float, np.ndarray, np.n
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * size / 2 + p_ins
     uv = (corners[:, :2] + c) / [a, b]
     if np.any(size <= 0) or np.any(uv < 0) or np.any(uv.sum(axis=1) > 1) or np.any(np.abs(corners[:, 2]) > h / 2):
-        raise BtmgError(f"{where}.insert_center / insert_size: expected a box inside the prism, got centre {p_ins.tolist()} size {size.tolist()}")
+        raise BtmgError(
+            f"{where}.insert_center / insert_size: expected a box inside the prism, "
+            f"got centre {p_ins.tolist()} size {size.tolist()}"
+        )
     mass = m_body + m_ins
     com = m_ins * p_ins / mass  # the body's own centre of mass is the origin
 
@@ -101,7 +104,9 @@ class PushTask(Task):
         tri = region.vector("goal_triangle", 6, "m").reshape(3, 2)
         e1, e2 = tri[1] - tri[0], tri[2] - tri[0]
         if not e1[0] * e2[1] - e1[1] * e2[0] > 0:
-            raise BtmgError(f"{region.where}.goal_triangle: expected three counter-clockwise vertices of a non-degenerate triangle")
+            raise BtmgError(
+                f"{region.where}.goal_triangle: expected three counter-clockwise vertices of a non-degenerate triangle"
+            )
         self.goal_triangle = tri
         self.start_yaw = region.number("start_yaw")
         self.goal_yaw = region.number("goal_yaw")
@@ -200,14 +205,16 @@ class PushTask(Task):
     def tree(self, theta: np.ndarray, variation: np.ndarray) -> BehaviorTree:
         v = np.asarray(variation, dtype=float)
         (sx, sy), (gx, gy) = v[:2], v[2:]
-        board = Blackboard({
-            "object_start_above": np.array([sx, sy, self.approach_height]),
-            "object_start_low": np.array([sx, sy, self.push_height]),
-            "object_goal_low": np.array([gx, gy, self.push_height]),
-            "object_goal_above": np.array([gx, gy, self.retreat_height]),
-            "push_start_offset": np.zeros(3),
-            "push_goal_offset": np.zeros(3),
-        })
+        board = Blackboard(
+            {
+                "object_start_above": np.array([sx, sy, self.approach_height]),
+                "object_start_low": np.array([sx, sy, self.push_height]),
+                "object_goal_low": np.array([gx, gy, self.push_height]),
+                "object_goal_above": np.array([gx, gy, self.retreat_height]),
+                "push_start_offset": np.zeros(3),
+                "push_goal_offset": np.zeros(3),
+            }
+        )
         self.parameter_space.bind(theta, board)
         return self.document.build(blackboard=board)
 
@@ -257,7 +264,9 @@ class PushTask(Task):
         metrics["max_orientation_error_deg"] = float(max(r.metrics["orientation_error_deg"] for r in results))
         return metrics
 
-    def score(self, episode: EpisodeResult, variation: np.ndarray, shift: Shift) -> tuple[float, bool, dict[str, float]]:
+    def score(
+        self, episode: EpisodeResult, variation: np.ndarray, shift: Shift
+    ) -> tuple[float, bool, dict[str, float]]:
         poses = episode.trace.object_poses[OBJECT]
         finite = np.flatnonzero(np.all(np.isfinite(poses), axis=1))
         if finite.size == 0:  # diverged before the first sample: nothing to score
