@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import time
 from collections.abc import Sequence
@@ -65,14 +66,15 @@ def cmd_study(args: argparse.Namespace) -> int:
     from btmg_oc.study.config import StudyConfig, load_config
     from btmg_oc.study.protocol import run_study
     from btmg_oc.tasks.registry import available_tasks
+    from btmg_oc.validation import check_output_folder
 
     config = load_config(args.config) if args.config else StudyConfig()
+    if not args.report_only:
+        check_output_folder(args.out, "--out")
     if args.task != "all":
         if args.task not in available_tasks():
             raise BtmgError(f"task: expected one of {', '.join(available_tasks())} or all, got {args.task!r}")
         config = config.with_tasks((args.task,))
-    if args.workers is not None and args.workers < 1:
-        raise BtmgError(f"--workers: expected a positive integer, got {args.workers}")
     if args.report_only:
         from pathlib import Path
 
@@ -100,10 +102,6 @@ def cmd_study(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from btmg_oc.study.demo import demo_settings_from_env, run_demo
 
-    for name in ("train", "iterations", "test"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            raise BtmgError(f"--{name}: expected a positive integer, got {value}")
     if not args.from_scratch and (args.train is not None or args.iterations is not None):
         raise BtmgError(
             "--train/--iterations: only with --from-scratch (the default demo uses the shipped 20 x 120 dataset)"
@@ -127,12 +125,18 @@ def _assignments(pairs: Sequence[str] | None, field: str) -> dict[str, float]:
     out: dict[str, float] = {}
     for pair in pairs or ():
         name, sep, value = pair.partition("=")
+        name = name.strip()
         if not sep or not name:
             raise BtmgError(f"--{field}: expected name=value, got {pair!r}")
+        if name in out:
+            raise BtmgError(f"--{field} {name}: given twice; expected each name once")
         try:
-            out[name.strip()] = float(value)
+            number = float(value)
         except ValueError:
             raise BtmgError(f"--{field} {name}: expected a number, got {value!r}") from None
+        if not np.isfinite(number):
+            raise BtmgError(f"--{field} {name}: expected a finite number, got {value!r}")
+        out[name] = number
     return out
 
 
@@ -239,8 +243,6 @@ def cmd_learn(args: argparse.Namespace) -> int:
     if args.variations_file:
         V = _read_variations(args.variations_file, task)
     else:
-        if args.variations < 1:
-            raise BtmgError(f"--variations: expected a positive integer, got {args.variations}")
         V = task.sample_variations(args.variations, "lhs", seed=args.seed)
     executor = "dask" if (args.scheduler or args.dask) else ("serial" if args.workers == 1 else "local")
     settings = BOSettings(n_iterations=args.iterations, n_startup=args.startup, sampler=args.sampler, rollouts=rollouts)
@@ -272,7 +274,10 @@ def cmd_learn(args: argparse.Namespace) -> int:
 
 def cmd_dataset(args: argparse.Namespace) -> int:
     from btmg_oc.learn import Dataset
+    from btmg_oc.validation import check_output_file
 
+    if args.export:  # checked before the storage is read
+        check_output_file(args.export, "--export", "a .parquet or .csv file path", suffixes=(".parquet", ".csv"))
     data = Dataset.from_storage(args.storage, task=args.task)
     summary = data.summary()
     print(f"task {data.task}: {len(data.table)} evaluations over {len(summary)} variations")
@@ -284,6 +289,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
+    import os
     from pathlib import Path
 
     from btmg_oc.learn import Dataset
@@ -297,11 +303,24 @@ def cmd_fit(args: argparse.Namespace) -> int:
             + (": it is a folder" if out.is_dir() else f": no folder {str(out.parent)!r}")
         )
     source = Path(args.storage)
+    # The model replaces the file at --out: were it the campaign (a journal, a dataset or a
+    # sqlite:/// database), every evaluation would be lost.
+    stored = Path(args.storage.removeprefix("sqlite:///"))
+    if out.exists() and stored.exists() and os.path.samefile(out, stored):
+        raise BtmgError(
+            f"--out: expected a file other than the campaign STORAGE; --out {args.out!r} is the same file as "
+            f"STORAGE {args.storage!r}, which the model would replace"
+        )
     data = (
         Dataset.load(source)
         if source.suffix in (".parquet", ".csv")
         else Dataset.from_storage(args.storage, task=args.task)
     )
+    if args.task is not None and args.task != data.task:
+        raise BtmgError(f"--task: {args.task!r}, but STORAGE {args.storage!r} holds evaluations of task {data.task!r}")
+    from btmg_oc.tasks import get_task
+
+    data.check_against(get_task(data.task))  # names, bounds, every θ and v inside them
     names = CAMPAIGN_METHODS if args.method == "all" else (args.method,)
     methods = fit_methods(data, names)
     save_model(methods, args.out)
@@ -320,6 +339,10 @@ def cmd_query(args: argparse.Namespace) -> int:
     check_record_path(args.record, "--record")
     methods = load_methods(args.model)
     model = methods.get(args.method)
+    from btmg_oc.perf.perf import PerF
+
+    if args.optimizer and not isinstance(model, PerF):
+        raise BtmgError(f"--optimizer: only for the PerF methods (perf, perf-smooth), not --method {args.method}")
     names = model.variation_names_
     given = _assignments(args.variation, "variation")
     missing = [n for n in names if n not in given]
@@ -357,6 +380,42 @@ def cmd_query(args: argparse.Namespace) -> int:
     return 0
 
 
+# The largest counts a command takes: beyond them a run could not finish (and a typo of a
+# few digits would otherwise start one).
+MAX_VARIATIONS = 100_000
+MAX_ITERATIONS = 100_000
+
+
+def _integer(low: int, high: int | None = None, what: str = "an integer"):
+    """An argparse type: an integer in [low, high]; argparse names the option and exits 2."""
+
+    def parse(text: str) -> int:
+        if high is None and what == "an integer" and low in (0, 1):
+            expected = "a positive integer" if low == 1 else "a non-negative integer"
+        else:
+            expected = f"{what} >= {low}" if high is None else f"{what} in [{low}, {high}]"
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+        if value < low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {value}")
+        return value
+
+    return parse
+
+
+SEED = _integer(0, 2**32 - 1, "a seed (an integer)")
+POSITIVE = _integer(1)
+
+
+def _scheduler(text: str) -> str:
+    """An argparse type: a Dask scheduler address, PROTOCOL://HOST:PORT."""
+    if not re.fullmatch(r"(tcp|tls|ucx|ws|wss|inproc)://[^\s/:]+(:\d{1,5})?", text):
+        raise argparse.ArgumentTypeError(f"expected a Dask scheduler address such as tcp://host:8786, got {text!r}")
+    return text
+
+
 _ROLLOUTS_HELP = (
     "rollout 0 as without, 1..K-1 with the task's start randomisation; mean reward, feasible only if all are "
     "(default 1)"
@@ -365,7 +424,7 @@ _ROLLOUTS_HELP = (
 
 def _add_rollouts(parser: argparse.ArgumentParser, what: str) -> None:
     parser.add_argument(
-        "--rollouts", type=int, default=1, metavar="K", help=f"{what} over K rollouts: {_ROLLOUTS_HELP}"
+        "--rollouts", type=POSITIVE, default=1, metavar="K", help=f"{what} over K rollouts: {_ROLLOUTS_HELP}"
     )
 
 
@@ -384,9 +443,11 @@ def _add_study(sub) -> None:
     study.add_argument("--config", help="TOML or YAML study config (default: the paper's protocol, 5 x 20/20 x 120)")
     study.add_argument("--out", required=True, help="run folder; rerunning the same command continues it")
     study.add_argument(
-        "--workers", type=int, help="campaign processes (default: the number of cores; 1 runs in this process)"
+        "--workers", type=POSITIVE, help="campaign processes (default: the number of cores; 1 runs in this process)"
     )
-    study.add_argument("--scheduler", help="address of a Dask scheduler (tcp://host:8786) for the campaigns")
+    study.add_argument(
+        "--scheduler", type=_scheduler, help="address of a Dask scheduler (tcp://host:8786) for the campaigns"
+    )
     study.add_argument("--quiet", action="store_true", help="no progress bars")
     study.add_argument(
         "--report-only", action="store_true", help="only rewrite the tables and plots from what --out holds"
@@ -406,13 +467,13 @@ def _add_demo(sub) -> None:
     demo.add_argument(
         "--from-scratch", action="store_true", help="learn the training variations by BO first, at a small scale"
     )
-    demo.add_argument("--train", type=int, help="with --from-scratch: training variations (default 4)")
+    demo.add_argument("--train", type=POSITIVE, help="with --from-scratch: training variations (default 4)")
     demo.add_argument(
-        "--iterations", type=int, help="with --from-scratch: BO trials per training variation (default 25)"
+        "--iterations", type=POSITIVE, help="with --from-scratch: BO trials per training variation (default 25)"
     )
-    demo.add_argument("--test", type=int, help="unseen test variations (default 20; 5 with --from-scratch)")
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--workers", type=int, help="campaign processes (default 2)")
+    demo.add_argument("--test", type=POSITIVE, help="unseen test variations (default 20; 5 with --from-scratch)")
+    demo.add_argument("--seed", type=SEED, default=0)
+    demo.add_argument("--workers", type=POSITIVE, help="campaign processes (default 2)")
     demo.add_argument("--out", default="out/demo", help="run folder (default out/demo); rerunning resumes its campaign")
     demo.add_argument("--quiet", action="store_true")
     demo.set_defaults(handler=cmd_demo)
@@ -435,7 +496,7 @@ def _add_ik(sub) -> None:
         "--rpy", type=float, nargs=3, metavar=("R", "P", "Y"), help="TCP orientation (rad); default: tool down"
     )
     ik.add_argument("--q0", type=float, nargs="+", help="warm start (rad)")
-    ik.add_argument("--seed", type=int, default=0)
+    ik.add_argument("--seed", type=SEED, default=0)
     _add_robot_and_tool(ik)
     ik.set_defaults(handler=cmd_ik)
 
@@ -457,7 +518,7 @@ def _add_episode(sub) -> None:
     episode.add_argument(
         "--theta", nargs="+", metavar="NAME=VALUE", help="parameter entries (default: the reference theta)"
     )
-    episode.add_argument("--seed", type=int, default=0)
+    episode.add_argument("--seed", type=SEED, default=0)
     episode.add_argument("--shift", choices=("reality",), help="the shifted simulation")
     episode.add_argument("--record", metavar="FILE.html", help="write a Meshcat recording")
     episode.add_argument("--meshcat", action="store_true", help="live view in Meshcat (real time)")
@@ -471,22 +532,26 @@ def _add_learn(sub) -> None:
     learn.add_argument("task", help="a task of problems/ (obstacle, push)")
     group = learn.add_mutually_exclusive_group(required=True)
     group.add_argument(
-        "--variations", type=int, help="number of variations, drawn by Latin hypercube sampling with --seed"
+        "--variations",
+        type=_integer(1, MAX_VARIATIONS),
+        help="number of variations, drawn by Latin hypercube sampling with --seed",
     )
     group.add_argument("--variations-file", help="CSV (columns: the variation names) or JSON list of variations")
-    learn.add_argument("--iterations", type=int, default=120, help="BO iterations per variation (default 120)")
+    learn.add_argument(
+        "--iterations", type=_integer(1, MAX_ITERATIONS), default=120, help="BO iterations per variation (default 120)"
+    )
     learn.add_argument(
         "--storage", required=True, help="journal file path, or an Optuna RDB URL (sqlite:///..., postgresql://...)"
     )
     learn.add_argument(
-        "--workers", type=int, help="worker processes (default: the number of cores; 1 runs in this process)"
+        "--workers", type=POSITIVE, help="worker processes (default: the number of cores; 1 runs in this process)"
     )
-    learn.add_argument("--scheduler", help="address of a Dask scheduler (tcp://host:8786)")
+    learn.add_argument("--scheduler", type=_scheduler, help="address of a Dask scheduler (tcp://host:8786)")
     learn.add_argument(
         "--dask", action="store_true", help="run on an in-process Dask LocalCluster of --workers processes"
     )
-    learn.add_argument("--seed", type=int, default=0)
-    learn.add_argument("--startup", type=int, default=10, help="random start-up trials per variation (default 10)")
+    learn.add_argument("--seed", type=SEED, default=0)
+    learn.add_argument("--startup", type=POSITIVE, default=10, help="random start-up trials per variation (default 10)")
     learn.add_argument("--sampler", choices=("gp", "tpe", "random"), default="gp")
     _add_rollouts(learn, "score each trial's θ")
     learn.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -525,7 +590,7 @@ def _add_query(sub) -> None:
     query.add_argument("--optimizer", choices=("lbfgs", "ipopt"), help="for perf methods")
     query.add_argument("--simulate", action="store_true", help="also simulate θ̂ and print the metrics")
     query.add_argument("--record", metavar="FILE.html", help="simulate and write a Meshcat recording")
-    query.add_argument("--seed", type=int, default=0)
+    query.add_argument("--seed", type=SEED, default=0)
     _add_rollouts(query, "with --simulate: score θ̂")
     query.set_defaults(handler=cmd_query)
 
@@ -567,6 +632,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BtmgError as exc:
         print(f"btmg-oc: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: what finished is stored, and the same command resumes
+        print("btmg-oc: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
     except BrokenPipeError:  # output piped into `head` and the like
         sys.stderr.close()
         return 0

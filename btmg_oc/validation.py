@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -56,3 +59,58 @@ def check_variation_vector(v: object, bounds: np.ndarray, names: Sequence[str], 
         if not lo <= x[i] <= hi:
             raise BtmgError(f"{field}[{i}] ({names[i]}): expected a value in [{lo:g}, {hi:g}], got {x[i]:g}")
     return x
+
+
+def writable_folder(folder: Path) -> bool:
+    """Whether a file can be made in `folder`, tried for real (permission bits say nothing to
+    root, nor about /proc or a read-only mount)."""
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            return True
+    except OSError:
+        return False
+
+
+def check_output_file(path: object, field: str, form: str, suffixes: Sequence[str] = ()) -> Path:
+    """`path` as a `Path` that an output file can be written to, checked before the work that
+    makes it: not a folder, one of `suffixes` (if given), an existing file writable, and its
+    nearest existing parent a folder where a file can be made (missing folders below it are
+    made when the file is written). Raises `BtmgError` naming `field` and `form` otherwise."""
+    if not isinstance(path, str | os.PathLike) or not str(path).strip():
+        raise BtmgError(f"{field}: expected {form}, got {path!r}")
+    p = Path(path)
+    if p.is_dir():
+        raise BtmgError(f"{field}: expected {form}, got {str(path)!r}: it is a folder")
+    if suffixes and p.suffix not in suffixes:
+        raise BtmgError(f"{field}: expected {form}, got {str(path)!r}")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise BtmgError(f"{field}: expected {form}, got {str(path)!r}: the file is not writable")
+    for parent in p.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise BtmgError(f"{field}: expected {form}, got {str(path)!r}: {str(parent)!r} is a file, not a folder")
+            if not writable_folder(parent):
+                raise BtmgError(f"{field}: expected {form}, got {str(path)!r}: folder {str(parent)!r} is not writable")
+            break
+    return p
+
+
+def check_output_folder(path: object, field: str) -> Path:
+    """`path` as a folder that outputs can be written into (made if missing), checked before
+    the work; raises `BtmgError` naming `field` otherwise."""
+    form = "a folder path where files can be written"
+    if not isinstance(path, str | os.PathLike) or not str(path).strip():
+        raise BtmgError(f"{field}: expected {form}, got {path!r}")
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise BtmgError(f"{field}: expected {form}, got {str(path)!r}: it is a file")
+    for candidate in (p, *p.absolute().parents):
+        if candidate.exists():
+            if not candidate.is_dir():
+                raise BtmgError(f"{field}: expected {form}, got {str(path)!r}: {str(candidate)!r} is a file")
+            if not writable_folder(candidate):
+                raise BtmgError(
+                    f"{field}: expected {form}, got {str(path)!r}: folder {str(candidate)!r} is not writable"
+                )
+            break
+    return p

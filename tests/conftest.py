@@ -1,3 +1,13 @@
+import glob
+import os
+import pwd
+import shutil
+import socket
+import subprocess
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
 import pytest
 
 from btmg_oc.robot import load_robot
@@ -6,3 +16,95 @@ from btmg_oc.robot import load_robot
 @pytest.fixture(scope="session")
 def robot():
     return load_robot("iiwa14", tool="peg45")
+
+
+def postgres_bin() -> Path | None:
+    """The folder of PostgreSQL's initdb and pg_ctl: from PATH, else the newest
+    /usr/lib/postgresql/<major>/bin (Debian's package puts only wrappers on PATH)."""
+    found = shutil.which("initdb")
+    if found:
+        return Path(found).resolve().parent  # a link on PATH: pg_ctl sits next to its target
+    candidates = sorted(
+        (Path(p).parent for p in glob.glob("/usr/lib/postgresql/*/bin/initdb")),
+        key=lambda d: int(d.parent.name) if d.parent.name.isdigit() else -1,
+    )
+    return candidates[-1] if candidates else None
+
+
+class PostgresServer:
+    """A throw-away PostgreSQL server on 127.0.0.1 (trust authentication, user `postgres`)."""
+
+    def __init__(self, bin_dir: Path, port: int) -> None:
+        self.bin_dir, self.port = bin_dir, port
+        self._made = 0
+
+    def database(self, name: str | None = None) -> str:
+        """Create a new database; its URL."""
+        self._made += 1
+        name = name or f"db{self._made}"
+        out = subprocess.run(
+            [self.bin_dir / "createdb", "-h", "127.0.0.1", "-p", str(self.port), "-U", "postgres", name],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert out.returncode == 0, f"createdb {name}: {out.stderr}"
+        return f"postgresql://postgres@127.0.0.1:{self.port}/{name}"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="session")
+def postgres() -> Iterator[PostgresServer]:
+    """Start a PostgreSQL server for the session in a fresh folder and stop it afterwards;
+    nothing is assumed to be running. It fails (not skips) without PostgreSQL: CI installs it
+    (tests/setup_postgres.sh) and must run these tests. As root it runs as `nobody`, because
+    initdb and postgres refuse to run as root."""
+    bin_dir = postgres_bin()
+    if bin_dir is None:
+        pytest.fail(
+            "PostgreSQL not found (initdb neither on PATH nor under /usr/lib/postgresql/*/bin); "
+            "install it with `bash tests/setup_postgres.sh` (as root) or `apt-get install postgresql`"
+        )
+    as_user: dict = {}
+    if os.geteuid() == 0:
+        try:
+            nobody = pwd.getpwnam("nobody")
+        except KeyError:
+            pytest.fail("running as root, and there is no user `nobody` to run PostgreSQL as")
+        as_user = {"user": nobody.pw_uid, "group": nobody.pw_gid, "extra_groups": []}
+    # Not under pytest's tmp folder: that one is private to this user, and `nobody` must reach it.
+    # A short path besides: the server's Unix socket goes there too (paths of 107 bytes at most).
+    root = Path(tempfile.mkdtemp(prefix="btmg-pg-", dir="/tmp" if as_user else None))
+    if as_user:
+        os.chown(root, as_user["user"], as_user["group"])
+    data, log = root / "data", root / "server.log"
+    env = {**os.environ, "LC_ALL": "C"}
+
+    def pg(*args: str | Path, timeout: float = 120) -> subprocess.CompletedProcess:
+        return subprocess.run([*args], capture_output=True, text=True, timeout=timeout, env=env, **as_user)
+
+    try:
+        # --no-sync and fsync=off (-F): a throw-away server need not survive a power cut.
+        out = pg(bin_dir / "initdb", "-D", data, "--auth=trust", "-U", "postgres", "-E", "UTF8", "--locale=C", "-N")
+        if out.returncode != 0:
+            pytest.fail(f"initdb failed: {out.stderr or out.stdout}")
+        for _ in range(3):  # the free port may be taken between the probe and the start
+            port = _free_port()
+            # -l: the server's output goes to a file, not to this pipe (pg_ctl -w would wait on it).
+            opts = f"-k {root} -h 127.0.0.1 -p {port} -F"
+            out = pg(bin_dir / "pg_ctl", "-D", data, "-l", log, "-o", opts, "-w", "-t", "60", "start")
+            if out.returncode == 0:
+                break
+        else:
+            pytest.fail(f"pg_ctl start failed: {out.stderr or out.stdout}\n{log.read_text() if log.exists() else ''}")
+        try:
+            yield PostgresServer(bin_dir, port)
+        finally:
+            pg(bin_dir / "pg_ctl", "-D", data, "-m", "immediate", "-w", "stop")
+    finally:
+        shutil.rmtree(root, ignore_errors=True)

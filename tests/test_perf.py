@@ -1,6 +1,5 @@
 """PerF and the baselines on a synthetic contextual problem with a known optimum (no simulator)."""
 
-import pickle
 from pathlib import Path
 
 import casadi as ca
@@ -19,11 +18,8 @@ from btmg_oc.perf import (
     PerF,
     RewardGP,
     SinglePolicy,
-    load_model,
-    persistence,
-    save_model,
 )
-from btmg_oc.perf.methods import MethodSet, fit_methods, load_methods, make_method
+from btmg_oc.perf.methods import fit_methods, make_method
 from btmg_oc.perf.perf import Candidates
 
 FAST_GP = RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=None)
@@ -275,57 +271,6 @@ def test_bad_variation(perf, data, v, fragment):
         with pytest.raises(BtmgError) as info:
             model.query(v)
         assert fragment in str(info.value)
-
-
-def test_persistence_round_trip_and_bad_files(tmp_path):
-    methods = fit_methods(
-        synthetic_dataset(n_variations=5, n_random=20, n_local=20), ("perf", "direct", "nn", "single")
-    )
-    path = save_model(methods, tmp_path / "m.btmg")
-    loaded = load_model(path, task="synthetic")
-    v = np.array([0.3, 0.7])
-    for name in ("perf", "direct", "nn", "single"):
-        np.testing.assert_array_equal(loaded.get(name).query(v).theta, methods.get(name).query(v).theta)
-    with pytest.raises(BtmgError, match="fitted for task 'synthetic', not 'push'"):
-        load_model(path, task="push")
-    (tmp_path / "foreign.btmg").write_bytes(b"\x80\x04not ours")
-    with pytest.raises(BtmgError, match="not a btmg-oc model file"):
-        load_model(tmp_path / "foreign.btmg")
-    broken = tmp_path / "broken.btmg"
-    broken.write_bytes(path.read_bytes()[:200])
-    with pytest.raises(BtmgError, match="corrupted"):
-        load_model(broken)
-    with pytest.raises(BtmgError, match="no such file"):
-        load_model(tmp_path / "none.btmg")
-    with pytest.raises(BtmgError, match="method: expected one of the fitted methods"):
-        loaded.get("magic")
-    assert isinstance(load_methods(path, task="synthetic"), MethodSet)
-
-
-def _write_model_file(path: Path, header: dict, model: object) -> Path:
-    with path.open("wb") as f:
-        f.write(persistence._MAGIC)
-        pickle.dump({"header": header, "model": model}, f)
-    return path
-
-
-def test_persistence_checks_format_and_kind(tmp_path):
-    data = synthetic_dataset(n_variations=5, n_random=20, n_local=20)
-    single = NearestNeighbor().fit(data)
-    header = {"format": persistence.FORMAT, "task": "synthetic", "class": "NearestNeighbor", "sklearn": "x"}
-    old = _write_model_file(tmp_path / "old.btmg", dict(header, format="btmg-oc model v0"), single)
-    with pytest.raises(BtmgError, match=r"old\.btmg'.*format 'btmg-oc model v0', expected 'btmg-oc model v1'"):
-        load_model(old)
-    mislabelled = _write_model_file(tmp_path / "mislabelled.btmg", dict(header, **{"class": "MethodSet"}), single)
-    with pytest.raises(BtmgError, match="corrupted .the header names a MethodSet, the file holds a NearestNeighbor"):
-        load_model(mislabelled)
-    # A bare saved model where a fitted set (what `btmg-oc fit` writes) is expected.
-    bare = save_model(single, tmp_path / "bare.btmg")
-    assert isinstance(load_model(bare, expected=NearestNeighbor), NearestNeighbor)
-    with pytest.raises(BtmgError, match=r"bare\.btmg'.*holds a NearestNeighbor, expected a MethodSet"):
-        load_methods(bare)
-    with pytest.raises(BtmgError, match="holds a NearestNeighbor, expected a PerF or Direct"):
-        load_model(bare, expected=(PerF, Direct))
 
 
 def test_fit_methods_fits_perf_once_for_both_modes():

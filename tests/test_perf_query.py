@@ -180,7 +180,7 @@ def test_the_reward_cap_clips_the_estimate(perf, data):
     feasible = perf.predict_feasible(theta, v)
     np.testing.assert_allclose(capped.surrogate(theta, v)[feasible], np.minimum(raw, cap)[feasible], rtol=1e-12)
     # The optimiser sees the cap: a flat estimate (zero gradient) above it, in both evaluators.
-    v_u = perf._unit(v, perf.variation_bounds_)
+    v_u = perf._variation_unit(v)
     value, grad, _, estimate = capped._evaluator(v_u)(theta)
     assert np.all(estimate <= cap) and np.all(grad[estimate == cap] == 0.0)
     with_std = PerF(reward_model=FAST_GP, reward_cap=cap, kappa=1e-9).fit_like(perf)

@@ -174,7 +174,9 @@ def test_bad_jitter_settings_are_refused(task):
     ],
 )
 def test_cli_refuses_zero_rollouts(args, capsys):
-    assert main(args) == 2
+    with pytest.raises(SystemExit) as stop:  # argparse's usage error: exit 2
+        main(args)
+    assert stop.value.code == 2
     err = capsys.readouterr().err
     assert "--rollouts: expected a positive integer" in err and "got 0" in err and "Traceback" not in err
 

@@ -8,12 +8,16 @@ Determinism and resumption: the sampler of the k-th evaluation is made afresh wi
 derived from (seed, k) and sees only the finished trials, and the episode seed is derived the
 same way; so an interrupted study that is resumed proposes exactly what an uninterrupted one
 would have. A trial left running by a killed process is marked failed and its evaluation
-redone; no finished trial is ever repeated.
+redone; no finished trial is ever repeated. A study has one runner at a time: the call that
+(re)starts it takes it over, and an earlier runner still going (a Dask task whose client died
+or whose worker the scheduler gave up on) stops before it finishes another trial, so no
+evaluation index is finished twice.
 """
 
 from __future__ import annotations
 
 import time
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -29,6 +33,7 @@ from btmg_oc.tasks.base import Task, check_rollouts
 from btmg_oc.validation import check_choice
 
 SAMPLERS = ("gp", "tpe", "random")
+_RUNNER = "btmg_oc:runner"  # study system attribute: the id of the call running the study now
 
 
 @dataclass(frozen=True)
@@ -148,7 +153,9 @@ def learn_variation(
     in a campaign (kept with the study)."""
     settings = as_settings(settings)
     v = task.check_variation(variation)
-    if storage is not None and not isinstance(storage, optuna.storages.BaseStorage):
+    if storage is None:
+        storage = optuna.storages.InMemoryStorage()  # what create_study would make; the runner mark needs it
+    elif not isinstance(storage, optuna.storages.BaseStorage):
         storage = open_storage(storage)
     name = study_name or f"{task.name}-{'-'.join(f'{x:.4f}' for x in v)}"
     # Optuna logs every trial and the GP sampler's "already converged" notes: the progress
@@ -156,12 +163,19 @@ def learn_variation(
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     study = optuna.create_study(storage=storage, study_name=name, direction="maximize", load_if_exists=True)
     _write_study_attrs(study, task, v, seed, settings, index)
+    # Take the study over, then fail its open trials. An earlier runner reads the mark between
+    # its ask and its tell: either it told before the sweep (its trial is counted below), or
+    # its trial is failed by the sweep (its tell raises), or it sees this mark and gives up.
+    study_id = storage.get_study_id_from_name(name)
+    runner = uuid.uuid4().hex
+    storage.set_study_system_attr(study_id, _RUNNER, runner)
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING)):
-        # Left by a killed process: its evaluation never finished and is redone below.
-        study.tell(t.number, state=TrialState.FAIL)
+        # Left by a killed process (or a runner just taken over): its evaluation is redone below.
+        study.tell(t.number, state=TrialState.FAIL, skip_if_finished=True)  # its runner may have just told it
     space = task.parameter_space
     distributions = {p.name: FloatDistribution(p.lower, p.upper) for p in space.extrinsic}
     done = len(_finished(study))
+    taken_over = BtmgError(f"study {name!r}: resumed by another run meanwhile; this run of it stops")
     while done < settings.n_iterations:
         study.sampler = make_sampler(settings, derived_seed(seed, done, 1))
         trial = study.ask(distributions)
@@ -171,15 +185,21 @@ def learn_variation(
         extra = {"rollouts": settings.rollouts} if settings.rollouts != 1 else {}
         result = task.evaluate(theta, v, seed=derived_seed(seed, done, 2) % (2**31), **extra)
         wall = time.perf_counter() - t0
-        trial.set_user_attr("feasible", bool(result.feasible))
-        trial.set_user_attr("metrics", {k: float(x) for k, x in result.metrics.items()})
-        trial.set_user_attr("wall_time_s", wall)
-        trial.set_user_attr("index", done)
-        trial.set_user_attr("failure_reason", result.failure_reason)
-        if result.rollouts:
-            trial.set_user_attr("rollout_rewards", [float(r) for r in result.rollout_rewards])
-        trial.set_constraint("feasibility", float(task.rollout_constraint(result)))
-        frozen = study.tell(trial, result.reward)
+        if storage.get_study_system_attrs(study_id).get(_RUNNER) != runner:
+            study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
+            raise taken_over
+        try:
+            trial.set_user_attr("feasible", bool(result.feasible))
+            trial.set_user_attr("metrics", {k: float(x) for k, x in result.metrics.items()})
+            trial.set_user_attr("wall_time_s", wall)
+            trial.set_user_attr("index", done)
+            trial.set_user_attr("failure_reason", result.failure_reason)
+            if result.rollouts:
+                trial.set_user_attr("rollout_rewards", [float(r) for r in result.rollout_rewards])
+            trial.set_constraint("feasibility", float(task.rollout_constraint(result)))
+            frozen = study.tell(trial, result.reward)
+        except optuna.exceptions.UpdateFinishedTrialError:  # the new runner failed this trial
+            raise taken_over from None
         done += 1
         if on_trial is not None:
             on_trial(frozen)

@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.bo import BOSettings, VariationResult, as_settings, learn_variation, study_name_for
-from btmg_oc.learn.storage import open_storage
+from btmg_oc.learn.storage import campaign_lock, open_storage
 from btmg_oc.seeds import derived_seed
 from btmg_oc.tasks.registry import get_task
 from btmg_oc.validation import check_choice
@@ -235,7 +235,15 @@ def run_campaign(
     )  # validates the path or URL before any worker starts
     jobs = [(task, storage, i, v, settings, seed) for i, v in enumerate(rows)]
     t0 = time.perf_counter()
-    bars = _Progress(storage, task, len(rows), settings.n_iterations, progress)
+    with campaign_lock(storage):
+        results = _run_jobs(
+            jobs, executor, workers, scheduler, _Progress(storage, task, len(rows), settings.n_iterations, progress)
+        )
+    return CampaignResult(task, storage, tuple(results), time.perf_counter() - t0)
+
+
+def _run_jobs(jobs: list, executor: str, workers: int, scheduler: str | None, bars: _Progress) -> list[VariationResult]:
+    """Run the campaign's jobs on the executor, the progress bars polled meanwhile."""
     try:
         if executor == "serial":
             results = []
@@ -257,7 +265,7 @@ def run_campaign(
             results = _run_dask(jobs, scheduler, workers, bars)
     finally:
         bars.close()
-    return CampaignResult(task, storage, tuple(results), time.perf_counter() - t0)
+    return results
 
 
 def _check_resumable(store, task: str, n: int, settings: BOSettings) -> None:

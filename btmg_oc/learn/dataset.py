@@ -20,6 +20,7 @@ import pyarrow.parquet as pq
 from optuna.trial import TrialState
 
 from btmg_oc.errors import BtmgError
+from btmg_oc.files import atomic_open
 from btmg_oc.learn.storage import STUDY_ATTRS, open_storage
 
 FORMAT = "btmg-oc dataset v1"
@@ -206,14 +207,17 @@ class Dataset:
                 "theta_names": list(self.theta_names),
                 "variation_bounds": self.variation_bounds.tolist(),
                 "theta_bounds": self.theta_bounds.tolist(),
+                # A file cut at a row boundary still parses: the count tells it is short.
+                "rows": len(self.table),
             }
         )
         if path.suffix == ".parquet":
             arrow = pa.Table.from_pandas(self.table, preserve_index=False)
             arrow = arrow.replace_schema_metadata({**(arrow.schema.metadata or {}), _META_KEY: meta.encode()})
-            pq.write_table(arrow, path)
+            with atomic_open(path, "wb") as f:
+                pq.write_table(arrow, f)
         elif path.suffix == ".csv":
-            with path.open("w", newline="") as f:
+            with atomic_open(path, "w") as f:
                 f.write(f"# {meta}\n")
                 self.table.to_csv(f, index=False, float_format="%.17g")
         else:
@@ -250,7 +254,11 @@ class Dataset:
             missing = [c for c in needed if c not in table.columns]
             if missing:
                 raise ValueError(f"missing columns {missing}")
-            table = table.astype({"feasible": bool, "variation_index": int, "trial_index": int})
+            rows = meta.get("rows")
+            if rows is not None and rows != len(table):
+                raise ValueError(f"its header says {rows} rows, it holds {len(table)}: the file was cut short")
+            table["feasible"] = _boolean_column(table["feasible"])
+            table = table.astype({"variation_index": int, "trial_index": int})
             numeric = [c for c in table.columns if c not in ("study", "failure_reason", "feasible")]
             table[numeric] = table[numeric].apply(pd.to_numeric, errors="raise")
             table["failure_reason"] = table["failure_reason"].fillna("").astype(str)
@@ -259,6 +267,7 @@ class Dataset:
             tb = np.asarray(meta["theta_bounds"], dtype=float)
             if vb.shape != (len(v_names), 2) or tb.shape != (len(th_names), 2):
                 raise ValueError("bounds do not match the names")
+            _check_finite(table, ["reward", *(f"v:{n}" for n in v_names), *(f"theta:{n}" for n in th_names)])
         except BtmgError:
             raise
         except Exception as exc:  # pyarrow, pandas and json raise many types for bad files
@@ -266,6 +275,35 @@ class Dataset:
                 f"dataset {str(path)!r}: not a btmg-oc dataset or corrupted ({type(exc).__name__}: {exc})"
             ) from None
         return cls(meta["task"], v_names, th_names, _ordered(table, v_names, th_names), vb, tb)
+
+    def check_against(self, task) -> None:
+        """Refuse (`BtmgError`) a dataset that does not belong to `task` (a `Task`): another
+        task's name, other variation or parameter names or bounds, or an evaluation whose v or
+        θ lies outside the task's bounds."""
+        if task.name != self.task:
+            raise BtmgError(f"dataset: holds evaluations of task {self.task!r}, not {task.name!r}")
+        for label, names, bounds, space in (
+            ("variation", self.variation_names, self.variation_bounds, task.variation_space),
+            ("theta", self.theta_names, self.theta_bounds, task.parameter_space),
+        ):
+            if tuple(names) != tuple(space.names):
+                raise BtmgError(
+                    f"dataset: its {label} names ({', '.join(names)}) are not its task's "
+                    f"(task {task.name!r}: {', '.join(space.names)})"
+                )
+            if not np.allclose(bounds, space.bounds, rtol=0.0, atol=1e-12):
+                raise BtmgError(
+                    f"dataset: its {label} bounds {bounds.tolist()} are not those of task {task.name!r}: "
+                    f"{space.bounds.tolist()}"
+                )
+            values = self.table[[f"{'v' if label == 'variation' else 'theta'}:{n}" for n in names]].to_numpy(float)
+            outside = (values < space.lower - 1e-12) | (values > space.upper + 1e-12)
+            if outside.any():
+                row, col = (int(i[0]) for i in np.nonzero(outside))
+                raise BtmgError(
+                    f"dataset: row {row} has {label} {names[col]} = {values[row, col]:g}, outside the bounds of task "
+                    f"{task.name!r}: [{space.lower[col]:g}, {space.upper[col]:g}]"
+                )
 
     def equals(self, other: Dataset) -> bool:
         """Same task, names and rows (floats compared exactly)."""
@@ -321,6 +359,26 @@ def _indexed(summaries, storage: optuna.storages.BaseStorage) -> list:
             raise BtmgError(f"study {s.study_name!r}: variation index {i} is also that of study {seen[i]!r}")
         seen[i] = s.study_name
     return summaries
+
+
+def _boolean_column(column: pd.Series) -> pd.Series:
+    """`feasible` as booleans: True/False only (a number or another string is an error, not
+    silently truthy)."""
+    if column.dtype == bool:
+        return column
+    text = column.astype(str).str.strip()
+    if not text.isin(["True", "False"]).all():
+        bad = column[~text.isin(["True", "False"])].iloc[0]
+        raise ValueError(f"column feasible: expected True or False in every row, got {bad!r}")
+    return text == "True"
+
+
+def _check_finite(table: pd.DataFrame, columns: list[str]) -> None:
+    for c in columns:
+        values = table[c].to_numpy(dtype=float)
+        if not np.all(np.isfinite(values)):
+            row = int(np.flatnonzero(~np.isfinite(values))[0])
+            raise ValueError(f"column {c}: expected finite numbers, got {values[row]} in row {row}")
 
 
 def _ordered(table: pd.DataFrame, v_names, th_names) -> pd.DataFrame:

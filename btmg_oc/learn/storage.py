@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import fcntl
+import os
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import optuna
@@ -9,6 +14,7 @@ from optuna.storages import JournalStorage, RDBStorage
 from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
 
 from btmg_oc.errors import BtmgError
+from btmg_oc.validation import writable_folder
 
 RDB_SCHEMES = ("sqlite", "postgresql", "mysql")
 # User attributes every btmg-oc study has (a campaign's also has "index"); "task" is written last.
@@ -26,6 +32,11 @@ def open_storage(storage: str | Path, create: bool = True) -> optuna.storages.Ba
                 "storage: expected a journal file path or an RDB URL "
                 f"({', '.join(s + '://' for s in RDB_SCHEMES)}), got {text!r}"
             )
+        if scheme.startswith("sqlite") and text.split("://", 1)[1] in ("", "/", "/:memory:"):
+            raise BtmgError(
+                f"storage {text!r}: an in-memory SQLite database keeps nothing after the process ends; "
+                "expected a file (sqlite:///FILE.db) or a journal file path"
+            )
         try:
             return RDBStorage(text, engine_kwargs={"pool_pre_ping": True} if not text.startswith("sqlite") else None)
         except Exception as exc:  # SQLAlchemy raises many types for a bad URL or server
@@ -38,8 +49,13 @@ def open_storage(storage: str | Path, create: bool = True) -> optuna.storages.Ba
             raise BtmgError(f"storage: no such file {text!r}")
         if not path.parent.exists():
             raise BtmgError(f"storage: the folder {str(path.parent)!r} of {text!r} does not exist")
+    folder = path.parent if str(path.parent) else Path(".")
+    # Optuna writes a lock file beside the journal for every append: the folder must take it.
+    if not writable_folder(folder) or (path.exists() and not os.access(path, os.R_OK | os.W_OK)):
+        raise BtmgError(f"storage {text!r}: not writable (the journal and its folder must be); use another path")
     if path.exists() and path.stat().st_size > 0:
         _check_journal(path)
+        heal_journal(path)
     try:
         backend = JournalFileBackend(str(path), lock_obj=JournalFileOpenLock(str(path)))
         journal = JournalStorage(backend)
@@ -47,6 +63,52 @@ def open_storage(storage: str | Path, create: bool = True) -> optuna.storages.Ba
         return journal
     except (OSError, ValueError, UnicodeDecodeError, KeyError) as exc:
         raise BtmgError(f"storage {text!r}: not an Optuna journal ({type(exc).__name__}: {exc})") from None
+
+
+def cut_partial_line(path: Path) -> int:
+    """Cut a last line that has no newline (left by a crash or a full disk mid-write) off a
+    line-per-record file; returns the bytes cut (0: the file ends on a newline)."""
+    with path.open("rb+") as f:
+        size = f.seek(0, os.SEEK_END)
+        if size == 0:
+            return 0
+        f.seek(size - 1)
+        if f.read(1) == b"\n":
+            return 0
+        # Search backwards for the last newline, a block at a time.
+        end, keep = size, 0
+        while end > 0:
+            start = max(0, end - 65536)
+            f.seek(start)
+            block = f.read(end - start)
+            i = block.rfind(b"\n")
+            if i >= 0:
+                keep = start + i + 1
+                break
+            end = start
+        f.truncate(keep)
+        f.flush()
+        os.fsync(f.fileno())
+        return size - keep
+
+
+def heal_journal(path: Path) -> int:
+    """Cut a partial last record off the journal `path` under Optuna's own append lock (so
+    that no writer is mid-record), with one warning line on stderr; the trials finished
+    before it are kept. Returns the bytes cut."""
+    lock = JournalFileOpenLock(str(path))
+    lock.acquire()
+    try:
+        cut = cut_partial_line(path)
+    finally:
+        lock.release()
+    if cut:
+        print(
+            f"btmg-oc: warning: storage {str(path)!r}: cut a partial last record ({cut} bytes) left by an "
+            "interruption; the trials finished before it are kept",
+            file=sys.stderr,
+        )
+    return cut
 
 
 def _check_journal(path: Path) -> None:
@@ -60,3 +122,30 @@ def _check_journal(path: Path) -> None:
             raise ValueError("the first record has no op_code")
     except (OSError, ValueError, UnicodeDecodeError) as exc:
         raise BtmgError(f"storage {str(path)!r}: not an Optuna journal ({type(exc).__name__}: {exc})") from None
+
+
+@contextmanager
+def campaign_lock(storage: str | Path) -> Iterator[None]:
+    """Hold `<journal>.campaign` exclusively while a campaign runs on the journal `storage`:
+    a second campaign on it at the same time (whose workers would race for the same trials)
+    is refused, naming the process that holds it. The operating system drops the lock when
+    that process ends, however it ends. RDB URLs take no lock here."""
+    text = str(storage)
+    if "://" in text:
+        yield
+        return
+    path = Path(text + ".campaign")
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 4096, 0).decode(errors="replace").strip() or "another process"
+            raise BtmgError(
+                f"storage {text!r}: a campaign is running on it ({holder}); wait for it to end, or use another storage"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"process {os.getpid()}: {' '.join(sys.argv)}".encode(), 0)
+        yield
+    finally:
+        os.close(fd)

@@ -4,7 +4,7 @@ from btmg_oc.learn.method import QueryResult
 from btmg_oc.perf.baselines import Direct, NearestNeighbor, SinglePolicy
 from btmg_oc.perf.models import FeasibilitySVM, RewardGP
 from btmg_oc.perf.perf import MODES, OPTIMIZERS, PerF
-from btmg_oc.perf.persistence import load_model, save_model
+from btmg_oc.perf.persistence import load_model, read_header, save_model
 
 __all__ = [
     "Direct",
@@ -17,5 +17,6 @@ __all__ = [
     "RewardGP",
     "SinglePolicy",
     "load_model",
+    "read_header",
     "save_model",
 ]

@@ -14,6 +14,7 @@ on the way that is predicted feasible (the highest surrogate value where none is
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -84,7 +85,7 @@ def parse_mu(mu: object) -> tuple[float, str | None]:
     """(factor, base) of a `mu` setting: (mu, None) for a number, (K, "range" | "std") for a
     named choice ("auto" is `MU_AUTO`); else `BtmgError` naming the field and the forms."""
     if isinstance(mu, (int, float, np.integer, np.floating)) and not isinstance(mu, bool):
-        if not (np.isfinite(mu) and mu > 0):
+        if not (finite_number(mu) and mu > 0):
             raise BtmgError(f"{_MU_EXPECTED}, got {mu!r}")
         return float(mu), None
     if not isinstance(mu, str):
@@ -100,11 +101,22 @@ def parse_mu(mu: object) -> tuple[float, str | None]:
     return k, base.strip()
 
 
+def finite_number(x: object) -> bool:
+    """Whether `x` is a finite real number (not a bool); ints of any size included, which
+    `np.isfinite` refuses beyond int64."""
+    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
+        return False
+    try:
+        return math.isfinite(float(x))
+    except OverflowError:
+        return False
+
+
 def check_reward_cap(cap: object) -> None:
     """`reward_cap` is "observed", None or a finite number, else `BtmgError`."""
     if cap is None or (isinstance(cap, str) and cap == "observed"):
         return
-    if isinstance(cap, (int, float, np.integer, np.floating)) and not isinstance(cap, bool) and np.isfinite(cap):
+    if finite_number(cap):
         return
     raise BtmgError(
         "reward_cap: expected 'observed' (the largest training reward), a finite number (reward units) "
@@ -217,22 +229,14 @@ class PerF(AdaptationMethod):
         parse_mu(self.mu)
         check_reward_cap(self.reward_cap)
         threshold = self.margin_threshold
-        if (
-            isinstance(threshold, bool)
-            or not isinstance(threshold, (int, float, np.integer, np.floating))
-            or not np.isfinite(threshold)
-        ):
+        if not finite_number(threshold):
             raise BtmgError(
                 "margin_threshold: expected a finite number (SVM decision units; 0 = the SVM's boundary), "
                 f"got {threshold!r}"
             )
         for name in ("kappa", "kappa_select"):
             value = getattr(self, name)
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float, np.integer, np.floating))
-                or not (np.isfinite(value) and value >= 0)
-            ):
+            if not (finite_number(value) and value >= 0):
                 raise BtmgError(f"{name}: expected a number >= 0 (0 = off), got {value!r}")
 
     def fit_settings(self) -> dict:

@@ -32,6 +32,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.errors import BtmgError
+from btmg_oc.files import atomic_write_text
 from btmg_oc.robot.description import tool_links
 from btmg_oc.robot.model import Robot, load_robot
 from btmg_oc.sim.config import SimConfig
@@ -275,7 +276,7 @@ class EpisodeRunner:
         self._visualizer.StopRecording()
         self._visualizer.PublishRecording()
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(self.meshcat.StaticHtml())
+        atomic_write_text(path, self.meshcat.StaticHtml())
 
     def _start_overrides(self, q0, body_positions) -> tuple[np.ndarray | None, dict]:
         """Checked per-episode start overrides: (q0 or None, {body: RigidTransform})."""

@@ -127,7 +127,10 @@ def load_config(path: str | Path) -> StudyConfig:
     path = Path(path)
     if not path.is_file():
         raise BtmgError(f"--config: no such file {path}")
-    text = path.read_text()
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise BtmgError(f"--config {path}: expected a text file (TOML or YAML, UTF-8), got binary data") from None
     suffix = path.suffix.lower()
     try:
         if suffix == ".toml":

@@ -20,12 +20,13 @@ import pandas as pd
 from tqdm import tqdm
 
 from btmg_oc.errors import BtmgError
+from btmg_oc.files import atomic_write_text
 from btmg_oc.learn import BOSettings, Dataset, run_campaign
 from btmg_oc.perf.methods import fit_methods
 from btmg_oc.resources import data_dir
 from btmg_oc.study.protocol import draw_test_variations
 from btmg_oc.study.records import episode_row
-from btmg_oc.study.report import plot_boxes, table_markdown
+from btmg_oc.study.report import plot_boxes, table_markdown, write_episode_tables
 from btmg_oc.tasks import get_task
 
 SHIPPED = {"obstacle": "obstacle/datasets/campaign_20x120_seed0.parquet"}
@@ -132,12 +133,11 @@ def run_demo(settings: DemoSettings = DemoSettings(), progress: bool = True) -> 
             bar.update(1)
     bar.close()
     episodes = pd.DataFrame(rows)
-    episodes.to_csv(out / "episodes.csv", index=False)
-    episodes.to_parquet(out / "episodes.parquet", index=False)
+    write_episode_tables(episodes, out)
     table = table_markdown(episodes)
-    (out / "table.md").write_text(table)
+    atomic_write_text(out / "table.md", table)
     plots = plot_boxes(episodes, task.name, out / f"{task.name}_boxplots")
-    (out / "fit_times.json").write_text(json.dumps(methods.fit_times, indent=2) + "\n")
+    atomic_write_text(out / "fit_times.json", json.dumps(methods.fit_times, indent=2) + "\n")
     queries = episodes.groupby("method", sort=False)["query_time_s"].median()
     print(table.split("\n", 4)[-1])
     print("median query time: " + ", ".join(f"{m} {1e3 * t:.1f} ms" for m, t in queries.items()))

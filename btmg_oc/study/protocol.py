@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,11 +38,13 @@ import pandas as pd
 from tqdm import tqdm
 
 from btmg_oc.errors import BtmgError
+from btmg_oc.files import atomic_write_text
 from btmg_oc.learn.bo import BOSettings
 from btmg_oc.learn.campaign import run_campaign, study_wall_times
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.learn.learned import Learned
 from btmg_oc.learn.method import QueryResult
+from btmg_oc.learn.storage import cut_partial_line
 from btmg_oc.perf.methods import MethodSet, fit_methods
 from btmg_oc.seeds import derived_seed
 from btmg_oc.study.config import STUDY_SETTINGS, StudyConfig
@@ -156,13 +159,22 @@ def _check_or_write_config(config: StudyConfig, out: Path) -> None:
         tasks = sorted(set(theirs.get("tasks", [])) | set(config.tasks))
     else:
         tasks = list(config.tasks)
-    path.write_text(json.dumps({"config": {**mine, "tasks": tasks}}, indent=2) + "\n")
+    atomic_write_text(path, json.dumps({"config": {**mine, "tasks": tasks}}, indent=2) + "\n")
 
 
 def run_repetition(config: StudyConfig, rep: Repetition, workers: int, scheduler: str | None, progress: bool) -> None:
     """Run (or continue) one repetition: the training campaign, Learned's BO, the fits, then
     every episode not yet in `episodes.jsonl`."""
     rep.folder.mkdir(parents=True, exist_ok=True)
+    if rep.episodes_file.is_file():
+        # A line cut by an interruption would glue onto the next one appended, losing both.
+        cut = cut_partial_line(rep.episodes_file)
+        if cut:
+            print(
+                f"btmg-oc: warning: {rep.episodes_file}: cut a partial last episode ({cut} bytes) left by an "
+                "interruption; it runs again",
+                file=sys.stderr,
+            )
     # Episodes are recorded only after both campaigns finished: when all are there, nothing
     # of this repetition is left to run (nor any journal to read again).
     done = {(r["method"], r["setting"], r["test_index"]) for r in read_episodes(rep.episodes_file)}
@@ -306,4 +318,4 @@ def _simulate(
 
 
 def _write_json(path: Path, data: dict, sort_keys: bool = True) -> None:
-    path.write_text(json.dumps(data, indent=2, sort_keys=sort_keys) + "\n")
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=sort_keys) + "\n")

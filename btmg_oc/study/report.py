@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from btmg_oc.errors import BtmgError
+from btmg_oc.files import atomic_open, atomic_write_text
 from btmg_oc.perf.methods import METHOD_LABELS, SHORT_LABELS
 from btmg_oc.study.records import read_episodes
 
@@ -286,7 +287,8 @@ def plot_boxes(episodes: pd.DataFrame, task: str, stem: Path) -> list[Path]:
     paths = []
     for ext in ("png", "svg"):
         path = stem.with_suffix(f".{ext}")
-        fig.savefig(path, dpi=130)
+        with atomic_open(path, "wb") as f:
+            fig.savefig(f, format=path.suffix[1:], dpi=130)
         paths.append(path)
     return paths
 
@@ -393,22 +395,30 @@ def machine_info() -> dict:
     return info
 
 
+def write_episode_tables(episodes: pd.DataFrame, out: Path) -> None:
+    """`episodes.parquet` and `episodes.csv` in `out`, each written whole or not at all."""
+    with atomic_open(out / "episodes.parquet", "wb") as f:
+        episodes.to_parquet(f, index=False)
+    with atomic_open(out / "episodes.csv", "w") as f:
+        episodes.to_csv(f, index=False)
+
+
 def write_report(out: str | Path) -> pd.DataFrame:
     """Write every output of the study in `out` from what it recorded; return the episodes."""
     out = Path(out)
     episodes = load_episodes(out)
     if episodes.empty:
         return episodes
-    episodes.to_parquet(out / "episodes.parquet", index=False)
-    episodes.to_csv(out / "episodes.csv", index=False)
-    (out / "table1.md").write_text(table_markdown(episodes))
-    (out / "table1.tex").write_text(table_latex(episodes))
-    (out / "comparison.md").write_text(comparison_markdown(episodes))
+    write_episode_tables(episodes, out)
+    atomic_write_text(out / "table1.md", table_markdown(episodes))
+    atomic_write_text(out / "table1.tex", table_latex(episodes))
+    atomic_write_text(out / "comparison.md", comparison_markdown(episodes))
     for task in sorted(episodes["task"].unique()):
         plot_boxes(episodes, task, out / f"{task}_boxplots")
     machine = machine_info()
-    (out / "machine.json").write_text(json.dumps(machine, indent=2) + "\n")
+    atomic_write_text(out / "machine.json", json.dumps(machine, indent=2) + "\n")
     timing = timing_table(out, episodes)
-    timing.to_csv(out / "timing.csv", index=False)
-    (out / "timing.md").write_text(timing_markdown(timing, machine))
+    with atomic_open(out / "timing.csv", "w") as f:
+        timing.to_csv(f, index=False)
+    atomic_write_text(out / "timing.md", timing_markdown(timing, machine))
     return episodes

@@ -10,7 +10,6 @@ task documents. Units SI.
 from __future__ import annotations
 
 import dataclasses
-import os
 from abc import ABC, abstractmethod
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
@@ -30,7 +29,7 @@ from btmg_oc.sim.config import SimConfig
 from btmg_oc.sim.episode import EpisodeResult, EpisodeRunner, Trace
 from btmg_oc.sim.scene import Friction, Scene
 from btmg_oc.tasks.config import ConfigTable
-from btmg_oc.validation import check_choice
+from btmg_oc.validation import check_choice, check_output_file
 
 SAMPLING_METHODS = ("lhs", "uniform")
 
@@ -173,30 +172,11 @@ RECORD_FORM = "a writable file path for the HTML recording (FILE.html, in a fold
 
 def check_record_path(record: object, field: str = "record") -> Path | None:
     """`record` as a `Path` a recording can be written to, checked before an episode runs (so
-    a bad path fails at once, not after the simulation): not a folder, its nearest existing
-    parent a writable folder (missing folders below it are made when the recording is
-    written). None stays None. Raises `BtmgError` naming `field` otherwise."""
+    a bad path fails at once, not after the simulation): see `check_output_file`. None stays
+    None. Raises `BtmgError` naming `field` otherwise."""
     if record is None:
         return None
-    if not isinstance(record, str | os.PathLike) or not str(record).strip():
-        raise BtmgError(f"{field}: expected {RECORD_FORM}, got {record!r}")
-    path = Path(record)
-    if path.is_dir():
-        raise BtmgError(f"{field}: expected {RECORD_FORM}, got {str(record)!r}: it is a folder")
-    if path.exists() and not os.access(path, os.W_OK):
-        raise BtmgError(f"{field}: expected {RECORD_FORM}, got {str(record)!r}: the file is not writable")
-    for parent in path.absolute().parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise BtmgError(
-                    f"{field}: expected {RECORD_FORM}, got {str(record)!r}: {str(parent)!r} is a file, not a folder"
-                )
-            if not os.access(parent, os.W_OK | os.X_OK):
-                raise BtmgError(
-                    f"{field}: expected {RECORD_FORM}, got {str(record)!r}: folder {str(parent)!r} is not writable"
-                )
-            break
-    return path
+    return check_output_file(record, field, RECORD_FORM)
 
 
 def space_from_config(table: ConfigTable, label: str) -> ParameterSpace:

@@ -1,0 +1,247 @@
+"""Storages that heal, writes that refuse bad places, and bad input as one line and exit 2:
+through the real CLI (subprocesses), real journals and real Drake episodes."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from btmg_oc import BtmgError
+from btmg_oc.learn import Dataset
+from btmg_oc.learn.storage import campaign_lock, cut_partial_line, open_storage
+
+REPO = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-m", "btmg_oc.cli"]
+SHIPPED = REPO / "problems" / "obstacle" / "datasets" / "campaign_20x120_seed0.parquet"
+LEARN = ["learn", "obstacle", "--variations", "2", "--startup", "1", "--sampler", "random", "--workers", "1", "--quiet"]
+
+
+def run(*args: str, timeout: float = 600, **kwargs) -> subprocess.CompletedProcess:
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout, cwd=REPO, **kwargs)
+
+
+def one_error_line(out: subprocess.CompletedProcess) -> str:
+    """The CLI's single error line (argparse's usage lines aside); no traceback."""
+    assert "Traceback" not in out.stderr, out.stderr
+    lines = [line for line in out.stderr.splitlines() if "error:" in line]
+    assert len(lines) == 1, out.stderr
+    return lines[0]
+
+
+# ------------------------------------------------------------------------- torn files
+
+
+def test_cut_partial_line(tmp_path):
+    path = tmp_path / "log.jsonl"
+    path.write_bytes(b'{"a": 1}\n{"b": 2}\n{"c": ')
+    assert cut_partial_line(path) == 6
+    assert path.read_bytes() == b'{"a": 1}\n{"b": 2}\n'
+    assert cut_partial_line(path) == 0  # whole lines stay
+    path.write_bytes(b"no newline at all")
+    assert cut_partial_line(path) == 17 and path.read_bytes() == b""
+
+
+def test_a_torn_journal_tail_is_cut_and_the_campaign_resumes(tmp_path):
+    journal = tmp_path / "c.journal"
+    first = run(*LEARN, "--iterations", "2", "--storage", str(journal))
+    assert first.returncode == 0, first.stderr
+    before = Dataset.from_storage(journal).table
+    with journal.open("ab") as f:  # a crash mid-append: a record without its newline
+        f.write(b'{"op_code": 5, "worker_id": "x", "study_id": 0, "datetime_sta')
+    again = run(*LEARN, "--iterations", "3", "--storage", str(journal))
+    assert again.returncode == 0, again.stderr
+    warnings = [line for line in again.stderr.splitlines() if "warning:" in line]
+    assert len(warnings) == 1 and "cut a partial last record" in warnings[0], again.stderr
+    after = Dataset.from_storage(journal).table
+    assert len(after) == 6  # 2 variations x 3: the 4 trials from before kept, 2 new
+    kept = after[after["trial_index"] < 2].reset_index(drop=True)
+    cols = ["variation_index", "trial_index", "reward", "feasible"]
+    assert kept[cols].equals(before[cols])
+
+
+# ------------------------------------------------------------------------- one campaign per journal
+
+
+def test_a_second_campaign_on_a_busy_journal_is_refused(tmp_path):
+    journal = tmp_path / "busy.journal"
+    with campaign_lock(journal):
+        out = run(*LEARN, "--iterations", "1", "--storage", str(journal))
+    assert out.returncode == 2
+    line = one_error_line(out)
+    assert "a campaign is running on it" in line and f"process {os.getpid()}" in line
+
+
+def test_ctrl_c_exits_130_with_one_line_and_the_rerun_resumes(tmp_path):
+    journal = tmp_path / "c.journal"
+    proc = subprocess.Popen(
+        [*CLI, *LEARN, "--iterations", "4", "--storage", str(journal)],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if journal.is_file() and b'"op_code":6' in journal.read_bytes():
+            break  # a trial finished (op_code 6: set trial state)
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "btmg-oc: interrupted; rerun the same command to resume"
+    assert "Traceback" not in err
+    again = run(*LEARN, "--iterations", "4", "--storage", str(journal))
+    assert again.returncode == 0, again.stderr
+    table = Dataset.from_storage(journal).table
+    assert sorted(table.groupby("variation_index")["trial_index"].apply(list).sum()) == [0, 0, 1, 1, 2, 2, 3, 3]
+
+
+# ------------------------------------------------------------------------- datasets checked against their task
+
+
+def _dataset_csv(tmp_path: Path, edit) -> Path:
+    data = Dataset.load(SHIPPED).subset(lambda t: t["variation_index"] < 2)
+    table = data.table.copy()
+    edit(table)
+    path = tmp_path / "edited.csv"
+    meta = {
+        "format": "btmg-oc dataset v1",
+        "task": data.task,
+        "variation_names": list(data.variation_names),
+        "theta_names": list(data.theta_names),
+        "variation_bounds": data.variation_bounds.tolist(),
+        "theta_bounds": data.theta_bounds.tolist(),
+    }
+    with path.open("w") as f:
+        f.write(f"# {json.dumps(meta)}\n")
+        table.to_csv(f, index=False)
+    return path
+
+
+def test_a_csv_cut_at_a_row_boundary_is_refused(tmp_path):
+    data = Dataset.load(SHIPPED).subset(lambda t: t["variation_index"] < 2)
+    path = data.save(tmp_path / "d.csv")
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[:-5]))  # 5 whole rows gone
+    with pytest.raises(BtmgError, match="its header says 240 rows, it holds 235: the file was cut short"):
+        Dataset.load(path)
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda t: t.__setitem__("reward", t["reward"].where(t.index != 3, np.inf)), "column reward: expected finite"),
+        (lambda t: t.__setitem__("feasible", 0.7), "column feasible: expected True or False"),
+    ],
+    ids=["inf reward", "feasible not boolean"],
+)
+def test_fit_refuses_a_broken_dataset(tmp_path, edit, message):
+    path = _dataset_csv(tmp_path, edit)
+    out = run("fit", str(path), "--method", "nn", "--out", str(tmp_path / "m.model"))
+    assert out.returncode == 2 and message in one_error_line(out)
+
+
+def test_fit_refuses_a_task_that_disagrees_with_the_dataset(tmp_path):
+    out = run("fit", str(SHIPPED), "--method", "nn", "--task", "push", "--out", str(tmp_path / "m.model"))
+    assert out.returncode == 2
+    assert "--task: 'push', but STORAGE" in one_error_line(out)
+
+
+def test_fit_refuses_a_dataset_outside_its_task(tmp_path):
+    path = _dataset_csv(tmp_path, lambda t: t.__setitem__("theta:via_1_z", t["theta:via_1_z"] + 1.0))
+    out = run("fit", str(path), "--method", "nn", "--out", str(tmp_path / "m.model"))
+    assert out.returncode == 2 and "outside the bounds of task 'obstacle'" in one_error_line(out)
+
+
+def test_a_dataset_outside_its_task_is_refused(tmp_path):
+    from btmg_oc.tasks import get_task
+
+    obstacle = get_task("obstacle")
+    data = Dataset.load(SHIPPED).subset(lambda t: t["variation_index"] < 2)
+    data.check_against(obstacle)
+    with pytest.raises(BtmgError, match="holds evaluations of task 'obstacle', not 'push'"):
+        data.check_against(get_task("push"))
+    table = data.table.copy()
+    table.loc[5, "theta:via_1_z"] = 0.9  # above the task's bound 0.55
+    outside = Dataset.from_table(
+        data.task, data.variation_names, data.theta_names, table, data.variation_bounds, data.theta_bounds
+    )
+    with pytest.raises(
+        BtmgError, match=r"row 5 has theta via_1_z = 0.9, outside the bounds of task 'obstacle': \[-0.05, 0.55\]"
+    ):
+        outside.check_against(obstacle)
+
+
+# ------------------------------------------------------------------------- bad input: one line, exit 2
+
+
+def _binary_config(tmp_path: Path) -> str:
+    path = tmp_path / "bin.toml"
+    path.write_bytes(bytes(range(256)))
+    return str(path)
+
+
+BAD = [
+    (("episode", "obstacle", "--seed", "-1"), "argument --seed: expected a seed"),
+    (("learn", "obstacle", "--variations", "1000000000000000", "--storage", "x.journal"), "argument --variations"),
+    (("learn", "obstacle", "--variations", "2", "--storage", "x.journal", "--scheduler", "notaurl"), "--scheduler"),
+    (("learn", "obstacle", "--variations", "2", "--storage", "sqlite://"), "in-memory SQLite"),
+    (("learn", "obstacle", "--variations", "2", "--storage", "/proc/x.journal"), "not writable"),
+    (("demo", "--workers", "0"), "argument --workers: expected a positive integer"),
+    (("episode", "obstacle", "--variation", "obstacle_height=0.1", "obstacle_height=0.2"), "given twice"),
+    (("episode", "obstacle", "--theta", "via_1_z=nan"), "expected a finite number"),
+    (("episode", "obstacle", "--record", "/proc/x.html"), "is not writable"),
+    (("episode", "obstacle", "--record", "."), "it is a folder"),
+    (("dataset", "x.journal", "--export", "/proc/d.csv"), "is not writable"),
+    (("dataset", "x.journal", "--export", "d.txt"), "expected a .parquet or .csv file path"),
+    (("study", "obstacle", "--out", "/proc/study"), "is not writable"),
+    (("study", "obstacle", "--config", "BINARY", "--out", "OUT"), "expected a text file"),
+    (("ik",), "the following arguments are required"),
+]
+
+
+@pytest.mark.parametrize("args, message", BAD, ids=[" ".join(a)[:60] for a, _ in BAD])
+def test_bad_input_gives_one_line_and_exit_2(tmp_path, args, message):
+    args = [_binary_config(tmp_path) if a == "BINARY" else str(tmp_path / "out") if a == "OUT" else a for a in args]
+    out = run(*args, timeout=120)
+    assert out.returncode == 2, out.stderr
+    assert message in one_error_line(out)
+
+
+def test_ik_help_prints_and_exits_0():
+    out = run("ik", "--help", timeout=60)
+    assert out.returncode == 0 and "TCP x in world (m)" in out.stdout
+
+
+def test_query_refuses_an_optimizer_for_a_method_without_one(tmp_path):
+    model = tmp_path / "nn.model"
+    fit = run("fit", str(SHIPPED), "--method", "nn", "--out", str(model))
+    assert fit.returncode == 0, fit.stderr
+    out = run(
+        "query",
+        str(model),
+        "--method",
+        "nn",
+        "--optimizer",
+        "ipopt",
+        "--variation",
+        "obstacle_height=0.2",
+        "obstacle_width=0.2",
+        "obstacle_position=0.3",
+    )
+    assert out.returncode == 2
+    line = one_error_line(out)
+    assert "--optimizer" in line and "--method nn" in line
+
+
+def test_storage_errors_are_checked_before_any_work(tmp_path):
+    with pytest.raises(BtmgError, match="in-memory SQLite"):
+        open_storage("sqlite:///:memory:")
+    with pytest.raises(BtmgError, match="not writable"):
+        open_storage("/proc/c.journal")
