@@ -80,7 +80,7 @@ def test_a_second_campaign_on_a_busy_journal_is_refused(tmp_path):
 def test_ctrl_c_exits_130_with_one_line_and_the_rerun_resumes(tmp_path):
     journal = tmp_path / "c.journal"
     proc = subprocess.Popen(
-        [*CLI, *LEARN, "--iterations", "4", "--storage", str(journal)],
+        [*CLI, *LEARN, "--iterations", "20", "--storage", str(journal)],
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -96,10 +96,10 @@ def test_ctrl_c_exits_130_with_one_line_and_the_rerun_resumes(tmp_path):
     assert proc.returncode == 130, err
     assert err.strip().splitlines()[-1] == "btmg-oc: interrupted; rerun the same command to resume"
     assert "Traceback" not in err
-    again = run(*LEARN, "--iterations", "4", "--storage", str(journal))
+    again = run(*LEARN, "--iterations", "20", "--storage", str(journal))
     assert again.returncode == 0, again.stderr
     table = Dataset.from_storage(journal).table
-    assert sorted(table.groupby("variation_index")["trial_index"].apply(list).sum()) == [0, 0, 1, 1, 2, 2, 3, 3]
+    assert sorted(table.groupby("variation_index")["trial_index"].apply(list).sum()) == sorted(list(range(20)) * 2)
 
 
 # ------------------------------------------------------------------------- datasets checked against their task

@@ -1,0 +1,263 @@
+"""`python -m benchmarks.bad_input [--out docs/reliability_cases.md]`: run every bad-input and
+fault case against the real CLI and tabulate its exit code and message.
+
+Each case is a subprocess `python -m btmg_oc.cli ...` in a scratch folder (a small journal and
+dataset are made first); the table says what was tried, the exit code, the one line the CLI
+printed on stderr, and whether it held (the expected code, no traceback, no code run from a
+file, the old file intact where a write failed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pickle
+import resource
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-m", "btmg_oc.cli"]
+SHIPPED = REPO / "problems" / "obstacle" / "datasets" / "campaign_20x120_seed0.parquet"
+VARIATION = ["--variation", "obstacle_height=0.2", "obstacle_width=0.2", "obstacle_position=0.3"]
+LEARN = ["learn", "obstacle", "--variations", "2", "--startup", "1", "--sampler", "random", "--workers", "1", "--quiet"]
+
+
+@dataclass(frozen=True)
+class Outcome:
+    kind: str
+    case: str
+    code: int
+    message: str
+    held: bool
+
+
+class _Hostile:
+    """Unpickled, it creates the file `marker` (a pickle's __reduce__ may name any callable)."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (exec, (f"open({str(self.marker)!r}, 'w').close()",))
+
+
+def _run(
+    args: list[str], cwd: Path, limit_bytes: int | None = None, timeout: float = 600
+) -> subprocess.CompletedProcess:
+    def limit() -> None:  # in the child: writes beyond the limit fail (EFBIG) instead of killing it
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+
+    return subprocess.run(
+        [*CLI, *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        preexec_fn=limit if limit_bytes is not None else None,
+    )
+
+
+def _line(out: subprocess.CompletedProcess) -> str:
+    lines = [ln for ln in out.stderr.splitlines() if "error:" in ln or "warning:" in ln or "interrupted" in ln]
+    return (lines[-1] if lines else (out.stdout.strip().splitlines() or [""])[-1])[:160]
+
+
+def cases(work: Path) -> list[Outcome]:
+    out: list[Outcome] = []
+
+    def case(kind: str, name: str, args: list[str], expect: int = 2, check=None, **kw) -> None:
+        t0 = time.perf_counter()
+        res = _run(args, work, **kw)
+        held = res.returncode == expect and "Traceback" not in res.stderr and (check is None or check(res))
+        out.append(Outcome(kind, name, res.returncode, _line(res), bool(held)))
+        print(f"{'ok ' if held else 'BAD'} {res.returncode:>3} {time.perf_counter() - t0:5.1f} s  {name}", flush=True)
+
+    journal = work / "c.journal"
+    assert _run([*LEARN, "--iterations", "2", "--storage", str(journal)], work).returncode == 0
+    dataset = work / "d.csv"
+    assert _run(["dataset", str(journal), "--export", str(dataset)], work).returncode == 0
+    model = work / "nn.model"
+    assert _run(["fit", str(SHIPPED), "--method", "nn", "--out", str(model)], work).returncode == 0
+
+    # -- code execution
+    marker = work / "ran-code"
+    hostile = work / "hostile.model"
+    hostile.write_bytes(b"BTMGOC-MODEL\n" + pickle.dumps({"header": {}, "model": _Hostile(marker)}, protocol=5))
+    case(
+        "code execution",
+        "query on a model file holding a hostile pickle",
+        ["query", str(hostile), *VARIATION],
+        check=lambda r: not marker.exists(),
+    )
+    # -- torn files, overwrites
+    with journal.open("ab") as f:
+        f.write(b'{"op_code":4,"worker_id":"x","study_id":0,"datetime_sta')
+    case(
+        "torn journal",
+        "learn again after a crash left a partial last record",
+        [*LEARN, "--iterations", "3", "--storage", str(journal)],
+        expect=0,
+        check=lambda r: "cut a partial last record" in r.stderr,
+    )
+    case("overwrite", "fit X.journal --out X.journal", ["fit", str(journal), "--out", str(journal)])
+    before = dataset.read_bytes()
+    case(
+        "overwrite",
+        "dataset --export over an old file, the disk full mid-write (RLIMIT_FSIZE)",
+        ["dataset", str(journal), "--export", str(dataset)],
+        limit_bytes=len(before) // 2,
+        check=lambda r: dataset.read_bytes() == before,
+    )
+    cut = work / "cut.csv"
+    cut.write_text("".join(dataset.read_text().splitlines(keepends=True)[:-2]))
+    case("overwrite", "fit on a CSV cut at a row boundary", ["fit", str(cut), "--out", str(work / "m.model")])
+    # -- paths
+    for option, args in (
+        ("--record", ["episode", "obstacle", "--record"]),
+        ("--export", ["dataset", str(journal), "--export"]),
+        ("fit --out", ["fit", str(SHIPPED), "--method", "nn", "--out"]),
+        ("study --out", ["study", "obstacle", "--out"]),
+    ):
+        target = "/proc/x.csv" if option == "--export" else "/proc/x.html" if option == "--record" else "/proc/x"
+        case("paths", f"{option} in /proc", [*args, target])
+        case("paths", f"{option} a folder", [*args, str(work)] if option != "study --out" else [*args, str(dataset)])
+    case(
+        "paths",
+        "learn --storage in /proc (not writable)",
+        [*LEARN, "--iterations", "1", "--storage", "/proc/x.journal"],
+    )
+    # -- options
+    case("options", "--seed -1", ["episode", "obstacle", "--seed", "-1"])
+    case("options", "ik with no arguments", ["ik"])
+    case("options", "ik --help", ["ik", "--help"], expect=0)
+    case(
+        "options",
+        "learn --variations 1000000000000000",
+        ["learn", "obstacle", "--variations", "1000000000000000", "--storage", str(work / "n.journal")],
+    )
+    case("options", "--scheduler notaurl", [*LEARN, "--storage", str(work / "n.journal"), "--scheduler", "notaurl"])
+    binary = work / "bin.toml"
+    binary.write_bytes(bytes(range(256)))
+    case("options", "a binary --config", ["study", "obstacle", "--config", str(binary), "--out", str(work / "s")])
+    case("options", "learn --storage sqlite:// (in memory)", [*LEARN, "--iterations", "1", "--storage", "sqlite://"])
+    case("options", "demo --workers 0", ["demo", "--workers", "0"])
+    case(
+        "options",
+        "duplicated --variation names",
+        ["episode", "obstacle", "--variation", "obstacle_height=0.1", "obstacle_height=0.2"],
+    )
+    case(
+        "options",
+        "query --method nn --optimizer ipopt",
+        ["query", str(model), "--method", "nn", "--optimizer", "ipopt", *VARIATION],
+    )
+    # -- datasets against their task
+    text = dataset.read_text().splitlines(keepends=True)
+    header = json.loads(text[0][2:])
+    columns = text[1].rstrip("\n").split(",")
+
+    def edited(name: str, column: str, value: str, meta: dict | None = None) -> Path:
+        i = columns.index(column)
+        rows = [r.rstrip("\n").split(",") for r in text[2:]]
+        rows[0][i] = value
+        path = work / name
+        path.write_text(f"# {json.dumps(meta or header)}\n" + text[1] + "".join(",".join(r) + "\n" for r in rows))
+        return path
+
+    for name, column, value in (
+        ("inf.csv", "reward", "inf"),
+        ("theta.csv", "theta:via_1_z", "0.9"),
+        ("feasible.csv", "feasible", "0.7"),
+    ):
+        what = {
+            "inf.csv": "a reward of inf",
+            "theta.csv": "θ outside the task's bounds",
+            "feasible.csv": "a feasible column that is not boolean",
+        }[name]
+        case(
+            "datasets",
+            f"fit on a CSV holding {what}",
+            ["fit", str(edited(name, column, value)), "--out", str(work / "m.model")],
+        )
+    other = edited("other.csv", "reward", text[2].split(",")[columns.index("reward")], {**header, "task": "push"})
+    case(
+        "datasets", "fit on a CSV whose header names another task", ["fit", str(other), "--out", str(work / "m.model")]
+    )
+    case(
+        "datasets",
+        "fit ... --task push on an obstacle journal",
+        ["fit", str(journal), "--task", "push", "--out", str(work / "m.model")],
+    )
+    return out
+
+
+def _interrupt_cases(work: Path) -> list[Outcome]:
+    """Ctrl-C, and a second campaign on a busy journal (both need a running campaign)."""
+    journal = work / "i.journal"
+    args = [*CLI, *LEARN, "--iterations", "20", "--storage", str(journal)]
+    first = subprocess.Popen(args, cwd=work, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and not (journal.is_file() and b'"op_code":6' in journal.read_bytes()):
+        time.sleep(0.2)
+    second = _run([*LEARN, "--iterations", "20", "--storage", str(journal)], work)
+    busy = Outcome(
+        "storage",
+        "a second learn on the journal of a running one",
+        second.returncode,
+        _line(second),
+        second.returncode == 2 and "a campaign is running on it" in second.stderr,
+    )
+    first.send_signal(signal.SIGINT)
+    _, err = first.communicate(timeout=120)
+    line = err.strip().splitlines()[-1] if err.strip() else ""
+    ctrl_c = Outcome(
+        "storage", "Ctrl-C during learn", first.returncode, line, first.returncode == 130 and "Traceback" not in err
+    )
+    again = _run([*LEARN, "--iterations", "20", "--storage", str(journal)], work)
+    resumed = Outcome(
+        "storage", "the same learn command after Ctrl-C", again.returncode, _line(again), again.returncode == 0
+    )
+    return [busy, ctrl_c, resumed]
+
+
+def table(outcomes: list[Outcome]) -> str:
+    lines = ["| kind | case | exit | message (stderr) | held |", "|---|---|---|---|---|"]
+    for o in outcomes:
+        message = o.message.replace("|", "\\|")
+        lines.append(f"| {o.kind} | {o.case} | {o.code} | `{message}` | {'yes' if o.held else '**no**'} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.bad_input")
+    parser.add_argument("--out", type=Path, help="also write the table to this Markdown file")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        outcomes = cases(work) + _interrupt_cases(work)
+    text = table(outcomes)
+    held = sum(o.held for o in outcomes)
+    summary = f"{held} of {len(outcomes)} cases held.\n"
+    print(text + "\n" + summary)
+    if args.out:
+        args.out.write_text(
+            "# Bad input and faults: what the CLI does\n\n"
+            "Made by `python -m benchmarks.bad_input --out docs/reliability_cases.md`: each case is run against "
+            "the real CLI in a scratch folder (a small obstacle journal and its CSV export are made first). "
+            "*Held* means the expected exit code (2 for bad input, 130 for Ctrl-C, 0 where the command must "
+            "succeed), no traceback, no code run from a file, and the old file intact where a write failed.\n\n"
+            + text
+            + "\n"
+            + summary
+        )
+
+
+if __name__ == "__main__":
+    main()
