@@ -295,13 +295,14 @@ def cmd_fit(args: argparse.Namespace) -> int:
     from btmg_oc.learn import Dataset
     from btmg_oc.perf import save_model
     from btmg_oc.perf.methods import CAMPAIGN_METHODS, fit_methods
+    from btmg_oc.validation import check_output_file
 
     out = Path(args.out)  # checked before fitting, which takes a while
-    if out.is_dir() or not out.parent.is_dir():
+    if not out.parent.is_dir():
         raise BtmgError(
-            f"--out: expected a model file path in an existing folder, got {args.out!r}"
-            + (": it is a folder" if out.is_dir() else f": no folder {str(out.parent)!r}")
+            f"--out: expected a model file path in an existing folder, got {args.out!r}: no folder {str(out.parent)!r}"
         )
+    check_output_file(out, "--out", "a model file path in an existing folder")
     source = Path(args.storage)
     # The model replaces the file at --out: were it the campaign (a journal, a dataset or a
     # sqlite:/// database), every evaluation would be lost.

@@ -201,6 +201,7 @@ BAD = [
     (("dataset", "x.journal", "--export", "/proc/d.csv"), "is not writable"),
     (("dataset", "x.journal", "--export", "d.txt"), "expected a .parquet or .csv file path"),
     (("study", "obstacle", "--out", "/proc/study"), "is not writable"),
+    (("fit", str(SHIPPED), "--method", "nn", "--out", "/proc/m.model"), "is not writable"),
     (("study", "obstacle", "--config", "BINARY", "--out", "OUT"), "expected a text file"),
     (("ik",), "the following arguments are required"),
 ]
