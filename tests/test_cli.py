@@ -204,3 +204,15 @@ def test_bad_record_path_fails_before_the_episode(tmp_path, capsys, monkeypatch)
     monkeypatch.setattr(task, "runner", lambda *a, **k: pytest.fail("simulated despite a bad record path"))
     with pytest.raises(BtmgError, match=r"^record: expected .*is a file, not a folder"):
         task.evaluate(task.reference_theta, task.nominal_variation, record=blocker / "x.html")
+
+
+def test_the_cli_starts_without_the_heavy_libraries():
+    # --help and --version build the whole parser: it must not import the model or simulator
+    # stacks (each costs seconds to load).
+    code = (
+        "import sys; from btmg_oc.cli import build_parser; build_parser();"
+        "heavy = ('sklearn', 'casadi', 'pydrake', 'torch', 'pinocchio', 'optuna');"
+        "print(' '.join(m for m in heavy if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "", f"imported by the CLI's parser: {out.stdout.strip()}"

@@ -1,22 +1,33 @@
-"""PerF and the baselines: fit on a Dataset, query θ̂ for a new variation (no Drake here)."""
+"""PerF and the baselines: fit on a Dataset, query θ̂ for a new variation (no Drake here).
 
-from btmg_oc.learn.method import QueryResult
-from btmg_oc.perf.baselines import Direct, NearestNeighbor, SinglePolicy
-from btmg_oc.perf.models import FeasibilitySVM, RewardGP
-from btmg_oc.perf.perf import MODES, OPTIMIZERS, PerF
-from btmg_oc.perf.persistence import load_model, read_header, save_model
+Names are imported on first use, so that the method registry (`btmg_oc.perf.methods`, read by
+the CLI's parser) loads without scikit-learn and CasADi.
+"""
 
-__all__ = [
-    "Direct",
-    "FeasibilitySVM",
-    "MODES",
-    "NearestNeighbor",
-    "OPTIMIZERS",
-    "PerF",
-    "QueryResult",
-    "RewardGP",
-    "SinglePolicy",
-    "load_model",
-    "read_header",
-    "save_model",
-]
+from importlib import import_module
+
+_EXPORTS = {
+    "Direct": "baselines",
+    "NearestNeighbor": "baselines",
+    "SinglePolicy": "baselines",
+    "FeasibilitySVM": "models",
+    "RewardGP": "models",
+    "MODES": "perf",
+    "OPTIMIZERS": "perf",
+    "PerF": "perf",
+    "load_model": "persistence",
+    "read_header": "persistence",
+    "save_model": "persistence",
+}
+
+__all__ = sorted([*_EXPORTS, "QueryResult"])
+
+
+def __getattr__(name: str):
+    if name == "QueryResult":
+        from btmg_oc.learn.method import QueryResult
+
+        return QueryResult
+    if name in _EXPORTS:
+        return getattr(import_module(f"btmg_oc.perf.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'btmg_oc.perf' has no attribute {name!r}")

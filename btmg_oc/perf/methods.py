@@ -6,13 +6,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from importlib import import_module
+from typing import TYPE_CHECKING
 
 from btmg_oc.errors import BtmgError
-from btmg_oc.learn.dataset import Dataset
-from btmg_oc.learn.method import AdaptationMethod
-from btmg_oc.perf.baselines import Direct, NearestNeighbor, SinglePolicy
-from btmg_oc.perf.perf import PerF
-from btmg_oc.perf.persistence import load_model
+
+if TYPE_CHECKING:  # annotations only: the registry itself loads no model code (a fast CLI)
+    from btmg_oc.learn.dataset import Dataset
+    from btmg_oc.learn.method import AdaptationMethod
 
 # The query settings of the study's two PerF methods, on top of PerF's defaults (mu "auto" =
 # `btmg_oc.perf.perf.MU_AUTO` = 2*std, reward_cap "observed", margin_threshold 1,
@@ -21,10 +22,25 @@ from btmg_oc.perf.persistence import load_model
 PERF_QUERY: dict = {}
 
 
+# The factories import their method's module when called: the table (names, labels) is read
+# by the CLI's parser and the report, which need neither scikit-learn, CasADi nor Drake.
 def _learned() -> AdaptationMethod:
-    from btmg_oc.learn.learned import Learned  # it imports the tasks (and Drake): only when used
+    from btmg_oc.learn.learned import Learned  # it imports the tasks (and Drake)
 
     return Learned()
+
+
+def _perf(mode: str) -> Callable[[], AdaptationMethod]:
+    def make() -> AdaptationMethod:
+        from btmg_oc.perf.perf import PerF
+
+        return PerF(mode=mode, optimizer="lbfgs", **PERF_QUERY)
+
+    return make
+
+
+def _baseline(cls: str) -> Callable[[], AdaptationMethod]:
+    return lambda: getattr(import_module("btmg_oc.perf.baselines"), cls)()
 
 
 @dataclass(frozen=True)
@@ -44,14 +60,14 @@ class MethodSpec:
 METHODS: tuple[MethodSpec, ...] = (
     # BO on the queried variation itself (a full study of simulated trials per query).
     MethodSpec("learned", _learned, "Learned", "Learned", fitted_on_campaign=False),
-    MethodSpec("perf", lambda: PerF(mode="paper", optimizer="lbfgs", **PERF_QUERY), "PerF", "PerF"),
+    MethodSpec("perf", _perf("paper"), "PerF", "PerF"),
     # The smooth surrogate (sigmoid of the SVM margin), by L-BFGS, without the LCB term: on a
     # 2400-point campaign IPOPT with exact Hessians took up to 166 s per query (kappa=0) and
     # the O(n^2) GP standard deviation about a minute per start (measured); both stay options.
-    MethodSpec("perf-smooth", lambda: PerF(mode="smooth", optimizer="lbfgs", **PERF_QUERY), "PerF (smooth)", "PerF-S"),
-    MethodSpec("direct", Direct, "Direct", "Direct"),
-    MethodSpec("nn", NearestNeighbor, "Nearest Neighbor", "NN"),
-    MethodSpec("single", SinglePolicy, "Single Policy", "Single"),
+    MethodSpec("perf-smooth", _perf("smooth"), "PerF (smooth)", "PerF-S"),
+    MethodSpec("direct", _baseline("Direct"), "Direct", "Direct"),
+    MethodSpec("nn", _baseline("NearestNeighbor"), "Nearest Neighbor", "NN"),
+    MethodSpec("single", _baseline("SinglePolicy"), "Single Policy", "Single"),
 )
 METHOD_NAMES = tuple(m.name for m in METHODS)
 CAMPAIGN_METHODS = tuple(m.name for m in METHODS if m.fitted_on_campaign)
@@ -92,6 +108,8 @@ class MethodSet:
 def fit_methods(dataset: Dataset, names: list[str] | tuple[str, ...] = CAMPAIGN_METHODS) -> MethodSet:
     """Fit each named method on `dataset`; PerF variants with the same fit settings ("perf"
     and "perf-smooth") are fitted once and share the models."""
+    from btmg_oc.perf.perf import PerF
+
     out = MethodSet(dataset.task, n_train=len(dataset.table))
     for name in names:
         model = make_method(name)
@@ -119,4 +137,6 @@ def fit_methods(dataset: Dataset, names: list[str] | tuple[str, ...] = CAMPAIGN_
 def load_methods(path, task: str | None = None) -> MethodSet:
     """The `MethodSet` in a file written by `btmg-oc fit` (`save_model(fit_methods(...))`);
     any other file, a single saved model included, gives `BtmgError` naming it."""
+    from btmg_oc.perf.persistence import load_model
+
     return load_model(path, task, expected=MethodSet)
