@@ -175,10 +175,13 @@ class _Progress:
                         dynamic_ncols=True,
                     )
                 bar.set_postfix(best_feasible=f"{v_best:.1f}", feasible=n_feas, refresh=False)
+                moved = n != bar.n
                 bar.update(n - bar.n)
                 finished = n >= self.n_iterations
-                if new or finished:
-                    bar.refresh()  # tqdm skips a redraw so soon after the last: its first and final counts
+                if new or moved or finished:
+                    # tqdm skips a redraw within 0.1 s of the last one, and fast trials come faster:
+                    # every count polled is drawn (the polls are at most one a trial or a second).
+                    bar.refresh()
                 if finished:
                     bar.close()
                     del self.bars[name]
