@@ -39,7 +39,7 @@ from tqdm import tqdm
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_write_text
-from btmg_oc.learn.bo import BOSettings
+from btmg_oc.learn.bo import BOSettings, study_name_for
 from btmg_oc.learn.campaign import run_campaign, study_wall_times
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.learn.learned import Learned
@@ -248,7 +248,10 @@ def _learned_answers(config: StudyConfig, rep: Repetition, train: Dataset, run: 
         progress=run.progress,
     ).fit(train)
     answers = learned.query_batch(rep.test)
-    _write_json(rep.folder / "bo_learned.json", study_wall_times(rep.learned_storage))
+    # Each answer's wall time is its study's (read from the journal once, by query_batch).
+    _write_json(
+        rep.folder / "bo_learned.json", {study_name_for(rep.task, i): a.wall_time for i, a in enumerate(answers)}
+    )
     return dict(enumerate(answers))
 
 
