@@ -7,7 +7,11 @@ to the tree's own blackboard with a `ParameterSpace`; tick it with the simulated
     space.bind(theta, tree.blackboard)
     while tree.tick(now=t) == Status.RUNNING: ...
 
-Motion-skill nodes reach the robot only through `MotionInterface`.
+Motion-skill nodes reach the robot only through `MotionInterface`. Trees in the
+BehaviorTree.CPP style, whose nodes read the robot state from blackboard entries and write
+motion goals to output ports, get a `RobotStateFeed` and a `MotionGoalSink`
+(`blackboard_io`). `write_tree` writes any tree back as BehaviorTree.CPP v4 XML with a
+`<TreeNodesModel>` (`xml_writer`, `nodes_model`).
 
 Core and BehaviorTree.CPP compatibility. The core is what the tasks' trees are built from: the
 motion-skill nodes (`motion_nodes`), Sequence, ReactiveSequence and ReactiveFallback
@@ -45,6 +49,7 @@ Not taken from py_trees:
 from py_trees.common import Status
 
 from btmg_oc.bt.blackboard import Blackboard
+from btmg_oc.bt.blackboard_io import JointStateSource, MotionGoalSink, RobotStateFeed
 from btmg_oc.bt.composites import (
     ControlNode,
     Fallback,
@@ -92,6 +97,7 @@ from btmg_oc.bt.xml_loader import (
     parse_document,
     read_document,
 )
+from btmg_oc.bt.xml_writer import tree_structure, write_tree
 from btmg_oc.rotations import rpy_to_matrix
 
 __all__ = [
@@ -113,7 +119,9 @@ __all__ = [
     "ForceSuccess",
     "GetTcpPosition",
     "Inverter",
+    "JointStateSource",
     "LiteralValue",
+    "MotionGoalSink",
     "MotionInterface",
     "MoveTo",
     "NodeKind",
@@ -130,6 +138,7 @@ __all__ = [
     "ReactiveSequence",
     "Repeat",
     "RetryUntilSuccessful",
+    "RobotStateFeed",
     "Sequence",
     "SequenceWithMemory",
     "Sleep",
@@ -149,4 +158,6 @@ __all__ = [
     "parse_document",
     "read_document",
     "rpy_to_matrix",
+    "tree_structure",
+    "write_tree",
 ]

@@ -15,13 +15,13 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
 
 from btmg_oc.errors import BtmgError
-from btmg_oc.rotations import rpy_to_matrix
+from btmg_oc.rotations import matrix_to_rpy, rpy_to_matrix
 
 
 class PortType(Enum):
@@ -86,9 +86,11 @@ class BlackboardRef:
 
 @dataclass(frozen=True)
 class LiteralValue:
-    """A port bound to a constant, already parsed to the port's type."""
+    """A port bound to a constant, already parsed to the port's type. `text`: the string it
+    was parsed from (None when given as a Python value), kept so a written tree repeats it."""
 
     value: object
+    text: str | None = field(default=None, compare=False)
 
 
 PortBinding = BlackboardRef | LiteralValue
@@ -182,7 +184,7 @@ class Port:
             return BlackboardRef(key)
         if self.direction is PortDirection.OUTPUT:
             raise BtmgError(f"an output port must name a blackboard entry like '{{key}}', got {raw!r}")
-        return LiteralValue(self.parse(raw))
+        return LiteralValue(self.parse(raw), raw if isinstance(raw, str) else None)
 
 
 def input_port(
@@ -330,6 +332,44 @@ def _to_rotation(port: Port, value: object) -> np.ndarray | None:
         if np.abs(arr.T @ arr - np.eye(3)).max() < 1e-6 and np.linalg.det(arr) > 0:
             return _frozen(arr)
     raise BtmgError(f"expected {port.expected()} or a 3x3 rotation matrix, got {value!r}")
+
+
+# ---------------------------------------------------------------- writing literals back
+_AXIS_NAMES = {(1.0, 0.0, 0.0): "x", (0.0, 1.0, 0.0): "y", (0.0, 0.0, 1.0): "z"}
+
+
+def _number(x: float) -> str:
+    x = float(x)
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    text = repr(x)
+    return text[:-2] if text.endswith(".0") else text  # "0.5", "3" (both read back exactly)
+
+
+def format_literal(port: Port, value: object) -> str:
+    """`value` (of `port`'s type) as the text the loader parses back to it."""
+    kind = port.type
+    if kind is PortType.BOOL:
+        return "true" if value else "false"
+    if kind is PortType.INT:
+        return str(int(value))  # type: ignore[call-overload]
+    if kind is PortType.FLOAT:
+        return _number(value)  # type: ignore[arg-type]
+    if kind is PortType.STR:
+        return str(value)
+    if kind is PortType.ROTATION:
+        if value is None:
+            return "keep"
+        R = np.asarray(value, dtype=float)
+        if np.array_equal(R, ROTATION_DOWN):
+            return "down"
+        return ";".join(_number(a) for a in matrix_to_rpy(R))
+    vec = np.asarray(value, dtype=float).ravel()
+    if kind is PortType.DIRECTION:
+        key = tuple(abs(float(x)) for x in vec)
+        if key in _AXIS_NAMES and np.count_nonzero(vec) == 1:
+            return ("-" if vec.sum() < 0 else "") + _AXIS_NAMES[key]
+    return ";".join(_number(x) for x in vec)
 
 
 _CONVERTERS = {

@@ -17,6 +17,7 @@ from py_trees.behaviour import Behaviour
 from py_trees.common import Status
 
 from btmg_oc.bt.blackboard import Blackboard
+from btmg_oc.bt.blackboard_io import MotionGoalSink, RobotStateFeed
 from btmg_oc.bt.composites import ControlNode
 from btmg_oc.bt.decorators import DecoratorNode
 from btmg_oc.bt.motion_interface import MotionInterface
@@ -32,6 +33,9 @@ class BehaviorTree:
     tree). blackboard: a `Blackboard`, a mapping of initial entries, or None (empty).
     motion: the robot, for motion-skill nodes (may be set later, before the first tick that
     needs it). tree_id: the main tree's ID, for messages of nodes built in Python.
+    feed, sink: a `RobotStateFeed` that writes the robot's state to the blackboard before
+    each tick and a `MotionGoalSink` that hands the goal entries to the motion interface after
+    each tick (`btmg_oc.bt.blackboard_io`: trees in the BehaviorTree.CPP style); None: none.
     """
 
     def __init__(
@@ -41,6 +45,8 @@ class BehaviorTree:
         *,
         motion: MotionInterface | None = None,
         tree_id: str = "MainTree",
+        feed: RobotStateFeed | None = None,
+        sink: MotionGoalSink | None = None,
     ) -> None:
         if not isinstance(root, Behaviour):
             raise BtmgError(f"root: expected a py_trees Behaviour (a tree node), got {root!r}")
@@ -60,6 +66,13 @@ class BehaviorTree:
         self._tcp: np.ndarray | None = None
         self._ticked = False
         self.tick_count = 0
+        if feed is not None and not isinstance(feed, RobotStateFeed):
+            raise BtmgError(f"feed: expected a RobotStateFeed or None, got {feed!r}")
+        if sink is not None and not isinstance(sink, MotionGoalSink):
+            raise BtmgError(f"sink: expected a MotionGoalSink or None, got {sink!r}")
+        self.feed = feed
+        self.sink = sink
+        self._goal: tuple | None = None  # the sink's goal last handed to the motion interface
         self._attach(root, blackboard, tree_id)
 
     # ------------------------------------------------------------------ wiring
@@ -118,7 +131,11 @@ class BehaviorTree:
         self._ticked = True
         self._tcp = None  # the robot moved since the last tick
         try:
+            if self.feed is not None:
+                self.feed.write(self.blackboard, self._motion, t)
             self.root.tick_once()
+            if self.sink is not None:
+                self._goal = self.sink.apply(self.blackboard, self._motion, self._goal)
         except BtmgError:
             self.halt()
             raise

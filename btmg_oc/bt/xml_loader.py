@@ -12,8 +12,10 @@ Control, Decorator), and `<SubTree ID="..."/>`:
   `__shared_blackboard="true"` shares the parent's blackboard; `<SubTreePlus>` takes the v4
   form, with `__autoremap`.
 
-`<TreeNodesModel>` (Groot's node declarations) is ignored: ports are checked against the node
-classes themselves. Every error is a `BtmgError` naming the file, the tree ID, the node (tag and
+`<TreeNodesModel>` (Groot's node declarations) is checked against the node classes when a tree
+is built (`btmg_oc.bt.nodes_model.check_model`): a declared port type that does not match the
+class's is an error naming the node, the port and the line; the classes' own ports decide how
+values are read. Every error is a `BtmgError` naming the file, the tree ID, the node (tag and
 name) and the line.
 """
 
@@ -28,8 +30,10 @@ from xml.parsers import expat
 from py_trees.behaviour import Behaviour
 
 from btmg_oc.bt.blackboard import Blackboard
+from btmg_oc.bt.blackboard_io import MotionGoalSink, RobotStateFeed
 from btmg_oc.bt.motion_interface import MotionInterface
 from btmg_oc.bt.node import NodeKind, NodeSource, node_location
+from btmg_oc.bt.nodes_model import check_model
 from btmg_oc.bt.ports import PortType, input_port, parse_reference
 from btmg_oc.bt.registry import NodeRegistry, default_registry
 from btmg_oc.bt.subtree import SubTree
@@ -106,6 +110,7 @@ class BtDocument:
     trees: Mapping[str, XmlElement]
     main_tree_id: str
     filename: str = "<string>"
+    models: tuple[XmlElement, ...] = ()  # the <TreeNodesModel> elements
 
     @property
     def tree_ids(self) -> list[str]:
@@ -118,16 +123,22 @@ class BtDocument:
         registry: NodeRegistry | None = None,
         blackboard: Blackboard | Mapping[str, object] | None = None,
         motion: MotionInterface | None = None,
+        feed: RobotStateFeed | None = None,
+        sink: MotionGoalSink | None = None,
     ) -> BehaviorTree:
-        """Build the tree `tree_id` (default: the main tree) with fresh nodes."""
+        """Build the tree `tree_id` (default: the main tree) with fresh nodes; `feed` and
+        `sink` as `BehaviorTree`'s."""
         tree_id = self.main_tree_id if tree_id is None else tree_id
         if tree_id not in self.trees:
             raise BtmgError(
                 f"{self.filename}: tree_id: no <BehaviorTree ID={tree_id!r}> (trees: {', '.join(self.trees)})"
             )
-        builder = _Builder(self, registry if registry is not None else default_registry())
+        registry = registry if registry is not None else default_registry()
+        for model in self.models:
+            check_model(model, registry, self.format, self.filename)
+        builder = _Builder(self, registry)
         root = builder.build_tree(tree_id, ())
-        return BehaviorTree(root, blackboard, motion=motion, tree_id=tree_id)
+        return BehaviorTree(root, blackboard, motion=motion, tree_id=tree_id, feed=feed, sink=sink)
 
 
 def parse_document(text: str | bytes, filename: str = "<string>") -> BtDocument:
@@ -198,7 +209,8 @@ def parse_document(text: str | bytes, filename: str = "<string>") -> BtDocument:
         )
     else:
         main = next(iter(trees))
-    return BtDocument(format=fmt, trees=trees, main_tree_id=main, filename=filename)
+    models = tuple(c for c in root.children if c.tag == "TreeNodesModel")
+    return BtDocument(format=fmt, trees=trees, main_tree_id=main, filename=filename, models=models)
 
 
 def read_document(path: str | os.PathLike[str]) -> BtDocument:
@@ -219,9 +231,13 @@ def load_tree_from_string(
     blackboard: Blackboard | Mapping[str, object] | None = None,
     motion: MotionInterface | None = None,
     filename: str = "<string>",
+    feed: RobotStateFeed | None = None,
+    sink: MotionGoalSink | None = None,
 ) -> BehaviorTree:
     """Build a `BehaviorTree` from XML text (the main tree unless `tree_id` is given)."""
-    return parse_document(text, filename).build(tree_id, registry=registry, blackboard=blackboard, motion=motion)
+    return parse_document(text, filename).build(
+        tree_id, registry=registry, blackboard=blackboard, motion=motion, feed=feed, sink=sink
+    )
 
 
 def load_tree_from_file(
@@ -231,9 +247,13 @@ def load_tree_from_file(
     registry: NodeRegistry | None = None,
     blackboard: Blackboard | Mapping[str, object] | None = None,
     motion: MotionInterface | None = None,
+    feed: RobotStateFeed | None = None,
+    sink: MotionGoalSink | None = None,
 ) -> BehaviorTree:
     """Build a `BehaviorTree` from an XML file (the main tree unless `tree_id` is given)."""
-    return read_document(path).build(tree_id, registry=registry, blackboard=blackboard, motion=motion)
+    return read_document(path).build(
+        tree_id, registry=registry, blackboard=blackboard, motion=motion, feed=feed, sink=sink
+    )
 
 
 def load_tree(
@@ -243,13 +263,17 @@ def load_tree(
     registry: NodeRegistry | None = None,
     blackboard: Blackboard | Mapping[str, object] | None = None,
     motion: MotionInterface | None = None,
+    feed: RobotStateFeed | None = None,
+    sink: MotionGoalSink | None = None,
 ) -> BehaviorTree:
-    """Build a tree from XML text (a string starting with '<') or from a file path."""
+    """Build a tree from XML text (a string starting with '<') or from a file path; `feed`
+    and `sink` (`btmg_oc.bt.blackboard_io`) connect a BehaviorTree.CPP-style tree to the robot."""
+    kwargs = {"tree_id": tree_id, "registry": registry, "blackboard": blackboard, "motion": motion}
     if isinstance(source, bytes) or (isinstance(source, str) and source.lstrip().startswith("<")):
-        return load_tree_from_string(source, tree_id=tree_id, registry=registry, blackboard=blackboard, motion=motion)
+        return load_tree_from_string(source, **kwargs, feed=feed, sink=sink)  # type: ignore[arg-type]
     if not isinstance(source, str | os.PathLike):
         raise BtmgError(f"source: expected XML text or a file path, got {source!r}")
-    return load_tree_from_file(source, tree_id=tree_id, registry=registry, blackboard=blackboard, motion=motion)
+    return load_tree_from_file(source, **kwargs, feed=feed, sink=sink)  # type: ignore[arg-type]
 
 
 class _Builder:

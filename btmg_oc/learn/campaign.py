@@ -25,7 +25,8 @@ from btmg_oc.errors import BtmgError
 from btmg_oc.learn.bo import BOSettings, VariationResult, as_settings, learn_variation, study_name_for
 from btmg_oc.learn.storage import campaign_lock, open_storage
 from btmg_oc.seeds import derived_seed
-from btmg_oc.tasks.registry import get_task
+from btmg_oc.tasks.base import Task
+from btmg_oc.tasks.registry import TaskRef, get_task, task_ref
 from btmg_oc.validation import check_choice
 
 EXECUTORS = ("local", "dask", "serial")
@@ -84,7 +85,7 @@ def _exit_if_orphaned(_trial: object = None) -> None:
 
 
 def _learn_job(
-    task_name: str,
+    task_source: str | Task | TaskRef,
     storage: str,
     index: int,
     variation: list[float],
@@ -93,14 +94,14 @@ def _learn_job(
     on_trial: Callable[[optuna.trial.FrozenTrial], None] | None = None,
 ) -> VariationResult:
     """One variation's study, run to completion (in a worker process, or in this one)."""
-    task = get_task(task_name)
+    task = task_source.load() if isinstance(task_source, TaskRef) else get_task(task_source)
     return learn_variation(
         task,
         variation,
         settings,
         seed=derived_seed(seed, index, 3),
         storage=storage,
-        study_name=study_name_for(task_name, index),
+        study_name=study_name_for(task.name, index),
         index=index,
         on_trial=on_trial if on_trial is not None else _exit_if_orphaned,
     )
@@ -197,7 +198,7 @@ class _Progress:
 
 
 def run_campaign(
-    task: str,
+    task: str | Task,
     variations: Sequence[Sequence[float]] | np.ndarray,
     settings: BOSettings | None = None,
     storage: str | Path = "campaign.journal",
@@ -215,7 +216,8 @@ def run_campaign(
     or "serial" (this process). Rerunning the same call continues unfinished studies and
     leaves finished trials alone; the results are the same as an uninterrupted run's.
     `settings.rollouts` (K) scores every trial over K rollouts; a storage whose studies were
-    run with another K is refused.
+    run with another K is refused. `task`: a task name (or folder) or a `Task` object; worker
+    processes load it again from its `task_ref`.
     """
     check_choice(executor, EXECUTORS, "executor")
     settings = as_settings(settings)
@@ -225,6 +227,7 @@ def run_campaign(
         raise BtmgError(f"workers: expected a positive integer (or None: the number of cores), got {workers!r}")
     workers = int(workers)
     task_obj = get_task(task)
+    task = task_obj.name
     V = np.atleast_2d(np.asarray(variations, dtype=float))
     if V.shape[0] < 1 or V.shape[1] != task_obj.variation_space.dim:
         raise BtmgError(
@@ -236,7 +239,9 @@ def run_campaign(
     _check_resumable(
         open_storage(storage), task, len(rows), settings
     )  # validates the path or URL before any worker starts
-    jobs = [(task, storage, i, v, settings, seed) for i, v in enumerate(rows)]
+    # serial: this task object; otherwise what a worker process loads it from
+    source = task_obj if executor == "serial" else task_ref(task_obj)
+    jobs = [(source, storage, i, v, settings, seed) for i, v in enumerate(rows)]
     t0 = time.perf_counter()
     with campaign_lock(storage):
         results = _run_jobs(
@@ -303,9 +308,7 @@ def _run_dask(jobs, scheduler: str | None, workers: int, bars: _Progress) -> lis
             raise BtmgError(f"scheduler: cannot reach the Dask scheduler at {scheduler!r}: {exc}") from None
     try:
         # pure=False: every job is a distinct piece of work even with equal arguments.
-        futures = [
-            client.submit(_learn_job, *job, pure=False, key=f"learn-{job[0]}-{job[2]}-{time.time_ns()}") for job in jobs
-        ]
+        futures = [client.submit(_learn_job, *job, pure=False, key=f"learn-{job[2]}-{time.time_ns()}") for job in jobs]
         while True:
             try:
                 wait(futures, timeout=1.0)

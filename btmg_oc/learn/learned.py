@@ -13,6 +13,7 @@ from btmg_oc.learn.bo import BOSettings, learn_variation, study_name_for
 from btmg_oc.learn.campaign import run_campaign, study_wall_times
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.learn.method import AdaptationMethod, QueryResult
+from btmg_oc.tasks.base import Task
 from btmg_oc.tasks.registry import get_task
 
 
@@ -23,7 +24,8 @@ class Learned(AdaptationMethod):
     n_iterations, n_startup, rollouts: the BO settings (`BOSettings`); seed: the campaign's
     seed; storage: where the studies are kept (a journal path or an RDB URL; None: in memory,
     `query` only); executor, workers, scheduler, progress: how `query_batch` runs its campaign
-    (`run_campaign`). Its answers carry no prediction: Learned has no model.
+    (`run_campaign`); task: the task object (or name) to learn on, None: the fitted dataset's
+    task by name. Its answers carry no prediction: Learned has no model.
     """
 
     def __init__(
@@ -37,6 +39,7 @@ class Learned(AdaptationMethod):
         workers: int | None = None,
         scheduler: str | None = None,
         progress: bool = False,
+        task: str | Task | None = None,
     ) -> None:
         self.n_iterations = n_iterations
         self.n_startup = n_startup
@@ -47,6 +50,7 @@ class Learned(AdaptationMethod):
         self.workers = workers
         self.scheduler = scheduler
         self.progress = progress
+        self.task = task
 
     def settings(self) -> BOSettings:
         return BOSettings(self.n_iterations, min(self.n_startup, self.n_iterations), rollouts=self.rollouts)
@@ -63,9 +67,12 @@ class Learned(AdaptationMethod):
         name = f"learned-{self.task_}-" + "-".join(f"{x:.5f}" for x in v) + f"-s{self.seed}"
         storage = None if self.storage is None else str(self.storage)
         result = learn_variation(
-            get_task(self.task_), v, self.settings(), seed=self.seed, storage=storage, study_name=name
+            get_task(self._task()), v, self.settings(), seed=self.seed, storage=storage, study_name=name
         )
         return self._answer(result.best_theta, t0, "learned")
+
+    def _task(self) -> str | Task:
+        return self.task_ if self.task is None else self.task
 
     def query_batch(self, variations) -> list[QueryResult]:
         """θ for each row of `variations` (n, d_v), learned as one campaign in `storage` (study
@@ -77,7 +84,7 @@ class Learned(AdaptationMethod):
         V = np.atleast_2d(np.asarray(variations, dtype=float))
         rows = [self._check_variation(v) for v in V]
         campaign = run_campaign(
-            self.task_,
+            self._task(),
             rows,
             self.settings(),
             storage=self.storage,

@@ -52,6 +52,7 @@ class ControlLaw:
         self.active_node: str | None = None
         self.setpoint: SetPoint | None = None
         self._q = np.zeros(robot.nq)
+        self._v = np.zeros(robot.nq)
         self._data = robot.create_data()
         self._pending: deque[np.ndarray] = deque()
 
@@ -64,6 +65,15 @@ class ControlLaw:
 
     def set_target(self, position: np.ndarray, rotation: np.ndarray | None) -> None:
         self.generator.set_target(position, rotation)
+
+    # -- joint state (btmg_oc.bt.blackboard_io.JointStateSource) -----------------------
+    def joint_positions(self) -> np.ndarray:
+        """The measured joint positions (rad), sensing noise included."""
+        return self._q.copy()
+
+    def joint_velocities(self) -> np.ndarray:
+        """The measured joint velocities (rad/s), sensing noise included."""
+        return self._v.copy()
 
     def _tcp(self) -> pin.SE3:
         pin.forwardKinematics(self.robot.model, self._data, self._q)
@@ -79,6 +89,7 @@ class ControlLaw:
         if cfg.velocity_noise > 0:
             v = v + self.rng.normal(0.0, cfg.velocity_noise, nq)
         self._q = q
+        self._v = v
         if self.steps == 0:
             tcp = self._tcp()
             self.generator.reset(tcp.translation, tcp.rotation)

@@ -30,7 +30,8 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +51,7 @@ from btmg_oc.seeds import derived_seed
 from btmg_oc.study.config import STUDY_SETTINGS, StudyConfig
 from btmg_oc.study.records import episode_row, read_episodes
 from btmg_oc.study.report import write_report
-from btmg_oc.tasks import get_task
+from btmg_oc.tasks import Task, get_task
 
 # Salts of the derived seeds (numpy SeedSequence([s_k, index, salt])).
 _SALT_LEARNED = 13
@@ -88,6 +89,13 @@ class Repetition:
     train: np.ndarray  # (n_train, d_v)
     test: np.ndarray  # (n_test, d_v)
     folder: Path
+    # the task object when the study was given one (else `task` is looked up by name)
+    task_object: Task | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def source(self) -> str | Task:
+        """What to load the task from: the object, or the name."""
+        return self.task if self.task_object is None else self.task_object
 
     @property
     def train_storage(self) -> Path:
@@ -102,12 +110,18 @@ class Repetition:
         return self.folder / "episodes.jsonl"
 
 
-def plan_repetition(config: StudyConfig, task_name: str, k: int, out: Path) -> Repetition:
+def plan_repetition(config: StudyConfig, task_name: str | Task, k: int, out: Path) -> Repetition:
     task = get_task(task_name)
     s = config.repetition_seed(k)
     train = task.sample_variations(config.n_train, "lhs", seed=s)
     return Repetition(
-        task_name, k, s, train, draw_test_variations(task, config.n_test, s, train), Path(out) / task_name / f"rep{k}"
+        task.name,
+        k,
+        s,
+        train,
+        draw_test_variations(task, config.n_test, s, train),
+        Path(out) / task.name / f"rep{k}",
+        task_object=task_name if isinstance(task_name, Task) else None,
     )
 
 
@@ -126,26 +140,38 @@ def run_study(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: bool = True,
+    tasks: Sequence[str | Task] | None = None,
 ) -> StudyRun:
-    """Run (or continue) the study of `config` in `out`, then write the tables and plots."""
+    """Run (or continue) the study of `config` in `out`, then write the tables and plots.
+    `tasks`: task names (or folders) or `Task` objects to study instead of `config.tasks`."""
     t0 = time.perf_counter()
     out = Path(out)
-    _check_or_write_config(config, out)
+    if tasks is None:
+        chosen: list[str | Task] = list(config.tasks)
+    else:
+        chosen = [get_task(t) for t in tasks]
+        if not chosen:
+            raise BtmgError("tasks: expected at least one task name or Task object, got none")
+    names = [t if isinstance(t, str) else t.name for t in chosen]
+    if len(set(names)) != len(names):
+        raise BtmgError(f"tasks: each task at most once, got {names}")
+    _check_or_write_config(config, out, names)
     workers = workers or os.cpu_count() or 1
     # Repetition-major: a study stopped early holds whole repetitions of every task.
     for k in range(config.repetitions):
-        for task_name in config.tasks:
+        for task_name in chosen:
             rep = plan_repetition(config, task_name, k, out)
             run_repetition(config, rep, workers=workers, scheduler=scheduler, progress=progress)
     episodes = write_report(out)
     return StudyRun(out, episodes, time.perf_counter() - t0)
 
 
-def _check_or_write_config(config: StudyConfig, out: Path) -> None:
+def _check_or_write_config(config: StudyConfig, out: Path, task_names: Sequence[str] | None = None) -> None:
     """A run folder belongs to one protocol: resuming with other settings would mix them."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / CONFIG_FILE
     mine = {k: v for k, v in config.to_dict().items() if k != "tasks"}
+    names = list(config.tasks if task_names is None else task_names)
     if path.is_file():
         try:
             theirs = json.loads(path.read_text())["config"]
@@ -156,9 +182,9 @@ def _check_or_write_config(config: StudyConfig, out: Path) -> None:
         if diff:
             detail = "; ".join(f"{k}: {theirs.get(k)!r} there, {mine[k]!r} now" for k in diff)
             raise BtmgError(f"--out {out}: holds a study with other settings ({detail}); use another --out")
-        tasks = sorted(set(theirs.get("tasks", [])) | set(config.tasks))
+        tasks = sorted(set(theirs.get("tasks", [])) | set(names))
     else:
-        tasks = list(config.tasks)
+        tasks = list(names)
     atomic_write_text(path, json.dumps({"config": {**mine, "tasks": tasks}}, indent=2) + "\n")
 
 
@@ -218,7 +244,7 @@ def _train(config: StudyConfig, rep: Repetition, run: _Runner) -> Dataset:
     """Stage 1: the training campaign -> the datasets K, E, T (`train.parquet`)."""
     settings = BOSettings(config.n_iterations, min(config.n_startup, config.n_iterations), rollouts=config.rollouts)
     run_campaign(
-        rep.task,
+        rep.source,
         rep.train,
         settings,
         storage=rep.train_storage,
@@ -246,6 +272,7 @@ def _learned_answers(config: StudyConfig, rep: Repetition, train: Dataset, run: 
         workers=run.workers,
         scheduler=run.scheduler,
         progress=run.progress,
+        task=rep.task_object,
     ).fit(train)
     answers = learned.query_batch(rep.test)
     # Each answer's wall time is its study's (read from the journal once, by query_batch).
@@ -282,7 +309,7 @@ def _simulate(
 ) -> None:
     """Stage 5: every answer simulated in each setting not yet recorded, a line appended to
     `episodes.jsonl` as each finishes."""
-    task = get_task(rep.task)
+    task = get_task(rep.source)
     n_episodes = sum(1 for i, m in todo for s in config.settings if (m, s, i) not in done)
     bar = tqdm(
         total=n_episodes,

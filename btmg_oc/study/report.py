@@ -92,7 +92,11 @@ def load_episodes(out: str | Path) -> pd.DataFrame:
 def report_metrics(task: str, episodes: pd.DataFrame) -> list[str]:
     from btmg_oc.tasks import get_task
 
-    names = [m for m in get_task(task).report_metrics if f"metric:{m}" in episodes.columns]
+    try:
+        reported = get_task(task).report_metrics
+    except BtmgError:  # a task given to the study as an object, not found by name here
+        reported = ()
+    names = [m for m in reported if f"metric:{m}" in episodes.columns]
     return names or [c[len("metric:") :] for c in episodes.columns if c.startswith("metric:")][:2]
 
 

@@ -1,16 +1,20 @@
 """Tasks: variation and parameter spaces, scenes, trees, rewards and feasibility, loaded from
-`problems/`."""
+`problems/`, the user's own task folders and the `btmg_oc.tasks` entry points."""
 
 from btmg_oc.tasks.base import SAMPLING_METHODS, Shift, Task, TaskResult, check_record_path, space_from_config
-from btmg_oc.tasks.registry import available_tasks, get_task
+from btmg_oc.tasks.registry import TaskRef, available_tasks, get_task, load_task_folder, problem_folders, task_ref
 
 __all__ = [
     "SAMPLING_METHODS",
     "Shift",
     "Task",
+    "TaskRef",
     "TaskResult",
     "available_tasks",
     "check_record_path",
     "get_task",
+    "load_task_folder",
+    "problem_folders",
     "space_from_config",
+    "task_ref",
 ]
