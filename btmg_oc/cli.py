@@ -15,6 +15,64 @@ from btmg_oc.errors import BtmgError
 from btmg_oc.rotations import rpy_to_matrix
 
 
+def _jsonable(value: object) -> object:
+    """`value` with numpy scalars and arrays as plain numbers and lists, non-finite floats as
+    None (strict JSON has no NaN or inf), paths as strings."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return [_jsonable(v) for v in value.tolist()]
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        return float(value) if np.isfinite(value) else None
+    if value is None or isinstance(value, str):
+        return value
+    return str(value)
+
+
+def _print_json(data: dict) -> None:
+    """The --json output: one JSON object on one line of stdout."""
+    import json
+
+    print(json.dumps(_jsonable(data), allow_nan=False))
+
+
+def _progress(args: argparse.Namespace) -> bool:
+    """Progress bars (on stderr): unless --quiet, and only when stderr is a terminal."""
+    return not getattr(args, "quiet", False) and sys.stderr.isatty()
+
+
+def _named(names: Sequence[str], values: np.ndarray) -> dict[str, float]:
+    return {n: float(x) for n, x in zip(names, values)}
+
+
+def _result_json(result) -> dict:
+    """A scored episode (`TaskResult`) as the --json output of `episode` and `query --simulate`."""
+    ep = result.episode
+    data = {
+        "episode": {
+            "success": bool(ep.success),
+            "failure_reason": ep.failure_reason,
+            "detail": ep.detail,
+            "finish_time_s": ep.finish_time,
+            "wall_time_s": ep.wall_time,
+        },
+        "metrics": dict(result.metrics),
+        "reward": result.reward,
+        "feasible": bool(result.feasible),
+    }
+    if result.rollouts:
+        data["rollouts"] = [
+            {"reward": r.reward, "feasible": bool(r.feasible), "metrics": dict(r.metrics)} for r in result.rollouts
+        ]
+    return data
+
+
 def _print_pose(label: str, translation: np.ndarray, rotation: np.ndarray) -> None:
     import pinocchio as pin
 
@@ -72,7 +130,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     if not args.report_only:
         check_output_folder(args.out, "--out")
     if args.task != "all":
-        if args.task not in available_tasks():
+        if args.task not in available_tasks() and "/" not in args.task:
             raise BtmgError(f"task: expected one of {', '.join(available_tasks())} or all, got {args.task!r}")
         config = config.with_tasks((args.task,))
     if args.report_only:
@@ -86,7 +144,7 @@ def cmd_study(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         run = StudyRun(Path(args.out), write_report(args.out), time.perf_counter() - t0)
     else:
-        run = run_study(config, args.out, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet)
+        run = run_study(config, args.out, workers=args.workers, scheduler=args.scheduler, progress=_progress(args))
     if run.episodes.empty:
         print(f"no episodes recorded in {args.out}")
         return 0
@@ -116,7 +174,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         out=args.out,
         workers=args.workers,
     )
-    run_demo(settings, progress=not args.quiet)
+    run_demo(settings, progress=_progress(args))
     return 0
 
 
@@ -150,6 +208,13 @@ def _complete(space, given: dict[str, float], defaults: np.ndarray, field: str) 
 def cmd_task(args: argparse.Namespace) -> int:
     from btmg_oc.tasks import get_task
 
+    if args.list or args.task is None:
+        from btmg_oc.tasks.registry import ENTRY_POINT_GROUP, PROBLEMS_ENV, available_tasks, problem_folders
+
+        print("tasks: " + ", ".join(available_tasks()))
+        print("searched: " + ", ".join(str(f) for f in problem_folders()) + f", the {ENTRY_POINT_GROUP} entry points")
+        print(f"(add folders with --problems-dir DIR or {PROBLEMS_ENV})")
+        return 0
     print(get_task(args.task).describe())
     return 0
 
@@ -186,8 +251,22 @@ def cmd_episode(args: argparse.Namespace) -> int:
         from pydrake.geometry import Meshcat
 
         meshcat = Meshcat()
-        print(f"Meshcat live view: {meshcat.web_url()} (the episode runs in real time)")
+        where = sys.stderr if args.json else sys.stdout  # --json: stdout holds the JSON object only
+        print(f"Meshcat live view: {meshcat.web_url()} (the episode runs in real time)", file=where)
     result = task.evaluate(theta, v, seed=args.seed, shift=args.shift, record=args.record, meshcat=meshcat, **rollouts)
+    if args.json:
+        _print_json(
+            {
+                "task": task.name,
+                "seed": args.seed,
+                "shift": result.shift,
+                "variation": _named(task.variation_space.names, result.variation),
+                "theta": _named(task.parameter_space.names, result.theta),
+                **_result_json(result),
+                "record": args.record,
+            }
+        )
+        return 0
     print(f"task {task.name}, seed {args.seed}, shift {result.shift or 'none'}")
     print("variation: " + ", ".join(f"{n}={x:g}" for n, x in zip(task.variation_space.names, result.variation)))
     print("theta:     " + ", ".join(f"{n}={x:g}" for n, x in zip(task.parameter_space.names, result.theta)))
@@ -255,8 +334,30 @@ def cmd_learn(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
         seed=args.seed,
         settings=settings,
-        progress=not args.quiet,
+        progress=_progress(args),
     )
+    if args.json:
+        _print_json(
+            {
+                "task": task.name,
+                "storage": args.storage,
+                "n_variations": len(result.variations),
+                "n_iterations": args.iterations,
+                "wall_time_s": result.wall_time,
+                "studies": [
+                    {
+                        "study": r.study_name,
+                        "n_feasible": r.n_feasible,
+                        "n_trials": r.n_trials,
+                        "best_reward": r.best_reward,
+                        "best_feasible": bool(r.best_feasible),
+                        "best_theta": _named(task.parameter_space.names, r.best_theta),
+                    }
+                    for r in result.variations
+                ],
+            }
+        )
+        return 0
     print(
         f"{len(result.variations)} variations x {args.iterations} iterations in {result.wall_time:.1f} s "
         f"-> {args.storage}"
@@ -280,6 +381,18 @@ def cmd_dataset(args: argparse.Namespace) -> int:
         check_output_file(args.export, "--export", "a .parquet or .csv file path", suffixes=(".parquet", ".csv"))
     data = Dataset.from_storage(args.storage, task=args.task)
     summary = data.summary()
+    if args.json:
+        path = data.save(args.export) if args.export else None
+        _print_json(
+            {
+                "task": data.task,
+                "n_evaluations": len(data.table),
+                "n_variations": len(summary),
+                "summary": summary.reset_index().to_dict(orient="records"),
+                "export": None if path is None else str(path),
+            }
+        )
+        return 0
     print(f"task {data.task}: {len(data.table)} evaluations over {len(summary)} variations")
     print(summary.to_string(float_format=lambda x: f"{x:.4g}"))
     if args.export:
@@ -325,6 +438,17 @@ def cmd_fit(args: argparse.Namespace) -> int:
     names = CAMPAIGN_METHODS if args.method == "all" else (args.method,)
     methods = fit_methods(data, names)
     save_model(methods, args.out)
+    if args.json:
+        _print_json(
+            {
+                "task": data.task,
+                "n_evaluations": len(data.table),
+                "n_variations": len(set(data.table["variation_index"])),
+                "fit_time_s": dict(methods.fit_times),
+                "out": args.out,
+            }
+        )
+        return 0
     print(f"task {data.task}: {len(data.table)} evaluations of {len(set(data.table['variation_index']))} variations")
     for name, seconds in methods.fit_times.items():
         print(f"  fitted {name:<12} in {seconds:.2f} s")
@@ -360,6 +484,22 @@ def cmd_query(args: argparse.Namespace) -> int:
 
     task = get_task(methods.task_)
     units = {p.name: p.unit for p in task.parameter_space.extrinsic}
+    if args.json:
+        data = {
+            "method": q.method,
+            "variation": _named(names, v),
+            "wall_time_s": q.wall_time,
+            "theta": _named(model.theta_names_, q.theta),
+            "units": {n: units.get(n, "") for n in model.theta_names_},
+            "predicted_reward": q.predicted_reward,
+            "predicted_feasible": None if q.predicted_feasible is None else bool(q.predicted_feasible),
+            "simulated": None,
+        }
+        if args.simulate or args.record:
+            result = task.evaluate(q.theta, v, seed=args.seed, record=args.record, **rollouts)
+            data["simulated"] = _result_json(result)
+        _print_json(data)
+        return 0
     print(
         f"{q.method}: theta for " + ", ".join(f"{n}={x:g}" for n, x in zip(names, v)) + f" ({1e3 * q.wall_time:.1f} ms)"
     )
@@ -440,7 +580,7 @@ def _add_study(sub) -> None:
     study = sub.add_parser(
         "study", help="the paper's protocol: campaigns, methods, episodes, Table I, box plots, timing"
     )
-    study.add_argument("task", help="obstacle, push or all (the config's tasks)")
+    study.add_argument("task", help="a task name or task folder, or all (the config's tasks)")
     study.add_argument("--config", help="TOML or YAML study config (default: the paper's protocol, 5 x 20/20 x 120)")
     study.add_argument("--out", required=True, help="run folder; rerunning the same command continues it")
     study.add_argument(
@@ -505,14 +645,15 @@ def _add_ik(sub) -> None:
 def _add_task(sub) -> None:
     """The `task` command."""
     task = sub.add_parser("task", help="print a task's variation and parameter spaces")
-    task.add_argument("task", help="a task of problems/ (obstacle, push)")
+    task.add_argument("task", nargs="?", help="a task name or a task folder (none: list the tasks)")
+    task.add_argument("--list", action="store_true", help="list the tasks found and where they were looked for")
     task.set_defaults(handler=cmd_task)
 
 
 def _add_episode(sub) -> None:
     """The `episode` command."""
     episode = sub.add_parser("episode", help="run one episode of a task and print its metrics")
-    episode.add_argument("task", help="a task of problems/ (obstacle, push)")
+    episode.add_argument("task", help="a task name (`btmg-oc task --list`) or a task folder")
     episode.add_argument(
         "--variation", nargs="+", metavar="NAME=VALUE", help="variation entries (default: the nominal variation)"
     )
@@ -530,7 +671,7 @@ def _add_episode(sub) -> None:
 def _add_learn(sub) -> None:
     """The `learn` command."""
     learn = sub.add_parser("learn", help="learn θ for training variations by constrained BO (a campaign)")
-    learn.add_argument("task", help="a task of problems/ (obstacle, push)")
+    learn.add_argument("task", help="a task name (`btmg-oc task --list`) or a task folder")
     group = learn.add_mutually_exclusive_group(required=True)
     group.add_argument(
         "--variations",
@@ -596,6 +737,63 @@ def _add_query(sub) -> None:
     query.set_defaults(handler=cmd_query)
 
 
+def cmd_tree_export(args: argparse.Namespace) -> int:
+    from btmg_oc.bt import write_tree
+    from btmg_oc.tasks import get_task
+    from btmg_oc.validation import check_output_file
+
+    if args.out:  # checked before the task is loaded
+        check_output_file(args.out, "--out", "a file path for the tree (FILE.xml, in a folder)")
+    task = get_task(args.task)
+    v = _complete(task.variation_space, _assignments(args.variation, "variation"), task.nominal_variation, "variation")
+    theta = _complete(task.parameter_space, _assignments(args.theta, "theta"), task.reference_theta, "theta")
+    inline = args.inline or bool(args.theta) or bool(args.variation)
+    tree = task.tree(task.check_theta(theta), task.check_variation(v))
+    what = "with the blackboard's values written in" if inline else "blackboard entries as {references}"
+    comment = [
+        f"btmg-oc tree export {task.name}: BehaviorTree.CPP v4, {what}.",
+        "theta: " + ", ".join(f"{n}={x:g}" for n, x in zip(task.parameter_space.names, theta)),
+        "variation: " + ", ".join(f"{n}={x:g}" for n, x in zip(task.variation_space.names, v)),
+    ]
+    text = write_tree(tree, args.out, inline=inline, comment=comment)
+    if args.out:
+        print(f"tree of task {task.name} written to {args.out} (BehaviorTree.CPP v4 with <TreeNodesModel>)")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def _add_tree(sub) -> None:
+    """The `tree` command (`tree export`)."""
+    tree = sub.add_parser("tree", help="a task's behavior tree: `tree export TASK` writes BehaviorTree.CPP v4 XML")
+    actions = tree.add_subparsers(dest="tree_command", metavar="ACTION", required=True)
+    export = actions.add_parser(
+        "export", help="write the task's tree as BehaviorTree.CPP v4 XML with a <TreeNodesModel> (Groot2 opens it)"
+    )
+    export.add_argument("task", help="a task name or task folder")
+    export.add_argument(
+        "--theta",
+        nargs="+",
+        metavar="NAME=VALUE",
+        help="parameter entries (default: the reference theta); writes the bound values into the XML",
+    )
+    export.add_argument(
+        "--variation", nargs="+", metavar="NAME=VALUE", help="variation entries (default: the nominal variation)"
+    )
+    export.add_argument(
+        "--inline",
+        action="store_true",
+        help="write the blackboard's values instead of {references} (implied by --theta)",
+    )
+    export.add_argument("--out", metavar="FILE.xml", help="write to this file (default: stdout)")
+    export.set_defaults(handler=cmd_tree_export)
+
+
+# The commands that print one JSON object with --json.
+JSON_COMMANDS = ("episode", "query", "fit", "dataset", "learn")
+_PROBLEMS_HELP = "a folder of task folders, searched before the shipped problems/ (repeatable; also $BTMG_PROBLEMS)"
+
+
 _COMMANDS = (
     _add_study,
     _add_demo,
@@ -607,6 +805,7 @@ _COMMANDS = (
     _add_dataset,
     _add_fit,
     _add_query,
+    _add_tree,
 )
 
 
@@ -616,10 +815,55 @@ def build_parser() -> argparse.ArgumentParser:
         description="Behavior Trees and Motion Generators: learn, adapt (PerF) and simulate robot skills.",
     )
     parser.add_argument("--version", action="version", version=f"btmg-oc {__version__}")
+    parser.add_argument("--problems-dir", action="append", metavar="DIR", dest="problems_dir", help=_PROBLEMS_HELP)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in _COMMANDS:
         add(sub)
+    for name, command in sub.choices.items():
+        # after the command too; SUPPRESS keeps a value given before the command
+        command.add_argument(
+            "--problems-dir",
+            action="append",
+            metavar="DIR",
+            dest="problems_dir",
+            default=argparse.SUPPRESS,
+            help=_PROBLEMS_HELP,
+        )
+        if name in JSON_COMMANDS:
+            command.add_argument(
+                "--json", action="store_true", help="print one JSON object on stdout (what the text shows)"
+            )
     return parser
+
+
+def _with_problems_dirs(dirs: Sequence[str] | None):
+    """A context in which `BTMG_PROBLEMS` starts with `dirs` (each checked to be a folder), so
+    that this process and the workers it starts find the tasks there."""
+    import contextlib
+    import os
+
+    from btmg_oc.tasks.registry import PROBLEMS_ENV
+
+    @contextlib.contextmanager
+    def scope():
+        if not dirs:
+            yield
+            return
+        for d in dirs:
+            if not os.path.isdir(d):
+                raise BtmgError(f"--problems-dir {d!r}: no such folder; expected a folder of task folders")
+        before = os.environ.get(PROBLEMS_ENV)
+        parts = [os.path.abspath(d) for d in dirs] + ([before] if before else [])
+        os.environ[PROBLEMS_ENV] = os.pathsep.join(parts)
+        try:
+            yield
+        finally:
+            if before is None:
+                os.environ.pop(PROBLEMS_ENV, None)
+            else:
+                os.environ[PROBLEMS_ENV] = before
+
+    return scope()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -629,7 +873,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
-        return int(args.handler(args))
+        with _with_problems_dirs(getattr(args, "problems_dir", None)):
+            return int(args.handler(args))
     except BtmgError as exc:
         print(f"btmg-oc: error: {exc}", file=sys.stderr)
         return 2

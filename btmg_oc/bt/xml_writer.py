@@ -76,7 +76,7 @@ def v4_tag(node: BtNode, registry: NodeRegistry) -> str:
         spec = registry.get(candidate)
         if spec.cls is cls and 4 in spec.formats and not spec.options:
             return candidate
-    raise node.error(f"node class {cls.__name__} is not registered for BehaviorTree.CPP v4 XML; register it")
+    return tag  # a node class of the user's, not in `registry`: the tag it was built under
 
 
 # ---------------------------------------------------------------- structure (for equality)
@@ -108,7 +108,7 @@ def tree_structure(tree: BehaviorTree) -> tuple:
         )
         try:
             tag = v4_tag(node, registry)
-        except BtmgError:
+        except BtmgError:  # a v3 SequenceStar: no v4 tag, compared by its own
             tag = node.node_tag
         return (type(node).KIND.value, tag, node.name, ports, tuple(visit(c) for c in node.children))
 
