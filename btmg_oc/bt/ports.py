@@ -339,7 +339,7 @@ _AXIS_NAMES = {(1.0, 0.0, 0.0): "x", (0.0, 1.0, 0.0): "y", (0.0, 0.0, 1.0): "z"}
 
 
 def _number(x: float) -> str:
-    x = float(x)
+    x = float(x) + 0.0  # -0.0 -> 0.0
     if math.isinf(x):
         return "inf" if x > 0 else "-inf"
     text = repr(x)

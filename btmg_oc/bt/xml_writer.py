@@ -207,7 +207,7 @@ def write_tree(
     comment: str | Iterable[str] | None = None,
 ) -> str:
     """The BehaviorTree.CPP v4 XML of `tree` (see the module doc); written to `path` too when
-    given (atomically). `registry`: where the nodes' v4 tags are found (default: the built-in
+    given (atomically; missing folders are made). `registry`: where the nodes' v4 tags are found (default: the built-in
     nodes; pass the registry a tree with its own nodes was loaded with). `inline`: write the
     blackboard's current values instead of the input ports' references. `comment`: lines
     put in an XML comment at the top."""
@@ -230,5 +230,6 @@ def write_tree(
     lines.append("</root>")
     text = "\n".join(lines) + "\n"
     if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(Path(path), text)
     return text
