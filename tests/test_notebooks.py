@@ -31,3 +31,8 @@ def test_notebook_executes(path, tmp_path, monkeypatch):
         kinds = {k for o in outputs for k in o.get("data", {})}
         assert "image/png" in kinds and "text/html" in kinds
         assert (tmp_path / "out" / "perf_query.html").stat().st_size > 100_000
+    if path.name.startswith("05_"):  # the user's own task: written outside the package, learned, queried
+        assert (tmp_path / "my_tasks" / "wall_hop" / "task.py").is_file()
+        assert (tmp_path / "out" / "wall_hop.journal").is_file()
+        text = "".join(o.get("text", "") for o in outputs)
+        assert "perf: theta" in text and "simulated reward" in text and "<TreeNodesModel>" in text
