@@ -227,6 +227,50 @@ def _interrupt_cases(work: Path) -> list[Outcome]:
     return [busy, ctrl_c, resumed]
 
 
+def _user_task_cases(work: Path) -> list[Outcome]:
+    """The user's task folders and tree files: an unknown folder, a module without a Task, a
+    Task missing a method, a tree model whose port type is not the node's."""
+    out: list[Outcome] = []
+    root = work / "my_tasks"
+    for name, source in (
+        ("no_task", "import numpy as np\n"),
+        ("half", "from btmg_oc.tasks import Task\n\nclass Half(Task):\n    def tree(self, theta, v):\n        pass\n"),
+    ):
+        (root / name).mkdir(parents=True, exist_ok=True)
+        (root / name / "task.py").write_text(source)
+        (root / name / "config.toml").write_text("")
+    tree = work / "model.xml"
+    tree.write_text(
+        '<root BTCPP_format="4"><BehaviorTree ID="T"><TcpNear point="0;0;0" distance="0.1"/></BehaviorTree>\n'
+        '<TreeNodesModel><Condition ID="TcpNear"><input_port name="distance" type="bool"/></Condition>'
+        "</TreeNodesModel></root>"
+    )
+    (root / "tree_task").mkdir(exist_ok=True)
+    (root / "tree_task" / "task.py").write_text(
+        "from btmg_oc.bt import load_tree\nfrom btmg_oc.tasks import Task\nfrom btmg_oc.sim.scene import Scene\n\n"
+        "class TreeTask(Task):\n    def scene(self, v, shift=None):\n        return Scene()\n\n"
+        f"    def tree(self, theta, v):\n        return load_tree({str(tree)!r})\n\n"
+        "    def score(self, episode, v, shift):\n        return 0.0, True, {}\n"
+    )
+    (root / "tree_task" / "config.toml").write_text(
+        "[episode]\nduration = 1.0\n[variation.x]\nlower = 0.0\nupper = 1.0\n[theta.y]\nlower = 0.0\n"
+        "upper = 1.0\n[nominal]\nvariation = [0.5]\ntheta = [0.5]\n"
+    )
+    for name, args in (
+        ("--problems-dir of a missing folder", ["--problems-dir", str(work / "nowhere"), "task", "x"]),
+        ("a task folder path that does not exist", ["episode", str(work / "nowhere" / "x")]),
+        ("a task.py without a Task subclass", ["--problems-dir", str(root), "task", "no_task"]),
+        ("a Task subclass without scene and score", ["--problems-dir", str(root), "task", "half"]),
+        ("a tree model port typed bool for a float port", ["--problems-dir", str(root), "episode", "tree_task"]),
+    ):
+        t0 = time.perf_counter()
+        res = _run(args, work)
+        held = res.returncode == 2 and "Traceback" not in res.stderr
+        out.append(Outcome("tasks", name, res.returncode, _line(res), held))
+        print(f"{'ok ' if held else 'BAD'} {res.returncode:>3} {time.perf_counter() - t0:5.1f} s  {name}", flush=True)
+    return out
+
+
 def table(outcomes: list[Outcome]) -> str:
     lines = ["| kind | case | exit | message (stderr) | held |", "|---|---|---|---|---|"]
     for o in outcomes:
@@ -241,7 +285,7 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        outcomes = cases(work) + _interrupt_cases(work)
+        outcomes = cases(work) + _user_task_cases(work) + _interrupt_cases(work)
     text = table(outcomes)
     held = sum(o.held for o in outcomes)
     summary = f"{held} of {len(outcomes)} cases held.\n"

@@ -129,10 +129,16 @@ def cmd_study(args: argparse.Namespace) -> int:
     config = load_config(args.config) if args.config else StudyConfig()
     if not args.report_only:
         check_output_folder(args.out, "--out")
+    tasks = None  # a task folder's path is studied as its task object, not looked up by name
     if args.task != "all":
-        if args.task not in available_tasks() and "/" not in args.task:
+        if args.task in available_tasks():
+            config = config.with_tasks((args.task,))
+        elif "/" in args.task:
+            from btmg_oc.tasks import get_task
+
+            tasks = [get_task(args.task)]
+        else:
             raise BtmgError(f"task: expected one of {', '.join(available_tasks())} or all, got {args.task!r}")
-        config = config.with_tasks((args.task,))
     if args.report_only:
         from pathlib import Path
 
@@ -144,7 +150,9 @@ def cmd_study(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         run = StudyRun(Path(args.out), write_report(args.out), time.perf_counter() - t0)
     else:
-        run = run_study(config, args.out, workers=args.workers, scheduler=args.scheduler, progress=_progress(args))
+        run = run_study(
+            config, args.out, workers=args.workers, scheduler=args.scheduler, progress=_progress(args), tasks=tasks
+        )
     if run.episodes.empty:
         print(f"no episodes recorded in {args.out}")
         return 0
