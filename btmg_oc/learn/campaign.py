@@ -226,6 +226,7 @@ def run_campaign(
     elif isinstance(workers, bool) or not isinstance(workers, numbers.Integral) or workers < 1:
         raise BtmgError(f"workers: expected a positive integer (or None: the number of cores), got {workers!r}")
     workers = int(workers)
+    task_arg = task
     task_obj = get_task(task)
     task = task_obj.name
     V = np.atleast_2d(np.asarray(variations, dtype=float))
@@ -239,8 +240,10 @@ def run_campaign(
     _check_resumable(
         open_storage(storage), task, len(rows), settings
     )  # validates the path or URL before any worker starts
-    # serial: this task object; otherwise what a worker process loads it from
-    source = task_obj if executor == "serial" else task_ref(task_obj)
+    # a name: loaded by each job, as before; a Task object: itself in this process, else
+    # what a worker process loads it from
+    by_name = isinstance(task_arg, str) and "/" not in task_arg and os.sep not in task_arg
+    source = task if by_name else (task_obj if executor == "serial" else task_ref(task_obj))
     jobs = [(source, storage, i, v, settings, seed) for i, v in enumerate(rows)]
     t0 = time.perf_counter()
     with campaign_lock(storage):

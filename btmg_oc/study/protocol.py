@@ -149,7 +149,12 @@ def run_study(
     if tasks is None:
         chosen: list[str | Task] = list(config.tasks)
     else:
-        chosen = [get_task(t) for t in tasks]
+        # a name stays a name (looked up again where needed, as for config.tasks); a folder
+        # path or an object is studied as that object
+        chosen = []
+        for t in tasks:
+            obj = get_task(t)  # an unknown name fails here, before any work
+            chosen.append(t if isinstance(t, str) and "/" not in t else obj)
         if not chosen:
             raise BtmgError("tasks: expected at least one task name or Task object, got none")
     names = [t if isinstance(t, str) else t.name for t in chosen]
