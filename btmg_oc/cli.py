@@ -611,7 +611,9 @@ def _add_demo(sub) -> None:
         help="the main job: PerF and the baselines on the shipped obstacle campaign (query, simulate, table, plots)",
     )
     demo.add_argument(
-        "--task", default="obstacle", help="obstacle (default; the shipped dataset) or push (with --from-scratch)"
+        "--task",
+        default="obstacle",
+        help="a task name or folder (default obstacle, which ships a campaign; others need --from-scratch)",
     )
     demo.add_argument(
         "--from-scratch", action="store_true", help="learn the training variations by BO first, at a small scale"
