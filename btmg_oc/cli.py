@@ -825,20 +825,25 @@ def build_parser() -> argparse.ArgumentParser:
         description="Behavior Trees and Motion Generators: learn, adapt (PerF) and simulate robot skills.",
     )
     parser.add_argument("--version", action="version", version=f"btmg-oc {__version__}")
-    parser.add_argument("--problems-dir", action="append", metavar="DIR", dest="problems_dir", help=_PROBLEMS_HELP)
+    parser.add_argument(
+        "--problems-dir", action="append", metavar="DIR", dest="problems_dir_first", help=_PROBLEMS_HELP
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in _COMMANDS:
         add(sub)
     for name, command in sub.choices.items():
-        # after the command too; SUPPRESS keeps a value given before the command
-        command.add_argument(
-            "--problems-dir",
-            action="append",
-            metavar="DIR",
-            dest="problems_dir",
-            default=argparse.SUPPRESS,
-            help=_PROBLEMS_HELP,
-        )
+        # after the command too (and after a command's action, `tree export`); main() joins
+        # these to the ones given before the command
+        nested = [a for a in command._actions if isinstance(a, argparse._SubParsersAction)]
+        for target in [command] + [p for action in nested for p in action.choices.values()]:
+            target.add_argument(
+                "--problems-dir",
+                action="append",
+                metavar="DIR",
+                dest="problems_dir",
+                default=argparse.SUPPRESS,
+                help=_PROBLEMS_HELP,
+            )
         if name in JSON_COMMANDS:
             command.add_argument(
                 "--json", action="store_true", help="print one JSON object on stdout (what the text shows)"
@@ -883,7 +888,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
-        with _with_problems_dirs(getattr(args, "problems_dir", None)):
+        dirs = (getattr(args, "problems_dir_first", None) or []) + (getattr(args, "problems_dir", None) or [])
+        with _with_problems_dirs(dirs):
             return int(args.handler(args))
     except BtmgError as exc:
         print(f"btmg-oc: error: {exc}", file=sys.stderr)

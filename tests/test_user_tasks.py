@@ -278,3 +278,15 @@ def test_run_study_takes_task_objects(user_root, tmp_path):
     assert set(run.episodes["task"]) == {"hop"} and len(run.episodes) == 2
     assert (tmp_path / "study" / "table1.md").is_file()
     assert json.loads((tmp_path / "study" / "study.json").read_text())["config"]["tasks"] == ["hop"]
+
+
+def test_problems_dir_before_and_after_the_command(user_root, tmp_path, capsys, monkeypatch):
+    from btmg_oc.cli import main
+
+    monkeypatch.delenv(PROBLEMS_ENV, raising=False)
+    # given before the command and after its action (`tree export`): both are searched
+    assert main(["--problems-dir", str(tmp_path), "tree", "export", "hop", "--problems-dir", str(user_root)]) == 0
+    assert 'main_tree_to_execute="Hop"' in capsys.readouterr().out
+    assert PROBLEMS_ENV not in __import__("os").environ  # restored after the command
+    assert main(["task", "hop"]) == 2
+    assert "got 'hop'" in capsys.readouterr().err
