@@ -186,14 +186,14 @@ def test_an_optimum_outside_the_box_is_answered_on_its_bound(perf_outside, monke
     monkeypatch.setattr(PerF, "_starts", lambda self, v_u, n_starts, seed: interior)
     raw = []  # the optimiser's own answers (unit box), before any clipping
     if optimizer == "lbfgs":
-        real_minimize = perf_module.minimize
+        real_minimize = perf_module.minimize_batched
 
         def recording_minimize(*args, **kwargs):
             res = real_minimize(*args, **kwargs)
             raw.append(res.x.reshape(-1, 2))
             return res
 
-        monkeypatch.setattr(perf_module, "minimize", recording_minimize)
+        monkeypatch.setattr(perf_module, "minimize_batched", recording_minimize)
     else:
         model._solve_ipopt(np.full(2, 0.5), np.full(2, 0.5))  # builds the solver
         solver = model._ipopt

@@ -9,6 +9,7 @@ from synthetic import synthetic_dataset
 import btmg_oc.perf.perf as perf_module
 from btmg_oc import BtmgError
 from btmg_oc.perf import PerF, RewardGP
+from btmg_oc.perf.batch_lbfgsb import BatchResult
 from btmg_oc.perf.perf import LBFGS_OPTIONS, Candidates
 
 FAST_GP = RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=None)
@@ -82,19 +83,65 @@ def test_a_start_on_the_penalty_does_not_stall_the_others(perf_boundary):
 
 def test_each_start_is_its_own_problem_in_a_query(perf, monkeypatch):
     calls = []
-    real = perf_module.minimize
+    real = perf_module.minimize_batched
 
-    def recording(fun, x0, **kwargs):
-        res = real(fun, x0, **kwargs)
+    def recording(fun, x0, *args, **kwargs):
+        res = real(fun, x0, *args, **kwargs)
         calls.append((np.array(x0), res))
         return res
 
-    monkeypatch.setattr(perf_module, "minimize", recording)
+    monkeypatch.setattr(perf_module, "minimize_batched", recording)
     v = np.array([0.3, 0.6])
     perf.query(v)
     starts = perf._starts(v, perf.n_starts, perf.random_state)
-    assert len(calls) == len(starts) and all(x0.shape == (2,) for x0, _ in calls)
-    np.testing.assert_array_equal(np.array([x0 for x0, _ in calls]), starts)
+    assert len(calls) == 1
+    np.testing.assert_array_equal(calls[0][0], starts)
+
+
+def lbfgsb_alone(model: PerF, starts: np.ndarray, v_u: np.ndarray) -> Candidates:
+    """The query before the starts were batched: `minimize` on each start alone."""
+    evaluate, d = model._evaluator(v_u), starts.shape[1]
+    unit = 1.0 / model.reward_range_
+    points, estimates, margins, index = [], [], [], []
+    for i, x0 in enumerate(starts):
+
+        def objective(x, i=i):
+            value, grad, margin, estimate = evaluate(x[None, :])
+            points.append(x.copy())
+            estimates.append(estimate[0])
+            margins.append(margin[0])
+            index.append(i)
+            penalty = model.mu_ if model.mode == "paper" and margin[0] <= 0 else 0.0
+            return unit * (float(value[0]) + penalty), unit * grad[0]
+
+        minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * d, options=LBFGS_OPTIONS)
+    return Candidates(np.clip(np.array(points), 0.0, 1.0), np.array(estimates), np.array(margins), np.array(index))
+
+
+@pytest.mark.parametrize("mode", ["paper", "smooth"])
+def test_batched_starts_give_the_points_of_each_start_alone_bit_for_bit(perf, mode):
+    model = PerF(reward_model=FAST_GP, margin_threshold=0.0, mode=mode).fit_like(perf)
+    for v in ([0.2, 0.8], [0.7, 0.4], [0.9, 0.1], [0.5, 0.5]):
+        v_u = np.asarray(v)
+        starts = model._starts(v_u, 6, seed=3)
+        batched, alone = model._solve_lbfgs(starts, v_u), lbfgsb_alone(model, starts, v_u)
+        for field in ("theta_u", "estimate", "margin", "start"):
+            np.testing.assert_array_equal(getattr(batched, field), getattr(alone, field), err_msg=field)
+        # `final` points at each start's last iterate: the start's best objective or near it.
+        assert batched.final.shape == (len(starts),)
+        np.testing.assert_array_equal(batched.start[batched.final], np.arange(len(starts)))
+
+
+def test_batched_rows_equal_single_rows_bit_for_bit(perf):
+    fast = perf._batched
+    rng = np.random.default_rng(4)
+    fast.prepare(rng.random(2))
+    X = rng.random((7, 2))
+    together = fast(X)
+    for s in range(len(X)):
+        alone = fast(X[s : s + 1])
+        for a, b in zip(together, alone):
+            np.testing.assert_array_equal(a[s], b[0])
 
 
 def test_the_answer_is_the_best_feasible_point_evaluated(perf, monkeypatch):
@@ -283,13 +330,14 @@ def test_an_iterate_better_than_every_final_point_is_the_answer(perf, monkeypatc
     starts = perf._starts(v, perf.n_starts, perf.random_state)
     assert score.max() > np.minimum(perf.predict_reward(starts, v), perf.cap_).max() + 1.0
 
-    def wandering(fun, x0, **kwargs):
+    def wandering(fun, x0, *args, **kwargs):
         """An optimiser that passes the peak on the way and ends where it started."""
-        for x in (x0, peak, x0):
-            fun(np.array(x, dtype=float))
-        return None
+        owner = np.arange(len(x0))
+        for x in (x0, np.repeat(peak[None], len(x0), 0), x0):
+            fun(np.array(x, dtype=float), owner)
+        return BatchResult(x0, np.zeros(len(x0)), np.ones(len(x0)), np.ones(len(x0), bool), 2 + owner * 0)
 
-    monkeypatch.setattr(perf_module, "minimize", wandering)
+    monkeypatch.setattr(perf_module, "minimize_batched", wandering)
     q = perf.query(v)
     np.testing.assert_allclose(q.theta, peak, rtol=0, atol=1e-12)
     assert q.predicted_feasible

@@ -64,31 +64,61 @@ class BatchedSurrogate:
             self.sv_c = self.SVt2 + np.sum((self.SV[:, d:] - v_u) ** 2, axis=1)  # (m,)
 
     def __call__(self, theta_u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(mean (S,), d mean / d θ (S, d), margin (S,), d margin / d θ (S, d)) at θ (S, d)."""
+        """(mean (S,), d mean / d θ (S, d), margin (S,), d margin / d θ (S, d)) at θ (S, d).
+
+        Row s is bit for bit what θ[s] alone gives: the elementwise work runs on all rows at
+        once, the matrix products row by row (a product's rounding depends on how many rows
+        BLAS is given, and an optimiser's path on the last bit)."""
         d = self.d
         ts = theta_u * self.inv_ls[:d]  # (S, d)
         # Squared distances and gradients by matrix products (no (S, n, d) temporaries).
-        r2 = np.sum(ts**2, axis=1)[:, None] - 2.0 * (ts @ self.Xt.T) + self.gp_c[None, :]
+        P = _rows(ts, self.Xt.T)
+        P *= 2.0
+        r2 = np.subtract(np.sum(ts**2, axis=1)[:, None], P, out=P)
+        r2 += self.gp_c[None, :]
         np.maximum(r2, 0.0, out=r2)
         if self.kind == "matern52":
-            r = np.sqrt(r2) * SQRT5
-            e = np.exp(-r)
-            k = (1.0 + r + r * r / 3.0) * e
+            r = np.sqrt(r2, out=r2)
+            r *= SQRT5
+            e = np.exp(np.negative(r))
+            a = r + 1.0
+            k = r * r
+            k /= 3.0
+            k += a
+            k *= e  # (1 + r + r^2 / 3) e^{-r}
             # dk/dθ = -(5/3) (1 + sqrt5 r') e^{-sqrt5 r'} (θ - X)/ls^2 with r' the unscaled distance.
-            w = -(5.0 / 3.0) * (1.0 + r) * e  # (S, n)
+            a *= -(5.0 / 3.0)
+            a *= e
+            w = a  # (S, n)
         else:
             k = np.exp(-0.5 * r2)
             w = -k
         scale = self.amplitude * self.y_std
-        mean = self.y_mean + scale * k @ self.alpha
-        wa = w * self.alpha[None, :]  # sum_i wa_i (ts - X_i) = ts sum_i wa_i - wa X
-        grad = scale * (ts * wa.sum(axis=1)[:, None] - wa @ self.Xt) * self.inv_ls[:d]
+        k *= scale
+        mean = _rows(k, self.alpha) + self.y_mean
+        w *= self.alpha[None, :]  # sum_i w_i a_i (ts - X_i) = ts sum_i w_i a_i - (w a) X
+        grad = scale * (ts * w.sum(axis=1)[:, None] - _rows(w, self.Xt)) * self.inv_ls[:d]
         if self.constant_margin is not None:
             S = theta_u.shape[0]
             return mean, grad, np.full(S, self.constant_margin), np.zeros((S, d))
-        q = np.sum(theta_u**2, axis=1)[:, None] - 2.0 * (theta_u @ self.SVt.T) + self.sv_c[None, :]
-        ksv = np.exp(-self.gamma * np.maximum(q, 0.0))
-        margin = ksv @ self.coef + self.intercept
-        kc = ksv * self.coef[None, :]
-        gmargin = -2.0 * self.gamma * (theta_u * kc.sum(axis=1)[:, None] - kc @ self.SVt)
+        Q = _rows(theta_u, self.SVt.T)
+        Q *= 2.0
+        q = np.subtract(np.sum(theta_u**2, axis=1)[:, None], Q, out=Q)
+        q += self.sv_c[None, :]
+        np.maximum(q, 0.0, out=q)
+        q *= -self.gamma
+        ksv = np.exp(q, out=q)
+        margin = _rows(ksv, self.coef) + self.intercept
+        ksv *= self.coef[None, :]
+        gmargin = -2.0 * self.gamma * (theta_u * ksv.sum(axis=1)[:, None] - _rows(ksv, self.SVt))
         return mean, grad, margin, gmargin
+
+
+def _rows(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A @ B one row of A at a time (each row's product rounded as for that row alone)."""
+    if A.shape[0] == 1:
+        return A @ B
+    out = np.empty((A.shape[0],) + B.shape[1:])
+    for s in range(A.shape[0]):
+        out[s : s + 1] = A[s : s + 1] @ B
+    return out

@@ -20,14 +20,14 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import minimize
 from scipy.stats import qmc
 from sklearn.base import BaseEstimator, clone
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.learn.method import AdaptationMethod, QueryResult
+from btmg_oc.perf.batch_lbfgsb import minimize_batched
 from btmg_oc.perf.export import model_function
 from btmg_oc.perf.fast import BatchedSurrogate
 from btmg_oc.perf.models import FeasibilitySVM, RewardGP
@@ -67,12 +67,16 @@ LBFGS_OPTIONS = {"maxiter": 100, "ftol": 1e-7, "gtol": 1e-6}
 class Candidates:
     """Points of the unit θ box a query evaluated (all starts, all iterates): `theta_u` (N, d),
     `estimate` (N,) the capped reward estimate min(r̂ - kappa σ̂, cap) (reward units, no
-    feasibility term), `margin` (N,) the SVM decision value, `start` (N,) the start's index."""
+    feasibility term), `margin` (N,) the SVM decision value (less the margin threshold),
+    `start` (N,) the start's index (ascending: each start's points in evaluation order), and
+    `final` (one per start, or None) the index of each start's converged point (L-BFGS-B's last
+    iterate, IPOPT's solution)."""
 
     theta_u: np.ndarray
     estimate: np.ndarray
     margin: np.ndarray
     start: np.ndarray
+    final: np.ndarray | None = None
 
 
 _MU_EXPECTED = (
@@ -297,7 +301,7 @@ class PerF(AdaptationMethod):
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        for key in ("_models", "_evaluate", "_smooth", "_ipopt", "_batched"):
+        for key in ("_models", "_evaluate", "_smooth", "_ipopt", "_batched", "_threadpools"):
             state.pop(key, None)
         return state
 
@@ -383,7 +387,7 @@ class PerF(AdaptationMethod):
         starts = self._starts(v_u, n_starts, self.random_state if seed is None else seed)
         # One BLAS thread: the evaluations are small matrix products, which threads do not speed
         # up but double the CPU time of (measured), and crawl when other processes hold the cores.
-        with threadpool_limits(1, user_api="blas"):
+        with self._blas_controller().limit(limits=1, user_api="blas"):
             if optimizer == "lbfgs":
                 candidates = self._solve_lbfgs(starts, v_u)
             else:  # IPOPT reports its solution only: the starts and the solutions are the candidates
@@ -405,6 +409,13 @@ class PerF(AdaptationMethod):
             )[0]
         )
         return self._answer(theta, t0, f"perf-{self.mode}-{optimizer}", mean, bool(inside > 0), margin, surrogate)
+
+    def _blas_controller(self) -> ThreadpoolController:
+        # Found once per model: `threadpool_limits` scans the loaded libraries on every call
+        # (2 ms measured with scikit-learn and CasADi loaded, a tenth of a query).
+        if getattr(self, "_threadpools", None) is None:
+            self._threadpools = ThreadpoolController()
+        return self._threadpools
 
     def select(self, candidates: Candidates, v_u: np.ndarray) -> int:
         """Index of the answer among `candidates` (the paper's rule, over every evaluated
@@ -471,27 +482,37 @@ class PerF(AdaptationMethod):
 
     def _solve_lbfgs(self, starts: np.ndarray, v_u: np.ndarray) -> Candidates:
         """Each start its own L-BFGS-B problem (own line searches and stopping test: a start
-        stuck on the binary penalty stops alone), every evaluated point recorded."""
+        stuck on the binary penalty stops alone), all starts still running evaluated in one
+        batched call per round (`minimize_batched`), every evaluated point recorded."""
         evaluate = self._evaluator(v_u)
-        d = starts.shape[1]
         # In units of the training rewards' range, so that the tolerances mean the same for any
         # task and any mu.
         unit = 1.0 / max(self.reward_range_, 1e-12)
         paper = self.mode == "paper"
         points, estimates, margins, index = [], [], [], []
-        for i, x0 in enumerate(starts):
 
-            def objective(x: np.ndarray, i: int = i) -> tuple[float, np.ndarray]:
-                value, grad, margin, estimate = evaluate(x[None, :])
-                points.append(x.copy())
-                estimates.append(estimate[0])
-                margins.append(margin[0])
-                index.append(i)
-                penalty = self.mu_ if paper and margin[0] <= 0 else 0.0
-                return unit * (float(value[0]) + penalty), unit * grad[0]
+        def objective(X: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            value, grad, margin, estimate = evaluate(X)
+            points.append(X.copy())
+            estimates.append(estimate)
+            margins.append(margin)
+            index.append(owner)
+            penalty = np.where(margin <= 0, self.mu_, 0.0) if paper else 0.0
+            return unit * (value + penalty), unit * grad
 
-            minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * d, options=LBFGS_OPTIONS)
-        return Candidates(np.clip(np.array(points), 0.0, 1.0), np.array(estimates), np.array(margins), np.array(index))
+        result = minimize_batched(objective, starts, 0.0, 1.0, **LBFGS_OPTIONS)
+        index = np.concatenate(index)
+        # Start by start, each in its own evaluation order (a stable sort of the rounds).
+        order = np.argsort(index, kind="stable")
+        start = index[order]
+        first = np.searchsorted(start, np.arange(len(starts)))
+        return Candidates(
+            np.clip(np.concatenate(points)[order], 0.0, 1.0),
+            np.concatenate(estimates)[order],
+            np.concatenate(margins)[order],
+            start,
+            first + result.final_index,
+        )
 
     def _solve_ipopt(self, x0: np.ndarray, v_u: np.ndarray) -> np.ndarray:
         if self._ipopt is None:
