@@ -332,6 +332,25 @@ def cmd_fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ipopt_options(pairs: Sequence[str]) -> dict[str, object]:
+    """`name=value` pairs of IPOPT options: integers, then numbers, else strings."""
+    out: dict[str, object] = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        name, value = name.strip(), value.strip()
+        if not sep or not name or not value:
+            raise BtmgError(f"--ipopt-option: expected name=value (an IPOPT option, e.g. tol=1e-6), got {pair!r}")
+        for kind in (int, float):
+            try:
+                out[name] = kind(value)
+                break
+            except ValueError:
+                continue
+        else:
+            out[name] = value
+    return out
+
+
 def cmd_query(args: argparse.Namespace) -> int:
     from btmg_oc.perf.methods import load_methods
     from btmg_oc.tasks import check_record_path
@@ -355,6 +374,10 @@ def cmd_query(args: argparse.Namespace) -> int:
         )
     v = np.array([given[n] for n in names])
     kwargs = {"optimizer": args.optimizer} if args.optimizer else {}
+    if args.ipopt_option:
+        if (args.optimizer or getattr(model, "optimizer", None)) != "ipopt":
+            raise BtmgError("--ipopt-option: only with --optimizer ipopt")
+        kwargs["ipopt_options"] = _ipopt_options(args.ipopt_option)
     q = model.query(v, **kwargs)
     from btmg_oc.tasks import get_task
 
@@ -588,7 +611,18 @@ def _add_query(sub) -> None:
     query.add_argument("model", help="a file written by `btmg-oc fit`")
     query.add_argument("--variation", nargs="+", required=True, metavar="NAME=VALUE")
     query.add_argument("--method", choices=METHOD_NAMES, default="perf")
-    query.add_argument("--optimizer", choices=("lbfgs", "ipopt"), help="for perf methods")
+    query.add_argument(
+        "--optimizer",
+        choices=("lbfgs", "ipopt"),
+        help="for perf methods; ipopt in paper mode maximises the capped reward estimate subject to the SVM margin "
+        "(the binary penalty's smooth form); the answer's label says what was solved",
+    )
+    query.add_argument(
+        "--ipopt-option",
+        action="append",
+        metavar="NAME=VALUE",
+        help="an IPOPT option for --optimizer ipopt (repeatable), e.g. tol=1e-6 or hessian_approximation=exact",
+    )
     query.add_argument("--simulate", action="store_true", help="also simulate θ̂ and print the metrics")
     query.add_argument("--record", metavar="FILE.html", help="simulate and write a Meshcat recording")
     query.add_argument("--seed", type=SEED, default=0)

@@ -195,15 +195,16 @@ def test_an_optimum_outside_the_box_is_answered_on_its_bound(perf_outside, monke
 
         monkeypatch.setattr(perf_module, "minimize_batched", recording_minimize)
     else:
-        model._solve_ipopt(np.full(2, 0.5), np.full(2, 0.5))  # builds the solver
-        solver = model._ipopt
+        model._solve_ipopt(np.full((1, 2), 0.5), np.full(2, 0.5))  # builds the solver
+        solver = model._ipopt.solver
 
         def recording_solver(**kwargs):
             sol = solver(**kwargs)
             raw.append(np.asarray(sol["x"]).reshape(1, -1))
             return sol
 
-        monkeypatch.setattr(model, "_ipopt", recording_solver)
+        monkeypatch.setattr(model._ipopt, "solver", recording_solver)
+        monkeypatch.setattr(model._ipopt.solver, "stats", solver.stats, raising=False)
     for v in ([0.2, 0.3], [0.8, 0.6]):
         raw.clear()
         q = model.query(v, optimizer=optimizer)
@@ -400,3 +401,71 @@ def test_dataset_subset_and_from_table():
             data.variation_bounds,
             data.theta_bounds,
         )
+
+
+def test_casadi_function_matches_the_predictions(perf_kernel):
+    perf = perf_kernel
+    rng = np.random.default_rng(5)
+    lo, hi = perf.theta_bounds_[:, 0], perf.theta_bounds_[:, 1]
+    theta = lo + rng.random((8, 2)) * (hi - lo)
+    v = perf.variation_bounds_[:, 0] + rng.random(2) * np.ptp(perf.variation_bounds_, axis=1)
+    mean, std = perf.predict_reward(theta, v, return_std=True)
+    margin = perf.margin(theta, v)
+    free = perf.casadi_function(with_std=True)  # theta and v as inputs, task units
+    fixed = perf.casadi_function(v)  # v fixed
+    assert free.name_in() == ["theta", "v"] and free.name_out() == ["reward", "std", "margin"]
+    assert fixed.name_in() == ["theta"] and fixed.name_out() == ["reward", "margin"]
+    for i, th in enumerate(theta):
+        r, s, m = (float(x) for x in free(th, v))
+        r2, m2 = (float(x) for x in fixed(th))
+        assert r == pytest.approx(mean[i], rel=1e-9, abs=1e-9) and r2 == pytest.approx(mean[i], rel=1e-9, abs=1e-9)
+        assert s == pytest.approx(std[i], rel=1e-9, abs=1e-9)
+        assert m == pytest.approx(margin[i], rel=1e-9, abs=1e-9) and m2 == pytest.approx(margin[i], rel=1e-9, abs=1e-9)
+    # Exact derivatives, in the task's units: against the batched NumPy gradients on the
+    # unit box (d/dθ = d/dθ_u / span).
+    x = ca.MX.sym("x", 2)
+    reward, mg = fixed(x)
+    J = ca.Function("J", [x], [ca.gradient(reward, x), ca.gradient(mg, x)])
+    fast = perf._batched
+    fast.prepare(perf._variation_unit(v))
+    mean_u, gmean_u, _, gmargin_u = fast(perf._theta_unit(theta))
+    span = hi - lo
+    for i, th in enumerate(theta):
+        gr, gm = (np.asarray(a).ravel() for a in J(th))
+        np.testing.assert_allclose(gr, gmean_u[i] / span, rtol=1e-8, atol=1e-8)
+        np.testing.assert_allclose(gm, gmargin_u[i] / span, rtol=1e-8, atol=1e-8)
+    with pytest.raises(BtmgError, match="variation"):
+        perf.casadi_function(v=[0.1, 0.2, 0.3])
+
+
+def test_ipopt_honours_the_mode_and_says_what_it_solved(perf, data):
+    v = np.array([0.35, 0.55])
+    paper = PerF(reward_model=FAST_GP, optimizer="ipopt").fit_like(perf)
+    smooth = PerF(reward_model=FAST_GP, optimizer="ipopt", mode="smooth").fit_like(perf)
+    constrained = PerF(reward_model=FAST_GP, optimizer="ipopt", mode="smooth", constraint=True).fit_like(perf)
+    qp, qs, qc = paper.query(v), smooth.query(v), constrained.query(v)
+    assert qp.method == "perf-paper-ipopt-constrained" and paper._ipopt.with_margin
+    assert qs.method == "perf-smooth-ipopt" and not smooth._ipopt.with_margin
+    assert qc.method == "perf-smooth-ipopt-constrained" and constrained._ipopt.with_margin
+    # Paper mode solves max capped r̂ s.t. margin >= threshold: its answer is predicted
+    # feasible and no worse (capped estimate) than L-BFGS's paper answer, up to IPOPT's tolerance.
+    lbfgs = perf.query(v)
+    assert qp.predicted_feasible and qp.margin >= paper.margin_threshold - 1e-6
+    assert min(qp.predicted_reward, perf.cap_) >= min(lbfgs.predicted_reward, perf.cap_) - 0.01 * np.ptp(data.reward)
+    # The problem is built once and reused across queries (and rebuilt for other options).
+    solver = paper._ipopt
+    paper.query([0.6, 0.2])
+    assert paper._ipopt is solver
+    paper.query(v, ipopt_options={"max_iter": 3})
+    assert paper._ipopt is not solver and paper._ipopt.options["max_iter"] == 3
+    assert all(s["iter_count"] <= 3 for s in paper._ipopt.stats)
+
+
+def test_ipopt_options_are_checked(perf):
+    with pytest.raises(BtmgError, match="ipopt_options: expected a dict"):
+        PerF(reward_model=FAST_GP, optimizer="ipopt", ipopt_options={"tol": [1]}).fit_like(perf)
+    model = PerF(reward_model=FAST_GP, optimizer="ipopt").fit_like(perf)
+    with pytest.raises(BtmgError, match="No such IPOPT option: no_such_option"):
+        model.query([0.5, 0.5], ipopt_options={"no_such_option": 1})
+    with pytest.raises(BtmgError, match="only for the IPOPT query"):
+        perf.query([0.5, 0.5], ipopt_options={"tol": 1e-6})

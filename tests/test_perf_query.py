@@ -367,3 +367,43 @@ def test_a_margin_threshold_keeps_the_answer_inside_the_predicted_feasible_regio
 def test_bad_margin_threshold(perf, value):
     with pytest.raises(BtmgError, match="margin_threshold: expected a finite number"):
         PerF(reward_model=FAST_GP, margin_threshold=value).fit_like(perf)
+
+
+@pytest.fixture(scope="module")
+def obstacle_model_file(tmp_path_factory):
+    """PerF and the baselines on a slice of the shipped obstacle campaign (6 variations x 30
+    trials), saved as `btmg-oc fit` saves them."""
+    from btmg_oc.learn import Dataset
+    from btmg_oc.perf.methods import fit_methods
+    from btmg_oc.perf.persistence import save_model
+    from btmg_oc.study.demo import shipped_dataset_path
+
+    data = Dataset.load(shipped_dataset_path("obstacle"))
+    table = data.table
+    train = data.subset(
+        table["variation_index"].isin(sorted(table["variation_index"].unique())[:6]) & (table["trial_index"] < 30)
+    )
+    return save_model(fit_methods(train, ("perf", "perf-smooth", "nn")), tmp_path_factory.mktemp("m") / "m.model")
+
+
+def test_cli_query_ipopt_labels_and_options(obstacle_model_file, capsys):
+    from btmg_oc.cli import main
+    from btmg_oc.perf.methods import load_methods
+
+    perf = load_methods(obstacle_model_file).get("perf")
+    names, bounds = perf.variation_names_, perf.variation_bounds_
+    variation = ["--variation", *(f"{n}={b.mean():g}" for n, b in zip(names, bounds))]
+    assert (
+        main(["query", str(obstacle_model_file), *variation, "--optimizer", "ipopt", "--ipopt-option", "max_iter=20"])
+        == 0
+    )
+    assert capsys.readouterr().out.startswith("perf-paper-ipopt-constrained: theta for")
+    assert main(["query", str(obstacle_model_file), "--method", "perf-smooth", *variation, "--optimizer", "ipopt"]) == 0
+    assert capsys.readouterr().out.startswith("perf-smooth-ipopt: theta for")
+    assert main(["query", str(obstacle_model_file), *variation, "--ipopt-option", "tol=1e-6"]) == 2
+    assert "--ipopt-option: only with --optimizer ipopt" in capsys.readouterr().err
+    assert main(["query", str(obstacle_model_file), *variation, "--optimizer", "ipopt", "--ipopt-option", "tol"]) == 2
+    assert "--ipopt-option: expected name=value" in capsys.readouterr().err
+    code = main(["query", str(obstacle_model_file), *variation, "--optimizer", "ipopt", "--ipopt-option", "no_such=1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "No such IPOPT option: no_such" in err and "Traceback" not in err

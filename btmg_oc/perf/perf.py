@@ -30,6 +30,7 @@ from btmg_oc.learn.method import AdaptationMethod, QueryResult
 from btmg_oc.perf.batch_lbfgsb import minimize_batched
 from btmg_oc.perf.export import model_function
 from btmg_oc.perf.fast import BatchedSurrogate
+from btmg_oc.perf.ipopt_query import IpoptQuery
 from btmg_oc.perf.models import FeasibilitySVM, RewardGP
 from btmg_oc.validation import check_choice
 
@@ -57,6 +58,7 @@ QUERY_SETTINGS = (
     "constraint",
     "optimizer",
     "n_starts",
+    "ipopt_options",
 )
 # L-BFGS-B per start: its iteration limit and tolerances (on the objective in units of the
 # training rewards' range, so that they mean the same for any task and any mu).
@@ -148,6 +150,22 @@ def surrogate_value(estimate, f, mu: float):
     return estimate - (1.0 - f) * mu
 
 
+def check_ipopt_options(options: object) -> None:
+    """`options` is a dict of IPOPT option names to numbers or strings, else `BtmgError`
+    (whether IPOPT knows them is checked when the NLP is built)."""
+    if not (
+        isinstance(options, dict)
+        and all(
+            isinstance(k, str) and isinstance(v, (str, int, float)) and not isinstance(v, bool)
+            for k, v in options.items()
+        )
+    ):
+        raise BtmgError(
+            "ipopt_options: expected a dict of IPOPT option names to numbers or strings "
+            f"(e.g. {{'tol': 1e-6}}), got {options!r}"
+        )
+
+
 class PerF(AdaptationMethod):
     """The PerF model (an `AdaptationMethod`: settings here, `fit(dataset)`, learned state in `*_`).
 
@@ -169,10 +187,13 @@ class PerF(AdaptationMethod):
         the IPOPT constraint, the choice among candidates) it uses the margin less this
         threshold: the answers stay that far inside the predicted-feasible region instead of
         on its boundary, where the SVM errs.
-    constraint: with IPOPT, also require margin >= margin_threshold.
+    constraint: with IPOPT in smooth mode, also require margin >= margin_threshold (paper mode
+        always does: see `_solve_ipopt`).
     optimizer: "lbfgs" or "ipopt"; n_starts: starts per query (plus the θ* of the nearest
         training variations); reward_model / feasibility_model: the estimators (default
-        `RewardGP()` and `FeasibilitySVM()`); random_state: seeds fits and start points.
+        `RewardGP()` and `FeasibilitySVM()`); random_state: seeds fits and start points;
+    ipopt_options: IPOPT options (name -> value, IPOPT's own names) over
+        `btmg_oc.perf.ipopt_query.IPOPT_DEFAULTS` for the IPOPT query.
     """
 
     def __init__(
@@ -190,6 +211,7 @@ class PerF(AdaptationMethod):
         reward_cap: float | str | None = "observed",
         kappa_select: float = 0.0,
         margin_threshold: float = 1.0,
+        ipopt_options: dict | None = None,
     ) -> None:
         self.mu = mu
         self.mode = mode
@@ -204,6 +226,7 @@ class PerF(AdaptationMethod):
         self.reward_cap = reward_cap
         self.kappa_select = kappa_select
         self.margin_threshold = margin_threshold
+        self.ipopt_options = ipopt_options
 
     # -- fitting -----------------------------------------------------------------------
     def fit(self, dataset: Dataset) -> PerF:
@@ -238,6 +261,8 @@ class PerF(AdaptationMethod):
                 "margin_threshold: expected a finite number (SVM decision units; 0 = the SVM's boundary), "
                 f"got {threshold!r}"
             )
+        if self.ipopt_options is not None:
+            check_ipopt_options(self.ipopt_options)
         for name in ("kappa", "kappa_select"):
             value = getattr(self, name)
             if not (finite_number(value) and value >= 0):
@@ -291,9 +316,11 @@ class PerF(AdaptationMethod):
         # gradient almost everywhere); the penalty is added to the value at evaluation.
         core = smooth if self.mode == "smooth" else estimate
         self._models = F
-        self._evaluate = ca.Function("evaluate", [th, v], [-core, -ca.gradient(core, th), margin, estimate])
+        self._evaluate = ca.Function(
+            "evaluate", [th, v], [-core, -ca.gradient(core, th), margin, estimate, ca.gradient(margin, th)]
+        )
         self._smooth = ca.Function("smooth", [th, v], [smooth, margin])
-        self._ipopt = None
+        self._ipopt = None  # the IPOPT query's NLP, built at its first use
         try:
             self._batched = BatchedSurrogate(self.reward_model_, self.feasibility_model_, d_th)
         except ValueError:  # a kernel without a NumPy expansion: the CasADi path serves
@@ -306,6 +333,7 @@ class PerF(AdaptationMethod):
         return state
 
     def __setstate__(self, state):
+        state.setdefault("ipopt_options", None)  # saved before it existed
         self.__dict__.update(state)
         if hasattr(self, "reward_model_"):
             if not hasattr(self, "reward_max_"):
@@ -367,6 +395,39 @@ class PerF(AdaptationMethod):
         """The surrogate from the capped reward estimate and the SVM margin (less the threshold)."""
         return surrogate_value(estimate, feasibility(margin, self.mode, self.tau), self.mu_)
 
+    def casadi_function(self, v=None, with_std: bool = False) -> ca.Function:
+        """The fitted surrogate's parts as a CasADi function, for an NLP of your own.
+
+        Inputs: "theta" (d_θ,) in the task's own units (the names and order of
+        `theta_names_`; the scaling to the unit box the models saw is inside), and "v"
+        (d_v,) in the task's units where `v` is None; else v is fixed at `v` (a parameter of
+        the function, not an input). Outputs: "reward" (the GP's mean reward, reward units),
+        "std" (its standard deviation, reward units; only `with_std`: O(n^2) per evaluation,
+        about 3 ms on 2400 points) and "margin" (the SVM's decision value; PerF counts θ
+        predicted feasible where margin > `margin_threshold`). Derivatives of any order are
+        exact (CasADi's algorithmic differentiation through the kernel expansions). The
+        values equal `predict_reward`, `predict_reward(return_std=True)` and `margin` to 1e-9
+        (relative), as tests/test_perf.py checks."""
+        self._check_fitted()
+        d_th, d_v = len(self.theta_names_), len(self.variation_names_)
+        F = model_function(self.reward_model_, self.feasibility_model_, d_th + d_v, with_std=with_std)
+        theta = ca.MX.sym("theta", d_th)
+        lo, span = self.theta_bounds_[:, 0], np.ptp(self.theta_bounds_, axis=1)
+        theta_u = (theta - ca.DM(lo)) / ca.DM(span)
+        inputs, names = [theta], ["theta"]
+        if v is None:
+            v_sym = ca.MX.sym("v", d_v)
+            vlo, vspan = self.variation_bounds_[:, 0], np.ptp(self.variation_bounds_, axis=1)
+            v_u = (v_sym - ca.DM(vlo)) / ca.DM(vspan)
+            inputs, names = [theta, v_sym], ["theta", "v"]
+        else:
+            v_u = ca.DM(self._variation_unit(self._check_variation(v)))
+        mean, std, margin = F(ca.vertcat(theta_u, v_u))
+        outputs, out_names = (
+            ([mean, std, margin], ["reward", "std", "margin"]) if with_std else ([mean, margin], ["reward", "margin"])
+        )
+        return ca.Function("perf_surrogate", inputs, outputs, names, out_names)
+
     # -- queries -----------------------------------------------------------------------
     def _starts(self, v_u: np.ndarray, n_starts: int, seed: int) -> np.ndarray:
         d = len(self.theta_names_)
@@ -375,13 +436,23 @@ class PerF(AdaptationMethod):
         return np.vstack([self.train_theta_star_[nearest], starts])
 
     def query(
-        self, v, optimizer: str | None = None, n_starts: int | None = None, seed: int | None = None
+        self,
+        v,
+        optimizer: str | None = None,
+        n_starts: int | None = None,
+        seed: int | None = None,
+        ipopt_options: dict | None = None,
     ) -> QueryResult:
         """θ̂ for variation v: each start optimises the surrogate over the θ box on its own,
-        then `select` picks among every point evaluated on the way."""
+        then `select` picks among every point evaluated on the way. `ipopt_options` (IPOPT
+        only) go over the model's own `ipopt_options` for this query."""
         t0 = time.perf_counter()
         v = self._check_variation(v)
         optimizer = check_choice(optimizer or self.optimizer, OPTIMIZERS, "optimizer")
+        if ipopt_options is not None:
+            if optimizer != "ipopt":
+                raise BtmgError("ipopt_options: only for the IPOPT query (optimizer='ipopt')")
+            check_ipopt_options(ipopt_options)
         n_starts = int(n_starts or self.n_starts)
         v_u = self._variation_unit(v)
         starts = self._starts(v_u, n_starts, self.random_state if seed is None else seed)
@@ -391,9 +462,11 @@ class PerF(AdaptationMethod):
             if optimizer == "lbfgs":
                 candidates = self._solve_lbfgs(starts, v_u)
             else:  # IPOPT reports its solution only: the starts and the solutions are the candidates
-                points = np.vstack([starts, [self._solve_ipopt(x0, v_u) for x0 in starts]])
+                n = len(starts)
+                solutions = self._solve_ipopt(starts, v_u, ipopt_options)
+                points = np.stack([starts, solutions], axis=1).reshape(2 * n, -1)
                 _, _, margin, estimate = self._evaluator(v_u)(points)
-                candidates = Candidates(points, estimate, margin, np.tile(np.arange(len(starts)), 2))
+                candidates = Candidates(points, estimate, margin, np.repeat(np.arange(n), 2), 2 * np.arange(n) + 1)
             best = self.select(candidates, v_u)
         theta = self._theta_from_unit(candidates.theta_u[best])
         X = self._scale(theta, v)
@@ -408,7 +481,18 @@ class PerF(AdaptationMethod):
                 reward_estimate(np.array([mean]), np.array([std]), self.kappa, self.cap_), np.array([inside])
             )[0]
         )
-        return self._answer(theta, t0, f"perf-{self.mode}-{optimizer}", mean, bool(inside > 0), margin, surrogate)
+        return self._answer(theta, t0, self.query_label(optimizer), mean, bool(inside > 0), margin, surrogate)
+
+    def query_label(self, optimizer: str | None = None) -> str:
+        """What a query solves, as its answers' `method`: "perf-<mode>-lbfgs", or for IPOPT
+        "perf-smooth-ipopt" (the smooth surrogate), "perf-smooth-ipopt-constrained" (and the
+        margin constraint) or "perf-paper-ipopt-constrained" (paper mode: the capped reward
+        estimate subject to the margin constraint, the binary penalty's smooth form)."""
+        optimizer = check_choice(optimizer or self.optimizer, OPTIMIZERS, "optimizer")
+        if optimizer == "lbfgs":
+            return f"perf-{self.mode}-lbfgs"
+        constrained = self.mode == "paper" or self.constraint
+        return f"perf-{self.mode}-ipopt" + ("-constrained" if constrained else "")
 
     def _blas_controller(self) -> ThreadpoolController:
         # Found once per model: `threadpool_limits` scans the loaded libraries on every call
@@ -447,11 +531,12 @@ class PerF(AdaptationMethod):
         lcb = score[top] - self.kappa_select * std
         return int(top[np.lexsort((candidates.margin[top], lcb))[-1]])
 
-    def _evaluator(self, v_u: np.ndarray):
+    def _evaluator(self, v_u: np.ndarray, margin_gradient: bool = False):
         """For v (unit box): θ_u (S, d) -> (objective to minimise (S,) without the paper
         mode's binary penalty, its θ-gradient (S, d), margin (S,), capped reward estimate
-        (S,)); by `BatchedSurrogate` or, with kappa > 0 (the GP's σ̂ is part of the
-        objective) or a kernel it cannot expand, the CasADi function."""
+        (S,)[, the margin's θ-gradient (S, d) with `margin_gradient`]); by
+        `BatchedSurrogate` or, with kappa > 0 (the GP's σ̂ is part of the objective) or a
+        kernel it cannot expand, the CasADi function."""
         if self.kappa == 0 and self._batched is not None:
             fast = self._batched
             fast.prepare(v_u)
@@ -467,8 +552,10 @@ class PerF(AdaptationMethod):
                     f = feasibility(margin, "smooth", self.tau)
                     value = surrogate_value(mean, f, self.mu_)
                     grad = gmean + (self.mu_ / self.tau) * (f * (1.0 - f))[:, None] * gmargin
-                    return -value, -grad, margin, mean
-                return -mean, -gmean, margin, mean
+                    out = -value, -grad, margin, mean
+                else:
+                    out = -mean, -gmean, margin, mean
+                return (*out, gmargin) if margin_gradient else out
 
             return evaluate
         F = self._evaluate
@@ -476,7 +563,8 @@ class PerF(AdaptationMethod):
         def evaluate(X: np.ndarray):
             out = [F(x, v_u) for x in X]
             value, margin, estimate = (np.array([float(o[i]) for o in out]) for i in (0, 2, 3))
-            return value, np.array([np.asarray(o[1]).ravel() for o in out]), margin, estimate
+            grad, gmargin = (np.array([np.asarray(o[i]).ravel() for o in out]) for i in (1, 4))
+            return (value, grad, margin, estimate, gmargin) if margin_gradient else (value, grad, margin, estimate)
 
         return evaluate
 
@@ -514,16 +602,22 @@ class PerF(AdaptationMethod):
             first + result.final_index,
         )
 
-    def _solve_ipopt(self, x0: np.ndarray, v_u: np.ndarray) -> np.ndarray:
-        if self._ipopt is None:
-            d_th, d_v = len(self.theta_names_), len(self.variation_names_)
-            th, v = ca.MX.sym("theta_u", d_th), ca.MX.sym("v_u", d_v)
-            smooth, margin = self._smooth(th, v)
-            nlp = {"x": th, "p": v, "f": -smooth}
-            if self.constraint:
-                nlp["g"] = margin
-            opts = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 60, "tol": 1e-6}}
-            self._ipopt = ca.nlpsol("perf_query", "ipopt", nlp, opts)
-        kwargs = {"lbg": 0.0, "ubg": np.inf} if self.constraint else {}
-        sol = self._ipopt(x0=x0, p=v_u, lbx=0.0, ubx=1.0, **kwargs)
-        return np.clip(np.asarray(sol["x"]).ravel(), 0.0, 1.0)
+    def _solve_ipopt(self, starts: np.ndarray, v_u: np.ndarray, options: dict | None = None) -> np.ndarray:
+        """IPOPT from each start (`IpoptQuery`: one NLP per model, built at the first IPOPT
+        query and reused). Smooth mode: the smooth surrogate (with `constraint`, subject to
+        margin >= 0 too). Paper mode: its binary penalty has no gradient, so IPOPT maximises the
+        capped reward estimate subject to margin >= 0 (margins less the threshold), which is
+        the paper surrogate's maximum for any penalty larger than the estimate's range over the
+        box; `select` then applies the paper rule to the starts and solutions."""
+        options = {**(self.ipopt_options or {}), **(options or {})}
+        if self._ipopt is None or self._ipopt.requested != options:
+            with_margin = self.mode == "paper" or bool(self.constraint)
+            self._ipopt = IpoptQuery(len(self.theta_names_), with_margin, options)
+        evaluate = self._evaluator(v_u, margin_gradient=True)
+        unit = 1.0 / max(self.reward_range_, 1e-12)
+
+        def scaled(X: np.ndarray):
+            value, grad, margin, _, gmargin = evaluate(X)
+            return unit * value, unit * grad, margin, gmargin
+
+        return self._ipopt.solve(scaled, starts)
