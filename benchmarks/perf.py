@@ -14,18 +14,25 @@ latency per optimiser.
    campaign can be measured. Sizes are whole variations: 5, 9, 20, 40 variations = 600,
    1080, 2400, 4800 points; the accuracy is measured on 5 other variations.
 3. `fit_methods` for every method on the real campaign (PerF's two modes share one fit).
-4. Query latency (median over test variations) per mode and optimiser: obstacle, the default
-   PerF on the real campaign (budget 50 ms); push-shaped, a synthetic campaign with θ 4-D,
-   v 4-D, 20 variations x 120 = 2400 points (budget 200 ms).
+4. Query latency (median over test variations) per mode and optimiser, and with the GP's
+   standard deviation in the smooth surrogate (kappa = 1): obstacle, the default PerF on the
+   real campaign, each row beside the former path on the same variations in the same run
+   (L-BFGS: one `minimize` per start; IPOPT: a CasADi graph with exact Hessians; σ̂: the
+   CasADi function a point at a time), with the speed-up and whether the answers are the
+   same (budgets: L-BFGS 20 ms, IPOPT 50 ms, with σ̂ 100 ms); push-shaped, a synthetic
+   campaign with θ 4-D, v 4-D, 20 variations x 120 = 2400 points (budget 200 ms).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pandas as pd
+from scipy.optimize import minimize
 from scipy.stats import qmc
 from sklearn.metrics import balanced_accuracy_score, r2_score
 
@@ -33,6 +40,7 @@ from benchmarks.harness import Figure, samples_figure
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.perf import PerF, RewardGP
 from btmg_oc.perf.methods import CAMPAIGN_METHODS, fit_methods
+from btmg_oc.perf.perf import LBFGS_OPTIONS, Candidates
 
 PER_VARIATION = 120
 CAMPAIGN = Path(__file__).resolve().parents[1] / "problems" / "obstacle" / "datasets" / "campaign_20x120_seed0.parquet"
@@ -233,19 +241,132 @@ def fit_methods_figure(data: Dataset) -> Figure:
     return Figure("perf", f"real obstacle campaign: fit_methods, {', '.join(names)}", wall, wall, wall, "s", 1, parts)
 
 
-def query_figures(model: PerF, label: str, budget_ms: int, n_tests: int, seed: int) -> list[Figure]:
+def former_lbfgs(model: PerF, starts: np.ndarray, v_u: np.ndarray) -> Candidates:
+    """The query's L-BFGS-B before the starts were batched: `scipy.optimize.minimize` on each
+    start alone, one row per evaluation (the reference the batched query equals bit for bit)."""
+    evaluate, d = model._evaluator(v_u), starts.shape[1]
+    unit = 1.0 / max(model.reward_range_, 1e-12)
+    points, estimates, margins, index = [], [], [], []
+    for i, x0 in enumerate(starts):
+
+        def objective(x, i=i):
+            value, grad, margin, estimate = evaluate(x[None, :])
+            points.append(x.copy())
+            estimates.append(estimate[0])
+            margins.append(margin[0])
+            index.append(i)
+            penalty = model.mu_ if model.mode == "paper" and margin[0] <= 0 else 0.0
+            return unit * (float(value[0]) + penalty), unit * grad[0]
+
+        minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * d, options=LBFGS_OPTIONS)
+    return Candidates(np.clip(np.array(points), 0.0, 1.0), np.array(estimates), np.array(margins), np.array(index))
+
+
+def former_ipopt(model: PerF) -> Callable:
+    """The IPOPT query before: a CasADi graph over the training points (exact Hessian, v a
+    parameter, 60 iterations at most), always the smooth surrogate; (starts, v_u) -> solutions."""
+    d_th, d_v = len(model.theta_names_), len(model.variation_names_)
+    th, v = ca.MX.sym("theta_u", d_th), ca.MX.sym("v_u", d_v)
+    smooth, _ = model._smooth(th, v)
+    opts = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 60, "tol": 1e-6}}
+    solver = ca.nlpsol("former_query", "ipopt", {"x": th, "p": v, "f": -smooth}, opts)
+
+    def solve(starts: np.ndarray, v_u: np.ndarray) -> np.ndarray:
+        return np.array(
+            [np.clip(np.asarray(solver(x0=x0, p=v_u, lbx=0.0, ubx=1.0)["x"]).ravel(), 0, 1) for x0 in starts]
+        )
+
+    return solve
+
+
+def former_std_evaluator(model: PerF) -> Callable:
+    """The query's evaluator with the GP's σ̂ before: the CasADi function, one point at a time
+    (the standard deviation by the explicit inverse of the Cholesky factor in the graph)."""
+
+    def evaluator(v_u: np.ndarray, margin_gradient: bool = False):
+        real = model._batched
+        model._batched = None  # the evaluator is chosen when it is made
+        try:
+            return PerF._evaluator(model, v_u, margin_gradient)
+        finally:
+            model._batched = real
+
+    return evaluator
+
+
+def _paired(model: PerF, tests: np.ndarray, former: Callable[[PerF, np.ndarray], np.ndarray]) -> tuple:
+    """(new ms, former ms, max |θ_new - θ_former|) over the tests, each variation timed new then
+    former, side by side."""
+    new, old, worst = [], [], 0.0
+    for v in tests:
+        q = model.query(v)
+        t0 = time.perf_counter()
+        theta = former(model, v)
+        old.append(1e3 * (time.perf_counter() - t0))
+        new.append(1e3 * q.wall_time)
+        worst = max(worst, float(np.abs(theta - q.theta).max()))
+    return np.array(new), np.array(old), worst
+
+
+def _former_query(model: PerF, v: np.ndarray, solve: str) -> np.ndarray:
+    """θ̂ by the former query path `solve` ("lbfgs", "ipopt" or "std"), the rest as today."""
+    original = {k: getattr(model, k) for k in ("_solve_lbfgs", "_solve_ipopt", "_evaluator") if k in vars(model)}
+    try:
+        if solve == "lbfgs":
+            model._solve_lbfgs = lambda starts, v_u: former_lbfgs(model, starts, v_u)
+        elif solve == "ipopt":
+            if not hasattr(model, "_former_ipopt"):
+                model._former_ipopt = former_ipopt(model)
+            model._solve_ipopt = lambda starts, v_u, options=None: model._former_ipopt(starts, v_u)
+        else:
+            model._evaluator = former_std_evaluator(model)
+        return model.query(v).theta
+    finally:
+        for k in ("_solve_lbfgs", "_solve_ipopt", "_evaluator"):
+            model.__dict__.pop(k, None)
+        model.__dict__.update(original)
+
+
+def query_figures(
+    model: PerF, label: str, budget_ms: int, n_tests: int, seed: int, former: bool = True
+) -> list[Figure]:
+    """Query time per mode and optimiser (and with the GP's σ̂ in the smooth surrogate,
+    kappa = 1), each beside the former path on the same variations (`former`)."""
     tests = qmc.LatinHypercube(d=len(model.variation_names_), seed=seed).random(n_tests)
     tests = model.variation_bounds_[:, 0] + tests * np.ptp(model.variation_bounds_, axis=1)
+    cases = (
+        ("paper", "lbfgs", 0.0, "lbfgs", tests, 20),
+        ("smooth", "lbfgs", 0.0, "lbfgs", tests, 20),
+        ("smooth", "ipopt", 0.0, "ipopt", tests[: max(2, len(tests) // 3)], 50),
+        ("paper", "ipopt", 0.0, None, tests[: max(2, len(tests) // 3)], 50),
+        ("smooth", "lbfgs", 1.0, "std", tests[: max(2, len(tests) // 6)], 100),
+    )
     out = []
-    for mode, optimizer in (("paper", "lbfgs"), ("smooth", "lbfgs"), ("smooth", "ipopt")):
-        # IPOPT always optimises the smooth surrogate; at about 1-2 s a query on the real
-        # campaign it is timed on half the test variations.
-        m = PerF(**{**model.get_params(deep=False), "mode": mode, "optimizer": optimizer}).fit_like(model)
-        runs = tests if optimizer == "lbfgs" else tests[: max(1, len(tests) // 2)]
-        m.query(runs[0])
-        times = np.array([m.query(v).wall_time for v in runs]) * 1e3
+    for mode, optimizer, kappa, former_path, runs, budget in cases:
+        m = PerF(**{**model.get_params(deep=False), "mode": mode, "optimizer": optimizer, "kappa": kappa}).fit_like(
+            model
+        )
+        m.query(runs[0])  # builds what a query builds once (the IPOPT problem, σ̂'s cached factor)
+        what = f"query {m.query_label()}" + (f", LCB kappa={kappa:g}" if kappa else "") + f", {label}"
+        if not (former and former_path):
+            times = np.array([m.query(v).wall_time for v in runs]) * 1e3
+            out.append(samples_figure("perf", what, times, "ms", f"budget {budget if former else budget_ms} ms"))
+            continue
+        # The former σ̂ path costs seconds a query: one variation.
+        paired = runs[:1] if former_path == "std" else runs
+        new, old, worst = _paired(m, paired, lambda mm, v, path=former_path: _former_query(mm, v, path))
+        if len(runs) > len(paired):
+            new = np.concatenate([new, [1e3 * m.query(v).wall_time for v in runs[len(paired) :]]])
+        same = "same answers" if worst == 0 else f"max |dθ| vs former {worst:.2g}"
         out.append(
-            samples_figure("perf", f"query {mode} / {optimizer}, {label}", times, "ms", f"budget {budget_ms} ms")
+            samples_figure(
+                "perf",
+                what,
+                new,
+                "ms",
+                f"budget {budget} ms; former path {np.median(old):.1f} ms on {len(old)} of these variations "
+                f"(x{np.median(old) / np.median(new[: len(old)]):.1f}); {same}",
+            )
         )
     return out
 
@@ -257,5 +378,7 @@ def figures(quick: bool = False) -> list[Figure]:
     n_tests = 6 if quick else 30
     out += query_figures(default_model, f"obstacle (real campaign, {len(data.table)} points)", 50, n_tests, seed=7)
     push = PerF().fit(campaign(20, seed=1, d_theta=4, d_v=4, name="synthetic-push-shape"))
-    out += query_figures(push, f"push-shaped (synthetic, θ 4-D, v 4-D, {push.n_train_} points)", 200, n_tests, seed=8)
+    out += query_figures(
+        push, f"push-shaped (synthetic, θ 4-D, v 4-D, {push.n_train_} points)", 200, n_tests, seed=8, former=False
+    )
     return out

@@ -46,19 +46,24 @@ THRESHOLDS = (0.0,)  # SVM margin thresholds (`PerF(margin_threshold=...)`)
 REFERENCES = ("nn (nearest training θ*)", "own θ* (held-out campaign)")
 
 
-def settings_grid(mus=MUS, guards=GUARDS, modes=MODES, thresholds=THRESHOLDS) -> dict[str, dict]:
-    """label -> PerF query settings, for every (mode, mu, guard, margin threshold)."""
+def settings_grid(mus=MUS, guards=GUARDS, modes=MODES, thresholds=THRESHOLDS, kappas=(0.0,)) -> dict[str, dict]:
+    """label -> PerF query settings, for every (mode, mu, guard, margin threshold, kappa: the
+    weight of the GP's standard deviation in the optimised surrogate)."""
     return {
-        f"{mode}, mu={mu}, guard={g}" + (f", margin>{m:g}" if len(thresholds) > 1 or m else ""): {
+        f"{mode}, mu={mu}, guard={g}"
+        + (f", margin>{m:g}" if len(thresholds) > 1 or m else "")
+        + (f", kappa={k:g}" if len(kappas) > 1 or k else ""): {
             "mode": mode,
             "mu": mu,
             "margin_threshold": float(m),
+            "kappa": float(k),
             **params,
         }
         for mode in modes
         for mu in mus
         for g, params in guards.items()
         for m in thresholds
+        for k in kappas
     }
 
 
@@ -141,21 +146,25 @@ def _init_worker(task_name: str) -> None:
     _TASK = get_task(task_name)
 
 
-def _simulate(args: tuple[np.ndarray, np.ndarray]) -> tuple[float, bool]:
-    """(true reward, feasible) of θ on v (seed 0); NaN, False where the task rejects θ or v."""
-    theta, v = args
+def _simulate(args: tuple[np.ndarray, np.ndarray, str | None]) -> tuple[float, bool]:
+    """(true reward, feasible) of θ on v (seed 0; `shift`: None nominal, or the task's shift
+    such as "reality"); NaN, False where the task rejects θ or v."""
+    theta, v, shift = args
     try:
-        result = _TASK.evaluate(theta, v, seed=0)
+        result = _TASK.evaluate(theta, v, seed=0, shift=shift) if shift else _TASK.evaluate(theta, v, seed=0)
     except BtmgError:  # e.g. θ outside the task's current bounds
         return float("nan"), False
     return float(result.reward), bool(result.feasible)
 
 
-def simulate(rows: list[dict], task_name: str, workers: int = 1, progress: bool = True) -> None:
-    """Add `true_reward` and `true_feasible` to each row; each distinct (θ, v) runs once."""
+def simulate(
+    rows: list[dict], task_name: str, workers: int = 1, progress: bool = True, shift: str | None = None
+) -> None:
+    """Add `true_reward` and `true_feasible` to each row (with `shift`: `shifted_reward` and
+    `shifted_feasible`, from the shifted simulation); each distinct (θ, v) runs once."""
     keys = {}
     for row in rows:
-        keys.setdefault((row["theta"].tobytes(), row["v"].tobytes()), (row["theta"], row["v"]))
+        keys.setdefault((row["theta"].tobytes(), row["v"].tobytes()), (row["theta"], row["v"], shift))
     jobs = list(keys.values())
     if workers > 1:
         with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, initargs=(task_name,)) as pool:
@@ -172,8 +181,9 @@ def simulate(rows: list[dict], task_name: str, workers: int = 1, progress: bool 
         _init_worker(task_name)
         results = [_simulate(job) for job in tqdm(jobs, desc="episodes", unit="episode", disable=not progress)]
     outcome = dict(zip(keys, results))
+    prefix = "shifted" if shift else "true"
     for row in rows:
-        row["true_reward"], row["true_feasible"] = outcome[(row["theta"].tobytes(), row["v"].tobytes())]
+        row[f"{prefix}_reward"], row[f"{prefix}_feasible"] = outcome[(row["theta"].tobytes(), row["v"].tobytes())]
 
 
 def summarise(rows: list[dict]) -> list[dict]:
@@ -200,6 +210,16 @@ def summarise(rows: list[dict]) -> list[dict]:
                     "mean_true_reward": float(np.mean([r["true_reward"] for r in ran])) if ran else float("nan"),
                 }
             )
+        if "shifted_reward" in mine[0]:
+            ran = [r for r in mine if np.isfinite(r["shifted_reward"])]
+            s.update(
+                {
+                    "shifted_success": float(np.mean([r["shifted_feasible"] for r in ran])) if ran else float("nan"),
+                    "median_shifted_reward": float(np.median([r["shifted_reward"] for r in ran]))
+                    if ran
+                    else float("nan"),
+                }
+            )
         out.append(s)
     return out
 
@@ -207,8 +227,11 @@ def summarise(rows: list[dict]) -> list[dict]:
 def markdown(summary: list[dict], header: str) -> str:
     simulated = "success" in summary[0]
     cols = ["setting", "answers", "pred. feasible", "median pred. reward", "median query ms"]
+    shifted = "shifted_success" in summary[0]
     if simulated:
         cols += ["episodes", "true success", "median true reward", "mean true reward"]
+    if shifted:
+        cols += ["shifted success", "median shifted reward"]
     lines = [header, "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for s in summary:
         cells = [
@@ -225,6 +248,8 @@ def markdown(summary: list[dict], header: str) -> str:
                 f"{s['median_true_reward']:.0f}",
                 f"{s['mean_true_reward']:.0f}",
             ]
+        if shifted:
+            cells += [f"{s['shifted_success']:.2f}", f"{s['median_shifted_reward']:.0f}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -242,6 +267,12 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument(
         "--thresholds", nargs="+", type=float, default=list(THRESHOLDS), help="SVM margin thresholds of the grid"
     )
+    parser.add_argument(
+        "--kappas", nargs="+", type=float, default=[0.0], help="weights of the GP's std in the surrogate (LCB)"
+    )
+    parser.add_argument(
+        "--shift", action="store_true", help="with --simulate: also run each answer in the shifted ('reality') setting"
+    )
     parser.add_argument("--clip-quantile", type=float, help="the reward GP's clip_quantile (default: RewardGP's)")
     args = parser.parse_args(argv)
     if args.workers < 1:
@@ -249,12 +280,18 @@ def main(argv: list[str] | None = None) -> str:
     data = Dataset.load(args.dataset)
     t0 = time.perf_counter()
     grid = settings_grid(
-        tuple(args.mus), {g: GUARDS[g] for g in args.guards}, tuple(args.modes), tuple(args.thresholds)
+        tuple(args.mus),
+        {g: GUARDS[g] for g in args.guards},
+        tuple(args.modes),
+        tuple(args.thresholds),
+        tuple(args.kappas),
     )
     gp = None if args.clip_quantile is None else RewardGP(clip_quantile=args.clip_quantile)
     rows, scores = cross_query(data, args.folds, grid, reward_model=gp)
     if args.simulate:
         simulate(rows, data.task, args.workers)
+        if args.shift:
+            simulate(rows, data.task, args.workers, shift="reality")
     n_var = data.table["variation_index"].nunique()
     r = data.reward
     header = (

@@ -407,3 +407,30 @@ def test_cli_query_ipopt_labels_and_options(obstacle_model_file, capsys):
     code = main(["query", str(obstacle_model_file), *variation, "--optimizer", "ipopt", "--ipopt-option", "no_such=1"])
     err = capsys.readouterr().err
     assert code == 2 and "No such IPOPT option: no_such" in err and "Traceback" not in err
+
+
+def test_the_batched_std_is_the_gps_own(perf):
+    """σ̂ and its θ-gradient in the batched evaluator (cached precision matrix) against
+    scikit-learn's standard deviation and central differences."""
+    fast = perf._batched
+    fast.enable_std(perf.reward_model_)
+    rng = np.random.default_rng(6)
+    v_u = rng.random(2)
+    fast.prepare(v_u)
+    X = rng.random((9, 2))
+    mean, gmean, margin, gmargin, std, gstd = fast(X, with_std=True)
+    exact_mean, exact_std = perf.reward_model_.predict(np.hstack([X, np.repeat(v_u[None], len(X), 0)]), return_std=True)
+    np.testing.assert_allclose(std, exact_std, rtol=1e-9)
+    np.testing.assert_allclose(mean, exact_mean, rtol=1e-9)
+    h = 1e-6
+    for j in range(2):
+        e = np.zeros(2)
+        e[j] = h
+        fd = (fast(X + e, with_std=True)[4] - fast(X - e, with_std=True)[4]) / (2 * h)
+        np.testing.assert_allclose(gstd[:, j], fd, rtol=1e-4, atol=1e-6 * np.abs(gstd).max())
+    # The LCB query uses it: the optimised objective is the capped r̂ - kappa σ̂.
+    lcb = PerF(reward_model=FAST_GP, kappa=2.0, mode="smooth", reward_cap=None).fit_like(perf)
+    _, _, _, estimate = lcb._evaluator(v_u)(X)
+    np.testing.assert_allclose(estimate, exact_mean - 2.0 * exact_std, rtol=1e-9)
+    q = lcb.query(v_u)
+    assert lcb.query_label() == "perf-smooth-lbfgs" and q.predicted_reward is not None

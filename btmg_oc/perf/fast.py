@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from sklearn.gaussian_process.kernels import RBF, Matern
 
-from btmg_oc.perf.export import _split_kernel
+from btmg_oc.perf.export import _split_kernel, _white_noise
 from btmg_oc.perf.models import FeasibilitySVM, RewardGP
 
 SQRT5 = np.sqrt(5.0)
@@ -63,12 +63,22 @@ class BatchedSurrogate:
         if self.constant_margin is None:
             self.sv_c = self.SVt2 + np.sum((self.SV[:, d:] - v_u) ** 2, axis=1)  # (m,)
 
-    def __call__(self, theta_u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(mean (S,), d mean / d θ (S, d), margin (S,), d margin / d θ (S, d)) at θ (S, d).
+    def enable_std(self, reward: RewardGP) -> None:
+        """Also evaluate the GP's standard deviation (`__call__(..., with_std=True)`), exactly,
+        by the cached precision matrix (`RewardGP.precision`): O(n^2) per row, as one matrix
+        product for all rows."""
+        gp = reward.gp_
+        self.precision = reward.precision()
+        self.prior = self.amplitude + _white_noise(gp.kernel_)
 
-        Row s is bit for bit what θ[s] alone gives: the elementwise work runs on all rows at
-        once, the matrix products row by row (a product's rounding depends on how many rows
-        BLAS is given, and an optimiser's path on the last bit)."""
+    def __call__(self, theta_u: np.ndarray, with_std: bool = False) -> tuple[np.ndarray, ...]:
+        """(mean (S,), d mean / d θ (S, d), margin (S,), d margin / d θ (S, d)) at θ (S, d),
+        and with `with_std` (after `enable_std`) (std (S,), d std / d θ (S, d)) too.
+
+        Without `with_std`, row s is bit for bit what θ[s] alone gives: the elementwise work
+        runs on all rows at once, the matrix products row by row (a product's rounding depends
+        on how many rows BLAS is given, and an optimiser's path on the last bit). The standard
+        deviation's (S, n) x (n, n) product takes all rows at once (to about 1e-15)."""
         d = self.d
         ts = theta_u * self.inv_ls[:d]  # (S, d)
         # Squared distances and gradients by matrix products (no (S, n, d) temporaries).
@@ -93,14 +103,17 @@ class BatchedSurrogate:
         else:
             k = np.exp(-0.5 * r2)
             w = -k
+        if with_std:
+            std, gstd = self._std(k, w, ts)
         scale = self.amplitude * self.y_std
         k *= scale
         mean = _rows(k, self.alpha) + self.y_mean
         w *= self.alpha[None, :]  # sum_i w_i a_i (ts - X_i) = ts sum_i w_i a_i - (w a) X
         grad = scale * (ts * w.sum(axis=1)[:, None] - _rows(w, self.Xt)) * self.inv_ls[:d]
+        extra = (std, gstd) if with_std else ()
         if self.constant_margin is not None:
             S = theta_u.shape[0]
-            return mean, grad, np.full(S, self.constant_margin), np.zeros((S, d))
+            return mean, grad, np.full(S, self.constant_margin), np.zeros((S, d)), *extra
         Q = _rows(theta_u, self.SVt.T)
         Q *= 2.0
         q = np.subtract(np.sum(theta_u**2, axis=1)[:, None], Q, out=Q)
@@ -111,7 +124,22 @@ class BatchedSurrogate:
         margin = _rows(ksv, self.coef) + self.intercept
         ksv *= self.coef[None, :]
         gmargin = -2.0 * self.gamma * (theta_u * ksv.sum(axis=1)[:, None] - _rows(ksv, self.SVt))
-        return mean, grad, margin, gmargin
+        return mean, grad, margin, gmargin, *extra
+
+    def _std(self, k: np.ndarray, w: np.ndarray, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(std, d std / d θ) from the base kernel values k (S, n) and their θ-gradient weights
+        w (dk_i/dθ = w_i (ts - X_i) / ls): var = (prior - k_a^T P k_a) y_std^2 with k_a =
+        amplitude k and P the precision, as scikit-learn's (and the CasADi export's) std."""
+        d = self.d
+        ka = k * self.amplitude
+        beta = ka @ self.precision  # (S, n); P is symmetric
+        q = np.einsum("ij,ij->i", ka, beta)
+        var = np.maximum(self.prior - q, 0.0) * self.y_std**2
+        std = np.sqrt(var + 1e-18)
+        bw = beta * w
+        dq = 2.0 * self.amplitude * (ts * bw.sum(axis=1)[:, None] - bw @ self.Xt) * self.inv_ls[:d]
+        gstd = np.where((var > 0.0)[:, None], -(self.y_std**2) * dq / (2.0 * std[:, None]), 0.0)
+        return std, gstd
 
 
 def _rows(A: np.ndarray, B: np.ndarray) -> np.ndarray:

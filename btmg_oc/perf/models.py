@@ -6,6 +6,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+from scipy.linalg import cho_solve
 from sklearn.base import BaseEstimator, ClassifierMixin, RegressorMixin
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
@@ -102,6 +103,23 @@ class RewardGP(RegressorMixin, BaseEstimator):
         check_is_fitted(self, "gp_")
         X = validate_data(self, X, reset=False)
         return self.gp_.predict(X, return_std=return_std)
+
+    def precision(self) -> np.ndarray:
+        """(K + noise I)^-1 on the training inputs (n, n; normalised reward units), from the
+        fitted Cholesky factor: the cached factor of the standard deviation's O(n^2) quadratic
+        form. Computed at its first use (about 2 s at n = 2400) and kept for the life of this
+        object, not saved with it."""
+        check_is_fitted(self, "gp_")
+        if getattr(self, "_precision", None) is None:
+            n = self.gp_.L_.shape[0]
+            with threadpool_limits(1, user_api="blas"):
+                self._precision = cho_solve((self.gp_.L_, True), np.eye(n))
+        return self._precision
+
+    def __getstate__(self):
+        state = super().__getstate__()
+        state.pop("_precision", None)
+        return state
 
 
 class FeasibilitySVM(ClassifierMixin, BaseEstimator):

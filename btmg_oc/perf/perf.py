@@ -7,9 +7,11 @@ r̂ is the GP's mean reward, σ̂ its standard deviation, f̂ the feasibility: b
 prediction; mode "paper") or sigmoid(margin / tau) (mode "smooth"); cap (`reward_cap`) the
 largest training reward by default, so that the optimiser is not drawn to, and the selection
 does not prefer, a predicted reward above anything observed. Queries run L-BFGS-B (or IPOPT)
-from several points of the θ box, each start its own problem with its own stopping test, and
+from several points of the θ box, each start its own problem with its own stopping test (the
+L-BFGS-B starts evaluated together, one batched call per round: `minimize_batched`), and
 answer, by the paper's rule, the best (capped) predicted reward among every point evaluated
 on the way that is predicted feasible (the highest surrogate value where none is).
+`casadi_function` gives the fitted surrogate's parts to an NLP of one's own.
 """
 
 from __future__ import annotations
@@ -176,7 +178,9 @@ class PerF(AdaptationMethod):
         "K*std" (K times it, e.g. "0.5*std"); "auto" is `MU_AUTO` ("range").
     mode: "paper" (binary f̂, L-BFGS) or "smooth" (sigmoid of the SVM margin).
     tau: margin scale of the smooth f̂. kappa: weight of the GP's standard deviation in the
-        optimised surrogate (a lower confidence bound; 0 = off; costs O(n^2) per evaluation).
+        optimised surrogate (a lower confidence bound; 0 = off). σ̂ is exact, by a cached
+        precision matrix (O(n^2) per point, all running starts in one matrix product; the
+        first query computes the matrix, about 2-5 s at n = 2400).
     kappa_select: weight of the GP's standard deviation in the final choice only, among the
         best point of each start (a few O(n^2) evaluations per query; 0 = off).
     reward_cap: "observed" (the largest training reward), a number (reward units) or None
@@ -535,15 +539,22 @@ class PerF(AdaptationMethod):
         """For v (unit box): θ_u (S, d) -> (objective to minimise (S,) without the paper
         mode's binary penalty, its θ-gradient (S, d), margin (S,), capped reward estimate
         (S,)[, the margin's θ-gradient (S, d) with `margin_gradient`]); by
-        `BatchedSurrogate` or, with kappa > 0 (the GP's σ̂ is part of the objective) or a
-        kernel it cannot expand, the CasADi function."""
-        if self.kappa == 0 and self._batched is not None:
+        `BatchedSurrogate` (with kappa > 0, its exact σ̂ by the cached precision matrix) or,
+        for a kernel it cannot expand, the CasADi function."""
+        if self._batched is not None:
             fast = self._batched
+            with_std = self.kappa > 0
+            if with_std and getattr(fast, "precision", None) is None:
+                fast.enable_std(self.reward_model_)
             fast.prepare(v_u)
             cap = self.cap_
 
             def evaluate(X: np.ndarray):
-                mean, gmean, decision, gmargin = fast(X)
+                if with_std:  # the lower confidence bound r̂ - kappa σ̂ in place of r̂
+                    mean, gmean, decision, gmargin, std, gstd = fast(X, with_std=True)
+                    mean, gmean = mean - self.kappa * std, gmean - self.kappa * gstd
+                else:
+                    mean, gmean, decision, gmargin = fast(X)
                 margin = decision - self.margin_threshold
                 if cap is not None and np.any(mean > cap):  # above the cap the estimate is flat
                     above = mean > cap
