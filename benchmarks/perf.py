@@ -371,12 +371,89 @@ def query_figures(
     return out
 
 
+def std_approximation_figures(model: PerF, quick: bool = False) -> list[Figure]:
+    """How far cheaper forms of the GP's standard deviation are from the exact one, on held-out
+    points (300 random θ at 10 Latin-hypercube variations, none a training point): the median
+    and 95th percentile of |σ̃ - σ̂| / σ̂ for a Nyström form on inducing training points chosen
+    by pivoted Cholesky, the nearest training points (scaled distance) alone, and the points of
+    the nearest training variations alone. The target for a fast σ̂ was 1 %."""
+    from scipy.linalg import cho_solve, cholesky, solve_triangular
+
+    gp = model.reward_model_.gp_
+    X = np.asarray(gp.X_train_)
+    amp, base = float(gp.kernel_.k1.k1.constant_value), gp.kernel_.k1.k2
+    noise = float(gp.kernel_.k2.noise_level)
+    ls = np.asarray(base.length_scale)
+    d_th = len(model.theta_names_)
+    rng = np.random.default_rng(0)
+    tv = qmc.LatinHypercube(d=len(model.variation_names_), seed=7).random(10)
+    Xh = np.hstack([rng.random((300, d_th)), np.repeat(tv, 30, axis=0)])
+    exact = gp.predict(Xh, return_std=True)[1]
+    prior, y_std = amp + noise, float(np.atleast_1d(gp._y_train_std)[0])
+    out = []
+
+    def row(name: str, approx: np.ndarray, seconds: float) -> None:
+        rel = np.abs(approx - exact) / exact
+        out.append(
+            Figure(
+                "perf",
+                f"fast σ̂ candidate: {name}",
+                100 * float(np.median(rel)),
+                100 * float(np.percentile(rel, 25)),
+                100 * float(np.percentile(rel, 75)),
+                "% error",
+                len(rel),
+                f"p95 {100 * np.quantile(rel, 0.95):.1f} %, max {100 * rel.max():.1f} %; {seconds:.2f} s; target 1 %",
+            )
+        )
+
+    K = amp * base(X)
+    ranks = (400,) if quick else (200, 400, 800)
+    for rank in ranks:
+        t0 = time.perf_counter()
+        diag, rows, pivots = np.diag(K).copy(), np.zeros((rank, len(X))), []
+        for j in range(rank):  # pivoted Cholesky: the next inducing point has the largest residual
+            i = int(np.argmax(diag))
+            pivots.append(i)
+            rows[j] = (K[i] - rows[:j, i] @ rows[:j]) / np.sqrt(diag[i])
+            diag -= rows[j] ** 2
+            diag[i] = -np.inf
+        Z = X[pivots]
+        KXZ = amp * base(X, Z)
+        LZ = cholesky(amp * base(Z) + 1e-8 * np.eye(rank), lower=True)
+        H = KXZ.T @ cho_solve((gp.L_, True), KXZ)
+        A = solve_triangular(LZ, solve_triangular(LZ, H, lower=True).T, lower=True).T
+        u = solve_triangular(LZ, (amp * base(Xh, Z)).T, lower=True)
+        approx = np.sqrt(np.maximum(prior - np.sum(u * (A @ u), axis=0), 0.0)) * y_std
+        row(f"Nyström, {rank} inducing points", approx, time.perf_counter() - t0)
+    for m in (100,) if quick else (100, 200, 400):
+        t0, approx = time.perf_counter(), []
+        for x in Xh:
+            near = np.argpartition(np.sum(((X - x) / ls) ** 2, axis=1), m)[:m]
+            L = np.linalg.cholesky(amp * base(X[near]) + (noise + 1e-10) * np.eye(m))
+            w = solve_triangular(L, amp * base(x[None], X[near])[0], lower=True)
+            approx.append(np.sqrt(max(prior - w @ w, 0.0)) * y_std)
+        row(f"{m} nearest training points", np.array(approx), time.perf_counter() - t0)
+    train_v = np.unique(X[:, d_th:], axis=0)
+    for k in (5,) if quick else (5, 10, 15):
+        t0, approx = time.perf_counter(), []
+        for j, v in enumerate(tv):
+            near = train_v[np.argsort(np.sum(((train_v - v) / ls[d_th:]) ** 2, axis=1))[:k]]
+            keep = np.any(np.all(np.isclose(X[:, None, d_th:], near[None]), axis=2), axis=1)
+            L = np.linalg.cholesky(amp * base(X[keep]) + (noise + 1e-10) * np.eye(keep.sum()))
+            w = solve_triangular(L, (amp * base(Xh[j * 30 : (j + 1) * 30], X[keep])).T, lower=True)
+            approx.extend(np.sqrt(np.maximum(prior - np.sum(w * w, axis=0), 0.0)) * y_std)
+        row(f"the {k} nearest training variations' points", np.array(approx), time.perf_counter() - t0)
+    return out
+
+
 def figures(quick: bool = False) -> list[Figure]:
     real, data, default_model = real_campaign_figures(quick)
     out = real + synthetic_size_figures(quick)
     out.append(fit_methods_figure(data))
     n_tests = 6 if quick else 30
     out += query_figures(default_model, f"obstacle (real campaign, {len(data.table)} points)", 50, n_tests, seed=7)
+    out += std_approximation_figures(default_model, quick)
     push = PerF().fit(campaign(20, seed=1, d_theta=4, d_v=4, name="synthetic-push-shape"))
     out += query_figures(
         push, f"push-shaped (synthetic, θ 4-D, v 4-D, {push.n_train_} points)", 200, n_tests, seed=8, former=False

@@ -87,7 +87,7 @@ def test_casadi_export_matches_sklearn(perf_kernel):
         assert abs(float(g) - margin[i]) < 1e-8
     # The exported gradient is the derivative of the exported value (central differences).
     v_u, th = np.array([0.3, 0.6]), np.array([0.4, 0.5])
-    _, grad, _, _ = perf._evaluate(th, v_u)
+    _, grad, _, _, _ = perf._evaluate(th, v_u)
     h = 1e-6
     fd = [
         (float(perf._evaluate(th + h * e, v_u)[0]) - float(perf._evaluate(th - h * e, v_u)[0])) / (2 * h)
@@ -346,7 +346,7 @@ def test_batched_numpy_path_agrees_with_casadi(perf_kernel):
     assert perf.margin_threshold == 1.0
     mean, gmean, margin, gmargin = perf._batched(theta)
     for i, th in enumerate(theta):
-        value, grad, m, _ = perf._evaluate(th, v_u)
+        value, grad, m, _, _ = perf._evaluate(th, v_u)
         assert abs(-float(value) - mean[i]) < 1e-8 * max(1.0, abs(mean[i]))
         np.testing.assert_allclose(-np.asarray(grad).ravel(), gmean[i], rtol=1e-8, atol=1e-8)
         assert abs(float(m) - (margin[i] - perf.margin_threshold)) < 1e-8
