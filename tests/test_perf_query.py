@@ -412,8 +412,13 @@ def test_cli_query_ipopt_labels_and_options(obstacle_model_file, capsys):
 def test_the_batched_std_is_the_gps_own(perf):
     """σ̂ and its θ-gradient in the batched evaluator (cached precision matrix) against
     scikit-learn's standard deviation and central differences."""
+    import pickle
+
     fast = perf._batched
     fast.enable_std(perf.reward_model_)
+    # The cached factor is not saved with the model, and saving does not drop it.
+    assert getattr(pickle.loads(pickle.dumps(perf.reward_model_)), "_precision", None) is None
+    assert perf.reward_model_._precision is fast.precision
     rng = np.random.default_rng(6)
     v_u = rng.random(2)
     fast.prepare(v_u)

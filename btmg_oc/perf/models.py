@@ -117,7 +117,7 @@ class RewardGP(RegressorMixin, BaseEstimator):
         return self._precision
 
     def __getstate__(self):
-        state = super().__getstate__()
+        state = dict(super().__getstate__())  # a copy: the object's own dict may come back
         state.pop("_precision", None)
         return state
 
