@@ -9,6 +9,7 @@ from synthetic import synthetic_dataset
 import btmg_oc.perf.perf as perf_module
 from btmg_oc import BtmgError
 from btmg_oc.perf import PerF, RewardGP
+from btmg_oc.perf.batch_lbfgsb import BatchResult
 from btmg_oc.perf.perf import LBFGS_OPTIONS, Candidates
 
 FAST_GP = RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=None)
@@ -82,19 +83,65 @@ def test_a_start_on_the_penalty_does_not_stall_the_others(perf_boundary):
 
 def test_each_start_is_its_own_problem_in_a_query(perf, monkeypatch):
     calls = []
-    real = perf_module.minimize
+    real = perf_module.minimize_batched
 
-    def recording(fun, x0, **kwargs):
-        res = real(fun, x0, **kwargs)
+    def recording(fun, x0, *args, **kwargs):
+        res = real(fun, x0, *args, **kwargs)
         calls.append((np.array(x0), res))
         return res
 
-    monkeypatch.setattr(perf_module, "minimize", recording)
+    monkeypatch.setattr(perf_module, "minimize_batched", recording)
     v = np.array([0.3, 0.6])
     perf.query(v)
     starts = perf._starts(v, perf.n_starts, perf.random_state)
-    assert len(calls) == len(starts) and all(x0.shape == (2,) for x0, _ in calls)
-    np.testing.assert_array_equal(np.array([x0 for x0, _ in calls]), starts)
+    assert len(calls) == 1
+    np.testing.assert_array_equal(calls[0][0], starts)
+
+
+def lbfgsb_alone(model: PerF, starts: np.ndarray, v_u: np.ndarray) -> Candidates:
+    """The query before the starts were batched: `minimize` on each start alone."""
+    evaluate, d = model._evaluator(v_u), starts.shape[1]
+    unit = 1.0 / model.reward_range_
+    points, estimates, margins, index = [], [], [], []
+    for i, x0 in enumerate(starts):
+
+        def objective(x, i=i):
+            value, grad, margin, estimate = evaluate(x[None, :])
+            points.append(x.copy())
+            estimates.append(estimate[0])
+            margins.append(margin[0])
+            index.append(i)
+            penalty = model.mu_ if model.mode == "paper" and margin[0] <= 0 else 0.0
+            return unit * (float(value[0]) + penalty), unit * grad[0]
+
+        minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * d, options=LBFGS_OPTIONS)
+    return Candidates(np.clip(np.array(points), 0.0, 1.0), np.array(estimates), np.array(margins), np.array(index))
+
+
+@pytest.mark.parametrize("mode", ["paper", "smooth"])
+def test_batched_starts_give_the_points_of_each_start_alone_bit_for_bit(perf, mode):
+    model = PerF(reward_model=FAST_GP, margin_threshold=0.0, mode=mode).fit_like(perf)
+    for v in ([0.2, 0.8], [0.7, 0.4], [0.9, 0.1], [0.5, 0.5]):
+        v_u = np.asarray(v)
+        starts = model._starts(v_u, 6, seed=3)
+        batched, alone = model._solve_lbfgs(starts, v_u), lbfgsb_alone(model, starts, v_u)
+        for field in ("theta_u", "estimate", "margin", "start"):
+            np.testing.assert_array_equal(getattr(batched, field), getattr(alone, field), err_msg=field)
+        # `final` points at each start's last iterate: the start's best objective or near it.
+        assert batched.final.shape == (len(starts),)
+        np.testing.assert_array_equal(batched.start[batched.final], np.arange(len(starts)))
+
+
+def test_batched_rows_equal_single_rows_bit_for_bit(perf):
+    fast = perf._batched
+    rng = np.random.default_rng(4)
+    fast.prepare(rng.random(2))
+    X = rng.random((7, 2))
+    together = fast(X)
+    for s in range(len(X)):
+        alone = fast(X[s : s + 1])
+        for a, b in zip(together, alone):
+            np.testing.assert_array_equal(a[s], b[0])
 
 
 def test_the_answer_is_the_best_feasible_point_evaluated(perf, monkeypatch):
@@ -283,13 +330,14 @@ def test_an_iterate_better_than_every_final_point_is_the_answer(perf, monkeypatc
     starts = perf._starts(v, perf.n_starts, perf.random_state)
     assert score.max() > np.minimum(perf.predict_reward(starts, v), perf.cap_).max() + 1.0
 
-    def wandering(fun, x0, **kwargs):
+    def wandering(fun, x0, *args, **kwargs):
         """An optimiser that passes the peak on the way and ends where it started."""
-        for x in (x0, peak, x0):
-            fun(np.array(x, dtype=float))
-        return None
+        owner = np.arange(len(x0))
+        for x in (x0, np.repeat(peak[None], len(x0), 0), x0):
+            fun(np.array(x, dtype=float), owner)
+        return BatchResult(x0, np.zeros(len(x0)), np.ones(len(x0)), np.ones(len(x0), bool), 2 + owner * 0)
 
-    monkeypatch.setattr(perf_module, "minimize", wandering)
+    monkeypatch.setattr(perf_module, "minimize_batched", wandering)
     q = perf.query(v)
     np.testing.assert_allclose(q.theta, peak, rtol=0, atol=1e-12)
     assert q.predicted_feasible
@@ -319,3 +367,75 @@ def test_a_margin_threshold_keeps_the_answer_inside_the_predicted_feasible_regio
 def test_bad_margin_threshold(perf, value):
     with pytest.raises(BtmgError, match="margin_threshold: expected a finite number"):
         PerF(reward_model=FAST_GP, margin_threshold=value).fit_like(perf)
+
+
+@pytest.fixture(scope="module")
+def obstacle_model_file(tmp_path_factory):
+    """PerF and the baselines on a slice of the shipped obstacle campaign (6 variations x 30
+    trials), saved as `btmg-oc fit` saves them."""
+    from btmg_oc.learn import Dataset
+    from btmg_oc.perf.methods import fit_methods
+    from btmg_oc.perf.persistence import save_model
+    from btmg_oc.study.demo import shipped_dataset_path
+
+    data = Dataset.load(shipped_dataset_path("obstacle"))
+    table = data.table
+    train = data.subset(
+        table["variation_index"].isin(sorted(table["variation_index"].unique())[:6]) & (table["trial_index"] < 30)
+    )
+    return save_model(fit_methods(train, ("perf", "perf-smooth", "nn")), tmp_path_factory.mktemp("m") / "m.model")
+
+
+def test_cli_query_ipopt_labels_and_options(obstacle_model_file, capsys):
+    from btmg_oc.cli import main
+    from btmg_oc.perf.methods import load_methods
+
+    perf = load_methods(obstacle_model_file).get("perf")
+    names, bounds = perf.variation_names_, perf.variation_bounds_
+    variation = ["--variation", *(f"{n}={b.mean():g}" for n, b in zip(names, bounds))]
+    assert (
+        main(["query", str(obstacle_model_file), *variation, "--optimizer", "ipopt", "--ipopt-option", "max_iter=20"])
+        == 0
+    )
+    assert capsys.readouterr().out.startswith("perf-paper-ipopt-constrained: theta for")
+    assert main(["query", str(obstacle_model_file), "--method", "perf-smooth", *variation, "--optimizer", "ipopt"]) == 0
+    assert capsys.readouterr().out.startswith("perf-smooth-ipopt: theta for")
+    assert main(["query", str(obstacle_model_file), *variation, "--ipopt-option", "tol=1e-6"]) == 2
+    assert "--ipopt-option: only with --optimizer ipopt" in capsys.readouterr().err
+    assert main(["query", str(obstacle_model_file), *variation, "--optimizer", "ipopt", "--ipopt-option", "tol"]) == 2
+    assert "--ipopt-option: expected name=value" in capsys.readouterr().err
+    code = main(["query", str(obstacle_model_file), *variation, "--optimizer", "ipopt", "--ipopt-option", "no_such=1"])
+    err = capsys.readouterr().err
+    assert code == 2 and "No such IPOPT option: no_such" in err and "Traceback" not in err
+
+
+def test_the_batched_std_is_the_gps_own(perf):
+    """σ̂ and its θ-gradient in the batched evaluator (cached precision matrix) against
+    scikit-learn's standard deviation and central differences."""
+    import pickle
+
+    fast = perf._batched
+    fast.enable_std(perf.reward_model_)
+    # The cached factor is not saved with the model, and saving does not drop it.
+    assert getattr(pickle.loads(pickle.dumps(perf.reward_model_)), "_precision", None) is None
+    assert perf.reward_model_._precision is fast.precision
+    rng = np.random.default_rng(6)
+    v_u = rng.random(2)
+    fast.prepare(v_u)
+    X = rng.random((9, 2))
+    mean, gmean, margin, gmargin, std, gstd = fast(X, with_std=True)
+    exact_mean, exact_std = perf.reward_model_.predict(np.hstack([X, np.repeat(v_u[None], len(X), 0)]), return_std=True)
+    np.testing.assert_allclose(std, exact_std, rtol=1e-9)
+    np.testing.assert_allclose(mean, exact_mean, rtol=1e-9)
+    h = 1e-6
+    for j in range(2):
+        e = np.zeros(2)
+        e[j] = h
+        fd = (fast(X + e, with_std=True)[4] - fast(X - e, with_std=True)[4]) / (2 * h)
+        np.testing.assert_allclose(gstd[:, j], fd, rtol=1e-4, atol=1e-6 * np.abs(gstd).max())
+    # The LCB query uses it: the optimised objective is the capped r̂ - kappa σ̂.
+    lcb = PerF(reward_model=FAST_GP, kappa=2.0, mode="smooth", reward_cap=None).fit_like(perf)
+    _, _, _, estimate = lcb._evaluator(v_u)(X)
+    np.testing.assert_allclose(estimate, exact_mean - 2.0 * exact_std, rtol=1e-9)
+    q = lcb.query(v_u)
+    assert lcb.query_label() == "perf-smooth-lbfgs" and q.predicted_reward is not None
