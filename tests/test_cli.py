@@ -30,7 +30,7 @@ def test_ik_prints_solution(capsys):
     "args, message",
     [
         (["ik", "3", "0", "0"], "unreachable for iiwa14+peg45"),
-        (["robot", "--robot", "ur5"], "robot: expected one of ['iiwa14']"),
+        (["robot", "--robot", "ur5"], "robot: expected one of ['iiwa14', 'panda']"),
         (["ik", "0.5", "0", "0.2", "--q0", "0", "0"], "q0: expected 7 finite values (rad)"),
         (["ik", "0.5", "nan", "0.2"], "position: expected 3 finite values (m), got NaN or inf"),
         (

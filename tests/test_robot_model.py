@@ -129,7 +129,7 @@ def test_bare_flange_has_tcp_at_flange():
 @pytest.mark.parametrize(
     "call, fragment",
     [
-        (lambda r: load_robot("ur5"), "robot: expected one of ['iiwa14']"),
+        (lambda r: load_robot("ur5"), "robot: expected one of ['iiwa14', 'panda']"),
         (lambda r: load_robot("iiwa14", tool="gripper"), "tool: expected one of ['peg45']"),
         (lambda r: r.frame_pose(np.zeros(6)), "q: expected 7 finite values (rad), got shape (6,)"),
         (

@@ -350,7 +350,7 @@ def test_tree_and_blackboard(task):
 def test_start_configuration_reaches_the_start_pose(task):
     from btmg_oc.robot import load_robot
 
-    np.testing.assert_array_equal(task.start_q, task.config["scene"]["start_q"])  # no IK at load
+    np.testing.assert_array_equal(task.start_q, task.config["robots"]["iiwa14"]["start_q"])  # no IK at load
     pose = load_robot("iiwa14", "peg45").frame_pose(task.start_q)
     assert np.linalg.norm(pose.translation - task.start) < 1e-3
     assert np.abs(pose.rotation - ROTATION_DOWN).max() < 1e-2

@@ -63,8 +63,8 @@ class InverseKinematics:
     ----------
     robot: the robot (its joint limits bound the solution).
     frame: the frame to place, "tcp" by default.
-    posture: preferred joint configuration (rad); defaults to the iiwa's ready posture for a
-        7-joint arm, else the middle of the limits.
+    posture: preferred joint configuration (rad); defaults to the robot's ready posture
+        (`Robot.ready_posture`: its `robot.toml`'s, else the middle of the limits).
     posture_weights: per-joint weights of the posture preference (dimensionless).
     tolerance: accepted position (m) and orientation (rad) error.
     max_attempts: solver starts before a target is declared unreachable: the warm start, the
@@ -86,7 +86,7 @@ class InverseKinematics:
         self.frame = frame
         robot.frame_id(frame)
         if posture is None:
-            posture = IIWA_READY_POSTURE if robot.nq == 7 else 0.5 * (robot.limits.lower + robot.limits.upper)
+            posture = robot.ready_posture
         self.posture = robot.check_q(posture, "posture")
         self.posture_weights = (
             np.ones(robot.nq) if posture_weights is None else as_vector(posture_weights, robot.nq, "posture_weights")

@@ -2,8 +2,9 @@
 
 Following Pinocchio, `Robot.model` never changes after loading; `Robot.data` is the default
 workspace that the convenience methods use (call `Robot.create_data()` for another one, e.g.
-per thread). Frames: `world` coincides with `base` (the arm stands at the origin); `flange`
-is the mechanical interface; `tcp` is the tool's tip. Units: m, rad, N*m.
+per thread). Frames: `base` stands in `world` at the description's base placement (by default
+at the origin, so `world` coincides with `base`); `flange` is the mechanical interface; `tcp`
+is the tool's tip. Every pose and Jacobian here is in `world`. Units: m, rad, N*m.
 """
 
 from __future__ import annotations
@@ -68,6 +69,15 @@ class Robot:
     def flange_frame_id(self) -> int:
         return self.frame_ids["flange"]
 
+    @property
+    def ready_posture(self) -> np.ndarray:
+        """The arm's relaxed joint configuration (rad) from its `robot.toml`; the middle of the
+        joint limits for a robot that gives none."""
+        posture = self.description.ready_posture
+        if posture is None:
+            return 0.5 * (self.limits.lower + self.limits.upper)
+        return self.check_q(posture, f"robots/{self.description.robot} ready_posture")
+
     def create_data(self) -> pin.Data:
         """A fresh Pinocchio workspace for this model."""
         return self.model.createData()
@@ -119,14 +129,20 @@ class Robot:
         return rng.uniform(self.limits.lower + margin, self.limits.upper - margin)
 
 
-def load_robot(name: str = "iiwa14", tool: str | None = "peg45") -> Robot:
-    """Load `robots/<name>` with `robots/tools/<tool>` on its flange (tool None: bare flange).
+def load_robot(
+    name: str = "iiwa14", tool: str | None = "peg45", base_position: object = None, base_rpy: object = None
+) -> Robot:
+    """Load `robots/<name>` with `robots/tools/<tool>` on its flange (tool None: bare flange),
+    its `base` placed in `world` at `base_position` (m) and `base_rpy` (rad; default: the origin).
 
     >>> robot = load_robot("iiwa14", tool="peg45")
     >>> round(robot.frame_pose([0.0] * 7, "tcp").translation[2], 3)
     1.406
+    >>> panda = load_robot("panda", tool="peg45")  # from example-robot-data
+    >>> round(panda.frame_pose(panda.ready_posture, "tcp").translation[2], 3)
+    0.383
     """
-    description = load_description(name, tool)
+    description = load_description(name, tool, base_position, base_rpy)
     model = pin.buildModelFromXML(description.urdf)
     joint_names = tuple(model.names[i] for i in range(1, model.njoints))
     for i in range(1, model.njoints):

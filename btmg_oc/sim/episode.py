@@ -97,7 +97,7 @@ class EpisodeRunner:
         self.scene = scene
         self.config = config or SimConfig()
         self.meshcat = meshcat
-        self.robot: Robot = load_robot(scene.robot, scene.tool)
+        self.robot: Robot = load_robot(scene.robot, scene.tool, scene.base_position, scene.base_rpy)
         if len(scene.q0) != self.robot.nq:
             raise BtmgError(f"scene.q0: expected {self.robot.nq} joint positions (rad), got {len(scene.q0)}")
         if not self.robot.limits.contains(np.asarray(scene.q0)):

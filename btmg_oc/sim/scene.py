@@ -187,10 +187,13 @@ class Table:
 
 @dataclass(frozen=True)
 class Scene:
-    """Everything that is physically present in an episode."""
+    """Everything that is physically present in an episode. The robot `robots/<robot>` with
+    `tool` stands with its `base` at `base_position` (m) and `base_rpy` (rad) in `world`."""
 
     robot: str = "iiwa14"
     tool: str | None = "peg45"
+    base_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    base_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
     table: Table | None = Table()
     props: tuple[Prop, ...] = ()
     bodies: tuple[FreeBody, ...] = ()
@@ -343,13 +346,18 @@ def apply_collision_filters(
     """Filter contacts that the scene does not model (call after `plant.Finalize()`).
 
     No contact among the robot's own links (self-collision is the real arm's safety layer's
-    business, not the task's) nor between its base and the table it stands on; with support
-    spheres, no contact between a free body's main shape and the table.
+    business, not the task's) nor between its base and first link and the table they stand
+    on; with support spheres, no contact between a free body's main shape and the table.
     """
     manager = scene_graph.collision_filter_manager()
     robot_bodies = [plant.get_body(i) for i in plant.GetBodyIndices(robot_instance)]
     manager.Apply(CollisionFilterDeclaration().ExcludeWithin(plant.CollectRegisteredGeometries(robot_bodies)))
-    near_base = [plant.GetBodyByName("base", robot_instance), plant.GetBodyByName("link_1", robot_instance)]
+    base = plant.GetBodyByName("base", robot_instance)
+    near_base = [base] + [
+        plant.get_joint(j).child_body()
+        for j in plant.GetJointIndices(robot_instance)
+        if plant.get_joint(j).parent_body().index() == base.index()
+    ]
     manager.Apply(
         CollisionFilterDeclaration().ExcludeBetween(
             plant.CollectRegisteredGeometries(near_base), plant.CollectRegisteredGeometries([plant.world_body()])

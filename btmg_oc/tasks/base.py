@@ -29,6 +29,7 @@ from btmg_oc.sim.config import SimConfig
 from btmg_oc.sim.episode import EpisodeResult, EpisodeRunner, Trace
 from btmg_oc.sim.scene import Friction, Scene
 from btmg_oc.tasks.config import ConfigTable
+from btmg_oc.tasks.robot_setup import RobotSetup, task_spec
 from btmg_oc.validation import check_choice, check_output_file
 
 SAMPLING_METHODS = ("lhs", "uniform")
@@ -216,11 +217,12 @@ def rollout_seeds(seed: int, rollout: int) -> tuple[int, np.random.Generator]:
     return noise, np.random.default_rng(np.random.SeedSequence([int(seed), int(rollout), _SALT_ROLLOUT_START]))
 
 
-def sim_config_from(table: ConfigTable) -> SimConfig:
-    """The simulation settings of a [sim] table (its [sim.gains] the impedance gains); absent
-    keys keep `SimConfig`'s defaults, unknown ones are refused by name."""
+def sim_config_from(table: ConfigTable, robot_gains: Mapping[str, object] | None = None) -> SimConfig:
+    """The simulation settings of a [sim] table (its [sim.gains] the impedance gains, over
+    `robot_gains`, the robot's own); absent keys keep `SimConfig`'s defaults, unknown ones are
+    refused by name."""
     values = table.mapping()
-    gains = table.table("gains", required=False).mapping()
+    gains = {**(robot_gains or {}), **table.table("gains", required=False).mapping()}
     values.pop("gains", None)
     for cls, given, where in ((ImpedanceGains, gains, f"{table.where[:-1]}.gains]"), (SimConfig, values, table.where)):
         known = {f.name for f in dataclasses.fields(cls)}
@@ -260,7 +262,9 @@ class Task(ABC):
         nominal = root.table("nominal")
         self.nominal_variation = self.check_variation(nominal.raw("variation"))
         self.reference_theta = self.check_theta(nominal.raw("theta"))
-        self.sim_config = sim_config_from(root.table("sim", required=False))
+        # The robot (`robot` and [robots.<name>]: where it stands, how it starts) and its gains.
+        self.robot_setup = RobotSetup.from_config(root)
+        self.sim_config = sim_config_from(root.table("sim", required=False), self._robot_gains())
         self.shifts = {
             name: Shift.from_mapping(t.mapping(), t.where)
             for name, t in root.table("shift", required=False).tables().items()
@@ -273,6 +277,17 @@ class Task(ABC):
         self.jitter_distribution = episode.string("jitter_distribution", "uniform", choices=JITTER_DISTRIBUTIONS)
         self._runners: OrderedDict[tuple, EpisodeRunner] = OrderedDict()
         self._start_ik: dict[tuple, tuple] = {}
+
+    def _robot_gains(self) -> dict[str, object]:
+        from btmg_oc.robot.description import robot_source
+
+        return dict(robot_source(self.robot_setup.robot).gains)
+
+    @property
+    def spec(self) -> str:
+        """The task as `get_task` takes it: its name, with `@ROBOT` when it runs on a robot
+        other than its default ("push@panda")."""
+        return task_spec(self.name, None if self.robot_setup.default else self.robot_setup.robot)
 
     # -- spaces and sampling -----------------------------------------------------------
     def check_theta(self, theta: object) -> np.ndarray:

@@ -10,6 +10,7 @@ from pathlib import Path
 from btmg_oc.errors import BtmgError
 from btmg_oc.resources import data_dir
 from btmg_oc.tasks.base import Task
+from btmg_oc.tasks.robot_setup import split_task_spec, with_robot
 
 
 def available_tasks() -> list[str]:
@@ -49,7 +50,10 @@ def load_sibling(task_file: str | Path, name: str):
 
 def get_task(name: str) -> Task:
     """Load `problems/<name>/`: its `task.py` (module attribute `TASK`, a Task subclass) with
-    the settings of its `config.toml`. Each call builds a new task object."""
+    the settings of its `config.toml`. `name` may carry a robot, `TASK@ROBOT` ("push@panda"):
+    the task then runs on that robot (its `[robots.<ROBOT>]` table). Each call builds a new
+    task object."""
+    name, robot = split_task_spec(name)
     tasks = available_tasks()
     if name not in tasks:
         raise BtmgError(f"task: expected one of {tasks}, got {name!r}")
@@ -62,4 +66,4 @@ def get_task(name: str) -> Task:
     cls = getattr(module, "TASK", None)
     if not (isinstance(cls, type) and issubclass(cls, Task)):
         raise BtmgError(f"problems/{name}/task.py: expected a module attribute TASK naming a Task subclass")
-    return cls(config, directory)
+    return cls(with_robot(config, robot), directory)

@@ -1,7 +1,8 @@
 """Obstacle avoidance (paper section V-A): the TCP moves in a vertical plane from a start point
 over a box obstacle to a goal on the table; docs/tasks/obstacle.md describes it in full.
 
-Frames. `world`: robot base at the origin, table top z = 0. `task`: origin at the goal
+Frames. `world`: table top z = 0; the robot's base stands where `[robots.<name>]` puts it
+(the iiwa's at the origin). `task`: origin at the goal
 (`[scene] goal`, 0.10 m above the table), x along the motion direction (`[scene]
 motion_direction`, horizontal; world +y by default), z up (world +z), y = z x x (world -x by
 default). The start lies `start_distance` before the goal (task x = -0.574 m) at
@@ -34,7 +35,6 @@ from btmg_oc.bt import Blackboard, load_tree
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.errors import BtmgError
 from btmg_oc.robot.description import tool_box
-from btmg_oc.robot.model import load_robot
 from btmg_oc.sim.episode import EpisodeResult
 from btmg_oc.sim.scene import Box, Prop, Scene
 from btmg_oc.tasks.base import Shift, Task, TaskResult
@@ -46,8 +46,6 @@ box_distance = geometry.box_distance
 swept_min_distance = geometry.swept_min_distance
 
 OBSTACLE_COLOR = (0.35, 0.45, 0.75, 1.0)
-# The robot and tool of every scene (`Scene`'s defaults).
-SCENE_ROBOT, SCENE_TOOL = Scene.robot, Scene.tool
 
 
 @dataclass(frozen=True)
@@ -118,8 +116,11 @@ class ObstacleTask(Task):
             )
         # The tool's collision box in the tcp frame (the 45 mm peg: it extends 0.10 m from the
         # tcp, the centre of its tip face, along -z of tcp).
-        self.tool = tool_box(SCENE_TOOL)
-        self.start_q = self._start_configuration(scene.raw("start_q", None), scene.where)
+        self.tool = tool_box(self.robot_setup.tool)
+        # The start joints: the robot's configured start_q when it reaches the start pose, else IK.
+        self.start_q = self.robot_setup.start_configuration(
+            self.robot_setup.load(), self.start, f"{root.where} [robots.{self.robot_setup.robot}].start_q"
+        )
         self.tree_xml = (directory / "tree.xml").read_text()
         # the nominal reference must be feasible; checked by the tests, not at load (it costs an episode)
 
@@ -131,22 +132,6 @@ class ObstacleTask(Task):
     def to_task(self, points: np.ndarray) -> np.ndarray:
         """Task-frame coordinates (..., 3) of world points (..., 3)."""
         return (np.asarray(points, dtype=float) - self.goal) @ self.frame
-
-    def _start_configuration(self, start_q: object, where: str) -> np.ndarray:
-        robot = load_robot(SCENE_ROBOT, SCENE_TOOL)
-        from btmg_oc.bt import ROTATION_DOWN
-
-        if start_q is not None:
-            q = robot.check_q(start_q, f"{where}.start_q")
-            pose = robot.frame_pose(q)
-            if (
-                np.linalg.norm(pose.translation - self.start) <= 1e-3
-                and np.abs(pose.rotation - ROTATION_DOWN).max() <= 1e-2
-            ):
-                return q
-        from btmg_oc.robot.ik import solve_ik
-
-        return solve_ik(robot, self.start, np.array(ROTATION_DOWN)).q
 
     # -- the scene ---------------------------------------------------------------------
     def obstacle_box(self, variation: object, shift: ObstacleShift | None = None) -> ObstacleBox:
@@ -170,7 +155,7 @@ class ObstacleTask(Task):
             rpy=(0.0, 0.0, yaw),
             color=OBSTACLE_COLOR,
         )
-        return Scene(props=(prop,), q0=tuple(float(x) for x in self.start_q))
+        return Scene(props=(prop,), **self.robot_setup.scene_fields(self.start_q))
 
     # -- the tree ----------------------------------------------------------------------
     def blackboard(self, theta: np.ndarray) -> Blackboard:

@@ -1,10 +1,10 @@
 """Push task: push a right-angled triangular prism from a start pose to a goal pose.
 
-Paper section V ("Push task"); docs/tasks/push.md. Frames: `world` (robot base at the
-origin, z up, table top z = 0). The object frame has its origin at the centroid of the
-triangular footprint, half-way up the prism, its x axis along the 0.30 m leg and its y axis
-along the 0.15 m leg; the object's *position* is that origin's (x, y) in `world`, its
-*orientation* the frame's rotation. Start and goal orientations are fixed (yaw from
+Paper section V ("Push task"); docs/tasks/push.md. Frames: `world` (z up, table top z = 0;
+the robot's base where `[robots.<name>]` puts it, the iiwa's at the origin). The object frame
+has its origin at the centroid of the triangular footprint, half-way up the prism, its x axis
+along the 0.30 m leg and its y axis along the 0.15 m leg; the object's *position* is that
+origin's (x, y) in `world`, its *orientation* the frame's rotation. Start and goal orientations are fixed (yaw from
 `[region]`); v = (start_x, start_y, goal_x, goal_y) with the start in a circle and the goal in
 a triangle; θ = the push vector's start and goal offsets from the object's start and goal
 (paper Figure 2). Everything numeric comes from `config.toml`; docs/tasks/push.md explains it.
@@ -134,6 +134,10 @@ class PushTask(Task):
             raise BtmgError(f"{root.where} [theta]: expected 4 entries (start and goal offsets, x and y)")
         self._check_regions_within_bounds(root.where)
         self.document = read_document(directory / "tree.xml")
+        # The start joints: [robots.<name>] start_q, or the IK of its start_position.
+        self.start_q = self.robot_setup.start_configuration(
+            self.robot_setup.load(), where=f"{root.where} [robots.{self.robot_setup.robot}].start_q"
+        )
 
     # -- variation domain ----------------------------------------------------------------
     def _check_regions_within_bounds(self, where: str) -> None:
@@ -200,7 +204,11 @@ class PushTask(Task):
         """The object at v's start on the table; a shift's perturbations here are all generic
         (friction, mass, centre of mass: applied by `evaluate`)."""
         v = np.asarray(variation, dtype=float)
-        return Scene(bodies=(self.object_body(v[:2], self.start_yaw),), table=Table(friction=self.table_friction))
+        return Scene(
+            bodies=(self.object_body(v[:2], self.start_yaw),),
+            table=Table(friction=self.table_friction),
+            **self.robot_setup.scene_fields(self.start_q),
+        )
 
     def tree(self, theta: np.ndarray, variation: np.ndarray) -> BehaviorTree:
         v = np.asarray(variation, dtype=float)
