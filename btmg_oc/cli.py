@@ -31,11 +31,12 @@ def cmd_robot(args: argparse.Namespace) -> int:
     robot = load_robot(args.robot, tool=None if args.tool == "none" else args.tool)
     total_mass = sum(inertia.mass for inertia in robot.model.inertias)
     print(f"{robot.name}: {robot.nq} joints, total mass {total_mass:.3f} kg")
-    print(f"{'joint':<9}{'lower deg':>10}{'upper deg':>10}{'vel deg/s':>10}{'torque N*m':>11}")
+    width = max(9, 1 + max(len(name) for name in robot.joint_names))
+    print(f"{'joint':<{width}}{'lower deg':>10}{'upper deg':>10}{'vel deg/s':>10}{'torque N*m':>11}")
     lim = robot.limits
     for i, name in enumerate(robot.joint_names):
         print(
-            f"{name:<9}{np.degrees(lim.lower[i]):>10.1f}{np.degrees(lim.upper[i]):>10.1f}"
+            f"{name:<{width}}{np.degrees(lim.lower[i]):>10.1f}{np.degrees(lim.upper[i]):>10.1f}"
             f"{np.degrees(lim.velocity[i]):>10.1f}{lim.effort[i]:>11.1f}"
         )
     zero = np.zeros(robot.nq)
@@ -72,9 +73,11 @@ def cmd_study(args: argparse.Namespace) -> int:
     if not args.report_only:
         check_output_folder(args.out, "--out")
     if args.task != "all":
-        if args.task not in available_tasks():
+        if args.task.partition("@")[0] not in available_tasks():
             raise BtmgError(f"task: expected one of {', '.join(available_tasks())} or all, got {args.task!r}")
         config = config.with_tasks((args.task,))
+    if args.robot is not None:
+        config = config.with_robot(args.robot)
     if args.report_only:
         from pathlib import Path
 
@@ -107,7 +110,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             "--train/--iterations: only with --from-scratch (the default demo uses the shipped 20 x 120 dataset)"
         )
     settings = demo_settings_from_env(
-        task=args.task,
+        task=_task_on_robot(args),
         from_scratch=args.from_scratch,
         n_train=args.train or 4,
         n_iterations=args.iterations or 25,
@@ -147,6 +150,22 @@ def _complete(space, given: dict[str, float], defaults: np.ndarray, field: str) 
     return np.array([given.get(n, float(d)) for n, d in zip(space.names, defaults)])
 
 
+def _task_on_robot(args: argparse.Namespace) -> str:
+    """The task spec of `TASK --robot ROBOT`: "push@panda" (the bare task for no --robot)."""
+    from btmg_oc.tasks.robot_setup import split_task_spec, task_spec
+
+    name, robot = split_task_spec(args.task)
+    if args.robot is not None and robot is not None and robot != args.robot:
+        raise BtmgError(f"--robot {args.robot}: the task {args.task!r} already names the robot {robot!r}")
+    return task_spec(name, args.robot or robot)
+
+
+def _add_task_robot(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--robot", help="run on this robot of robots/ (iiwa14, panda); default: the task's first [robots.*] table"
+    )
+
+
 def cmd_task(args: argparse.Namespace) -> int:
     from btmg_oc.tasks import get_task
 
@@ -178,7 +197,7 @@ def cmd_episode(args: argparse.Namespace) -> int:
 
     rollouts = _rollouts(args)
     check_record_path(args.record, "--record")  # before any simulation (Task.evaluate checks it too)
-    task = get_task(args.task)
+    task = get_task(_task_on_robot(args))
     v = _complete(task.variation_space, _assignments(args.variation, "variation"), task.nominal_variation, "variation")
     theta = _complete(task.parameter_space, _assignments(args.theta, "theta"), task.reference_theta, "theta")
     meshcat = None
@@ -188,7 +207,7 @@ def cmd_episode(args: argparse.Namespace) -> int:
         meshcat = Meshcat()
         print(f"Meshcat live view: {meshcat.web_url()} (the episode runs in real time)")
     result = task.evaluate(theta, v, seed=args.seed, shift=args.shift, record=args.record, meshcat=meshcat, **rollouts)
-    print(f"task {task.name}, seed {args.seed}, shift {result.shift or 'none'}")
+    print(f"task {task.spec}, seed {args.seed}, shift {result.shift or 'none'}")
     print("variation: " + ", ".join(f"{n}={x:g}" for n, x in zip(task.variation_space.names, result.variation)))
     print("theta:     " + ", ".join(f"{n}={x:g}" for n, x in zip(task.parameter_space.names, result.theta)))
     ep = result.episode
@@ -239,7 +258,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     from btmg_oc.tasks import get_task
 
     rollouts = _rollouts(args).get("rollouts", 1)
-    task = get_task(args.task)
+    spec = _task_on_robot(args)
+    task = get_task(spec)
     if args.variations_file:
         V = _read_variations(args.variations_file, task)
     else:
@@ -247,7 +267,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
     executor = "dask" if (args.scheduler or args.dask) else ("serial" if args.workers == 1 else "local")
     settings = BOSettings(n_iterations=args.iterations, n_startup=args.startup, sampler=args.sampler, rollouts=rollouts)
     result = run_campaign(
-        args.task,
+        spec,
         V,
         storage=args.storage,
         executor=executor,
@@ -430,7 +450,7 @@ def _add_rollouts(parser: argparse.ArgumentParser, what: str) -> None:
 
 
 def _add_robot_and_tool(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--robot", default="iiwa14")
+    parser.add_argument("--robot", default="iiwa14", help="a robot of robots/ (iiwa14, panda; default iiwa14)")
     parser.add_argument("--tool", default="peg45", help="a tool in robots/tools, or 'none'")
 
 
@@ -450,6 +470,7 @@ def _add_study(sub) -> None:
         "--scheduler", type=_scheduler, help="address of a Dask scheduler (tcp://host:8786) for the campaigns"
     )
     study.add_argument("--quiet", action="store_true", help="no progress bars")
+    _add_task_robot(study)
     study.add_argument(
         "--report-only", action="store_true", help="only rewrite the tables and plots from what --out holds"
     )
@@ -477,6 +498,7 @@ def _add_demo(sub) -> None:
     demo.add_argument("--workers", type=POSITIVE, help="campaign processes (default 2)")
     demo.add_argument("--out", default="out/demo", help="run folder (default out/demo); rerunning resumes its campaign")
     demo.add_argument("--quiet", action="store_true")
+    _add_task_robot(demo)
     demo.set_defaults(handler=cmd_demo)
 
 
@@ -524,6 +546,7 @@ def _add_episode(sub) -> None:
     episode.add_argument("--record", metavar="FILE.html", help="write a Meshcat recording")
     episode.add_argument("--meshcat", action="store_true", help="live view in Meshcat (real time)")
     _add_rollouts(episode, "score θ (rollout 0 is shown/recorded)")
+    _add_task_robot(episode)
     episode.set_defaults(handler=cmd_episode)
 
 
@@ -556,6 +579,7 @@ def _add_learn(sub) -> None:
     learn.add_argument("--sampler", choices=("gp", "tpe", "random"), default="gp")
     _add_rollouts(learn, "score each trial's θ")
     learn.add_argument("--quiet", action="store_true", help="no progress bars")
+    _add_task_robot(learn)
     learn.set_defaults(handler=cmd_learn)
 
 

@@ -116,11 +116,11 @@ def _write_study_attrs(
         "seed": int(seed),
         "sampler": settings.sampler,
         "rollouts": int(settings.rollouts),
-        "task": task.name,
+        "task": task.spec,  # with @ROBOT for a robot other than the default
     }
     attrs = study.user_attrs
-    if "task" in attrs and attrs["task"] != task.name:
-        raise BtmgError(f"study {name!r}: belongs to task {attrs['task']!r}, not {task.name!r}")
+    if "task" in attrs and attrs["task"] != task.spec:
+        raise BtmgError(f"study {name!r}: belongs to task {attrs['task']!r}, not {task.spec!r}")
     # A study written before rollouts were kept scored one rollout per trial.
     stored = attrs.get("rollouts", 1 if "task" in attrs else None)
     if stored is not None and stored != settings.rollouts:
@@ -157,7 +157,7 @@ def learn_variation(
         storage = optuna.storages.InMemoryStorage()  # what create_study would make; the runner mark needs it
     elif not isinstance(storage, optuna.storages.BaseStorage):
         storage = open_storage(storage)
-    name = study_name or f"{task.name}-{'-'.join(f'{x:.4f}' for x in v)}"
+    name = study_name or f"{task.spec}-{'-'.join(f'{x:.4f}' for x in v)}"
     # Optuna logs every trial and the GP sampler's "already converged" notes: the progress
     # bars say what matters.
     optuna.logging.set_verbosity(optuna.logging.ERROR)

@@ -280,8 +280,8 @@ class Dataset:
         """Refuse (`BtmgError`) a dataset that does not belong to `task` (a `Task`): another
         task's name, other variation or parameter names or bounds, or an evaluation whose v or
         θ lies outside the task's bounds."""
-        if task.name != self.task:
-            raise BtmgError(f"dataset: holds evaluations of task {self.task!r}, not {task.name!r}")
+        if task.spec != self.task:
+            raise BtmgError(f"dataset: holds evaluations of task {self.task!r}, not {task.spec!r}")
         for label, names, bounds, space in (
             ("variation", self.variation_names, self.variation_bounds, task.variation_space),
             ("theta", self.theta_names, self.theta_bounds, task.parameter_space),
@@ -289,11 +289,11 @@ class Dataset:
             if tuple(names) != tuple(space.names):
                 raise BtmgError(
                     f"dataset: its {label} names ({', '.join(names)}) are not its task's "
-                    f"(task {task.name!r}: {', '.join(space.names)})"
+                    f"(task {task.spec!r}: {', '.join(space.names)})"
                 )
             if not np.allclose(bounds, space.bounds, rtol=0.0, atol=1e-12):
                 raise BtmgError(
-                    f"dataset: its {label} bounds {bounds.tolist()} are not those of task {task.name!r}: "
+                    f"dataset: its {label} bounds {bounds.tolist()} are not those of task {task.spec!r}: "
                     f"{space.bounds.tolist()}"
                 )
             values = self.table[[f"{'v' if label == 'variation' else 'theta'}:{n}" for n in names]].to_numpy(float)
@@ -302,7 +302,7 @@ class Dataset:
                 row, col = (int(i[0]) for i in np.nonzero(outside))
                 raise BtmgError(
                     f"dataset: row {row} has {label} {names[col]} = {values[row, col]:g}, outside the bounds of task "
-                    f"{task.name!r}: [{space.lower[col]:g}, {space.upper[col]:g}]"
+                    f"{task.spec!r}: [{space.lower[col]:g}, {space.upper[col]:g}]"
                 )
 
     def equals(self, other: Dataset) -> bool:

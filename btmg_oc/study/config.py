@@ -62,7 +62,8 @@ class StudyConfig:
             _positive_int("learned_iterations", self.learned_iterations)
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
             raise BtmgError(f"seed: expected a non-negative integer, got {self.seed!r}")
-        _choices("tasks", self.tasks, tuple(available_tasks()))
+        # A task may name its robot, TASK@ROBOT ("push@panda"); its TASK part is checked here.
+        _choices("tasks", self.tasks, tuple(available_tasks()), name_of=lambda t: t.partition("@")[0])
         _choices("methods", self.methods, METHOD_NAMES)
         _choices("settings", self.settings, STUDY_SETTINGS)
         if self.n_train < 2 and ("direct" in self.methods or "perf" in self.methods or "perf-smooth" in self.methods):
@@ -80,6 +81,10 @@ class StudyConfig:
     def with_tasks(self, tasks: tuple[str, ...]) -> StudyConfig:
         return StudyConfig(**{**asdict(self), "tasks": tuple(tasks)})
 
+    def with_robot(self, robot: str) -> StudyConfig:
+        """The same study with every task on `robot` ("push" -> "push@panda")."""
+        return self.with_tasks(tuple(f"{t.partition('@')[0]}@{robot}" for t in self.tasks))
+
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
 
@@ -89,10 +94,10 @@ def _positive_int(name: str, value: object) -> None:
         raise BtmgError(f"{name}: expected a positive integer, got {value!r}")
 
 
-def _choices(name: str, values: object, allowed: tuple[str, ...]) -> None:
+def _choices(name: str, values: object, allowed: tuple[str, ...], name_of=lambda v: v) -> None:
     if not isinstance(values, tuple) or not values or not all(isinstance(v, str) for v in values):
         raise BtmgError(f"{name}: expected a non-empty list of names from {', '.join(allowed)}, got {values!r}")
-    bad = [v for v in values if v not in allowed]
+    bad = [v for v in values if name_of(v) not in allowed]
     if bad:
         raise BtmgError(f"{name}: unknown {', '.join(map(repr, bad))}; expected names from {', '.join(allowed)}")
     if len(set(values)) != len(values):

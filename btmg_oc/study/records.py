@@ -26,7 +26,7 @@ def episode_row(
     in the task's units, `result` a `TaskResult`, `query_time` in s, `predicted` the method's
     (reward, feasible) for θ (None where it has no model)."""
     row = {
-        "task": task.name,
+        "task": task.spec,
         "repetition": repetition,
         "seed": seed,
         "method": method,
