@@ -3,8 +3,9 @@
 Records a short MoveTo episode with `EpisodeRunner.run(..., record=...)`, checks the HTML
 loads nothing from outside hosts, then screenshots it in headless Chromium (software WebGL,
 no network) next to a recording of an empty Meshcat, and checks from the pixels that the
-table, the robot and the props were drawn. Chromium comes from tests/setup_browser.sh
-(run by `make test`).
+table, the robot and the props were drawn. The Panda's recording embeds its COLLADA meshes
+(from example-robot-data) and draws them: a screenshot against the same recording with the
+arm's meshes deleted. Chromium comes from tests/setup_browser.sh (run by `make test`).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from html.parser import HTMLParser
 
 import numpy as np
 import pytest
-from browser import blue_mask, brown_mask, find_chromium, orange_mask, screenshot
+from browser import blue_mask, brown_mask, find_chromium, hsv, orange_mask, screenshot
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -152,3 +153,75 @@ def test_recording_renders_scene(recordings, chromium, tmp_path):
             f"{name}: {got} pixels in the scene screenshot "
             f"(want >= {at_least:.0f} and >= 3x the {base} of an empty Meshcat)"
         )
+
+
+PANDA_LINKS = ("base", *(f"panda_link{i}" for i in range(1, 8)))
+
+
+@pytest.fixture(scope="module")
+def panda_recordings(tmp_path_factory):
+    """(Panda recording, the same recording with the arm's link meshes deleted) HTML paths:
+    their difference on screen is what the Panda's meshes (example-robot-data's COLLADA files)
+    drew; the peg, the table and the obstacle are in both."""
+    from pydrake.geometry import Meshcat
+
+    from btmg_oc.bt.motion_nodes import MoveTo
+    from btmg_oc.bt.tree import BehaviorTree
+    from btmg_oc.robot import load_robot
+    from btmg_oc.sim.episode import EpisodeRunner
+    from btmg_oc.sim.scene import Box, Prop, Scene
+
+    out = tmp_path_factory.mktemp("meshcat-panda")
+    panda = load_robot("panda", tool="peg45")
+    scene = Scene(
+        robot="panda",
+        q0=tuple(panda.ready_posture),
+        props=(Prop("obstacle", Box((0.1, 0.3, 0.2)), (0.55, 0.0, 0.1)),),
+    )
+    meshcat = Meshcat()
+    runner = EpisodeRunner(scene, meshcat=meshcat)
+    full = out / "panda.html"
+    runner.run(BehaviorTree(MoveTo("a", position="0.5;0.2;0.3", rotation="keep")), duration=1.0, seed=0, record=full)
+    for link in PANDA_LINKS:
+        meshcat.Delete(f"/drake/visualizer/robot/panda_peg45/{link}/robot/panda_peg45/Mesh")
+    without = out / "panda-without-meshes.html"
+    without.write_text(meshcat.StaticHtml())
+    return full, without
+
+
+def _commands(html) -> bytes:
+    text = html.read_text()
+    return b"".join(base64.b64decode(url.split(",", 1)[1]) for url in FETCH.findall(text) if ";base64," in url[:60])
+
+
+def test_panda_recording_embeds_its_meshes(panda_recordings):
+    full, without = panda_recordings
+    commands = _commands(full)
+    # One COLLADA mesh per link, the files' own text inlined (nothing fetched from elsewhere).
+    assert commands.count(b"_meshfile_geometry") == len(PANDA_LINKS)
+    assert commands.count(b"\xa6format\xa3dae") == len(PANDA_LINKS)  # msgpack: format = "dae"
+    assert commands.count(b"<COLLADA") >= len(PANDA_LINKS)
+    for link in PANDA_LINKS:
+        assert f"/drake/visualizer/robot/panda_peg45/{link}/".encode() in commands, link
+    assert b"set_animation" in commands
+    parser = _ResourceRefs()
+    parser.feed(full.read_text())
+    assert not [ref for ref in parser.refs if EXTERNAL.match(ref[2])]
+    assert b"_meshfile_geometry" not in _commands(without)
+
+
+def test_panda_recording_renders_its_meshes(panda_recordings, chromium, tmp_path):
+    full, without = panda_recordings
+    shot = screenshot(full, tmp_path / "panda.png", chromium=chromium, profile=tmp_path / "profile-panda")
+    bare = screenshot(without, tmp_path / "bare.png", chromium=chromium, profile=tmp_path / "profile-bare")
+    assert shot.shape == bare.shape == (768, 1024, 3)
+    # What the meshes drew: ~3000 px here at the ready posture, an arm about 1 m tall.
+    drawn = np.abs(shot.astype(int) - bare.astype(int)).max(axis=-1) > 30
+    assert drawn.sum() > 1500, f"only {drawn.sum()} pixels change with the Panda's meshes: not drawn"
+    # In the Panda's own colours: white and grey links (unsaturated, bright), not the scene's.
+    _, saturation, value = hsv(shot)
+    assert np.median(saturation[drawn]) < 40 and np.median(value[drawn]) > 120, (
+        f"mesh pixels: median saturation {np.median(saturation[drawn]):.0f}, value {np.median(value[drawn]):.0f}"
+    )
+    # Both shots hold the same blue obstacle: the difference is the arm alone.
+    assert abs(int(blue_mask(shot).sum()) - int(blue_mask(bare).sum())) < 0.5 * blue_mask(bare).sum()
