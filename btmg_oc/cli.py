@@ -169,7 +169,7 @@ def _add_task_robot(parser: argparse.ArgumentParser) -> None:
 def cmd_task(args: argparse.Namespace) -> int:
     from btmg_oc.tasks import get_task
 
-    print(get_task(args.task).describe())
+    print(get_task(_task_on_robot(args)).describe())
     return 0
 
 
@@ -528,6 +528,7 @@ def _add_task(sub) -> None:
     """The `task` command."""
     task = sub.add_parser("task", help="print a task's variation and parameter spaces")
     task.add_argument("task", help="a task of problems/ (obstacle, push)")
+    _add_task_robot(task)
     task.set_defaults(handler=cmd_task)
 
 

@@ -491,6 +491,12 @@ class Task(ABC):
     def describe(self) -> str:
         """The spaces with bounds and units, as text."""
         lines = [f"task {self.name}: episode limit {self.duration:g} s"]
+        setup = self.robot_setup
+        tool = "" if setup.tool is None else f"+{setup.tool}"
+        lines.append(
+            f"robot {setup.robot}{tool}: base at {list(setup.base_position)} m, rpy {list(setup.base_rpy)} rad "
+            f"(task spec {self.spec!r})"
+        )
         for title, space in (("variation v", self.variation_space), ("parameters theta", self.parameter_space)):
             lines.append(f"{title} ({space.dim}-D):")
             for p in space.extrinsic:
