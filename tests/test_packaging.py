@@ -18,6 +18,7 @@ def test_wheel_ships_data_and_loads_robot(tmp_path):
     (wheel,) = wheel_dir.glob("btmg_oc-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     assert "btmg_oc/_data/robots/iiwa14/iiwa14.urdf" in names
+    assert "btmg_oc/_data/robots/panda/robot.toml" in names  # its URDF and meshes: example-robot-data
     assert "btmg_oc/_data/robots/tools/peg45.urdf" in names
     assert "btmg_oc/_data/problems/README.md" in names
     assert "btmg_oc/py.typed" in names  # PEP 561: type checkers read the package's annotations
