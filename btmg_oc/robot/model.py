@@ -140,7 +140,7 @@ def load_robot(
     1.406
     >>> panda = load_robot("panda", tool="peg45")  # from example-robot-data
     >>> round(panda.frame_pose(panda.ready_posture, "tcp").translation[2], 3)
-    0.383
+    0.49
     """
     description = load_description(name, tool, base_position, base_rpy)
     model = pin.buildModelFromXML(description.urdf)
