@@ -466,7 +466,7 @@ class Task(ABC):
         q0 = None
         if self.start_jitter > 0:
             robot = runner.robot
-            key = (scene.robot, scene.tool, tuple(scene.q0))
+            key = (scene.robot, scene.tool, scene.base_position, scene.base_rpy, tuple(scene.q0))
             if key not in self._start_ik:
                 from btmg_oc.robot.ik import InverseKinematics
 

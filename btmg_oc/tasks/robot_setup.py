@@ -25,7 +25,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from btmg_oc.errors import BtmgError
-from btmg_oc.robot.description import available_robots, available_tools
 from btmg_oc.tasks.config import ConfigTable
 
 DEFAULT_ROBOT = "iiwa14"
@@ -78,6 +77,8 @@ class RobotSetup:
     def from_config(cls, root: ConfigTable) -> RobotSetup:
         """The robot chosen by the config's `robot` key (default: its first `[robots.*]`
         table, or the iiwa 14 at the origin for a config without any)."""
+        from btmg_oc.robot.description import available_robots, available_tools  # Pinocchio on first use only
+
         tables = root.table("robots", required=False).tables()
         default = next(iter(tables), DEFAULT_ROBOT)
         robot = root.raw("robot", default)
