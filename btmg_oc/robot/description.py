@@ -117,18 +117,16 @@ def package_folder(distribution: str, package: str, where: str) -> Path:
         raise BtmgError(
             f"{where}: needs the Python package {distribution!r}, which is not installed (pip install {distribution})"
         ) from None
-    candidates = [Path(str(dist.locate_file(f"cmeel.prefix/share/{package}")))]
-    for file in dist.files or ():
+    cmeel = Path(str(dist.locate_file(f"cmeel.prefix/share/{package}")))
+    if cmeel.is_dir():
+        return cmeel
+    for file in dist.files or ():  # another layout: the first share/<package>/ among its files
         parts = file.parts
         for i in range(len(parts) - 1):
             if parts[i] == "share" and parts[i + 1] == package:
-                candidates.append(Path(str(dist.locate_file(Path(*parts[: i + 2])))))
-                break
-        if len(candidates) > 1:
-            break
-    for folder in candidates:
-        if folder.is_dir():
-            return folder
+                folder = Path(str(dist.locate_file(Path(*parts[: i + 2]))))
+                if folder.is_dir():
+                    return folder
     raise BtmgError(f"{where}: the package {distribution!r} has no folder share/{package}; reinstall it")
 
 
