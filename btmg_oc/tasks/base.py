@@ -285,8 +285,8 @@ class Task(ABC):
 
     @property
     def spec(self) -> str:
-        """The task as `get_task` takes it: its name, with `@ROBOT` when it runs on a robot
-        other than its default ("push@panda")."""
+        """The task as `get_task` takes it: its name, with `@ROBOT` when a robot was chosen
+        ("push@panda"; a bare name runs on the task's default robot)."""
         return task_spec(self.name, None if self.robot_setup.default else self.robot_setup.robot)
 
     # -- spaces and sampling -----------------------------------------------------------

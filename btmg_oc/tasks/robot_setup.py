@@ -60,9 +60,10 @@ class RobotSetup:
     """The robot of a task: `robots/<robot>` with `tool`, its `base` at `base_position` (m)
     and `base_rpy` (rad) in `world`. The start: `start_q` (rad) as given, or, with a start pose
     (`start_position`, m, `world`, tool down; or the task's own), the IK's answer for it, with
-    `posture` (rad; None: the robot's ready posture) as its preference. `default`: whether
-    this is the task's default robot, the first of its [robots.*] tables (its spec is then the
-    bare task name)."""
+    `posture` (rad; None: the robot's ready posture) as its preference. `default`: True when
+    no robot was chosen (no `robot` key: the task's first [robots.*] table), so that its spec
+    is the bare task name; a chosen robot, even that one, keeps `TASK@ROBOT`, the name it was
+    asked for."""
 
     robot: str = DEFAULT_ROBOT
     tool: str | None = DEFAULT_TOOL
@@ -91,7 +92,7 @@ class RobotSetup:
                 f"(where the arm stands and how it starts); it runs on {', '.join(tables)}"
             )
         if not tables:
-            return cls(robot=robot, default=robot == default)
+            return cls(robot=robot, default="robot" not in root.values)
         table = tables[robot]
         unknown = sorted(set(table.values) - set(ROBOT_KEYS))
         if unknown:
@@ -122,7 +123,7 @@ class RobotSetup:
             start_position=vec3("start_position", "m", None),
             start_q=joints("start_q"),
             posture=joints("posture"),
-            default=robot == default,
+            default="robot" not in root.values,
         )
 
     def load(self):
