@@ -39,6 +39,7 @@ from pathlib import Path
 from btmg_oc.errors import BtmgError
 from btmg_oc.resources import data_dir
 from btmg_oc.tasks.base import Task
+from btmg_oc.tasks.robot_setup import split_task_spec, with_robot
 
 PROBLEMS_ENV = "BTMG_PROBLEMS"
 ENTRY_POINT_GROUP = "btmg_oc.tasks"
@@ -199,18 +200,21 @@ def _read_config(path: Path) -> dict:
         raise BtmgError(f"{path}: cannot read it as TOML: {exc}") from None
 
 
-def _build(cls: type[Task], config: Mapping[str, object], directory: Path, name: str, where: str) -> Task:
-    """An instance of `cls`; a class without a `name` takes the folder's (or entry point's)."""
+def _build(
+    cls: type[Task], config: Mapping[str, object], directory: Path, name: str, where: str, robot: str | None = None
+) -> Task:
+    """An instance of `cls` on `robot` (None: the task's default robot); a class without a
+    `name` takes the folder's (or entry point's)."""
     _check_methods(cls, where)
     task = cls.__new__(cls)
     if not cls.name:
         task.name = name  # before __init__, which reads the config under this name
-    task.__init__(config, directory)  # type: ignore[misc]
+    task.__init__(with_robot(config, robot), directory)  # type: ignore[misc]
     return task
 
 
-def load_task_folder(directory: str | os.PathLike[str]) -> Task:
-    """The task of a folder (`FOLDER_FORM`), wherever it is."""
+def load_task_folder(directory: str | os.PathLike[str], robot: str | None = None) -> Task:
+    """The task of a folder (`FOLDER_FORM`), wherever it is, on `robot` (None: its default)."""
     folder = Path(os.fspath(directory)).expanduser()
     if not folder.is_dir():
         raise BtmgError(f"task {str(directory)!r}: no such folder; expected {FOLDER_FORM}")
@@ -226,13 +230,14 @@ def load_task_folder(directory: str | os.PathLike[str]) -> Task:
             f"{path}: {cls.__name__}.name = {cls.name!r}, but the folder is {folder.name!r}; expected them equal "
             "(or no name: it is then the folder's)"
         )
-    task = _build(cls, config, folder, folder.name, str(path))
+    task = _build(cls, config, folder, folder.name, str(path), robot)
     shipped = folder.parent == data_dir("problems").resolve()  # found by name everywhere
-    task._btmg_ref = TaskRef("name", folder.name) if shipped else TaskRef("folder", str(folder))  # type: ignore[attr-defined]
+    ref = TaskRef("name", task.spec) if shipped else TaskRef("folder", str(folder), robot=robot)
+    task._btmg_ref = ref  # type: ignore[attr-defined]
     return task
 
 
-def _load_entry_point(ep: importlib.metadata.EntryPoint) -> Task:
+def _load_entry_point(ep: importlib.metadata.EntryPoint, robot: str | None = None) -> Task:
     where = f"entry point {ep.name!r} ({ENTRY_POINT_GROUP}: {ep.value})"
     try:
         obj = ep.load()
@@ -240,14 +245,16 @@ def _load_entry_point(ep: importlib.metadata.EntryPoint) -> Task:
         raise BtmgError(f"{where}: cannot be loaded: {type(exc).__name__}: {exc}") from None
     if isinstance(obj, type) and issubclass(obj, Task):
         directory = Path(inspect.getfile(obj)).resolve().parent
-        task = _build(obj, _read_config(directory / "config.toml"), directory, ep.name, where)
+        task = _build(obj, _read_config(directory / "config.toml"), directory, ep.name, where, robot)
     elif callable(obj) and not isinstance(obj, type):
+        if robot is not None:
+            raise BtmgError(f"{where}: a callable entry point builds its own task; expected no @ROBOT, got {robot!r}")
         task = obj()
         if not isinstance(task, Task):
             raise BtmgError(f"{where}: returned {task!r}; expected a Task subclass or a callable returning a Task")
     else:
         raise BtmgError(f"{where}: names {obj!r}; expected a Task subclass or a callable returning a Task")
-    task._btmg_ref = TaskRef("entry_point", ep.name)  # type: ignore[attr-defined]
+    task._btmg_ref = TaskRef("entry_point", ep.name, robot=robot)  # type: ignore[attr-defined]
     return task
 
 
@@ -257,23 +264,26 @@ def get_task(
 ) -> Task:
     """The task called `name` (see the module doc for where it is looked for), or the task of
     the folder `name` when it is a path (it contains a path separator, or is a `Path`). A
-    `Task` object is returned as it is. Each call by name builds a new task object."""
+    `Task` object is returned as it is. Each call by name builds a new task object. A name may
+    carry a robot, `TASK@ROBOT` ("push@panda"): the task then runs on that robot (its
+    `[robots.<ROBOT>]` table)."""
     if isinstance(name, Task):
         return name
     if isinstance(name, os.PathLike) or (isinstance(name, str) and ("/" in name or os.sep in name)):
         return load_task_folder(name)
     if not isinstance(name, str) or not name:
         raise BtmgError(f"task: expected a task name, a task folder or a Task object, got {name!r}")
+    name, robot = split_task_spec(name)
     folders = problem_folders(problems_dirs)
     found = _folder_tasks(folders)
     shipped = folders[-1]
     if name in found and found[name].parent != shipped:  # the user's folders come before the plugins
-        return load_task_folder(found[name])
+        return load_task_folder(found[name], robot)
     points = _entry_points()
     if name in points:
-        return _load_entry_point(points[name])
+        return _load_entry_point(points[name], robot)
     if name in found:
-        return load_task_folder(found[name])
+        return load_task_folder(found[name], robot)
     tasks = sorted(set(found) | set(points))
     searched = ", ".join(str(f) for f in folders)
     raise BtmgError(
@@ -295,15 +305,16 @@ class TaskRef:
     value: str
     config: Mapping[str, object] | None = None
     directory: str | None = None
+    robot: str | None = None
 
     def load(self) -> Task:
         if self.kind == "folder":
-            return load_task_folder(self.value)
+            return load_task_folder(self.value, self.robot)
         if self.kind == "entry_point":
             points = _entry_points()
             if self.value not in points:
                 raise BtmgError(f"task: no {ENTRY_POINT_GROUP} entry point {self.value!r} in this environment")
-            return _load_entry_point(points[self.value])
+            return _load_entry_point(points[self.value], self.robot)
         if self.kind == "name":
             return get_task(self.value)
         module_name, _, qualname = self.value.partition(":")
