@@ -12,7 +12,7 @@ from types import MappingProxyType
 
 from py_trees.behaviour import Behaviour
 
-from btmg_oc.bt import composites, cpp_compat, motion_nodes
+from btmg_oc.bt import composites, cpp_compat, motion_nodes, plan_nodes
 from btmg_oc.bt.node import BtNode, NodeKind, NodeSource
 from btmg_oc.errors import BtmgError
 
@@ -170,6 +170,7 @@ def default_registry() -> NodeRegistry:
     reg.register(motion_nodes.TcpNear)
     reg.register(motion_nodes.MoveTo)
     reg.register(motion_nodes.GetTcpPosition)
+    reg.register(plan_nodes.PlanMoveTo)  # optimal-control motion (btmg_oc.bt.planning)
     # BehaviorTree.CPP compatibility: control nodes
     reg.register(cpp_compat.SequenceWithMemory, formats=(4,), hint="BehaviorTree.CPP v3 calls it SequenceStar")
     reg.register(

@@ -20,8 +20,10 @@ import pinocchio as pin
 from py_trees.common import Status
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from btmg_oc.bt.planning import PlanOutcome, PlanRequest
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.mg.impedance import CartesianImpedanceController
+from btmg_oc.mg.ocp import OcpPlanner, PlannedMotionGenerator
 from btmg_oc.mg.trajectory import CartesianMotionGenerator, SetPoint
 from btmg_oc.robot.model import Robot
 from btmg_oc.sim.config import SimConfig
@@ -36,14 +38,28 @@ class ControlLaw:
     tree: the behavior tree; its motion interface is set to this law.
     posture: the impedance law's null-space posture (rad).
     seed: drives the sensing noise.
+    planner: an optimal-control planner (`btmg_oc.mg.ocp`) for `PlanMoveTo` nodes; None: the
+        tree's plan requests fail with a message saying so.
     """
 
-    def __init__(self, robot: Robot, config: SimConfig, tree: BehaviorTree, posture: np.ndarray, seed: int = 0) -> None:
+    def __init__(
+        self,
+        robot: Robot,
+        config: SimConfig,
+        tree: BehaviorTree,
+        posture: np.ndarray,
+        seed: int = 0,
+        planner: OcpPlanner | None = None,
+    ) -> None:
         self.robot = robot
         self.config = config
         self.tree = tree
         tree.motion = self
         self.generator = CartesianMotionGenerator(config.control_period, config.limits)
+        if planner is not None:  # plans of PlanMoveTo nodes, with Ruckig between them
+            self.generator = PlannedMotionGenerator(planner, self.generator)
+        self._v = np.zeros(robot.nq)
+        self.plan_failures: list[str] = []  # why plans failed, for the episode's detail
         self.impedance = CartesianImpedanceController(robot, config.gains, posture=posture)
         self.rng = np.random.default_rng(seed)
         self.steps = 0
@@ -65,6 +81,18 @@ class ControlLaw:
     def set_target(self, position: np.ndarray, rotation: np.ndarray | None) -> None:
         self.generator.set_target(position, rotation)
 
+    # -- PlanningInterface (btmg_oc.bt.planning) --------------------------------------
+    def plan_motion(self, request: PlanRequest) -> PlanOutcome:
+        if not isinstance(self.generator, PlannedMotionGenerator):
+            return PlanOutcome(False, "this episode has no optimal-control planner (EpisodeRunner(planner=...))")
+        outcome = self.generator.plan(self._q, self._v, request)
+        if not outcome.success:
+            self.plan_failures.append(f"{request.label or 'plan'} at t = {self.tree.now:.3f} s: {outcome.reason}")
+        return outcome
+
+    def plan_active(self) -> bool:
+        return isinstance(self.generator, PlannedMotionGenerator) and self.generator.active
+
     def _tcp(self) -> pin.SE3:
         pin.forwardKinematics(self.robot.model, self._data, self._q)
         return pin.updateFramePlacement(self.robot.model, self._data, self.robot.tcp_frame_id)
@@ -78,7 +106,7 @@ class ControlLaw:
             q = q + self.rng.normal(0.0, cfg.position_noise, nq)
         if cfg.velocity_noise > 0:
             v = v + self.rng.normal(0.0, cfg.velocity_noise, nq)
-        self._q = q
+        self._q, self._v = q, v
         if self.steps == 0:
             tcp = self._tcp()
             self.generator.reset(tcp.translation, tcp.rotation)

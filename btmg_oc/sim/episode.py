@@ -33,6 +33,7 @@ from pydrake.systems.framework import DiagramBuilder
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_write_text
+from btmg_oc.mg.ocp import OcpPlanner
 from btmg_oc.robot.description import tool_links
 from btmg_oc.robot.model import Robot, load_robot
 from btmg_oc.sim.config import SimConfig
@@ -86,10 +87,17 @@ class EpisodeRunner:
     meshcat: a Meshcat instance to draw into (live view and recordings); None builds no
         visualizer (fastest).
     controller: "stepped" or "system" (see the module docstring).
+    planner: an optimal-control planner (`btmg_oc.mg.ocp.OcpPlanner`) for the trees'
+        `PlanMoveTo` nodes; its solver cache is shared by every episode of the runner.
     """
 
     def __init__(
-        self, scene: Scene, config: SimConfig | None = None, meshcat: Meshcat | None = None, controller: str = "stepped"
+        self,
+        scene: Scene,
+        config: SimConfig | None = None,
+        meshcat: Meshcat | None = None,
+        controller: str = "stepped",
+        planner: OcpPlanner | None = None,
     ) -> None:
         if controller not in CONTROLLER_MODES:
             raise BtmgError(f"controller: expected one of {CONTROLLER_MODES}, got {controller!r}")
@@ -97,6 +105,7 @@ class EpisodeRunner:
         self.scene = scene
         self.config = config or SimConfig()
         self.meshcat = meshcat
+        self.planner = planner
         self.robot: Robot = load_robot(scene.robot, scene.tool)
         if len(scene.q0) != self.robot.nq:
             raise BtmgError(f"scene.q0: expected {self.robot.nq} joint positions (rad), got {len(scene.q0)}")
@@ -181,7 +190,7 @@ class EpisodeRunner:
             raise BtmgError("record: this runner has no Meshcat; build it with EpisodeRunner(..., meshcat=Meshcat())")
         start = self._start_overrides(q0, body_positions)
         posture = np.asarray(self.scene.q0 if q0 is None else start[0], dtype=float)
-        law = ControlLaw(self.robot, self.config, tree, posture=posture, seed=seed)
+        law = ControlLaw(self.robot, self.config, tree, posture=posture, seed=seed, planner=self.planner)
         root = self._reset(start, record is not None, realtime)
         wall0 = time.perf_counter()
         reason, detail, recorder = self._advance(law, root, duration)
@@ -267,7 +276,8 @@ class EpisodeRunner:
             if law.status == Status.FAILURE:
                 return (
                     "tree failure",
-                    f"the tree failed at t = {root.get_time():.3f} s (last active node: {law.active_node})",
+                    f"the tree failed at t = {root.get_time():.3f} s (last active node: {law.active_node})"
+                    + "".join(f"; {why}" for why in law.plan_failures),
                     recorder,
                 )
         return "time-out", f"the tree was still running at the time limit ({duration:g} s)", recorder

@@ -359,13 +359,18 @@ class Task(ABC):
         return {k: float(np.mean([r.metrics[k] for r in results])) for k in results[0].metrics}
 
     # -- running -----------------------------------------------------------------------
+    def runner_options(self) -> dict[str, object]:
+        """Extra keywords of the task's `EpisodeRunner`s (a task that plans gives its
+        `planner`, `btmg_oc.mg.ocp`); none by default."""
+        return {}
+
     def runner(self, scene: Scene, config: SimConfig, visual: bool = False) -> EpisodeRunner:
         """A cached `EpisodeRunner` for the scene (the last few scenes are kept)."""
         key = (scene, config, visual)
         if key in self._runners:
             self._runners.move_to_end(key)
             return self._runners[key]
-        runner = EpisodeRunner(scene, config, meshcat=Meshcat() if visual else None)
+        runner = EpisodeRunner(scene, config, meshcat=Meshcat() if visual else None, **self.runner_options())
         self._runners[key] = runner
         while len(self._runners) > 4:
             self._runners.popitem(last=False)
@@ -402,7 +407,7 @@ class Task(ABC):
         scene = perturbation.apply_scene(self.scene(v, perturbation))
         config = perturbation.apply_config(self.sim_config)
         if meshcat is not None:
-            runner = EpisodeRunner(scene, config, meshcat=meshcat)
+            runner = EpisodeRunner(scene, config, meshcat=meshcat, **self.runner_options())
             episode = runner.run(self.tree(th, v), duration=self.duration, seed=seed, record=record, realtime=True)
         else:
             runner = self.runner(scene, config, visual=record is not None)
