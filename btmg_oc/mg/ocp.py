@@ -14,8 +14,9 @@ with the duration T free:
                  the tool's z axis within `tilt_tolerance` of world -z,
                  the tool box above the floor by `floor_clearance`,
                  for each obstacle box: a separating plane (n, c), |n| <= 1, with every
-                 tool-box vertex on one side (n.a - c >= m / 2) and every obstacle vertex
-                 on the other (c - n.b >= m / 2): the two boxes are then at least m apart;
+                 tool-box vertex on one side (n.a - c >= d / 2) and every obstacle vertex
+                 on the other (c - n.b >= d / 2): the two boxes are then at least d apart,
+                 d = the clearance plus the most a chord between check points can dip;
                p_tcp(q_N) = goal, qd_N = qdd_N = 0; |p_tcp(q_k_i) - via_i| <= via_tolerance.
 
 Why direct transcription with piecewise-constant jerk. The jerk limit is a simple bound on
@@ -318,30 +319,41 @@ class OcpPlanner:
         # decision vector z = [T, X (N+1 x 3nq), U (N x nq), planes (S x B x 4)]
         S = N * m  # check points after the start: m per interval, the last one the knot
         n_planes = S * n_obstacles * 4
-        T = ca.SX.sym("T")
-        X = ca.SX.sym("X", 3 * nq, N + 1)
-        U = ca.SX.sym("U", nq, N)
-        planes = ca.SX.sym("planes", 4, S * n_obstacles) if n_obstacles else ca.SX(4, 0)
-        z = ca.vertcat(T, ca.vec(X), ca.vec(U), ca.vec(planes))
+        # C code: an MX graph calling the forward kinematics as a function, so that the
+        # generated source holds the kinematics and its derivatives once (an SX graph inlines
+        # them at every check point: 10 MB of C, minutes of compiling); the virtual machine
+        # runs the inlined SX graph, its fastest form.
+        Sym = ca.MX if mode == "c" else ca.SX
         layout = {
             "T": slice(0, 1),
             "X": slice(1, 1 + 3 * nq * (N + 1)),
             "U": slice(1 + 3 * nq * (N + 1), 1 + 3 * nq * (N + 1) + nq * N),
         }
         layout["planes"] = slice(layout["U"].stop, layout["U"].stop + n_planes)
+        z = Sym.sym("z", layout["planes"].stop)
+        T = z[0]
+        X = ca.reshape(z[layout["X"]], 3 * nq, N + 1)
+        U = ca.reshape(z[layout["U"]], nq, N)
+        planes = ca.reshape(z[layout["planes"]], 4, S * n_obstacles)
         # parameters p = [goal (3), vias (3 n_vias), obstacle vertices (24 B), clearance,
         # floor, time weight, via tolerance]
-        goal = ca.SX.sym("goal", 3)
-        vias = ca.SX.sym("vias", 3, n_vias)
-        boxes = ca.SX.sym("boxes", 24, n_obstacles)
-        clearance, floor, w_time, via_tol = ca.SX.sym("clearance"), ca.SX.sym("floor"), ca.SX.sym("w"), ca.SX.sym("vt")
-        p = ca.vertcat(goal, ca.vec(vias), ca.vec(boxes), clearance, floor, w_time, via_tol)
+        p = Sym.sym("p", 3 + 3 * n_vias + 24 * n_obstacles + 4)
+        goal = p[:3]
+        vias = ca.reshape(p[3 : 3 + 3 * n_vias], 3, n_vias)
+        boxes = ca.reshape(p[3 + 3 * n_vias : 3 + 3 * n_vias + 24 * n_obstacles], 24, n_obstacles)
+        clearance, floor, w_time, via_tol = (p[-4 + i] for i in range(4))
         h = T / N
-        g: list[ca.SX] = []
+        # Between two check points the tool moves along a chord of at most L = v_max h / m; a
+        # chord whose ends are d from a convex obstacle comes no closer than
+        # sqrt(d^2 - L^2 / 4) >= d - L^2 / (8 d), so the check points keep d = clearance +
+        # L^2 / (8 clearance) and the whole motion keeps about the clearance asked for.
+        chord = s.max_tcp_speed * h / m
+        margin = clearance + chord**2 / (8 * ca.fmax(clearance, 0.01))
+        g: list = []
         lbg: list[np.ndarray] = []
         ubg: list[np.ndarray] = []
 
-        def add(expr: ca.SX, lo: float | np.ndarray, hi: float | np.ndarray) -> None:
+        def add(expr, lo: float | np.ndarray, hi: float | np.ndarray) -> None:
             n = expr.numel()
             g.append(ca.vec(expr))
             lbg.append(np.broadcast_to(np.asarray(lo, dtype=float), (n,)).copy())
@@ -380,9 +392,9 @@ class OcpPlanner:
                     col = index * n_obstacles + b
                     n_vec, c = planes[:3, col], planes[3, col]
                     add(ca.sumsqr(n_vec), -inf, 1.0)
-                    add((n_vec.T @ verts).T - c - clearance / 2, 0.0, inf)
+                    add((n_vec.T @ verts).T - c - margin / 2, 0.0, inf)
                     corners = ca.reshape(boxes[:, b], 3, 8)
-                    add(c - (n_vec.T @ corners).T - clearance / 2, 0.0, inf)
+                    add(c - (n_vec.T @ corners).T - margin / 2, 0.0, inf)
         p_end, _ = self._fk(X[:nq, N])
         add(p_end - goal, 0.0, 0.0)
         for i in range(n_vias):

@@ -1,0 +1,137 @@
+"""The optimal-control motion generator (btmg_oc.mg.ocp): plans that meet their constraints
+(checked independently of the solver: Pinocchio kinematics, the obstacle task's exact box
+distance), failures with reasons, warm starts, C code and the virtual machine agreeing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from btmg_oc.bt.planning import BoxObstacle, PlanRequest
+from btmg_oc.errors import BtmgError
+from btmg_oc.mg.ocp import JointPlan, OcpPlanner, OcpSettings, OcpSolverCache, PlannedMotionGenerator, find_compiler
+from btmg_oc.mg.trajectory import CartesianMotionGenerator
+from btmg_oc.tasks import get_task
+
+
+@pytest.fixture(scope="module")
+def obstacle():
+    return get_task("obstacle")
+
+
+@pytest.fixture(scope="module")
+def planner(robot):
+    return OcpPlanner(robot, "peg45", OcpSettings(codegen="none"), cache=OcpSolverCache())
+
+
+def request_for(task, v, clearance=0.07, **kw) -> PlanRequest:
+    kw.setdefault("max_solve_time", 60.0)  # the shared test machine may be busy
+    box = task.obstacle_box(v)
+    return PlanRequest(
+        task.goal, obstacles=(BoxObstacle(box.centre, box.rotation, box.half),), clearance=clearance, **kw
+    )
+
+
+def dense(plan: JointPlan, n: int = 400) -> np.ndarray:
+    return np.array([plan.sample(t)[0] for t in np.linspace(0.0, plan.duration, n)])
+
+
+def test_plan_meets_its_constraints(obstacle, planner, robot):
+    v = np.array([0.28, 0.25, 0.30])  # a tall, wide obstacle: the plan must go over it
+    req = request_for(obstacle, v, clearance=0.06)
+    result = planner.plan(obstacle.start_q, req, warm=False)
+    assert result.success, result.reason
+    plan, s = result.plan, planner.settings
+    # the goal reached at rest, the start kept
+    assert np.linalg.norm(robot.frame_pose(plan.q[-1]).translation - obstacle.goal) < 1e-4
+    assert np.allclose(plan.q[0], obstacle.start_q) and np.allclose(plan.qd[-1], 0, atol=1e-6)
+    # the limits, with the plan sampled densely (between the check points too)
+    q = dense(plan)
+    assert np.all(q >= robot.limits.lower) and np.all(q <= robot.limits.upper)
+    assert np.abs(plan.jerk).max() <= s.max_jerk + 1e-6
+    assert np.abs(plan.qdd).max() <= s.max_acceleration + 1e-6
+    poses = [robot.frame_pose(x) for x in q]
+    p = np.array([x.translation for x in poses])
+    R = np.array([x.rotation for x in poses])
+    tilt = np.arccos(np.clip(-R[:, 2, 2], -1, 1))
+    assert tilt.max() <= s.tilt_tolerance + 0.01  # checked at the check points, close between them
+    # the clearance by the exact box distance along the whole motion: what was asked for,
+    # to 2 mm (the check points keep the chord allowance), and the plan hugs it (active)
+    clearance = obstacle.clearances(p, R, obstacle.obstacle_box(v))
+    assert 0.06 - 0.002 <= clearance.min() <= 0.06 + 0.01
+    assert clearance.min() >= result.min_clearance - 0.01
+    assert p[:, 2].max() > 2 * obstacle.obstacle_box(v).half[2]  # it went over the top
+
+
+def test_warm_start_is_faster_and_gives_the_same_plan(obstacle, planner):
+    req = request_for(obstacle, obstacle.nominal_variation)
+    cold = planner.plan(obstacle.start_q, req, warm=False)
+    warm = planner.plan(obstacle.start_q, req, warm=True)
+    assert cold.success and warm.success and warm.warm and not cold.warm
+    assert warm.iterations < cold.iterations
+    assert abs(warm.plan.duration - cold.plan.duration) < 1e-4
+    assert np.abs(dense(warm.plan, 50) - dense(cold.plan, 50)).max() < 1e-3
+
+
+def test_infeasible_request_fails_with_a_reason(obstacle, planner):
+    # the goal itself lies within the clearance of an obstacle around it: no plan exists
+    box = BoxObstacle(obstacle.goal - np.array([0, 0, 0.2]), np.eye(3), np.array([0.1, 0.1, 0.1]))
+    req = PlanRequest(obstacle.goal, obstacles=(box,), clearance=0.15)
+    result = planner.plan(obstacle.start_q, req, warm=False)
+    assert not result.success and result.plan is None
+    assert result.reason.startswith("the optimal-control plan failed")
+
+
+def test_time_out_fails_with_a_reason(obstacle, planner):
+    req = request_for(obstacle, obstacle.nominal_variation, max_solve_time=1e-6)
+    result = planner.plan(obstacle.start_q, req, warm=False)
+    assert not result.success and result.status == "time-out" and "timed out" in result.reason
+
+
+def test_generator_follows_the_plan_and_holds_on_failure(obstacle, planner, robot):
+    gen = PlannedMotionGenerator(planner, CartesianMotionGenerator(0.004))
+    start = robot.frame_pose(obstacle.start_q)
+    gen.reset(start.translation, start.rotation)
+    outcome = gen.plan(obstacle.start_q, np.zeros(7), request_for(obstacle, obstacle.nominal_variation))
+    assert outcome.success and gen.active
+    first = gen.step()
+    assert np.linalg.norm(first.position - start.translation) < 0.002  # continuous at the start
+    steps = [gen.step() for _ in range(int(outcome.duration / 0.004) + 5)]
+    assert steps[-1].done and not gen.active
+    assert np.linalg.norm(steps[-1].position - obstacle.goal) < 1e-4
+    speeds = np.array([np.linalg.norm(sp.velocity) for sp in steps])
+    assert speeds.max() <= planner.settings.max_tcp_speed * 1.2
+    # a failed plan starts no motion: the set point stays at the goal
+    late = request_for(obstacle, obstacle.nominal_variation, max_solve_time=1e-6)
+    failed = gen.plan(obstacle.start_q, np.zeros(7), late)
+    assert not failed.success and "timed out" in failed.reason
+    after = [gen.step() for _ in range(50)]
+    assert max(np.linalg.norm(sp.position - obstacle.goal) for sp in after) < 1e-6
+
+
+def test_bad_input_names_the_field(robot):
+    with pytest.raises(BtmgError, match="OcpSettings.knots"):
+        OcpSettings(knots=0)
+    with pytest.raises(BtmgError, match="OcpSettings.codegen"):
+        OcpSettings(codegen="jit")
+    with pytest.raises(BtmgError, match="PlanRequest.goal"):
+        PlanRequest([0.0, 1.0])
+    with pytest.raises(BtmgError, match="BoxObstacle.half"):
+        BoxObstacle(np.zeros(3), np.eye(3), np.array([0.1, -0.1, 0.1]))
+    with pytest.raises(BtmgError, match="PlanRequest.clearance"):
+        PlanRequest(np.zeros(3), clearance=-1.0)
+
+
+@pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+def test_c_code_and_virtual_machine_give_the_same_plan(obstacle, robot, tmp_path):
+    settings = dict(knots=4, samples=1, cache_dir=str(tmp_path))
+    req = request_for(obstacle, obstacle.nominal_variation)
+    plans = {}
+    for mode in ("none", "c"):
+        planner = OcpPlanner(robot, "peg45", OcpSettings(codegen=mode, **settings))
+        result = planner.plan(obstacle.start_q, req, warm=False)
+        assert result.success, (mode, result.reason)
+        plans[mode] = result.plan
+    assert list(tmp_path.glob("ocp_*.so"))  # the C solver was compiled into the cache folder
+    assert abs(plans["c"].duration - plans["none"].duration) < 1e-5
+    assert np.abs(plans["c"].q - plans["none"].q).max() < 1e-5
