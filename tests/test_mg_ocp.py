@@ -122,6 +122,7 @@ def test_bad_input_names_the_field(robot):
         PlanRequest(np.zeros(3), clearance=-1.0)
 
 
+@pytest.mark.slow  # compiling the generated C takes minutes on a busy 2-core machine
 @pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 def test_c_code_and_virtual_machine_give_the_same_plan(obstacle, robot, tmp_path):
     settings = dict(knots=4, samples=1, cache_dir=str(tmp_path))

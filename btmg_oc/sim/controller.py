@@ -83,9 +83,10 @@ class ControlLaw:
 
     # -- PlanningInterface (btmg_oc.bt.planning) --------------------------------------
     def plan_motion(self, request: PlanRequest) -> PlanOutcome:
-        if not isinstance(self.generator, PlannedMotionGenerator):
-            return PlanOutcome(False, "this episode has no optimal-control planner (EpisodeRunner(planner=...))")
-        outcome = self.generator.plan(self._q, self._v, request)
+        if isinstance(self.generator, PlannedMotionGenerator):
+            outcome = self.generator.plan(self._q, self._v, request)
+        else:
+            outcome = PlanOutcome(False, "this episode has no optimal-control planner (EpisodeRunner(planner=...))")
         if not outcome.success:
             self.plan_failures.append(f"{request.label or 'plan'} at t = {self.tree.now:.3f} s: {outcome.reason}")
         return outcome
