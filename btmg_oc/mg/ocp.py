@@ -53,6 +53,7 @@ import shutil
 import subprocess
 import tempfile
 import time
+from collections import deque
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -71,16 +72,12 @@ CODEGEN_MODES = ("auto", "c", "none")
 _SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
 # IPOPT statuses that count as a solution (after our own check of the constraints).
 _ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-# IPOPT options of the warm-started solver (measured: benchmarks/ocp.py).
-WARM_START_OPTIONS = {
-    "ipopt.warm_start_init_point": "yes",
-    "ipopt.warm_start_bound_push": 1e-6,
-    "ipopt.warm_start_bound_frac": 1e-6,
-    "ipopt.warm_start_slack_bound_push": 1e-6,
-    "ipopt.warm_start_slack_bound_frac": 1e-6,
-    "ipopt.warm_start_mult_bound_push": 1e-6,
-    "ipopt.mu_init": 1e-4,
-}
+# IPOPT options of the warm-started solver. Measured on 6 test variations of the obstacle
+# task, each solve warm from the previous variation's plan (docs/results/ocp.md): the primal
+# point alone with IPOPT's usual barrier start took 19 iterations (cold: 26); adding the
+# multipliers with small pushes and mu_init 1e-4 took 26 (the active set changes with the
+# obstacle, and a small barrier parameter then crawls), with pushes 1e-3 and mu_init 1e-2 19.
+WARM_START_OPTIONS: dict[str, object] = {"ipopt.warm_start_init_point": "no"}
 
 
 @dataclass(frozen=True)
@@ -98,7 +95,9 @@ class OcpSettings:
     max_wall_time: s, IPOPT stops there (a time-out). codegen: "auto" (C when a compiler is
     found), "c" (C, an error without a compiler), "none" (CasADi's virtual machine).
     cache_dir: where compiled solvers are kept (None: $BTMG_OC_CACHE or ~/.cache/btmg-oc,
-    subfolder ocp).
+    subfolder ocp). ipopt_options: (name, value) pairs passed to IPOPT (without the "ipopt."
+    prefix), over the defaults; warm_options: the same for warm-started solves only, over
+    `WARM_START_OPTIONS`.
     """
 
     knots: int = 8
@@ -118,6 +117,8 @@ class OcpSettings:
     max_wall_time: float = 2.0
     codegen: str = "auto"
     cache_dir: str | None = None
+    ipopt_options: tuple[tuple[str, object], ...] = ()
+    warm_options: tuple[tuple[str, object], ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("knots", "max_iterations"):
@@ -183,7 +184,9 @@ class JointPlan:
 @dataclass(frozen=True)
 class PlanResult:
     """One solve. plan: None on failure. status: IPOPT's return status (or why no solve ran).
-    reason: a sentence on a failure, "" on success. solve_time: wall time of IPOPT (s).
+    reason: a sentence on a failure, "" on success. solve_time: wall time of IPOPT (s);
+    cpu_time: the CPU time of this process over the solve (s; on a busy machine the wall time
+    also counts waiting for a core).
     iterations: IPOPT's. warm: started from a previous solution. build_time: s spent building
     (and compiling) the solver for this call, 0 when it came from the cache. min_clearance:
     the plan's least separating-plane gap (m) over the check points, inf without obstacles.
@@ -200,6 +203,7 @@ class PlanResult:
     min_clearance: float
     max_violation: float
     cost: float
+    cpu_time: float = float("nan")
 
 
 @dataclass
@@ -269,10 +273,16 @@ class OcpPlanner:
         box (`btmg_oc.robot.description.tool_box`) keeps clear of the obstacles.
     settings: the problem's structure and limits.
     cache: where built solvers are kept; a new one by default.
+    history: how many of the latest (request, result) pairs `history` keeps.
     """
 
     def __init__(
-        self, robot: Robot, tool: str | None, settings: OcpSettings | None = None, cache: OcpSolverCache | None = None
+        self,
+        robot: Robot,
+        tool: str | None,
+        settings: OcpSettings | None = None,
+        cache: OcpSolverCache | None = None,
+        history: int = 1000,
     ) -> None:
         self.robot = robot
         self.tool = tool
@@ -285,6 +295,8 @@ class OcpPlanner:
             self._tool_vertices = box.centre + _SIGNS * box.half  # (8, 3) in the tcp frame
         self._fk = forward_kinematics_function(robot)
         self._ik = None  # built on the first cold start
+        # (request, result) of the latest solves, for timing reports (bounded)
+        self.history: deque[tuple[PlanRequest, PlanResult]] = deque(maxlen=history)
 
     # -- building ----------------------------------------------------------------------
     def codegen_mode(self) -> str:
@@ -417,8 +429,10 @@ class OcpPlanner:
         }
         # A warm start begins at the previous solution with its multipliers: IPOPT should
         # not push it back into the interior nor restart the barrier at mu = 0.1.
+        opts.update({f"ipopt.{k}": v for k, v in s.ipopt_options})
         warm_opts = dict(opts)
         warm_opts.update(WARM_START_OPTIONS)
+        warm_opts.update({f"ipopt.{k}": v for k, v in s.warm_options})
         solver = ca.nlpsol("ocp", "ipopt", nlp, opts)
         if mode == "c":
             library = str(self._compile(solver))
@@ -478,6 +492,18 @@ class OcpPlanner:
         """Solve the problem from joint state (q0, qd0, qdd0) (rad, rad/s, rad/s^2; default
         at rest) for `request`. `warm` starts from the solver's previous solution when it has
         one. Never raises for a failed solve: the result says why (`reason`)."""
+        result = self._plan(q0, request, qd0, qdd0, warm)
+        self.history.append((request, result))
+        return result
+
+    def _plan(
+        self,
+        q0: object,
+        request: PlanRequest,
+        qd0: object | None = None,
+        qdd0: object | None = None,
+        warm: bool = True,
+    ) -> PlanResult:
         nq = self.robot.nq
         q0 = self.robot.check_q(q0, "q0")
         qd0 = np.zeros(nq) if qd0 is None else np.asarray(qd0, dtype=float).reshape(nq)
@@ -507,6 +533,7 @@ class OcpPlanner:
         # IPOPT stops at OcpSettings.max_wall_time (an option of the built solver); the
         # request's own budget is checked against the wall clock after the solve.
         solver = built.warm_solver if use_warm else built.solver
+        c0 = time.process_time()
         t0 = time.perf_counter()
         try:
             sol = solver(p=params, lbx=lbx, ubx=ubx, lbg=built.lbg, ubg=built.ubg, **args)
@@ -515,6 +542,7 @@ class OcpPlanner:
                 f"IPOPT stopped with an error: {str(exc).splitlines()[0]}", "error", t0, use_warm, build_time
             )
         solve_time = time.perf_counter() - t0
+        cpu_time = time.process_time() - c0
         stats = solver.stats()
         status = str(stats.get("return_status", "unknown"))
         iterations = int(stats.get("iter_count", -1))
@@ -565,6 +593,7 @@ class OcpPlanner:
             clearance,
             violation,
             float(sol["f"]),
+            cpu_time,
         )
 
     def _failure(self, reason: str, status: str, t0: float, warm: bool, build_time: float) -> PlanResult:
