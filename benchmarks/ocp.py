@@ -88,6 +88,8 @@ def compare(n: int, seed: int, codegens: tuple[str, ...]) -> dict:
             "build": build,
             "cold": [r.solve_time for r in cold],
             "warm": [r.solve_time for r in warm_chain[1:]],
+            "cold_cpu": [r.cpu_time for r in cold],
+            "warm_cpu": [r.cpu_time for r in warm_chain[1:]],
             "cold_iter": [r.iterations for r in cold],
             "warm_iter": [r.iterations for r in warm_chain[1:]],
             "same": max(
@@ -167,24 +169,31 @@ def report(res: dict, command: str) -> str:
         "",
         "## Planning time per plan (ms, median / p95)",
         "",
-        "| planner | warm | cold | build (once) | iterations warm / cold (median) |",
-        "|---|---:|---:|---:|---:|",
+        "Wall: the wall-clock time of the solve; CPU: this process's CPU time over it (on this busy machine "
+        "the wall time also counts waiting for a core, so CPU time is the nearer figure for an idle one).",
+        "",
+        "| planner | warm wall | warm CPU | cold wall | cold CPU | build (once) | iterations warm / cold (median) |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     ep_warm = [p.solve_time for p in plans if p.warm]
     ep_cold = [p.solve_time for p in plans if not p.warm]
+    ep_warm_cpu = [p.cpu_time for p in plans if p.warm]
+    ep_cold_cpu = [p.cpu_time for p in plans if not p.warm]
     lines.append(
-        f"| OCP in the episodes (virtual machine) | {_stats(ep_warm)} | {_stats(ep_cold)} | - | "
+        f"| OCP in the episodes (virtual machine) | {_stats(ep_warm)} | {_stats(ep_warm_cpu)} | {_stats(ep_cold)} "
+        f"| {_stats(ep_cold_cpu)} | - | "
         f"{np.median([p.iterations for p in plans if p.warm]) if ep_warm else '-'} / "
         f"{np.median([p.iterations for p in plans if not p.warm]) if ep_cold else '-'} |"
     )
     for mode, t in res["timings"].items():
         name = {"none": "OCP, CasADi virtual machine", "c": "OCP, generated C (compiled)"}[mode]
         lines.append(
-            f"| {name} | {_stats(t['warm'])} | {_stats(t['cold'])} | {t['build']:.1f} s | "
+            f"| {name} | {_stats(t['warm'])} | {_stats(t['warm_cpu'])} | {_stats(t['cold'])} | "
+            f"{_stats(t['cold_cpu'])} | {t['build']:.1f} s | "
             f"{np.median(t['warm_iter']):.0f} / {np.median(t['cold_iter']):.0f} |"
         )
     r_cold, r_warm = res["ruckig"]
-    lines.append(f"| Ruckig (first update after a new target) | {_stats(r_warm)} | {_stats(r_cold)} | - | - |")
+    lines.append(f"| Ruckig (first update after a new target) | {_stats(r_warm)} | - | {_stats(r_cold)} | - | - | - |")
     lines += [
         "",
         "Warm: the solver's previous solution (the previous test variation's plan) as the initial point, with "
@@ -203,8 +212,10 @@ def figures(quick: bool = False) -> list[Figure]:
     r_cold, r_warm = res["ruckig"]
     note = "obstacle task, reference theta; machine shared"
     return [
-        samples_figure("ocp", "OCP plan, warm (previous solution)", np.array(t["warm"]) * 1e3, "ms", note),
-        samples_figure("ocp", "OCP plan, cold", np.array(t["cold"]) * 1e3, "ms", note),
+        samples_figure("ocp", "OCP plan, warm (previous solution), wall", np.array(t["warm"]) * 1e3, "ms", note),
+        samples_figure("ocp", "OCP plan, warm (previous solution), CPU", np.array(t["warm_cpu"]) * 1e3, "ms", note),
+        samples_figure("ocp", "OCP plan, cold, wall", np.array(t["cold"]) * 1e3, "ms", note),
+        samples_figure("ocp", "OCP plan, cold, CPU", np.array(t["cold_cpu"]) * 1e3, "ms", note),
         samples_figure("ocp", "Ruckig plan (first update after a target)", np.array(r_warm + r_cold) * 1e6, "us", note),
     ]
 

@@ -21,7 +21,8 @@ def obstacle():
 
 @pytest.fixture(scope="module")
 def planner(robot):
-    return OcpPlanner(robot, "peg45", OcpSettings(codegen="none"), cache=OcpSolverCache())
+    # generous wall-time limits: the shared test machine may be busy
+    return OcpPlanner(robot, "peg45", OcpSettings(codegen="none", max_wall_time=60.0), cache=OcpSolverCache())
 
 
 def request_for(task, v, clearance=0.07, **kw) -> PlanRequest:
@@ -86,6 +87,7 @@ def test_time_out_fails_with_a_reason(obstacle, planner):
     req = request_for(obstacle, obstacle.nominal_variation, max_solve_time=1e-6)
     result = planner.plan(obstacle.start_q, req, warm=False)
     assert not result.success and result.status == "time-out" and "timed out" in result.reason
+    assert result.plan is None
 
 
 def test_generator_follows_the_plan_and_holds_on_failure(obstacle, planner, robot):
@@ -125,7 +127,7 @@ def test_bad_input_names_the_field(robot):
 @pytest.mark.slow  # compiling the generated C takes minutes on a busy 2-core machine
 @pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 def test_c_code_and_virtual_machine_give_the_same_plan(obstacle, robot, tmp_path):
-    settings = dict(knots=4, samples=1, cache_dir=str(tmp_path))
+    settings = dict(knots=4, samples=1, cache_dir=str(tmp_path), max_wall_time=60.0)
     req = request_for(obstacle, obstacle.nominal_variation)
     plans = {}
     for mode in ("none", "c"):
