@@ -73,7 +73,8 @@ _SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-
 # IPOPT statuses that count as a solution (after our own check of the constraints).
 _ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 # IPOPT options of the warm-started solver. Measured on 6 test variations of the obstacle
-# task, each solve warm from the previous variation's plan (docs/results/ocp.md): the primal
+# task (LHS seed 7), each solve warm from the previous variation's plan, medians of one run of
+# a tuning script while this module was written (the machine busy): the primal
 # point alone with IPOPT's usual barrier start took 19 iterations (cold: 26); adding the
 # multipliers with small pushes and mu_init 1e-4 took 26 (the active set changes with the
 # obstacle, and a small barrier parameter then crawls), with pushes 1e-3 and mu_init 1e-2 19.
@@ -331,11 +332,10 @@ class OcpPlanner:
         # decision vector z = [T, X (N+1 x 3nq), U (N x nq), planes (S x B x 4)]
         S = N * m  # check points after the start: m per interval, the last one the knot
         n_planes = S * n_obstacles * 4
-        # C code: an MX graph calling the forward kinematics as a function, so that the
-        # generated source holds the kinematics and its derivatives once (an SX graph inlines
-        # them at every check point: 10 MB of C, minutes of compiling); the virtual machine
-        # runs the inlined SX graph, its fastest form.
-        Sym = ca.MX if mode == "c" else ca.SX
+        # One SX graph for both forms: the kinematics inlined at every check point. (An MX
+        # graph calling the kinematics as a function gave no smaller C, 7.5 MB against 11 MB,
+        # and solved slower; measured while building this module.)
+        Sym = ca.SX
         layout = {
             "T": slice(0, 1),
             "X": slice(1, 1 + 3 * nq * (N + 1)),
