@@ -24,7 +24,7 @@ def test_spaces_and_reused_obstacle_settings(task):
     assert task.variation_space.names == obstacle.variation_space.names
     assert np.array_equal(task.nominal_variation, obstacle.nominal_variation)
     assert np.array_equal(task.goal, obstacle.goal) and task.min_clearance == obstacle.min_clearance
-    assert task.ocp_settings.knots == 8
+    assert task.ocp_settings.knots == 10 and task.ocp_settings.samples == 0
 
 
 def test_reference_theta_is_feasible(task):
