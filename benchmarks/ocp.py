@@ -84,6 +84,16 @@ def compare(n: int, seed: int, codegens: tuple[str, ...]) -> dict:
         cold = [planner.plan(ocp.start_q, q, warm=False) for q in requests]
         planner.cache.forget_solutions()
         warm_chain = [planner.plan(ocp.start_q, q, warm=True) for q in requests]
+        # a campaign's case: the same variation, a new theta (two random draws per variation)
+        same_v = []
+        thetas = ocp.sample_parameters(2 * len(requests), seed=seed)
+        for i, q in enumerate(requests):
+            planner.plan(ocp.start_q, q, warm=True)
+            for th in thetas[2 * i : 2 * i + 2]:
+                clearance, bias, weight = (float(x) for x in th)
+                base = q.obstacles[0].raised(-float(ocp.reference_theta[1]))
+                new = replace(q, obstacles=(base.raised(bias),), clearance=clearance, time_weight=weight)
+                same_v.append(planner.plan(ocp.start_q, new, warm=True))
         timings[mode] = {
             "build": build,
             "cold": [r.solve_time for r in cold],
@@ -92,6 +102,9 @@ def compare(n: int, seed: int, codegens: tuple[str, ...]) -> dict:
             "warm_cpu": [r.cpu_time for r in warm_chain[1:]],
             "cold_iter": [r.iterations for r in cold],
             "warm_iter": [r.iterations for r in warm_chain[1:]],
+            "same_v": [r.solve_time for r in same_v],
+            "same_v_cpu": [r.cpu_time for r in same_v],
+            "same_v_iter": [r.iterations for r in same_v],
             "same": max(
                 (abs(c.plan.duration - w.plan.duration) for c, w in zip(cold, warm_chain) if c.success and w.success),
                 default=float("nan"),
@@ -192,14 +205,20 @@ def report(res: dict, command: str) -> str:
             f"{_stats(t['cold_cpu'])} | {t['build']:.1f} s | "
             f"{np.median(t['warm_iter']):.0f} / {np.median(t['cold_iter']):.0f} |"
         )
+        lines.append(
+            f"| {name}, warm from the same variation with another theta | {_stats(t['same_v'])} | "
+            f"{_stats(t['same_v_cpu'])} | - | - | - | {np.median(t['same_v_iter']):.0f} / - |"
+        )
     r_cold, r_warm = res["ruckig"]
     lines.append(f"| Ruckig (first update after a new target) | {_stats(r_warm)} | - | {_stats(r_cold)} | - | - | - |")
     lines += [
         "",
-        "Warm: the solver's previous solution (the previous test variation's plan) as the initial point, with "
-        "its multipliers; cold: the initial guess of a first solve (a smooth joint path to an IK solution of "
-        "the goal). Build: constructing the NLP and IPOPT (and, for C, generating and compiling the code; "
-        "a compiled solver is then loaded from the cache folder in later processes).",
+        "Warm: the solver's previous solution (the previous test variation's plan) as the initial point "
+        "(the primal point; `WARM_START_OPTIONS`); warm from the same variation: each variation's reference "
+        "plan, then two random theta (uniform in the bounds, seed as above) each warm from the one before, as "
+        "consecutive trials of one BO study are; cold: the initial guess of a first solve (a smooth joint "
+        "path to an IK solution of the goal). Build: constructing the NLP and IPOPT (and, for C, generating "
+        "and compiling the code; a compiled solver is then loaded from the cache folder in later processes).",
         "",
     ]
     return "\n".join(lines)
@@ -212,6 +231,7 @@ def figures(quick: bool = False) -> list[Figure]:
     r_cold, r_warm = res["ruckig"]
     note = "obstacle task, reference theta; machine shared"
     return [
+        samples_figure("ocp", "OCP plan, warm (same v, new theta), CPU", np.array(t["same_v_cpu"]) * 1e3, "ms", note),
         samples_figure("ocp", "OCP plan, warm (previous solution), wall", np.array(t["warm"]) * 1e3, "ms", note),
         samples_figure("ocp", "OCP plan, warm (previous solution), CPU", np.array(t["warm_cpu"]) * 1e3, "ms", note),
         samples_figure("ocp", "OCP plan, cold, wall", np.array(t["cold"]) * 1e3, "ms", note),
