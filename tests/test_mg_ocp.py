@@ -138,3 +138,20 @@ def test_c_code_and_virtual_machine_give_the_same_plan(obstacle, robot, tmp_path
     assert list(tmp_path.glob("ocp_*.so"))  # the C solver was compiled into the cache folder
     assert abs(plans["c"].duration - plans["none"].duration) < 1e-5
     assert np.abs(plans["c"].q - plans["none"].q).max() < 1e-5
+
+
+def test_ruckig_takes_over_mid_plan_without_a_velocity_step(obstacle, planner, robot):
+    gen = PlannedMotionGenerator(planner, CartesianMotionGenerator(0.004))
+    start = robot.frame_pose(obstacle.start_q)
+    gen.reset(start.translation, start.rotation)
+    outcome = gen.plan(obstacle.start_q, np.zeros(7), request_for(obstacle, obstacle.nominal_variation))
+    assert outcome.success
+    steps = [gen.step() for _ in range(int(0.4 * outcome.duration / 0.004))]
+    before = steps[-1]
+    assert np.linalg.norm(before.velocity) > 0.05  # moving when the new target comes
+    gen.set_target(before.position + np.array([0.0, 0.0, 0.05]), None)
+    after = [gen.step() for _ in range(1500)]
+    limits = gen.ruckig.limits
+    dv = np.linalg.norm(after[0].velocity - before.velocity)
+    assert dv <= 2 * limits.max_acceleration * 0.004 * np.sqrt(3)  # continuous: one period's change
+    assert after[-1].done and np.linalg.norm(after[-1].position - before.position - [0, 0, 0.05]) < 1e-6

@@ -732,13 +732,19 @@ class PlannedMotionGenerator:
         self.ruckig.set_target(position, rotation)
 
     def _handover(self) -> None:
-        """Ruckig takes over from the plan's current set point (at rest only when the plan
-        has ended; otherwise Ruckig decelerates from rest at the current pose: its set points
-        are continuous in position, and the impedance law absorbs the velocity step)."""
-        sp = self._last
+        """Ruckig takes over from the plan's current set point with its velocity and
+        acceleration, so that the set points stay continuous and jerk limited."""
+        ex, sp = self._execution, self._last
         self._execution = None
-        if sp is not None:
-            self.ruckig.reset(sp.position, sp.rotation)
+        if sp is None or ex is None:
+            return
+        q, qd, qdd = ex.plan.sample(self.clock - ex.started)
+        model, data = self.planner.robot.model, self._data
+        fid = self.planner.robot.tcp_frame_id
+        pin.forwardKinematics(model, data, q, qd, qdd)
+        pin.updateFramePlacement(model, data, fid)
+        acc = pin.getFrameClassicalAcceleration(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        self.ruckig.reset_moving(sp.position, sp.rotation, sp.velocity, sp.angular_velocity, acc.linear)
 
     @property
     def active(self) -> bool:

@@ -100,6 +100,22 @@ class CartesianMotionGenerator:
         self._input.target_acceleration = np.zeros(6)
         self._done = True
 
+    def reset_moving(
+        self, position: object, rotation: object, velocity: object, angular_velocity: object, acceleration: object
+    ) -> None:
+        """Start at a pose in motion (another generator hands over): velocity (m/s),
+        angular_velocity (rad/s, `world` axes) and acceleration (m/s^2) of the set point, the
+        angular acceleration taken as zero. Without a `set_target` it comes to rest jerk
+        limited and returns to `position`."""
+        self.reset(position, rotation)
+        v = as_vector(velocity, 3, "velocity", "m/s")
+        w = as_vector(angular_velocity, 3, "angular_velocity", "rad/s")
+        a = as_vector(acceleration, 3, "acceleration", "m/s^2")
+        # at phi = 0 the rate of the rotation vector is the body angular velocity R^T w
+        self._input.current_velocity = np.r_[v, self._R_ref.T @ w]
+        self._input.current_acceleration = np.r_[a, np.zeros(3)]
+        self._done = False
+
     def set_target(self, position: object, rotation: object | None = None) -> None:
         """Re-plan toward a new target pose; `rotation` None keeps the current target orientation."""
         p = as_vector(position, 3, "target position", "m")
