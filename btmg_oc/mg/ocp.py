@@ -98,7 +98,10 @@ class OcpSettings:
     cache_dir: where compiled solvers are kept (None: $BTMG_OC_CACHE or ~/.cache/btmg-oc,
     subfolder ocp). ipopt_options: (name, value) pairs passed to IPOPT (without the "ipopt."
     prefix), over the defaults; warm_options: the same for warm-started solves only, over
-    `WARM_START_OPTIONS`.
+    `WARM_START_OPTIONS`. warm_start: start each solve from the solver's previous solution
+    (False: every solve cold, so a plan never depends on the solves before it; with warm
+    starts it can differ from a cold one's by IPOPT's tolerance, or reach another local
+    optimum).
     """
 
     knots: int = 8
@@ -120,6 +123,7 @@ class OcpSettings:
     cache_dir: str | None = None
     ipopt_options: tuple[tuple[str, object], ...] = ()
     warm_options: tuple[tuple[str, object], ...] = ()
+    warm_start: bool = True
 
     def __post_init__(self) -> None:
         for name in ("knots", "max_iterations"):
@@ -150,6 +154,8 @@ class OcpSettings:
             raise BtmgError(f"OcpSettings.velocity_scale: expected a fraction in (0, 1], got {self.velocity_scale!r}")
         if self.min_duration >= self.max_duration:
             raise BtmgError("OcpSettings.min_duration: expected less than max_duration")
+        if not isinstance(self.warm_start, bool):
+            raise BtmgError(f"OcpSettings.warm_start: expected True or False, got {self.warm_start!r}")
         if self.codegen not in CODEGEN_MODES:
             raise BtmgError(f"OcpSettings.codegen: expected one of {CODEGEN_MODES}, got {self.codegen!r}")
 
@@ -522,7 +528,7 @@ class OcpPlanner:
             ]
         )
         lbx, ubx = self._bounds(built, q0, qd0, qdd0)
-        use_warm = warm and built.last is not None
+        use_warm = warm and s.warm_start and built.last is not None
         if use_warm:
             x0 = built.last["x"].copy()
             # the start differs from the last one: move the first knot there (bounds fix it)

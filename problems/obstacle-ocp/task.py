@@ -63,7 +63,7 @@ def merged_config(own: Mapping[str, object]) -> dict[str, object]:
 
 def ocp_settings(table: ConfigTable) -> tuple[OcpSettings, float]:
     """(OcpSettings, max_solve_time s) from the [ocp] table, each key checked by name."""
-    known = set(_INT_KEYS) | set(_FLOAT_KEYS) | {"codegen", "max_solve_time"}
+    known = set(_INT_KEYS) | set(_FLOAT_KEYS) | {"codegen", "max_solve_time", "warm_start"}
     unknown = sorted(set(table.values) - known)
     if unknown:
         raise BtmgError(f"{table.where}: unknown setting {unknown[0]!r}; expected some of {sorted(known)}")
@@ -77,6 +77,11 @@ def ocp_settings(table: ConfigTable) -> tuple[OcpSettings, float]:
     for key in _FLOAT_KEYS:
         if table.has(key):
             values[key] = table.number(key, positive=key not in ("floor_clearance", "velocity_weight"))
+    if table.has("warm_start"):
+        value = table.raw("warm_start")
+        if not isinstance(value, bool):
+            raise BtmgError(f"{table.where}.warm_start: expected true or false, got {value!r}")
+        values["warm_start"] = value
     if table.has("codegen"):
         values["codegen"] = table.string("codegen", choices=CODEGEN_MODES)
     try:
