@@ -155,3 +155,13 @@ def test_ruckig_takes_over_mid_plan_without_a_velocity_step(obstacle, planner, r
     dv = np.linalg.norm(after[0].velocity - before.velocity)
     assert dv <= 2 * limits.max_acceleration * 0.004 * np.sqrt(3)  # continuous: one period's change
     assert after[-1].done and np.linalg.norm(after[-1].position - before.position - [0, 0, 0.05]) < 1e-6
+
+
+def test_without_warm_starts_every_solve_is_cold_and_the_same(obstacle, robot):
+    planner = OcpPlanner(robot, "peg45", OcpSettings(codegen="none", warm_start=False, max_wall_time=60.0))
+    req = request_for(obstacle, obstacle.nominal_variation)
+    first, second = planner.plan(obstacle.start_q, req), planner.plan(obstacle.start_q, req)
+    assert first.success and second.success and not second.warm
+    assert first.iterations == second.iterations and np.array_equal(first.plan.q, second.plan.q)
+    with pytest.raises(BtmgError, match="OcpSettings.warm_start"):
+        OcpSettings(warm_start="yes")
