@@ -165,3 +165,15 @@ def test_without_warm_starts_every_solve_is_cold_and_the_same(obstacle, robot):
     assert first.iterations == second.iterations and np.array_equal(first.plan.q, second.plan.q)
     with pytest.raises(BtmgError, match="OcpSettings.warm_start"):
         OcpSettings(warm_start="yes")
+
+
+def test_plan_passes_through_via_targets(obstacle, planner, robot):
+    v = obstacle.nominal_variation
+    top = 2 * obstacle.obstacle_box(v).half[2]
+    via = obstacle.to_world(-0.35, top + 0.15 - obstacle.goal[2])  # above the obstacle, before it
+    req = request_for(obstacle, v, vias=(via,), via_tolerance=0.01)
+    result = planner.plan(obstacle.start_q, req, warm=False)
+    assert result.success, result.reason
+    k = planner.via_knot(0, 1)
+    reached = robot.frame_pose(result.plan.q[k]).translation
+    assert np.linalg.norm(reached - via) <= 0.01 + 1e-6
