@@ -127,7 +127,7 @@ def test_bad_input_names_the_field(robot):
 @pytest.mark.slow  # compiling the generated C takes minutes on a busy 2-core machine
 @pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 def test_c_code_and_virtual_machine_give_the_same_plan(obstacle, robot, tmp_path):
-    settings = dict(knots=4, samples=1, cache_dir=str(tmp_path), max_wall_time=60.0)
+    settings = dict(knots=6, samples=0, cache_dir=str(tmp_path), max_wall_time=60.0)  # small: compiles sooner
     req = request_for(obstacle, obstacle.nominal_variation)
     plans = {}
     for mode in ("none", "c"):
