@@ -713,8 +713,8 @@ class PlannedMotionGenerator:
     `step`, `target`), plus `plan(q, v, request)`. While a plan runs, `step` returns the
     planned TCP pose and velocity at the generator's clock (Pinocchio forward kinematics and
     Jacobian of the planned joints); `set_target` hands control back to Ruckig, which then
-    moves jerk limited from the current set point. When a plan ends, Ruckig holds its final
-    pose. `plan_times` keeps the wall time of each solve (s).
+    moves jerk limited from the current set point, with its velocity and acceleration. When a
+    plan ends, Ruckig holds its final pose. `results` keeps each solve's `PlanResult`.
     """
 
     def __init__(self, planner: OcpPlanner, fallback: CartesianMotionGenerator) -> None:
