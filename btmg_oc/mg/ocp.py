@@ -16,7 +16,8 @@ with the duration T free:
                  for each obstacle box: a separating plane (n, c), |n| <= 1, with every
                  tool-box vertex on one side (n.a - c >= d / 2) and every obstacle vertex
                  on the other (c - n.b >= d / 2): the two boxes are then at least d apart,
-                 d = the clearance plus the most a chord between check points can dip;
+                 d = sqrt(clearance^2 + L^2 / 4), L the longest chord between check
+                 points, so that the motion between them keeps the clearance too;
                p_tcp(q_N) = goal, qd_N = qdd_N = 0; |p_tcp(q_k_i) - via_i| <= via_tolerance.
 
 Why direct transcription with piecewise-constant jerk. The jerk limit is a simple bound on
@@ -362,11 +363,12 @@ class OcpPlanner:
         clearance, floor, w_time, via_tol = (p[-4 + i] for i in range(4))
         h = T / N
         # Between two check points the tool moves along a chord of at most L = v_max h / m; a
-        # chord whose ends are d from a convex obstacle comes no closer than
-        # sqrt(d^2 - L^2 / 4) >= d - L^2 / (8 d), so the check points keep d = clearance +
-        # L^2 / (8 clearance) and the whole motion keeps about the clearance asked for.
+        # chord whose ends are d from a convex obstacle comes no closer than sqrt(d^2 - L^2/4)
+        # (the worst case: an edge or corner in the chord's bisecting plane), so the check
+        # points keep d = sqrt(clearance^2 + L^2 / 4) and the whole motion keeps about the
+        # clearance asked for (the path is a curve, not the chord: tested to 2 mm).
         chord = s.max_tcp_speed * h / m
-        margin = clearance + chord**2 / (8 * ca.fmax(clearance, 0.01))
+        margin = ca.sqrt(clearance**2 + chord**2 / 4)
         g: list = []
         lbg: list[np.ndarray] = []
         ubg: list[np.ndarray] = []
