@@ -27,7 +27,6 @@ from btmg_oc.bt.plan_nodes import boxes_to_vector
 from btmg_oc.bt.planning import BoxObstacle
 from btmg_oc.errors import BtmgError
 from btmg_oc.mg.ocp import CODEGEN_MODES, OcpPlanner, OcpSettings, OcpSolverCache
-from btmg_oc.robot.model import load_robot
 from btmg_oc.tasks.config import ConfigTable
 from btmg_oc.tasks.registry import load_sibling
 
@@ -99,10 +98,10 @@ class ObstacleOcpTask(obstacle.ObstacleTask):
         super().__init__(merged_config(config), directory)
         root = ConfigTable.of_task(config, self.name)
         self.ocp_settings, self.max_solve_time = ocp_settings(root.table("ocp", required=False))
-        # One planner, one solver cache for every episode of this task object.
+        # One planner, one solver cache for every episode of this task object, on the task's robot.
         self.planner = OcpPlanner(
-            load_robot(obstacle.SCENE_ROBOT, obstacle.SCENE_TOOL),
-            obstacle.SCENE_TOOL,
+            self.robot_setup.load(),
+            self.robot_setup.tool,
             self.ocp_settings,
             cache=OcpSolverCache(),
         )
