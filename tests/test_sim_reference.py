@@ -7,8 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from tests.reference_traces import arrays, traces
+from reference_traces import arrays, traces
 
 REFERENCE = Path(__file__).parent / "data" / "reference_traces.npz"
 
