@@ -2,10 +2,16 @@
 
 Episode figures are 12 s of simulated time with the tree kept running to the end (a holding
 final node), so the controller runs for the whole episode; "ratio" is the episode's wall time
-over Drake stepping the same plant and scene with a constant input for the same 12 s.
+over Drake stepping the same plant and scene for the same 12 s without the controller, two
+ways: holding a constant input (the gravity torques at the start; the arm stays still, so
+Drake's solver has the least to do), and replaying the torques the episode applied, one per
+control period (the same motion as the episode, checked: the final state is the episode's
+bit for bit; the fairer floor, since a moving arm costs Drake more per step).
 """
 
 from __future__ import annotations
+
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -55,15 +61,44 @@ PUSH_SCENE = Scene(
 )
 
 
+@contextmanager
+def _recorded_torques():
+    """Every torque a `ControlLaw` returns while inside, in call order (a list, filled)."""
+    torques: list[np.ndarray] = []
+    step = ControlLaw.step
+
+    def recording(self, t, q, v):
+        tau = step(self, t, q, v)
+        torques.append(np.array(tau))
+        return tau
+
+    ControlLaw.step = recording
+    try:
+        yield torques
+    finally:
+        ControlLaw.step = step
+
+
 def _episode_figures(label: str, scene: Scene, tree_factory, repeat: int, config: SimConfig) -> list[Figure]:
     stepped = EpisodeRunner(scene, config)
     system = EpisodeRunner(scene, config, controller="system")
     stepped.run(tree_factory(), duration=1.0)
-    walls = {"stepped": [], "system": [], "open": []}
+    with _recorded_torques() as torques:
+        episode = stepped.run(tree_factory(), duration=DURATION)
+    replayed = np.asarray(torques)
+    stepped.run_open_loop(DURATION, replayed)
+    state = stepped.plant.GetPositionsAndVelocities(
+        stepped.plant.GetMyContextFromRoot(stepped._simulator.get_context())
+    )
+    nq = stepped.robot.nq
+    if not np.array_equal(state[:nq], episode.trace.q[-1]):
+        raise RuntimeError(f"benchmarks.sim: {label}: replaying the episode's torques did not repeat its motion")
+    walls = {"stepped": [], "system": [], "open": [], "replay": []}
     for _ in range(repeat):
         walls["stepped"].append(stepped.run(tree_factory(), duration=DURATION).wall_time)
         walls["system"].append(system.run(tree_factory(), duration=DURATION).wall_time)
         walls["open"].append(stepped.run_open_loop(DURATION))
+        walls["replay"].append(stepped.run_open_loop(DURATION, replayed))
     note = (
         f"dt {1e3 * config.time_step:g} ms, control {1e3 * config.control_period:g} ms, {config.contact_approximation}"
     )
@@ -72,11 +107,13 @@ def _episode_figures(label: str, scene: Scene, tree_factory, repeat: int, config
         ("stepped", "episode, stepped controller"),
         ("system", "episode, controller as Drake system"),
         ("open", "Drake alone, constant input"),
+        ("replay", "Drake alone, the episode's torques replayed"),
     ):
         figs.append(samples_figure("sim", f"{label}: {name}", walls[key], "s", note))
     for key in ("stepped", "system"):
-        ratios = np.asarray(walls[key]) / np.asarray(walls["open"])
-        figs.append(samples_figure("sim", f"{label}: ratio {key} / Drake alone", ratios, "x", "budget 1.3x"))
+        for ref, what in (("open", "Drake alone"), ("replay", "Drake replaying")):
+            ratios = np.asarray(walls[key]) / np.asarray(walls[ref])
+            figs.append(samples_figure("sim", f"{label}: ratio {key} / {what}", ratios, "x", "budget 1.5x"))
     return figs
 
 

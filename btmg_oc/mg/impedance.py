@@ -83,12 +83,23 @@ class CartesianImpedanceController:
         self._K = self.gains.stiffness
         self._sqrtK = np.diag(np.sqrt(self._K))
         self._tau_max = robot.limits.effort * self.gains.torque_scale
+        self._tau_min = -self._tau_max
         self._D = np.diag(2.0 * self.gains.damping_ratio * np.sqrt(self._K))
         self._N = np.eye(robot.nq)
         self._nullspace = self.gains.nullspace_stiffness > 0 or self.gains.nullspace_damping > 0
         self._error = np.empty(6)
         self._calls = 0
         self._tau_prev: np.ndarray | None = None
+        # Constants of the hot path, computed once (the same values the expressions gave inline).
+        self._upper = np.triu(np.ones((robot.nq, robot.nq), dtype=bool))
+        self._eye_q = np.eye(robot.nq)
+        self._reg_lambda = 1e-6 * np.eye(6)
+        self._reg_pinv = 1e-4 * np.eye(6)
+        self._update_steps = int(self.gains.damping_update_steps)
+        self._rate = self.gains.max_torque_rate
+        self._kn = self.gains.nullspace_stiffness
+        self._dn = self.gains.nullspace_damping
+        self._world = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
     def reset(self, posture: object | None = None) -> None:
         """Forget the previous torque and damping state; optionally set a new posture (rad)."""
@@ -100,13 +111,14 @@ class CartesianImpedanceController:
     def _refresh(self, J: np.ndarray, q: np.ndarray) -> None:
         """Recompute the critical damping D and the null-space projector N^T at q."""
         model, data = self.robot.model, self._data
+        # Pinocchio fills the upper triangle of M^-1; mirror it into the lower one.
         Minv = pin.computeMinverse(model, data, q)
-        Minv = np.triu(Minv) + np.triu(Minv, 1).T
-        Lambda = np.linalg.inv(J @ Minv @ J.T + 1e-6 * np.eye(6))
+        Minv = np.where(self._upper, Minv, Minv.T)
+        Lambda = np.linalg.inv(J @ Minv @ J.T + self._reg_lambda)
         S = _sym_sqrt(Lambda)
         self._D = self.gains.damping_ratio * (S @ self._sqrtK + self._sqrtK @ S)
         # N^T = I - J^T (J^+)^T with the damped pseudo-inverse J^+ = J^T (J J^T + lambda I)^-1.
-        self._N = np.eye(self.robot.nq) - J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), J)
+        self._N = self._eye_q - J.T @ np.linalg.solve(J @ J.T + self._reg_pinv, J)
 
     def torque(
         self,
@@ -127,25 +139,25 @@ class CartesianImpedanceController:
         fid = self.robot.tcp_frame_id
         pin.computeJointJacobians(model, data, q)
         tcp = pin.updateFramePlacement(model, data, fid)
-        J = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        J = pin.getFrameJacobian(model, data, fid, self._world)
         error = self._error
-        error[:3] = position - tcp.translation
+        np.subtract(position, tcp.translation, out=error[:3])
         error[3:] = pin.log3(rotation @ tcp.rotation.T)
         xdot = J @ v
         if velocity is not None:
             xdot[:3] -= velocity
         if angular_velocity is not None:
             xdot[3:] -= angular_velocity
-        if self._calls % self.gains.damping_update_steps == 0:
+        if self._calls % self._update_steps == 0:
             self._refresh(J, q)
         self._calls += 1
         tau = J.T @ (self._K * error - self._D @ xdot)
         tau += pin.computeGeneralizedGravity(model, data, q)
         if self._nullspace:
-            tau += self._N @ (self.gains.nullspace_stiffness * (self.posture - q) - self.gains.nullspace_damping * v)
+            tau += self._N @ (self._kn * (self.posture - q) - self._dn * v)
         if self._tau_prev is not None and dt is not None:
-            step = self.gains.max_torque_rate * dt
+            step = self._rate * dt
             tau = np.minimum(np.maximum(tau, self._tau_prev - step), self._tau_prev + step)
-        tau = np.minimum(np.maximum(tau, -self._tau_max), self._tau_max)
+        tau = np.minimum(np.maximum(tau, self._tau_min), self._tau_max)
         self._tau_prev = tau
         return tau

@@ -84,6 +84,7 @@ class CartesianMotionGenerator:
         self._R_ref = np.eye(3)
         self._target_R = np.eye(3)
         self._done = True
+        self._held: SetPoint | None = None  # the set point at rest, returned while _done
 
     def reset(self, position: object, rotation: object) -> None:
         """Start at rest at a pose (m, `world`); the target is that pose until `set_target`."""
@@ -99,6 +100,7 @@ class CartesianMotionGenerator:
         self._input.target_velocity = np.zeros(6)
         self._input.target_acceleration = np.zeros(6)
         self._done = True
+        self._held = None
 
     def set_target(self, position: object, rotation: object | None = None) -> None:
         """Re-plan toward a new target pose; `rotation` None keeps the current target orientation."""
@@ -113,6 +115,7 @@ class CartesianMotionGenerator:
         if not np.array_equal(target, np.asarray(self._input.target_position)):
             self._input.target_position = target
             self._done = False
+            self._held = None
 
     def _rebase(self) -> None:
         # Express the orientation state relative to the current set-point rotation, so that phi
@@ -132,9 +135,12 @@ class CartesianMotionGenerator:
         self._input.current_velocity = vel
         self._input.current_acceleration = acc
         self._R_ref = R_now
+        self._held = None
 
     def step(self) -> SetPoint:
-        """Advance the set point by one period and return it."""
+        """Advance the set point by one period and return it (its arrays are read-only)."""
+        if self._held is not None:
+            return self._held
         if not self._done:
             result = self._otg.update(self._input, self._output)
             if result not in (Result.Working, Result.Finished):
@@ -145,7 +151,13 @@ class CartesianMotionGenerator:
         v = np.asarray(self._input.current_velocity)
         rotation = self._R_ref @ pin.exp3(x[3:])
         omega = rotation @ pin.Jexp3(x[3:]) @ v[3:]
-        return SetPoint(x[:3].copy(), rotation, v[:3].copy(), omega, self._done)
+        arrays = (x[:3].copy(), rotation, v[:3].copy(), omega)
+        for a in arrays:
+            a.setflags(write=False)
+        sp = SetPoint(*arrays, self._done)
+        if self._done:
+            self._held = sp
+        return sp
 
     @property
     def target(self) -> tuple[np.ndarray, np.ndarray]:

@@ -54,6 +54,13 @@ class ControlLaw:
         self._q = np.zeros(robot.nq)
         self._data = robot.create_data()
         self._pending: deque[np.ndarray] = deque()
+        # Settings read at every call, looked up once.
+        self._nq = robot.nq
+        self._period = config.control_period
+        self._per_tick = config.control_steps_per_tick
+        self._position_noise = config.position_noise
+        self._velocity_noise = config.velocity_noise
+        self._delay = config.actuation_delay
 
     # -- MotionInterface -------------------------------------------------------------
     def tcp_position(self) -> np.ndarray:
@@ -71,19 +78,20 @@ class ControlLaw:
 
     # -- control ---------------------------------------------------------------------
     def step(self, t: float, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Joint torques (N*m) to apply over [t, t + control_period) given the state at t."""
-        cfg = self.config
-        nq = self.robot.nq
-        if cfg.position_noise > 0:
-            q = q + self.rng.normal(0.0, cfg.position_noise, nq)
-        if cfg.velocity_noise > 0:
-            v = v + self.rng.normal(0.0, cfg.velocity_noise, nq)
+        """Joint torques (N*m) to apply over [t, t + control_period) given the state at t.
+
+        The tree is ticked at its own period (every `SimConfig.control_steps_per_tick` calls);
+        the calls between ticks only advance the set point and the impedance law."""
+        if self._position_noise > 0:
+            q = q + self.rng.normal(0.0, self._position_noise, self._nq)
+        if self._velocity_noise > 0:
+            v = v + self.rng.normal(0.0, self._velocity_noise, self._nq)
         self._q = q
         if self.steps == 0:
             tcp = self._tcp()
             self.generator.reset(tcp.translation, tcp.rotation)
             self.status = Status.RUNNING
-        if self.status == Status.RUNNING and self.steps % cfg.control_steps_per_tick == 0:
+        if self.status == Status.RUNNING and self.steps % self._per_tick == 0:
             self.status = self.tree.tick(now=t)
             self.active_node = self.tree.active_node
             if self.status == Status.SUCCESS:
@@ -91,12 +99,10 @@ class ControlLaw:
         self.steps += 1
         sp = self.generator.step()
         self.setpoint = sp
-        tau = self.impedance.torque(
-            q, v, sp.position, sp.rotation, sp.velocity, sp.angular_velocity, cfg.control_period
-        )
-        if cfg.actuation_delay > 0:
+        tau = self.impedance.torque(q, v, sp.position, sp.rotation, sp.velocity, sp.angular_velocity, self._period)
+        if self._delay > 0:
             self._pending.append(tau)
-            if len(self._pending) > cfg.actuation_delay:
+            if len(self._pending) > self._delay:
                 return self._pending.popleft()
             return pin.computeGeneralizedGravity(self.robot.model, self._data, q)
         return tau

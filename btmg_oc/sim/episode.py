@@ -233,15 +233,23 @@ class EpisodeRunner:
         recorder = _TraceRecorder(self, record_contacts=cfg.record_contacts)
         nq = self.robot.nq
         period = cfg.control_period
+        get_state = plant.GetPositionsAndVelocities
+        x = None  # the robot's [q; v] last read by the stepped law
 
         def control(step: int) -> None:
-            x = plant.GetPositionsAndVelocities(plant_context, instance)
+            nonlocal x
+            x = get_state(plant_context, instance)
             # GetMutableData marks the input as changed for Drake's caches.
             actuation.GetMutableData().get_mutable_value().SetFromVector(law.step(step * period, x[:nq], x[nq:]))
 
+        def robot_state() -> tuple[np.ndarray, np.ndarray]:
+            # The stepped law has just read the state at this time; the system mode reads it.
+            y = x if stepped else get_state(plant_context, instance)
+            return y[:nq], y[nq:]
+
         if stepped:
             control(0)
-        recorder.sample(0.0, plant_context, law)
+        recorder.sample(0.0, plant_context, law, *robot_state())
         per_tick = cfg.control_steps_per_tick
         n_steps = int(np.ceil(duration / period - 1e-9))
         for k in range(1, int(np.ceil(n_steps / per_tick)) + 1):
@@ -258,8 +266,9 @@ class EpisodeRunner:
                 if problem is None:
                     raise
                 return (*problem, recorder)
-            recorder.sample(last * period, plant_context, law)
-            problem = self._check(plant_context)
+            q, v = robot_state()
+            recorder.sample(last * period, plant_context, law, q, v)
+            problem = self._check(plant_context, q, v)
             if problem is not None:
                 return (*problem, recorder)
             if law.status == Status.SUCCESS:
@@ -299,21 +308,35 @@ class EpisodeRunner:
         return q, poses
 
     def run_open_loop(self, duration: float, torque: np.ndarray | None = None) -> float:
-        """Step the plant alone for `duration` s holding a constant `torque` (N*m; default the
-        gravity torques at `scene.q0`) from the scene's initial state; returns the wall time
-        (s). The baseline that the controller's overhead is measured against. Stepped runners
-        only (a "system" runner's controller is part of the diagram)."""
+        """Step the plant alone for `duration` s from the scene's initial state and return the
+        wall time (s): the baseline that the controller's overhead is measured against.
+
+        `torque` (N*m): None holds the gravity torques at `scene.q0`; an (nq,) array holds that
+        torque; an (N, nq) array applies row k over [k, k + 1) control periods (the last row
+        held after N periods), so the torques an episode applied replay its motion without
+        the controller. Stepped runners only (a "system" runner's controller is part of the
+        diagram)."""
         if self._controller is not None:
             raise BtmgError("run_open_loop: needs a runner built with controller='stepped'")
+        nq = self.robot.nq
+        tau = self.robot.gravity(np.asarray(self.scene.q0)) if torque is None else np.asarray(torque, dtype=float)
+        if tau.ndim == 1:
+            tau = tau.reshape(1, -1)
+        if tau.ndim != 2 or tau.shape[1] != nq or tau.shape[0] < 1:
+            raise BtmgError(f"torque: expected ({nq},) or (N, {nq}) joint torques (N*m), got shape {tau.shape}")
         sim = self._simulator
         root = sim.get_mutable_context()
         root.SetTimeStateAndParametersFrom(self._initial_context)
         plant_context = self._plant.GetMyMutableContextFromRoot(root)
-        tau = self.robot.gravity(np.asarray(self.scene.q0)) if torque is None else torque
-        port = self._plant.get_actuation_input_port(self._robot_instance)
-        port.FixValue(plant_context, np.asarray(tau, dtype=float))
+        port = self._plant.get_actuation_input_port(self._robot_instance).FixValue(plant_context, tau[0])
+        period = self.config.control_period
         wall0 = time.perf_counter()
         sim.Initialize()
+        for k in range(1, tau.shape[0]):
+            if k * period >= duration - 1e-12:
+                break
+            sim.AdvanceTo(k * period)
+            port.GetMutableData().get_mutable_value().SetFromVector(tau[k])
         sim.AdvanceTo(duration)
         return time.perf_counter() - wall0
 
@@ -337,14 +360,13 @@ class EpisodeRunner:
             return "diverged", f"Drake stopped at t = {t:.3f} s: {text.splitlines()[0] if text else message}"
         return None
 
-    def _check(self, plant_context) -> tuple[str, str] | None:
+    def _check(self, plant_context, q: np.ndarray, v: np.ndarray) -> tuple[str, str] | None:
+        """Why the episode must end at this state (the robot's `q` rad, `v` rad/s), or None."""
         cfg = self.config
         x = self._plant.GetPositionsAndVelocities(plant_context)
         t = plant_context.get_time()
         if not np.all(np.isfinite(x)):
             return "diverged", f"the state became NaN or inf at t = {t:.3f} s"
-        q = self._plant.GetPositions(plant_context, self._robot_instance)
-        v = self._plant.GetVelocities(plant_context, self._robot_instance)
         over = np.abs(v) > cfg.velocity_factor * self.robot.limits.velocity
         if np.any(over):
             j = int(np.argmax(over))
@@ -372,13 +394,13 @@ class _TraceRecorder:
         self.poses: dict[str, list] = {name: [] for name in runner._bodies}
         self.forces: dict[str, list] = {name: [] for name in (*runner._bodies, "tool")} if record_contacts else {}
 
-    def sample(self, t: float, plant_context, law: ControlLaw) -> None:
+    def sample(self, t: float, plant_context, law: ControlLaw, q: np.ndarray, v: np.ndarray) -> None:
+        """One row at time `t` (s): the robot's `q` (rad) and `v` (rad/s), read by the caller."""
         r, plant = self.runner, self.runner._plant
-        q = plant.GetPositions(plant_context, r._robot_instance)
         X = r._tcp_frame.CalcPoseInWorld(plant_context)
         self.rows["t"].append(t)
         self.rows["q"].append(q)
-        self.rows["v"].append(plant.GetVelocities(plant_context, r._robot_instance))
+        self.rows["v"].append(v)
         self.rows["p"].append(X.translation())
         self.rows["R"].append(X.rotation().matrix())
         sp = law.setpoint
