@@ -14,6 +14,9 @@ a physical failure, it reports it. A diverged state also ends the episode when s
 downstream of it raises first (the tree reading a NaN TCP, the impedance law's linear
 algebra, Drake refusing a NaN torque, a contact solver that did not converge); an exception
 raised from a healthy, finite state is a genuine error and propagates.
+
+pydrake and the controller are imported when a runner is built, so that the result types
+(`Trace`, `EpisodeResult`) cost nothing to import (the CLI's task description needs them).
 """
 
 from __future__ import annotations
@@ -22,23 +25,23 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from py_trees.common import Status
-from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
-from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
 
-from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_write_text
 from btmg_oc.robot.description import tool_links
-from btmg_oc.robot.model import Robot, load_robot
 from btmg_oc.sim.config import SimConfig
-from btmg_oc.sim.controller import BtmgController, ControlLaw
-from btmg_oc.sim.plant import add_robot
 from btmg_oc.sim.scene import Scene, add_scene_objects, apply_collision_filters, initial_body_pose
+
+if TYPE_CHECKING:
+    from pydrake.geometry import Meshcat
+
+    from btmg_oc.bt.tree import BehaviorTree
+    from btmg_oc.robot.model import Robot
+    from btmg_oc.sim.controller import ControlLaw
 
 FAILURE_REASONS = ("time-out", "diverged", "joint limit", "tree failure")
 CONTROLLER_MODES = ("stepped", "system")
@@ -97,6 +100,8 @@ class EpisodeRunner:
         self.scene = scene
         self.config = config or SimConfig()
         self.meshcat = meshcat
+        from btmg_oc.robot.model import load_robot
+
         self.robot: Robot = load_robot(scene.robot, scene.tool)
         if len(scene.q0) != self.robot.nq:
             raise BtmgError(f"scene.q0: expected {self.robot.nq} joint positions (rad), got {len(scene.q0)}")
@@ -105,6 +110,14 @@ class EpisodeRunner:
         self._build()
 
     def _build(self) -> None:
+        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
+        from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+        from pydrake.systems.analysis import Simulator
+        from pydrake.systems.framework import DiagramBuilder
+
+        from btmg_oc.sim.controller import BtmgController
+        from btmg_oc.sim.plant import add_robot
+
         cfg = self.config
         builder = DiagramBuilder()
         plant_config = MultibodyPlantConfig(
@@ -179,6 +192,8 @@ class EpisodeRunner:
             raise BtmgError(f"duration: expected a positive number of seconds, got {duration!r}")
         if record is not None and self._visualizer is None:
             raise BtmgError("record: this runner has no Meshcat; build it with EpisodeRunner(..., meshcat=Meshcat())")
+        from btmg_oc.sim.controller import ControlLaw
+
         start = self._start_overrides(q0, body_positions)
         posture = np.asarray(self.scene.q0 if q0 is None else start[0], dtype=float)
         law = ControlLaw(self.robot, self.config, tree, posture=posture, seed=seed)
@@ -472,5 +487,7 @@ def run_episode(
     record: str | Path | None = None,
 ) -> EpisodeResult:
     """One episode on a fresh runner (build an `EpisodeRunner` to run many on one scene)."""
+    from pydrake.geometry import Meshcat
+
     meshcat = Meshcat() if record is not None else None
     return EpisodeRunner(scene, config, meshcat=meshcat).run(tree, duration=duration, seed=seed, record=record)

@@ -2,39 +2,25 @@
 
 Frames and units: `world` has its origin at the robot's base, z up; the table top is the
 plane z = 0, so objects resting on the table have their lowest point at z = 0. SI units.
+
+The scene types are plain dataclasses; pydrake is imported by the functions that build a
+scene into a plant, so describing a task does not load it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-from pydrake.common import MemoryFile
-from pydrake.geometry import (
-    AddCompliantHydroelasticProperties,
-    AddContactMaterial,
-    AddRigidHydroelasticProperties,
-    CollisionFilterDeclaration,
-    Convex,
-    GeometrySet,
-    InMemoryMesh,
-    ProximityProperties,
-)
-from pydrake.geometry import (
-    Box as DrakeBox,
-)
-from pydrake.geometry import (
-    Cylinder as DrakeCylinder,
-)
-from pydrake.geometry import (
-    Sphere as DrakeSphere,
-)
-from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
-from pydrake.multibody.tree import RotationalInertia, SpatialInertia
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.robot.ik import IIWA_READY_POSTURE
+
+if TYPE_CHECKING:
+    from pydrake.geometry import ProximityProperties
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import MultibodyPlant
 
 
 @dataclass(frozen=True)
@@ -212,6 +198,12 @@ class Scene:
 
 
 def _drake_shape(shape: Shape, name: str):
+    from pydrake.common import MemoryFile
+    from pydrake.geometry import Box as DrakeBox
+    from pydrake.geometry import Convex, InMemoryMesh
+    from pydrake.geometry import Cylinder as DrakeCylinder
+    from pydrake.geometry import Sphere as DrakeSphere
+
     if isinstance(shape, Box):
         return DrakeBox(*shape.size)
     if isinstance(shape, Cylinder):
@@ -226,6 +218,14 @@ def _drake_shape(shape: Shape, name: str):
 def _proximity(
     friction: Friction, compliant: float | None, hydroelastic: bool, shape: Shape, stiffness: float, dissipation: float
 ) -> ProximityProperties:
+    from pydrake.geometry import (
+        AddCompliantHydroelasticProperties,
+        AddContactMaterial,
+        AddRigidHydroelasticProperties,
+        ProximityProperties,
+    )
+    from pydrake.multibody.plant import CoulombFriction
+
     props = ProximityProperties()
     AddContactMaterial(
         dissipation=dissipation,
@@ -282,6 +282,10 @@ def add_scene_objects(plant: MultibodyPlant, scene: Scene, hydroelastic: bool, s
     each free body also gets support spheres (see `support_points`), and its main shape stops
     touching the table (`apply_collision_filters` with the same `supports`).
     """
+    from pydrake.geometry import Sphere as DrakeSphere
+    from pydrake.math import RigidTransform, RollPitchYaw
+    from pydrake.multibody.tree import RotationalInertia, SpatialInertia
+
     world = plant.world_body()
     contact = (scene.point_stiffness, scene.dissipation)
     table_geometry = None
@@ -346,6 +350,8 @@ def apply_collision_filters(
     business, not the task's) nor between its base and the table it stands on; with support
     spheres, no contact between a free body's main shape and the table.
     """
+    from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+
     manager = scene_graph.collision_filter_manager()
     robot_bodies = [plant.get_body(i) for i in plant.GetBodyIndices(robot_instance)]
     manager.Apply(CollisionFilterDeclaration().ExcludeWithin(plant.CollectRegisteredGeometries(robot_bodies)))
@@ -364,6 +370,8 @@ def apply_collision_filters(
 
 
 def initial_body_pose(spec: FreeBody) -> RigidTransform:
+    from pydrake.math import RigidTransform, RollPitchYaw
+
     return RigidTransform(RollPitchYaw(spec.rpy), np.asarray(spec.position, dtype=float))
 
 

@@ -15,10 +15,9 @@ from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from pydrake.geometry import Meshcat
-from scipy.stats import qmc
 
 from btmg_oc.bt.parameters import Parameter, ParameterSpace
 from btmg_oc.bt.tree import BehaviorTree
@@ -30,6 +29,9 @@ from btmg_oc.sim.episode import EpisodeResult, EpisodeRunner, Trace
 from btmg_oc.sim.scene import Friction, Scene
 from btmg_oc.tasks.config import ConfigTable
 from btmg_oc.validation import check_choice, check_output_file
+
+if TYPE_CHECKING:  # pydrake and scipy.stats load when an episode is visual or samples are drawn
+    from pydrake.geometry import Meshcat
 
 SAMPLING_METHODS = ("lhs", "uniform")
 
@@ -299,6 +301,8 @@ class Task(ABC):
         if not isinstance(n, int | np.integer) or n < 1:
             raise BtmgError(f"n: expected a positive integer, got {n!r}")
         if method == "lhs":
+            from scipy.stats import qmc
+
             return qmc.LatinHypercube(d=d, seed=np.random.default_rng(seed)).random(int(n))
         return np.random.default_rng(seed).random((int(n), d))
 
@@ -365,7 +369,12 @@ class Task(ABC):
         if key in self._runners:
             self._runners.move_to_end(key)
             return self._runners[key]
-        runner = EpisodeRunner(scene, config, meshcat=Meshcat() if visual else None)
+        meshcat = None
+        if visual:
+            from pydrake.geometry import Meshcat
+
+            meshcat = Meshcat()
+        runner = EpisodeRunner(scene, config, meshcat=meshcat)
         self._runners[key] = runner
         while len(self._runners) > 4:
             self._runners.popitem(last=False)
