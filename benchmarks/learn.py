@@ -1,6 +1,13 @@
 """The learning pipeline: sampler overhead per iteration, one variation at 120 iterations per
 task (simulation included), campaign throughput on 1 and 2 workers, and BO against random
-search with the same budget on obstacle variations."""
+search with the same budget on obstacle variations.
+
+The GP sampler appears twice, as it is now (kernel fits warm-started from the previous
+evaluation's, 512 preliminary acquisition samples, 5 local searches) and with Optuna's own
+settings (cold fits, 2048 and 10: the sampler before the change), side by side in one run:
+its time per trial on a cheap objective, and, on 5 obstacle variations at 120 trials, the
+best feasible reward after 30, 60 and 120 trials and the sampler's share of each trial's wall
+time (the episode is the rest)."""
 
 from __future__ import annotations
 
@@ -14,21 +21,31 @@ from optuna.distributions import FloatDistribution
 
 from benchmarks.harness import Figure, samples_figure
 from btmg_oc.learn import BOSettings, Dataset, learn_variation, open_storage, run_campaign
-from btmg_oc.learn.bo import make_sampler
+from btmg_oc.learn.bo import fitted_kernels, make_sampler
+from btmg_oc.learn.campaign import _one_thread_per_worker
 from btmg_oc.tasks import get_task
+
+#: The GP sampler before (Optuna's settings) and now (the defaults of `BOSettings`).
+GP_VARIANTS = {
+    "now": {},
+    "Optuna settings (before)": {"gp_warm_start": False, "gp_preliminary_samples": 2048, "gp_local_searches": 10},
+}
 
 
 def _sampler_overhead(n_trials: int, settings: BOSettings) -> np.ndarray:
-    """Seconds per ask+tell of the GP sampler on a cheap 6-D objective, per iteration."""
+    """Seconds per ask+tell of the GP sampler on a cheap 6-D objective, per iteration (a new
+    sampler per ask, warm-started as `learn_variation` does when the settings say so)."""
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(direction="maximize")
     dist = {f"x{i}": FloatDistribution(0.0, 1.0) for i in range(6)}
     rng = np.random.default_rng(0)
     times = []
+    kernels = None
     for k in range(n_trials):
         t0 = time.perf_counter()
-        study.sampler = make_sampler(settings, k)
+        study.sampler = make_sampler(settings, k, kernels if settings.gp_warm_start else None)
         trial = study.ask(dist)
+        kernels = fitted_kernels(study.sampler) or kernels
         x = np.array(list(trial.params.values()))
         trial.set_constraint("feasibility", float(x[0] - 0.8))
         study.tell(trial, float(-np.sum((x - 0.4) ** 2) + 0.01 * rng.standard_normal()))
@@ -36,14 +53,81 @@ def _sampler_overhead(n_trials: int, settings: BOSettings) -> np.ndarray:
     return np.array(times)
 
 
+def bo_runs(settings: BOSettings, n_variations: int = 5, n_trials: int = 120) -> dict[str, np.ndarray]:
+    """Constrained BO on `n_variations` obstacle variations (LHS seed 11; seed i for the i-th):
+    per variation and trial, reward where feasible (-inf otherwise), the episode's wall time
+    and the rest of the trial's wall time (sampler, tell, storage), in s. One BLAS and one
+    torch thread, as in a campaign's workers."""
+    _one_thread_per_worker()  # as the campaign's worker processes run
+    task = get_task("obstacle")
+    V = task.sample_variations(n_variations, "lhs", seed=11)
+    best, episode, rest = [], [], []
+    for i, v in enumerate(V):
+        storage = open_storage(Path(tempfile.mkdtemp()) / "bo.journal")
+        stamps = [time.perf_counter()]
+        learn_variation(
+            task,
+            v,
+            seed=i,
+            storage=storage,
+            settings=settings,
+            on_trial=lambda t, s=stamps: s.append(time.perf_counter()),
+        )
+        table = Dataset.from_storage(storage).table.sort_values("trial_index")
+        best.append(np.where(table["feasible"], table["reward"], -np.inf))
+        wall = np.diff(stamps)
+        episode.append(table["wall_time_s"].to_numpy())
+        rest.append(wall - episode[-1])
+    return {"reward": np.array(best), "episode": np.array(episode), "rest": np.array(rest)}
+
+
+def _quality_rows(label: str, runs: dict[str, np.ndarray], checkpoints=(30, 60, 120)) -> list[Figure]:
+    out = []
+    n = runs["reward"].shape[0]
+    for k in checkpoints:
+        col = np.max(runs["reward"][:, :k], axis=1)
+        finite = col[np.isfinite(col)]
+        med = float(np.median(finite)) if finite.size else float("nan")
+        out.append(
+            Figure(
+                "learn",
+                f"best feasible reward after {k} trials, {label}",
+                med,
+                float(np.percentile(finite, 25)) if finite.size else med,
+                float(np.percentile(finite, 75)) if finite.size else med,
+                "reward",
+                len(col),
+                f"{finite.size}/{n} variations with a feasible trial",
+            )
+        )
+    return out
+
+
+def _share_rows(label: str, runs: dict[str, np.ndarray]) -> list[Figure]:
+    """The sampler's time per trial and its share of the trial's wall time, trials 60-120."""
+    rest, episode = runs["rest"][:, 60:120].ravel(), runs["episode"][:, 60:120].ravel()
+    return [
+        samples_figure("learn", f"obstacle BO, sampler + tell per trial, trials 60-120, {label}", 1e3 * rest, "ms"),
+        samples_figure("learn", f"obstacle BO, episode per trial, trials 60-120, {label}", 1e3 * episode, "ms"),
+        samples_figure(
+            "learn",
+            f"obstacle BO, sampler share of a trial's wall time, trials 60-120, {label}",
+            100 * rest / (rest + episode),
+            "%",
+            note="budget <= 25 %",
+        ),
+    ]
+
+
 def figures(quick: bool = False) -> list[Figure]:
     out = []
     n = 30 if quick else 120
-    t = _sampler_overhead(n, BOSettings(n_iterations=n))
-    for lo, hi in ((10, 30), (30, 60), (60, 120)):
-        if hi <= n:
-            seg = t[lo:hi] * 1e3
-            out.append(samples_figure("learn", f"GP sampler ask+tell, trials {lo}-{hi}", seg, "ms"))
+    for label, changes in GP_VARIANTS.items():
+        t = _sampler_overhead(n, BOSettings(n_iterations=n, **changes))
+        for lo, hi in ((10, 30), (30, 60), (60, 120)):
+            if hi <= n:
+                seg = t[lo:hi] * 1e3
+                out.append(samples_figure("learn", f"GP sampler ask+tell, trials {lo}-{hi}, {label}", seg, "ms"))
     for name in ("obstacle", "push"):
         task = get_task(name)
         t0 = time.perf_counter()
@@ -105,34 +189,35 @@ def figures(quick: bool = False) -> list[Figure]:
             )
         )
     if not quick:
-        task = get_task("obstacle")
-        V = task.sample_variations(5, "lhs", seed=11)
-        best = {"gp": [], "random": []}
-        for sampler in best:
-            for i, v in enumerate(V):
-                storage = open_storage(Path(tempfile.mkdtemp()) / "bo.journal")
-                learn_variation(
-                    task, v, seed=i, storage=storage, settings=BOSettings(n_iterations=120, sampler=sampler)
-                )
-                table = Dataset.from_storage(storage).table
-                r = np.where(table["feasible"], table["reward"], -np.inf)
-                best[sampler].append([np.max(r[:k]) for k in (30, 60, 120)])
-        for sampler, rows in best.items():
-            rows = np.array(rows)
-            for j, k in enumerate((30, 60, 120)):
-                col = rows[:, j]
-                finite = col[np.isfinite(col)]
-                med = float(np.median(finite)) if finite.size else float("nan")
-                out.append(
-                    Figure(
-                        "learn",
-                        f"best feasible reward after {k} trials, {sampler}",
-                        med,
-                        float(np.percentile(finite, 25)) if finite.size else med,
-                        float(np.percentile(finite, 75)) if finite.size else med,
-                        "reward",
-                        len(col),
-                        f"{finite.size}/5 variations with a feasible trial",
-                    )
-                )
+        runs = {label: bo_runs(BOSettings(n_iterations=120, **changes)) for label, changes in GP_VARIANTS.items()}
+        runs["random"] = bo_runs(BOSettings(n_iterations=120, sampler="random"))
+        for label, r in runs.items():
+            out += _quality_rows(f"gp {label}" if label in GP_VARIANTS else label, r)
+        for label in GP_VARIANTS:
+            out += _share_rows(f"gp {label}", runs[label])
     return out
+
+
+def main() -> None:
+    """`python -m benchmarks.learn --bo-only [--out FILE.md]`: the BO rows alone (GP now, GP
+    before, random; about 20 min on the development machine)."""
+    import argparse
+
+    from benchmarks.harness import emit, format_table
+
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.learn")
+    parser.add_argument("--bo-only", action="store_true", required=True)
+    parser.add_argument("--out")
+    args = parser.parse_args()
+    runs = {label: bo_runs(BOSettings(n_iterations=120, **changes)) for label, changes in GP_VARIANTS.items()}
+    runs["random"] = bo_runs(BOSettings(n_iterations=120, sampler="random"))
+    rows = []
+    for label, r in runs.items():
+        rows += _quality_rows(f"gp {label}" if label in GP_VARIANTS else label, r)
+    for label in GP_VARIANTS:
+        rows += _share_rows(f"gp {label}", runs[label])
+    emit(format_table(rows), args.out)
+
+
+if __name__ == "__main__":
+    main()

@@ -12,6 +12,14 @@ redone; no finished trial is ever repeated. A study has one runner at a time: th
 (re)starts it takes it over, and an earlier runner still going (a Dask task whose client died
 or whose worker the scheduler gave up on) stops before it finishes another trial, so no
 evaluation index is finished twice.
+
+The GP sampler's cost: each ask fits two GPs (reward and feasibility) and optimises the
+acquisition function. Two settings make it cheaper (figures in benchmarks/README.md): the
+kernel fit starts from the kernel parameters fitted at the previous evaluation (`gp_warm_start`;
+they are stored with that trial, so a resumed study starts its fit from the same point as an
+uninterrupted one and proposes the same θ), and the acquisition optimiser scores
+`gp_preliminary_samples` quasi-random candidates and refines the best `gp_local_searches`
+(Optuna's defaults: 2048 and 10).
 """
 
 from __future__ import annotations
@@ -34,6 +42,7 @@ from btmg_oc.validation import check_choice
 
 SAMPLERS = ("gp", "tpe", "random")
 _RUNNER = "btmg_oc:runner"  # study system attribute: the id of the call running the study now
+_KERNELS = "btmg_oc:gp_kernels"  # trial system attribute: the kernel parameters its ask fitted
 
 
 @dataclass(frozen=True)
@@ -42,12 +51,21 @@ class BOSettings:
     sampler: "gp" (Optuna's GPSampler), "tpe" or "random" (the baselines of the benchmark);
     rollouts: K, the rollouts each evaluation scores θ over (`Task.evaluate(..., rollouts=K)`:
     mean reward, feasible only if all are; 1: one episode). Kept with the study: a study is
-    resumed only with its own K."""
+    resumed only with its own K.
+    gp_warm_start, gp_preliminary_samples, gp_local_searches, gp_acquisition_tolerance: the GP
+    sampler's kernel-fit warm start and acquisition-optimiser effort (see the module
+    docstring; the tolerance is the local searches' gradient tolerance); Optuna's own behaviour
+    is `gp_warm_start=False, gp_preliminary_samples=2048, gp_local_searches=10,
+    gp_acquisition_tolerance=1e-4`."""
 
     n_iterations: int = 120
     n_startup: int = 10
     sampler: str = "gp"
     rollouts: int = 1
+    gp_warm_start: bool = True
+    gp_preliminary_samples: int = 512
+    gp_local_searches: int = 5
+    gp_acquisition_tolerance: float = 1e-4
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_iterations, int) and self.n_iterations >= 1):
@@ -56,6 +74,17 @@ class BOSettings:
             raise BtmgError(f"n_startup: expected a positive integer, got {self.n_startup!r}")
         check_choice(self.sampler, SAMPLERS, "sampler")
         check_rollouts(self.rollouts)
+        if not isinstance(self.gp_warm_start, bool):
+            raise BtmgError(f"gp_warm_start: expected True or False, got {self.gp_warm_start!r}")
+        for name in ("gp_preliminary_samples", "gp_local_searches"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise BtmgError(f"{name}: expected a positive integer, got {value!r}")
+        tol = self.gp_acquisition_tolerance
+        if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (np.isfinite(tol) and tol > 0):
+            raise BtmgError(f"gp_acquisition_tolerance: expected a positive number, got {tol!r}")
+        if self.gp_local_searches < 2:
+            raise BtmgError(f"gp_local_searches: expected an integer >= 2, got {self.gp_local_searches!r}")
 
 
 @dataclass(frozen=True)
@@ -71,13 +100,71 @@ class VariationResult:
     n_feasible: int
 
 
-def make_sampler(settings: BOSettings, seed: int) -> optuna.samplers.BaseSampler:
-    """The Optuna sampler of `settings.sampler`, seeded with `seed`."""
+def make_sampler(settings: BOSettings, seed: int, kernels: dict | None = None) -> optuna.samplers.BaseSampler:
+    """The Optuna sampler of `settings.sampler`, seeded with `seed`. For the GP sampler,
+    `kernels` (what `fitted_kernels` read from the previous ask's sampler) is where its kernel
+    fits start when `settings.gp_warm_start`; None starts them from Optuna's defaults."""
     if settings.sampler == "random":
         return optuna.samplers.RandomSampler(seed=seed)
     if settings.sampler == "tpe":
         return optuna.samplers.TPESampler(seed=seed, n_startup_trials=settings.n_startup)
-    return optuna.samplers.GPSampler(seed=seed, n_startup_trials=settings.n_startup, deterministic_objective=False)
+    sampler = optuna.samplers.GPSampler(seed=seed, n_startup_trials=settings.n_startup, deterministic_objective=False)
+    # Optuna exposes no argument for these; the attributes are checked by the tests.
+    sampler._n_preliminary_samples = settings.gp_preliminary_samples
+    sampler._n_local_search = settings.gp_local_searches
+    sampler._tol = float(settings.gp_acquisition_tolerance)
+    if settings.gp_warm_start and kernels is not None:
+        sampler._gprs_cache_list = _kernel_stubs(kernels.get("objective"))
+        sampler._constraints_gprs_cache_list = _kernel_stubs(kernels.get("constraints"))
+    return sampler
+
+
+@dataclass(frozen=True)
+class _Kernel:
+    """The kernel parameters of one fitted GP, in the form the GP sampler starts a fit from."""
+
+    inverse_squared_lengthscales: object  # torch tensors (float64)
+    kernel_scale: object
+    noise_var: object
+
+
+def _kernel_stubs(rows: list | None) -> list[_Kernel] | None:
+    if not rows:
+        return None
+    import torch
+
+    def tensor(x):
+        return torch.tensor(x, dtype=torch.float64)
+
+    return [_Kernel(tensor(row[:-2]), tensor(row[-2]), tensor(row[-1])) for row in rows]
+
+
+def fitted_kernels(sampler: optuna.samplers.BaseSampler) -> dict | None:
+    """The kernel parameters the GP sampler fitted in its last ask, as JSON-ready lists
+    ({"objective": [[1/l^2 ..., scale, noise]], "constraints": [...] or None}); None when it
+    fitted none (a start-up trial, another sampler)."""
+    objective = getattr(sampler, "_gprs_cache_list", None)
+    if not objective:
+        return None
+    constraints = getattr(sampler, "_constraints_gprs_cache_list", None)
+
+    def rows(gprs):
+        return [
+            [*(float(x) for x in g.inverse_squared_lengthscales.tolist()), float(g.kernel_scale), float(g.noise_var)]
+            for g in gprs
+        ]
+
+    return {"objective": rows(objective), "constraints": rows(constraints) if constraints else None}
+
+
+def _previous_kernels(study: optuna.Study, index: int) -> dict | None:
+    """The kernels stored with the finished trial of evaluation `index` (None: none stored)."""
+    if index < 0:
+        return None
+    for t in reversed(_finished(study)):
+        if t.user_attrs.get("index") == index:
+            return t.system_attrs.get(_KERNELS)
+    return None
 
 
 def as_settings(settings: object) -> BOSettings:
@@ -176,9 +263,14 @@ def learn_variation(
     distributions = {p.name: FloatDistribution(p.lower, p.upper) for p in space.extrinsic}
     done = len(_finished(study))
     taken_over = BtmgError(f"study {name!r}: resumed by another run meanwhile; this run of it stops")
+    warm = settings.sampler == "gp" and settings.gp_warm_start
     while done < settings.n_iterations:
-        study.sampler = make_sampler(settings, derived_seed(seed, done, 1))
+        kernels = _previous_kernels(study, done - 1) if warm else None
+        study.sampler = make_sampler(settings, derived_seed(seed, done, 1), kernels)
         trial = study.ask(distributions)
+        if warm and (fitted := fitted_kernels(study.sampler)) is not None:
+            trial_id = storage.get_trial_id_from_study_id_trial_number(study_id, trial.number)
+            storage.set_trial_system_attr(trial_id, _KERNELS, fitted)
         theta = np.array([trial.params[n] for n in space.names])
         t0 = time.perf_counter()
         # K = 1 calls evaluate as before (a task overriding evaluate need not know rollouts).
