@@ -119,8 +119,52 @@ def _share_rows(label: str, runs: dict[str, np.ndarray]) -> list[Figure]:
     ]
 
 
-def figures(quick: bool = False) -> list[Figure]:
+#: The committed study whose recorded wall times the study rows read.
+STUDY_RUN = Path(__file__).resolve().parents[1] / "docs" / "results"
+
+
+def study_rows(run: Path = STUDY_RUN) -> list[Figure]:
+    """Per task: the study's wall time per repetition, the sum of what the repetition's records
+    hold (BO on the training variations, the methods' fits, Learned's BO on the test
+    variations, the PerF queries, the evaluation episodes), as if run on one worker. Read from
+    a run folder (`btmg-oc study ... --out`), nothing rerun."""
+    import json
+
     out = []
+    for task_dir in sorted(p for p in run.iterdir() if p.is_dir() and list(p.glob("rep*/bo_train.json"))):
+        totals, parts = [], {"BO training": [], "fits": [], "Learned BO": [], "queries": [], "episodes": []}
+        for rep in sorted(task_dir.glob("rep*")):
+            fit = json.loads((rep / "fit.json").read_text())["fit_time_s"]
+            # perf-smooth reuses perf's fit (the same recorded time): counted once.
+            fits = sum({round(t, 9) for t in fit.values()})
+            rows = [json.loads(line) for line in (rep / "episodes.jsonl").read_text().splitlines() if line]
+            values = {
+                "BO training": sum(json.loads((rep / "bo_train.json").read_text()).values()),
+                "fits": fits,
+                "Learned BO": sum(json.loads((rep / "bo_learned.json").read_text()).values()),
+                "queries": sum(
+                    r["query_time_s"] for r in rows if r["method"] != "learned" and r["setting"] == "nominal"
+                ),
+                "episodes": sum(r["episode_wall_time_s"] for r in rows),
+            }
+            for key, value in values.items():
+                parts[key].append(value)
+            totals.append(sum(values.values()))
+        split = ", ".join(f"{k} {np.median(v) / 60:.3g} min" for k, v in parts.items())
+        out.append(
+            samples_figure(
+                "study",
+                f"{task_dir.name}: study wall time per repetition (recorded, one worker)",
+                np.array(totals) / 60,
+                "min",
+                f"{run.name}; medians: {split}",
+            )
+        )
+    return out
+
+
+def figures(quick: bool = False) -> list[Figure]:
+    out = study_rows() if STUDY_RUN.is_dir() else []
     n = 30 if quick else 120
     for label, changes in GP_VARIANTS.items():
         t = _sampler_overhead(n, BOSettings(n_iterations=n, **changes))
