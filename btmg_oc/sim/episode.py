@@ -160,6 +160,11 @@ class EpisodeRunner:
         self._initial_context = root.Clone()
         self._tcp_frame = plant.GetFrameByName("tcp", robot_instance)
         self._contact_check = bool(self.scene.props or self.scene.bodies)
+        # The thresholds of `_check`, computed once.
+        lim = self.robot.limits
+        self._max_velocity = cfg.velocity_factor * lim.velocity
+        self._low_q = lim.lower + cfg.joint_limit_margin
+        self._high_q = lim.upper - cfg.joint_limit_margin
 
     @property
     def diagram(self):
@@ -382,12 +387,11 @@ class EpisodeRunner:
         t = plant_context.get_time()
         if not np.all(np.isfinite(x)):
             return "diverged", f"the state became NaN or inf at t = {t:.3f} s"
-        over = np.abs(v) > cfg.velocity_factor * self.robot.limits.velocity
+        over = np.abs(v) > self._max_velocity
         if np.any(over):
             j = int(np.argmax(over))
             return "diverged", f"joint {j + 1} ran away at t = {t:.3f} s ({v[j]:.2f} rad/s)"
-        lim = self.robot.limits
-        at_limit = (q < lim.lower + cfg.joint_limit_margin) | (q > lim.upper - cfg.joint_limit_margin)
+        at_limit = (q < self._low_q) | (q > self._high_q)
         if np.any(at_limit):
             j = int(np.argmax(at_limit))
             return "joint limit", f"joint {j + 1} reached its limit at t = {t:.3f} s ({np.degrees(q[j]):.1f} deg)"
@@ -413,18 +417,20 @@ class _TraceRecorder:
         """One row at time `t` (s): the robot's `q` (rad) and `v` (rad/s), read by the caller."""
         r, plant = self.runner, self.runner._plant
         X = r._tcp_frame.CalcPoseInWorld(plant_context)
-        self.rows["t"].append(t)
-        self.rows["q"].append(q)
-        self.rows["v"].append(v)
-        self.rows["p"].append(X.translation())
-        self.rows["R"].append(X.rotation().matrix())
+        rows = self.rows
+        p = X.translation()
+        rows["t"].append(t)
+        rows["q"].append(q)
+        rows["v"].append(v)
+        rows["p"].append(p)
+        rows["R"].append(X.rotation().matrix())
         sp = law.setpoint
-        self.rows["sp"].append(X.translation() if sp is None else sp.position)
-        self.rows["status"].append(law.status.name)
-        self.rows["node"].append(law.active_node)
+        rows["sp"].append(p if sp is None else sp.position)
+        rows["status"].append(law.status.name)
+        rows["node"].append(law.active_node)
         for name, body in r._bodies.items():
             Xb = plant.EvalBodyPoseInWorld(plant_context, body)
-            self.poses[name].append(np.r_[Xb.translation(), Xb.rotation().ToQuaternion().wxyz()])
+            self.poses[name].append(np.concatenate((Xb.translation(), Xb.rotation().ToQuaternion().wxyz())))
         if self.record_contacts:
             self._sample_contacts(plant_context)
 
