@@ -4,7 +4,8 @@ another checkout's (e.g. a worktree of an earlier commit), in alternating fresh 
 For the reach and push trees of `benchmarks.sim`, each process measures the CPU time
 (`time.process_time`, steadier than wall time on a shared machine) of a 12 s episode, of
 Drake alone holding a constant input, and of Drake replaying the torques the episode applied
-(the same motion), best of 2 each. Prints the medians over `--pairs` and the ratios.
+(the same motion), the best of `--runs` each (interference only adds time). Prints the
+medians over `--pairs` and the ratios.
 """
 
 from __future__ import annotations
@@ -57,20 +58,26 @@ for label, scene, tree in (("reach", Scene(), reach_and_hold), ("push", PUSH_SCE
             port.GetMutableData().get_mutable_value().SetFromVector(taus[k])
         sim.AdvanceTo(12.0)
 
+    n = int(sys.argv[2])
     out[label] = {
-        "episode": min(cpu(lambda: r.run(tree(), duration=12.0)) for _ in range(2)),
-        "constant": min(cpu(lambda: r.run_open_loop(12.0)) for _ in range(2)),
-        "replay": min(cpu(replay) for _ in range(2)),
+        "episode": min(cpu(lambda: r.run(tree(), duration=12.0)) for _ in range(n)),
+        "constant": min(cpu(lambda: r.run_open_loop(12.0)) for _ in range(n)),
+        "replay": min(cpu(replay) for _ in range(n)),
     }
 print(json.dumps(out))
 """
 
 
-def _measure(root: Path) -> dict:
+def _measure(root: Path, runs: int) -> dict:
     env = dict(os.environ, PYTHONPATH=str(root))
     # Run outside both checkouts, so that neither is on sys.path by being the working folder.
     p = subprocess.run(
-        [sys.executable, "-c", _CHILD, str(root)], env=env, capture_output=True, text=True, cwd="/", check=False
+        [sys.executable, "-c", _CHILD, str(root), str(runs)],
+        env=env,
+        capture_output=True,
+        text=True,
+        cwd="/",
+        check=False,
     )
     if p.returncode:
         raise RuntimeError(f"benchmarks.sim_against: the run in {root} failed:\n{p.stderr[-2000:]}")
@@ -81,12 +88,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.sim_against")
     parser.add_argument("other", type=Path, help="the other checkout (its btmg_oc and benchmarks are used)")
     parser.add_argument("--pairs", type=int, default=3)
+    parser.add_argument("--runs", type=int, default=5, help="runs of each measurement per process (the best counts)")
     args = parser.parse_args()
     roots = {"this": Path(__file__).resolve().parents[1], "other": args.other.resolve()}
     runs: dict[str, list[dict]] = {k: [] for k in roots}
     for _ in range(args.pairs):
         for key, root in roots.items():
-            runs[key].append(_measure(root))
+            runs[key].append(_measure(root, args.runs))
     for task in ("reach", "push"):
         for key in roots:
             rows = [r[task] for r in runs[key]]
