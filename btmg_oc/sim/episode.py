@@ -14,6 +14,9 @@ a physical failure, it reports it. A diverged state also ends the episode when s
 downstream of it raises first (the tree reading a NaN TCP, the impedance law's linear
 algebra, Drake refusing a NaN torque, a contact solver that did not converge); an exception
 raised from a healthy, finite state is a genuine error and propagates.
+
+pydrake and the controller are imported when a runner is built, so that the result types
+(`Trace`, `EpisodeResult`) cost nothing to import (the CLI's task description needs them).
 """
 
 from __future__ import annotations
@@ -22,24 +25,24 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from py_trees.common import Status
-from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
-from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
 
-from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_write_text
 from btmg_oc.mg.ocp import OcpPlanner
 from btmg_oc.robot.description import tool_links
-from btmg_oc.robot.model import Robot, load_robot
 from btmg_oc.sim.config import SimConfig
-from btmg_oc.sim.controller import BtmgController, ControlLaw
-from btmg_oc.sim.plant import add_robot
 from btmg_oc.sim.scene import Scene, add_scene_objects, apply_collision_filters, initial_body_pose
+
+if TYPE_CHECKING:
+    from pydrake.geometry import Meshcat
+
+    from btmg_oc.bt.tree import BehaviorTree
+    from btmg_oc.robot.model import Robot
+    from btmg_oc.sim.controller import ControlLaw
 
 FAILURE_REASONS = ("time-out", "diverged", "joint limit", "tree failure")
 CONTROLLER_MODES = ("stepped", "system")
@@ -106,6 +109,8 @@ class EpisodeRunner:
         self.config = config or SimConfig()
         self.meshcat = meshcat
         self.planner = planner
+        from btmg_oc.robot.model import load_robot
+
         self.robot: Robot = load_robot(scene.robot, scene.tool, scene.base_position, scene.base_rpy)
         if len(scene.q0) != self.robot.nq:
             raise BtmgError(f"scene.q0: expected {self.robot.nq} joint positions (rad), got {len(scene.q0)}")
@@ -114,6 +119,14 @@ class EpisodeRunner:
         self._build()
 
     def _build(self) -> None:
+        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
+        from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+        from pydrake.systems.analysis import Simulator
+        from pydrake.systems.framework import DiagramBuilder
+
+        from btmg_oc.sim.controller import BtmgController
+        from btmg_oc.sim.plant import add_robot
+
         cfg = self.config
         builder = DiagramBuilder()
         plant_config = MultibodyPlantConfig(
@@ -156,6 +169,11 @@ class EpisodeRunner:
         self._initial_context = root.Clone()
         self._tcp_frame = plant.GetFrameByName("tcp", robot_instance)
         self._contact_check = bool(self.scene.props or self.scene.bodies)
+        # The thresholds of `_check`, computed once.
+        lim = self.robot.limits
+        self._max_velocity = cfg.velocity_factor * lim.velocity
+        self._low_q = lim.lower + cfg.joint_limit_margin
+        self._high_q = lim.upper - cfg.joint_limit_margin
 
     @property
     def diagram(self):
@@ -188,6 +206,8 @@ class EpisodeRunner:
             raise BtmgError(f"duration: expected a positive number of seconds, got {duration!r}")
         if record is not None and self._visualizer is None:
             raise BtmgError("record: this runner has no Meshcat; build it with EpisodeRunner(..., meshcat=Meshcat())")
+        from btmg_oc.sim.controller import ControlLaw
+
         start = self._start_overrides(q0, body_positions)
         posture = np.asarray(self.scene.q0 if q0 is None else start[0], dtype=float)
         law = ControlLaw(self.robot, self.config, tree, posture=posture, seed=seed, planner=self.planner)
@@ -242,15 +262,23 @@ class EpisodeRunner:
         recorder = _TraceRecorder(self, record_contacts=cfg.record_contacts)
         nq = self.robot.nq
         period = cfg.control_period
+        get_state = plant.GetPositionsAndVelocities
+        x = None  # the robot's [q; v] last read by the stepped law
 
         def control(step: int) -> None:
-            x = plant.GetPositionsAndVelocities(plant_context, instance)
+            nonlocal x
+            x = get_state(plant_context, instance)
             # GetMutableData marks the input as changed for Drake's caches.
             actuation.GetMutableData().get_mutable_value().SetFromVector(law.step(step * period, x[:nq], x[nq:]))
 
+        def robot_state() -> tuple[np.ndarray, np.ndarray]:
+            # The stepped law has just read the state at this time; the system mode reads it.
+            y = x if stepped else get_state(plant_context, instance)
+            return y[:nq], y[nq:]
+
         if stepped:
             control(0)
-        recorder.sample(0.0, plant_context, law)
+        recorder.sample(0.0, plant_context, law, *robot_state())
         per_tick = cfg.control_steps_per_tick
         n_steps = int(np.ceil(duration / period - 1e-9))
         for k in range(1, int(np.ceil(n_steps / per_tick)) + 1):
@@ -267,8 +295,9 @@ class EpisodeRunner:
                 if problem is None:
                     raise
                 return (*problem, recorder)
-            recorder.sample(last * period, plant_context, law)
-            problem = self._check(plant_context)
+            q, v = robot_state()
+            recorder.sample(last * period, plant_context, law, q, v)
+            problem = self._check(plant_context, q, v)
             if problem is not None:
                 return (*problem, recorder)
             if law.status == Status.SUCCESS:
@@ -309,21 +338,35 @@ class EpisodeRunner:
         return q, poses
 
     def run_open_loop(self, duration: float, torque: np.ndarray | None = None) -> float:
-        """Step the plant alone for `duration` s holding a constant `torque` (N*m; default the
-        gravity torques at `scene.q0`) from the scene's initial state; returns the wall time
-        (s). The baseline that the controller's overhead is measured against. Stepped runners
-        only (a "system" runner's controller is part of the diagram)."""
+        """Step the plant alone for `duration` s from the scene's initial state and return the
+        wall time (s): the baseline that the controller's overhead is measured against.
+
+        `torque` (N*m): None holds the gravity torques at `scene.q0`; an (nq,) array holds that
+        torque; an (N, nq) array applies row k over [k, k + 1) control periods (the last row
+        held after N periods), so the torques an episode applied replay its motion without
+        the controller. Stepped runners only (a "system" runner's controller is part of the
+        diagram)."""
         if self._controller is not None:
             raise BtmgError("run_open_loop: needs a runner built with controller='stepped'")
+        nq = self.robot.nq
+        tau = self.robot.gravity(np.asarray(self.scene.q0)) if torque is None else np.asarray(torque, dtype=float)
+        if tau.ndim == 1:
+            tau = tau.reshape(1, -1)
+        if tau.ndim != 2 or tau.shape[1] != nq or tau.shape[0] < 1:
+            raise BtmgError(f"torque: expected ({nq},) or (N, {nq}) joint torques (N*m), got shape {tau.shape}")
         sim = self._simulator
         root = sim.get_mutable_context()
         root.SetTimeStateAndParametersFrom(self._initial_context)
         plant_context = self._plant.GetMyMutableContextFromRoot(root)
-        tau = self.robot.gravity(np.asarray(self.scene.q0)) if torque is None else torque
-        port = self._plant.get_actuation_input_port(self._robot_instance)
-        port.FixValue(plant_context, np.asarray(tau, dtype=float))
+        port = self._plant.get_actuation_input_port(self._robot_instance).FixValue(plant_context, tau[0])
+        period = self.config.control_period
         wall0 = time.perf_counter()
         sim.Initialize()
+        for k in range(1, tau.shape[0]):
+            if k * period >= duration - 1e-12:
+                break
+            sim.AdvanceTo(k * period)
+            port.GetMutableData().get_mutable_value().SetFromVector(tau[k])
         sim.AdvanceTo(duration)
         return time.perf_counter() - wall0
 
@@ -347,20 +390,18 @@ class EpisodeRunner:
             return "diverged", f"Drake stopped at t = {t:.3f} s: {text.splitlines()[0] if text else message}"
         return None
 
-    def _check(self, plant_context) -> tuple[str, str] | None:
+    def _check(self, plant_context, q: np.ndarray, v: np.ndarray) -> tuple[str, str] | None:
+        """Why the episode must end at this state (the robot's `q` rad, `v` rad/s), or None."""
         cfg = self.config
         x = self._plant.GetPositionsAndVelocities(plant_context)
         t = plant_context.get_time()
         if not np.all(np.isfinite(x)):
             return "diverged", f"the state became NaN or inf at t = {t:.3f} s"
-        q = self._plant.GetPositions(plant_context, self._robot_instance)
-        v = self._plant.GetVelocities(plant_context, self._robot_instance)
-        over = np.abs(v) > cfg.velocity_factor * self.robot.limits.velocity
+        over = np.abs(v) > self._max_velocity
         if np.any(over):
             j = int(np.argmax(over))
             return "diverged", f"joint {j + 1} ran away at t = {t:.3f} s ({v[j]:.2f} rad/s)"
-        lim = self.robot.limits
-        at_limit = (q < lim.lower + cfg.joint_limit_margin) | (q > lim.upper - cfg.joint_limit_margin)
+        at_limit = (q < self._low_q) | (q > self._high_q)
         if np.any(at_limit):
             j = int(np.argmax(at_limit))
             return "joint limit", f"joint {j + 1} reached its limit at t = {t:.3f} s ({np.degrees(q[j]):.1f} deg)"
@@ -382,22 +423,24 @@ class _TraceRecorder:
         self.poses: dict[str, list] = {name: [] for name in runner._bodies}
         self.forces: dict[str, list] = {name: [] for name in (*runner._bodies, "tool")} if record_contacts else {}
 
-    def sample(self, t: float, plant_context, law: ControlLaw) -> None:
+    def sample(self, t: float, plant_context, law: ControlLaw, q: np.ndarray, v: np.ndarray) -> None:
+        """One row at time `t` (s): the robot's `q` (rad) and `v` (rad/s), read by the caller."""
         r, plant = self.runner, self.runner._plant
-        q = plant.GetPositions(plant_context, r._robot_instance)
         X = r._tcp_frame.CalcPoseInWorld(plant_context)
-        self.rows["t"].append(t)
-        self.rows["q"].append(q)
-        self.rows["v"].append(plant.GetVelocities(plant_context, r._robot_instance))
-        self.rows["p"].append(X.translation())
-        self.rows["R"].append(X.rotation().matrix())
+        rows = self.rows
+        p = X.translation()
+        rows["t"].append(t)
+        rows["q"].append(q)
+        rows["v"].append(v)
+        rows["p"].append(p)
+        rows["R"].append(X.rotation().matrix())
         sp = law.setpoint
-        self.rows["sp"].append(X.translation() if sp is None else sp.position)
-        self.rows["status"].append(law.status.name)
-        self.rows["node"].append(law.active_node)
+        rows["sp"].append(p if sp is None else sp.position)
+        rows["status"].append(law.status.name)
+        rows["node"].append(law.active_node)
         for name, body in r._bodies.items():
             Xb = plant.EvalBodyPoseInWorld(plant_context, body)
-            self.poses[name].append(np.r_[Xb.translation(), Xb.rotation().ToQuaternion().wxyz()])
+            self.poses[name].append(np.concatenate((Xb.translation(), Xb.rotation().ToQuaternion().wxyz())))
         if self.record_contacts:
             self._sample_contacts(plant_context)
 
@@ -460,5 +503,7 @@ def run_episode(
     record: str | Path | None = None,
 ) -> EpisodeResult:
     """One episode on a fresh runner (build an `EpisodeRunner` to run many on one scene)."""
+    from pydrake.geometry import Meshcat
+
     meshcat = Meshcat() if record is not None else None
     return EpisodeRunner(scene, config, meshcat=meshcat).run(tree, duration=duration, seed=seed, record=record)
