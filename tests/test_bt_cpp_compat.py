@@ -73,6 +73,7 @@ def test_default_registry_registers_the_compat_nodes_from_cpp_compat():
         "TcpPast",
         "TcpNear",
         "MoveTo",
+        "PlanMoveTo",
         "GetTcpPosition",
     }
     assert all(reg.get(tag).cls.__module__ != "btmg_oc.bt.cpp_compat" for tag in core)
