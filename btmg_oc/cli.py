@@ -85,8 +85,28 @@ def cmd_study(args: argparse.Namespace) -> int:
             raise BtmgError(f"--out {args.out}: holds no study (no study.json)")
         t0 = time.perf_counter()
         run = StudyRun(Path(args.out), write_report(args.out), time.perf_counter() - t0)
+    elif args.learned_curve:
+        from pathlib import Path
+
+        from btmg_oc.study.protocol import StudyRun
+        from btmg_oc.study.report import write_report
+        from btmg_oc.study.trials import run_learned_curves
+
+        t0 = time.perf_counter()
+        run_learned_curves(config, args.out, progress=not args.quiet)
+        run = StudyRun(Path(args.out), write_report(args.out), time.perf_counter() - t0)
     else:
-        run = run_study(config, args.out, workers=args.workers, scheduler=args.scheduler, progress=not args.quiet)
+        added = tuple(m.strip() for m in args.add_methods.split(",") if m.strip()) if args.add_methods else None
+        if args.add_methods is not None and not added:
+            raise BtmgError("--add-methods: expected method names separated by commas, e.g. perf+3,perf+5,perf+10")
+        run = run_study(
+            config,
+            args.out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            progress=not args.quiet,
+            add_methods=added,
+        )
     if run.episodes.empty:
         print(f"no episodes recorded in {args.out}")
         return 0
@@ -452,6 +472,18 @@ def _add_study(sub) -> None:
     study.add_argument("--quiet", action="store_true", help="no progress bars")
     study.add_argument(
         "--report-only", action="store_true", help="only rewrite the tables and plots from what --out holds"
+    )
+    study.add_argument(
+        "--add-methods",
+        metavar="M1,M2",
+        help="add these methods (e.g. perf+3,perf+5,perf+10) to the study in --out and run only their "
+        "episodes; the campaigns and the other methods' episodes are reused, study.json records the addition",
+    )
+    study.add_argument(
+        "--learned-curve",
+        action="store_true",
+        help="simulate Learned's answer after 1..N trials (its incumbents, from learned.journal) in every "
+        "setting for the study in --out; then trials.md and <task>_trials.png/.svg",
     )
     study.set_defaults(handler=cmd_study)
 

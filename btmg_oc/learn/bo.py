@@ -146,11 +146,13 @@ def learn_variation(
     study_name: str | None = None,
     on_trial: Callable[[optuna.trial.FrozenTrial], None] | None = None,
     index: int | None = None,
+    enqueue: np.ndarray | None = None,
 ) -> VariationResult:
     """Run (or resume) the BO study of one variation until it has `settings.n_iterations`
     finished trials (`settings` default: `BOSettings()`, 120 trials). `storage`: a journal
     path, an RDB URL, an opened storage, or None (in memory); `index`: the variation's place
-    in a campaign (kept with the study)."""
+    in a campaign (kept with the study); `enqueue`: θ rows (m, d_θ, physical units) that are
+    the study's first m trials, in order (warm starts; the sampler proposes the rest)."""
     settings = as_settings(settings)
     v = task.check_variation(variation)
     if storage is None:
@@ -176,8 +178,11 @@ def learn_variation(
     distributions = {p.name: FloatDistribution(p.lower, p.upper) for p in space.extrinsic}
     done = len(_finished(study))
     taken_over = BtmgError(f"study {name!r}: resumed by another run meanwhile; this run of it stops")
+    warm = [] if enqueue is None else [space.validate(row) for row in np.atleast_2d(np.asarray(enqueue, float))]
     while done < settings.n_iterations:
         study.sampler = make_sampler(settings, derived_seed(seed, done, 1))
+        if done < len(warm):  # enqueued only now: the sweep above fails any left waiting
+            study.enqueue_trial(dict(zip(space.names, map(float, warm[done]))), skip_if_exists=False)
         trial = study.ask(distributions)
         theta = np.array([trial.params[n] for n in space.names])
         t0 = time.perf_counter()

@@ -20,6 +20,11 @@ if TYPE_CHECKING:  # annotations only: the registry itself loads no model code (
 # kappa_select 0, all measured by `python -m benchmarks.query_choice`: docs/perf_query.md):
 # the one place to switch them. They act only at query time, so both methods share one fit.
 PERF_QUERY: dict = {}
+# PerF+K: how many of its K trials on the new variation are PerF's candidates (the rest the
+# GP sampler's), measured on the study's repetition 0 (docs/results/README.md, "PerF+K").
+PERFK_CANDIDATES = 3
+# The K of the registry's PerF+K methods ("perf+3", ...).
+PERFK_TRIALS = (3, 5, 10)
 
 
 # The factories import their method's module when called: the table (names, labels) is read
@@ -39,6 +44,15 @@ def _perf(mode: str) -> Callable[[], AdaptationMethod]:
     return make
 
 
+def _perfk(k: int) -> Callable[[], AdaptationMethod]:
+    def make() -> AdaptationMethod:
+        from btmg_oc.perf.perfk import PerFK
+
+        return PerFK(k=k, n_candidates=PERFK_CANDIDATES)
+
+    return make
+
+
 def _baseline(cls: str) -> Callable[[], AdaptationMethod]:
     return lambda: getattr(import_module("btmg_oc.perf.baselines"), cls)()
 
@@ -47,13 +61,15 @@ def _baseline(cls: str) -> Callable[[], AdaptationMethod]:
 class MethodSpec:
     """One adaptation method of the registry: its `name` (CLI and records), a `factory` of a
     fresh unfitted instance, its `label` (tables) and `short_label` (plot axes), and whether it
-    is `fitted_on_campaign` (False: Learned, which runs BO per query instead)."""
+    is `fitted_on_campaign` (False: Learned, which runs BO per query instead), and the
+    `robot_trials` each query spends on the new variation (0: a model-only answer)."""
 
     name: str
     factory: Callable[[], AdaptationMethod]
     label: str
     short_label: str
     fitted_on_campaign: bool = True
+    robot_trials: int = 0
 
 
 # The registry, in the order of every table and plot.
@@ -68,9 +84,14 @@ METHODS: tuple[MethodSpec, ...] = (
     MethodSpec("direct", _baseline("Direct"), "Direct", "Direct"),
     MethodSpec("nn", _baseline("NearestNeighbor"), "Nearest Neighbor", "NN"),
     MethodSpec("single", _baseline("SinglePolicy"), "Single Policy", "Single"),
+    # PerF's candidates as the first of K trials of a BO on the new variation (perf/perfk.py).
+    *(MethodSpec(f"perf+{k}", _perfk(k), f"PerF+{k}", f"PerF+{k}", robot_trials=k) for k in PERFK_TRIALS),
 )
 METHOD_NAMES = tuple(m.name for m in METHODS)
-CAMPAIGN_METHODS = tuple(m.name for m in METHODS if m.fitted_on_campaign)
+# The paper's methods (the study's default): those without a trial on the new variation, and Learned.
+PAPER_METHODS = ("learned", "perf", "perf-smooth", "direct", "nn", "single")
+# Fitted on a campaign and answering with no trial (`btmg-oc fit --method all`).
+CAMPAIGN_METHODS = tuple(m.name for m in METHODS if m.fitted_on_campaign and m.robot_trials == 0)
 METHOD_LABELS = {m.name: m.label for m in METHODS}
 SHORT_LABELS = {m.name: m.short_label for m in METHODS}
 
@@ -107,8 +128,9 @@ class MethodSet:
 
 def fit_methods(dataset: Dataset, names: list[str] | tuple[str, ...] = CAMPAIGN_METHODS) -> MethodSet:
     """Fit each named method on `dataset`; PerF variants with the same fit settings ("perf"
-    and "perf-smooth") are fitted once and share the models."""
+    and "perf-smooth", and the PerF inside "perf+K") are fitted once and share the models."""
     from btmg_oc.perf.perf import PerF
+    from btmg_oc.perf.perfk import PerFK
 
     out = MethodSet(dataset.task, n_train=len(dataset.table))
     for name in names:
@@ -120,6 +142,16 @@ def fit_methods(dataset: Dataset, names: list[str] | tuple[str, ...] = CAMPAIGN_
                     n
                     for n, m in out.models.items()
                     if isinstance(m, PerF) and n not in out.shared and m.fit_settings() == model.fit_settings()
+                ),
+                None,
+            )
+        elif isinstance(model, PerFK):
+            inner = model.base_perf().fit_settings()
+            twin = next(
+                (
+                    n
+                    for n, m in out.models.items()
+                    if isinstance(m, PerF) and n not in out.shared and m.fit_settings() == inner
                 ),
                 None,
             )

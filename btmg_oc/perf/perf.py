@@ -506,3 +506,44 @@ class PerF(AdaptationMethod):
         kwargs = {"lbg": 0.0, "ubg": np.inf} if self.constraint else {}
         sol = self._ipopt(x0=x0, p=v_u, lbx=0.0, ubx=1.0, **kwargs)
         return np.clip(np.asarray(sol["x"]).ravel(), 0.0, 1.0)
+
+    def candidates(
+        self, v, n: int, n_starts: int | None = None, seed: int | None = None, min_distance: float = 0.02
+    ) -> np.ndarray:
+        """Up to n distinct θ for variation v ((m, d_θ), physical units, m <= n), best first:
+        the answer of `query(v, n_starts=n_starts, seed=seed)` (L-BFGS), then the best point
+        of each of its other independent starts, ranked by `select`'s rule. A point closer
+        than `min_distance` times the unit box's diagonal to a better one is left out; where
+        the query's starts give fewer than n, as many LHS starts again (seed + 1) add theirs."""
+        v = self._check_variation(v)
+        if not (isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n >= 1):
+            raise BtmgError(f"n: expected a positive integer (candidates to return), got {n!r}")
+        v_u = self._variation_unit(v)
+        n_starts = int(n_starts or self.n_starts)
+        seed = self.random_state if seed is None else int(seed)
+        limit = float(min_distance) * math.sqrt(len(self.theta_names_))
+        chosen: list[np.ndarray] = []
+        with threadpool_limits(1, user_api="blas"):
+            for round_seed in (seed, seed + 1):
+                c = self._solve_lbfgs(self._starts(v_u, n_starts, round_seed), v_u)
+                best = [self.select(c, v_u)]  # the query's answer first (same starts, same rule)
+                for s in np.unique(c.start):
+                    mask = np.flatnonzero(c.start == s)
+                    sub = Candidates(c.theta_u[mask], c.estimate[mask], c.margin[mask], c.start[mask])
+                    best.append(int(mask[self.select(sub, v_u)]))
+                head, rest = best[0], np.array(best[1:])
+                feasible = c.margin[rest] > 0
+                if feasible.any():
+                    score = np.where(feasible, c.estimate[rest], -np.inf)
+                else:
+                    score = (
+                        c.margin[rest] if self.mode == "paper" else self._penalised(c.estimate[rest], c.margin[rest])
+                    )
+                # Infeasible ones after the feasible ones, by margin (the paper mode's fallback).
+                order = np.lexsort((c.margin[rest], np.where(np.isfinite(score), score, -np.inf), feasible))[::-1]
+                for k in [head, *rest[order]]:
+                    if len(chosen) < n and all(np.linalg.norm(c.theta_u[k] - u) > limit for u in chosen):
+                        chosen.append(c.theta_u[k])
+                if len(chosen) >= n:
+                    break
+        return np.array([self._theta_from_unit(u) for u in chosen])

@@ -8,7 +8,7 @@ A config file holds the keys of `StudyConfig` at its top level, for example::
     n_train = 20
     n_test = 20
     n_iterations = 120
-    methods = ["learned", "perf", "perf-smooth", "direct", "nn", "single"]
+    methods = ["learned", "perf", "perf-smooth", "direct", "nn", "single"]  # and "perf+3", ...
     settings = ["nominal", "reality"]
     rollouts = 1
 
@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from btmg_oc.errors import BtmgError
-from btmg_oc.perf.methods import METHOD_NAMES
+from btmg_oc.perf.methods import METHOD_NAMES, PAPER_METHODS
 from btmg_oc.tasks.registry import available_tasks
 
 # "nominal": the simulation the policies were learned in; "reality": the task's shifted one.
@@ -50,7 +50,7 @@ class StudyConfig:
     n_iterations: int = 120
     n_startup: int = 10
     learned_iterations: int | None = None
-    methods: tuple[str, ...] = METHOD_NAMES
+    methods: tuple[str, ...] = PAPER_METHODS
     settings: tuple[str, ...] = STUDY_SETTINGS
     query_starts: int = 5
     rollouts: int = 1
@@ -65,7 +65,7 @@ class StudyConfig:
         _choices("tasks", self.tasks, tuple(available_tasks()))
         _choices("methods", self.methods, METHOD_NAMES)
         _choices("settings", self.settings, STUDY_SETTINGS)
-        if self.n_train < 2 and ("direct" in self.methods or "perf" in self.methods or "perf-smooth" in self.methods):
+        if self.n_train < 2 and any(m == "direct" or m.startswith("perf") for m in self.methods):
             raise BtmgError(
                 f"n_train: expected at least 2 training variations to fit PerF and Direct, got {self.n_train}"
             )
@@ -79,6 +79,9 @@ class StudyConfig:
 
     def with_tasks(self, tasks: tuple[str, ...]) -> StudyConfig:
         return StudyConfig(**{**asdict(self), "tasks": tuple(tasks)})
+
+    def with_methods(self, methods: tuple[str, ...]) -> StudyConfig:
+        return StudyConfig(**{**asdict(self), "methods": tuple(methods)})
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}

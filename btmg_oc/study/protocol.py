@@ -31,6 +31,7 @@ import os
 import sys
 import time
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +46,7 @@ from btmg_oc.learn.dataset import Dataset
 from btmg_oc.learn.learned import Learned
 from btmg_oc.learn.method import QueryResult
 from btmg_oc.learn.storage import cut_partial_line
-from btmg_oc.perf.methods import MethodSet, fit_methods
+from btmg_oc.perf.methods import MethodSet, fit_methods, method_spec
 from btmg_oc.seeds import derived_seed
 from btmg_oc.study.config import STUDY_SETTINGS, StudyConfig
 from btmg_oc.study.records import episode_row, read_episodes
@@ -57,6 +58,7 @@ _SALT_LEARNED = 13
 _SALT_EPISODE = 17
 _SALT_QUERY = 19
 CONFIG_FILE = "study.json"
+PERFK_STORAGE = "perfk.journal"  # PerF+K's trials on the test variations
 # Config keys added after run folders were written, with the value those folders used.
 _ADDED_KEYS = {"rollouts": 1}
 
@@ -126,45 +128,119 @@ def run_study(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: bool = True,
+    add_methods: tuple[str, ...] | None = None,
 ) -> StudyRun:
-    """Run (or continue) the study of `config` in `out`, then write the tables and plots."""
+    """Run (or continue) the study of `config` in `out`, then write the tables and plots.
+
+    `add_methods`: add these methods to the study already in `out` (same settings but the
+    methods) and run only their episodes: the campaigns, the fits' records and the other
+    methods' episodes are reused, and `study.json` records the addition (`additions`)."""
     t0 = time.perf_counter()
     out = Path(out)
-    _check_or_write_config(config, out)
+    if add_methods:
+        config, methods = _record_addition(config, out, tuple(add_methods))
+    else:
+        _check_or_write_config(config, out)
+        methods = config.methods
     workers = workers or os.cpu_count() or 1
     # Repetition-major: a study stopped early holds whole repetitions of every task.
     for k in range(config.repetitions):
         for task_name in config.tasks:
             rep = plan_repetition(config, task_name, k, out)
-            run_repetition(config, rep, workers=workers, scheduler=scheduler, progress=progress)
+            run_repetition(config, rep, workers=workers, scheduler=scheduler, progress=progress, methods=methods)
     episodes = write_report(out)
     return StudyRun(out, episodes, time.perf_counter() - t0)
 
 
+def _read_record(out: Path) -> dict:
+    path = out / CONFIG_FILE
+    try:
+        record = json.loads(path.read_text())
+        record["config"]["methods"]
+    except (ValueError, KeyError, TypeError):
+        raise BtmgError(f"--out {out}: {path.name} is not a study record; use an empty folder") from None
+    return record
+
+
+def _settings_diff(mine: dict, theirs: dict, skip: tuple[str, ...]) -> list[str]:
+    theirs = {**_ADDED_KEYS, **theirs}  # a record from before a key was added holds its default
+    return [
+        f"{k}: {theirs.get(k)!r} there, {mine[k]!r} now" for k in mine if k not in skip and mine[k] != theirs.get(k)
+    ]
+
+
 def _check_or_write_config(config: StudyConfig, out: Path) -> None:
-    """A run folder belongs to one protocol: resuming with other settings would mix them."""
+    """A run folder belongs to one protocol: resuming with other settings would mix them. Its
+    methods may be fewer than the record's by methods added later (`additions`)."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / CONFIG_FILE
     mine = {k: v for k, v in config.to_dict().items() if k != "tasks"}
+    record: dict = {}
     if path.is_file():
-        try:
-            theirs = json.loads(path.read_text())["config"]
-        except (ValueError, KeyError, TypeError):
-            raise BtmgError(f"--out {out}: {path.name} is not a study record; use an empty folder") from None
-        theirs = {**_ADDED_KEYS, **theirs}  # a record from before a key was added holds its default
-        diff = [k for k in mine if mine[k] != theirs.get(k)]
+        record = _read_record(out)
+        theirs = record["config"]
+        added = {m for a in record.get("additions", []) for m in a["methods"]}
+        methods_ok = (
+            set(mine["methods"]) <= set(theirs["methods"]) and set(theirs["methods"]) - set(mine["methods"]) <= added
+        )
+        diff = _settings_diff(mine, theirs, skip=("methods",) if methods_ok else ())
         if diff:
-            detail = "; ".join(f"{k}: {theirs.get(k)!r} there, {mine[k]!r} now" for k in diff)
-            raise BtmgError(f"--out {out}: holds a study with other settings ({detail}); use another --out")
+            raise BtmgError(
+                f"--out {out}: holds a study with other settings ({'; '.join(diff)}); use another --out "
+                "(or --add-methods to add methods to it)"
+            )
         tasks = sorted(set(theirs.get("tasks", [])) | set(config.tasks))
+        mine = {**mine, "methods": theirs["methods"]}
     else:
         tasks = list(config.tasks)
-    atomic_write_text(path, json.dumps({"config": {**mine, "tasks": tasks}}, indent=2) + "\n")
+    atomic_write_text(path, json.dumps({**record, "config": {**mine, "tasks": tasks}}, indent=2) + "\n")
 
 
-def run_repetition(config: StudyConfig, rep: Repetition, workers: int, scheduler: str | None, progress: bool) -> None:
+def _record_addition(config: StudyConfig, out: Path, methods: tuple[str, ...]) -> tuple[StudyConfig, tuple[str, ...]]:
+    """Check that `out` holds a study with `config`'s settings but for its methods, and record
+    the addition of `methods` (study.json: `config.methods` extended, and an entry in
+    `additions`: the methods, the tasks and when). Returns the study's config (all of its
+    methods, `config`'s tasks) and the methods to run."""
+    if not methods:
+        raise BtmgError("--add-methods: expected one or more method names")
+    config.with_methods(methods)  # known names, each once
+    path = out / CONFIG_FILE
+    if not path.is_file():
+        raise BtmgError(f"--out {out}: holds no study to add methods to (no {CONFIG_FILE}); run the study first")
+    record = _read_record(out)
+    theirs = record["config"]
+    diff = _settings_diff({k: v for k, v in config.to_dict().items() if k != "tasks"}, theirs, skip=("methods",))
+    if diff:
+        raise BtmgError(f"--out {out}: holds a study with other settings ({'; '.join(diff)}); use its own --config")
+    new = [m for m in methods if m not in theirs["methods"]]
+    additions = list(record.get("additions", []))
+    entry = next((a for a in additions if set(methods) <= set(a["methods"])), None)
+    if entry is None:
+        if not new:
+            raise BtmgError(
+                f"--add-methods: {', '.join(methods)} already in the study of {out}; "
+                "rerun its own command to continue it"
+            )
+        entry = {"methods": list(methods), "tasks": [], "date": datetime.now(UTC).isoformat(timespec="seconds")}
+        additions.append(entry)
+    entry["tasks"] = sorted(set(entry["tasks"]) | set(config.tasks))
+    all_methods = list(theirs["methods"]) + new
+    tasks = sorted(set(theirs.get("tasks", [])) | set(config.tasks))
+    record = {**record, "config": {**theirs, "methods": all_methods, "tasks": tasks}, "additions": additions}
+    atomic_write_text(path, json.dumps(record, indent=2) + "\n")
+    return config.with_methods(tuple(all_methods)), methods
+
+
+def run_repetition(
+    config: StudyConfig,
+    rep: Repetition,
+    workers: int,
+    scheduler: str | None,
+    progress: bool,
+    methods: tuple[str, ...] | None = None,
+) -> None:
     """Run (or continue) one repetition: the training campaign, Learned's BO, the fits, then
-    every episode not yet in `episodes.jsonl`."""
+    every episode not yet in `episodes.jsonl`; of `methods` only (default: the config's)."""
     rep.folder.mkdir(parents=True, exist_ok=True)
     if rep.episodes_file.is_file():
         # A line cut by an interruption would glue onto the next one appended, losing both.
@@ -181,7 +257,7 @@ def run_repetition(config: StudyConfig, rep: Repetition, workers: int, scheduler
     todo = [
         (i, m)
         for i in range(len(rep.test))
-        for m in config.methods
+        for m in (methods or config.methods)
         if any((m, s, i) not in done for s in config.settings)
     ]
     if not todo:
@@ -194,13 +270,14 @@ def run_repetition(config: StudyConfig, rep: Repetition, workers: int, scheduler
     )
     train = _train(config, rep, run)
     answers = {}
-    if "learned" in config.methods:
+    running = [m for m in (methods or config.methods) if any(m == n for _, n in todo)]
+    if "learned" in running:
         answers["learned"] = _learned_answers(config, rep, train, run)
-    others = [m for m in config.methods if m != "learned"]
-    if any(m != "learned" for _, m in todo):
+    others = [m for m in running if m != "learned"]
+    if others:
         fitted = _fit(train, others, rep.folder / "fit.json")
         for name in others:
-            answers[name] = _query(config, rep, fitted.get(name), name, [i for i, m in todo if m == name])
+            answers[name] = _query(config, rep, fitted.get(name), name, [i for i, m in todo if m == name], run.progress)
     _simulate(config, rep, todo, done, answers, progress)
 
 
@@ -215,7 +292,13 @@ class _Runner:
 
 
 def _train(config: StudyConfig, rep: Repetition, run: _Runner) -> Dataset:
-    """Stage 1: the training campaign -> the datasets K, E, T (`train.parquet`)."""
+    """Stage 1: the training campaign -> the datasets K, E, T (`train.parquet`). A finished
+    campaign is read, not resumed: its journal and records are left as they are."""
+    if rep.train_storage.is_file() and (rep.folder / "train.parquet").is_file():
+        train = Dataset.from_storage(rep.train_storage, task=rep.task)
+        counts = train.table.groupby("variation_index").size()
+        if len(counts) == len(rep.train) and bool((counts >= config.n_iterations).all()):
+            return train
     settings = BOSettings(config.n_iterations, min(config.n_startup, config.n_iterations), rollouts=config.rollouts)
     run_campaign(
         rep.task,
@@ -257,16 +340,36 @@ def _learned_answers(config: StudyConfig, rep: Repetition, train: Dataset, run: 
 
 def _fit(train: Dataset, names: list[str], fit_file: Path) -> MethodSet:
     """Stage 3: the methods fitted on the training campaign (`fit.json`: the first fit's times;
-    a resumed run refits the same models)."""
+    a resumed run refits the same models; methods added later add their times)."""
     fitted = fit_methods(train, names)
     if not fit_file.is_file():
         _write_json(fit_file, {"fit_time_s": fitted.fit_times, "n_points": len(train.table)}, sort_keys=False)
+    else:
+        record = json.loads(fit_file.read_text())
+        new = {k: v for k, v in fitted.fit_times.items() if k not in record["fit_time_s"]}
+        if new:
+            record["fit_time_s"].update(new)
+            _write_json(fit_file, record, sort_keys=False)
     return fitted
 
 
-def _query(config: StudyConfig, rep: Repetition, model, name: str, indices: list[int]) -> dict[int, QueryResult]:
-    """Stage 4: the fitted method's answers for the test variations `indices`."""
+def _query(
+    config: StudyConfig, rep: Repetition, model, name: str, indices: list[int], progress: bool = False
+) -> dict[int, QueryResult]:
+    """Stage 4: the fitted method's answers for the test variations `indices`. PerF+K runs
+    its trials into the repetition's `perfk.journal` (one study per test variation, shared by
+    every K)."""
     out = {}
+    trials = method_spec(name).robot_trials
+    if trials:
+        model.set_params(storage=rep.folder / PERFK_STORAGE, rollouts=config.rollouts)
+    bar = tqdm(
+        total=len(indices),
+        desc=f"{rep.task} rep {rep.index} {name} queries",
+        unit="query",
+        disable=not (progress and trials),
+        dynamic_ncols=True,
+    )
     for i in indices:
         kwargs = (
             {"n_starts": config.query_starts, "seed": derived_seed(rep.seed, i, _SALT_QUERY)}
@@ -274,6 +377,8 @@ def _query(config: StudyConfig, rep: Repetition, model, name: str, indices: list
             else {}
         )
         out[i] = model.query(rep.test[i], **kwargs)
+        bar.update(1)
+    bar.close()
     return out
 
 

@@ -421,4 +421,7 @@ def write_report(out: str | Path) -> pd.DataFrame:
     with atomic_open(out / "timing.csv", "w") as f:
         timing.to_csv(f, index=False)
     atomic_write_text(out / "timing.md", timing_markdown(timing, machine))
+    from btmg_oc.study.trials import write_trials_report  # same layer; trials imports this module
+
+    write_trials_report(out)
     return episodes
