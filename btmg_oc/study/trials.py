@@ -31,7 +31,7 @@ from tqdm import tqdm
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_open, atomic_write_text
 from btmg_oc.learn.bo import study_name_for
-from btmg_oc.learn.storage import open_storage
+from btmg_oc.learn.storage import cut_partial_line, open_storage
 from btmg_oc.seeds import derived_seed
 from btmg_oc.study.records import episode_row, read_episodes
 
@@ -80,6 +80,8 @@ def run_learned_curve(config, rep, progress: bool = True) -> Path:
     incumbents = learned_incumbents(rep.learned_storage, rep.task, len(rep.test), n_max)
     atomic_write_text(rep.folder / INCUMBENTS_FILE, json.dumps({str(i): v for i, v in incumbents.items()}) + "\n")
     path = rep.folder / TRIALS_FILE
+    if path.is_file():
+        cut_partial_line(path)  # a line cut by an interruption would glue onto the next one
     done = {(r["setting"], r["test_index"], r["trial"]) for r in read_episodes(path)}
     final = {(r["setting"], r["test_index"]): r for r in read_episodes(rep.episodes_file) if r["method"] == "learned"}
     task = get_task(rep.task)
