@@ -106,3 +106,35 @@ def test_learned_curve(finished, capsys):
     assert set(points["method"]) >= {"learned", "perf"}
     assert "Learned" in (out / "trials.md").read_text() and (out / "obstacle_trials.png").stat().st_size > 0
     capsys.readouterr()
+
+
+def test_active_campaign_adds_the_least_sure_variation(tmp_path):
+    import dataclasses
+
+    import numpy as np
+
+    from btmg_oc.learn.bo import BOSettings
+    from btmg_oc.learn.dataset import Dataset
+    from btmg_oc.perf.methods import make_method
+    from btmg_oc.seeds import derived_seed
+    from btmg_oc.study.active import _SALT_POOL, least_sure, run_active_campaign
+    from btmg_oc.tasks import get_task
+
+    settings = BOSettings(4, 2)
+    storage = tmp_path / "active.journal"
+    data = run_active_campaign("obstacle", 2, 3, settings, storage, seed=4, pool=6, progress=False)
+    counts = data.table.groupby("variation_index").size()
+    assert list(counts) == [4, 4, 4]
+    task = get_task("obstacle")
+    V = data.table.groupby("variation_index")[[f"v:{n}" for n in data.variation_names]].first().to_numpy()
+    np.testing.assert_allclose(V[:2], task.sample_variations(2, "lhs", seed=4))  # the LHS start
+    # The third is the pool point where PerF, fitted on the first two, is least sure.
+    first = Dataset.from_storage(storage, task="obstacle")
+    first = dataclasses.replace(first, table=first.table[first.table["variation_index"] < 2])
+    pool = task.sample_variations(6, "lhs", seed=derived_seed(4, 2, _SALT_POOL) % 2**31)
+    best, std = least_sure(make_method("perf").fit(first), pool, seed=4)
+    np.testing.assert_allclose(V[2], pool[best])
+    assert std[best] == std.max() and np.all(std > 0)
+    # Resuming keeps the campaign as it is.
+    again = run_active_campaign("obstacle", 2, 3, settings, storage, seed=4, pool=6, progress=False)
+    assert len(again.table) == len(data.table)
