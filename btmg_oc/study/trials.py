@@ -6,7 +6,7 @@ Learned's answer after n trials is its incumbent: the best feasible of its first
 the test variation (the best overall where none is feasible yet), chosen as `summarize_study`
 chooses the final answer. The study simulates only the final one (n = N); this module reads
 the incumbents from the study's own `learned.journal` and simulates each distinct one in
-every setting with the test episode's seed (the same seed as every method's episode on that
+the settings of `CURVE_SETTINGS` with the test episode's seed (the same seed as every method's episode on that
 variation), one line per episode in `learned_trials.jsonl` beside `episodes.jsonl`
 (resumable). The incumbent at n = N is the recorded Learned answer: its episodes are taken
 from `episodes.jsonl`. So the curve measures what the study measures for every method: the
@@ -40,6 +40,10 @@ INCUMBENTS_FILE = "learned_incumbents.json"  # per test variation, the incumbent
 # The n (trials) at which Learned's answer is simulated: the curve's points and the table's
 # rows (every n from 1 to 120 would cost about 1.4 times the episodes, measured on push).
 CURVE_TRIALS = (1, 2, 3, 5, 10, 15, 20, 30, 40, 60, 80, 100, 120)
+# The settings Learned's incumbents are simulated in (n < N; at N the study has them all).
+# Nominal only: the study's success target is its simulation's, and on the 2-core machine
+# shared by several runs a push episode took up to 13 s of wall time (measured).
+CURVE_SETTINGS = ("nominal",)
 _PERFK = re.compile(r"^perf\+(\d+)$")
 
 
@@ -69,9 +73,9 @@ def learned_incumbents(storage: str | Path, task: str, n_test: int, n_max: int) 
 
 
 def run_learned_curve(config, rep, progress: bool = True) -> Path:
-    """Simulate, in every setting of `config`, each distinct incumbent of Learned's BO after n
-    trials, n in `CURVE_TRIALS` and N, on the test variations of `rep` (a
-    `protocol.Repetition`), that is not yet in `learned_trials.jsonl`."""
+    """Simulate, in the settings of `config` that are in `CURVE_SETTINGS`, each distinct
+    incumbent of Learned's BO after n trials, n in `CURVE_TRIALS` and N, on the test
+    variations of `rep` (a `protocol.Repetition`), that is not yet in `learned_trials.jsonl`."""
     from btmg_oc.study.config import STUDY_SETTINGS
     from btmg_oc.study.protocol import _SALT_EPISODE
     from btmg_oc.tasks import get_task
@@ -91,7 +95,7 @@ def run_learned_curve(config, rep, progress: bool = True) -> Path:
     for i, indices in incumbents.items():
         last = indices[-1]
         for trial in sorted({indices[n - 1] for n in grid}):
-            for setting in config.settings:
+            for setting in [s for s in config.settings if s in CURVE_SETTINGS]:
                 if (setting, i, trial) not in done:
                     todo.append((i, trial, setting, trial == last))
     bar = tqdm(total=len(todo), desc=f"{rep.task} rep {rep.index} Learned's incumbents", unit="episode",
@@ -129,8 +133,9 @@ def run_learned_curve(config, rep, progress: bool = True) -> Path:
 
 def curve_points(out: str | Path, task: str, n_max: int) -> pd.DataFrame:
     """Per (setting, method, n): the test episodes of the answer after n trials on the new
-    variation: Learned's incumbent (n = 1 ... n_max; repetitions with `learned_trials.jsonl`
-    only), PerF (n = 0), PerF+K (n = K) of the same repetitions. Columns:
+    variation: Learned's incumbent (n in `CURVE_TRIALS` below n_max, settings in
+    `CURVE_SETTINGS`; at n_max its answer's episodes in every setting), PerF (n = 0) and
+    PerF+K (n = K), of the repetitions with a `learned_trials.jsonl`. Columns:
     setting, method, n, repetition, test_index, reward, feasible."""
     folder = Path(out) / task
     rows = []
@@ -141,8 +146,8 @@ def curve_points(out: str | Path, task: str, n_max: int) -> pd.DataFrame:
         k = int(rep_dir.name[3:])
         incumbents = {int(i): v[:n_max] for i, v in json.loads((rep_dir / INCUMBENTS_FILE).read_text()).items()}
         by_trial = {(r["setting"], r["test_index"], r["trial"]): r for r in curve}
-        settings = sorted({r["setting"] for r in curve})
-        grid = [n for n in CURVE_TRIALS if n < n_max] + [n_max]
+        settings = sorted({r["setting"] for r in curve} & set(CURVE_SETTINGS))
+        grid = [n for n in CURVE_TRIALS if n < n_max]
         for i, indices in incumbents.items():
             for s in settings:
                 for n in grid:
@@ -153,7 +158,7 @@ def curve_points(out: str | Path, task: str, n_max: int) -> pd.DataFrame:
                     rows.append((s, "learned", n, k, i, r["reward"], bool(r["feasible"])))
         for r in read_episodes(rep_dir / "episodes.jsonl"):
             m = _PERFK.match(r["method"])
-            n = 0 if r["method"] == "perf" else int(m.group(1)) if m else None
+            n = 0 if r["method"] == "perf" else n_max if r["method"] == "learned" else int(m.group(1)) if m else None
             if n is not None:
                 rows.append((r["setting"], r["method"], n, k, r["test_index"], r["reward"], bool(r["feasible"])))
     return pd.DataFrame(rows, columns=["setting", "method", "n", "repetition", "test_index", "reward", "feasible"])
@@ -265,7 +270,7 @@ def plot_trials(out: str | Path, task: str, n_max: int, stem: Path) -> list[Path
         perfk = here[here["method"].str.match(_PERFK.pattern)].sort_values("n")
         perf = here[here["method"] == "perf"]
         for ax, col in zip(axes, ("success_pct", "median_reward")):
-            ax.plot(learned["n"], learned[col], color=colors.get(s), label=f"Learned ({SETTING_LABELS[s]})")
+            ax.plot(learned["n"], learned[col], "-s", ms=3, color=colors.get(s), label=f"Learned ({SETTING_LABELS[s]})")
             xs = [zero] + list(perfk["n"]) if len(perf) else list(perfk["n"])
             ys = list(perf[col]) + list(perfk[col])
             ax.plot(xs, ys, "o--", color=colors.get(s), label=f"PerF, PerF+K ({SETTING_LABELS[s]})")
