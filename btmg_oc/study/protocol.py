@@ -386,8 +386,15 @@ def _simulate(
     config: StudyConfig, rep: Repetition, todo: list[tuple[int, str]], done: set, answers: dict, progress: bool
 ) -> None:
     """Stage 5: every answer simulated in each setting not yet recorded, a line appended to
-    `episodes.jsonl` as each finishes."""
+    `episodes.jsonl` as each finishes. An answer θ that another method gave on the same test
+    variation (PerF+K's is often PerF's, or PerF+3's again) reuses that episode's outcome: an
+    episode depends only on (θ, v, seed, setting), and all four are the same."""
     task = get_task(rep.task)
+    names = task.parameter_space.names
+    seen = {
+        (r["setting"], r["test_index"], tuple(float(r[f"theta:{n}"]) for n in names)): r
+        for r in read_episodes(rep.episodes_file)
+    }
     n_episodes = sum(1 for i, m in todo for s in config.settings if (m, s, i) not in done)
     bar = tqdm(
         total=n_episodes,
@@ -402,6 +409,19 @@ def _simulate(
             q = answers[method][i]
             for setting in config.settings:
                 if (method, setting, i) in done:
+                    continue
+                key = (setting, i, tuple(float(x) for x in q.theta))
+                if key in seen:
+                    row = {
+                        **seen[key],
+                        "method": method,
+                        "query_time_s": float(q.wall_time),
+                        "predicted_reward": None if q.predicted_reward is None else float(q.predicted_reward),
+                        "predicted_feasible": None if q.predicted_feasible is None else bool(q.predicted_feasible),
+                    }
+                    log.write(json.dumps(row) + "\n")
+                    log.flush()
+                    bar.update(1)
                     continue
                 shift = None if setting == "nominal" else setting
                 seed = derived_seed(rep.seed, i, _SALT_EPISODE + STUDY_SETTINGS.index(setting))
@@ -419,6 +439,7 @@ def _simulate(
                     q.wall_time,
                     (q.predicted_reward, q.predicted_feasible),
                 )
+                seen[key] = row
                 log.write(json.dumps(row) + "\n")
                 log.flush()
                 bar.update(1)
