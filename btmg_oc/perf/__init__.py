@@ -15,6 +15,7 @@ _EXPORTS = {
     "MODES": "perf",
     "OPTIMIZERS": "perf",
     "PerF": "perf",
+    "PerFK": "perfk",
     "load_model": "persistence",
     "read_header": "persistence",
     "save_model": "persistence",

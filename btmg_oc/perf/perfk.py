@@ -34,7 +34,6 @@ from btmg_oc.learn.method import AdaptationMethod, QueryResult
 from btmg_oc.learn.storage import open_storage
 from btmg_oc.perf.perf import PerF
 from btmg_oc.seeds import derived_seed
-from btmg_oc.tasks.registry import get_task
 
 _SALT_BO = 23  # derived_seed(seed, 0, salt): the BO study's seed from the query's
 
@@ -117,6 +116,8 @@ class PerFK(AdaptationMethod):
         warm = self.perf_.candidates(v, self.n_candidates, n_starts=n_starts, seed=seed)
         query_time = time.perf_counter() - t0
         settings = BOSettings(self.k, len(warm), sampler="gp", rollouts=self.rollouts)
+        from btmg_oc.tasks.registry import get_task  # the trials load the task (and Drake) on first use
+
         learn_variation(
             get_task(self.task_),
             v,

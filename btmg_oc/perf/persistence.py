@@ -43,6 +43,7 @@ TRUSTED_TYPES: frozenset[str] = frozenset(
     {
         "btmg_oc.perf.methods.MethodSet",
         "btmg_oc.perf.perf.PerF",
+        "btmg_oc.perf.perfk.PerFK",
         "btmg_oc.perf.baselines.Direct",
         "btmg_oc.perf.baselines.NearestNeighbor",
         "btmg_oc.perf.baselines.SinglePolicy",
