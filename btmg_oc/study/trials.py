@@ -135,7 +135,7 @@ def curve_points(out: str | Path, task: str, n_max: int) -> pd.DataFrame:
     """Per (setting, method, n): the test episodes of the answer after n trials on the new
     variation: Learned's incumbent (n in `CURVE_TRIALS` below n_max, settings in
     `CURVE_SETTINGS`; at n_max its answer's episodes in every setting), PerF (n = 0) and
-    PerF+K (n = K), of the repetitions with a `learned_trials.jsonl`. Columns:
+    PerF+K (n = K), of the repetitions whose `learned_trials.jsonl` is whole. Columns:
     setting, method, n, repetition, test_index, reward, feasible."""
     folder = Path(out) / task
     rows = []
@@ -148,14 +148,16 @@ def curve_points(out: str | Path, task: str, n_max: int) -> pd.DataFrame:
         by_trial = {(r["setting"], r["test_index"], r["trial"]): r for r in curve}
         settings = sorted({r["setting"] for r in curve} & set(CURVE_SETTINGS))
         grid = [n for n in CURVE_TRIALS if n < n_max]
+        mine = []
         for i, indices in incumbents.items():
             for s in settings:
                 for n in grid:
-                    trial = indices[n - 1]
-                    r = by_trial.get((s, i, trial))
-                    if r is None:
-                        raise BtmgError(f"{rep_dir / TRIALS_FILE}: no episode of trial {trial} ({s}, test {i}); run it")
-                    rows.append((s, "learned", n, k, i, r["reward"], bool(r["feasible"])))
+                    r = by_trial.get((s, i, indices[n - 1]))
+                    if r is not None:
+                        mine.append((s, "learned", n, k, i, r["reward"], bool(r["feasible"])))
+        if len(mine) < len(incumbents) * len(settings) * len(grid):
+            continue  # a repetition whose curve is still running counts only once it is whole
+        rows += mine
         for r in read_episodes(rep_dir / "episodes.jsonl"):
             m = _PERFK.match(r["method"])
             n = 0 if r["method"] == "perf" else n_max if r["method"] == "learned" else int(m.group(1)) if m else None
@@ -176,17 +178,29 @@ def _summary(points: pd.DataFrame) -> pd.DataFrame:
     ).reset_index()
 
 
-def smallest_k(summary: pd.DataFrame, setting: str, n_max: int, tolerance: float = 2.0) -> dict | None:
+def smallest_k(points: pd.DataFrame, setting: str, n_max: int, tolerance: float = 2.0) -> dict | None:
     """The PerF+K with the smallest K whose success is within `tolerance` points of Learned's
-    after n_max trials (None where none is), with its success and median reward."""
-    ref = summary[(summary["setting"] == setting) & (summary["method"] == "learned") & (summary["n"] == n_max)]
-    if ref.empty:
-        return None
-    target = float(ref["success_pct"].iloc[0])
-    rows = summary[(summary["setting"] == setting) & summary["method"].str.match(_PERFK.pattern)].sort_values("n")
-    for r in rows.itertuples():
-        if r.success_pct >= target - tolerance:
-            return {"k": int(r.n), "success_pct": r.success_pct, "median_reward": r.median_reward, "learned": target}
+    after n_max trials on the same test episodes (the repetitions and test variations PerF+K
+    has), with its success, median reward and episodes; None where no K reaches it."""
+    here = points[points["setting"] == setting]
+    learned = here[(here["method"] == "learned") & (here["n"] == n_max)].set_index(["repetition", "test_index"])
+    for k in sorted({int(n) for m, n in zip(here["method"], here["n"]) if _PERFK.match(m)}):
+        mine = here[here["method"] == f"perf+{k}"]
+        keys = list(zip(mine["repetition"], mine["test_index"]))
+        ref = learned.loc[learned.index.intersection(keys)]
+        if ref.empty:
+            continue
+        success = 100.0 * mine["feasible"].mean()
+        target = 100.0 * ref["feasible"].mean()
+        if success >= target - tolerance:
+            return {
+                "k": k,
+                "success_pct": success,
+                "median_reward": float(mine["reward"].median()),
+                "learned": target,
+                "learned_median_reward": float(ref["reward"].median()),
+                "episodes": len(mine),
+            }
     return None
 
 
@@ -211,9 +225,15 @@ def trials_markdown(out: str | Path, tasks: list[str], n_max: int) -> str:
             continue
         summary = _summary(points)
         settings = [s for s in SETTING_LABELS if s in set(summary["setting"])]
-        reps = int(summary["repetitions"].max())
-        parts += [f"## {task}", "", f"{reps} repetition(s); n = trials on the new variation.", ""]
-        header = ["Method", "n"] + [
+        reps = sorted(points.loc[points["method"] == "learned", "repetition"].unique())
+        parts += [
+            f"## {task}",
+            "",
+            f"Repetitions with Learned's curve: {', '.join(map(str, reps))}; n = trials on the new variation; "
+            "episodes per setting (each method's own repetitions so far).",
+            "",
+        ]
+        header = ["Method", "n", "episodes"] + [
             f"{what} ({SETTING_LABELS[s]})" for s in settings for what in ("success %", "median reward")
         ]
         parts += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -222,7 +242,8 @@ def trials_markdown(out: str | Path, tasks: list[str], n_max: int) -> str:
         )
         keys += [("learned", n) for n in CURVE_TRIALS if n <= n_max]
         for method, n in keys:
-            cells = [METHOD_LABELS.get(method, method), str(n)]
+            rows = summary[(summary["method"] == method) & (summary["n"] == n)]
+            cells = [METHOD_LABELS.get(method, method), str(n), str(int(rows["episodes"].max())) if len(rows) else "–"]
             for s in settings:
                 r = summary[(summary["setting"] == s) & (summary["method"] == method) & (summary["n"] == n)]
                 cells += (
@@ -230,16 +251,20 @@ def trials_markdown(out: str | Path, tasks: list[str], n_max: int) -> str:
                 )
             parts.append("| " + " | ".join(cells) + " |")
         parts.append("")
-        for s in settings:
-            best = smallest_k(summary, s, n_max)
+        for s in settings if points["method"].str.match(_PERFK.pattern).any() else ():
+            best = smallest_k(points, s, n_max)
             label = SETTING_LABELS[s]
             if best is None:
-                parts.append(f"- {label}: no PerF+K reaches Learned's success after {n_max} trials within 2 points.")
+                parts.append(
+                    f"- {label}: no PerF+K comes within 2 points of Learned's success after {n_max} trials "
+                    "(on the same test episodes)."
+                )
             else:
                 parts.append(
-                    f"- {label}: the smallest K within 2 points of Learned's {best['learned']:.0f} % "
-                    f"(after {n_max} trials) is K = {best['k']}: {best['success_pct']:.0f} %, median reward "
-                    f"{_fmt(best['median_reward'])}."
+                    f"- {label}: the smallest K within 2 points of Learned's success after {n_max} trials "
+                    f"({best['learned']:.0f} %, median reward {_fmt(best['learned_median_reward'])}, on the same "
+                    f"{best['episodes']} test episodes) is K = {best['k']}: {best['success_pct']:.0f} %, median "
+                    f"reward {_fmt(best['median_reward'])}."
                 )
         parts.append("")
     return "\n".join(parts)
