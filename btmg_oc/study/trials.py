@@ -288,7 +288,7 @@ def plot_trials(out: str | Path, task: str, n_max: int, stem: Path) -> list[Path
     fig = Figure(figsize=(10, 3.8))
     axes = fig.subplots(1, 2)
     colors = {"nominal": "tab:blue", "reality": "tab:orange"}
-    zero = 0.7  # where n = 0 (PerF) sits on the log axis
+    zero = 0.5  # where n = 0 (PerF) sits on the log axis
     for s in [s for s in SETTING_LABELS if s in set(summary["setting"])]:
         here = summary[summary["setting"] == s]
         learned = here[here["method"] == "learned"].sort_values("n")
@@ -302,7 +302,7 @@ def plot_trials(out: str | Path, task: str, n_max: int, stem: Path) -> list[Path
     for ax, label in zip(axes, ("success %", "median reward")):
         ax.set_xscale("log")
         ticks = [zero, 1, 3, 5, 10, 30, 120]
-        ax.set_xticks(ticks, ["0 (PerF)", "1", "3", "5", "10", "30", "120"])
+        ax.set_xticks(ticks, ["0\n(PerF)", "1", "3", "5", "10", "30", "120"])
         ax.set_xlabel("trials on the new variation")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
