@@ -233,11 +233,13 @@ def learn_variation(
     study_name: str | None = None,
     on_trial: Callable[[optuna.trial.FrozenTrial], None] | None = None,
     index: int | None = None,
+    enqueue: np.ndarray | None = None,
 ) -> VariationResult:
     """Run (or resume) the BO study of one variation until it has `settings.n_iterations`
     finished trials (`settings` default: `BOSettings()`, 120 trials). `storage`: a journal
     path, an RDB URL, an opened storage, or None (in memory); `index`: the variation's place
-    in a campaign (kept with the study)."""
+    in a campaign (kept with the study); `enqueue`: θ rows (m, d_θ, physical units) that are
+    the study's first m trials, in order (warm starts; the sampler proposes the rest)."""
     settings = as_settings(settings)
     v = task.check_variation(variation)
     if storage is None:
@@ -264,9 +266,12 @@ def learn_variation(
     done = len(_finished(study))
     taken_over = BtmgError(f"study {name!r}: resumed by another run meanwhile; this run of it stops")
     warm = settings.sampler == "gp" and settings.gp_warm_start
+    queued = [] if enqueue is None else [space.validate(row) for row in np.atleast_2d(np.asarray(enqueue, float))]
     while done < settings.n_iterations:
         kernels = _previous_kernels(study, done - 1) if warm else None
         study.sampler = make_sampler(settings, derived_seed(seed, done, 1), kernels)
+        if done < len(queued):  # enqueued only now: the sweep above fails any left waiting
+            study.enqueue_trial(dict(zip(space.names, map(float, queued[done]))), skip_if_exists=False)
         trial = study.ask(distributions)
         if warm and (fitted := fitted_kernels(study.sampler)) is not None:
             trial_id = storage.get_trial_id_from_study_id_trial_number(study_id, trial.number)
