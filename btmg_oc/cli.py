@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import sys
 import time
@@ -241,6 +242,11 @@ def _task_on_robot(args: argparse.Namespace) -> str:
     """The task spec of `TASK --robot ROBOT`: "push@panda" (the bare task for no --robot)."""
     from btmg_oc.tasks.robot_setup import split_task_spec, task_spec
 
+    if args.robot is not None and ("/" in args.task or os.sep in args.task):
+        raise BtmgError(
+            f"--robot {args.robot}: a task folder ({args.task!r}) runs on the robot its config.toml chooses "
+            "(its top-level `robot` key); expected a task name with --robot"
+        )
     name, robot = split_task_spec(args.task)
     if args.robot is not None and robot is not None and robot != args.robot:
         raise BtmgError(f"--robot {args.robot}: the task {args.task!r} already names the robot {robot!r}")

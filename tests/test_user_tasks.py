@@ -218,6 +218,14 @@ def test_cli_finds_the_user_task(user_root):
     assert data["task"] == "hop" and data["feasible"] is True and data["theta"] == {"via_height": 0.3}
 
 
+def test_cli_refuses_robot_for_a_task_folder(user_root, capsys):
+    from btmg_oc.cli import main
+
+    assert main(["episode", str(user_root / "hop"), "--robot", "panda"]) == 2
+    err = capsys.readouterr().err
+    assert "--robot panda: a task folder" in err and "Traceback" not in err
+
+
 # ---------------------------------------------------------------- task objects
 
 
