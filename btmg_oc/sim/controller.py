@@ -58,7 +58,6 @@ class ControlLaw:
         self.generator = CartesianMotionGenerator(config.control_period, config.limits)
         if planner is not None:  # plans of PlanMoveTo nodes, with Ruckig between them
             self.generator = PlannedMotionGenerator(planner, self.generator)
-        self._v = np.zeros(robot.nq)
         self.plan_failures: list[str] = []  # why plans failed, for the episode's detail
         self.impedance = CartesianImpedanceController(robot, config.gains, posture=posture)
         self.rng = np.random.default_rng(seed)
