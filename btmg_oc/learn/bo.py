@@ -76,15 +76,14 @@ class BOSettings:
         check_rollouts(self.rollouts)
         if not isinstance(self.gp_warm_start, bool):
             raise BtmgError(f"gp_warm_start: expected True or False, got {self.gp_warm_start!r}")
-        for name in ("gp_preliminary_samples", "gp_local_searches"):
+        for name, least in (("gp_preliminary_samples", 1), ("gp_local_searches", 2)):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise BtmgError(f"{name}: expected a positive integer, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                kind = "a positive integer" if least == 1 else f"an integer >= {least}"
+                raise BtmgError(f"{name}: expected {kind}, got {value!r}")
         tol = self.gp_acquisition_tolerance
         if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (np.isfinite(tol) and tol > 0):
             raise BtmgError(f"gp_acquisition_tolerance: expected a positive number, got {tol!r}")
-        if self.gp_local_searches < 2:
-            raise BtmgError(f"gp_local_searches: expected an integer >= 2, got {self.gp_local_searches!r}")
 
 
 @dataclass(frozen=True)
