@@ -22,7 +22,7 @@ from optuna.distributions import FloatDistribution
 from benchmarks.harness import Figure, samples_figure
 from btmg_oc.learn import BOSettings, Dataset, learn_variation, open_storage, run_campaign
 from btmg_oc.learn.bo import fitted_kernels, make_sampler
-from btmg_oc.learn.campaign import _one_thread_per_worker
+from btmg_oc.learn.workers import one_thread_per_worker
 from btmg_oc.tasks import get_task
 
 #: The GP sampler before (Optuna's settings) and now (the defaults of `BOSettings`).
@@ -58,7 +58,7 @@ def bo_runs(settings: BOSettings, n_variations: int = 5, n_trials: int = 120) ->
     per variation and trial, reward where feasible (-inf otherwise), the episode's wall time
     and the rest of the trial's wall time (sampler, tell, storage), in s. One BLAS and one
     torch thread, as in a campaign's workers."""
-    _one_thread_per_worker()  # as the campaign's worker processes run
+    one_thread_per_worker()  # as the campaign's worker processes run
     task = get_task("obstacle")
     V = task.sample_variations(n_variations, "lhs", seed=11)
     best, episode, rest = [], [], []

@@ -42,7 +42,8 @@ from tqdm import tqdm
 from benchmarks.harness import emit
 from btmg_oc.learn import Dataset
 from btmg_oc.learn.bo import BOSettings
-from btmg_oc.learn.campaign import _one_thread_per_worker, run_campaign
+from btmg_oc.learn.campaign import run_campaign
+from btmg_oc.learn.workers import one_thread_per_worker
 from btmg_oc.seeds import derived_seed
 from btmg_oc.tasks import get_task
 
@@ -150,7 +151,7 @@ def run(args) -> dict:
     with tqdm(total=len(jobs), desc=f"evaluate θ* ({n_episodes} episodes)", unit="θ*") as bar:
         if args.workers > 1:
             with ProcessPoolExecutor(
-                max_workers=args.workers, mp_context=get_context("spawn"), initializer=_one_thread_per_worker
+                max_workers=args.workers, mp_context=get_context("spawn"), initializer=one_thread_per_worker
             ) as pool:
                 for k, i, out in pool.map(_evaluate_job, jobs):
                     per_k[k]["eval"][i] = out

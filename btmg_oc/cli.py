@@ -379,7 +379,13 @@ def cmd_learn(args: argparse.Namespace) -> int:
     else:
         V = task.sample_variations(args.variations, "lhs", seed=args.seed)
     executor = "dask" if (args.scheduler or args.dask) else ("serial" if args.workers == 1 else "local")
-    settings = BOSettings(n_iterations=args.iterations, n_startup=args.startup, sampler=args.sampler, rollouts=rollouts)
+    settings = BOSettings(
+        n_iterations=args.iterations,
+        n_startup=args.startup,
+        sampler=args.sampler,
+        rollouts=rollouts,
+        concurrent_trials=args.concurrent_trials,
+    )
     result = run_campaign(
         spec,
         V,
@@ -792,6 +798,15 @@ def _add_learn(sub) -> None:
     learn.add_argument("--startup", type=POSITIVE, default=10, help="random start-up trials per variation (default 10)")
     learn.add_argument("--sampler", choices=("gp", "tpe", "random"), default="gp")
     _add_rollouts(learn, "score each trial's θ")
+    learn.add_argument(
+        "--concurrent-trials",
+        type=POSITIVE,
+        default=1,
+        metavar="Q",
+        help="trials of one variation run at once, each episode in its own process, the GP sampler "
+        "treating the running ones as pending (default 1; for fewer variations than cores; "
+        "--workers then defaults to cores // Q)",
+    )
     learn.add_argument("--quiet", action="store_true", help="no progress bars")
     _add_task_robot(learn)
     learn.set_defaults(handler=cmd_learn)

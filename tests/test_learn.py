@@ -255,7 +255,7 @@ def test_serial_progress_moves_with_every_trial(tmp_path, capsys):
 def test_orphaned_worker_exits():
     """The portable half of "workers die with the campaign": a worker whose parent is not the
     campaign process any more exits (after its trial; Linux kills it at once besides)."""
-    code = "import btmg_oc.learn.campaign as c; c._PARENT_PID = {pid}; c._exit_if_orphaned(); print('alive')"
+    code = "import btmg_oc.learn.workers as c; c._PARENT_PID = {pid}; c.exit_if_orphaned(); print('alive')"
     out = subprocess.run(
         [sys.executable, "-c", code.format(pid=os.getpid())], capture_output=True, text=True, timeout=120
     )
@@ -511,3 +511,78 @@ def test_cli_fit_and_query_on_a_campaign(tmp_path):
         timeout=600,
     )
     assert out.returncode == 2 and "variation[0] (obstacle_height): expected a value in" in out.stderr
+
+
+# The concurrent-trials tests: one obstacle variation, trials two at a time.
+CONCURRENT_ARGS = [*SIGKILL_ARGS[:3], "1", *SIGKILL_ARGS[4:], "--workers", "1", "--concurrent-trials", "2"]
+
+
+@pytest.fixture(scope="module")
+def concurrent_12(tmp_path_factory):
+    clean = tmp_path_factory.mktemp("concurrent") / "clean.journal"
+    out = subprocess.run([*CLI, *CONCURRENT_ARGS, "--storage", str(clean)], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    return Dataset.from_storage(clean)
+
+
+def test_concurrent_trials_overlap_and_repeat(tmp_path, concurrent_12):
+    """Two trials of one variation really run at once (each trial's episode overlaps the next
+    one's), and the fixed schedule gives the same trials to the same seed: in this process as
+    from the CLI; a sequential study proposes others."""
+    task = get_task("obstacle")
+    v = concurrent_12.V[0]
+    storage = tmp_path / "again.journal"
+    settings = BOSettings(n_iterations=12, n_startup=4, concurrent_trials=2)
+    from btmg_oc.seeds import derived_seed
+
+    learn_variation(task, v, settings, seed=derived_seed(5, 0, 3), storage=storage, study_name="obstacle-v000", index=0)
+    again = Dataset.from_storage(storage)
+    assert COMPARED(again).equals(COMPARED(concurrent_12))
+    import optuna
+
+    trials = optuna.load_study(study_name="obstacle-v000", storage=open_storage(storage)).get_trials()
+    overlaps = sum(b.datetime_start < a.datetime_complete for a, b in zip(trials, trials[1:]))
+    assert overlaps >= 6  # past the start-up, evaluation k + 1 is asked before k is told
+    sequential = tmp_path / "sequential.journal"
+    learn_variation(task, v, BOSettings(n_iterations=12, n_startup=4), seed=derived_seed(5, 0, 3), storage=sequential)
+    assert not np.allclose(Dataset.from_storage(sequential).Theta, concurrent_12.Theta)
+
+
+def test_concurrent_resume_after_sigkill_matches_uninterrupted_run(tmp_path, concurrent_12):
+    """SIGKILL with trials running: the episode processes die with the campaign, and the rerun
+    redoes the running ones with their θ, so it ends with the uninterrupted run's trials."""
+    killed = tmp_path / "killed.journal"
+    children = _kill_part_way(CONCURRENT_ARGS, killed, 8)
+    deadline = time.time() + 10
+    while time.time() < deadline and any(map(_alive, children)):
+        time.sleep(0.1)
+    assert not [pid for pid in children if _alive(pid)], "episode processes outlived the killed campaign"
+    partial = Dataset.from_storage(killed)
+    assert 5 <= len(partial.table) < 12
+    import optuna
+
+    left = optuna.load_study(study_name="obstacle-v000", storage=open_storage(killed)).get_trials()
+    assert any(t.state.name == "RUNNING" and t.params for t in left)  # the rerun has θ to redo
+    out = subprocess.run([*CLI, *CONCURRENT_ARGS, "--storage", str(killed)], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    _check_resumed(partial, Dataset.from_storage(killed), concurrent_12, 12)
+    # Resuming with another number of concurrent trials is refused at once, by name.
+    other = [*CONCURRENT_ARGS[:-1], "3", "--iterations", "14"]
+    out = subprocess.run([*CLI, *other, "--storage", str(killed)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "asked 2 at a time, not 3" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_concurrent_trials_bad_values(tmp_path):
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(BtmgError, match=r"concurrent_trials: expected a positive integer, got"):
+            BOSettings(concurrent_trials=bad)
+    settings = BOSettings(n_iterations=4, n_startup=2, concurrent_trials=2)
+    with pytest.raises(BtmgError, match=r"concurrent_trials: expected 1 on executor 'dask'"):
+        run_campaign("obstacle", V6, settings=settings, storage=tmp_path / "d.journal", executor="dask", progress=False)
+    out = subprocess.run(
+        [*CLI, *ARGS6, "--variations", "1", "--concurrent-trials", "0", "--storage", str(tmp_path / "c.journal")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 2 and "--concurrent-trials" in out.stderr and "Traceback" not in out.stderr

@@ -20,6 +20,15 @@ they are stored with that trial, so a resumed study starts its fit from the same
 uninterrupted one and proposes the same θ), and the acquisition optimiser scores
 `gp_preliminary_samples` quasi-random candidates and refines the best `gp_local_searches`
 (Optuna's defaults: 2048 and 10).
+
+Concurrent trials (`concurrent_trials` = q > 1, for a variation with more cores than studies):
+q episodes run at once in worker processes, and each ask treats the trials still running as
+pending (Optuna's GP sampler then maximises a q-batch constrained expected improvement, the
+pending points' outcomes drawn from the GP: a "kriging believer" in expectation). The schedule
+is fixed, so the same seed gives the same trials: evaluation k is asked once evaluations up to
+k - q are told (in index order) and k - q + 1 ... k - 1 are running. A resumed study redoes the
+evaluations a killed run left running with their θ and their stored kernel fits, so it asks
+what an uninterrupted run would have; resume it with the same q (a study keeps its q).
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ from __future__ import annotations
 import time
 import uuid
 from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,8 +46,10 @@ from optuna.trial import TrialState
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.storage import open_storage
+from btmg_oc.learn.workers import episode_pool, worker_task
 from btmg_oc.seeds import derived_seed
 from btmg_oc.tasks.base import Task, check_rollouts
+from btmg_oc.tasks.registry import task_ref
 from btmg_oc.validation import check_choice
 
 SAMPLERS = ("gp", "tpe", "random")
@@ -56,7 +68,10 @@ class BOSettings:
     sampler's kernel-fit warm start and acquisition-optimiser effort (see the module
     docstring; the tolerance is the local searches' gradient tolerance); Optuna's own behaviour
     is `gp_warm_start=False, gp_preliminary_samples=2048, gp_local_searches=10,
-    gp_acquisition_tolerance=1e-4`."""
+    gp_acquisition_tolerance=1e-4`.
+    concurrent_trials: q, the evaluations of the study that run at once, each in its own
+    worker process (1: one after another in this process; see the module docstring). Kept with
+    the study: a study is resumed only with its own q."""
 
     n_iterations: int = 120
     n_startup: int = 10
@@ -66,6 +81,7 @@ class BOSettings:
     gp_preliminary_samples: int = 512
     gp_local_searches: int = 5
     gp_acquisition_tolerance: float = 1e-4
+    concurrent_trials: int = 1
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_iterations, int) and self.n_iterations >= 1):
@@ -76,7 +92,7 @@ class BOSettings:
         check_rollouts(self.rollouts)
         if not isinstance(self.gp_warm_start, bool):
             raise BtmgError(f"gp_warm_start: expected True or False, got {self.gp_warm_start!r}")
-        for name, least in (("gp_preliminary_samples", 1), ("gp_local_searches", 2)):
+        for name, least in (("gp_preliminary_samples", 1), ("gp_local_searches", 2), ("concurrent_trials", 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < least:
                 kind = "a positive integer" if least == 1 else f"an integer >= {least}"
@@ -157,10 +173,11 @@ def fitted_kernels(sampler: optuna.samplers.BaseSampler) -> dict | None:
 
 
 def _previous_kernels(study: optuna.Study, index: int) -> dict | None:
-    """The kernels stored with the finished trial of evaluation `index` (None: none stored)."""
+    """The kernels stored with the finished or running trial of evaluation `index` (None: none
+    stored; a concurrent study's previous evaluation may still be running)."""
     if index < 0:
         return None
-    for t in reversed(_finished(study)):
+    for t in reversed(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.RUNNING))):
         if t.user_attrs.get("index") == index:
             return t.system_attrs.get(_KERNELS)
     return None
@@ -202,6 +219,7 @@ def _write_study_attrs(
         "seed": int(seed),
         "sampler": settings.sampler,
         "rollouts": int(settings.rollouts),
+        "concurrent_trials": int(settings.concurrent_trials),
         "task": task.spec,  # with @ROBOT for a robot other than the default
     }
     attrs = study.user_attrs
@@ -213,6 +231,13 @@ def _write_study_attrs(
         raise BtmgError(
             f"study {name!r}: its trials score {stored} rollout(s) per evaluation, not {settings.rollouts}; "
             f"resume it with rollouts={stored} (--rollouts {stored}) or use another storage"
+        )
+    # A study written before concurrent trials were kept ran one at a time.
+    stored_q = attrs.get("concurrent_trials", 1 if "task" in attrs else None)
+    if stored_q is not None and stored_q != settings.concurrent_trials:
+        raise BtmgError(
+            f"study {name!r}: its trials were asked {stored_q} at a time, not {settings.concurrent_trials}; "
+            f"resume it with concurrent_trials={stored_q} (--concurrent-trials {stored_q}) or use another storage"
         )
     if "variation" in attrs and not np.allclose(attrs["variation"], v):
         raise BtmgError(f"study {name!r}: already holds variation {attrs['variation']}, not {v.tolist()}")
@@ -257,49 +282,199 @@ def learn_variation(
     study_id = storage.get_study_id_from_name(name)
     runner = uuid.uuid4().hex
     storage.set_study_system_attr(study_id, _RUNNER, runner)
+    space = task.parameter_space
+    redo: dict[int, tuple[dict, dict | None]] = {}  # concurrent: evaluation index -> (θ, kernels)
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING)):
         # Left by a killed process (or a runner just taken over): its evaluation is redone below.
+        if t.state == TrialState.RUNNING and "index" in t.user_attrs and t.params.keys() == set(space.names):
+            redo[int(t.user_attrs["index"])] = (dict(t.params), t.system_attrs.get(_KERNELS))
         study.tell(t.number, state=TrialState.FAIL, skip_if_finished=True)  # its runner may have just told it
-    space = task.parameter_space
     distributions = {p.name: FloatDistribution(p.lower, p.upper) for p in space.extrinsic}
     done = len(_finished(study))
-    taken_over = BtmgError(f"study {name!r}: resumed by another run meanwhile; this run of it stops")
-    warm = settings.sampler == "gp" and settings.gp_warm_start
     queued = [] if enqueue is None else [space.validate(row) for row in np.atleast_2d(np.asarray(enqueue, float))]
-    while done < settings.n_iterations:
-        kernels = _previous_kernels(study, done - 1) if warm else None
-        study.sampler = make_sampler(settings, derived_seed(seed, done, 1), kernels)
-        if done < len(queued):  # enqueued only now: the sweep above fails any left waiting
-            study.enqueue_trial(dict(zip(space.names, map(float, queued[done]))), skip_if_exists=False)
-        trial = study.ask(distributions)
-        if warm and (fitted := fitted_kernels(study.sampler)) is not None:
-            trial_id = storage.get_trial_id_from_study_id_trial_number(study_id, trial.number)
-            storage.set_trial_system_attr(trial_id, _KERNELS, fitted)
-        theta = np.array([trial.params[n] for n in space.names])
-        t0 = time.perf_counter()
-        # K = 1 calls evaluate as before (a task overriding evaluate need not know rollouts).
-        extra = {"rollouts": settings.rollouts} if settings.rollouts != 1 else {}
-        result = task.evaluate(theta, v, seed=derived_seed(seed, done, 2) % (2**31), **extra)
-        wall = time.perf_counter() - t0
-        if storage.get_study_system_attrs(study_id).get(_RUNNER) != runner:
-            study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
-            raise taken_over
-        try:
-            trial.set_user_attr("feasible", bool(result.feasible))
-            trial.set_user_attr("metrics", {k: float(x) for k, x in result.metrics.items()})
-            trial.set_user_attr("wall_time_s", wall)
-            trial.set_user_attr("index", done)
-            trial.set_user_attr("failure_reason", result.failure_reason)
-            if result.rollouts:
-                trial.set_user_attr("rollout_rewards", [float(r) for r in result.rollout_rewards])
-            trial.set_constraint("feasibility", float(task.rollout_constraint(result)))
-            frozen = study.tell(trial, result.reward)
-        except optuna.exceptions.UpdateFinishedTrialError:  # the new runner failed this trial
-            raise taken_over from None
-        done += 1
-        if on_trial is not None:
-            on_trial(frozen)
+    run = _Run(study, storage, study_id, runner, task, v, seed, settings, distributions, queued, redo)
+    if settings.concurrent_trials == 1:
+        while done < settings.n_iterations:
+            trial = run.ask(done)
+            outcome = _evaluate(task, run.theta(trial), v, run.episode_seed(done), settings.rollouts)
+            frozen = run.tell(trial, done, outcome)
+            done += 1
+            if on_trial is not None:
+                on_trial(frozen)
+    else:
+        _run_concurrent(run, done, on_trial)
     return summarize_study(study, space.names)
+
+
+@dataclass(frozen=True)
+class _Outcome:
+    """What a trial keeps of its evaluation (small, so that a worker process returns it)."""
+
+    reward: float
+    feasible: bool
+    metrics: dict[str, float]
+    failure_reason: object
+    rollout_rewards: list[float] | None
+    constraint: float
+    wall_time: float  # s, the evaluation alone
+
+
+def _evaluate(task: Task, theta: np.ndarray, v: np.ndarray, seed: int, rollouts: int) -> _Outcome:
+    t0 = time.perf_counter()
+    # K = 1 calls evaluate as before (a task overriding evaluate need not know rollouts).
+    extra = {"rollouts": rollouts} if rollouts != 1 else {}
+    result = task.evaluate(theta, v, seed=seed, **extra)
+    wall = time.perf_counter() - t0
+    return _Outcome(
+        reward=float(result.reward),
+        feasible=bool(result.feasible),
+        metrics={k: float(x) for k, x in result.metrics.items()},
+        failure_reason=result.failure_reason,
+        rollout_rewards=[float(r) for r in result.rollout_rewards] if result.rollouts else None,
+        constraint=float(task.rollout_constraint(result)),
+        wall_time=wall,
+    )
+
+
+def _evaluate_in_worker(theta: np.ndarray, v: np.ndarray, seed: int, rollouts: int) -> _Outcome:
+    return _evaluate(worker_task(), theta, v, seed, rollouts)
+
+
+@dataclass(frozen=True)
+class _Run:
+    """One runner's hold on a study: asks and tells evaluation k the same way in either mode."""
+
+    study: optuna.Study
+    storage: optuna.storages.BaseStorage
+    study_id: int
+    runner: str
+    task: Task
+    v: np.ndarray
+    seed: int
+    settings: BOSettings
+    distributions: dict
+    queued: list
+    redo: dict
+
+    @property
+    def warm(self) -> bool:
+        return self.settings.sampler == "gp" and self.settings.gp_warm_start
+
+    def ask(self, k: int) -> optuna.trial.Trial:
+        """Evaluation k's trial: enqueued θ, a killed run's θ redone, or the sampler's."""
+        study, names = self.study, self.task.parameter_space.names
+        kernels = _previous_kernels(study, k - 1) if self.warm else None
+        sampler = make_sampler(self.settings, derived_seed(self.seed, k, 1), kernels)
+        redone = self.redo.get(k)
+        if redone is not None:
+            fixed = redone[0]
+        elif k < len(self.queued):
+            fixed = dict(zip(names, map(float, self.queued[k])))
+        else:
+            fixed = None
+        liar = None
+        if fixed is None and self.settings.concurrent_trials > 1 and self.settings.sampler == "gp":
+            liar = self._liar_params(sampler)
+        # θ fixed by the liar's ask: the study's own ask samples nothing.
+        study.sampler = sampler if liar is None else optuna.samplers.RandomSampler(0)
+        fixed = fixed if liar is None else liar
+        if fixed is not None:  # enqueued only now: the sweep of a resumed study fails any left waiting
+            study.enqueue_trial(fixed, skip_if_exists=False)
+        trial = study.ask(self.distributions)
+        fitted = redone[1] if redone is not None else fitted_kernels(sampler) if self.warm else None
+        if fitted is not None:
+            trial_id = self.storage.get_trial_id_from_study_id_trial_number(self.study_id, trial.number)
+            self.storage.set_trial_system_attr(trial_id, _KERNELS, fitted)
+        if self.settings.concurrent_trials > 1:  # a resumed run finds its running trials by it
+            trial.set_user_attr("index", k)
+        return trial
+
+    def _liar_params(self, sampler: optuna.samplers.BaseSampler) -> dict | None:
+        """The GP sampler's θ with each running trial stood in for by a finished one at its θ
+        (a believer: its reward and constraint values those of the finished trial nearest to it
+        in the unit θ box, a cheap stand-in for the GP's prediction there, so that the
+        acquisition no longer pays for θ that close). Optuna's own treatment of running trials
+        (a q-batch expected improvement by quasi-Monte-Carlo) costs several times an ordinary
+        ask, and a constant liar (the worst reward) makes the kernel fit slow. None: nothing is
+        running, or the start-up trials are not all finished (the sampler samples at random)."""
+        trials = self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.RUNNING))
+        done = [t for t in trials if t.state == TrialState.COMPLETE]
+        running = [t for t in trials if t.state == TrialState.RUNNING and len(t.params) == len(self.distributions)]
+        if not running or len(done) < self.settings.n_startup:
+            return None
+        space = self.task.parameter_space
+        lo, width = space.bounds[:, 0], np.ptp(space.bounds, axis=1)
+
+        def unit(t: optuna.trial.FrozenTrial) -> np.ndarray:
+            return (np.array([t.params[n] for n in space.names]) - lo) / width
+
+        finished = np.array([unit(t) for t in done])
+        shadow = optuna.create_study(direction="maximize", sampler=sampler)
+        shadow.add_trials(done)
+        for t in running:
+            nearest = done[int(np.argmin(np.sum((finished - unit(t)) ** 2, axis=1)))]
+            lie = {key: value for key, value in nearest.system_attrs.items() if key.startswith("constraints")}
+            shadow.add_trial(
+                optuna.trial.create_trial(
+                    params=t.params, distributions=t.distributions, value=nearest.value, system_attrs=lie
+                )
+            )
+        return dict(shadow.ask(self.distributions).params)
+
+    def theta(self, trial: optuna.trial.Trial) -> np.ndarray:
+        return np.array([trial.params[n] for n in self.task.parameter_space.names])
+
+    def episode_seed(self, k: int) -> int:
+        return derived_seed(self.seed, k, 2) % (2**31)
+
+    def taken_over(self) -> BtmgError:
+        return BtmgError(f"study {self.study.study_name!r}: resumed by another run meanwhile; this run of it stops")
+
+    def tell(self, trial: optuna.trial.Trial, k: int, outcome: _Outcome) -> optuna.trial.FrozenTrial:
+        study = self.study
+        if self.storage.get_study_system_attrs(self.study_id).get(_RUNNER) != self.runner:
+            study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
+            raise self.taken_over()
+        try:
+            trial.set_user_attr("feasible", outcome.feasible)
+            trial.set_user_attr("metrics", outcome.metrics)
+            trial.set_user_attr("wall_time_s", outcome.wall_time)
+            trial.set_user_attr("index", k)
+            trial.set_user_attr("failure_reason", outcome.failure_reason)
+            if outcome.rollout_rewards is not None:
+                trial.set_user_attr("rollout_rewards", outcome.rollout_rewards)
+            trial.set_constraint("feasibility", outcome.constraint)
+            return study.tell(trial, outcome.reward)
+        except optuna.exceptions.UpdateFinishedTrialError:  # the new runner failed this trial
+            raise self.taken_over() from None
+
+
+def _run_concurrent(run: _Run, done: int, on_trial: Callable[[optuna.trial.FrozenTrial], None] | None) -> None:
+    """Evaluations `done` ... n_iterations - 1, q at a time in worker processes, on the fixed
+    schedule of the module docstring: ask k once k - q is told; tell in index order."""
+    q, n = run.settings.concurrent_trials, run.settings.n_iterations
+    pending: dict[int, tuple[optuna.trial.Trial, Future]] = {}
+    pool = episode_pool(task_ref(run.task), min(q, n - done))
+    try:
+        asked = done
+        for told in range(done, n):
+            while asked < n and asked - told < q:
+                trial = run.ask(asked)
+                future = pool.submit(
+                    _evaluate_in_worker, run.theta(trial), run.v, run.episode_seed(asked), run.settings.rollouts
+                )
+                pending[asked] = (trial, future)
+                asked += 1
+            trial, future = pending.pop(told)
+            frozen = run.tell(trial, told, future.result())
+            if on_trial is not None:
+                on_trial(frozen)
+    except BaseException:
+        for trial, _ in pending.values():  # the rerun redoes them
+            run.study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def summarize_study(study: optuna.Study, theta_names) -> VariationResult:

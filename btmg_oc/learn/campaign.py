@@ -3,11 +3,8 @@ local processes, a Dask cluster, or in this process; with progress bars; resumab
 
 from __future__ import annotations
 
-import ctypes
 import numbers
 import os
-import signal
-import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -24,6 +21,7 @@ from tqdm import tqdm
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.bo import BOSettings, VariationResult, as_settings, learn_variation, study_name_for
 from btmg_oc.learn.storage import campaign_lock, open_storage
+from btmg_oc.learn.workers import exit_if_orphaned, local_worker_init, one_thread_per_worker
 from btmg_oc.seeds import derived_seed
 from btmg_oc.tasks.base import Task
 from btmg_oc.tasks.registry import TaskRef, get_task, task_ref
@@ -40,48 +38,6 @@ class CampaignResult:
     storage: str
     variations: tuple[VariationResult, ...]
     wall_time: float  # s
-
-
-def _one_thread_per_worker() -> None:
-    """Worker initialiser: one BLAS and one torch thread per process, so that K workers on K
-    cores do not oversubscribe them (the GP sampler's torch would use every core each)."""
-    from threadpoolctl import threadpool_limits
-
-    threadpool_limits(1)
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # the GP sampler's dependency; without it only BLAS matters
-        pass
-
-
-_PARENT_PID: int | None = None  # in a local worker process: the campaign process's id
-_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
-
-
-def _local_worker_init(parent_pid: int) -> None:
-    """Initialiser of the local worker processes: they die with the campaign process, so that
-    a killed campaign leaves none writing to its storage (a rerun would race them). On Linux
-    the kernel kills them (PR_SET_PDEATHSIG; it fires when the thread that started the worker
-    ends, and run_campaign starts them in its own thread and waits there); elsewhere, and for a
-    parent already gone when this runs, a worker exits once it finds itself orphaned (checked
-    after every trial)."""
-    global _PARENT_PID
-    _PARENT_PID = parent_pid
-    if sys.platform.startswith("linux"):
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-        except (OSError, AttributeError):  # no prctl: the check after each trial remains
-            pass
-    _exit_if_orphaned()
-    _one_thread_per_worker()
-
-
-def _exit_if_orphaned(_trial: object = None) -> None:
-    if _PARENT_PID is not None and os.getppid() != _PARENT_PID:
-        os._exit(1)  # the campaign process is gone; its rerun redoes this worker's open trial
 
 
 def _learn_job(
@@ -103,7 +59,7 @@ def _learn_job(
         storage=storage,
         study_name=study_name_for(task.name, index),
         index=index,
-        on_trial=on_trial if on_trial is not None else _exit_if_orphaned,
+        on_trial=on_trial if on_trial is not None else exit_if_orphaned,
     )
 
 
@@ -211,9 +167,11 @@ def run_campaign(
     """Learn every variation (rows of `variations`) with its own BO study in `storage`, each
     to `settings.n_iterations` finished trials (`settings` default: `BOSettings()`).
 
-    executor: "local" (processes; `workers`, default the number of cores), "dask" (the
-    cluster at `scheduler`, or an in-process LocalCluster of `workers` processes when None),
-    or "serial" (this process). Rerunning the same call continues unfinished studies and
+    executor: "local" (processes; `workers`, default the number of cores divided by
+    `settings.concurrent_trials`), "dask" (the cluster at `scheduler`, or an in-process
+    LocalCluster of `workers` processes when None), or "serial" (this process). With
+    `settings.concurrent_trials` = q > 1 each study also runs its episodes on q processes of its
+    own (not on Dask, whose worker processes cannot start processes). Rerunning the same call continues unfinished studies and
     leaves finished trials alone; the results are the same as an uninterrupted run's.
     `settings.rollouts` (K) scores every trial over K rollouts; a storage whose studies were
     run with another K is refused. `task`: a task name (or folder) or a `Task` object; worker
@@ -221,8 +179,13 @@ def run_campaign(
     """
     check_choice(executor, EXECUTORS, "executor")
     settings = as_settings(settings)
-    if workers is None:
-        workers = os.cpu_count() or 1
+    if executor == "dask" and settings.concurrent_trials > 1:
+        raise BtmgError(
+            f"concurrent_trials: expected 1 on executor 'dask' (its worker processes cannot start the "
+            f"episode processes), got {settings.concurrent_trials}; use executor 'local' or 'serial'"
+        )
+    if workers is None:  # each study's concurrent trials take processes of their own
+        workers = max(1, (os.cpu_count() or 1) // settings.concurrent_trials)
     elif isinstance(workers, bool) or not isinstance(workers, numbers.Integral) or workers < 1:
         raise BtmgError(f"workers: expected a positive integer (or None: the number of cores), got {workers!r}")
     workers = int(workers)
@@ -265,7 +228,7 @@ def _run_jobs(jobs: list, executor: str, workers: int, scheduler: str | None, ba
             with ProcessPoolExecutor(
                 max_workers=min(workers, len(jobs)),
                 mp_context=get_context("spawn"),
-                initializer=_local_worker_init,
+                initializer=local_worker_init,
                 initargs=(os.getpid(),),
             ) as pool:
                 futures = [pool.submit(_learn_job, *job) for job in jobs]
@@ -281,17 +244,25 @@ def _run_jobs(jobs: list, executor: str, workers: int, scheduler: str | None, ba
 
 def _check_resumable(store, task: str, n: int, settings: BOSettings) -> None:
     """Refuse at once (not in a worker) to continue a study of this campaign that scored
-    another number of rollouts per trial (`learn_variation` checks it again)."""
+    another number of rollouts per trial, or ran another number of trials at once
+    (`learn_variation` checks both again)."""
     names = {study_name_for(task, i) for i in range(n)}
+    kept = (
+        ("rollouts", settings.rollouts, "its trials score {} rollout(s) per evaluation, not {}"),
+        ("concurrent_trials", settings.concurrent_trials, "its trials were asked {} at a time, not {}"),
+    )
     for summary in optuna.get_all_study_summaries(store, include_best_trial=False):
         attrs = summary.user_attrs
-        if summary.study_name in names and "task" in attrs and attrs.get("rollouts", 1) != settings.rollouts:
-            stored = attrs.get("rollouts", 1)
-            raise BtmgError(
-                f"study {summary.study_name!r}: its trials score {stored} rollout(s) per evaluation, "
-                f"not {settings.rollouts}; "
-                f"resume it with rollouts={stored} (--rollouts {stored}) or use another storage"
-            )
+        if summary.study_name not in names or "task" not in attrs:
+            continue
+        for field, wanted, what in kept:
+            stored = attrs.get(field, 1)
+            if stored != wanted:
+                flag = field.replace("_", "-")
+                raise BtmgError(
+                    f"study {summary.study_name!r}: {what.format(stored, wanted)}; "
+                    f"resume it with {field}={stored} (--{flag} {stored}) or use another storage"
+                )
 
 
 def _run_dask(jobs, scheduler: str | None, workers: int, bars: _Progress) -> list[VariationResult]:
@@ -303,7 +274,7 @@ def _run_dask(jobs, scheduler: str | None, workers: int, bars: _Progress) -> lis
             n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
         )
         client = Client(cluster)
-        client.run(_one_thread_per_worker)
+        client.run(one_thread_per_worker)
     else:
         try:
             client = Client(scheduler, timeout=10)
