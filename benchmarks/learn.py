@@ -7,7 +7,13 @@ evaluation's, 512 preliminary acquisition samples, 5 local searches) and with Op
 settings (cold fits, 2048 and 10: the sampler before the change), side by side in one run:
 its time per trial on a cheap objective, and, on 5 obstacle variations at 120 trials, the
 best feasible reward after 30, 60 and 120 trials and the sampler's share of each trial's wall
-time (the episode is the rest)."""
+time (the episode is the rest).
+
+`--concurrent`: one study's trials two at a time (`BOSettings.concurrent_trials=2`) against one
+at a time, on the same 5 obstacle variations, each pair run back to back: wall time per
+variation (the episode processes' start included) and its ratio, best feasible reward after
+30, 60 and 120 trials; and the CPU time of one GP ask with a trial running, Optuna's q-batch
+acquisition against the believer that `learn_variation` uses, beside an ask with none."""
 
 from __future__ import annotations
 
@@ -18,10 +24,11 @@ from pathlib import Path
 import numpy as np
 import optuna
 from optuna.distributions import FloatDistribution
+from optuna.trial import TrialState
 
 from benchmarks.harness import Figure, samples_figure
 from btmg_oc.learn import BOSettings, Dataset, learn_variation, open_storage, run_campaign
-from btmg_oc.learn.bo import fitted_kernels, make_sampler
+from btmg_oc.learn.bo import believer_ask, fitted_kernels, make_sampler
 from btmg_oc.learn.workers import one_thread_per_worker
 from btmg_oc.tasks import get_task
 
@@ -79,6 +86,93 @@ def bo_runs(settings: BOSettings, n_variations: int = 5, n_trials: int = 120) ->
         episode.append(table["wall_time_s"].to_numpy())
         rest.append(wall - episode[-1])
     return {"reward": np.array(best), "episode": np.array(episode), "rest": np.array(rest)}
+
+
+def _cheap_study(n_done: int, seed: int) -> tuple[optuna.Study, dict]:
+    """A study of `n_done` finished trials of the cheap constrained 6-D objective (random θ)."""
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(direction="maximize", sampler=optuna.samplers.RandomSampler(seed))
+    dist = {f"x{i}": FloatDistribution(0.0, 1.0) for i in range(6)}
+    rng = np.random.default_rng(seed)
+    for _ in range(n_done):
+        trial = study.ask(dist)
+        x = np.array(list(trial.params.values()))
+        trial.set_constraint("feasibility", float(x[0] - 0.8))
+        study.tell(trial, float(-np.sum((x - 0.4) ** 2) + 0.01 * rng.standard_normal()))
+    return study, dist
+
+
+def pending_ask_rows(points=(30, 60, 110), repeat: int = 5) -> list[Figure]:
+    """CPU ms of one GP ask (a new sampler, cold kernel fits) after n finished trials with one
+    trial running: Optuna's q-batch acquisition (the running trial seen as running), the
+    believer of `learn_variation`, and no trial running (what a sequential study pays)."""
+    one_thread_per_worker()
+    out = []
+    settings = BOSettings()
+    warm, dist = _cheap_study(20, 99)  # the first ask of a process pays torch's start-up
+    warm.sampler = make_sampler(settings, 0)
+    warm.ask(dist)
+    for n in points:
+        cpu: dict[str, list[float]] = {"none running": [], "Optuna q-batch": [], "believer": []}
+        for r in range(repeat):
+            study, dist = _cheap_study(n, r)
+            running = study.ask(dist)  # its θ drawn at random, left running
+            finished = [t for t in study.get_trials() if t.state == TrialState.COMPLETE]
+            for mode in cpu:
+                sampler = make_sampler(settings, 100 + r)
+                if mode == "believer":  # asks a copy of the study: the copy is part of its cost
+                    t0 = time.process_time()
+                    believer_ask(study, sampler, dist, settings.n_startup)
+                else:
+                    probe = optuna.create_study(direction="maximize", sampler=sampler)
+                    probe.add_trials(finished)
+                    if mode == "Optuna q-batch":
+                        probe.add_trial(
+                            optuna.trial.create_trial(
+                                params=running.params, distributions=dist, state=TrialState.RUNNING
+                            )
+                        )
+                    t0 = time.process_time()
+                    probe.ask(dist)
+                cpu[mode].append(time.process_time() - t0)
+        for mode, t in cpu.items():
+            out.append(
+                samples_figure(
+                    "learn", f"GP ask with one trial running, {n} finished, {mode}", 1e3 * np.array(t), "ms CPU"
+                )
+            )
+    return out
+
+
+def concurrent_rows(n_variations: int = 5, n_trials: int = 120, q: int = 2) -> list[Figure]:
+    """One study's trials q at a time against one at a time on the `bo_runs` variations, each
+    pair back to back: wall time per variation and its ratio, best feasible reward after 30, 60
+    and 120 trials."""
+    one_thread_per_worker()
+    task = get_task("obstacle")
+    V = task.sample_variations(n_variations, "lhs", seed=11)
+    walls: dict[int, list[float]] = {1: [], q: []}
+    best: dict[int, list[np.ndarray]] = {1: [], q: []}
+    for i, v in enumerate(V):
+        for c in (1, q):
+            storage = open_storage(Path(tempfile.mkdtemp()) / "bo.journal")
+            t0 = time.perf_counter()
+            learn_variation(task, v, BOSettings(n_iterations=n_trials, concurrent_trials=c), seed=i, storage=storage)
+            walls[c].append(time.perf_counter() - t0)
+            table = Dataset.from_storage(storage).table.sort_values("trial_index")
+            best[c].append(np.where(table["feasible"], table["reward"], -np.inf))
+    out = []
+    for c in (1, q):
+        label = "one at a time" if c == 1 else f"{c} at a time"
+        out += _quality_rows(f"gp {label}", {"reward": np.array(best[c])})
+        out.append(samples_figure("learn", f"obstacle BO, {n_trials} trials of one variation, {label}", walls[c], "s"))
+    ratio = np.array(walls[1]) / np.array(walls[q])
+    out.append(
+        samples_figure(
+            "learn", f"speed-up of {q} trials at a time (wall time ratio)", ratio, "x", note="budget >= 1.6x"
+        )
+    )
+    return out
 
 
 def _quality_rows(label: str, runs: dict[str, np.ndarray], checkpoints=(30, 60, 120)) -> list[Figure]:
@@ -244,15 +338,21 @@ def figures(quick: bool = False) -> list[Figure]:
 
 def main() -> None:
     """`python -m benchmarks.learn --bo-only [--out FILE.md]`: the BO rows alone (GP now, GP
-    before, random; about 20 min on the development machine)."""
+    before, random; about 20 min on the development machine). `--concurrent`: the concurrent
+    trials rows (about 10 min)."""
     import argparse
 
     from benchmarks.harness import emit, format_table
 
     parser = argparse.ArgumentParser(prog="python -m benchmarks.learn")
-    parser.add_argument("--bo-only", action="store_true", required=True)
+    mode = parser.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--bo-only", action="store_true")
+    mode.add_argument("--concurrent", action="store_true", help="concurrent trials against sequential")
     parser.add_argument("--out")
     args = parser.parse_args()
+    if args.concurrent:
+        emit(format_table([*pending_ask_rows(), *concurrent_rows()]), args.out)
+        return
     runs = {label: bo_runs(BOSettings(n_iterations=120, **changes)) for label, changes in GP_VARIANTS.items()}
     runs["random"] = bo_runs(BOSettings(n_iterations=120, sampler="random"))
     rows = []

@@ -374,7 +374,7 @@ class _Run:
             fixed = None
         liar = None
         if fixed is None and self.settings.concurrent_trials > 1 and self.settings.sampler == "gp":
-            liar = self._liar_params(sampler)
+            liar = believer_ask(study, sampler, self.distributions, self.settings.n_startup)
         # θ fixed by the liar's ask: the study's own ask samples nothing.
         study.sampler = sampler if liar is None else optuna.samplers.RandomSampler(0)
         fixed = fixed if liar is None else liar
@@ -388,38 +388,6 @@ class _Run:
         if self.settings.concurrent_trials > 1:  # a resumed run finds its running trials by it
             trial.set_user_attr("index", k)
         return trial
-
-    def _liar_params(self, sampler: optuna.samplers.BaseSampler) -> dict | None:
-        """The GP sampler's θ with each running trial stood in for by a finished one at its θ
-        (a believer: its reward and constraint values those of the finished trial nearest to it
-        in the unit θ box, a cheap stand-in for the GP's prediction there, so that the
-        acquisition no longer pays for θ that close). Optuna's own treatment of running trials
-        (a q-batch expected improvement by quasi-Monte-Carlo) costs several times an ordinary
-        ask, and a constant liar (the worst reward) makes the kernel fit slow. None: nothing is
-        running, or the start-up trials are not all finished (the sampler samples at random)."""
-        trials = self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.RUNNING))
-        done = [t for t in trials if t.state == TrialState.COMPLETE]
-        running = [t for t in trials if t.state == TrialState.RUNNING and len(t.params) == len(self.distributions)]
-        if not running or len(done) < self.settings.n_startup:
-            return None
-        space = self.task.parameter_space
-        lo, width = space.bounds[:, 0], np.ptp(space.bounds, axis=1)
-
-        def unit(t: optuna.trial.FrozenTrial) -> np.ndarray:
-            return (np.array([t.params[n] for n in space.names]) - lo) / width
-
-        finished = np.array([unit(t) for t in done])
-        shadow = optuna.create_study(direction="maximize", sampler=sampler)
-        shadow.add_trials(done)
-        for t in running:
-            nearest = done[int(np.argmin(np.sum((finished - unit(t)) ** 2, axis=1)))]
-            lie = {key: value for key, value in nearest.system_attrs.items() if key.startswith("constraints")}
-            shadow.add_trial(
-                optuna.trial.create_trial(
-                    params=t.params, distributions=t.distributions, value=nearest.value, system_attrs=lie
-                )
-            )
-        return dict(shadow.ask(self.distributions).params)
 
     def theta(self, trial: optuna.trial.Trial) -> np.ndarray:
         return np.array([trial.params[n] for n in self.task.parameter_space.names])
@@ -447,6 +415,44 @@ class _Run:
             return study.tell(trial, outcome.reward)
         except optuna.exceptions.UpdateFinishedTrialError:  # the new runner failed this trial
             raise self.taken_over() from None
+
+
+def believer_ask(
+    study: optuna.Study, sampler: optuna.samplers.BaseSampler, distributions: dict, n_startup: int
+) -> dict | None:
+    """The θ (a dict by name) that `sampler` proposes for `study` with each running trial stood
+    in for by a finished one at its θ: a believer, its reward and constraint values those of the
+    finished trial nearest to it in the unit box of `distributions` (a cheap stand-in for the
+    GP's prediction there, so that the acquisition no longer pays for θ that close). The study
+    itself is not changed (the sampler asks a copy in memory). Optuna's own treatment of
+    running trials, a q-batch expected improvement by quasi-Monte-Carlo, costs more per ask
+    (`python -m benchmarks.learn --concurrent`), and a constant liar (the worst reward) makes
+    the kernel fit slow. None: nothing is running, or fewer than `n_startup` trials are
+    finished (the GP sampler samples at random then)."""
+    trials = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.RUNNING))
+    done = [t for t in trials if t.state == TrialState.COMPLETE]
+    running = [t for t in trials if t.state == TrialState.RUNNING and t.params.keys() == distributions.keys()]
+    if not running or len(done) < n_startup:
+        return None
+    names = list(distributions)
+    lo = np.array([distributions[n].low for n in names])
+    width = np.array([distributions[n].high - distributions[n].low for n in names])
+
+    def unit(t: optuna.trial.FrozenTrial) -> np.ndarray:
+        return (np.array([t.params[n] for n in names]) - lo) / width
+
+    finished = np.array([unit(t) for t in done])
+    shadow = optuna.create_study(direction=study.direction, sampler=sampler)
+    shadow.add_trials(done)
+    for t in running:
+        nearest = done[int(np.argmin(np.sum((finished - unit(t)) ** 2, axis=1)))]
+        lie = {key: value for key, value in nearest.system_attrs.items() if key.startswith("constraints")}
+        shadow.add_trial(
+            optuna.trial.create_trial(
+                params=t.params, distributions=t.distributions, value=nearest.value, system_attrs=lie
+            )
+        )
+    return dict(shadow.ask(distributions).params)
 
 
 def _run_concurrent(run: _Run, done: int, on_trial: Callable[[optuna.trial.FrozenTrial], None] | None) -> None:
