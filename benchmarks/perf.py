@@ -371,6 +371,51 @@ def query_figures(
     return out
 
 
+def refine_figures(model: PerF, label: str, n_tests: int, seed: int, refine: int = 1) -> list[Figure]:
+    """The smooth query with the GP's σ̂ (kappa = 1) by `kappa_refine` (the kappa = 0 query,
+    then the best start refined on r̂ - σ̂ with the exact σ̂) beside the exact path (every start
+    on r̂ - σ̂, `kappa_refine=None`) on the same variations in the same run, each variation
+    timed refined then exact: the query times, and how far the answers are apart (θ̂ on the
+    unit box; the capped lower confidence bound min(r̂ - σ̂, cap) at θ̂, the score the query
+    ranks by, and whether θ̂ is predicted feasible)."""
+    tests = qmc.LatinHypercube(d=len(model.variation_names_), seed=seed).random(n_tests)
+    tests = model.variation_bounds_[:, 0] + tests * np.ptp(model.variation_bounds_, axis=1)
+    params = {**model.get_params(deep=False), "mode": "smooth", "optimizer": "lbfgs", "kappa": 1.0}
+    fast = PerF(**{**params, "kappa_refine": refine}).fit_like(model)
+    exact = PerF(**{**params, "kappa_refine": None}).fit_like(model)
+    fast.query(tests[0])  # σ̂'s cached factor (shared by both: one reward model)
+    new, old, dtheta, dscore, feasible = [], [], [], [], [0, 0]
+    for v in tests:
+        answers = []
+        for m, times in ((fast, new), (exact, old)):
+            q = m.query(v)
+            times.append(1e3 * q.wall_time)
+            mean, std = m.predict_reward(q.theta, v, return_std=True)
+            inside = float(m.margin(q.theta, v)[0]) > m.margin_threshold
+            answers.append((m._theta_unit(q.theta[None])[0], float(np.fmin(mean[0] - std[0], m.cap_)), inside))
+        (ta, sa, fa), (tb, sb, fb) = answers
+        dtheta.append(float(np.abs(ta - tb).max()))
+        dscore.append(sa - sb if fa == fb else np.nan)
+        feasible[0] += fa
+        feasible[1] += fb
+    new, old, dtheta, dscore = map(np.array, (new, old, dtheta, dscore))
+    both = dscore[np.isfinite(dscore)]
+    return [
+        samples_figure(
+            "perf",
+            f"query {fast.query_label()}, LCB kappa=1, kappa_refine={refine}, {label}",
+            new,
+            "ms",
+            f"budget 100 ms; exact path (kappa_refine=None) {np.median(old):.1f} ms on the same {len(old)} variations "
+            f"(x{np.median(old) / np.median(new):.1f}); same θ̂ (|dθ| < 1e-3, unit box) on "
+            f"{int((dtheta < 1e-3).sum())}, predicted feasible {feasible[0]} / {feasible[1]} (refined / exact); "
+            f"where both alike, min(r̂ - σ̂, cap) refined - exact: within 1 reward unit on "
+            f"{int((np.abs(both) <= 1).sum())} of {len(both)}, median {np.median(both):.1f}, "
+            f"min {both.min():.1f}, max {both.max():.1f}",
+        )
+    ]
+
+
 def std_approximation_figures(model: PerF, quick: bool = False) -> list[Figure]:
     """How far cheaper forms of the GP's standard deviation are from the exact one, on held-out
     points (300 random θ at 10 Latin-hypercube variations, none a training point): the median
@@ -403,10 +448,23 @@ def std_approximation_figures(model: PerF, quick: bool = False) -> list[Figure]:
                 100 * float(np.percentile(rel, 75)),
                 "% error",
                 len(rel),
-                f"p95 {100 * np.quantile(rel, 0.95):.1f} %, max {100 * rel.max():.1f} %; {seconds:.2f} s; target 1 %",
+                f"p95 {100 * np.quantile(rel, 0.95):.3g} %, max {100 * rel.max():.3g} %; {seconds:.2f} s; target 1 %",
             )
         )
 
+    # The query's own σ̂ (`BatchedSurrogate`, the cached precision matrix): a row at a time (the
+    # symmetric product, as for 1-3 running starts) and 8 rows at a time (the general product).
+    fast = model._batched
+    if fast is not None:
+        if getattr(fast, "precision", None) is None:
+            fast.enable_std(model.reward_model_)
+        for rows in (1, 8):
+            t0, approx = time.perf_counter(), np.empty(len(Xh))
+            for j, v in enumerate(tv):
+                fast.prepare(v)
+                for s in range(j * 30, (j + 1) * 30, rows):
+                    approx[s : s + rows] = fast(Xh[s : s + rows, :d_th], with_std=True)[4]
+            row(f"the query's exact σ̂ (cached precision), {rows} row(s) a product", approx, time.perf_counter() - t0)
     K = amp * base(X)
     ranks = (400,) if quick else (200, 400, 800)
     for rank in ranks:
@@ -453,6 +511,9 @@ def figures(quick: bool = False) -> list[Figure]:
     out.append(fit_methods_figure(data))
     n_tests = 6 if quick else 30
     out += query_figures(default_model, f"obstacle (real campaign, {len(data.table)} points)", 50, n_tests, seed=7)
+    out += refine_figures(
+        default_model, f"obstacle (real campaign, {len(data.table)} points)", max(20, n_tests), seed=7
+    )
     out += std_approximation_figures(default_model, quick)
     push = PerF().fit(campaign(20, seed=1, d_theta=4, d_v=4, name="synthetic-push-shape"))
     out += query_figures(

@@ -46,25 +46,34 @@ THRESHOLDS = (0.0,)  # SVM margin thresholds (`PerF(margin_threshold=...)`)
 REFERENCES = ("nn (nearest training θ*)", "own θ* (held-out campaign)")
 
 
-def settings_grid(mus=MUS, guards=GUARDS, modes=MODES, thresholds=THRESHOLDS, kappas=(0.0,)) -> dict[str, dict]:
+def settings_grid(
+    mus=MUS, guards=GUARDS, modes=MODES, thresholds=THRESHOLDS, kappas=(0.0,), refines=(None,)
+) -> dict[str, dict]:
     """label -> PerF query settings, for every (mode, mu, guard, margin threshold, kappa: the
-    weight of the GP's standard deviation in the optimised surrogate)."""
-    return {
-        f"{mode}, mu={mu}, guard={g}"
-        + (f", margin>{m:g}" if len(thresholds) > 1 or m else "")
-        + (f", kappa={k:g}" if len(kappas) > 1 or k else ""): {
-            "mode": mode,
-            "mu": mu,
-            "margin_threshold": float(m),
-            "kappa": float(k),
-            **params,
-        }
-        for mode in modes
-        for mu in mus
-        for g, params in guards.items()
-        for m in thresholds
-        for k in kappas
-    }
+    weight of the GP's standard deviation in the optimised surrogate, and with kappa > 0 each
+    `kappa_refine` of `refines`)."""
+    grid = {}
+    for mode in modes:
+        for mu in mus:
+            for g, params in guards.items():
+                for m in thresholds:
+                    for k in kappas:
+                        for r in refines if k > 0 else (None,):
+                            label = (
+                                f"{mode}, mu={mu}, guard={g}"
+                                + (f", margin>{m:g}" if len(thresholds) > 1 or m else "")
+                                + (f", kappa={k:g}" if len(kappas) > 1 or k else "")
+                                + (f", kappa_refine={r}" if k > 0 and (len(refines) > 1 or r is not None) else "")
+                            )
+                            grid[label] = {
+                                "mode": mode,
+                                "mu": mu,
+                                "margin_threshold": float(m),
+                                "kappa": float(k),
+                                "kappa_refine": r,
+                                **params,
+                            }
+    return grid
 
 
 def fold_of_variation(dataset: Dataset, folds: int) -> dict[int, int]:
@@ -254,6 +263,19 @@ def markdown(summary: list[dict], header: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _refine(text: str) -> int | None:
+    """A --kappa-refines value: 'none' or a positive integer."""
+    if text.strip().lower() == "none":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected 'none' or a positive integer, got {text!r}")
+    return value
+
+
 def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.query_choice", description=__doc__.split("\n\n")[0])
     parser.add_argument("dataset", type=Path, help="a campaign dataset (.parquet, as `btmg-oc dataset` writes)")
@@ -271,6 +293,13 @@ def main(argv: list[str] | None = None) -> str:
         "--kappas", nargs="+", type=float, default=[0.0], help="weights of the GP's std in the surrogate (LCB)"
     )
     parser.add_argument(
+        "--kappa-refines",
+        nargs="+",
+        type=_refine,
+        default=[None],
+        help="with kappa > 0: PerF's kappa_refine settings of the grid ('none': every start on the LCB, or k)",
+    )
+    parser.add_argument(
         "--shift", action="store_true", help="with --simulate: also run each answer in the shifted ('reality') setting"
     )
     parser.add_argument("--clip-quantile", type=float, help="the reward GP's clip_quantile (default: RewardGP's)")
@@ -285,6 +314,7 @@ def main(argv: list[str] | None = None) -> str:
         tuple(args.modes),
         tuple(args.thresholds),
         tuple(args.kappas),
+        tuple(args.kappa_refines),
     )
     gp = None if args.clip_quantile is None else RewardGP(clip_quantile=args.clip_quantile)
     rows, scores = cross_query(data, args.folds, grid, reward_model=gp)

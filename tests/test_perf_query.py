@@ -439,3 +439,106 @@ def test_the_batched_std_is_the_gps_own(perf):
     np.testing.assert_allclose(estimate, exact_mean - 2.0 * exact_std, rtol=1e-9)
     q = lcb.query(v_u)
     assert lcb.query_label() == "perf-smooth-lbfgs" and q.predicted_reward is not None
+
+
+def test_the_std_a_row_at_a_time_is_the_batched_one(perf):
+    """Up to `SYMV_ROWS` rows, σ̂ takes the symmetric product a row at a time: the same σ̂ and
+    θ-gradient as the general product over many rows, and as scikit-learn's."""
+    from btmg_oc.perf.fast import SYMV_ROWS
+
+    fast = perf._batched
+    fast.enable_std(perf.reward_model_)
+    rng = np.random.default_rng(8)
+    v_u = rng.random(2)
+    fast.prepare(v_u)
+    X = rng.random((2 * SYMV_ROWS + 2, 2))
+    _, _, _, _, std, gstd = fast(X, with_std=True)  # the general product
+    exact = perf.reward_model_.predict(np.hstack([X, np.repeat(v_u[None], len(X), 0)]), return_std=True)[1]
+    np.testing.assert_allclose(std, exact, rtol=1e-9)
+    for rows in range(1, SYMV_ROWS + 1):
+        _, _, _, _, s, g = fast(X[:rows], with_std=True)
+        np.testing.assert_allclose(s, std[:rows], rtol=1e-10)
+        np.testing.assert_allclose(g, gstd[:rows], rtol=1e-8, atol=1e-10 * np.abs(gstd).max())
+
+
+@pytest.fixture(scope="module")
+def lcb_models(perf):
+    params = {"reward_model": FAST_GP, "mode": "smooth", "kappa": 1.0, "margin_threshold": 0.0}
+    return (
+        PerF(**params).fit_like(perf),
+        PerF(**params, kappa_refine=1).fit_like(perf),
+        PerF(**params, kappa_refine=3).fit_like(perf),
+    )
+
+
+def test_kappa_refine_scores_every_candidate_by_the_exact_lcb(lcb_models):
+    """The refined query's candidates: each refined start's L-BFGS-B points from its kappa = 0
+    answer, every other start's kappa = 0 answer alone, all with the exact capped r̂ - σ̂."""
+    exact, refined, _ = lcb_models
+    v_u = np.array([0.35, 0.6])
+    starts = refined._starts(v_u, refined.n_starts, refined.random_state)
+    c = refined._solve_lbfgs(starts, v_u)
+    mean, std = refined.reward_model_.predict(np.hstack([c.theta_u, np.repeat(v_u[None], len(c.start), 0)]), True)
+    np.testing.assert_allclose(c.estimate, np.fmin(mean - std, refined.cap_), rtol=1e-9)
+    np.testing.assert_array_equal(np.unique(c.start), np.arange(len(starts)))
+    assert np.all(np.diff(c.start) >= 0) and np.all(c.start[c.final] == np.arange(len(starts)))
+    counts = np.bincount(c.start)
+    assert (counts > 1).sum() == 1  # one start refined, the others their kappa = 0 answer alone
+    # Those answers are the kappa = 0 query's, each start's best point by the query's rule.
+    plain = PerF(**{**refined.get_params(deep=False), "kappa": 0.0}).fit_like(refined)
+    c0 = plain._solve_lbfgs(starts, v_u)
+    for s in range(len(starts)):
+        mask = c0.start == s
+        answer = c0.theta_u[np.flatnonzero(mask)[plain._rule_best(c0, mask)]]
+        np.testing.assert_array_equal(c.theta_u[np.flatnonzero(c.start == s)[0]], answer)
+    # The refined start is the one whose answer had the best lower bound, and refining it
+    # never lowers it.
+    first = np.array([np.flatnonzero(c.start == s)[0] for s in range(len(starts))])
+    refined_start = int(np.argmax(counts))
+    score = refined._rule_score(c.estimate[first], c.margin[first])
+    assert refined_start == np.lexsort((c.margin[first], score))[-1]
+    assert c.estimate[c.start == refined_start].max() >= c.estimate[first[refined_start]]
+    # A query setting only: kappa = 0 ignores it, and the fit is shared.
+    assert refined.fit_settings() == exact.fit_settings()
+    v = np.array([0.4, 0.4])
+    np.testing.assert_array_equal(
+        PerF(**{**refined.get_params(deep=False), "kappa": 0.0}).fit_like(refined).query(v).theta, plain.query(v).theta
+    )
+
+
+def test_kappa_refine_answers_as_the_exact_path(lcb_models):
+    """On the synthetic campaign (one basin per variation) the refined queries answer as the
+    exact path (every start on r̂ - σ̂) on 8 variations: the capped r̂ - σ̂ at θ̂ to 1e-4 of the
+    reward range and θ̂ to 1e-2 of the unit box (measured: 5e-5 and 1.4e-3 at most)."""
+    exact, one, three = lcb_models
+    span = exact.reward_range_
+    for v in np.random.default_rng(11).random((8, 2)):
+        answers = []
+        for model in (exact, one, three):
+            q = model.query(v)
+            mean, std = model.predict_reward(q.theta, v, return_std=True)
+            score = float(np.fmin(mean[0] - std[0], model.cap_))
+            answers.append((score, q.predicted_feasible, model._theta_unit(q.theta[None])[0]))
+        (e, fe, te), *refined = answers
+        for a, fa, ta in refined:
+            assert fa == fe and abs(a - e) <= 1e-4 * span and np.abs(ta - te).max() <= 1e-2, (v, e, a, te, ta)
+
+
+@pytest.mark.parametrize("value", [0, -1, 1.5, True, "1", np.nan])
+def test_bad_kappa_refine(perf, value):
+    with pytest.raises(BtmgError, match=r"^kappa_refine: expected None \(every start optimises"):
+        PerF(reward_model=FAST_GP, kappa_refine=value).fit_like(perf)
+
+
+def test_query_choice_grid_with_kappa_refine():
+    from benchmarks import query_choice
+
+    grid = query_choice.settings_grid(("2*std",), {"cap": {}}, ("smooth",), (1.0,), (0.0, 1.0), (None, 1))
+    assert list(grid) == [
+        "smooth, mu=2*std, guard=cap, margin>1, kappa=0",
+        "smooth, mu=2*std, guard=cap, margin>1, kappa=1, kappa_refine=None",
+        "smooth, mu=2*std, guard=cap, margin>1, kappa=1, kappa_refine=1",
+    ]
+    assert grid["smooth, mu=2*std, guard=cap, margin>1, kappa=1, kappa_refine=1"]["kappa_refine"] == 1
+    assert grid["smooth, mu=2*std, guard=cap, margin>1, kappa=0"]["kappa_refine"] is None
+    assert query_choice._refine("none") is None and query_choice._refine("2") == 2

@@ -12,12 +12,18 @@ exponentials, one per (start, training point) and (start, support vector).
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import blas
 from sklearn.gaussian_process.kernels import RBF, Matern
 
 from btmg_oc.perf.export import _split_kernel, _white_noise
 from btmg_oc.perf.models import FeasibilitySVM, RewardGP
 
 SQRT5 = np.sqrt(5.0)
+# Up to this many rows, σ̂'s product with the precision matrix runs a row at a time as a
+# symmetric matrix-vector product (one triangle read: 0.87 ms a row against 1.82 ms for the
+# general product at n = 2400, measured on the 2-core machine); above it, one general
+# (S, n) x (n, n) product for all rows (4.6 ms at 8 rows against 7 ms for 8 row products).
+SYMV_ROWS = 3
 
 
 class BatchedSurrogate:
@@ -66,9 +72,13 @@ class BatchedSurrogate:
     def enable_std(self, reward: RewardGP) -> None:
         """Also evaluate the GP's standard deviation (`__call__(..., with_std=True)`), exactly,
         by the cached precision matrix (`RewardGP.precision`): O(n^2) per row, as one matrix
-        product for all rows."""
+        product for all rows (a symmetric product a row at a time for up to `SYMV_ROWS`)."""
         gp = reward.gp_
         self.precision = reward.precision()
+        # The Fortran-ordered one of P and P.T (the same matrix, to rounding) for BLAS's
+        # symmetric product, which would otherwise copy the n x n matrix at every call.
+        P = self.precision
+        self._precision_f = P if P.flags.f_contiguous else np.asfortranarray(P) if not P.flags.c_contiguous else P.T
         self.prior = self.amplitude + _white_noise(gp.kernel_)
 
     def __call__(self, theta_u: np.ndarray, with_std: bool = False) -> tuple[np.ndarray, ...]:
@@ -132,7 +142,10 @@ class BatchedSurrogate:
         amplitude k and P the precision, as scikit-learn's (and the CasADi export's) std."""
         d = self.d
         ka = k * self.amplitude
-        beta = ka @ self.precision  # (S, n); P is symmetric
+        if ka.shape[0] <= SYMV_ROWS:  # one triangle of P read per row
+            beta = np.stack([blas.dsymv(1.0, self._precision_f, row, lower=1) for row in ka])
+        else:
+            beta = ka @ self.precision  # (S, n); P is symmetric
         q = np.einsum("ij,ij->i", ka, beta)
         var = np.maximum(self.prior - q, 0.0) * self.y_std**2
         std = np.sqrt(var + 1e-18)

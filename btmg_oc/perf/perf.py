@@ -55,6 +55,7 @@ QUERY_SETTINGS = (
     "tau",
     "kappa",
     "kappa_select",
+    "kappa_refine",
     "reward_cap",
     "margin_threshold",
     "constraint",
@@ -65,6 +66,12 @@ QUERY_SETTINGS = (
 # L-BFGS-B per start: its iteration limit and tolerances (on the objective in units of the
 # training rewards' range, so that they mean the same for any task and any mu).
 LBFGS_OPTIONS = {"maxiter": 100, "ftol": 1e-7, "gtol": 1e-6}
+# The refinement of `kappa_refine` (the lower confidence bound from a start's kappa = 0 answer,
+# every evaluation an O(n^2) σ̂): it stops when an iteration gains less than 1e-5 of the range
+# (0.33 reward units on the shipped obstacle campaign, whose GP noise is about 100). Measured
+# there on 30 test variations against 1e-7 / 1e-6: median query 69 against 81 ms, the same
+# answer as the exact path to 1 reward unit on 22 against 23 (docs/perf_query.md).
+REFINE_OPTIONS = {"maxiter": 100, "ftol": 1e-5, "gtol": 1e-5}
 
 
 @dataclass(frozen=True)
@@ -183,6 +190,13 @@ class PerF(AdaptationMethod):
         first query computes the matrix, about 2-5 s at n = 2400).
     kappa_select: weight of the GP's standard deviation in the final choice only, among the
         best point of each start (a few O(n^2) evaluations per query; 0 = off).
+    kappa_refine: with kappa > 0 and L-BFGS, how the lower confidence bound is optimised.
+        None: every start optimises r̂ - kappa σ̂ from its start point (σ̂ at every evaluation of
+        every start). A positive integer k: every start first optimises the surrogate without
+        σ̂ (as kappa = 0), then the k best of their answers (by `select`'s rule) are refined on
+        r̂ - kappa σ̂ from there, σ̂ exact; the candidates are the refined starts' points and the
+        other starts' answers, all scored with σ̂ (docs/perf_query.md: 10-25x faster at
+        n = 2400, the answers compared there). IPOPT ignores it.
     reward_cap: "observed" (the largest training reward), a number (reward units) or None
         (off): the reward estimate is clipped at it while optimising and ranking.
     margin_threshold: the SVM decision value above which a θ counts as predicted feasible (0:
@@ -216,6 +230,7 @@ class PerF(AdaptationMethod):
         kappa_select: float = 0.0,
         margin_threshold: float = 1.0,
         ipopt_options: dict | None = None,
+        kappa_refine: int | None = None,
     ) -> None:
         self.mu = mu
         self.mode = mode
@@ -231,6 +246,7 @@ class PerF(AdaptationMethod):
         self.kappa_select = kappa_select
         self.margin_threshold = margin_threshold
         self.ipopt_options = ipopt_options
+        self.kappa_refine = kappa_refine
 
     # -- fitting -----------------------------------------------------------------------
     def fit(self, dataset: Dataset) -> PerF:
@@ -271,6 +287,14 @@ class PerF(AdaptationMethod):
             value = getattr(self, name)
             if not (finite_number(value) and value >= 0):
                 raise BtmgError(f"{name}: expected a number >= 0 (0 = off), got {value!r}")
+        refine = self.kappa_refine
+        if refine is not None and not (
+            isinstance(refine, (int, np.integer)) and not isinstance(refine, bool) and refine >= 1
+        ):
+            raise BtmgError(
+                "kappa_refine: expected None (every start optimises the lower confidence bound) or a positive "
+                f"integer (how many of the kappa = 0 answers are refined on it), got {refine!r}"
+            )
 
     def fit_settings(self) -> dict:
         """The settings that decide the fitted state (all but `QUERY_SETTINGS`), comparable
@@ -337,7 +361,8 @@ class PerF(AdaptationMethod):
         return state
 
     def __setstate__(self, state):
-        state.setdefault("ipopt_options", None)  # saved before it existed
+        state.setdefault("ipopt_options", None)  # saved before they existed
+        state.setdefault("kappa_refine", None)
         self.__dict__.update(state)
         if hasattr(self, "reward_model_"):
             if not hasattr(self, "reward_max_"):
@@ -512,16 +537,7 @@ class PerF(AdaptationMethod):
         value (smooth mode). Ties (points at the cap) go to
         the larger margin. With `kappa_select` > 0 the best point of each start is ranked
         instead by that score minus kappa_select σ̂ (σ̂ costs O(n^2) a point: a few here)."""
-        feasible = candidates.margin > 0
-        if feasible.any():
-            score = np.where(feasible, candidates.estimate, -np.inf)
-        elif self.mode == "paper":
-            # The binary surrogate is r̂ - mu at every candidate: its maximum would be the most
-            # optimistic of points all predicted infeasible. The largest margin is the one
-            # most likely feasible instead.
-            score = candidates.margin
-        else:
-            score = self._penalised(candidates.estimate, candidates.margin)
+        score = self._rule_score(candidates.estimate, candidates.margin)
         # lexsort: the last key is the primary one; the last index holds the maximum.
         order = np.lexsort((candidates.margin, score))
         if self.kappa_select == 0:
@@ -535,15 +551,17 @@ class PerF(AdaptationMethod):
         lcb = score[top] - self.kappa_select * std
         return int(top[np.lexsort((candidates.margin[top], lcb))[-1]])
 
-    def _evaluator(self, v_u: np.ndarray, margin_gradient: bool = False):
+    def _evaluator(self, v_u: np.ndarray, margin_gradient: bool = False, kappa: float | None = None):
         """For v (unit box): θ_u (S, d) -> (objective to minimise (S,) without the paper
         mode's binary penalty, its θ-gradient (S, d), margin (S,), capped reward estimate
         (S,)[, the margin's θ-gradient (S, d) with `margin_gradient`]); by
         `BatchedSurrogate` (with kappa > 0, its exact σ̂ by the cached precision matrix) or,
-        for a kernel it cannot expand, the CasADi function."""
+        for a kernel it cannot expand, the CasADi function. `kappa` (batched only): in place of
+        the model's (0: without σ̂)."""
+        kappa = self.kappa if kappa is None else float(kappa)
         if self._batched is not None:
             fast = self._batched
-            with_std = self.kappa > 0
+            with_std = kappa > 0
             if with_std and getattr(fast, "precision", None) is None:
                 fast.enable_std(self.reward_model_)
             fast.prepare(v_u)
@@ -552,7 +570,7 @@ class PerF(AdaptationMethod):
             def evaluate(X: np.ndarray):
                 if with_std:  # the lower confidence bound r̂ - kappa σ̂ in place of r̂
                     mean, gmean, decision, gmargin, std, gstd = fast(X, with_std=True)
-                    mean, gmean = mean - self.kappa * std, gmean - self.kappa * gstd
+                    mean, gmean = mean - kappa * std, gmean - kappa * gstd
                 else:
                     mean, gmean, decision, gmargin = fast(X)
                 margin = decision - self.margin_threshold
@@ -582,8 +600,72 @@ class PerF(AdaptationMethod):
     def _solve_lbfgs(self, starts: np.ndarray, v_u: np.ndarray) -> Candidates:
         """Each start its own L-BFGS-B problem (own line searches and stopping test: a start
         stuck on the binary penalty stops alone), all starts still running evaluated in one
-        batched call per round (`minimize_batched`), every evaluated point recorded."""
-        evaluate = self._evaluator(v_u)
+        batched call per round (`minimize_batched`), every evaluated point recorded. With
+        kappa > 0 and `kappa_refine` set: `_solve_refined`."""
+        if self.kappa > 0 and self.kappa_refine is not None and self._batched is not None:
+            return self._solve_refined(starts, v_u)
+        return self._run_lbfgs(self._evaluator(v_u), starts)
+
+    def _solve_refined(self, starts: np.ndarray, v_u: np.ndarray) -> Candidates:
+        """The lower confidence bound at the cost of a few starts: every start optimises the
+        surrogate without σ̂ (kappa = 0: no O(n^2) work), then the `kappa_refine` best starts'
+        answers (each start's best point by `select`'s rule, the starts ranked by the same
+        rule) are refined on r̂ - kappa σ̂ by L-BFGS-B from there, with the exact σ̂. Candidates:
+        each refined start's points (the first is its kappa = 0 answer), and for every other
+        start its kappa = 0 answer alone, all scored with σ̂."""
+        first = self._run_lbfgs(self._evaluator(v_u, kappa=0.0), starts)
+        best = np.array(
+            [np.flatnonzero(first.start == s)[self._rule_best(first, first.start == s)] for s in range(len(starts))]
+        )
+        exact = self._evaluator(v_u)
+        # The starts ranked by their answers' lower confidence bound (one O(n^2) batch).
+        _, _, margin_all, estimate_all = exact(first.theta_u[best])
+        ranked = np.lexsort((margin_all, self._rule_score(estimate_all, margin_all)))[::-1]
+        refine = np.sort(ranked[: self.kappa_refine])
+        rest = np.setdiff1d(np.arange(len(starts)), refine)
+        second = self._run_lbfgs(exact, first.theta_u[best[refine]], REFINE_OPTIONS)
+        margin, estimate = margin_all[rest], estimate_all[rest]
+        # Start by start (ascending), each refined start's points in its evaluation order.
+        owner = np.concatenate([refine[second.start], rest])
+        order = np.argsort(owner, kind="stable")
+        theta = np.vstack([second.theta_u, first.theta_u[best[rest]]])[order]
+        start = owner[order]
+        final_of = np.empty(len(starts), dtype=int)
+        position = np.empty(len(order), dtype=int)
+        position[order] = np.arange(len(order))
+        final_of[refine] = position[second.final]
+        final_of[rest] = position[len(second.start) + np.arange(len(rest))]
+        return Candidates(
+            theta,
+            np.concatenate([second.estimate, estimate])[order],
+            np.concatenate([second.margin, margin])[order],
+            start,
+            final_of,
+        )
+
+    def _rule_score(self, estimate: np.ndarray, margin: np.ndarray) -> np.ndarray:
+        """`select`'s score (higher is better; ties to the larger margin) over a set of points:
+        where any is predicted feasible the capped estimate of those (-inf elsewhere); else
+        the margin (paper mode) or the surrogate value (smooth mode)."""
+        feasible = margin > 0
+        if feasible.any():
+            return np.where(feasible, estimate, -np.inf)
+        if self.mode == "paper":
+            # The binary surrogate is r̂ - mu at every candidate: its maximum would be the most
+            # optimistic of points all predicted infeasible. The largest margin is the one
+            # most likely feasible instead.
+            return margin
+        return self._penalised(estimate, margin)
+
+    def _rule_best(self, candidates: Candidates, mask: np.ndarray) -> int:
+        """Index, within the points `mask` selects, of the best by `select`'s rule without
+        `kappa_select`."""
+        estimate, margin = candidates.estimate[mask], candidates.margin[mask]
+        return int(np.lexsort((margin, self._rule_score(estimate, margin)))[-1])
+
+    def _run_lbfgs(self, evaluate, starts: np.ndarray, options: dict = LBFGS_OPTIONS) -> Candidates:
+        """L-BFGS-B from each start on `evaluate` (`_evaluator`'s form), batched (`options`:
+        `minimize_batched`'s tolerances)."""
         # In units of the training rewards' range, so that the tolerances mean the same for any
         # task and any mu.
         unit = 1.0 / max(self.reward_range_, 1e-12)
@@ -599,7 +681,7 @@ class PerF(AdaptationMethod):
             penalty = np.where(margin <= 0, self.mu_, 0.0) if paper else 0.0
             return unit * (value + penalty), unit * grad
 
-        result = minimize_batched(objective, starts, 0.0, 1.0, **LBFGS_OPTIONS)
+        result = minimize_batched(objective, starts, 0.0, 1.0, **options)
         index = np.concatenate(index)
         # Start by start, each in its own evaluation order (a stable sort of the rounds).
         order = np.argsort(index, kind="stable")
