@@ -410,8 +410,8 @@ def refine_figures(model: PerF, label: str, n_tests: int, seed: int, refine: int
             f"(x{np.median(old) / np.median(new):.1f}); same θ̂ (|dθ| < 1e-3, unit box) on "
             f"{int((dtheta < 1e-3).sum())}, predicted feasible {feasible[0]} / {feasible[1]} (refined / exact); "
             f"where both alike, min(r̂ - σ̂, cap) refined - exact: within 1 reward unit on "
-            f"{int((np.abs(both) <= 1).sum())} of {len(both)}, median {np.median(both):.1f}, "
-            f"min {both.min():.1f}, max {both.max():.1f}",
+            f"{int((np.abs(both) <= 1).sum())} of {len(both)} (lower on {int((both < -1).sum())}, higher on "
+            f"{int((both > 1).sum())}), median {np.median(both):.1f}, min {both.min():.1f}, max {both.max():.1f}",
         )
     ]
 

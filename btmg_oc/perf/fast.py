@@ -20,9 +20,10 @@ from btmg_oc.perf.models import FeasibilitySVM, RewardGP
 
 SQRT5 = np.sqrt(5.0)
 # Up to this many rows, σ̂'s product with the precision matrix runs a row at a time as a
-# symmetric matrix-vector product (one triangle read: 0.87 ms a row against 1.82 ms for the
-# general product at n = 2400, measured on the 2-core machine); above it, one general
-# (S, n) x (n, n) product for all rows (4.6 ms at 8 rows against 7 ms for 8 row products).
+# symmetric matrix-vector product (one triangle read), above it as one general (S, n) x (n, n)
+# product. At n = 2400 on the 2-core machine, rows a time against the general product: 1.0
+# against 2.3 ms for 1 row, 3.0 against 4.9 for 3, 3.7 against 4.8 for 4, 7.4 against 5.3
+# for 8 (the refinement of `PerF(kappa_refine=...)` runs one row a round).
 SYMV_ROWS = 3
 
 

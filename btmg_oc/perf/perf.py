@@ -193,10 +193,11 @@ class PerF(AdaptationMethod):
     kappa_refine: with kappa > 0 and L-BFGS, how the lower confidence bound is optimised.
         None: every start optimises r̂ - kappa σ̂ from its start point (σ̂ at every evaluation of
         every start). A positive integer k: every start first optimises the surrogate without
-        σ̂ (as kappa = 0), then the k best of their answers (by `select`'s rule) are refined on
-        r̂ - kappa σ̂ from there, σ̂ exact; the candidates are the refined starts' points and the
-        other starts' answers, all scored with σ̂ (docs/perf_query.md: 10-25x faster at
-        n = 2400, the answers compared there). IPOPT ignores it.
+        σ̂ (as kappa = 0), then the k answers that rank best by `select`'s rule on r̂ - kappa σ̂
+        are refined on it from there, σ̂ exact; the candidates are the refined starts' points and the
+        other starts' answers, all scored with σ̂. On the 2400-point obstacle campaign, smooth
+        mode, kappa = 1, k = 1: median 69 ms a query against 326 ms for None, the same answer
+        to 1 reward unit on 22 of 30 variations (docs/perf_query.md). IPOPT ignores it.
     reward_cap: "observed" (the largest training reward), a number (reward units) or None
         (off): the reward estimate is clipped at it while optimising and ranking.
     margin_threshold: the SVM decision value above which a θ counts as predicted feasible (0:
@@ -608,9 +609,10 @@ class PerF(AdaptationMethod):
 
     def _solve_refined(self, starts: np.ndarray, v_u: np.ndarray) -> Candidates:
         """The lower confidence bound at the cost of a few starts: every start optimises the
-        surrogate without σ̂ (kappa = 0: no O(n^2) work), then the `kappa_refine` best starts'
-        answers (each start's best point by `select`'s rule, the starts ranked by the same
-        rule) are refined on r̂ - kappa σ̂ by L-BFGS-B from there, with the exact σ̂. Candidates:
+        surrogate without σ̂ (kappa = 0: no O(n^2) work); each start's answer (its best point
+        by `select`'s rule) is scored with the exact σ̂ (one batch), and the `kappa_refine`
+        answers that rank best by the same rule on r̂ - kappa σ̂ are refined on it by L-BFGS-B
+        from there (`REFINE_OPTIONS`), with the exact σ̂. Candidates:
         each refined start's points (the first is its kappa = 0 answer), and for every other
         start its kappa = 0 answer alone, all scored with σ̂."""
         first = self._run_lbfgs(self._evaluator(v_u, kappa=0.0), starts)
