@@ -542,3 +542,13 @@ def test_query_choice_grid_with_kappa_refine():
     assert grid["smooth, mu=2*std, guard=cap, margin>1, kappa=1, kappa_refine=1"]["kappa_refine"] == 1
     assert grid["smooth, mu=2*std, guard=cap, margin>1, kappa=0"]["kappa_refine"] is None
     assert query_choice._refine("none") is None and query_choice._refine("2") == 2
+
+
+def test_kappa_refine_is_saved_with_the_model(lcb_models, tmp_path):
+    from btmg_oc.perf.persistence import load_model, save_model
+
+    _, refined, _ = lcb_models
+    loaded = load_model(save_model(refined, tmp_path / "lcb.model"))
+    assert loaded.kappa_refine == 1
+    v = np.array([0.3, 0.7])
+    np.testing.assert_array_equal(loaded.query(v).theta, refined.query(v).theta)

@@ -197,7 +197,8 @@ class PerF(AdaptationMethod):
         are refined on it from there, σ̂ exact; the candidates are the refined starts' points and the
         other starts' answers, all scored with σ̂. On the 2400-point obstacle campaign, smooth
         mode, kappa = 1, k = 1: median 69 ms a query against 326 ms for None, the same answer
-        to 1 reward unit on 22 of 30 variations (docs/perf_query.md). IPOPT ignores it.
+        to 1 reward unit on 22 of 30 variations (docs/perf_query.md). IPOPT, and a kernel
+        without the batched NumPy expansion (the CasADi path), ignore it.
     reward_cap: "observed" (the largest training reward), a number (reward units) or None
         (off): the reward estimate is clipped at it while optimising and ranking.
     margin_threshold: the SVM decision value above which a θ counts as predicted feasible (0:
