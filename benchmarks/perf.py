@@ -377,14 +377,14 @@ def refine_figures(model: PerF, label: str, n_tests: int, seed: int, refine: int
     on r̂ - σ̂, `kappa_refine=None`) on the same variations in the same run, each variation
     timed refined then exact: the query times, and how far the answers are apart (θ̂ on the
     unit box; the capped lower confidence bound min(r̂ - σ̂, cap) at θ̂, the score the query
-    ranks by, and whether θ̂ is predicted feasible)."""
+    ranks by, and whether θ̂ is predicted feasible; the surrogate value the answers report)."""
     tests = qmc.LatinHypercube(d=len(model.variation_names_), seed=seed).random(n_tests)
     tests = model.variation_bounds_[:, 0] + tests * np.ptp(model.variation_bounds_, axis=1)
     params = {**model.get_params(deep=False), "mode": "smooth", "optimizer": "lbfgs", "kappa": 1.0}
     fast = PerF(**{**params, "kappa_refine": refine}).fit_like(model)
     exact = PerF(**{**params, "kappa_refine": None}).fit_like(model)
     fast.query(tests[0])  # σ̂'s cached factor (shared by both: one reward model)
-    new, old, dtheta, dscore, feasible = [], [], [], [], [0, 0]
+    new, old, dtheta, dscore, dsurrogate, feasible = [], [], [], [], [], [0, 0]
     for v in tests:
         answers = []
         for m, times in ((fast, new), (exact, old)):
@@ -393,12 +393,14 @@ def refine_figures(model: PerF, label: str, n_tests: int, seed: int, refine: int
             mean, std = m.predict_reward(q.theta, v, return_std=True)
             inside = float(m.margin(q.theta, v)[0]) > m.margin_threshold
             answers.append((m._theta_unit(q.theta[None])[0], float(np.fmin(mean[0] - std[0], m.cap_)), inside))
+            dsurrogate.append(q.surrogate)
         (ta, sa, fa), (tb, sb, fb) = answers
         dtheta.append(float(np.abs(ta - tb).max()))
         dscore.append(sa - sb if fa == fb else np.nan)
         feasible[0] += fa
         feasible[1] += fb
     new, old, dtheta, dscore = map(np.array, (new, old, dtheta, dscore))
+    dsurrogate = np.subtract(*np.reshape(dsurrogate, (-1, 2)).T)  # refined - exact
     both = dscore[np.isfinite(dscore)]
     return [
         samples_figure(
@@ -411,7 +413,10 @@ def refine_figures(model: PerF, label: str, n_tests: int, seed: int, refine: int
             f"{int((dtheta < 1e-3).sum())}, predicted feasible {feasible[0]} / {feasible[1]} (refined / exact); "
             f"where both alike, min(r̂ - σ̂, cap) refined - exact: within 1 reward unit on "
             f"{int((np.abs(both) <= 1).sum())} of {len(both)} (lower on {int((both < -1).sum())}, higher on "
-            f"{int((both > 1).sum())}), median {np.median(both):.1f}, min {both.min():.1f}, max {both.max():.1f}",
+            f"{int((both > 1).sum())}), median {np.median(both):.1f}, min {both.min():.1f}, max {both.max():.1f}; "
+            f"the surrogate at θ̂ (with the feasibility term) refined - exact within 1 on "
+            f"{int((np.abs(dsurrogate) <= 1).sum())}, median {np.median(dsurrogate):.1f}, min {dsurrogate.min():.1f}, "
+            f"max {dsurrogate.max():.1f}; |dθ| median {np.median(dtheta):.3g}, max {dtheta.max():.3g}",
         )
     ]
 
