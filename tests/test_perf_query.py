@@ -552,3 +552,11 @@ def test_kappa_refine_is_saved_with_the_model(lcb_models, tmp_path):
     assert loaded.kappa_refine == 1
     v = np.array([0.3, 0.7])
     np.testing.assert_array_equal(loaded.query(v).theta, refined.query(v).theta)
+
+
+def test_the_refined_bound_benchmark_row(perf):
+    from benchmarks.perf import refine_figures
+
+    (figure,) = refine_figures(perf, "synthetic", 3, seed=0)
+    assert figure.n == 3 and figure.unit == "ms" and "kappa_refine=1" in figure.name
+    assert "exact path (kappa_refine=None)" in figure.note and "predicted feasible" in figure.note
