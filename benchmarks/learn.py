@@ -144,10 +144,29 @@ def pending_ask_rows(points=(30, 60, 110), repeat: int = 5) -> list[Figure]:
     return out
 
 
+def _sequential_wall(v: np.ndarray, seed: int, n_trials: int) -> float:
+    """Wall time (s) of one sequential study on obstacle variation v (in a worker process)."""
+    storage = open_storage(Path(tempfile.mkdtemp()) / "bo.journal")
+    t0 = time.perf_counter()
+    learn_variation(get_task("obstacle"), v, BOSettings(n_iterations=n_trials), seed=seed, storage=storage)
+    return time.perf_counter() - t0
+
+
+def _warm_worker(_: int) -> None:
+    task = get_task("obstacle")
+    task.evaluate(task.reference_theta, task.nominal_variation)
+    time.sleep(0.5)  # so that the other call goes to the other process
+
+
 def concurrent_rows(n_variations: int = 5, n_trials: int = 120, q: int = 2) -> list[Figure]:
     """One study's trials q at a time against one at a time on the `bo_runs` variations, each
     pair back to back: wall time per variation and its ratio, best feasible reward after 30, 60
-    and 120 trials."""
+    and 120 trials. Beside it, what the machine gives two processes: two sequential studies
+    (variations 0 and 1, 2 and 3) run at once on 2 processes against one after the other, the
+    ceiling of any 2-process speed-up of this work here."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
     one_thread_per_worker()
     task = get_task("obstacle")
     V = task.sample_variations(n_variations, "lhs", seed=11)
@@ -170,6 +189,21 @@ def concurrent_rows(n_variations: int = 5, n_trials: int = 120, q: int = 2) -> l
     out.append(
         samples_figure(
             "learn", f"speed-up of {q} trials at a time (wall time ratio)", ratio, "x", note="budget >= 1.6x"
+        )
+    )
+    ceiling = []
+    with ProcessPoolExecutor(2, mp_context=get_context("spawn"), initializer=one_thread_per_worker) as pool:
+        list(pool.map(_warm_worker, range(2)))  # both processes up, Drake loaded, before the clock starts
+        for a in range(0, n_variations - 1, 2):
+            t0 = time.perf_counter()
+            list(pool.map(_sequential_wall, V[a : a + 2], [a, a + 1], [n_trials] * 2))
+            ceiling.append((walls[1][a] + walls[1][a + 1]) / (time.perf_counter() - t0))
+    out.append(
+        samples_figure(
+            "learn",
+            "two sequential studies at once on 2 processes against one after the other (the 2-process ceiling)",
+            ceiling,
+            "x",
         )
     )
     return out

@@ -368,6 +368,9 @@ def _read_variations(path: str, task) -> np.ndarray:
 
 
 def cmd_learn(args: argparse.Namespace) -> int:
+    # Before the GP sampler loads torch: a second OpenMP thread here would busy a core that
+    # the worker processes need (btmg_oc.learn.workers.one_thread_per_worker).
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     from btmg_oc.learn import BOSettings, run_campaign
     from btmg_oc.tasks import get_task
 

@@ -563,7 +563,9 @@ def test_concurrent_resume_after_sigkill_matches_uninterrupted_run(tmp_path, con
 
     left = optuna.load_study(study_name="obstacle-v000", storage=open_storage(killed)).get_trials()
     assert any(t.state.name == "RUNNING" and t.params for t in left)  # the rerun has θ to redo
-    out = subprocess.run([*CLI, *CONCURRENT_ARGS, "--storage", str(killed)], capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [*CLI, *CONCURRENT_ARGS, "--storage", str(killed)], capture_output=True, text=True, timeout=600
+    )
     assert out.returncode == 0, out.stderr
     _check_resumed(partial, Dataset.from_storage(killed), concurrent_12, 12)
     # Resuming with another number of concurrent trials is refused at once, by name.

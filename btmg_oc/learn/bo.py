@@ -71,7 +71,9 @@ class BOSettings:
     gp_acquisition_tolerance=1e-4`.
     concurrent_trials: q, the evaluations of the study that run at once, each in its own
     worker process (1: one after another in this process; see the module docstring). Kept with
-    the study: a study is resumed only with its own q."""
+    the study: a study is resumed only with its own q. Start Python with OMP_NUM_THREADS=1 for
+    it (the CLI sets it): this process's GP sampler would otherwise keep a second OpenMP thread
+    busy, on a core that the episode processes need."""
 
     n_iterations: int = 120
     n_startup: int = 10
@@ -263,7 +265,9 @@ def learn_variation(
     finished trials (`settings` default: `BOSettings()`, 120 trials). `storage`: a journal
     path, an RDB URL, an opened storage, or None (in memory); `index`: the variation's place
     in a campaign (kept with the study); `enqueue`: θ rows (m, d_θ, physical units) that are
-    the study's first m trials, in order (warm starts; the sampler proposes the rest)."""
+    the study's first m trials, in order (warm starts; the sampler proposes the rest).
+    With `settings.concurrent_trials` > 1 the episodes run on worker processes that load the
+    task again (`task_ref`: a task by name, from a folder, or of an importable class)."""
     settings = as_settings(settings)
     v = task.check_variation(variation)
     if storage is None:

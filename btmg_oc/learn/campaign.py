@@ -171,8 +171,8 @@ def run_campaign(
     `settings.concurrent_trials`), "dask" (the cluster at `scheduler`, or an in-process
     LocalCluster of `workers` processes when None), or "serial" (this process). With
     `settings.concurrent_trials` = q > 1 each study also runs its episodes on q processes of its
-    own (not on Dask, whose worker processes cannot start processes). Rerunning the same call continues unfinished studies and
-    leaves finished trials alone; the results are the same as an uninterrupted run's.
+    own (not on Dask, whose worker processes cannot start processes). Rerunning the same call
+    continues unfinished studies and leaves finished trials alone; the results are the same as an uninterrupted run's.
     `settings.rollouts` (K) scores every trial over K rollouts; a storage whose studies were
     run with another K is refused. `task`: a task name (or folder) or a `Task` object; worker
     processes load it again from its `task_ref`.

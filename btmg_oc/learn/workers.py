@@ -20,8 +20,13 @@ _EPISODE_TASK: Task | None = None  # an episode worker's task, loaded once
 
 
 def one_thread_per_worker() -> None:
-    """Worker initialiser: one BLAS and one torch thread per process, so that K workers on K
-    cores do not oversubscribe them (the GP sampler's torch would use every core each)."""
+    """Worker initialiser: one BLAS, one OpenMP and one torch thread per process, so that K
+    workers on K cores do not oversubscribe them (the GP sampler's torch would use every core
+    each). OMP_NUM_THREADS counts only where the OpenMP runtime is not loaded yet (as in a
+    new worker): with a second OpenMP thread, a process that runs GP asks and Drake episodes
+    was seen to keep it busy for about 60 % of its run without getting faster (one obstacle
+    study: 13.6 s of CPU in 7.3 s of asks), a core that the other workers need."""
+    os.environ["OMP_NUM_THREADS"] = "1"
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(1)
