@@ -542,7 +542,7 @@ def test_concurrent_trials_overlap_and_repeat(tmp_path, concurrent_12):
 
     trials = optuna.load_study(study_name="obstacle-v000", storage=open_storage(storage)).get_trials()
     overlaps = sum(b.datetime_start < a.datetime_complete for a, b in zip(trials, trials[1:]))
-    assert overlaps >= 6  # past the start-up, evaluation k + 1 is asked before k is told
+    assert overlaps >= 6  # evaluation k + 1 is asked before k is told
     sequential = tmp_path / "sequential.journal"
     learn_variation(task, v, BOSettings(n_iterations=12, n_startup=4), seed=derived_seed(5, 0, 3), storage=sequential)
     assert not np.allclose(Dataset.from_storage(sequential).Theta, concurrent_12.Theta)

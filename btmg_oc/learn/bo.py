@@ -22,13 +22,13 @@ uninterrupted one and proposes the same θ), and the acquisition optimiser score
 (Optuna's defaults: 2048 and 10).
 
 Concurrent trials (`concurrent_trials` = q > 1, for a variation with more cores than studies):
-q episodes run at once in worker processes, and each ask treats the trials still running as
-pending (Optuna's GP sampler then maximises a q-batch constrained expected improvement, the
-pending points' outcomes drawn from the GP: a "kriging believer" in expectation). The schedule
-is fixed, so the same seed gives the same trials: evaluation k is asked once evaluations up to
-k - q are told (in index order) and k - q + 1 ... k - 1 are running. A resumed study redoes the
-evaluations a killed run left running with their θ and their stored kernel fits, so it asks
-what an uninterrupted run would have; resume it with the same q (a study keeps its q).
+q episodes run at once on q worker processes, and each ask stands in for the trials still
+running by their nearest finished neighbour (`believer_ask`). The schedule is fixed, so the
+same seed gives the same trials: evaluation k is asked once evaluations up to k - q - 1 are
+told (in index order), k - q ... k - 1 running or queued (one trial waits queued, so that no
+worker process waits for an ask). A resumed study redoes the evaluations a killed run left
+running with their θ and their stored kernel fits, so it asks what an uninterrupted run would
+have; resume it with the same q (a study keeps its q).
 """
 
 from __future__ import annotations
@@ -460,15 +460,15 @@ def believer_ask(
 
 
 def _run_concurrent(run: _Run, done: int, on_trial: Callable[[optuna.trial.FrozenTrial], None] | None) -> None:
-    """Evaluations `done` ... n_iterations - 1, q at a time in worker processes, on the fixed
-    schedule of the module docstring: ask k once k - q is told; tell in index order."""
+    """Evaluations `done` ... n_iterations - 1, q at a time in q worker processes, on the fixed
+    schedule of the module docstring: ask k once k - q - 1 is told; tell in index order."""
     q, n = run.settings.concurrent_trials, run.settings.n_iterations
     pending: dict[int, tuple[optuna.trial.Trial, Future]] = {}
     pool = episode_pool(task_ref(run.task), min(q, n - done))
     try:
         asked = done
         for told in range(done, n):
-            while asked < n and asked - told < q:
+            while asked < n and asked - told < q + 1:  # one queued ahead: no process waits for an ask
                 trial = run.ask(asked)
                 future = pool.submit(
                     _evaluate_in_worker, run.theta(trial), run.v, run.episode_seed(asked), run.settings.rollouts
