@@ -12,7 +12,8 @@ time (the episode is the rest).
 `--concurrent`: one study's trials two at a time (`BOSettings.concurrent_trials=2`) against one
 at a time, on the same 5 obstacle variations, each pair run back to back: wall time per
 variation (the episode processes' start included) and its ratio, best feasible reward after
-30, 60 and 120 trials; and the CPU time of one GP ask with a trial running, Optuna's q-batch
+30, 60 and 120 trials, the sampler's share of a sequential trial, two sequential studies at
+once on 2 processes (the machine's ceiling for any 2-process speed-up); and the CPU time of one GP ask with a trial running, Optuna's q-batch
 acquisition against the believer that `learn_variation` uses, beside an ask with none."""
 
 from __future__ import annotations
@@ -172,15 +173,27 @@ def concurrent_rows(n_variations: int = 5, n_trials: int = 120, q: int = 2) -> l
     V = task.sample_variations(n_variations, "lhs", seed=11)
     walls: dict[int, list[float]] = {1: [], q: []}
     best: dict[int, list[np.ndarray]] = {1: [], q: []}
+    episode, rest = [], []  # one at a time: per trial, the episode and the rest (sampler, tell)
     for i, v in enumerate(V):
         for c in (1, q):
             storage = open_storage(Path(tempfile.mkdtemp()) / "bo.journal")
             t0 = time.perf_counter()
-            learn_variation(task, v, BOSettings(n_iterations=n_trials, concurrent_trials=c), seed=i, storage=storage)
+            stamps = [t0]
+            learn_variation(
+                task,
+                v,
+                BOSettings(n_iterations=n_trials, concurrent_trials=c),
+                seed=i,
+                storage=storage,
+                on_trial=lambda _t, s=stamps: s.append(time.perf_counter()),
+            )
             walls[c].append(time.perf_counter() - t0)
             table = Dataset.from_storage(storage).table.sort_values("trial_index")
             best[c].append(np.where(table["feasible"], table["reward"], -np.inf))
-    out = []
+            if c == 1:
+                episode.append(table["wall_time_s"].to_numpy())
+                rest.append(np.diff(stamps) - episode[-1])
+    out = _share_rows("gp now", {"episode": np.array(episode), "rest": np.array(rest)})
     for c in (1, q):
         label = "one at a time" if c == 1 else f"{c} at a time"
         out += _quality_rows(f"gp {label}", {"reward": np.array(best[c])})
