@@ -9,12 +9,14 @@ its time per trial on a cheap objective, and, on 5 obstacle variations at 120 tr
 best feasible reward after 30, 60 and 120 trials and the sampler's share of each trial's wall
 time (the episode is the rest).
 
-`--concurrent`: one study's trials two at a time (`BOSettings.concurrent_trials=2`) against one
-at a time, on the same 5 obstacle variations, each pair run back to back: wall time per
-variation (the episode processes' start included) and its ratio, best feasible reward after
-30, 60 and 120 trials, the sampler's share of a sequential trial, two sequential studies at
-once on 2 processes (the machine's ceiling for any 2-process speed-up); and the CPU time of one GP ask with a trial running, Optuna's q-batch
-acquisition against the believer that `learn_variation` uses, beside an ask with none."""
+`--concurrent [--task NAME --variations N]`: one study's trials two at a time
+(`BOSettings.concurrent_trials=2`) against one at a time, on the same variations (LHS seed 11;
+obstacle and 5 by default), each pair run back to back: wall time per variation (the episode
+processes' start included) and its ratio, best feasible reward after 30, 60 and 120 trials,
+the sampler's share of a sequential trial, two sequential studies at once on 2 processes (the
+machine's ceiling for any 2-process speed-up); for obstacle also the CPU time of one GP ask
+with a trial running, Optuna's q-batch acquisition against the believer that
+`learn_variation` uses, beside an ask with none."""
 
 from __future__ import annotations
 
@@ -145,21 +147,23 @@ def pending_ask_rows(points=(30, 60, 110), repeat: int = 5) -> list[Figure]:
     return out
 
 
-def _sequential_wall(v: np.ndarray, seed: int, n_trials: int) -> float:
-    """Wall time (s) of one sequential study on obstacle variation v (in a worker process)."""
+def _sequential_wall(task: str, v: np.ndarray, seed: int, n_trials: int) -> float:
+    """Wall time (s) of one sequential study on variation v (in a worker process)."""
     storage = open_storage(Path(tempfile.mkdtemp()) / "bo.journal")
     t0 = time.perf_counter()
-    learn_variation(get_task("obstacle"), v, BOSettings(n_iterations=n_trials), seed=seed, storage=storage)
+    learn_variation(get_task(task), v, BOSettings(n_iterations=n_trials), seed=seed, storage=storage)
     return time.perf_counter() - t0
 
 
-def _warm_worker(_: int) -> None:
-    task = get_task("obstacle")
+def _warm_worker(name: str) -> None:
+    task = get_task(name)
     task.evaluate(task.reference_theta, task.nominal_variation)
     time.sleep(0.5)  # so that the other call goes to the other process
 
 
-def concurrent_rows(n_variations: int = 5, n_trials: int = 120, q: int = 2) -> list[Figure]:
+def concurrent_rows(
+    n_variations: int = 5, n_trials: int = 120, q: int = 2, task_name: str = "obstacle"
+) -> list[Figure]:
     """One study's trials q at a time against one at a time on the `bo_runs` variations, each
     pair back to back: wall time per variation and its ratio, best feasible reward after 30, 60
     and 120 trials. Beside it, what the machine gives two processes: two sequential studies
@@ -169,7 +173,7 @@ def concurrent_rows(n_variations: int = 5, n_trials: int = 120, q: int = 2) -> l
     from multiprocessing import get_context
 
     one_thread_per_worker()
-    task = get_task("obstacle")
+    task = get_task(task_name)
     V = task.sample_variations(n_variations, "lhs", seed=11)
     walls: dict[int, list[float]] = {1: [], q: []}
     best: dict[int, list[np.ndarray]] = {1: [], q: []}
@@ -193,11 +197,13 @@ def concurrent_rows(n_variations: int = 5, n_trials: int = 120, q: int = 2) -> l
             if c == 1:
                 episode.append(table["wall_time_s"].to_numpy())
                 rest.append(np.diff(stamps) - episode[-1])
-    out = _share_rows("gp now", {"episode": np.array(episode), "rest": np.array(rest)})
+    out = _share_rows("gp now", {"episode": np.array(episode), "rest": np.array(rest)}, task_name)
     for c in (1, q):
         label = "one at a time" if c == 1 else f"{c} at a time"
         out += _quality_rows(f"gp {label}", {"reward": np.array(best[c])})
-        out.append(samples_figure("learn", f"obstacle BO, {n_trials} trials of one variation, {label}", walls[c], "s"))
+        out.append(
+            samples_figure("learn", f"{task_name} BO, {n_trials} trials of one variation, {label}", walls[c], "s")
+        )
     ratio = np.array(walls[1]) / np.array(walls[q])
     out.append(
         samples_figure(
@@ -206,10 +212,10 @@ def concurrent_rows(n_variations: int = 5, n_trials: int = 120, q: int = 2) -> l
     )
     ceiling = []
     with ProcessPoolExecutor(2, mp_context=get_context("spawn"), initializer=one_thread_per_worker) as pool:
-        list(pool.map(_warm_worker, range(2)))  # both processes up, Drake loaded, before the clock starts
+        list(pool.map(_warm_worker, [task_name] * 2))  # both processes up, Drake loaded, before the clock starts
         for a in range(0, n_variations - 1, 2):
             t0 = time.perf_counter()
-            list(pool.map(_sequential_wall, V[a : a + 2], [a, a + 1], [n_trials] * 2))
+            list(pool.map(_sequential_wall, [task_name] * 2, V[a : a + 2], [a, a + 1], [n_trials] * 2))
             ceiling.append((walls[1][a] + walls[1][a + 1]) / (time.perf_counter() - t0))
     out.append(
         samples_figure(
@@ -244,15 +250,15 @@ def _quality_rows(label: str, runs: dict[str, np.ndarray], checkpoints=(30, 60, 
     return out
 
 
-def _share_rows(label: str, runs: dict[str, np.ndarray]) -> list[Figure]:
+def _share_rows(label: str, runs: dict[str, np.ndarray], task: str = "obstacle") -> list[Figure]:
     """The sampler's time per trial and its share of the trial's wall time, trials 60-120."""
     rest, episode = runs["rest"][:, 60:120].ravel(), runs["episode"][:, 60:120].ravel()
     return [
-        samples_figure("learn", f"obstacle BO, sampler + tell per trial, trials 60-120, {label}", 1e3 * rest, "ms"),
-        samples_figure("learn", f"obstacle BO, episode per trial, trials 60-120, {label}", 1e3 * episode, "ms"),
+        samples_figure("learn", f"{task} BO, sampler + tell per trial, trials 60-120, {label}", 1e3 * rest, "ms"),
+        samples_figure("learn", f"{task} BO, episode per trial, trials 60-120, {label}", 1e3 * episode, "ms"),
         samples_figure(
             "learn",
-            f"obstacle BO, sampler share of a trial's wall time, trials 60-120, {label}",
+            f"{task} BO, sampler share of a trial's wall time, trials 60-120, {label}",
             100 * rest / (rest + episode),
             "%",
             note="budget <= 25 %",
@@ -395,10 +401,13 @@ def main() -> None:
     mode = parser.add_mutually_exclusive_group(required=True)
     mode.add_argument("--bo-only", action="store_true")
     mode.add_argument("--concurrent", action="store_true", help="concurrent trials against sequential")
+    parser.add_argument("--task", default="obstacle", help="with --concurrent: the task (default obstacle)")
+    parser.add_argument("--variations", type=int, default=5, help="with --concurrent: how many (default 5)")
     parser.add_argument("--out")
     args = parser.parse_args()
     if args.concurrent:
-        emit(format_table([*pending_ask_rows(), *concurrent_rows()]), args.out)
+        rows = concurrent_rows(args.variations, task_name=args.task)
+        emit(format_table([*pending_ask_rows(), *rows] if args.task == "obstacle" else rows), args.out)
         return
     runs = {label: bo_runs(BOSettings(n_iterations=120, **changes)) for label, changes in GP_VARIANTS.items()}
     runs["random"] = bo_runs(BOSettings(n_iterations=120, sampler="random"))
