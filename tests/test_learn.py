@@ -128,9 +128,9 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _kill_part_way(args, storage, at_least: int) -> list[int]:
-    """Start the CLI campaign, SIGKILL it once `at_least` trials are in `storage`; its child
-    processes at that moment."""
+def _kill_part_way(args, storage, at_least: int, sig: int = signal.SIGKILL) -> list[int]:
+    """Start the CLI campaign, send it `sig` (SIGKILL) once `at_least` trials are in `storage`;
+    its child processes at that moment."""
     proc = subprocess.Popen(
         [*CLI, *args, "--storage", str(storage)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
@@ -141,8 +141,8 @@ def _kill_part_way(args, storage, at_least: int) -> list[int]:
         time.sleep(0.2)
     assert proc.poll() is None, "the campaign ended before it could be killed"
     children = _children(proc.pid)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    os.kill(proc.pid, sig)
+    proc.wait(timeout=60)
     return children
 
 
@@ -548,11 +548,13 @@ def test_concurrent_trials_overlap_and_repeat(tmp_path, concurrent_12):
     assert not np.allclose(Dataset.from_storage(sequential).Theta, concurrent_12.Theta)
 
 
-def test_concurrent_resume_after_sigkill_matches_uninterrupted_run(tmp_path, concurrent_12):
-    """SIGKILL with trials running: the episode processes die with the campaign, and the rerun
-    redoes the running ones with their θ, so it ends with the uninterrupted run's trials."""
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
+def test_concurrent_resume_after_a_kill_matches_uninterrupted_run(tmp_path, concurrent_12, sig):
+    """Killed with trials running (SIGKILL, or Ctrl-C's SIGINT): the episode processes die with
+    the campaign, and the rerun redoes the running ones with their θ, so it ends with the
+    uninterrupted run's trials."""
     killed = tmp_path / "killed.journal"
-    children = _kill_part_way(CONCURRENT_ARGS, killed, 8)
+    children = _kill_part_way(CONCURRENT_ARGS, killed, 8, sig)
     deadline = time.time() + 10
     while time.time() < deadline and any(map(_alive, children)):
         time.sleep(0.1)
@@ -568,10 +570,10 @@ def test_concurrent_resume_after_sigkill_matches_uninterrupted_run(tmp_path, con
     )
     assert out.returncode == 0, out.stderr
     _check_resumed(partial, Dataset.from_storage(killed), concurrent_12, 12)
-    # Resuming with another number of concurrent trials is refused at once, by name.
-    other = [*CONCURRENT_ARGS[:-1], "3", "--iterations", "14"]
-    out = subprocess.run([*CLI, *other, "--storage", str(killed)], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 2 and "asked 2 at a time, not 3" in out.stderr and "Traceback" not in out.stderr
+    if sig == signal.SIGKILL:  # resuming with another number of concurrent trials is refused, by name
+        other = [*CONCURRENT_ARGS[:-1], "3", "--iterations", "14"]
+        out = subprocess.run([*CLI, *other, "--storage", str(killed)], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 2 and "asked 2 at a time, not 3" in out.stderr and "Traceback" not in out.stderr
 
 
 def test_concurrent_trials_bad_values(tmp_path):

@@ -344,6 +344,10 @@ def _evaluate_in_worker(theta: np.ndarray, v: np.ndarray, seed: int, rollouts: i
     return _evaluate(worker_task(), theta, v, seed, rollouts)
 
 
+class _TakenOver(BtmgError):
+    """Another run took the study over."""
+
+
 @dataclass(frozen=True)
 class _Run:
     """One runner's hold on a study: asks and tells evaluation k the same way in either mode."""
@@ -364,8 +368,10 @@ class _Run:
     def warm(self) -> bool:
         return self.settings.sampler == "gp" and self.settings.gp_warm_start
 
-    def ask(self, k: int) -> optuna.trial.Trial:
-        """Evaluation k's trial: enqueued θ, a killed run's θ redone, or the sampler's."""
+    def ask(self, k: int, pending: tuple[int, ...] = ()) -> optuna.trial.Trial:
+        """Evaluation k's trial: enqueued θ, a killed run's θ redone, or the sampler's
+        (`pending`: the numbers of this run's running trials, which the sampler's believer
+        stands in for)."""
         study, names = self.study, self.task.parameter_space.names
         kernels = _previous_kernels(study, k - 1) if self.warm else None
         sampler = make_sampler(self.settings, derived_seed(self.seed, k, 1), kernels)
@@ -378,7 +384,7 @@ class _Run:
             fixed = None
         liar = None
         if fixed is None and self.settings.concurrent_trials > 1 and self.settings.sampler == "gp":
-            liar = believer_ask(study, sampler, self.distributions, self.settings.n_startup)
+            liar = believer_ask(study, sampler, self.distributions, self.settings.n_startup, pending)
         # θ fixed by the liar's ask: the study's own ask samples nothing.
         study.sampler = sampler if liar is None else optuna.samplers.RandomSampler(0)
         fixed = fixed if liar is None else liar
@@ -399,8 +405,8 @@ class _Run:
     def episode_seed(self, k: int) -> int:
         return derived_seed(self.seed, k, 2) % (2**31)
 
-    def taken_over(self) -> BtmgError:
-        return BtmgError(f"study {self.study.study_name!r}: resumed by another run meanwhile; this run of it stops")
+    def taken_over(self) -> _TakenOver:
+        return _TakenOver(f"study {self.study.study_name!r}: resumed by another run meanwhile; this run of it stops")
 
     def tell(self, trial: optuna.trial.Trial, k: int, outcome: _Outcome) -> optuna.trial.FrozenTrial:
         study = self.study
@@ -422,7 +428,11 @@ class _Run:
 
 
 def believer_ask(
-    study: optuna.Study, sampler: optuna.samplers.BaseSampler, distributions: dict, n_startup: int
+    study: optuna.Study,
+    sampler: optuna.samplers.BaseSampler,
+    distributions: dict,
+    n_startup: int,
+    pending: tuple[int, ...] | None = None,
 ) -> dict | None:
     """The θ (a dict by name) that `sampler` proposes for `study` with each running trial stood
     in for by a finished one at its θ: a believer, its reward and constraint values those of the
@@ -431,11 +441,18 @@ def believer_ask(
     itself is not changed (the sampler asks a copy in memory). Optuna's own treatment of
     running trials, a q-batch expected improvement by quasi-Monte-Carlo, costs more per ask
     (`python -m benchmarks.learn --concurrent`), and a constant liar (the worst reward) makes
-    the kernel fit slow. None: nothing is running, or fewer than `n_startup` trials are
+    the kernel fit slow. `pending`: the numbers of the running trials to stand in for (None:
+    every running trial). None: nothing is running, or fewer than `n_startup` trials are
     finished (the GP sampler samples at random then)."""
     trials = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.RUNNING))
     done = [t for t in trials if t.state == TrialState.COMPLETE]
-    running = [t for t in trials if t.state == TrialState.RUNNING and t.params.keys() == distributions.keys()]
+    running = [
+        t
+        for t in trials
+        if t.state == TrialState.RUNNING
+        and t.params.keys() == distributions.keys()
+        and (pending is None or t.number in pending)
+    ]
     if not running or len(done) < n_startup:
         return None
     names = list(distributions)
@@ -469,7 +486,7 @@ def _run_concurrent(run: _Run, done: int, on_trial: Callable[[optuna.trial.Froze
         asked = done
         for told in range(done, n):
             while asked < n and asked - told < q + 1:  # one queued ahead: no process waits for an ask
-                trial = run.ask(asked)
+                trial = run.ask(asked, tuple(t.number for t, _ in pending.values()))
                 future = pool.submit(
                     _evaluate_in_worker, run.theta(trial), run.v, run.episode_seed(asked), run.settings.rollouts
                 )
@@ -479,11 +496,11 @@ def _run_concurrent(run: _Run, done: int, on_trial: Callable[[optuna.trial.Froze
             frozen = run.tell(trial, told, future.result())
             if on_trial is not None:
                 on_trial(frozen)
-    except BaseException:
-        for trial, _ in pending.values():  # the rerun redoes them
+    except _TakenOver:  # the run that took over redoes them; they must not linger as running
+        for trial, _ in pending.values():
             run.study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
         raise
-    finally:
+    finally:  # an interrupted run leaves its trials running: the rerun redoes them, with their θ
         pool.shutdown(wait=True, cancel_futures=True)
 
 
