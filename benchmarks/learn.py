@@ -386,6 +386,7 @@ def figures(quick: bool = False) -> list[Figure]:
             out += _quality_rows(f"gp {label}" if label in GP_VARIANTS else label, r)
         for label in GP_VARIANTS:
             out += _share_rows(f"gp {label}", runs[label])
+        out += concurrent_rows(n_variations=3)
     return out
 
 
