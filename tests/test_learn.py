@@ -132,7 +132,11 @@ def _kill_part_way(args, storage, at_least: int, sig: int = signal.SIGKILL) -> l
     """Start the CLI campaign, send it `sig` (SIGKILL) once `at_least` trials are in `storage`;
     its child processes at that moment."""
     proc = subprocess.Popen(
-        [*CLI, *args, "--storage", str(storage)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        [*CLI, *args, "--storage", str(storage)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        # A shell's background job ignores SIGINT, and a child inherits that: Ctrl-C's default.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.time() + 300
     while (
