@@ -42,6 +42,13 @@ GP_VARIANTS = {
 }
 
 
+def _tell_cheap(study: optuna.Study, trial: optuna.trial.Trial, rng: np.random.Generator) -> None:
+    """Score `trial` on the cheap constrained 6-D objective (feasible where x0 <= 0.8)."""
+    x = np.array(list(trial.params.values()))
+    trial.set_constraint("feasibility", float(x[0] - 0.8))
+    study.tell(trial, float(-np.sum((x - 0.4) ** 2) + 0.01 * rng.standard_normal()))
+
+
 def _sampler_overhead(n_trials: int, settings: BOSettings) -> np.ndarray:
     """Seconds per ask+tell of the GP sampler on a cheap 6-D objective, per iteration (a new
     sampler per ask, warm-started as `learn_variation` does when the settings say so)."""
@@ -56,9 +63,7 @@ def _sampler_overhead(n_trials: int, settings: BOSettings) -> np.ndarray:
         study.sampler = make_sampler(settings, k, kernels if settings.gp_warm_start else None)
         trial = study.ask(dist)
         kernels = fitted_kernels(study.sampler) or kernels
-        x = np.array(list(trial.params.values()))
-        trial.set_constraint("feasibility", float(x[0] - 0.8))
-        study.tell(trial, float(-np.sum((x - 0.4) ** 2) + 0.01 * rng.standard_normal()))
+        _tell_cheap(study, trial, rng)
         times.append(time.perf_counter() - t0)
     return np.array(times)
 
@@ -99,9 +104,7 @@ def _cheap_study(n_done: int, seed: int) -> tuple[optuna.Study, dict]:
     rng = np.random.default_rng(seed)
     for _ in range(n_done):
         trial = study.ask(dist)
-        x = np.array(list(trial.params.values()))
-        trial.set_constraint("feasibility", float(x[0] - 0.8))
-        study.tell(trial, float(-np.sum((x - 0.4) ** 2) + 0.01 * rng.standard_normal()))
+        _tell_cheap(study, trial, rng)
     return study, dist
 
 

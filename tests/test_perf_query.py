@@ -7,6 +7,7 @@ from scipy.optimize import minimize
 from synthetic import synthetic_dataset
 
 import btmg_oc.perf.perf as perf_module
+from benchmarks.perf import former_lbfgs
 from btmg_oc import BtmgError
 from btmg_oc.perf import PerF, RewardGP
 from btmg_oc.perf.batch_lbfgsb import BatchResult
@@ -98,33 +99,13 @@ def test_each_start_is_its_own_problem_in_a_query(perf, monkeypatch):
     np.testing.assert_array_equal(calls[0][0], starts)
 
 
-def lbfgsb_alone(model: PerF, starts: np.ndarray, v_u: np.ndarray) -> Candidates:
-    """The query before the starts were batched: `minimize` on each start alone."""
-    evaluate, d = model._evaluator(v_u), starts.shape[1]
-    unit = 1.0 / model.reward_range_
-    points, estimates, margins, index = [], [], [], []
-    for i, x0 in enumerate(starts):
-
-        def objective(x, i=i):
-            value, grad, margin, estimate = evaluate(x[None, :])
-            points.append(x.copy())
-            estimates.append(estimate[0])
-            margins.append(margin[0])
-            index.append(i)
-            penalty = model.mu_ if model.mode == "paper" and margin[0] <= 0 else 0.0
-            return unit * (float(value[0]) + penalty), unit * grad[0]
-
-        minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * d, options=LBFGS_OPTIONS)
-    return Candidates(np.clip(np.array(points), 0.0, 1.0), np.array(estimates), np.array(margins), np.array(index))
-
-
 @pytest.mark.parametrize("mode", ["paper", "smooth"])
 def test_batched_starts_give_the_points_of_each_start_alone_bit_for_bit(perf, mode):
     model = PerF(reward_model=FAST_GP, margin_threshold=0.0, mode=mode).fit_like(perf)
     for v in ([0.2, 0.8], [0.7, 0.4], [0.9, 0.1], [0.5, 0.5]):
         v_u = np.asarray(v)
         starts = model._starts(v_u, 6, seed=3)
-        batched, alone = model._solve_lbfgs(starts, v_u), lbfgsb_alone(model, starts, v_u)
+        batched, alone = model._solve_lbfgs(starts, v_u), former_lbfgs(model, starts, v_u)
         for field in ("theta_u", "estimate", "margin", "start"):
             np.testing.assert_array_equal(getattr(batched, field), getattr(alone, field), err_msg=field)
         # `final` points at each start's last iterate: the start's best objective or near it.

@@ -204,6 +204,29 @@ def _finished(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
     return [t for t in study.get_trials(deepcopy=False) if t.state == TrialState.COMPLETE]
 
 
+# Settings a study keeps: (field, what a mismatch says, filled with the stored and the asked value).
+_KEPT = (
+    ("rollouts", "its trials score {} rollout(s) per evaluation, not {}"),
+    ("concurrent_trials", "its trials were asked {} at a time, not {}"),
+)
+
+
+def kept_settings_mismatch(name: str, attrs: dict, settings: BOSettings) -> BtmgError | None:
+    """The error for resuming study `name` (its user attributes `attrs`) with `settings` whose
+    rollouts or concurrent trials are not the study's own; None where they are, or where the
+    study has no trial settings yet. A study written before a setting was kept ran with 1."""
+    if "task" not in attrs:
+        return None
+    for field, what in _KEPT:
+        stored, wanted = attrs.get(field, 1), getattr(settings, field)
+        if stored != wanted:
+            return BtmgError(
+                f"study {name!r}: {what.format(stored, wanted)}; "
+                f"resume it with {field}={stored} (--{field.replace('_', '-')} {stored}) or use another storage"
+            )
+    return None
+
+
 def _write_study_attrs(
     study: optuna.Study, task: Task, v: np.ndarray, seed: int, settings: BOSettings, index: int | None
 ) -> None:
@@ -227,20 +250,9 @@ def _write_study_attrs(
     attrs = study.user_attrs
     if "task" in attrs and attrs["task"] != task.spec:
         raise BtmgError(f"study {name!r}: belongs to task {attrs['task']!r}, not {task.spec!r}")
-    # A study written before rollouts were kept scored one rollout per trial.
-    stored = attrs.get("rollouts", 1 if "task" in attrs else None)
-    if stored is not None and stored != settings.rollouts:
-        raise BtmgError(
-            f"study {name!r}: its trials score {stored} rollout(s) per evaluation, not {settings.rollouts}; "
-            f"resume it with rollouts={stored} (--rollouts {stored}) or use another storage"
-        )
-    # A study written before concurrent trials were kept ran one at a time.
-    stored_q = attrs.get("concurrent_trials", 1 if "task" in attrs else None)
-    if stored_q is not None and stored_q != settings.concurrent_trials:
-        raise BtmgError(
-            f"study {name!r}: its trials were asked {stored_q} at a time, not {settings.concurrent_trials}; "
-            f"resume it with concurrent_trials={stored_q} (--concurrent-trials {stored_q}) or use another storage"
-        )
+    mismatch = kept_settings_mismatch(name, attrs, settings)
+    if mismatch is not None:
+        raise mismatch
     if "variation" in attrs and not np.allclose(attrs["variation"], v):
         raise BtmgError(f"study {name!r}: already holds variation {attrs['variation']}, not {v.tolist()}")
     if index is not None and "index" in attrs and attrs["index"] != int(index):

@@ -19,7 +19,14 @@ from optuna.trial import TrialState
 from tqdm import tqdm
 
 from btmg_oc.errors import BtmgError
-from btmg_oc.learn.bo import BOSettings, VariationResult, as_settings, learn_variation, study_name_for
+from btmg_oc.learn.bo import (
+    BOSettings,
+    VariationResult,
+    as_settings,
+    kept_settings_mismatch,
+    learn_variation,
+    study_name_for,
+)
 from btmg_oc.learn.storage import campaign_lock, open_storage
 from btmg_oc.learn.workers import exit_if_orphaned, local_worker_init, one_thread_per_worker
 from btmg_oc.seeds import derived_seed
@@ -247,22 +254,11 @@ def _check_resumable(store, task: str, n: int, settings: BOSettings) -> None:
     another number of rollouts per trial, or ran another number of trials at once
     (`learn_variation` checks both again)."""
     names = {study_name_for(task, i) for i in range(n)}
-    kept = (
-        ("rollouts", settings.rollouts, "its trials score {} rollout(s) per evaluation, not {}"),
-        ("concurrent_trials", settings.concurrent_trials, "its trials were asked {} at a time, not {}"),
-    )
     for summary in optuna.get_all_study_summaries(store, include_best_trial=False):
-        attrs = summary.user_attrs
-        if summary.study_name not in names or "task" not in attrs:
-            continue
-        for field, wanted, what in kept:
-            stored = attrs.get(field, 1)
-            if stored != wanted:
-                flag = field.replace("_", "-")
-                raise BtmgError(
-                    f"study {summary.study_name!r}: {what.format(stored, wanted)}; "
-                    f"resume it with {field}={stored} (--{flag} {stored}) or use another storage"
-                )
+        if summary.study_name in names:
+            mismatch = kept_settings_mismatch(summary.study_name, summary.user_attrs, settings)
+            if mismatch is not None:
+                raise mismatch
 
 
 def _run_dask(jobs, scheduler: str | None, workers: int, bars: _Progress) -> list[VariationResult]:
