@@ -177,7 +177,11 @@ def cmd_study(args: argparse.Namespace) -> int:
             progress=_progress(args),
             tasks=tasks,
             add_methods=added,
+            campaigns_only=args.campaigns_only,
         )
+    if args.campaigns_only:
+        print(f"campaigns of the study in {args.out} done; run the same command without --campaigns-only to evaluate")
+        return 0
     if run.episodes.empty:
         print(f"no episodes recorded in {args.out}")
         return 0
@@ -686,6 +690,12 @@ def _add_study(sub) -> None:
         metavar="M1,M2",
         help="add these methods (e.g. perf+3,perf+5,perf+10) to the study in --out and run only their "
         "episodes; the campaigns and the other methods' episodes are reused, study.json records the addition",
+    )
+    study.add_argument(
+        "--campaigns-only",
+        action="store_true",
+        help="run only the BO campaigns (training and Learned's) of every repetition; the same command "
+        "without it then fits, queries and simulates",
     )
     study.add_argument(
         "--learned-curve",

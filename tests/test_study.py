@@ -106,9 +106,49 @@ def test_test_variations_stay_away_from_training():
     assert rep.test.shape == (20, 4) and gaps.min() > 0.02 * np.sqrt(4)
     for v in rep.test:
         task.check_variation(v)  # inside the task's (non-box) domain
-    np.testing.assert_array_equal(rep.test, draw_test_variations(task, 20, 0, rep.train))
     # Another repetition: other seed, other variations.
     assert not np.allclose(plan_repetition(config, "push", 1, Path("unused")).train, rep.train)
+    with pytest.raises(BtmgError, match="repetition: expected 0 to 4"):
+        plan_repetition(config, "push", 5, Path("unused"))
+
+
+@pytest.mark.parametrize("task_name", ["obstacle", "push"])
+def test_test_variations_are_disjoint_across_the_paper_study(task_name):
+    """No test variation of the paper's study is within 2 % of the box diagonal of another
+    repetition's test variation or of any repetition's training variation (the former seed
+    scheme drew rep k's second round with rep k+1's first seed)."""
+    task = get_task(task_name)
+    config = load_config(Path(__file__).resolve().parents[1] / "studies" / "paper.toml")
+    reps = [plan_repetition(config, task_name, k, Path("unused")) for k in range(config.repetitions)]
+    span = task.variation_space.upper - task.variation_space.lower
+    limit = 0.02 * np.sqrt(task.variation_space.dim)
+    train = np.concatenate([r.train for r in reps])
+    test = np.concatenate([r.test for r in reps])
+    assert test.shape == (config.repetitions * config.n_test, task.variation_space.dim)
+    assert np.linalg.norm((test[:, None] - train[None]) / span, axis=-1).min() > limit
+    between = np.linalg.norm((test[:, None] - test[None]) / span, axis=-1)
+    np.fill_diagonal(between, np.inf)
+    assert between.min() > limit
+    # A repetition's plan does not depend on which repetition is asked first.
+    np.testing.assert_array_equal(plan_repetition(config, task_name, 3, Path("x")).test, reps[3].test)
+
+
+def test_study_config_records_bo_and_query_settings(tmp_path):
+    config = config_from_dict({"bo": {"gp_local_searches": 7}, "perf": {"margin_threshold": 0.5}})
+    record = config.to_dict()
+    assert record["bo"]["gp_local_searches"] == 7 and record["bo"]["gp_warm_start"] is True
+    assert record["perf"]["margin_threshold"] == 0.5 and record["perf"]["reward_cap"] == "observed"
+    settings = config.bo_settings(30)
+    assert (settings.n_iterations, settings.gp_local_searches, settings.rollouts) == (30, 7, 1)
+    for bad, message in (
+        ({"bo": {"gp_local_searches": 1}}, "gp_local_searches: expected an integer >= 2"),
+        ({"bo": {"speed": 1}}, "bo: unknown key"),
+        ({"bo": 3}, "bo: expected a table"),
+        ({"perf": {"margin_threshold": "x"}}, "margin_threshold: expected a finite number"),
+        ({"perf": {"mode": "smooth"}}, "perf: unknown key"),
+    ):
+        with pytest.raises(BtmgError, match=message):
+            config_from_dict(bad)
 
 
 def test_mini_study_writes_every_output(mini):
@@ -243,6 +283,31 @@ def test_rerun_reuses_everything_and_refuses_other_settings(mini, tmp_path, caps
     assert (
         "holds a study with other settings (n_iterations: 4 there, 5 now); use another --out" in capsys.readouterr().err
     )
+
+
+def test_campaigns_first_then_the_evaluation(mini, tmp_path, capsys):
+    """--campaigns-only runs the BO of both campaigns and nothing else; the evaluation run
+    may then bring other query settings, and gives the episodes of a study run in one go."""
+    config, whole = mini
+    out = tmp_path / "run"
+    assert _run(config, out, "--campaigns-only") == 0
+    rep = out / "obstacle" / "rep0"
+    assert (rep / "train.journal").is_file() and (rep / "learned.journal").is_file()
+    assert not (rep / "episodes.jsonl").exists() and not (rep / "fit.json").exists()
+    other = tmp_path / "other.toml"
+    other.write_text(MINI + "[perf]\nmargin_threshold = 0.5\n")
+    assert _run(other, out) == 0
+    recorded = json.loads((out / "study.json").read_text())["config"]
+    assert recorded["perf"]["margin_threshold"] == 0.5
+    mine = pd.read_json(rep / "episodes.jsonl", lines=True).set_index(["method", "setting", "test_index"])
+    theirs = pd.read_json(whole / "obstacle" / "rep0" / "episodes.jsonl", lines=True)
+    theirs = theirs.set_index(["method", "setting", "test_index"])
+    for method in ("learned", "direct", "nn", "single"):  # their numbers do not depend on [perf]
+        np.testing.assert_allclose(mine.loc[method, "reward"].to_numpy(), theirs.loc[method, "reward"].to_numpy())
+    # Once an episode is recorded the evaluation settings are the folder's too.
+    capsys.readouterr()
+    assert _run(config, out) == 2
+    assert "margin_threshold" in capsys.readouterr().err
 
 
 def test_study_resumes_after_sigkill(mini, tmp_path):

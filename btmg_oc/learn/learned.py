@@ -4,6 +4,7 @@ upper reference, at the cost of a full BO study of simulated trials per query)."
 from __future__ import annotations
 
 import time
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +41,7 @@ class Learned(AdaptationMethod):
         scheduler: str | None = None,
         progress: bool = False,
         task: str | Task | None = None,
+        bo: dict | None = None,
     ) -> None:
         self.n_iterations = n_iterations
         self.n_startup = n_startup
@@ -51,9 +53,20 @@ class Learned(AdaptationMethod):
         self.scheduler = scheduler
         self.progress = progress
         self.task = task
+        self.bo = bo
 
     def settings(self) -> BOSettings:
-        return BOSettings(self.n_iterations, min(self.n_startup, self.n_iterations), rollouts=self.rollouts)
+        if self.bo is not None and not isinstance(self.bo, dict):
+            raise BtmgError(f"bo: expected a table of BOSettings names (sampler, gp_warm_start, ...), got {self.bo!r}")
+        extra = dict(self.bo or {})
+        for key in ("n_iterations", "n_startup", "rollouts"):
+            if key in extra:
+                raise BtmgError(f"bo: {key!r} is Learned's own setting; expected it as Learned({key}=...)")
+        known = {f.name for f in fields(BOSettings)}
+        unknown = sorted(set(extra) - known)
+        if unknown:
+            raise BtmgError(f"bo: unknown key(s) {', '.join(unknown)}; expected keys from {', '.join(sorted(known))}")
+        return BOSettings(self.n_iterations, min(self.n_startup, self.n_iterations), rollouts=self.rollouts, **extra)
 
     def fit(self, dataset: Dataset) -> Learned:
         """Keep the task and its spaces; Learned learns nothing from a campaign."""

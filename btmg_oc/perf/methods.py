@@ -126,15 +126,23 @@ class MethodSet:
         return self.models[name]
 
 
-def fit_methods(dataset: Dataset, names: list[str] | tuple[str, ...] = CAMPAIGN_METHODS) -> MethodSet:
+def fit_methods(
+    dataset: Dataset, names: list[str] | tuple[str, ...] = CAMPAIGN_METHODS, perf_settings: dict | None = None
+) -> MethodSet:
     """Fit each named method on `dataset`; PerF variants with the same fit settings ("perf"
-    and "perf-smooth", and the PerF inside "perf+K") are fitted once and share the models."""
+    and "perf-smooth", and the PerF inside "perf+K") are fitted once and share the models.
+    `perf_settings`: PerF settings (its own names, e.g. margin_threshold) set on every PerF
+    method, the PerF inside PerF+K included, over the registry's."""
     from btmg_oc.perf.perf import PerF
     from btmg_oc.perf.perfk import PerFK
 
     out = MethodSet(dataset.task, n_train=len(dataset.table))
     for name in names:
         model = make_method(name)
+        if perf_settings and isinstance(model, PerF):
+            model.set_params(**perf_settings)
+        elif perf_settings and isinstance(model, PerFK):
+            model.set_params(perf=model.base_perf().set_params(**perf_settings))
         twin = None
         if isinstance(model, PerF):
             twin = next(

@@ -252,7 +252,7 @@ class PerF(AdaptationMethod):
 
     # -- fitting -----------------------------------------------------------------------
     def fit(self, dataset: Dataset) -> PerF:
-        self._check_query_settings()
+        self.check_query_settings()
         self._fit_spaces(dataset)
         V, Th, r = dataset.K
         f = dataset.feasible
@@ -272,7 +272,7 @@ class PerF(AdaptationMethod):
         self._build()
         return self
 
-    def _check_query_settings(self) -> None:
+    def check_query_settings(self) -> None:
         check_choice(self.mode, MODES, "mode")
         check_choice(self.optimizer, OPTIMIZERS, "optimizer")
         parse_mu(self.mu)
@@ -318,7 +318,7 @@ class PerF(AdaptationMethod):
             raise BtmgError(
                 f"fitted: expected a PerF fitted with the same settings but for {', '.join(QUERY_SETTINGS)}"
             )
-        self._check_query_settings()
+        self.check_query_settings()
         self.__dict__.update({k: v for k, v in vars(fitted).items() if k.endswith("_") and not k.startswith("_")})
         self._build()
         return self

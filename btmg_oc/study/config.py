@@ -12,6 +12,16 @@ A config file holds the keys of `StudyConfig` at its top level, for example::
     settings = ["nominal", "reality"]
     rollouts = 1
 
+    [bo]                        # the GP sampler of every BO (training campaigns and Learned)
+    gp_warm_start = true
+    gp_preliminary_samples = 512
+    gp_local_searches = 5
+    gp_acquisition_tolerance = 1e-4
+
+    [perf]                      # query settings of the study's PerF methods (PerF's own names)
+    margin_threshold = 1.0
+    reward_cap = "observed"
+
 Any key left out takes the paper's value below; an unknown key, a wrong type or a value out
 of range is refused with the key's name and the expected form.
 """
@@ -19,7 +29,8 @@ of range is refused with the key's name and the expected form.
 from __future__ import annotations
 
 import tomllib
-from dataclasses import asdict, dataclass, fields
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 from btmg_oc.errors import BtmgError
@@ -30,6 +41,28 @@ from btmg_oc.tasks.registry import available_tasks
 STUDY_SETTINGS = ("nominal", "reality")
 # The paper's two tasks, the default; any task of `problems/` can be studied.
 PAPER_TASKS = ("obstacle", "push")
+# The BO settings a study config may set in its [bo] table (`BOSettings`' names); the study's
+# own keys set the rest (n_iterations, n_startup, rollouts). Concurrent trials are not among
+# them: the campaigns already run one variation per worker.
+BO_KEYS = ("sampler", "gp_warm_start", "gp_preliminary_samples", "gp_local_searches", "gp_acquisition_tolerance")
+# The PerF query settings a study config may set in its [perf] table (PerF's names). The
+# study's `query_starts` is PerF's n_starts, its methods choose mode and optimiser.
+PERF_KEYS = ("mu", "tau", "kappa", "kappa_select", "kappa_refine", "reward_cap", "margin_threshold")
+# The keys that decide the campaigns (the BO runs on the training and test variations): a run
+# folder keeps them for good. The others decide only the fits, queries and episodes, and are
+# kept once the first episode is recorded.
+CAMPAIGN_KEYS = (
+    "tasks",
+    "repetitions",
+    "seed",
+    "n_train",
+    "n_test",
+    "n_iterations",
+    "n_startup",
+    "learned_iterations",
+    "rollouts",
+    "bo",
+)
 
 
 @dataclass(frozen=True)
@@ -54,6 +87,8 @@ class StudyConfig:
     settings: tuple[str, ...] = STUDY_SETTINGS
     query_starts: int = 5
     rollouts: int = 1
+    bo: Mapping[str, object] = field(default_factory=dict)
+    perf: Mapping[str, object] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("repetitions", "n_train", "n_test", "n_iterations", "n_startup", "query_starts", "rollouts"):
@@ -70,6 +105,16 @@ class StudyConfig:
             raise BtmgError(
                 f"n_train: expected at least 2 training variations to fit PerF and Direct, got {self.n_train}"
             )
+        # Every BO and query setting explicit, so that study.json names all that decided the numbers.
+        object.__setattr__(self, "bo", _full_bo(self.bo))
+        object.__setattr__(self, "perf", _full_perf(self.perf))
+
+    def bo_settings(self, n_iterations: int | None = None):
+        """The `BOSettings` of the study's campaigns (`n_iterations`: None, the training ones')."""
+        from btmg_oc.learn.bo import BOSettings
+
+        n = self.n_iterations if n_iterations is None else n_iterations
+        return BOSettings(n, min(self.n_startup, n), rollouts=self.rollouts, **self.bo)
 
     @property
     def bo_iterations_learned(self) -> int:
@@ -90,6 +135,37 @@ class StudyConfig:
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+
+    def campaign_dict(self) -> dict:
+        """The settings that decide the campaigns (`CAMPAIGN_KEYS`)."""
+        return {k: v for k, v in self.to_dict().items() if k in CAMPAIGN_KEYS}
+
+
+def _table(name: str, values: object, keys: tuple[str, ...]) -> dict:
+    if not isinstance(values, Mapping):
+        raise BtmgError(f"{name}: expected a table of settings ({', '.join(keys)}), got {values!r}")
+    unknown = sorted(set(values) - set(keys))
+    if unknown:
+        raise BtmgError(f"{name}: unknown key(s) {', '.join(unknown)}; expected keys from {', '.join(keys)}")
+    return dict(values)
+
+
+def _full_bo(values: object) -> dict:
+    """The [bo] table with every key of `BO_KEYS`, checked by `BOSettings` (its messages name the key)."""
+    from btmg_oc.learn.bo import BOSettings
+
+    settings = BOSettings(**_table("bo", values, BO_KEYS))
+    return {k: getattr(settings, k) for k in BO_KEYS}
+
+
+def _full_perf(values: object) -> dict:
+    """The [perf] table with every key of `PERF_KEYS`, checked by `PerF`'s own query check."""
+    from btmg_oc.perf.perf import PerF
+
+    given = _table("perf", values, PERF_KEYS)
+    model = PerF(**given)
+    model.check_query_settings()
+    return {k: getattr(model, k) for k in PERF_KEYS}
 
 
 def _positive_int(name: str, value: object) -> None:

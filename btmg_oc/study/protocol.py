@@ -5,8 +5,9 @@ Per task and repetition k (seed s_k = seed + k), in `OUT/<task>/rep<k>/`:
 1. training variations: `n_train` by LHS with seed s_k (the same as `btmg-oc learn TASK
    --variations n_train --seed s_k`), learned by BO into `train.journal`, exported as
    `train.parquet` (the datasets K, E, T);
-2. test variations: `n_test` by LHS, each farther than 2 % of the box diagonal (unit scale)
-   from every training variation;
+2. test variations: `n_test` by LHS from a seed stream of their own, each farther than 2 % of
+   the box diagonal (unit scale) from every training variation of every repetition and from
+   the test variations of the earlier repetitions (`study_variations`);
 3. *Learned*: BO on each test variation into `learned.journal`, its θ* the answer;
 4. PerF (both modes), Direct, Nearest Neighbor and Single Policy fitted on the training
    datasets (`fit.json`: training times), queried on each test variation;
@@ -41,7 +42,7 @@ from tqdm import tqdm
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_write_text
-from btmg_oc.learn.bo import BOSettings, study_name_for
+from btmg_oc.learn.bo import study_name_for
 from btmg_oc.learn.campaign import run_campaign, study_wall_times
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.learn.learned import Learned
@@ -49,7 +50,7 @@ from btmg_oc.learn.method import QueryResult
 from btmg_oc.learn.storage import cut_partial_line
 from btmg_oc.perf.methods import MethodSet, fit_methods, method_spec
 from btmg_oc.seeds import derived_seed
-from btmg_oc.study.config import STUDY_SETTINGS, StudyConfig
+from btmg_oc.study.config import CAMPAIGN_KEYS, STUDY_SETTINGS, StudyConfig
 from btmg_oc.study.records import episode_row, read_episodes
 from btmg_oc.study.report import write_report
 from btmg_oc.tasks import Task, get_task
@@ -58,27 +59,61 @@ from btmg_oc.tasks import Task, get_task
 _SALT_LEARNED = 13
 _SALT_EPISODE = 17
 _SALT_QUERY = 19
+_SALT_TEST = 23  # the test variations' LHS rounds
 CONFIG_FILE = "study.json"
 PERFK_STORAGE = "perfk.journal"  # PerF+K's trials on the test variations
-# Config keys added after run folders were written, with the value those folders used.
-_ADDED_KEYS = {"rollouts": 1}
+# Config keys added after run folders were written, with the value those folders used (the
+# BO of studies run before the [bo] table had Optuna's own GP sampler settings; their PerF
+# query settings were not recorded).
+_ADDED_KEYS = {
+    "rollouts": 1,
+    "bo": {
+        "sampler": "gp",
+        "gp_warm_start": False,
+        "gp_preliminary_samples": 2048,
+        "gp_local_searches": 10,
+        "gp_acquisition_tolerance": 1e-4,
+    },
+    "perf": None,
+}
 
 
-def draw_test_variations(task, n: int, seed: int, train: np.ndarray) -> np.ndarray:
+def draw_test_variations(task, n: int, seed: int, exclude: np.ndarray, salt: int = _SALT_TEST) -> np.ndarray:
     """n LHS variations (n, d_v), none closer than 2 % of the unit box's diagonal to a row of
-    `train`; drawn in rounds of n with seeds seed + 1000, seed + 1001, ..."""
+    `exclude` (m, d_v) nor to each other; drawn in rounds of n, round j with the seed
+    `derived_seed(seed, j, salt)` (a stream of its own, never a training variation's seed)."""
     span = task.variation_space.upper - task.variation_space.lower
     limit = 0.02 * np.sqrt(task.variation_space.dim)
+    kept = [np.asarray(row, dtype=float) for row in np.atleast_2d(exclude)] if np.size(exclude) else []
     out: list[np.ndarray] = []
     k = 0
     while len(out) < n:
-        for v in task.sample_variations(n, "lhs", seed=seed + 1000 + k):
-            if len(out) < n and np.min(np.linalg.norm((np.atleast_2d(train) - v) / span, axis=1)) > limit:
+        for v in task.sample_variations(n, "lhs", seed=derived_seed(seed, k, salt)):
+            if len(out) < n and (not kept or np.min(np.linalg.norm((np.array(kept) - v) / span, axis=1)) > limit):
                 out.append(v)
+                kept.append(v)
         k += 1
         if k > 100:
             raise BtmgError(f"test variations: could not draw {n} away from the training ones")
     return np.array(out)
+
+
+def study_variations(config: StudyConfig, task: Task) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(train, test) of every repetition k of the study: train the LHS of `n_train` with the
+    seed s_k (as `btmg-oc learn TASK --variations n_train --seed s_k`); test `n_test` drawn
+    from s_k's own test stream, away from every repetition's training variations and from the
+    test variations of repetitions 0..k-1, so no test variation is used twice in a study nor
+    seen in training."""
+    trains = [
+        task.sample_variations(config.n_train, "lhs", seed=config.repetition_seed(k)) for k in range(config.repetitions)
+    ]
+    seen = np.concatenate(trains)
+    out = []
+    for k, train in enumerate(trains):
+        test = draw_test_variations(task, config.n_test, config.repetition_seed(k), seen)
+        seen = np.concatenate([seen, test])
+        out.append((train, test))
+    return out
 
 
 @dataclass(frozen=True)
@@ -114,14 +149,15 @@ class Repetition:
 
 def plan_repetition(config: StudyConfig, task_name: str | Task, k: int, out: Path) -> Repetition:
     task = get_task(task_name)
-    s = config.repetition_seed(k)
-    train = task.sample_variations(config.n_train, "lhs", seed=s)
+    if not 0 <= k < config.repetitions:
+        raise BtmgError(f"repetition: expected 0 to {config.repetitions - 1}, got {k!r}")
+    train, test = study_variations(config, task)[k]
     return Repetition(
         task.name,
         k,
-        s,
+        config.repetition_seed(k),
         train,
-        draw_test_variations(task, config.n_test, s, train),
+        test,
         Path(out) / task.name / f"rep{k}",
         task_object=task_name if isinstance(task_name, Task) else None,
     )
@@ -144,6 +180,7 @@ def run_study(
     progress: bool = True,
     tasks: Sequence[str | Task] | None = None,
     add_methods: tuple[str, ...] | None = None,
+    campaigns_only: bool = False,
 ) -> StudyRun:
     """Run (or continue) the study of `config` in `out`, then write the tables and plots.
 
@@ -177,7 +214,17 @@ def run_study(
     for k in range(config.repetitions):
         for task_name in chosen:
             rep = plan_repetition(config, task_name, k, out)
-            run_repetition(config, rep, workers=workers, scheduler=scheduler, progress=progress, methods=methods)
+            run_repetition(
+                config,
+                rep,
+                workers=workers,
+                scheduler=scheduler,
+                progress=progress,
+                methods=methods,
+                campaigns_only=campaigns_only,
+            )
+    if campaigns_only:
+        return StudyRun(out, pd.DataFrame(), time.perf_counter() - t0)
     episodes = write_report(out)
     return StudyRun(out, episodes, time.perf_counter() - t0)
 
@@ -201,7 +248,9 @@ def _settings_diff(mine: dict, theirs: dict, skip: tuple[str, ...]) -> list[str]
 
 def _check_or_write_config(config: StudyConfig, out: Path, task_names: Sequence[str] | None = None) -> None:
     """A run folder belongs to one protocol: resuming with other settings would mix them. Its
-    methods may be fewer than the record's by methods added later (`additions`)."""
+    methods may be fewer than the record's by methods added later (`additions`). The
+    evaluation settings (all but `CAMPAIGN_KEYS`) may change while no episode is recorded
+    (after a `campaigns_only` run)."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / CONFIG_FILE
     mine = {k: v for k, v in config.to_dict().items() if k != "tasks"}
@@ -210,6 +259,8 @@ def _check_or_write_config(config: StudyConfig, out: Path, task_names: Sequence[
     if path.is_file():
         record = _read_record(out)
         theirs = record["config"]
+        if not any(out.glob("*/rep*/episodes.jsonl")):
+            theirs = {**theirs, **{k: v for k, v in mine.items() if k not in CAMPAIGN_KEYS}}
         added = {m for a in record.get("additions", []) for m in a["methods"]}
         methods_ok = (
             set(mine["methods"]) <= set(theirs["methods"]) and set(theirs["methods"]) - set(mine["methods"]) <= added
@@ -272,9 +323,11 @@ def run_repetition(
     scheduler: str | None,
     progress: bool,
     methods: tuple[str, ...] | None = None,
+    campaigns_only: bool = False,
 ) -> None:
     """Run (or continue) one repetition: the training campaign, Learned's BO, the fits, then
-    every episode not yet in `episodes.jsonl`; of `methods` only (default: the config's)."""
+    every episode not yet in `episodes.jsonl`; of `methods` only (default: the config's).
+    `campaigns_only`: stop after the campaigns (the training one and Learned's BO)."""
     rep.folder.mkdir(parents=True, exist_ok=True)
     if rep.episodes_file.is_file():
         # A line cut by an interruption would glue onto the next one appended, losing both.
@@ -307,9 +360,11 @@ def run_repetition(
     running = [m for m in (methods or config.methods) if any(m == n for _, n in todo)]
     if "learned" in running:
         answers["learned"] = _learned_answers(config, rep, train, run)
+    if campaigns_only:
+        return
     others = [m for m in running if m != "learned"]
     if others:
-        fitted = _fit(train, others, rep.folder / "fit.json")
+        fitted = _fit(train, others, rep.folder / "fit.json", config.perf)
         for name in others:
             answers[name] = _query(config, rep, fitted.get(name), name, [i for i, m in todo if m == name], run.progress)
     _simulate(config, rep, todo, done, answers, progress)
@@ -333,7 +388,7 @@ def _train(config: StudyConfig, rep: Repetition, run: _Runner) -> Dataset:
         counts = train.table.groupby("variation_index").size()
         if len(counts) == len(rep.train) and bool((counts >= config.n_iterations).all()):
             return train
-    settings = BOSettings(config.n_iterations, min(config.n_startup, config.n_iterations), rollouts=config.rollouts)
+    settings = config.bo_settings()
     run_campaign(
         rep.source,
         rep.train,
@@ -364,6 +419,7 @@ def _learned_answers(config: StudyConfig, rep: Repetition, train: Dataset, run: 
         scheduler=run.scheduler,
         progress=run.progress,
         task=rep.task_object,
+        bo=config.bo,
     ).fit(train)
     answers = learned.query_batch(rep.test)
     # Each answer's wall time is its study's (read from the journal once, by query_batch).
@@ -373,10 +429,10 @@ def _learned_answers(config: StudyConfig, rep: Repetition, train: Dataset, run: 
     return dict(enumerate(answers))
 
 
-def _fit(train: Dataset, names: list[str], fit_file: Path) -> MethodSet:
+def _fit(train: Dataset, names: list[str], fit_file: Path, perf_settings: dict) -> MethodSet:
     """Stage 3: the methods fitted on the training campaign (`fit.json`: the first fit's times;
     a resumed run refits the same models; methods added later add their times)."""
-    fitted = fit_methods(train, names)
+    fitted = fit_methods(train, names, perf_settings=perf_settings)
     if not fit_file.is_file():
         _write_json(fit_file, {"fit_time_s": fitted.fit_times, "n_points": len(train.table)}, sort_keys=False)
     else:
