@@ -20,7 +20,7 @@ import pytest
 from btmg_oc.cli import main
 from btmg_oc.errors import BtmgError
 from btmg_oc.study.config import StudyConfig, config_from_dict, load_config
-from btmg_oc.study.protocol import draw_test_variations, plan_repetition
+from btmg_oc.study.protocol import plan_repetition
 from btmg_oc.study.report import METHOD_LABELS, SETTING_LABELS, metric_label
 from btmg_oc.tasks import get_task
 
