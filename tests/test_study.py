@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -308,6 +309,52 @@ def test_campaigns_first_then_the_evaluation(mini, tmp_path, capsys):
     capsys.readouterr()
     assert _run(config, out) == 2
     assert "margin_threshold" in capsys.readouterr().err
+
+
+def test_query_settings_chosen_on_the_training_campaign(mini, tmp_path):
+    """[select]: each repetition's PerF settings are chosen by held-out training variations
+    (selection.json, study.json), and the paper's PerF keeps its own recipe."""
+    config, whole = mini
+    out = tmp_path / "run"
+    shutil.copytree(whole / "obstacle", out / "obstacle", ignore=shutil.ignore_patterns("episodes.jsonl", "fit.json"))
+    shutil.copy(whole / "study.json", out / "study.json")
+    chosen = tmp_path / "select.toml"
+    chosen.write_text(
+        MINI + 'methods = ["perf", "perf-smooth", "perf-paper"]\n[select]\nmargin_threshold = [1.0, -50.0]\n'
+    )
+    assert _run(chosen, out) == 0
+    record = json.loads((out / "obstacle" / "rep0" / "selection.json").read_text())
+    assert [c["margin_threshold"] for c in record["candidates"]] == [1.0, -50.0]
+    assert record["folds"] == 2 and record["n_held_out"] == 2
+    assert set(record["successes"]) == {"paper", "smooth"}
+    for mode, wins in record["successes"].items():
+        assert all(0 <= w <= 2 for w in wins)
+        best = record["candidates"][int(np.argmax(wins))]
+        assert record["chosen"][mode] == best
+    study = json.loads((out / "study.json").read_text())
+    assert study["selection"]["obstacle"]["rep0"] == record["chosen"]
+    assert study["config"]["select"] == {"folds": 2, "margin_threshold": [1.0, -50.0]}
+    episodes = pd.read_json(out / "obstacle" / "rep0" / "episodes.jsonl", lines=True)
+    assert set(episodes["method"]) == {"perf", "perf-smooth", "perf-paper"}
+    # A rerun reads the choice instead of making it again.
+    stamp = (out / "obstacle" / "rep0" / "selection.json").stat().st_mtime_ns
+    assert _run(chosen, out) == 0
+    assert (out / "obstacle" / "rep0" / "selection.json").stat().st_mtime_ns == stamp
+
+
+def test_the_papers_perf_is_one_start_on_the_svms_boundary():
+    from btmg_oc.perf.methods import make_method
+
+    model = make_method("perf-paper")
+    assert (model.mode, model.n_starts, model.n_nearest, model.margin_threshold, model.reward_cap) == (
+        "paper",
+        0,
+        1,
+        0.0,
+        None,
+    )
+    with pytest.raises(BtmgError, match="at least one start"):
+        model.set_params(n_nearest=0).check_query_settings()
 
 
 def test_study_resumes_after_sigkill(mini, tmp_path):

@@ -44,6 +44,17 @@ def _perf(mode: str) -> Callable[[], AdaptationMethod]:
     return make
 
 
+# PerF as the paper writes it: L-BFGS from one initial estimate (here the θ* of the nearest
+# training variation), the binary f̂ of the SVM's own boundary, the small penalty mu, no cap.
+PERF_PAPER = {"n_starts": 0, "n_nearest": 1, "margin_threshold": 0.0, "reward_cap": None, "mu": "2*std"}
+
+
+def _perf_paper() -> AdaptationMethod:
+    from btmg_oc.perf.perf import PerF
+
+    return PerF(mode="paper", optimizer="lbfgs", **PERF_PAPER)
+
+
 def _perfk(k: int) -> Callable[[], AdaptationMethod]:
     def make() -> AdaptationMethod:
         from btmg_oc.perf.perfk import PerFK
@@ -62,7 +73,9 @@ class MethodSpec:
     """One adaptation method of the registry: its `name` (CLI and records), a `factory` of a
     fresh unfitted instance, its `label` (tables) and `short_label` (plot axes), and whether it
     is `fitted_on_campaign` (False: Learned, which runs BO per query instead), and the
-    `robot_trials` each query spends on the new variation (0: a model-only answer)."""
+    `robot_trials` each query spends on the new variation (0: a model-only answer), and whether
+    a study's query settings (its `query_starts` and [perf] table) apply (`study_settings`;
+    False: a method whose settings are its definition)."""
 
     name: str
     factory: Callable[[], AdaptationMethod]
@@ -70,6 +83,7 @@ class MethodSpec:
     short_label: str
     fitted_on_campaign: bool = True
     robot_trials: int = 0
+    study_settings: bool = True
 
 
 # The registry, in the order of every table and plot.
@@ -77,6 +91,7 @@ METHODS: tuple[MethodSpec, ...] = (
     # BO on the queried variation itself (a full study of simulated trials per query).
     MethodSpec("learned", _learned, "Learned", "Learned", fitted_on_campaign=False),
     MethodSpec("perf", _perf("paper"), "PerF", "PerF"),
+    MethodSpec("perf-paper", _perf_paper, "PerF (paper's recipe)", "PerF-P", study_settings=False),
     # The smooth surrogate (sigmoid of the SVM margin), by L-BFGS, without the LCB term: on a
     # 2400-point campaign IPOPT with exact Hessians took up to 166 s per query (kappa=0) and
     # the O(n^2) GP standard deviation about a minute per start (measured); both stay options.
@@ -127,22 +142,23 @@ class MethodSet:
 
 
 def fit_methods(
-    dataset: Dataset, names: list[str] | tuple[str, ...] = CAMPAIGN_METHODS, perf_settings: dict | None = None
+    dataset: Dataset, names: list[str] | tuple[str, ...] = CAMPAIGN_METHODS, params: dict | None = None
 ) -> MethodSet:
     """Fit each named method on `dataset`; PerF variants with the same fit settings ("perf"
     and "perf-smooth", and the PerF inside "perf+K") are fitted once and share the models.
-    `perf_settings`: PerF settings (its own names, e.g. margin_threshold) set on every PerF
-    method, the PerF inside PerF+K included, over the registry's."""
+    `params`: method name -> PerF settings (PerF's names, e.g. margin_threshold) set on that
+    method over the registry's; for a PerF+K, on the PerF inside it."""
     from btmg_oc.perf.perf import PerF
     from btmg_oc.perf.perfk import PerFK
 
     out = MethodSet(dataset.task, n_train=len(dataset.table))
     for name in names:
         model = make_method(name)
-        if perf_settings and isinstance(model, PerF):
-            model.set_params(**perf_settings)
-        elif perf_settings and isinstance(model, PerFK):
-            model.set_params(perf=model.base_perf().set_params(**perf_settings))
+        given = (params or {}).get(name)
+        if given and isinstance(model, PerF):
+            model.set_params(**given)
+        elif given and isinstance(model, PerFK):
+            model.set_params(perf=model.base_perf().set_params(**given))
         twin = None
         if isinstance(model, PerF):
             twin = next(

@@ -61,6 +61,7 @@ QUERY_SETTINGS = (
     "constraint",
     "optimizer",
     "n_starts",
+    "n_nearest",
     "ipopt_options",
 )
 # L-BFGS-B per start: its iteration limit and tolerances (on the objective in units of the
@@ -209,8 +210,9 @@ class PerF(AdaptationMethod):
         on its boundary, where the SVM errs.
     constraint: with IPOPT in smooth mode, also require margin >= margin_threshold (paper mode
         always does: see `_solve_ipopt`).
-    optimizer: "lbfgs" or "ipopt"; n_starts: starts per query (plus the θ* of the nearest
-        training variations); reward_model / feasibility_model: the estimators (default
+    optimizer: "lbfgs" or "ipopt"; n_starts: Latin-hypercube starts per query (0: none), in
+        addition to the θ* of the `n_nearest` training variations nearest to v (in the unit
+        variation box); reward_model / feasibility_model: the estimators (default
         `RewardGP()` and `FeasibilitySVM()`); random_state: seeds fits and start points;
     ipopt_options: IPOPT options (name -> value, IPOPT's own names) over
         `btmg_oc.perf.ipopt_query.IPOPT_DEFAULTS` for the IPOPT query.
@@ -233,6 +235,7 @@ class PerF(AdaptationMethod):
         margin_threshold: float = 1.0,
         ipopt_options: dict | None = None,
         kappa_refine: int | None = None,
+        n_nearest: int = 3,
     ) -> None:
         self.mu = mu
         self.mode = mode
@@ -249,6 +252,7 @@ class PerF(AdaptationMethod):
         self.margin_threshold = margin_threshold
         self.ipopt_options = ipopt_options
         self.kappa_refine = kappa_refine
+        self.n_nearest = n_nearest
 
     # -- fitting -----------------------------------------------------------------------
     def fit(self, dataset: Dataset) -> PerF:
@@ -285,6 +289,12 @@ class PerF(AdaptationMethod):
             )
         if self.ipopt_options is not None:
             check_ipopt_options(self.ipopt_options)
+        for name, least in (("n_starts", 0), ("n_nearest", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+                raise BtmgError(f"{name}: expected an integer >= {least}, got {value!r}")
+        if self.n_starts + self.n_nearest < 1:
+            raise BtmgError("n_starts, n_nearest: expected at least one start between them, got 0 and 0")
         for name in ("kappa", "kappa_select"):
             value = getattr(self, name)
             if not (finite_number(value) and value >= 0):
@@ -365,6 +375,7 @@ class PerF(AdaptationMethod):
     def __setstate__(self, state):
         state.setdefault("ipopt_options", None)  # saved before they existed
         state.setdefault("kappa_refine", None)
+        state.setdefault("n_nearest", 3)
         self.__dict__.update(state)
         if hasattr(self, "reward_model_"):
             if not hasattr(self, "reward_max_"):
@@ -463,7 +474,7 @@ class PerF(AdaptationMethod):
     def _starts(self, v_u: np.ndarray, n_starts: int, seed: int) -> np.ndarray:
         d = len(self.theta_names_)
         starts = qmc.LatinHypercube(d=d, seed=np.random.default_rng(seed)).random(n_starts)
-        nearest = np.argsort(np.linalg.norm(self.train_variations_ - v_u, axis=1))[:3]
+        nearest = np.argsort(np.linalg.norm(self.train_variations_ - v_u, axis=1))[: self.n_nearest]
         return np.vstack([self.train_theta_star_[nearest], starts])
 
     def query(
@@ -484,7 +495,7 @@ class PerF(AdaptationMethod):
             if optimizer != "ipopt":
                 raise BtmgError("ipopt_options: only for the IPOPT query (optimizer='ipopt')")
             check_ipopt_options(ipopt_options)
-        n_starts = int(n_starts or self.n_starts)
+        n_starts = int(self.n_starts if n_starts is None else n_starts)
         v_u = self._variation_unit(v)
         starts = self._starts(v_u, n_starts, self.random_state if seed is None else seed)
         # One BLAS thread: the evaluations are small matrix products, which threads do not speed

@@ -47,7 +47,11 @@ PAPER_TASKS = ("obstacle", "push")
 BO_KEYS = ("sampler", "gp_warm_start", "gp_preliminary_samples", "gp_local_searches", "gp_acquisition_tolerance")
 # The PerF query settings a study config may set in its [perf] table (PerF's names). The
 # study's `query_starts` is PerF's n_starts, its methods choose mode and optimiser.
-PERF_KEYS = ("mu", "tau", "kappa", "kappa_select", "kappa_refine", "reward_cap", "margin_threshold")
+PERF_KEYS = ("mu", "tau", "kappa", "kappa_select", "kappa_refine", "reward_cap", "margin_threshold", "n_nearest")
+# The [select] table: `folds` and, for some of `PERF_KEYS`, a list of candidate values; the
+# study then chooses each repetition's query settings among them on its training campaign
+# alone (`btmg_oc.study.selection`). Empty: the [perf] values as they are.
+SELECT_FOLDS = 5
 # The keys that decide the campaigns (the BO runs on the training and test variations): a run
 # folder keeps them for good. The others decide only the fits, queries and episodes, and are
 # kept once the first episode is recorded.
@@ -89,6 +93,7 @@ class StudyConfig:
     rollouts: int = 1
     bo: Mapping[str, object] = field(default_factory=dict)
     perf: Mapping[str, object] = field(default_factory=dict)
+    select: Mapping[str, object] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("repetitions", "n_train", "n_test", "n_iterations", "n_startup", "query_starts", "rollouts"):
@@ -108,6 +113,12 @@ class StudyConfig:
         # Every BO and query setting explicit, so that study.json names all that decided the numbers.
         object.__setattr__(self, "bo", _full_bo(self.bo))
         object.__setattr__(self, "perf", _full_perf(self.perf))
+        object.__setattr__(self, "select", _full_select(self.select, self.perf, self.n_train))
+
+    @property
+    def select_grid(self) -> dict[str, list]:
+        """The [select] table's candidate values (PerF setting -> list), without `folds`."""
+        return {k: list(v) for k, v in self.select.items() if k != "folds"}
 
     def bo_settings(self, n_iterations: int | None = None):
         """The `BOSettings` of the study's campaigns (`n_iterations`: None, the training ones')."""
@@ -166,6 +177,24 @@ def _full_perf(values: object) -> dict:
     model = PerF(**given)
     model.check_query_settings()
     return {k: getattr(model, k) for k in PERF_KEYS}
+
+
+def _full_select(values: object, perf: dict, n_train: int) -> dict:
+    """The [select] table checked: `folds` (default `SELECT_FOLDS`, at most n_train) and
+    non-empty lists of values each of which `PerF` accepts for its key."""
+    table = _table("select", values, ("folds", *PERF_KEYS))
+    grid = {k: v for k, v in table.items() if k != "folds"}
+    if not grid:
+        return {}
+    folds = table.get("folds", min(SELECT_FOLDS, n_train))
+    if isinstance(folds, bool) or not isinstance(folds, int) or not 2 <= folds <= n_train:
+        raise BtmgError(f"select.folds: expected an integer in [2, n_train = {n_train}], got {folds!r}")
+    for key, options in grid.items():
+        if not (isinstance(options, list) and options):
+            raise BtmgError(f"select.{key}: expected a non-empty list of candidate values, got {options!r}")
+        for option in options:
+            _full_perf({**perf, key: option})
+    return {"folds": folds, **grid}
 
 
 def _positive_int(name: str, value: object) -> None:

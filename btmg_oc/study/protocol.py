@@ -48,11 +48,12 @@ from btmg_oc.learn.dataset import Dataset
 from btmg_oc.learn.learned import Learned
 from btmg_oc.learn.method import QueryResult
 from btmg_oc.learn.storage import cut_partial_line
-from btmg_oc.perf.methods import MethodSet, fit_methods, method_spec
+from btmg_oc.perf.methods import MethodSet, fit_methods, make_method, method_spec
 from btmg_oc.seeds import derived_seed
 from btmg_oc.study.config import CAMPAIGN_KEYS, STUDY_SETTINGS, StudyConfig
 from btmg_oc.study.records import episode_row, read_episodes
 from btmg_oc.study.report import write_report
+from btmg_oc.study.selection import candidate_grid, select_query_settings
 from btmg_oc.tasks import Task, get_task
 
 # Salts of the derived seeds (numpy SeedSequence([s_k, index, salt])).
@@ -61,6 +62,7 @@ _SALT_EPISODE = 17
 _SALT_QUERY = 19
 _SALT_TEST = 23  # the test variations' LHS rounds
 CONFIG_FILE = "study.json"
+SELECTION_FILE = "selection.json"  # the repetition's PerF query settings, chosen on its training campaign
 PERFK_STORAGE = "perfk.journal"  # PerF+K's trials on the test variations
 # Config keys added after run folders were written, with the value those folders used (the
 # BO of studies run before the [bo] table had Optuna's own GP sampler settings; their PerF
@@ -364,7 +366,8 @@ def run_repetition(
         return
     others = [m for m in running if m != "learned"]
     if others:
-        fitted = _fit(train, others, rep.folder / "fit.json", config.perf)
+        params = _perf_params(config, rep, train, others, progress)
+        fitted = _fit(train, others, rep.folder / "fit.json", params)
         for name in others:
             answers[name] = _query(config, rep, fitted.get(name), name, [i for i, m in todo if m == name], run.progress)
     _simulate(config, rep, todo, done, answers, progress)
@@ -429,10 +432,57 @@ def _learned_answers(config: StudyConfig, rep: Repetition, train: Dataset, run: 
     return dict(enumerate(answers))
 
 
-def _fit(train: Dataset, names: list[str], fit_file: Path, perf_settings: dict) -> MethodSet:
+def _perf_params(config: StudyConfig, rep: Repetition, train: Dataset, names: list[str], progress: bool) -> dict:
+    """Method name -> the PerF settings of the study's PerF methods in this repetition: the
+    [perf] table, with the [select] table's choice for the method's mode made on the training
+    campaign alone (`selection.json`, recorded in study.json; made once, then read)."""
+    from btmg_oc.perf.perf import PerF
+    from btmg_oc.perf.perfk import PerFK
+
+    modes = {}
+    for name in names:
+        if not method_spec(name).study_settings:
+            continue
+        model = make_method(name)
+        if isinstance(model, PerFK):
+            model = model.base_perf()
+        if isinstance(model, PerF):
+            modes[name] = model.mode
+    if not modes or not config.select_grid:
+        return {name: dict(config.perf) for name in modes}
+    path = rep.folder / SELECTION_FILE
+    candidates = candidate_grid(config.perf, config.select_grid)
+    wanted = sorted(set(modes.values()))
+    record = json.loads(path.read_text()) if path.is_file() else None
+    if record is None or record["candidates"] != candidates or sorted(record["chosen"]) != wanted:
+        selection = select_query_settings(
+            train,
+            get_task(rep.source),
+            candidates,
+            wanted,
+            folds=int(config.select["folds"]),
+            seed=rep.seed,
+            n_starts=config.query_starts,
+            progress=progress,
+        )
+        record = selection.to_dict()
+        _write_json(path, record, sort_keys=False)
+        _record_selection(rep, record["chosen"])
+    return {name: dict(record["chosen"][mode]) for name, mode in modes.items()}
+
+
+def _record_selection(rep: Repetition, chosen: dict) -> None:
+    """study.json's `selection`: task -> repetition -> mode -> the chosen PerF settings."""
+    path = rep.folder.parent.parent / CONFIG_FILE
+    record = json.loads(path.read_text())
+    record.setdefault("selection", {}).setdefault(rep.task, {})[f"rep{rep.index}"] = chosen
+    atomic_write_text(path, json.dumps(record, indent=2) + "\n")
+
+
+def _fit(train: Dataset, names: list[str], fit_file: Path, params: dict) -> MethodSet:
     """Stage 3: the methods fitted on the training campaign (`fit.json`: the first fit's times;
     a resumed run refits the same models; methods added later add their times)."""
-    fitted = fit_methods(train, names, perf_settings=perf_settings)
+    fitted = fit_methods(train, names, params=params)
     if not fit_file.is_file():
         _write_json(fit_file, {"fit_time_s": fitted.fit_times, "n_points": len(train.table)}, sort_keys=False)
     else:
@@ -462,11 +512,11 @@ def _query(
         dynamic_ncols=True,
     )
     for i in indices:
-        kwargs = (
-            {"n_starts": config.query_starts, "seed": derived_seed(rep.seed, i, _SALT_QUERY)}
-            if name.startswith("perf")
-            else {}
-        )
+        kwargs = {}
+        if name.startswith("perf"):
+            kwargs = {"seed": derived_seed(rep.seed, i, _SALT_QUERY)}
+            if method_spec(name).study_settings:
+                kwargs["n_starts"] = config.query_starts
         out[i] = model.query(rep.test[i], **kwargs)
         bar.update(1)
     bar.close()
