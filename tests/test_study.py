@@ -357,6 +357,33 @@ def test_the_papers_perf_is_one_start_on_the_svms_boundary():
         model.set_params(n_nearest=0).check_query_settings()
 
 
+def test_records_regenerate_from_the_study_config(mini, tmp_path, capsys):
+    """The trials and episodes a study folder records are made again from its study.json and
+    the code alone, to 1e-9; another BO setting in study.json makes other trials."""
+    from btmg_oc.study.replay import main as replay_main
+    from btmg_oc.study.replay import replay_episode, replay_trials
+
+    _, out = mini
+    for learned in (False, True):
+        replay = replay_trials(out, "obstacle", 0, 1, 4, learned=learned)
+        assert replay.recorded.shape == (4, 7) and replay.equal, replay
+    for method in METHODS:
+        replay = replay_episode(out, "obstacle", 0, method, "reality", 1)
+        assert replay.equal, replay
+    assert replay_main([str(out), "--task", "obstacle", "--rep", "0", "--episode", "perf:nominal:0"]) == 0
+    assert "(equal)" in capsys.readouterr().out
+    other = tmp_path / "other"
+    shutil.copytree(out, other)
+    record = json.loads((other / "study.json").read_text())
+    record["config"]["bo"]["gp_warm_start"] = False
+    record["config"]["bo"]["gp_preliminary_samples"] = 64
+    (other / "study.json").write_text(json.dumps(record))
+    assert not replay_trials(other, "obstacle", 0, 1, 4).equal
+    assert replay_main([str(other), "--task", "obstacle", "--rep", "0", "--variation", "1", "--trials", "4"]) == 1
+    assert replay_main([str(other), "--task", "push", "--rep", "0", "--variation", "1"]) == 2
+    assert "expected one of the study's tasks obstacle" in capsys.readouterr().err
+
+
 def test_study_resumes_after_sigkill(mini, tmp_path):
     """Kill the study process while it simulates the test episodes; rerun; the results equal
     the uninterrupted run's and nothing is duplicated."""

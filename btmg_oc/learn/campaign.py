@@ -34,6 +34,8 @@ from btmg_oc.tasks.base import Task
 from btmg_oc.tasks.registry import TaskRef, get_task, task_ref
 from btmg_oc.validation import check_choice
 
+_SALT_VARIATION = 3  # each variation's BO seed
+
 EXECUTORS = ("local", "dask", "serial")
 
 
@@ -45,6 +47,11 @@ class CampaignResult:
     storage: str
     variations: tuple[VariationResult, ...]
     wall_time: float  # s
+
+
+def variation_seed(seed: int, index: int) -> int:
+    """The BO seed of variation `index` of a campaign with seed `seed`."""
+    return derived_seed(seed, index, _SALT_VARIATION)
 
 
 def _learn_job(
@@ -62,7 +69,7 @@ def _learn_job(
         task,
         variation,
         settings,
-        seed=derived_seed(seed, index, 3),
+        seed=variation_seed(seed, index),
         storage=storage,
         study_name=study_name_for(task.name, index),
         index=index,

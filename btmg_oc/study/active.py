@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.bo import BOSettings, learn_variation, study_name_for
-from btmg_oc.learn.campaign import run_campaign
+from btmg_oc.learn.campaign import run_campaign, variation_seed
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.learn.storage import open_storage
 from btmg_oc.perf.methods import make_method
@@ -73,7 +73,7 @@ def run_active_campaign(
             best, _ = least_sure(perf, candidates, seed=seed)
             v = candidates[best]
         learn_variation(
-            task_obj, v, settings, seed=derived_seed(seed, index, 3), storage=store, study_name=name, index=index
+            task_obj, v, settings, seed=variation_seed(seed, index), storage=store, study_name=name, index=index
         )
         bar.update(1)
     bar.close()

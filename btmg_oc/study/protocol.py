@@ -512,15 +512,43 @@ def _query(
         dynamic_ncols=True,
     )
     for i in indices:
-        kwargs = {}
-        if name.startswith("perf"):
-            kwargs = {"seed": derived_seed(rep.seed, i, _SALT_QUERY)}
-            if method_spec(name).study_settings:
-                kwargs["n_starts"] = config.query_starts
-        out[i] = model.query(rep.test[i], **kwargs)
+        out[i] = model.query(rep.test[i], **_query_kwargs(config, rep, name, i))
         bar.update(1)
     bar.close()
     return out
+
+
+def _query_kwargs(config: StudyConfig, rep: Repetition, name: str, i: int) -> dict:
+    """The query arguments of method `name` on test variation i: PerF's seed and starts."""
+    if not name.startswith("perf"):
+        return {}
+    kwargs: dict = {"seed": derived_seed(rep.seed, i, _SALT_QUERY)}
+    if method_spec(name).study_settings:
+        kwargs["n_starts"] = config.query_starts
+    return kwargs
+
+
+def episode_seed(rep: Repetition, i: int, setting: str) -> int:
+    """The seed of every method's episode on test variation i in `setting`."""
+    return derived_seed(rep.seed, i, _SALT_EPISODE + STUDY_SETTINGS.index(setting))
+
+
+def replay_answer(config: StudyConfig, rep: Repetition, name: str, i: int) -> np.ndarray:
+    """Method `name`'s answer θ on test variation i, made again from the repetition's
+    `train.parquet` and (for PerF) its `selection.json` (PerF+K's trials in memory)."""
+    train = Dataset.load(rep.folder / "train.parquet")
+    params = _perf_params(config, rep, train, [name], progress=False)
+    model = fit_methods(train, [name], params=params).get(name)
+    if method_spec(name).robot_trials:
+        model.set_params(storage=None, rollouts=config.rollouts)
+    return np.asarray(model.query(rep.test[i], **_query_kwargs(config, rep, name, i)).theta, dtype=float)
+
+
+def simulate_answer(config: StudyConfig, rep: Repetition, task: Task, theta: np.ndarray, setting: str, i: int):
+    """The episode (a `TaskResult`) of θ on test variation i in `setting`, as the study runs it."""
+    extra = {"rollouts": config.rollouts} if config.rollouts != 1 else {}
+    shift = None if setting == "nominal" else setting
+    return task.evaluate(theta, rep.test[i], seed=episode_seed(rep, i, setting), shift=shift, **extra)
 
 
 def _simulate(
@@ -544,7 +572,6 @@ def _simulate(
         disable=not progress,
         dynamic_ncols=True,
     )
-    extra = {"rollouts": config.rollouts} if config.rollouts != 1 else {}
     with open(rep.episodes_file, "a") as log:
         for i, method in todo:
             q = answers[method][i]
@@ -564,9 +591,7 @@ def _simulate(
                     log.flush()
                     bar.update(1)
                     continue
-                shift = None if setting == "nominal" else setting
-                seed = derived_seed(rep.seed, i, _SALT_EPISODE + STUDY_SETTINGS.index(setting))
-                result = task.evaluate(q.theta, rep.test[i], seed=seed, shift=shift, **extra)
+                result = simulate_answer(config, rep, task, q.theta, setting, i)
                 row = episode_row(
                     task,
                     rep.index,
