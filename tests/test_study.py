@@ -169,7 +169,15 @@ def test_mini_study_writes_every_output(mini):
     ):
         assert (out / name).stat().st_size > 0, name
     rep = out / "obstacle" / "rep0"
-    for name in ("train.journal", "train.parquet", "learned.journal", "episodes.jsonl", "fit.json", "bo_learned.json"):
+    for name in (
+        "train.journal",
+        "train.parquet",
+        "learned.journal",
+        "learned.parquet",
+        "episodes.jsonl",
+        "fit.json",
+        "bo_learned.json",
+    ):
         assert (rep / name).stat().st_size > 0, name
     episodes = pd.read_parquet(out / "episodes.parquet")
     csv = pd.read_csv(out / "episodes.csv")

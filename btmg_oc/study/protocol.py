@@ -8,7 +8,8 @@ Per task and repetition k (seed s_k = seed + k), in `OUT/<task>/rep<k>/`:
 2. test variations: `n_test` by LHS from a seed stream of their own, each farther than 2 % of
    the box diagonal (unit scale) from every training variation of every repetition and from
    the test variations of the earlier repetitions (`study_variations`);
-3. *Learned*: BO on each test variation into `learned.journal`, its θ* the answer;
+3. *Learned*: BO on each test variation into `learned.journal` (its trials exported as
+   `learned.parquet`), its θ* the answer;
 4. PerF (both modes), Direct, Nearest Neighbor and Single Policy fitted on the training
    datasets (`fit.json`: training times), queried on each test variation;
 5. every answer simulated in each setting ("nominal", "reality" = the task's shift), one
@@ -62,6 +63,7 @@ _SALT_EPISODE = 17
 _SALT_QUERY = 19
 _SALT_TEST = 23  # the test variations' LHS rounds
 CONFIG_FILE = "study.json"
+LEARNED_DATASET = "learned.parquet"  # Learned's trials on the test variations
 SELECTION_FILE = "selection.json"  # the repetition's PerF query settings, chosen on its training campaign
 PERFK_STORAGE = "perfk.journal"  # PerF+K's trials on the test variations
 # Config keys added after run folders were written, with the value those folders used (the
@@ -425,6 +427,9 @@ def _learned_answers(config: StudyConfig, rep: Repetition, train: Dataset, run: 
         bo=config.bo,
     ).fit(train)
     answers = learned.query_batch(rep.test)
+    path = rep.folder / LEARNED_DATASET
+    if not path.is_file():  # Learned's trials beside the training campaign's, without the journal
+        Dataset.from_storage(rep.learned_storage, task=rep.task).save(path)
     # Each answer's wall time is its study's (read from the journal once, by query_batch).
     _write_json(
         rep.folder / "bo_learned.json", {study_name_for(rep.task, i): a.wall_time for i, a in enumerate(answers)}

@@ -4,7 +4,7 @@ A study's records say what happened; this module checks that the code of today m
 
 - `replay_trials`: the first n BO trials of one training variation (or of Learned on one test
   variation), run again in memory with the study's settings and seeds, against the trials of
-  `train.parquet` (Learned: `learned.journal`'s);
+  `train.parquet` (Learned: `learned.parquet`; either journal where the file is missing);
 - `replay_episode`: one recorded episode: the method refitted on `train.parquet` and queried
   with the study's seed (the answer θ compared), then θ simulated in the episode's setting.
 
@@ -92,10 +92,12 @@ def replay_trials(out: str | Path, task: str, k: int, variation: int, n_trials: 
     if not 0 <= variation < len(variations):
         raise BtmgError(f"variation: expected 0 to {len(variations) - 1}, got {variation!r}")
     if learned:
-        storage = rep.learned_storage
-        if not storage.is_file():
-            raise BtmgError(f"{storage}: no such file; Learned's journal is needed to compare its trials")
-        recorded_table = Dataset.from_storage(storage, task=rep.task).table
+        from btmg_oc.study.protocol import LEARNED_DATASET
+
+        path = rep.folder / LEARNED_DATASET
+        if not (path.is_file() or rep.learned_storage.is_file()):
+            raise BtmgError(f"{path}: no such file; Learned's trials are needed to compare them")
+        recorded_table = (Dataset.load(path) if path.is_file() else Dataset.from_storage(rep.learned_storage)).table
         seed = _learned_seed(rep.seed, _SALT_LEARNED)
         n_max = config.bo_iterations_learned
     else:
