@@ -45,6 +45,27 @@ def test_cut_partial_line(tmp_path):
     assert cut_partial_line(path) == 0  # whole lines stay
     path.write_bytes(b"no newline at all")
     assert cut_partial_line(path) == 17 and path.read_bytes() == b""
+    # A whole record whose newline is missing is kept, and gets its newline.
+    path.write_bytes(b'{"a": 1}\n{"b": 2}')
+    assert cut_partial_line(path) == 0 and path.read_bytes() == b'{"a": 1}\n{"b": 2}\n'
+
+
+def test_a_journal_record_without_its_newline_is_kept_and_a_cut_one_is_dropped(tmp_path):
+    """The last trial's records complete but the file's last newline lost: every trial kept.
+    The last record cut at any of its last 200 bytes: that record alone dropped."""
+    journal = tmp_path / "c.journal"
+    first = run(*LEARN, "--iterations", "2", "--storage", str(journal))
+    assert first.returncode == 0, first.stderr
+    whole = journal.read_bytes()
+    trials = len(Dataset.from_storage(journal).table)
+    journal.write_bytes(whole[:-1])
+    assert cut_partial_line(journal) == 0 and journal.read_bytes() == whole
+    assert len(Dataset.from_storage(journal).table) == trials
+    last = whole[:-1].rfind(b"\n") + 1
+    for end in range(max(last + 1, len(whole) - 200), len(whole) - 1):
+        journal.write_bytes(whole[:end])
+        assert cut_partial_line(journal) == end - last
+        assert journal.read_bytes() == whole[:last]
 
 
 def test_a_torn_journal_tail_is_cut_and_the_campaign_resumes(tmp_path):

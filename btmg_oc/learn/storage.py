@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import sys
 from collections.abc import Iterator
@@ -66,8 +67,10 @@ def open_storage(storage: str | Path, create: bool = True) -> optuna.storages.Ba
 
 
 def cut_partial_line(path: Path) -> int:
-    """Cut a last line that has no newline (left by a crash or a full disk mid-write) off a
-    line-per-record file; returns the bytes cut (0: the file ends on a newline)."""
+    """Repair the last line of a line-per-record (JSON) file that has no newline: a whole
+    record (it parses as a JSON object: the write finished, only its newline is missing)
+    gets its newline; anything else (left by a crash or a full disk mid-write) is cut off.
+    Returns the bytes cut (0: nothing lost)."""
     with path.open("rb+") as f:
         size = f.seek(0, os.SEEK_END)
         if size == 0:
@@ -86,10 +89,31 @@ def cut_partial_line(path: Path) -> int:
                 keep = start + i + 1
                 break
             end = start
-        f.truncate(keep)
+        if _whole_record(f, keep, size):
+            f.seek(size)
+            f.write(b"\n")
+            cut = 0
+        else:
+            f.truncate(keep)
+            cut = size - keep
         f.flush()
         os.fsync(f.fileno())
-        return size - keep
+        return cut
+
+
+# A last line longer than this is not parsed to see if it is whole: it is cut (no record
+# that btmg-oc or Optuna writes comes near it).
+_MAX_RECORD_BYTES = 16 * 2**20
+
+
+def _whole_record(f, start: int, end: int) -> bool:
+    if end - start > _MAX_RECORD_BYTES:
+        return False
+    f.seek(start)
+    try:
+        return isinstance(json.loads(f.read(end - start)), dict)
+    except (ValueError, RecursionError):
+        return False
 
 
 def heal_journal(path: Path) -> int:
