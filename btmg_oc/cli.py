@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from btmg_oc import __version__
-from btmg_oc.errors import BtmgError
+from btmg_oc.errors import BtmgError, mask_secrets
 from btmg_oc.rotations import rpy_to_matrix
 
 
@@ -408,7 +408,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
         _print_json(
             {
                 "task": task.name,
-                "storage": args.storage,
+                "storage": mask_secrets(str(args.storage)),
                 "n_variations": len(result.variations),
                 "n_iterations": args.iterations,
                 "wall_time_s": result.wall_time,
@@ -428,7 +428,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
         return 0
     print(
         f"{len(result.variations)} variations x {args.iterations} iterations in {result.wall_time:.1f} s "
-        f"-> {args.storage}"
+        f"-> {mask_secrets(str(args.storage))}"
     )
     print(f"{'study':<16}{'feasible':>10}{'best reward':>14}  best theta")
     for r in result.variations:

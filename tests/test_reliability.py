@@ -267,3 +267,25 @@ def test_storage_errors_are_checked_before_any_work(tmp_path):
         open_storage("sqlite:///:memory:")
     with pytest.raises(BtmgError, match="not writable"):
         open_storage("/proc/c.journal")
+
+
+# ------------------------------------------------------------------------- secrets
+
+
+def test_a_storage_password_is_never_printed(tmp_path):
+    from btmg_oc.errors import BtmgError, mask_secrets
+
+    url = "postgresql://btmg:S3cretPW@127.0.0.1:1/obstacle"
+    assert mask_secrets(f"storage {url!r}: x") == "storage 'postgresql://btmg:***@127.0.0.1:1/obstacle': x"
+    assert mask_secrets("runs/a.journal and sqlite:///x.db") == "runs/a.journal and sqlite:///x.db"
+    assert "S3cretPW" not in str(BtmgError(f"storage {url}: cannot open"))
+    for args in (
+        ("dataset", url),
+        ("fit", url, "--out", str(tmp_path / "m.model")),
+        ("learn", "obstacle", "--variations", "1", "--iterations", "1", "--storage", url, "--quiet"),
+        ("learn", "obstacle", "--variations", "1", "--iterations", "1", "--storage", url, "--quiet", "--json"),
+    ):
+        out = run(*args)
+        assert out.returncode == 2, (args, out.stderr)
+        assert "S3cretPW" not in out.stderr + out.stdout, (args, out.stderr)
+        assert "btmg:***@127.0.0.1" in one_error_line(out), out.stderr
