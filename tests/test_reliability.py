@@ -289,3 +289,24 @@ def test_a_storage_password_is_never_printed(tmp_path):
         assert out.returncode == 2, (args, out.stderr)
         assert "S3cretPW" not in out.stderr + out.stdout, (args, out.stderr)
         assert "btmg:***@127.0.0.1" in one_error_line(out), out.stderr
+
+
+def test_a_journal_that_cannot_be_written_is_still_read(tmp_path, monkeypatch):
+    """`dataset` and `fit` only read: a journal in a folder this user cannot write to (a
+    read-only mount; root passes every permission bit, so the probe is what is replaced here)
+    is read from a private copy, torn tail and all, and left as it is."""
+    import btmg_oc.learn.storage as storage
+
+    journal = tmp_path / "c.journal"
+    first = run(*LEARN, "--iterations", "2", "--storage", str(journal))
+    assert first.returncode == 0, first.stderr
+    expected = Dataset.from_storage(journal).table
+    with journal.open("ab") as f:
+        f.write(b'{"op_code": 5, "worker_id": "x", "stu')
+    before = journal.read_bytes()
+    monkeypatch.setattr(storage, "writable_folder", lambda folder: False)
+    got = Dataset.from_storage(journal).table
+    assert got.drop(columns="wall_time_s").equals(expected.drop(columns="wall_time_s"))
+    assert journal.read_bytes() == before
+    with pytest.raises(BtmgError, match="not writable"):
+        storage.open_storage(journal)  # a campaign would append: refused by name

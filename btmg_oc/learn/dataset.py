@@ -145,7 +145,7 @@ class Dataset:
     def from_storage(cls, storage: str | Path | optuna.storages.BaseStorage, task: str | None = None) -> Dataset:
         """Every finished trial of every btmg-oc study in `storage` (of `task` if given)."""
         if not isinstance(storage, optuna.storages.BaseStorage):
-            storage = open_storage(storage, create=False)
+            storage = open_storage(storage, create=False, read_only=True)
         summaries = [
             s for s in optuna.get_all_study_summaries(storage, include_best_trial=False) if "task" in s.user_attrs
         ]

@@ -5,7 +5,9 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import shutil
 import sys
+import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -22,9 +24,11 @@ RDB_SCHEMES = ("sqlite", "postgresql", "mysql")
 STUDY_ATTRS = ("variation", "variation_names", "theta_names", "variation_bounds", "theta_bounds", "task")
 
 
-def open_storage(storage: str | Path, create: bool = True) -> optuna.storages.BaseStorage:
+def open_storage(storage: str | Path, create: bool = True, read_only: bool = False) -> optuna.storages.BaseStorage:
     """Open `storage`: a journal file path (e.g. `runs/obstacle.journal`) or an RDB URL
-    (`sqlite:///file.db`, `postgresql://user@host/db`). `create=False` refuses a missing file."""
+    (`sqlite:///file.db`, `postgresql://user@host/db`). `create=False` refuses a missing file.
+    `read_only`: the caller only reads; a journal that this user may not write (a read-only
+    file or folder) is then read from a private copy, which is never written back."""
     text = str(storage)
     scheme = text.split("://", 1)[0] if "://" in text else None
     if scheme is not None:
@@ -53,6 +57,8 @@ def open_storage(storage: str | Path, create: bool = True) -> optuna.storages.Ba
     folder = path.parent if str(path.parent) else Path(".")
     # Optuna writes a lock file beside the journal for every append: the folder must take it.
     if not writable_folder(folder) or (path.exists() and not os.access(path, os.R_OK | os.W_OK)):
+        if read_only and path.exists() and os.access(path, os.R_OK):
+            return _read_only_copy(path)
         raise BtmgError(f"storage {text!r}: not writable (the journal and its folder must be); use another path")
     if path.exists() and path.stat().st_size > 0:
         _check_journal(path)
@@ -64,6 +70,29 @@ def open_storage(storage: str | Path, create: bool = True) -> optuna.storages.Ba
         return journal
     except (OSError, ValueError, UnicodeDecodeError, KeyError) as exc:
         raise BtmgError(f"storage {text!r}: not an Optuna journal ({type(exc).__name__}: {exc})") from None
+
+
+def _read_only_copy(path: Path) -> optuna.storages.BaseStorage:
+    """The journal `path` read from a copy in a private temporary folder (kept with the
+    storage object, removed with it): Optuna's journal backend opens its file for appends."""
+    folder = tempfile.TemporaryDirectory(prefix="btmg-oc-journal-")
+    copy = Path(folder.name) / path.name
+    shutil.copyfile(path, copy)
+    _check_journal(copy)
+    cut = cut_partial_line(copy)
+    if cut:
+        print(
+            f"btmg-oc: warning: storage {str(path)!r}: read without a partial last record ({cut} bytes); the file "
+            "itself is read-only and stays as it is",
+            file=sys.stderr,
+        )
+    try:
+        journal = JournalStorage(JournalFileBackend(str(copy), lock_obj=JournalFileOpenLock(str(copy))))
+        journal.get_all_studies()
+    except (OSError, ValueError, UnicodeDecodeError, KeyError) as exc:
+        raise BtmgError(f"storage {str(path)!r}: not an Optuna journal ({type(exc).__name__}: {exc})") from None
+    journal._btmg_copy = folder  # type: ignore[attr-defined]  # the copy lives as long as the storage
+    return journal
 
 
 def cut_partial_line(path: Path) -> int:
