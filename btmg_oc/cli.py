@@ -769,10 +769,18 @@ def _add_episode(sub) -> None:
     episode = sub.add_parser("episode", help="run one episode of a task and print its metrics")
     episode.add_argument("task", help="a task name (`btmg-oc task --list`) or a task folder")
     episode.add_argument(
-        "--variation", nargs="+", metavar="NAME=VALUE", help="variation entries (default: the nominal variation)"
+        "--variation",
+        nargs="+",
+        action="extend",
+        metavar="NAME=VALUE",
+        help="variation entries (default: the nominal variation)",
     )
     episode.add_argument(
-        "--theta", nargs="+", metavar="NAME=VALUE", help="parameter entries (default: the reference theta)"
+        "--theta",
+        nargs="+",
+        action="extend",
+        metavar="NAME=VALUE",
+        help="parameter entries (default: the reference theta)",
     )
     episode.add_argument("--seed", type=SEED, default=0)
     episode.add_argument("--shift", choices=("reality",), help="the shifted simulation")
@@ -910,11 +918,16 @@ def _add_tree(sub) -> None:
     export.add_argument(
         "--theta",
         nargs="+",
+        action="extend",
         metavar="NAME=VALUE",
         help="parameter entries (default: the reference theta); writes the bound values into the XML",
     )
     export.add_argument(
-        "--variation", nargs="+", metavar="NAME=VALUE", help="variation entries (default: the nominal variation)"
+        "--variation",
+        nargs="+",
+        action="extend",
+        metavar="NAME=VALUE",
+        help="variation entries (default: the nominal variation)",
     )
     export.add_argument(
         "--inline",

@@ -310,3 +310,14 @@ def test_a_journal_that_cannot_be_written_is_still_read(tmp_path, monkeypatch):
     assert journal.read_bytes() == before
     with pytest.raises(BtmgError, match="not writable"):
         storage.open_storage(journal)  # a campaign would append: refused by name
+
+
+def test_repeated_name_value_options_add_up():
+    """`--variation a=… --variation b=…` gives both entries (it used to keep the last option);
+    one name twice is refused by name."""
+    both = run("tree", "export", "obstacle", "--variation", "obstacle_height=0.2", "--variation", "obstacle_width=0.2")
+    one = run("tree", "export", "obstacle", "--variation", "obstacle_height=0.2", "obstacle_width=0.2")
+    assert both.returncode == one.returncode == 0, both.stderr
+    assert both.stdout == one.stdout and "variation: obstacle_height=0.2, obstacle_width=0.2," in both.stdout
+    twice = run("episode", "obstacle", "--theta", "via_1_x=0.1", "--theta", "via_1_x=0.2")
+    assert twice.returncode == 2 and "--theta via_1_x: given twice" in one_error_line(twice)
