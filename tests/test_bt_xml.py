@@ -630,3 +630,44 @@ def test_loaded_tree_is_a_behavior_tree_with_its_own_blackboard():
     assert isinstance(tree, BehaviorTree)
     tree.blackboard.set("threshold_1", 0.25)
     assert OBSTACLE_BB["threshold_1"] == 0.3  # the mapping was copied in
+
+
+def test_the_work_of_a_tree_file_is_bounded():
+    """Deep nesting, many elements, and SubTrees that double at every level (2^30 nodes
+    without a cycle) are refused by name before the work grows, never by a RecursionError."""
+    from btmg_oc.bt.xml_loader import MAX_TREE_DEPTH, MAX_TREE_NODES, MAX_XML_DEPTH, MAX_XML_ELEMENTS
+
+    deep = '<root BTCPP_format="4"><BehaviorTree ID="T">' + "<Inverter>" * 601 + "<AlwaysSuccess/>"
+    deep += "</Inverter>" * 601 + "</BehaviorTree></root>"
+    with pytest.raises(BtmgError, match=f"nested more than {MAX_XML_DEPTH} deep"):
+        load_tree_from_string(deep)
+    wide = '<root BTCPP_format="4"><BehaviorTree ID="T"><Sequence>' + "<AlwaysSuccess/>" * (MAX_XML_ELEMENTS + 1)
+    wide += "</Sequence></BehaviorTree></root>"
+    with pytest.raises(BtmgError, match="MAX_XML_ELEMENTS"):
+        load_tree_from_string(wide)
+    levels = 31
+    trees = [
+        f'<BehaviorTree ID="L{i}"><Sequence><SubTree ID="L{i + 1}"/><SubTree ID="L{i + 1}"/></Sequence></BehaviorTree>'
+        for i in range(levels)
+    ]
+    trees.append(f'<BehaviorTree ID="L{levels}"><AlwaysSuccess/></BehaviorTree>')
+    doubling = '<root BTCPP_format="4" main_tree_to_execute="L0">' + "".join(trees) + "</root>"
+    with pytest.raises(BtmgError, match=f"more than {MAX_TREE_NODES} nodes"):
+        load_tree_from_string(doubling)
+    # SubTrees each within the file's depth but nested past MAX_TREE_DEPTH together.
+    chain = [
+        f'<BehaviorTree ID="C{i}">'
+        + "<Inverter>" * 100
+        + f'<SubTree ID="C{i + 1}"/>'
+        + "</Inverter>" * 100
+        + "</BehaviorTree>"
+        for i in range(3)
+    ]
+    chain.append('<BehaviorTree ID="C3"><AlwaysSuccess/></BehaviorTree>')
+    nested = '<root BTCPP_format="4" main_tree_to_execute="C0">' + "".join(chain) + "</root>"
+    with pytest.raises(BtmgError, match=f"nested more than {MAX_TREE_DEPTH} deep with the SubTrees expanded"):
+        load_tree_from_string(nested)
+    # A tree just inside the bounds still loads and ticks.
+    ok = '<root BTCPP_format="4"><BehaviorTree ID="T">' + "<Inverter>" * 100 + "<AlwaysFailure/>"
+    ok += "</Inverter>" * 100 + "</BehaviorTree></root>"
+    assert load_tree_from_string(ok).tick(now=0.0) == Status.FAILURE

@@ -61,13 +61,34 @@ class XmlElement:
     children: list[XmlElement] = field(default_factory=list)
 
 
+# Bounds on the work any tree file can cause: elements nested in the file, elements in it, and
+# in the tree built from it, nodes (SubTrees expanded) and their nesting.
+MAX_XML_DEPTH = 128
+MAX_XML_ELEMENTS = 100_000
+MAX_TREE_NODES = 100_000
+MAX_TREE_DEPTH = 128
+
+
 def parse_xml(text: str | bytes, filename: str = "<string>") -> XmlElement:
-    """Parse XML text to `XmlElement`s with line numbers. Refuses DTDs and entities."""
+    """Parse XML text to `XmlElement`s with line numbers. Refuses DTDs and entities, and
+    files nested deeper than `MAX_XML_DEPTH` or of more than `MAX_XML_ELEMENTS` elements."""
     parser = expat.ParserCreate()
     stack: list[XmlElement] = []
     top: list[XmlElement] = []
+    count = [0]
 
     def start(tag: str, attrib: dict[str, str]) -> None:
+        count[0] += 1
+        if len(stack) >= MAX_XML_DEPTH:
+            raise BtmgError(
+                f"{filename}: line {parser.CurrentLineNumber}: elements nested more than {MAX_XML_DEPTH} deep; "
+                f"expected at most {MAX_XML_DEPTH} levels (MAX_XML_DEPTH)"
+            )
+        if count[0] > MAX_XML_ELEMENTS:
+            raise BtmgError(
+                f"{filename}: line {parser.CurrentLineNumber}: more than {MAX_XML_ELEMENTS} elements; expected "
+                f"at most {MAX_XML_ELEMENTS} (MAX_XML_ELEMENTS)"
+            )
         element = XmlElement(tag, dict(attrib), parser.CurrentLineNumber)
         (stack[-1].children if stack else top).append(element)
         stack.append(element)
@@ -282,6 +303,8 @@ class _Builder:
     def __init__(self, document: BtDocument, registry: NodeRegistry) -> None:
         self.doc = document
         self.registry = registry
+        self.nodes = 0  # built so far (SubTrees expanded): bounded by MAX_TREE_NODES
+        self.depth = 0  # of the node being built: bounded by MAX_TREE_DEPTH
 
     def _error(self, element: XmlElement, tag: str, tree_id: str, message: str) -> BtmgError:
         # the name the node would get: its name attribute, else (as BT.CPP) its type or the
@@ -297,6 +320,30 @@ class _Builder:
         return self.build_node(element.children[0], tree_id, (*expanding, tree_id))
 
     def build_node(self, element: XmlElement, tree_id: str, expanding: tuple[str, ...]) -> Behaviour:
+        self.nodes += 1
+        if self.nodes > MAX_TREE_NODES:
+            raise self._error(
+                element,
+                element.tag,
+                tree_id,
+                f"the tree has more than {MAX_TREE_NODES} nodes with its SubTrees expanded; expected at most "
+                f"{MAX_TREE_NODES} (MAX_TREE_NODES)",
+            )
+        if self.depth >= MAX_TREE_DEPTH:
+            raise self._error(
+                element,
+                element.tag,
+                tree_id,
+                f"nodes nested more than {MAX_TREE_DEPTH} deep with the SubTrees expanded; expected at most "
+                f"{MAX_TREE_DEPTH} levels (MAX_TREE_DEPTH)",
+            )
+        self.depth += 1
+        try:
+            return self._build_node(element, tree_id, expanding)
+        finally:
+            self.depth -= 1
+
+    def _build_node(self, element: XmlElement, tree_id: str, expanding: tuple[str, ...]) -> Behaviour:
         tag = element.tag
         attrib = dict(element.attrib)
         if tag in GENERIC_TAGS:
