@@ -321,3 +321,16 @@ def test_repeated_name_value_options_add_up():
     assert both.stdout == one.stdout and "variation: obstacle_height=0.2, obstacle_width=0.2," in both.stdout
     twice = run("episode", "obstacle", "--theta", "via_1_x=0.1", "--theta", "via_1_x=0.2")
     assert twice.returncode == 2 and "--theta via_1_x: given twice" in one_error_line(twice)
+
+
+def test_a_hostile_journal_is_refused_by_name(tmp_path):
+    """A first record nested 100,000 deep, and an 8 GiB sparse file with no newline: one
+    error line each, no RecursionError or MemoryError."""
+    nested = tmp_path / "nested.journal"
+    nested.write_text("[" * 100_000 + "\n")
+    sparse = tmp_path / "sparse.journal"
+    with sparse.open("wb") as f:
+        f.truncate(8 * 2**30)
+    for path in (nested, sparse):
+        out = run("dataset", str(path))
+        assert out.returncode == 2 and "not an Optuna journal" in one_error_line(out), out.stderr

@@ -68,7 +68,7 @@ def open_storage(storage: str | Path, create: bool = True, read_only: bool = Fal
         journal = JournalStorage(backend)
         journal.get_all_studies()  # reads the log: fails here on a foreign or corrupted file
         return journal
-    except (OSError, ValueError, UnicodeDecodeError, KeyError) as exc:
+    except (OSError, ValueError, UnicodeDecodeError, KeyError, RecursionError, MemoryError) as exc:
         raise BtmgError(f"storage {text!r}: not an Optuna journal ({type(exc).__name__}: {exc})") from None
 
 
@@ -89,7 +89,7 @@ def _read_only_copy(path: Path) -> optuna.storages.BaseStorage:
     try:
         journal = JournalStorage(JournalFileBackend(str(copy), lock_obj=JournalFileOpenLock(str(copy))))
         journal.get_all_studies()
-    except (OSError, ValueError, UnicodeDecodeError, KeyError) as exc:
+    except (OSError, ValueError, UnicodeDecodeError, KeyError, RecursionError, MemoryError) as exc:
         raise BtmgError(f"storage {str(path)!r}: not an Optuna journal ({type(exc).__name__}: {exc})") from None
     journal._btmg_copy = folder  # type: ignore[attr-defined]  # the copy lives as long as the storage
     return journal
@@ -166,13 +166,16 @@ def heal_journal(path: Path) -> int:
 
 def _check_journal(path: Path) -> None:
     """Optuna skips lines it cannot parse; refuse a file whose first record is not Optuna's."""
-    import json
-
     try:
         with path.open("rb") as f:
-            record = json.loads(f.readline())
+            line = f.readline(_MAX_RECORD_BYTES + 1)
+        if len(line) > _MAX_RECORD_BYTES:
+            raise ValueError(f"the first record is over {_MAX_RECORD_BYTES} bytes long")
+        record = json.loads(line)
         if not (isinstance(record, dict) and "op_code" in record):
             raise ValueError("the first record has no op_code")
+    except RecursionError:
+        raise BtmgError(f"storage {str(path)!r}: not an Optuna journal (its first record is nested too deep)") from None
     except (OSError, ValueError, UnicodeDecodeError) as exc:
         raise BtmgError(f"storage {str(path)!r}: not an Optuna journal ({type(exc).__name__}: {exc})") from None
 
