@@ -1032,6 +1032,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return int(args.handler(args))
     except BtmgError as exc:
         print(f"btmg-oc: error: {exc}", file=sys.stderr)
+        if getattr(args, "json", False):  # a script reading stdout learns what went wrong too
+            _print_json({"error": str(exc), "exit_status": 2})
         return 2
     except KeyboardInterrupt:  # Ctrl-C: what finished is stored, and the same command resumes
         print("btmg-oc: interrupted; rerun the same command to resume", file=sys.stderr)

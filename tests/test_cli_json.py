@@ -129,3 +129,16 @@ def test_progress_bars_only_on_a_terminal(monkeypatch):
     assert _progress(args) is True
     args.quiet = True
     assert _progress(args) is False
+
+
+def test_an_error_under_json_is_a_json_object_too(capsys):
+    """Exit 2 with the message on stderr as always, and under --json the same message as one
+    JSON object on stdout, so that a script reading stdout is told what went wrong."""
+    capsys.readouterr()
+    assert main(["episode", "obstacle", "--theta", "via_1_x=99", "--json"]) == 2
+    captured = capsys.readouterr()
+    error = one_json(captured.out)
+    assert error["exit_status"] == 2 and "via_1_x" in error["error"]
+    assert captured.err.strip() == f"btmg-oc: error: {error['error']}"
+    assert main(["episode", "obstacle", "--theta", "via_1_x=99"]) == 2
+    assert capsys.readouterr().out == ""  # without --json stdout stays empty
