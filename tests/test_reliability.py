@@ -98,6 +98,21 @@ def test_a_second_campaign_on_a_busy_journal_is_refused(tmp_path):
     assert "a campaign is running on it" in line and f"process {os.getpid()}" in line
 
 
+def test_the_campaign_lock_holds_through_links(tmp_path):
+    """A symlink or a hard link to a journal in use is that journal: a second run is refused."""
+    journal = tmp_path / "busy.journal"
+    journal.write_bytes(b"")
+    (tmp_path / "sym.journal").symlink_to(journal)
+    os.link(journal, tmp_path / "hard.journal")
+    with campaign_lock(journal):
+        for other in ("sym.journal", "hard.journal"):
+            with pytest.raises(BtmgError, match="a campaign is running on it"):
+                with campaign_lock(tmp_path / other):
+                    pass
+    with campaign_lock(tmp_path / "hard.journal"):  # released: free again
+        pass
+
+
 def test_ctrl_c_exits_130_with_one_line_and_the_rerun_resumes(tmp_path):
     journal = tmp_path / "c.journal"
     proc = subprocess.Popen(

@@ -182,7 +182,7 @@ def _check_journal(path: Path) -> None:
 
 @contextmanager
 def campaign_lock(storage: str | Path) -> Iterator[None]:
-    """Hold `<journal>.campaign` exclusively while a campaign runs on the journal `storage`:
+    """Hold the journal `storage` exclusively while a campaign runs on it:
     a second campaign on it at the same time (whose workers would race for the same trials)
     is refused, naming the process that holds it. The operating system drops the lock when
     that process ends, however it ends. RDB URLs take no lock here."""
@@ -190,18 +190,27 @@ def campaign_lock(storage: str | Path) -> Iterator[None]:
     if "://" in text:
         yield
         return
-    path = Path(text + ".campaign")
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    # The lock is the journal's own inode (every name of it, symlink or hard link, is the same
+    # lock); `<journal>.campaign` beside its resolved path says who holds it.
+    journal = Path(text).resolve()
+    fd = os.open(journal, os.O_RDWR | os.O_CREAT, 0o644)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = os.pread(fd, 4096, 0).decode(errors="replace").strip() or "another process"
             raise BtmgError(
-                f"storage {text!r}: a campaign is running on it ({holder}); wait for it to end, or use another storage"
+                f"storage {text!r}: a campaign is running on it ({_lock_holder(journal)}); wait for it to end, "
+                "or use another storage"
             ) from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"process {os.getpid()}: {' '.join(sys.argv)}".encode(), 0)
+        note = Path(str(journal) + ".campaign")
+        note.write_text(f"process {os.getpid()}: {' '.join(sys.argv)}")
         yield
     finally:
         os.close(fd)
+
+
+def _lock_holder(journal: Path) -> str:
+    try:
+        return Path(str(journal) + ".campaign").read_text(errors="replace")[:4096].strip() or "another process"
+    except OSError:
+        return "another process"
