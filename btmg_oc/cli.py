@@ -13,6 +13,7 @@ import numpy as np
 
 from btmg_oc import __version__
 from btmg_oc.errors import BtmgError, mask_secrets
+from btmg_oc.limits import MAX_ITERATIONS, MAX_ROLLOUTS, MAX_VARIATIONS, MAX_WORKERS
 from btmg_oc.rotations import rpy_to_matrix
 
 
@@ -614,8 +615,6 @@ def cmd_query(args: argparse.Namespace) -> int:
 
 # The largest counts a command takes: beyond them a run could not finish (and a typo of a
 # few digits would otherwise start one).
-MAX_VARIATIONS = 100_000
-MAX_ITERATIONS = 100_000
 
 
 def _integer(low: int, high: int | None = None, what: str = "an integer"):
@@ -639,6 +638,7 @@ def _integer(low: int, high: int | None = None, what: str = "an integer"):
 
 SEED = _integer(0, 2**32 - 1, "a seed (an integer)")
 POSITIVE = _integer(1)
+WORKERS = _integer(1, MAX_WORKERS, "a number of processes")
 
 
 def _scheduler(text: str) -> str:
@@ -656,7 +656,11 @@ _ROLLOUTS_HELP = (
 
 def _add_rollouts(parser: argparse.ArgumentParser, what: str) -> None:
     parser.add_argument(
-        "--rollouts", type=POSITIVE, default=1, metavar="K", help=f"{what} over K rollouts: {_ROLLOUTS_HELP}"
+        "--rollouts",
+        type=_integer(1, MAX_ROLLOUTS),
+        default=1,
+        metavar="K",
+        help=f"{what} over K rollouts: {_ROLLOUTS_HELP}",
     )
 
 
@@ -675,7 +679,7 @@ def _add_study(sub) -> None:
     study.add_argument("--config", help="TOML or YAML study config (default: the paper's protocol, 5 x 20/20 x 120)")
     study.add_argument("--out", required=True, help="run folder; rerunning the same command continues it")
     study.add_argument(
-        "--workers", type=POSITIVE, help="campaign processes (default: the number of cores; 1 runs in this process)"
+        "--workers", type=WORKERS, help="campaign processes (default: the number of cores; 1 runs in this process)"
     )
     study.add_argument(
         "--scheduler", type=_scheduler, help="address of a Dask scheduler (tcp://host:8786) for the campaigns"
@@ -720,13 +724,19 @@ def _add_demo(sub) -> None:
     demo.add_argument(
         "--from-scratch", action="store_true", help="learn the training variations by BO first, at a small scale"
     )
-    demo.add_argument("--train", type=POSITIVE, help="with --from-scratch: training variations (default 4)")
     demo.add_argument(
-        "--iterations", type=POSITIVE, help="with --from-scratch: BO trials per training variation (default 25)"
+        "--train", type=_integer(1, MAX_VARIATIONS), help="with --from-scratch: training variations (default 4)"
     )
-    demo.add_argument("--test", type=POSITIVE, help="unseen test variations (default 20; 5 with --from-scratch)")
+    demo.add_argument(
+        "--iterations",
+        type=_integer(1, MAX_ITERATIONS),
+        help="with --from-scratch: BO trials per training variation (default 25)",
+    )
+    demo.add_argument(
+        "--test", type=_integer(1, MAX_VARIATIONS), help="unseen test variations (default 20; 5 with --from-scratch)"
+    )
     demo.add_argument("--seed", type=SEED, default=0)
-    demo.add_argument("--workers", type=POSITIVE, help="campaign processes (default 2)")
+    demo.add_argument("--workers", type=WORKERS, help="campaign processes (default 2)")
     demo.add_argument("--out", default="out/demo", help="run folder (default out/demo); rerunning resumes its campaign")
     demo.add_argument("--quiet", action="store_true")
     _add_task_robot(demo)
@@ -809,19 +819,24 @@ def _add_learn(sub) -> None:
         "--storage", required=True, help="journal file path, or an Optuna RDB URL (sqlite:///..., postgresql://...)"
     )
     learn.add_argument(
-        "--workers", type=POSITIVE, help="worker processes (default: the number of cores; 1 runs in this process)"
+        "--workers", type=WORKERS, help="worker processes (default: the number of cores; 1 runs in this process)"
     )
     learn.add_argument("--scheduler", type=_scheduler, help="address of a Dask scheduler (tcp://host:8786)")
     learn.add_argument(
         "--dask", action="store_true", help="run on an in-process Dask LocalCluster of --workers processes"
     )
     learn.add_argument("--seed", type=SEED, default=0)
-    learn.add_argument("--startup", type=POSITIVE, default=10, help="random start-up trials per variation (default 10)")
+    learn.add_argument(
+        "--startup",
+        type=_integer(1, MAX_ITERATIONS),
+        default=10,
+        help="random start-up trials per variation (default 10)",
+    )
     learn.add_argument("--sampler", choices=("gp", "tpe", "random"), default="gp")
     _add_rollouts(learn, "score each trial's θ")
     learn.add_argument(
         "--concurrent-trials",
-        type=POSITIVE,
+        type=WORKERS,
         default=1,
         metavar="Q",
         help="trials of one variation run at once, each episode in its own process, the GP sampler "

@@ -635,7 +635,7 @@ def test_loaded_tree_is_a_behavior_tree_with_its_own_blackboard():
 def test_the_work_of_a_tree_file_is_bounded():
     """Deep nesting, many elements, and SubTrees that double at every level (2^30 nodes
     without a cycle) are refused by name before the work grows, never by a RecursionError."""
-    from btmg_oc.bt.xml_loader import MAX_TREE_DEPTH, MAX_TREE_NODES, MAX_XML_DEPTH, MAX_XML_ELEMENTS
+    from btmg_oc.limits import MAX_TREE_DEPTH, MAX_TREE_NODES, MAX_XML_DEPTH, MAX_XML_ELEMENTS
 
     deep = '<root BTCPP_format="4"><BehaviorTree ID="T">' + "<Inverter>" * 601 + "<AlwaysSuccess/>"
     deep += "</Inverter>" * 601 + "</BehaviorTree></root>"

@@ -143,13 +143,13 @@ def test_object_jitter_moves_the_object_start(task, monkeypatch):
         runner.run(task.tree(th, v), duration=0.02, q0=[0.0])
 
 
-@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "3", None])
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "3", None, 1001, 10**20])
 def test_bad_rollouts_are_refused(task, bad):
-    with pytest.raises(BtmgError, match="rollouts: expected a positive integer"):
+    with pytest.raises(BtmgError, match=r"rollouts: expected an integer in \[1, 1000\]"):
         task.evaluate(task.reference_theta, task.nominal_variation, rollouts=bad)
-    with pytest.raises(BtmgError, match="rollouts: expected a positive integer"):
+    with pytest.raises(BtmgError, match=r"rollouts: expected an integer in \[1, 1000\]"):
         BOSettings(rollouts=bad)
-    with pytest.raises(BtmgError, match="rollouts: expected a positive integer"):
+    with pytest.raises(BtmgError, match="rollouts: expected a positive integer|rollouts: expected an integer in"):
         StudyConfig(rollouts=bad)
 
 
@@ -178,7 +178,7 @@ def test_cli_refuses_zero_rollouts(args, capsys):
         main(args)
     assert stop.value.code == 2
     err = capsys.readouterr().err
-    assert "--rollouts: expected a positive integer" in err and "got 0" in err and "Traceback" not in err
+    assert "--rollouts: expected an integer in [1, 1000]" in err and "got 0" in err and "Traceback" not in err
 
 
 def test_a_study_resumes_only_with_its_rollouts(task):

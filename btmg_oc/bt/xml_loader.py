@@ -39,6 +39,7 @@ from btmg_oc.bt.registry import NodeRegistry, default_registry
 from btmg_oc.bt.subtree import SubTree
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.errors import BtmgError
+from btmg_oc.limits import MAX_TREE_DEPTH, MAX_TREE_NODES, MAX_XML_DEPTH, MAX_XML_ELEMENTS
 
 GENERIC_TAGS = {
     "Action": NodeKind.ACTION,
@@ -59,14 +60,6 @@ class XmlElement:
     attrib: dict[str, str]
     line: int
     children: list[XmlElement] = field(default_factory=list)
-
-
-# Bounds on the work any tree file can cause: elements nested in the file, elements in it, and
-# in the tree built from it, nodes (SubTrees expanded) and their nesting.
-MAX_XML_DEPTH = 128
-MAX_XML_ELEMENTS = 100_000
-MAX_TREE_NODES = 100_000
-MAX_TREE_DEPTH = 128
 
 
 def parse_xml(text: str | bytes, filename: str = "<string>") -> XmlElement:

@@ -34,6 +34,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 from btmg_oc.errors import BtmgError
+from btmg_oc.limits import MAX_ROLLOUTS
 from btmg_oc.perf.methods import METHOD_NAMES, PAPER_METHODS
 from btmg_oc.tasks.registry import available_tasks
 
@@ -98,6 +99,8 @@ class StudyConfig:
     def __post_init__(self) -> None:
         for name in ("repetitions", "n_train", "n_test", "n_iterations", "n_startup", "query_starts", "rollouts"):
             _positive_int(name, getattr(self, name))
+        if self.rollouts > MAX_ROLLOUTS:
+            raise BtmgError(f"rollouts: expected an integer in [1, {MAX_ROLLOUTS}] (MAX_ROLLOUTS), got {self.rollouts}")
         if self.learned_iterations is not None:
             _positive_int("learned_iterations", self.learned_iterations)
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:

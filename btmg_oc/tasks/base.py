@@ -22,6 +22,7 @@ import numpy as np
 from btmg_oc.bt.parameters import Parameter, ParameterSpace
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.errors import BtmgError
+from btmg_oc.limits import MAX_ROLLOUTS
 from btmg_oc.mg.impedance import ImpedanceGains
 from btmg_oc.seeds import derived_seed
 from btmg_oc.sim.config import SimConfig
@@ -206,9 +207,12 @@ _SALT_ROLLOUT_START = 2
 
 
 def check_rollouts(rollouts: object, field: str = "rollouts") -> int:
-    """K as an int >= 1; raises `BtmgError` naming `field` otherwise."""
-    if isinstance(rollouts, bool) or not isinstance(rollouts, int | np.integer) or rollouts < 1:
-        raise BtmgError(f"{field}: expected a positive integer (rollouts per evaluation), got {rollouts!r}")
+    """K as an int in [1, MAX_ROLLOUTS]; raises `BtmgError` naming `field` otherwise."""
+    if isinstance(rollouts, bool) or not isinstance(rollouts, int | np.integer) or not 1 <= rollouts <= MAX_ROLLOUTS:
+        raise BtmgError(
+            f"{field}: expected an integer in [1, {MAX_ROLLOUTS}] (rollouts per evaluation; MAX_ROLLOUTS), "
+            f"got {rollouts!r}"
+        )
     return int(rollouts)
 
 
