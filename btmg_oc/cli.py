@@ -197,6 +197,10 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from btmg_oc.study.demo import demo_settings_from_env, run_demo
+    from btmg_oc.validation import check_output_folder
+
+    if args.out is not None:
+        check_output_folder(args.out, "--out")
 
     if not args.from_scratch and (args.train is not None or args.iterations is not None):
         raise BtmgError(

@@ -349,3 +349,16 @@ def test_a_hostile_journal_is_refused_by_name(tmp_path):
     for path in (nested, sparse):
         out = run("dataset", str(path))
         assert out.returncode == 2 and "not an Optuna journal" in one_error_line(out), out.stderr
+
+
+def test_demo_out_and_binary_records_are_refused_by_name(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    out = run("demo", "--out", str(afile))
+    assert out.returncode == 2 and "--out: expected a folder path where files can be written" in one_error_line(out)
+    study = tmp_path / "study"
+    (study / "obstacle" / "rep0").mkdir(parents=True)
+    (study / "study.json").write_text("{}")
+    (study / "obstacle" / "rep0" / "episodes.jsonl").write_bytes(bytes(range(256)) * 10)
+    out = run("study", "all", "--report-only", "--out", str(study))
+    assert out.returncode == 2 and "got binary data" in one_error_line(out)

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from btmg_oc.errors import BtmgError
+
 
 def episode_row(
     task,
@@ -54,10 +56,13 @@ def read_episodes(path: Path) -> list[dict]:
     if not path.is_file():
         return []
     rows = []
-    with open(path) as f:
-        for line in f:
-            try:
-                rows.append(json.loads(line))
-            except ValueError:
-                continue
+    try:
+        with open(path, encoding="utf-8") as f:
+            for line in f:
+                try:
+                    rows.append(json.loads(line))
+                except (ValueError, RecursionError):
+                    continue
+    except UnicodeDecodeError:
+        raise BtmgError(f"{path}: expected a study's episode records (JSON lines, UTF-8), got binary data") from None
     return rows
