@@ -1039,6 +1039,38 @@ def _with_problems_dirs(dirs: Sequence[str] | None):
     return scope()
 
 
+# What a user can do about a fault of the machine (errno -> advice); anything else is exit 1.
+_USER_FAULTS = {
+    "ENOSPC": "free some space",
+    "EDQUOT": "free some space (a disk quota)",
+    "EFBIG": "raise the file-size limit (ulimit -f)",
+    "EROFS": "use a writable place (a read-only file system)",
+    "EACCES": "fix the permissions",
+    "EPERM": "fix the permissions",
+}
+
+
+def _os_fault(exc: OSError) -> str:
+    import errno
+
+    name = errno.errorcode.get(exc.errno or 0, "")
+    where = f"{exc.filename}: " if exc.filename else ""
+    advice = _USER_FAULTS.get(name)
+    text = f"{where}{exc.strerror or exc}"
+    return f"{text}; {advice} and rerun the same command to resume" if advice else f"{text} ({name or 'OSError'})"
+
+
+def _fault(args: argparse.Namespace, message: str) -> int:
+    """One line for a fault that stopped the command; what finished is stored. Exit 2 when
+    the user can fix it (a disk, a limit, a server), else 1."""
+    message = mask_secrets(message)
+    print(f"btmg-oc: error: {message}", file=sys.stderr)
+    status = 2 if "rerun the same command" in message else 1
+    if getattr(args, "json", False):
+        _print_json({"error": message, "exit_status": status})
+    return status
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -1060,6 +1092,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into `head` and the like
         sys.stderr.close()
         return 0
+    except OSError as exc:  # a fault of the machine (a full disk, a file-size limit), raised deep in a library
+        return _fault(args, _os_fault(exc))
+    except Exception as exc:
+        if type(exc).__module__.split(".")[0] not in ("optuna", "sqlalchemy", "psycopg"):
+            raise
+        # the database failed under a running command (a server stopped, a read-only file)
+        first = mask_secrets(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+        return _fault(
+            args, f"storage: the database failed ({type(exc).__name__}: {first}); fix it and rerun the same command"
+        )
 
 
 if __name__ == "__main__":

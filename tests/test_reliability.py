@@ -362,3 +362,28 @@ def test_demo_out_and_binary_records_are_refused_by_name(tmp_path):
     (study / "obstacle" / "rep0" / "episodes.jsonl").write_bytes(bytes(range(256)) * 10)
     out = run("study", "all", "--report-only", "--out", str(study))
     assert out.returncode == 2 and "got binary data" in one_error_line(out)
+
+
+def test_a_file_size_limit_mid_campaign_is_one_line_and_the_rerun_resumes(tmp_path):
+    """learn under RLIMIT_FSIZE: the journal cannot grow past the limit, the command stops
+    with one line (exit 2) saying what to do, and the rerun without the limit ends with every
+    trial of an uninterrupted run."""
+    import resource
+
+    journal = tmp_path / "c.journal"
+    args = [*LEARN, "--iterations", "6", "--storage", str(journal)]
+
+    def small_files():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
+
+    out = run(*args, preexec_fn=small_files)
+    assert out.returncode == 2, out.stderr
+    line = one_error_line(out)
+    assert "File too large" in line and "raise the file-size limit" in line and "rerun the same command" in line
+    again = run(*args)
+    assert again.returncode == 0, again.stderr
+    whole = tmp_path / "whole.journal"
+    assert run(*LEARN, "--iterations", "6", "--storage", str(whole)).returncode == 0
+    cols = ["variation_index", "trial_index", "reward", "feasible"]
+    mine, theirs = (Dataset.from_storage(p).table[cols] for p in (journal, whole))
+    assert len(mine) == 12 and mine.equals(theirs)
