@@ -216,3 +216,11 @@ def test_the_cli_starts_without_the_heavy_libraries():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip() == "", f"imported by the CLI's parser: {out.stdout.strip()}"
+
+
+def test_a_recording_prints_no_meshcat_server_line(tmp_path):
+    """--record only writes a file: Drake's "Meshcat listening for connections" line is not shown."""
+    out = run_cli("episode", "obstacle", "--record", str(tmp_path / "ep.html"))
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "ep.html").stat().st_size > 100_000
+    assert "listening for connections" not in out.stdout + out.stderr

@@ -503,7 +503,21 @@ def run_episode(
     record: str | Path | None = None,
 ) -> EpisodeResult:
     """One episode on a fresh runner (build an `EpisodeRunner` to run many on one scene)."""
+    meshcat = recording_meshcat() if record is not None else None
+    return EpisodeRunner(scene, config, meshcat=meshcat).run(tree, duration=duration, seed=seed, record=record)
+
+
+def recording_meshcat():
+    """A Meshcat for writing recordings: its server's "listening for connections" line, which
+    means nothing to a user who only writes a file, is not logged (Drake's other messages are)."""
+    import logging
+
     from pydrake.geometry import Meshcat
 
-    meshcat = Meshcat() if record is not None else None
-    return EpisodeRunner(scene, config, meshcat=meshcat).run(tree, duration=duration, seed=seed, record=record)
+    logger = logging.getLogger("drake")
+    level = logger.level
+    logger.setLevel(logging.WARNING)
+    try:
+        return Meshcat()
+    finally:
+        logger.setLevel(level)

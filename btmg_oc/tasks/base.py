@@ -395,9 +395,9 @@ class Task(ABC):
             return self._runners[key]
         meshcat = None
         if visual:
-            from pydrake.geometry import Meshcat
+            from btmg_oc.sim.episode import recording_meshcat
 
-            meshcat = Meshcat()
+            meshcat = recording_meshcat()
         runner = EpisodeRunner(scene, config, meshcat=meshcat, **self.runner_options())
         self._runners[key] = runner
         while len(self._runners) > 4:
