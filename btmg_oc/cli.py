@@ -435,12 +435,17 @@ def cmd_learn(args: argparse.Namespace) -> int:
         f"{len(result.variations)} variations x {args.iterations} iterations in {result.wall_time:.1f} s "
         f"-> {mask_secrets(str(args.storage))}"
     )
-    print(f"{'study':<16}{'feasible':>10}{'best reward':>14}  best theta")
+    # The best θ, one column a parameter, headed by its name (and unit).
+    names = task.parameter_space.names
+    units = {p.name: p.unit for p in task.parameter_space.extrinsic}
+    heads = [f"{n} ({units[n]})" if units.get(n) else n for n in names]
+    widths = [max(len(h), 8) for h in heads]
+    print(f"{'study':<16}{'feasible':>10}{'best reward':>14}  " + " ".join(h.rjust(w) for h, w in zip(heads, widths)))
     for r in result.variations:
-        flag = "" if r.best_feasible else " (none feasible)"
+        flag = "" if r.best_feasible else "  (none feasible)"
         print(
             f"{r.study_name:<16}{r.n_feasible:>6}/{r.n_trials:<4}{r.best_reward:>13.1f}  "
-            + " ".join(f"{x:.4f}" for x in r.best_theta)
+            + " ".join(f"{x:.4f}".rjust(w) for x, w in zip(r.best_theta, widths))
             + flag
         )
     return 0

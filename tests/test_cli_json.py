@@ -78,6 +78,8 @@ def test_learn_json_matches_the_text(campaign, capsys):
     )  # fmt: skip
     rows = [line for line in text.splitlines() if line.startswith("obstacle-")]
     assert len(rows) == 2
+    header = next(line for line in text.splitlines() if line.startswith("study"))
+    assert header.split()[4:] == [w for n in data["studies"][0]["best_theta"] for w in (n, "(m)")]
     for row, study in zip(rows, data["studies"]):
         name, counts, best, *theta = row.split()
         assert name == study["study"] and counts == f"{study['n_feasible']}/{study['n_trials']}"
