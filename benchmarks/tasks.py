@@ -102,7 +102,8 @@ def figures(quick: bool = False) -> list[Figure]:
     for name in available_tasks():
         task = get_task(name)
         full = full_length(name)
-        for shift in (None, *sorted(task.shifts)):
+        # the shifts but reality's parts ("reality-no-...": the same cost as reality)
+        for shift in (None, *(s for s in sorted(task.shifts) if not s.startswith("reality-"))):
             out += _rows(name, task, shift, repeat, full=False)
             if full is not None:
                 out += _rows(name, full, shift, repeat, full=True)

@@ -154,7 +154,8 @@ def cmd_study(args: argparse.Namespace) -> int:
         if not (Path(args.out) / "study.json").is_file():
             raise BtmgError(f"--out {args.out}: holds no study (no study.json)")
         t0 = time.perf_counter()
-        run = StudyRun(Path(args.out), write_report(args.out), time.perf_counter() - t0)
+        # the timings are the study machine's: its machine.json stays
+        run = StudyRun(Path(args.out), write_report(args.out, record_machine=False), time.perf_counter() - t0)
     elif args.learned_curve:
         from pathlib import Path
 
@@ -185,7 +186,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     print((run.out / "timing.md").read_text())
     print(
         f"{len(run.episodes)} episodes in {run.out} ({run.wall_time:.0f} s): episodes.parquet/.csv, table1.md/.tex, "
-        "*_boxplots.png/.svg, timing.md/.csv, machine.json"
+        "differences.md, comparison.md, *_boxplots.png/.svg, timing.md/.csv, machine.json"
     )
     return 0
 
@@ -679,7 +680,9 @@ def _add_study(sub) -> None:
     study.add_argument("--quiet", action="store_true", help="no progress bars")
     _add_task_robot(study)
     study.add_argument(
-        "--report-only", action="store_true", help="only rewrite the tables and plots from what --out holds"
+        "--report-only",
+        action="store_true",
+        help="only rewrite the tables and plots from what --out holds (its machine.json, the study machine, is kept)",
     )
     study.add_argument(
         "--add-methods",

@@ -18,6 +18,7 @@ of range is refused with the key's name and the expected form.
 
 from __future__ import annotations
 
+import re
 import tomllib
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -27,6 +28,9 @@ from btmg_oc.perf.methods import METHOD_NAMES, PAPER_METHODS
 from btmg_oc.tasks.registry import available_tasks
 
 # "nominal": the simulation the policies were learned in; "reality": the task's shifted one.
+# A study's settings may name any other shift a task defines ([shift.NAME] in its config,
+# e.g. the partial shifts "reality-no-geometry", "reality-no-com"); checked against the tasks
+# when the study starts (`btmg_oc.study.protocol.task_settings`).
 STUDY_SETTINGS = ("nominal", "reality")
 # The paper's two tasks, the default; any task of `problems/` can be studied.
 PAPER_TASKS = ("obstacle", "push")
@@ -65,7 +69,7 @@ class StudyConfig:
         # A task may name its robot, TASK@ROBOT ("push@panda"); its TASK part is checked here.
         _choices("tasks", self.tasks, tuple(available_tasks()), name_of=lambda t: t.partition("@")[0])
         _choices("methods", self.methods, METHOD_NAMES)
-        _choices("settings", self.settings, STUDY_SETTINGS)
+        _setting_names(self.settings)
         if self.n_train < 2 and any(m == "direct" or m.startswith("perf") for m in self.methods):
             raise BtmgError(
                 f"n_train: expected at least 2 training variations to fit PerF and Direct, got {self.n_train}"
@@ -105,6 +109,20 @@ def _choices(name: str, values: object, allowed: tuple[str, ...], name_of=lambda
         raise BtmgError(f"{name}: unknown {', '.join(map(repr, bad))}; expected names from {', '.join(allowed)}")
     if len(set(values)) != len(values):
         raise BtmgError(f"{name}: each name at most once, got {list(values)}")
+
+
+def _setting_names(values: object) -> None:
+    """A non-empty list of distinct setting names: "nominal" or a shift's name (letters,
+    digits, "_" and "-", as a TOML bare key)."""
+    if not isinstance(values, tuple) or not values or not all(isinstance(v, str) for v in values):
+        raise BtmgError(
+            f"settings: expected a non-empty list of names (nominal, or a task's shift such as reality), got {values!r}"
+        )
+    bad = [v for v in values if not re.fullmatch(r"[A-Za-z0-9_-]+", v)]
+    if bad:
+        raise BtmgError(f"settings: expected names of letters, digits, '_' and '-', got {', '.join(map(repr, bad))}")
+    if len(set(values)) != len(values):
+        raise BtmgError(f"settings: each name at most once, got {list(values)}")
 
 
 def config_from_dict(data: object, source: str = "config") -> StudyConfig:

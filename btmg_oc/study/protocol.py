@@ -5,13 +5,17 @@ Per task and repetition k (seed s_k = seed + k), in `OUT/<task>/rep<k>/`:
 1. training variations: `n_train` by LHS with seed s_k (the same as `btmg-oc learn TASK
    --variations n_train --seed s_k`), learned by BO into `train.journal`, exported as
    `train.parquet` (the datasets K, E, T);
-2. test variations: `n_test` by LHS, each farther than 2 % of the box diagonal (unit scale)
-   from every training variation;
+2. test variations: `n_test` by LHS (rounds seeded by (s_k, round, salt): one stream per
+   repetition), each farther than 2 % of the box diagonal (unit scale) from every training
+   variation of every repetition and from every test variation drawn before it (those of
+   the earlier repetitions): the study's test sets are disjoint (`study_variations`);
 3. *Learned*: BO on each test variation into `learned.journal`, its θ* the answer;
 4. PerF (both modes), Direct, Nearest Neighbor and Single Policy fitted on the training
    datasets (`fit.json`: training times), queried on each test variation;
-5. every answer simulated in each setting ("nominal", "reality" = the task's shift), one
-   line per episode appended to `episodes.jsonl` as soon as it finishes.
+5. every answer simulated in each setting ("nominal"; any other setting is a shift the task
+   defines, [shift.NAME] in its config: "reality", or a part of it such as the obstacle's
+   "reality-no-geometry"; a study runs on each task the settings it defines), one line per
+   episode appended to `episodes.jsonl` as soon as it finishes.
 
 With `rollouts = K > 1` every evaluation (the campaigns' trials, Learned's, each answer in
 each setting) scores θ over K rollouts (`Task.evaluate(..., rollouts=K)`): a line then holds
@@ -21,7 +25,8 @@ cases) of the K rollouts.
 Rerunning the same command continues: the BO campaigns resume from their journals (no
 finished trial is re-run), and episodes already in `episodes.jsonl` are kept, not re-run.
 Episode seeds depend on (s_k, test variation, setting) only, so every method meets the same
-sensing noise in the same episode.
+sensing noise in the same episode; every shifted setting has the seed of "reality"
+(`episode_salt`), so the partial shifts differ from it by the part they leave out only.
 """
 
 from __future__ import annotations
@@ -49,7 +54,7 @@ from btmg_oc.learn.method import QueryResult
 from btmg_oc.learn.storage import cut_partial_line
 from btmg_oc.perf.methods import MethodSet, fit_methods, method_spec
 from btmg_oc.seeds import derived_seed
-from btmg_oc.study.config import STUDY_SETTINGS, StudyConfig
+from btmg_oc.study.config import StudyConfig
 from btmg_oc.study.records import episode_row, read_episodes
 from btmg_oc.study.report import write_report
 from btmg_oc.tasks import Task, get_task
@@ -58,27 +63,97 @@ from btmg_oc.tasks import Task, get_task
 _SALT_LEARNED = 13
 _SALT_EPISODE = 17
 _SALT_QUERY = 19
+_SALT_TEST = 23  # the rounds of a repetition's test variations
 CONFIG_FILE = "study.json"
 PERFK_STORAGE = "perfk.journal"  # PerF+K's trials on the test variations
 # Config keys added after run folders were written, with the value those folders used.
 _ADDED_KEYS = {"rollouts": 1}
 
 
+def _too_close_limit(task) -> float:
+    """The least distance (unit-scaled variation box) a test variation keeps from the others:
+    2 % of the unit box's diagonal."""
+    return 0.02 * np.sqrt(task.variation_space.dim)
+
+
+def _draw_away(task, n: int, round_seed, avoid: np.ndarray, what: str, apart: bool) -> np.ndarray:
+    """n LHS variations in rounds of n (round j: seed `round_seed(j)`), each kept when it is
+    farther than `_too_close_limit` from every row of `avoid` (and, `apart`, from every row
+    kept before it)."""
+    span = task.variation_space.upper - task.variation_space.lower
+    limit = _too_close_limit(task)
+    seen = [np.atleast_2d(np.asarray(avoid, dtype=float)).reshape(-1, task.variation_space.dim)]
+    out: list[np.ndarray] = []
+    j = 0
+    while len(out) < n:
+        for v in task.sample_variations(n, "lhs", seed=round_seed(j)):
+            rows = np.vstack(seen + out) if apart and out else seen[0]
+            if len(out) < n and (len(rows) == 0 or np.min(np.linalg.norm((rows - v) / span, axis=1)) > limit):
+                out.append(v)
+        j += 1
+        if j > 100:
+            raise BtmgError(f"{what}: could not draw {n} away from the {len(seen[0])} variations to avoid")
+    return np.array(out)
+
+
 def draw_test_variations(task, n: int, seed: int, train: np.ndarray) -> np.ndarray:
     """n LHS variations (n, d_v), none closer than 2 % of the unit box's diagonal to a row of
-    `train`; drawn in rounds of n with seeds seed + 1000, seed + 1001, ..."""
-    span = task.variation_space.upper - task.variation_space.lower
-    limit = 0.02 * np.sqrt(task.variation_space.dim)
-    out: list[np.ndarray] = []
-    k = 0
-    while len(out) < n:
-        for v in task.sample_variations(n, "lhs", seed=seed + 1000 + k):
-            if len(out) < n and np.min(np.linalg.norm((np.atleast_2d(train) - v) / span, axis=1)) > limit:
-                out.append(v)
-        k += 1
-        if k > 100:
-            raise BtmgError(f"test variations: could not draw {n} away from the training ones")
-    return np.array(out)
+    `train`; drawn in rounds of n with seeds seed + 1000, seed + 1001, ... One set away from
+    one training set (the demo's, a benchmark's validation set): calls with consecutive seeds
+    share rounds, so a study draws its sets with `study_variations`."""
+    return _draw_away(task, n, lambda j: seed + 1000 + j, train, "test variations", apart=False)
+
+
+def study_variations(config: StudyConfig, task, repetitions: int | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(train (n_train, d_v), test (n_test, d_v)) of each repetition k < `repetitions`
+    (default: the config's) of a study of `task`.
+
+    Training variations: LHS with seed s_k = `config.repetition_seed(k)` (those of `btmg-oc
+    learn TASK --variations n_train --seed s_k`). Test variations of repetition k: LHS rounds
+    of n_test with seeds `derived_seed(s_k, j, _SALT_TEST)` (round j), a row kept when it is
+    farther than 2 % of the unit box's diagonal from every training variation of every
+    repetition and from every test variation kept before it (repetitions 0..k-1's and its
+    own). So no two test variations of a study are that close, nor any test variation to a
+    training one; repetition k's sets depend on the repetitions before it and on every
+    repetition's training set (a study's repetitions are fixed by its config)."""
+    count = config.repetitions if repetitions is None else repetitions
+    seeds = [config.repetition_seed(k) for k in range(count)]
+    trains = [task.sample_variations(config.n_train, "lhs", seed=s) for s in seeds]
+    tests: list[np.ndarray] = []
+    for k, s in enumerate(seeds):
+        avoid = np.vstack(trains + tests)
+        tests.append(
+            _draw_away(
+                task,
+                config.n_test,
+                lambda j, s=s: derived_seed(s, j, _SALT_TEST),
+                avoid,
+                f"test variations of repetition {k}",
+                apart=True,
+            )
+        )
+    return list(zip(trains, tests, strict=True))
+
+
+def episode_salt(setting: str) -> int:
+    """The salt of an episode's seed in `setting`: "nominal" its own, every shifted setting
+    the one of "reality" (a partial shift then meets reality's sensing noise)."""
+    return _SALT_EPISODE + (0 if setting == "nominal" else 1)
+
+
+def task_settings(config: StudyConfig, task: Task) -> tuple[str, ...]:
+    """The settings of `config` that run on `task`: "nominal" and the shifts it defines."""
+    return tuple(s for s in config.settings if s == "nominal" or s in task.shifts)
+
+
+def check_settings(config: StudyConfig, tasks: Sequence[Task]) -> None:
+    """Each setting of `config` runs on at least one of `tasks` (a name none defines is a typo)."""
+    unknown = [s for s in config.settings if not any(s in task_settings(config, t) for t in tasks)]
+    if unknown:
+        shifts = "; ".join(f"{t.name}: {', '.join(['nominal', *sorted(t.shifts)])}" for t in tasks)
+        raise BtmgError(
+            f"settings: {', '.join(map(repr, unknown))} is a setting of no task studied; expected ({shifts})"
+        )
 
 
 @dataclass(frozen=True)
@@ -115,13 +190,13 @@ class Repetition:
 def plan_repetition(config: StudyConfig, task_name: str | Task, k: int, out: Path) -> Repetition:
     task = get_task(task_name)
     s = config.repetition_seed(k)
-    train = task.sample_variations(config.n_train, "lhs", seed=s)
+    train, test = study_variations(config, task, max(config.repetitions, k + 1))[k]
     return Repetition(
         task.name,
         k,
         s,
         train,
-        draw_test_variations(task, config.n_test, s, train),
+        test,
         Path(out) / task.name / f"rep{k}",
         task_object=task_name if isinstance(task_name, Task) else None,
     )
@@ -167,6 +242,7 @@ def run_study(
     names = [t if isinstance(t, str) else t.name for t in chosen]
     if len(set(names)) != len(names):
         raise BtmgError(f"tasks: each task at most once, got {names}")
+    check_settings(config, [get_task(t) for t in chosen])
     if add_methods:
         config, methods = _record_addition(config, out, tuple(add_methods), names)
     else:
@@ -288,11 +364,12 @@ def run_repetition(
     # Episodes are recorded only after both campaigns finished: when all are there, nothing
     # of this repetition is left to run (nor any journal to read again).
     done = {(r["method"], r["setting"], r["test_index"]) for r in read_episodes(rep.episodes_file)}
+    settings = task_settings(config, get_task(rep.source))
     todo = [
         (i, m)
         for i in range(len(rep.test))
         for m in (methods or config.methods)
-        if any((m, s, i) not in done for s in config.settings)
+        if any((m, s, i) not in done for s in settings)
     ]
     if not todo:
         return
@@ -430,7 +507,8 @@ def _simulate(
         (r["setting"], r["test_index"], tuple(float(r[f"theta:{n}"]) for n in names)): r
         for r in read_episodes(rep.episodes_file)
     }
-    n_episodes = sum(1 for i, m in todo for s in config.settings if (m, s, i) not in done)
+    settings = task_settings(config, task)
+    n_episodes = sum(1 for i, m in todo for s in settings if (m, s, i) not in done)
     bar = tqdm(
         total=n_episodes,
         desc=f"{rep.task} rep {rep.index} episodes",
@@ -442,7 +520,7 @@ def _simulate(
     with open(rep.episodes_file, "a") as log:
         for i, method in todo:
             q = answers[method][i]
-            for setting in config.settings:
+            for setting in settings:
                 if (method, setting, i) in done:
                     continue
                 key = (setting, i, tuple(float(x) for x in q.theta))
@@ -459,7 +537,7 @@ def _simulate(
                     bar.update(1)
                     continue
                 shift = None if setting == "nominal" else setting
-                seed = derived_seed(rep.seed, i, _SALT_EPISODE + STUDY_SETTINGS.index(setting))
+                seed = derived_seed(rep.seed, i, episode_salt(setting))
                 result = task.evaluate(q.theta, rep.test[i], seed=seed, shift=shift, **extra)
                 row = episode_row(
                     task,

@@ -1,6 +1,7 @@
 """A study's outputs from its run folder: the per-episode table (Parquet and CSV), the paper's
-Table I layout (Markdown and LaTeX), box plots like its Figures 4 and 5 (PNG and SVG), the
-timing table and the machine it ran on.
+Table I layout (Markdown and LaTeX; success rates with two-level bootstrap intervals), the
+paired differences PerF - each method (`differences.md`), box plots like its Figures 4 and 5
+(PNG and SVG), the timing table and the machine it ran on.
 
 Everything here is computed from the files `btmg_oc.study.protocol` writes, so the report of
 a partial or resumed study is always that of the episodes recorded so far.
@@ -22,9 +23,17 @@ import pandas as pd
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_open, atomic_write_text
 from btmg_oc.perf.methods import METHOD_LABELS, SHORT_LABELS
+from btmg_oc.study.intervals import BOOTSTRAP_SEED, N_RESAMPLES, Interval, two_level_interval
 from btmg_oc.study.records import read_episodes
 
-SETTING_LABELS = {"nominal": "simulation", "reality": "shifted simulation"}
+SETTING_LABELS = {
+    "nominal": "simulation",
+    "reality": "shifted simulation",
+    # the shifted simulation taken apart (problems/*/config.toml: [shift.reality-no-...])
+    "reality-no-geometry": "shifted, obstacle as v",
+    "reality-no-com": "shifted, no CoM offset",
+    "reality-no-friction": "shifted, no friction change",
+}
 # The paper's timings (section V, i7-10870H laptop), medians in s, for the timing table.
 PAPER_TIMING_S = {
     "obstacle": {"BO from scratch per variation": 770.0, "PerF training": 66.6, "PerF query": 1.27},
@@ -68,6 +77,19 @@ PAPER_TABLE1 = {
 _UNITS = {"_m": "m", "_s": "s", "_deg": "deg"}
 
 
+def setting_label(setting: str) -> str:
+    """A setting's name in the tables: its label, or the name itself (a task's own shift)."""
+    return SETTING_LABELS.get(setting, setting)
+
+
+def interval_note(n_resamples: int = N_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> str:
+    """The sentence that says how the tables' intervals were computed."""
+    return (
+        f"[low, high]: 95 % two-level bootstrap interval (resampling the repetitions, then the test variations "
+        f"within each; {n_resamples} resamples, seed {seed}; `btmg_oc.study.intervals`)"
+    )
+
+
 def metric_label(name: str) -> str:
     for suffix, unit in _UNITS.items():
         if name.endswith(suffix):
@@ -105,9 +127,37 @@ def _ordered(values, labels) -> list[str]:
     return [k for k in labels if k in present] + sorted(present - set(labels))
 
 
+def _successes(group: pd.DataFrame) -> list[np.ndarray]:
+    """One array of 0/1 successes per repetition of `group` (ordered by repetition)."""
+    return [g["feasible"].astype(bool).to_numpy(dtype=float) for _, g in group.groupby("repetition", sort=True)]
+
+
+def success_interval(group: pd.DataFrame, n_resamples: int = N_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> Interval:
+    """The success % of the episodes `group` (one method and setting) and its two-level
+    bootstrap interval (repetitions, then test variations)."""
+    return two_level_interval(_successes(group), n_resamples, seed).scaled(100.0)
+
+
+def paired_successes(
+    episodes: pd.DataFrame, task: str, setting: str, method: str, other: str
+) -> list[np.ndarray] | None:
+    """Per repetition, success(method) - success(other) on each test variation both have
+    episodes of (task, setting), paired by (repetition, test variation); None when none."""
+    sub = episodes[(episodes["task"] == task) & (episodes["setting"] == setting)]
+    key = ["repetition", "test_index"]
+    a = sub.loc[sub["method"] == method, [*key, "feasible"]]
+    b = sub.loc[sub["method"] == other, [*key, "feasible"]]
+    pairs = a.merge(b, on=key, suffixes=("_a", "_b"), validate="one_to_one")
+    if pairs.empty:
+        return None
+    diff = pairs["feasible_a"].astype(bool).astype(float) - pairs["feasible_b"].astype(bool).astype(float)
+    return [diff[pairs["repetition"] == r].to_numpy() for r in sorted(pairs["repetition"].unique())]
+
+
 def result_table(episodes: pd.DataFrame, task: str) -> pd.DataFrame:
-    """One row per (setting, method) of `task`: episodes n, success %, and the median, 25th and
-    75th percentile of each reported metric over all its episodes (feasible or not)."""
+    """One row per (setting, method) of `task`: episodes n, success % with its two-level
+    bootstrap interval (`success_low`, `success_high`), and the median, 25th and 75th
+    percentile of each reported metric over all its episodes (feasible or not)."""
     sub = episodes[episodes["task"] == task]
     if sub.empty:
         raise BtmgError(f"task: no episodes of {task!r} in this study")
@@ -118,11 +168,14 @@ def result_table(episodes: pd.DataFrame, task: str) -> pd.DataFrame:
             group = sub[(sub["setting"] == setting) & (sub["method"] == method)]
             if group.empty:
                 continue
+            ci = success_interval(group)
             row = {
                 "setting": setting,
                 "method": method,
                 "n": len(group),
                 "success_pct": 100.0 * group["feasible"].astype(bool).mean(),
+                "success_low": ci.low,
+                "success_high": ci.high,
             }
             for m in metrics:
                 q = group[f"metric:{m}"].astype(float).quantile([0.25, 0.5, 0.75]).to_numpy()
@@ -135,13 +188,24 @@ def _fmt(x: float) -> str:
     return f"{x:.3g}" if abs(x) < 1000 else f"{x:.0f}"
 
 
+def _success_cell(r) -> str:
+    """A success rate and its interval, in %: "93 [88, 97]"."""
+    return f"{r['success_pct']:.0f} [{r['success_low']:.0f}, {r['success_high']:.0f}]"
+
+
+def _signed(x: float) -> str:
+    """A difference in points, signed, 0 unsigned: "+9", "-14", "0"."""
+    text = f"{x:+.0f}"
+    return "0" if text in ("+0", "-0") else text
+
+
 def table_markdown(episodes: pd.DataFrame) -> str:
     """Table I per task: methods down, settings across; each metric as median [25th, 75th]."""
     parts = [
         "# Results (Table I layout)",
         "",
         "Median [25th, 75th percentile] over all test episodes of each method (every repetition "
-        "and test variation, feasible or not); success = feasible episodes.",
+        "and test variation, feasible or not); success = feasible episodes, with its " + interval_note() + ".",
         "",
     ]
     for task in sorted(episodes["task"].unique()):
@@ -153,9 +217,7 @@ def table_markdown(episodes: pd.DataFrame) -> str:
         parts += [f"## {task}", "", f"{n_reps} repetition(s) x {n_test} test variations.", ""]
         header = ["Method"]
         for s in settings:
-            header += [f"success % ({SETTING_LABELS.get(s, s)})"] + [
-                f"{metric_label(m)} ({SETTING_LABELS.get(s, s)})" for m in metrics
-            ]
+            header += [f"success % ({setting_label(s)})"] + [f"{metric_label(m)} ({setting_label(s)})" for m in metrics]
         parts += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for method in _ordered(table["method"], METHOD_LABELS):
             cells = [METHOD_LABELS.get(method, method)]
@@ -165,7 +227,7 @@ def table_markdown(episodes: pd.DataFrame) -> str:
                     cells += ["–"] * (1 + len(metrics))
                     continue
                 r = row.iloc[0]
-                cells.append(f"{r['success_pct']:.0f} (n={r['n']})")
+                cells.append(f"{_success_cell(r)} (n={r['n']})")
                 cells += [f"{_fmt(r[f'{m}:median'])} [{_fmt(r[f'{m}:p25'])}, {_fmt(r[f'{m}:p75'])}]" for m in metrics]
             parts.append("| " + " | ".join(cells) + " |")
         parts.append("")
@@ -179,7 +241,9 @@ def comparison_markdown(episodes: pd.DataFrame) -> str:
         "# Beside the paper's Table I",
         "",
         'Ours: this run folder. Paper: Table I and section V (its "reality" is the real robot; '
-        'ours is the shifted simulation). "–": not reported or not run.',
+        'ours is the shifted simulation). "–": not reported or not run. Our success % with its '
+        + interval_note()
+        + ".",
         "",
     ]
 
@@ -199,7 +263,7 @@ def comparison_markdown(episodes: pd.DataFrame) -> str:
             theirs = {s: paper.get(s, {}).get(method) for s in ("nominal", "reality")}
 
             def success(s, ours=ours):
-                return "–" if ours[s].empty else f"{ours[s].iloc[0]['success_pct']:.0f}"
+                return "–" if ours[s].empty else _success_cell(ours[s].iloc[0])
 
             row = [
                 METHOD_LABELS.get(method, method),
@@ -221,13 +285,78 @@ def comparison_markdown(episodes: pd.DataFrame) -> str:
     return "\n".join(parts)
 
 
+def difference_table(episodes: pd.DataFrame, task: str, reference: str = "perf") -> pd.DataFrame:
+    """One row per (setting, other method) of `task`: the paired difference in success
+    percentage points, `reference` - other, over the (repetition, test variation) pairs both
+    have (n), with its two-level bootstrap interval (`low`, `high`)."""
+    sub = episodes[episodes["task"] == task]
+    rows = []
+    for setting in _ordered(sub["setting"], SETTING_LABELS):
+        for other in _ordered(sub["method"], METHOD_LABELS):
+            if other == reference:
+                continue
+            groups = paired_successes(episodes, task, setting, reference, other)
+            if groups is None:
+                continue
+            ci = two_level_interval(groups).scaled(100.0)
+            rows.append(
+                {
+                    "setting": setting,
+                    "method": other,
+                    "n": int(sum(len(g) for g in groups)),
+                    "difference_pct": ci.estimate,
+                    "low": ci.low,
+                    "high": ci.high,
+                }
+            )
+    return pd.DataFrame(rows, columns=["setting", "method", "n", "difference_pct", "low", "high"])
+
+
+def differences_markdown(episodes: pd.DataFrame, reference: str = "perf") -> str:
+    """Per task: PerF's success minus each other method's, paired by (repetition, test
+    variation), in percentage points with its two-level bootstrap interval; settings across."""
+    name = METHOD_LABELS.get(reference, reference)
+    parts = [
+        f"# Paired differences: {name} - each method",
+        "",
+        f"Success % of {name} minus that of each method on the same (repetition, test variation), in "
+        "percentage points over the pairs both have (n); " + interval_note() + ". An interval that "
+        "holds 0 does not tell the two apart.",
+        "",
+    ]
+    for task in sorted(episodes["task"].unique()):
+        table = difference_table(episodes, task, reference)
+        parts += [f"## {task}", ""]
+        if table.empty:
+            parts += [f"No {name} episodes paired with another method's.", ""]
+            continue
+        settings = _ordered(table["setting"], SETTING_LABELS)
+        header = ["Method"] + [f"{name} - method ({setting_label(s)})" for s in settings]
+        parts += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for method in _ordered(table["method"], METHOD_LABELS):
+            cells = [METHOD_LABELS.get(method, method)]
+            for s in settings:
+                row = table[(table["setting"] == s) & (table["method"] == method)]
+                if row.empty:
+                    cells.append("–")
+                    continue
+                r = row.iloc[0]
+                cells.append(f"{_signed(r['difference_pct'])} [{_signed(r['low'])}, {_signed(r['high'])}] (n={r['n']})")
+            parts.append("| " + " | ".join(cells) + " |")
+        parts.append("")
+    return "\n".join(parts)
+
+
 def _tex(text: str) -> str:
     return text.replace("%", r"\%").replace("_", r"\_").replace("&", r"\&")
 
 
 def table_latex(episodes: pd.DataFrame) -> str:
     """The same tables as LaTeX `tabular`s (booktabs), one per task."""
-    out = ["% Generated by btmg-oc study; needs \\usepackage{booktabs}."]
+    out = [
+        "% Generated by btmg-oc study; needs \\usepackage{booktabs}.",
+        "% Success %: " + interval_note() + ".",
+    ]
     for task in sorted(episodes["task"].unique()):
         table = result_table(episodes, task)
         metrics = report_metrics(task, episodes)
@@ -235,9 +364,7 @@ def table_latex(episodes: pd.DataFrame) -> str:
         width = 1 + len(metrics)
         out += [f"% task: {task}", r"\begin{tabular}{l" + ("r" * width) * len(settings) + "}", r"\toprule"]
         out.append(
-            " & "
-            + " & ".join(rf"\multicolumn{{{width}}}{{c}}{{{_tex(SETTING_LABELS.get(s, s))}}}" for s in settings)
-            + r" \\"
+            " & " + " & ".join(rf"\multicolumn{{{width}}}{{c}}{{{_tex(setting_label(s))}}}" for s in settings) + r" \\"
         )
         out.append(
             "Method & "
@@ -253,7 +380,7 @@ def table_latex(episodes: pd.DataFrame) -> str:
                     cells += ["--"] * width
                     continue
                 r = row.iloc[0]
-                cells.append(f"{r['success_pct']:.0f}")
+                cells.append(_success_cell(r))
                 cells += [f"{_fmt(r[f'{m}:median'])} [{_fmt(r[f'{m}:p25'])}, {_fmt(r[f'{m}:p75'])}]" for m in metrics]
             out.append(" & ".join(cells) + r" \\")
         out += [r"\bottomrule", r"\end{tabular}", ""]
@@ -284,7 +411,7 @@ def plot_boxes(episodes: pd.DataFrame, task: str, stem: Path) -> list[Path]:
             data = [here.loc[here["method"] == m, f"metric:{metric}"].astype(float).to_numpy() for m in methods]
             ax.boxplot(data, tick_labels=labels, showfliers=True)
             ax.set_ylabel(metric_label(metric))
-            ax.set_title(f"{task}, {SETTING_LABELS.get(setting, setting)}", fontsize=10)
+            ax.set_title(f"{task}, {setting_label(setting)}", fontsize=10)
             ax.tick_params(axis="x", labelsize=8)
             ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
@@ -407,8 +534,10 @@ def write_episode_tables(episodes: pd.DataFrame, out: Path) -> None:
         episodes.to_csv(f, index=False)
 
 
-def write_report(out: str | Path) -> pd.DataFrame:
-    """Write every output of the study in `out` from what it recorded; return the episodes."""
+def write_report(out: str | Path, record_machine: bool = True) -> pd.DataFrame:
+    """Write every output of the study in `out` from what it recorded; return the episodes.
+    `record_machine`: write this machine into `machine.json` (the one that ran the study);
+    False (a report rewritten elsewhere) keeps the `machine.json` there, if any."""
     out = Path(out)
     episodes = load_episodes(out)
     if episodes.empty:
@@ -417,10 +546,14 @@ def write_report(out: str | Path) -> pd.DataFrame:
     atomic_write_text(out / "table1.md", table_markdown(episodes))
     atomic_write_text(out / "table1.tex", table_latex(episodes))
     atomic_write_text(out / "comparison.md", comparison_markdown(episodes))
+    atomic_write_text(out / "differences.md", differences_markdown(episodes))
     for task in sorted(episodes["task"].unique()):
         plot_boxes(episodes, task, out / f"{task}_boxplots")
-    machine = machine_info()
-    atomic_write_text(out / "machine.json", json.dumps(machine, indent=2) + "\n")
+    if record_machine or not (out / "machine.json").is_file():
+        machine = machine_info()
+        atomic_write_text(out / "machine.json", json.dumps(machine, indent=2) + "\n")
+    else:
+        machine = json.loads((out / "machine.json").read_text())
     timing = timing_table(out, episodes)
     with atomic_open(out / "timing.csv", "w") as f:
         timing.to_csv(f, index=False)

@@ -76,8 +76,7 @@ def run_learned_curve(config, rep, progress: bool = True) -> Path:
     """Simulate, in the settings of `config` that are in `CURVE_SETTINGS`, each distinct
     incumbent of Learned's BO after n trials, n in `CURVE_TRIALS` and N, on the test
     variations of `rep` (a `protocol.Repetition`), that is not yet in `learned_trials.jsonl`."""
-    from btmg_oc.study.config import STUDY_SETTINGS
-    from btmg_oc.study.protocol import _SALT_EPISODE
+    from btmg_oc.study.protocol import episode_salt
     from btmg_oc.tasks import get_task
 
     n_max = config.bo_iterations_learned
@@ -118,7 +117,7 @@ def run_learned_curve(config, rep, progress: bool = True) -> Path:
                 row = {**recorded, "trial": trial, "source": "episodes.jsonl"}
             else:
                 shift = None if setting == "nominal" else setting
-                seed = derived_seed(rep.seed, i, _SALT_EPISODE + STUDY_SETTINGS.index(setting))
+                seed = derived_seed(rep.seed, i, episode_salt(setting))
                 result = task.evaluate(theta, rep.test[i], seed=seed, shift=shift, **extra)
                 row = episode_row(
                     task, rep.index, rep.seed, "learned", setting, i, rep.test[i], theta, result, 0.0, (None, None)

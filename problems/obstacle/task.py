@@ -179,11 +179,17 @@ class ObstacleTask(Task):
 
     # -- scoring -----------------------------------------------------------------------
     def obstacle_shift_for(self, shift: Shift | None) -> ObstacleShift:
-        """The obstacle part of a shift: the configured one whose `Shift` equals `shift`."""
-        if shift is not None:
-            for name, s in self.shifts.items():
-                if s == shift and name in self.obstacle_shifts:
-                    return self.obstacle_shifts[name]
+        """The obstacle part of a shift: that of the configured shift that is `shift` (the
+        object `evaluate` passes on), else of the first whose `Shift` equals it. By identity
+        first, because "reality-no-geometry" has reality's `Shift` without its obstacle part."""
+        if shift is None:
+            return ObstacleShift()
+        for name, s in self.shifts.items():
+            if s is shift:
+                return self.obstacle_shifts.get(name, ObstacleShift())
+        for name, s in self.shifts.items():
+            if s == shift and name in self.obstacle_shifts:
+                return self.obstacle_shifts[name]
         return ObstacleShift()
 
     def tool_boxes(self, tcp_position: np.ndarray, tcp_rotation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
