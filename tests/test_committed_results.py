@@ -9,7 +9,7 @@ import pytest
 from btmg_oc.cli import main
 
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
-TABLES = ("table1.md", "table1.tex", "comparison.md", "trials.md")
+TABLES = ("table1.md", "table1.tex", "comparison.md", "differences.md", "trials.md")
 
 
 @pytest.mark.skipif(not (RESULTS / "study.json").is_file(), reason="no committed study")

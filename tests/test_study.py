@@ -20,7 +20,8 @@ import pytest
 from btmg_oc.cli import main
 from btmg_oc.errors import BtmgError
 from btmg_oc.study.config import StudyConfig, config_from_dict, load_config
-from btmg_oc.study.protocol import draw_test_variations, plan_repetition
+from btmg_oc.study.intervals import two_level_interval
+from btmg_oc.study.protocol import plan_repetition, study_variations
 from btmg_oc.study.report import METHOD_LABELS, SETTING_LABELS, metric_label
 from btmg_oc.tasks import get_task
 
@@ -106,7 +107,9 @@ def test_test_variations_stay_away_from_training():
     assert rep.test.shape == (20, 4) and gaps.min() > 0.02 * np.sqrt(4)
     for v in rep.test:
         task.check_variation(v)  # inside the task's (non-box) domain
-    np.testing.assert_array_equal(rep.test, draw_test_variations(task, 20, 0, rep.train))
+    train, test = study_variations(config, task)[0]
+    np.testing.assert_array_equal(rep.train, train)
+    np.testing.assert_array_equal(rep.test, test)
     # Another repetition: other seed, other variations.
     assert not np.allclose(plan_repetition(config, "push", 1, Path("unused")).train, rep.train)
 
@@ -125,6 +128,7 @@ def test_mini_study_writes_every_output(mini):
         "machine.json",
         "study.json",
         "comparison.md",
+        "differences.md",
     ):
         assert (out / name).stat().st_size > 0, name
     rep = out / "obstacle" / "rep0"
@@ -204,13 +208,18 @@ def test_tables_match_the_episodes(mini):
             group = episodes[(episodes["method"] == method) & (episodes["setting"] == setting)]
             block = cells[s * (1 + len(metrics)) : (s + 1) * (1 + len(metrics))]
             success = 100.0 * group["feasible"].mean()
-            assert block[0] == f"{success:.0f} (n={len(group)})"
+            ci = two_level_interval([g["feasible"].to_numpy(float) for _, g in group.groupby("repetition")])
+            rate = f"{success:.0f} [{100 * ci.low:.0f}, {100 * ci.high:.0f}]"
+            assert block[0] == f"{rate} (n={len(group)})"
             for cell, m in zip(block[1:], metrics):
                 median, p25, p75 = (float(x) for x in re.match(r"(\S+) \[(\S+), (\S+)\]", cell).groups())
                 q = group[f"metric:{m}"].quantile([0.25, 0.5, 0.75]).to_numpy()
                 np.testing.assert_allclose([p25, median, p75], q, rtol=6e-3, atol=1e-3)
                 assert cell in tex_line
-            assert f"& {success:.0f} &" in tex_line + " "
+            assert f"& {rate} &" in tex_line + " "
+    # the paired differences PerF - each method, beside Table I
+    differences = _markdown_rows((out / "differences.md").read_text())
+    assert set(differences) == {METHOD_LABELS[m] for m in METHODS if m != "perf"}
 
 
 def test_rerun_reuses_everything_and_refuses_other_settings(mini, tmp_path, capsys):

@@ -30,7 +30,7 @@ SETTING_LABELS = {
     "nominal": "simulation",
     "reality": "shifted simulation",
     # the shifted simulation taken apart (problems/*/config.toml: [shift.reality-no-...])
-    "reality-no-geometry": "shifted, obstacle as v",
+    "reality-no-geometry": "shifted, no obstacle change",
     "reality-no-com": "shifted, no CoM offset",
     "reality-no-friction": "shifted, no friction change",
 }
