@@ -388,7 +388,7 @@ def test_bad_theta_and_variation_name_the_field(task):
         task.evaluate(th, [0.5, 0.2, 0.3])
     with pytest.raises(BtmgError, match=r"variation\[2\] \(obstacle_position\)"):
         task.scene(np.array([0.1, 0.2, 0.2]))
-    with pytest.raises(BtmgError, match=r"shift: expected None or one of \['reality'\]"):
+    with pytest.raises(BtmgError, match=r"shift: expected None or one of \['reality', 'reality-no-geometry'\]"):
         task.evaluate(th, v, shift="mars")
     with pytest.raises(BtmgError, match=r"theta\[5\] \(via_2_z\)"):
         task.tree(np.r_[th[:5], 9.0], v)
