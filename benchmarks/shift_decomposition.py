@@ -13,7 +13,9 @@ same feasibility): the pairing then holds. No method is refitted or queried.
 
 Writes `OUT/TASK/rep<k>/episodes.jsonl` (the study's records of that repetition and the new
 settings' episodes, appended as each finishes: a rerun continues) and the report of `OUT`
-(`write_report`: table1.md with every setting's rows, differences.md, ...).
+(`write_report`: table1.md with every setting's rows, differences.md, ...) and
+`OUT/decomposition.md`: per method, success in each setting and each partial shift's paired
+change from reality, with two-level bootstrap intervals.
 """
 
 from __future__ import annotations
@@ -24,12 +26,21 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.seeds import derived_seed
+from btmg_oc.study.intervals import two_level_interval
 from btmg_oc.study.protocol import episode_salt
 from btmg_oc.study.records import episode_row, read_episodes
-from btmg_oc.study.report import write_report
+from btmg_oc.study.report import (
+    METHOD_LABELS,
+    SETTING_LABELS,
+    interval_note,
+    setting_label,
+    success_interval,
+    write_report,
+)
 from btmg_oc.tasks import get_task
 
 
@@ -132,6 +143,48 @@ def decompose(
     return target
 
 
+def _signed(x: float) -> str:
+    text = f"{x:+.0f}"
+    return "0" if text in ("+0", "-0") else text
+
+
+def decomposition_markdown(episodes: pd.DataFrame) -> str:
+    """Per task and method: success % in each setting, and each partial shift's paired change
+    from "reality" (same repetition, test variation and θ̂), in points, with two-level
+    bootstrap intervals."""
+    lines = [
+        "# The shifted setting taken apart",
+        "",
+        "Success % per setting, and each partial shift minus reality on the same (repetition, test "
+        "variation, answer); " + interval_note() + ".",
+        "",
+    ]
+    for task in sorted(episodes["task"].unique()):
+        sub = episodes[episodes["task"] == task]
+        settings = [s for s in SETTING_LABELS if s in set(sub["setting"])]
+        parts = [s for s in settings if s.startswith("reality-")]
+        reps = sorted(sub["repetition"].unique())
+        header = ["Method"] + [setting_label(s) for s in settings] + [f"{setting_label(s)} - reality" for s in parts]
+        lines += [f"## {task} (repetitions {', '.join(map(str, reps))})", "", "| " + " | ".join(header) + " |"]
+        lines.append("|" + "---|" * len(header))
+        for method in [m for m in METHOD_LABELS if m in set(sub["method"])]:
+            cells = [METHOD_LABELS[method]]
+            for s in settings:
+                ci = success_interval(sub[(sub["method"] == method) & (sub["setting"] == s)])
+                cells.append(f"{ci.estimate:.0f} [{ci.low:.0f}, {ci.high:.0f}]")
+            mine = sub[sub["method"] == method].set_index(["repetition", "test_index"])
+            for s in parts:
+                a = mine.loc[mine["setting"] == s, "feasible"].astype(bool).astype(float)
+                b = mine.loc[mine["setting"] == "reality", "feasible"].astype(bool).astype(float)
+                diff = (a - b).dropna()  # the pairs both settings have
+                groups = [diff.xs(r, level="repetition").to_numpy() for r in sorted(diff.index.unique("repetition"))]
+                ci = two_level_interval(groups).scaled(100.0)
+                cells.append(f"{_signed(ci.estimate)} [{_signed(ci.low)}, {_signed(ci.high)}]")
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.shift_decomposition")
     parser.add_argument("task")
@@ -149,9 +202,10 @@ def main(argv: list[str] | None = None) -> None:
     )
     out = Path(args.out)
     decompose(args.task, Path(args.study), args.repetition, settings, out, args.check)
-    write_report(out)
-    print((out / "table1.md").read_text())
-    print((out / "differences.md").read_text())
+    episodes = write_report(out)
+    text = decomposition_markdown(episodes)
+    (out / "decomposition.md").write_text(text)
+    print(text)
 
 
 if __name__ == "__main__":
