@@ -283,7 +283,9 @@ def test_workers_must_be_a_positive_integer(tmp_path):
         timeout=120,
     )
     assert (
-        out.returncode == 2 and "workers: expected a positive integer" in out.stderr and "Traceback" not in out.stderr
+        out.returncode == 2
+        and "workers: expected a number of processes in [1, 256]" in out.stderr
+        and "Traceback" not in out.stderr
     )
 
 

@@ -20,7 +20,12 @@ A config file holds the keys of `StudyConfig` at its top level, for example::
 
     [perf]                      # query settings of the study's PerF methods (PerF's own names)
     margin_threshold = 1.0
-    reward_cap = "observed"
+    reward_cap = "observed"     # "off": no cap (TOML has no null)
+
+    [select]                    # chosen per repetition on its training campaign (selection.py)
+    folds = 5
+    margin_threshold = [1.0, 0.0]
+    reward_cap = ["observed", "off"]
 
 Any key left out takes the paper's value below; an unknown key, a wrong type or a value out
 of range is refused with the key's name and the expected form.
@@ -176,11 +181,16 @@ def _full_bo(values: object) -> dict:
     return {k: getattr(settings, k) for k in BO_KEYS}
 
 
+_OFF_KEYS = ("reward_cap", "kappa_refine")
+
+
 def _full_perf(values: object) -> dict:
     """The [perf] table with every key of `PERF_KEYS`, checked by `PerF`'s own query check."""
     from btmg_oc.perf.perf import PerF
 
     given = _table("perf", values, PERF_KEYS)
+    # TOML has no null: "off" stands for None (no cap; no refinement).
+    given = {k: (None if k in _OFF_KEYS and v == "off" else v) for k, v in given.items()}
     model = PerF(**given)
     model.check_query_settings()
     return {k: getattr(model, k) for k in PERF_KEYS}
@@ -201,6 +211,8 @@ def _full_select(values: object, perf: dict, n_train: int) -> dict:
             raise BtmgError(f"select.{key}: expected a non-empty list of candidate values, got {options!r}")
         for option in options:
             _full_perf({**perf, key: option})
+        if key in _OFF_KEYS:
+            grid[key] = [None if option == "off" else option for option in options]
     return {"folds": folds, **grid}
 
 
