@@ -195,7 +195,80 @@ def cases(work: Path) -> list[Outcome]:
         "fit ... --task push on an obstacle journal",
         ["fit", str(journal), "--task", "push", "--out", str(work / "m.model")],
     )
+    _second_round_cases(work, journal, case)
     return out
+
+
+def _second_round_cases(work: Path, journal: Path, case) -> None:
+    """Secrets, bounds, journals, repeated options and faults (the second reliability round)."""
+    url = "postgresql://btmg:S3cretPW@127.0.0.1:1/obstacle"
+    for name, args in (
+        ("dataset", ["dataset", url]),
+        ("learn --json", [*LEARN, "--iterations", "1", "--storage", url, "--json"]),
+    ):
+        case(
+            "secrets",
+            f"{name} on a storage URL with a password",
+            args,
+            check=lambda r: "S3cretPW" not in r.stderr + r.stdout,
+        )
+    whole = journal.read_bytes()
+    no_newline = work / "nl.journal"
+    no_newline.write_bytes(whole[:-1])
+    case(
+        "torn journal",
+        "dataset on a journal whose last record lacks its newline",
+        ["dataset", str(no_newline)],
+        expect=0,
+        check=lambda r: no_newline.read_bytes() == whole,
+    )
+    nested = work / "nested.journal"
+    nested.write_text("[" * 100_000 + "\n")
+    case("bounds", "dataset on a journal whose first record is 100,000 [ deep", ["dataset", str(nested)])
+    sparse = work / "sparse.journal"
+    with sparse.open("wb") as f:
+        f.truncate(8 * 2**30)
+    case("bounds", "dataset on an 8 GiB sparse journal", ["dataset", str(sparse)])
+    case("bounds", "episode --rollouts 10^20", ["episode", "obstacle", "--rollouts", "100000000000000000000"])
+    case(
+        "options",
+        "--variation a=... --variation b=... (both kept)",
+        ["tree", "export", "obstacle", "--variation", "obstacle_height=0.2", "--variation", "obstacle_width=0.2"],
+        expect=0,
+        check=lambda r: "obstacle_height=0.2, obstacle_width=0.2," in r.stdout,
+    )
+    case(
+        "options",
+        "--json on a bad θ (the error on stdout too)",
+        ["episode", "obstacle", "--theta", "via_1_x=9", "--json"],
+        check=lambda r: '"exit_status": 2' in r.stdout,
+    )
+    afile = work / "afile"
+    afile.write_text("x")
+    case("paths", "demo --out a file", ["demo", "--out", str(afile)])
+    folder = work / "binstudy"
+    (folder / "obstacle" / "rep0").mkdir(parents=True)
+    (folder / "study.json").write_text("{}")
+    (folder / "obstacle" / "rep0" / "episodes.jsonl").write_bytes(bytes(range(256)) * 10)
+    case(
+        "datasets",
+        "study --report-only on a binary episodes.jsonl",
+        ["study", "all", "--report-only", "--out", str(folder)],
+    )
+    full = work / "full.journal"
+    case(
+        "faults",
+        "learn under a file-size limit (RLIMIT_FSIZE) mid-campaign",
+        [*LEARN, "--iterations", "6", "--storage", str(full)],
+        limit_bytes=20_000,
+        check=lambda r: "rerun the same command" in r.stderr,
+    )
+    case(
+        "faults",
+        "the same learn rerun without the limit",
+        [*LEARN, "--iterations", "6", "--storage", str(full)],
+        expect=0,
+    )
 
 
 def _interrupt_cases(work: Path) -> list[Outcome]:
