@@ -496,8 +496,8 @@ def _perf_params(config: StudyConfig, rep: Repetition, train: Dataset, names: li
     from btmg_oc.perf.perf import PerF
     from btmg_oc.perf.perfk import PerFK
 
-    modes = {}
-    for name in names:
+    modes = {}  # of every PerF method of the study: a resumed run chooses for the same modes
+    for name in dict.fromkeys([*config.methods, *names]):
         if not method_spec(name).study_settings:
             continue
         model = make_method(name)
@@ -505,8 +505,9 @@ def _perf_params(config: StudyConfig, rep: Repetition, train: Dataset, names: li
             model = model.base_perf()
         if isinstance(model, PerF):
             modes[name] = model.mode
-    if not modes or not config.select_grid:
-        return {name: dict(config.perf) for name in modes}
+    mine = {name: mode for name, mode in modes.items() if name in names}
+    if not mine or not config.select_grid:
+        return {name: dict(config.perf) for name in mine}
     path = rep.folder / SELECTION_FILE
     candidates = candidate_grid(config.perf, config.select_grid)
     wanted = sorted(set(modes.values()))
@@ -525,7 +526,7 @@ def _perf_params(config: StudyConfig, rep: Repetition, train: Dataset, names: li
         record = selection.to_dict()
         _write_json(path, record, sort_keys=False)
         _record_selection(rep, record["chosen"])
-    return {name: dict(record["chosen"][mode]) for name, mode in modes.items()}
+    return {name: dict(record["chosen"][mode]) for name, mode in mine.items()}
 
 
 def _record_selection(rep: Repetition, chosen: dict) -> None:
