@@ -1,5 +1,6 @@
 """The `btmg-oc` command: help, version, exit status 2 on bad input."""
 
+import re
 import subprocess
 import sys
 
@@ -114,7 +115,7 @@ def test_demo_on_the_shipped_dataset(capsys, tmp_path):
     assert len(episodes) == 2 * 5 and set(episodes["method"]) == {"perf", "perf-smooth", "direct", "nn", "single"}
     for method, label in (("perf", "PerF"), ("nn", "Nearest Neighbor")):
         pct = 100.0 * episodes.loc[episodes["method"] == method, "feasible"].mean()
-        assert f"| {label} | {pct:.0f} (n=2) |" in out
+        assert re.search(rf"\| {re.escape(label)} \| {pct:.0f} \[\d+, \d+\] \(n=2\) \|", out), out
     assert (out_dir / "perf_first_test_variation.html").stat().st_size > 100_000
     assert main(["demo", "--train", "3"]) == 2
     assert "only with --from-scratch" in capsys.readouterr().err
