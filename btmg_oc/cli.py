@@ -312,6 +312,7 @@ def cmd_episode(args: argparse.Namespace) -> int:
         _print_json(
             {
                 "task": task.spec,
+                "task_id": task.identity.to_record(),
                 "seed": args.seed,
                 "shift": result.shift,
                 "variation": _named(task.variation_space.names, result.variation),
@@ -403,7 +404,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     if args.json:
         _print_json(
             {
-                "task": task.name,
+                "task": result.task,  # the spec: "push@panda" with --robot panda
+                "task_id": task.identity.to_record(),
                 "storage": args.storage,
                 "n_variations": len(result.variations),
                 "n_iterations": args.iterations,
@@ -450,6 +452,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
         _print_json(
             {
                 "task": data.task,
+                "task_id": data.identity.to_record(),
                 "n_evaluations": len(data.table),
                 "n_variations": len(summary),
                 "summary": summary.reset_index().to_dict(orient="records"),
@@ -496,9 +499,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
     )
     if args.task is not None and args.task != data.task:
         raise BtmgError(f"--task: {args.task!r}, but STORAGE {args.storage!r} holds evaluations of task {data.task!r}")
-    from btmg_oc.tasks import get_task
-
-    data.check_against(get_task(data.task))  # names, bounds, every θ and v inside them
+    # the recorded task on its robot, among the enabled sources (never a path from the file);
+    # then its names, bounds, every θ and v inside them
+    data.check_against(data.resolve_task())
     names = CAMPAIGN_METHODS if args.method == "all" else (args.method,)
     methods = fit_methods(data, names)
     save_model(methods, args.out)
@@ -506,6 +509,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
         _print_json(
             {
                 "task": data.task,
+                "task_id": data.identity.to_record(),
                 "n_evaluations": len(data.table),
                 "n_variations": len(set(data.table["variation_index"])),
                 "fit_time_s": dict(methods.fit_times),
@@ -566,13 +570,13 @@ def cmd_query(args: argparse.Namespace) -> int:
         if (args.optimizer or getattr(model, "optimizer", None)) != "ipopt":
             raise BtmgError("--ipopt-option: only with --optimizer ipopt")
         kwargs["ipopt_options"] = _ipopt_options(args.ipopt_option)
+    task = methods.resolve_task()  # the model's task on its robot (before a PerF+K query runs trials)
     q = model.query(v, **kwargs)
-    from btmg_oc.tasks import get_task
-
-    task = get_task(methods.task_)
     units = {p.name: p.unit for p in task.parameter_space.extrinsic}
     if args.json:
         data = {
+            "task": methods.task_,
+            "task_id": methods.task_identity().to_record(),
             "method": q.method,
             "variation": _named(names, v),
             "wall_time_s": q.wall_time,

@@ -245,6 +245,8 @@ def _write_study_attrs(
         "sampler": settings.sampler,
         "rollouts": int(settings.rollouts),
         "concurrent_trials": int(settings.concurrent_trials),
+        # where the task came from ({spec, source, location}: datasets and models keep it)
+        "task_id": task.identity.to_record(),
         "task": task.spec,  # with @ROBOT for a robot other than the default
     }
     attrs = study.user_attrs

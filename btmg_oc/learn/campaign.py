@@ -31,6 +31,7 @@ from btmg_oc.learn.storage import campaign_lock, open_storage
 from btmg_oc.learn.workers import exit_if_orphaned, local_worker_init, one_thread_per_worker
 from btmg_oc.seeds import derived_seed
 from btmg_oc.tasks.base import Task
+from btmg_oc.tasks.identity import TaskId
 from btmg_oc.tasks.registry import TaskRef, get_task, task_ref
 from btmg_oc.validation import check_choice
 
@@ -39,12 +40,14 @@ EXECUTORS = ("local", "dask", "serial")
 
 @dataclass(frozen=True)
 class CampaignResult:
-    """The learned variations of a campaign, in the order given."""
+    """The learned variations of a campaign, in the order given; `task` the task's spec
+    ("push@panda"), `task_id` its identity."""
 
     task: str
     storage: str
     variations: tuple[VariationResult, ...]
     wall_time: float  # s
+    task_id: TaskId | None = None
 
 
 def _learn_job(
@@ -64,7 +67,7 @@ def _learn_job(
         settings,
         seed=derived_seed(seed, index, 3),
         storage=storage,
-        study_name=study_name_for(task.name, index),
+        study_name=study_name_for(task.spec, index),  # "push@panda-v000": the robot is part of it
         index=index,
         on_trial=on_trial if on_trial is not None else exit_if_orphaned,
     )
@@ -196,9 +199,9 @@ def run_campaign(
     elif isinstance(workers, bool) or not isinstance(workers, numbers.Integral) or workers < 1:
         raise BtmgError(f"workers: expected a positive integer (or None: the number of cores), got {workers!r}")
     workers = int(workers)
-    task_arg = task
     task_obj = get_task(task)
-    task = task_obj.name
+    task_id = task_obj.identity
+    spec = task_id.spec  # the studies' names and attributes: the task on its robot
     V = np.atleast_2d(np.asarray(variations, dtype=float))
     if V.shape[0] < 1 or V.shape[1] != task_obj.variation_space.dim:
         raise BtmgError(
@@ -208,19 +211,18 @@ def run_campaign(
     rows = [task_obj.check_variation(v).tolist() for v in V]
     storage = str(storage)
     _check_resumable(
-        open_storage(storage), task, len(rows), settings
+        open_storage(storage), spec, len(rows), settings
     )  # validates the path or URL before any worker starts
-    # a name: loaded by each job, as before; a Task object: itself in this process, else
-    # what a worker process loads it from
-    by_name = isinstance(task_arg, str) and "/" not in task_arg and os.sep not in task_arg
-    source = task if by_name else (task_obj if executor == "serial" else task_ref(task_obj))
+    # The task itself in this process, else its reference (robot and source included), which
+    # each worker process loads again: never its bare name, which would be the default robot.
+    source = task_obj if executor == "serial" else task_ref(task_obj)
     jobs = [(source, storage, i, v, settings, seed) for i, v in enumerate(rows)]
     t0 = time.perf_counter()
     with campaign_lock(storage):
         results = _run_jobs(
-            jobs, executor, workers, scheduler, _Progress(storage, task, len(rows), settings.n_iterations, progress)
+            jobs, executor, workers, scheduler, _Progress(storage, spec, len(rows), settings.n_iterations, progress)
         )
-    return CampaignResult(task, storage, tuple(results), time.perf_counter() - t0)
+    return CampaignResult(spec, storage, tuple(results), time.perf_counter() - t0, task_id)
 
 
 def _run_jobs(jobs: list, executor: str, workers: int, scheduler: str | None, bars: _Progress) -> list[VariationResult]:

@@ -22,6 +22,7 @@ from optuna.trial import TrialState
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_open
 from btmg_oc.learn.storage import STUDY_ATTRS, open_storage
+from btmg_oc.tasks.identity import TaskId
 
 FORMAT = "btmg-oc dataset v1"
 _META_KEY = b"btmg_oc.dataset"
@@ -38,6 +39,25 @@ class Dataset:
     table: pd.DataFrame
     variation_bounds: np.ndarray  # (d_v, 2) lower, upper of the task's variation space
     theta_bounds: np.ndarray  # (d_θ, 2) lower, upper of the task's parameter space
+    # Where the task came from (`TaskId`; its spec is `task`); None for a dataset whose file
+    # or storage predates it (then its task is looked up by name).
+    task_id: TaskId | None = None
+
+    def __post_init__(self) -> None:
+        if self.task_id is not None and self.task_id.spec != self.task:
+            raise BtmgError(f"dataset: its task {self.task!r} is not its task identity's {self.task_id.spec!r}")
+
+    @property
+    def identity(self) -> TaskId:
+        """The task's identity (source None where the dataset did not record it)."""
+        return self.task_id if self.task_id is not None else TaskId.from_record(self.task, "dataset")
+
+    def resolve_task(self, problems_dirs=None):
+        """The `Task` of this dataset, looked up among the enabled sources
+        (`btmg_oc.tasks.registry.resolve_task`: never imported from a recorded path)."""
+        from btmg_oc.tasks.registry import resolve_task
+
+        return resolve_task(self.identity, problems_dirs, where=f"dataset of task {self.task!r}")
 
     # -- views -------------------------------------------------------------------------
     @property
@@ -139,6 +159,7 @@ class Dataset:
             self.table[mask].reset_index(drop=True),
             self.variation_bounds.copy(),
             self.theta_bounds.copy(),
+            self.task_id,
         )
 
     @classmethod
@@ -193,6 +214,7 @@ class Dataset:
             _ordered(table, v_names, th_names),
             np.asarray(first["variation_bounds"], dtype=float),
             np.asarray(first["theta_bounds"], dtype=float),
+            _recorded_id(first),
         )
 
     # -- files -------------------------------------------------------------------------
@@ -203,6 +225,7 @@ class Dataset:
             {
                 "format": FORMAT,
                 "task": self.task,
+                "task_id": None if self.task_id is None else self.task_id.to_record(),
                 "variation_names": list(self.variation_names),
                 "theta_names": list(self.theta_names),
                 "variation_bounds": self.variation_bounds.tolist(),
@@ -268,13 +291,16 @@ class Dataset:
             if vb.shape != (len(v_names), 2) or tb.shape != (len(th_names), 2):
                 raise ValueError("bounds do not match the names")
             _check_finite(table, ["reward", *(f"v:{n}" for n in v_names), *(f"theta:{n}" for n in th_names)])
+            task_id = None if meta.get("task_id") is None else TaskId.from_record(meta["task_id"], "task_id")
+            if task_id is not None and task_id.spec != meta["task"]:
+                raise ValueError(f"its task {meta['task']!r} is not its task_id's {task_id.spec!r}")
         except BtmgError:
             raise
         except Exception as exc:  # pyarrow, pandas and json raise many types for bad files
             raise BtmgError(
                 f"dataset {str(path)!r}: not a btmg-oc dataset or corrupted ({type(exc).__name__}: {exc})"
             ) from None
-        return cls(meta["task"], v_names, th_names, _ordered(table, v_names, th_names), vb, tb)
+        return cls(meta["task"], v_names, th_names, _ordered(table, v_names, th_names), vb, tb, task_id)
 
     def check_against(self, task) -> None:
         """Refuse (`BtmgError`) a dataset that does not belong to `task` (a `Task`): another
@@ -399,3 +425,12 @@ def _ordered(table: pd.DataFrame, v_names, th_names) -> pd.DataFrame:
     table["feasible"] = table["feasible"].astype(bool)
     table["failure_reason"] = table["failure_reason"].astype(str)
     return table
+
+
+def _recorded_id(attrs: dict) -> TaskId | None:
+    """The task identity a study recorded (`task_id`; None for a study written before it)."""
+    record = attrs.get("task_id")
+    if record is None:
+        return None
+    task_id = TaskId.from_record(record, "study attribute task_id")
+    return task_id if task_id.spec == attrs["task"] else None

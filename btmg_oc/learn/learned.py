@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from btmg_oc.errors import BtmgError
-from btmg_oc.learn.bo import BOSettings, learn_variation, study_name_for
+from btmg_oc.learn.bo import BOSettings, learn_variation
 from btmg_oc.learn.campaign import run_campaign, study_wall_times
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.learn.method import AdaptationMethod, QueryResult
@@ -25,7 +25,7 @@ class Learned(AdaptationMethod):
     seed; storage: where the studies are kept (a journal path or an RDB URL; None: in memory,
     `query` only); executor, workers, scheduler, progress: how `query_batch` runs its campaign
     (`run_campaign`); task: the task object (or name) to learn on, None: the fitted dataset's
-    task by name. Its answers carry no prediction: Learned has no model.
+    task by its identity (its robot and source). Its answers carry no prediction: Learned has no model.
     """
 
     def __init__(
@@ -66,13 +66,18 @@ class Learned(AdaptationMethod):
         v = self._check_variation(v)
         name = f"learned-{self.task_}-" + "-".join(f"{x:.5f}" for x in v) + f"-s{self.seed}"
         storage = None if self.storage is None else str(self.storage)
-        result = learn_variation(
-            get_task(self._task()), v, self.settings(), seed=self.seed, storage=storage, study_name=name
-        )
+        result = learn_variation(self._task(), v, self.settings(), seed=self.seed, storage=storage, study_name=name)
         return self._answer(result.best_theta, t0, "learned")
 
-    def _task(self) -> str | Task:
-        return self.task_ if self.task is None else self.task
+    def _task(self) -> Task:
+        """The task to learn on: `task` (an object, or a name or folder the caller gave), else
+        the fitted dataset's task by its identity (robot and source: `resolve_task`)."""
+        if self.task is None:
+            return self.resolve_task()
+        task = get_task(self.task)
+        if task.spec != self.task_:
+            raise BtmgError(f"task: {task.spec!r}, but Learned was fitted on a dataset of task {self.task_!r}")
+        return task
 
     def query_batch(self, variations) -> list[QueryResult]:
         """θ for each row of `variations` (n, d_v), learned as one campaign in `storage` (study
@@ -95,7 +100,8 @@ class Learned(AdaptationMethod):
             progress=self.progress,
         )
         times = study_wall_times(self.storage)
+        # the campaign's own study names ("push@panda-v000": spec and index)
         return [
-            QueryResult(r.best_theta, None, None, None, None, times[study_name_for(self.task_, i)], "learned")
-            for i, r in enumerate(campaign.variations)
+            QueryResult(r.best_theta, None, None, None, None, times[r.study_name], "learned")
+            for r in campaign.variations
         ]

@@ -22,6 +22,7 @@ from sklearn.exceptions import NotFittedError
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.dataset import Dataset
+from btmg_oc.tasks.identity import TaskId
 from btmg_oc.validation import check_variation_vector
 
 
@@ -51,7 +52,8 @@ def from_unit(u: np.ndarray, bounds: np.ndarray) -> np.ndarray:
 class AdaptationMethod(BaseEstimator):
     """Base of PerF, the baselines and Learned: `fit(dataset)` -> self, `query(v)` -> `QueryResult`.
 
-    `_fit_spaces(dataset)` keeps the task and its spaces (`task_`, `theta_names_`,
+    `_fit_spaces(dataset)` keeps the task and its spaces (`task_` the spec, `task_id_` its
+    identity's record, `theta_names_`,
     `variation_names_`, `theta_bounds_`, `variation_bounds_`); `_check_fitted()` raises
     scikit-learn's `NotFittedError` before that.
     """
@@ -60,11 +62,25 @@ class AdaptationMethod(BaseEstimator):
         if not isinstance(dataset, Dataset):
             raise BtmgError(f"dataset: expected a btmg_oc.learn.Dataset, got {type(dataset).__name__}")
         self.task_ = dataset.task
+        # where the task came from ({spec, source, location}): a model file records it
+        self.task_id_ = dataset.identity.to_record()
         self.theta_names_, self.variation_names_ = dataset.theta_names, dataset.variation_names
         self.theta_bounds_, self.variation_bounds_ = dataset.theta_bounds.copy(), dataset.variation_bounds.copy()
 
     def __sklearn_is_fitted__(self) -> bool:
         return hasattr(self, "task_")
+
+    def task_identity(self) -> TaskId:
+        """The fitted task's identity (`TaskId`; source None for a model fitted before it)."""
+        self._check_fitted()
+        return TaskId.from_record(getattr(self, "task_id_", None) or self.task_, "model task")
+
+    def resolve_task(self, problems_dirs=None):
+        """The fitted task, looked up among the enabled sources (`btmg_oc.tasks.registry.
+        resolve_task`: never imported from a recorded path)."""
+        from btmg_oc.tasks.registry import resolve_task
+
+        return resolve_task(self.task_identity(), problems_dirs, where=f"model of task {self.task_!r}")
 
     def _check_fitted(self) -> None:
         if not self.__sklearn_is_fitted__():

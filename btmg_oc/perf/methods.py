@@ -14,6 +14,7 @@ from btmg_oc.errors import BtmgError
 if TYPE_CHECKING:  # annotations only: the registry itself loads no model code (a fast CLI)
     from btmg_oc.learn.dataset import Dataset
     from btmg_oc.learn.method import AdaptationMethod
+    from btmg_oc.tasks.identity import TaskId
 
 # The query settings of the study's two PerF methods, on top of PerF's defaults (mu "auto" =
 # `btmg_oc.perf.perf.MU_AUTO` = 2*std, reward_cap "observed", margin_threshold 1,
@@ -119,6 +120,19 @@ class MethodSet:
     fit_times: dict[str, float] = field(default_factory=dict)
     n_train: int = 0
     shared: dict[str, str] = field(default_factory=dict)
+    task_id_: dict | None = None  # the task's identity record ({spec, source, location})
+
+    def task_identity(self) -> TaskId:
+        """The task's identity (`TaskId`; source None for a set fitted before it)."""
+        from btmg_oc.tasks.identity import TaskId
+
+        return TaskId.from_record(self.task_id_ or self.task_, "model task")
+
+    def resolve_task(self, problems_dirs=None):
+        """The set's task, looked up among the enabled sources (never from a recorded path)."""
+        from btmg_oc.tasks.registry import resolve_task
+
+        return resolve_task(self.task_identity(), problems_dirs, where=f"model of task {self.task_!r}")
 
     def get(self, name: str) -> AdaptationMethod:
         if name not in self.models:
@@ -132,7 +146,7 @@ def fit_methods(dataset: Dataset, names: list[str] | tuple[str, ...] = CAMPAIGN_
     from btmg_oc.perf.perf import PerF
     from btmg_oc.perf.perfk import PerFK
 
-    out = MethodSet(dataset.task, n_train=len(dataset.table))
+    out = MethodSet(dataset.task, n_train=len(dataset.table), task_id_=dataset.identity.to_record())
     for name in names:
         model = make_method(name)
         twin = None

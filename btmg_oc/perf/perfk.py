@@ -96,7 +96,7 @@ class PerFK(AdaptationMethod):
         fitting them again. Returns self."""
         self._check_settings()
         self.perf_ = self.base_perf().fit_like(fitted)
-        for key in ("task_", "theta_names_", "variation_names_", "theta_bounds_", "variation_bounds_"):
+        for key in ("task_", "task_id_", "theta_names_", "variation_names_", "theta_bounds_", "variation_bounds_"):
             setattr(self, key, getattr(fitted, key))
         return self
 
@@ -116,10 +116,8 @@ class PerFK(AdaptationMethod):
         warm = self.perf_.candidates(v, self.n_candidates, n_starts=n_starts, seed=seed)
         query_time = time.perf_counter() - t0
         settings = BOSettings(self.k, len(warm), sampler="gp", rollouts=self.rollouts)
-        from btmg_oc.tasks.registry import get_task  # the trials load the task (and Drake) on first use
-
         learn_variation(
-            get_task(self.task_),
+            self.resolve_task(),  # the fitted task on its robot (and Drake, on first use)
             v,
             settings,
             seed=derived_seed(seed, 0, _SALT_BO),

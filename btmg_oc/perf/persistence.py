@@ -107,6 +107,8 @@ def save_model(model: object, path: str | Path) -> Path:
         "format": FORMAT,
         "class": type(model).__name__,
         "task": task,
+        # where the task came from ({spec, source, location}); `resolve_task` reads it by name
+        "task_id": getattr(model, "task_id_", None),
         "spaces": _spaces(model),
         "methods": list(model.models) if isinstance(getattr(model, "models", None), dict) else None,
         "versions": {
@@ -126,7 +128,8 @@ def save_model(model: object, path: str | Path) -> Path:
 
 def read_header(path: str | Path) -> dict:
     """The header of a model file, read without loading the model: `format` ("btmg-oc model
-    v2"), `class` (e.g. "MethodSet"), `task`, `spaces` ({"variation": [...], "theta": [...]},
+    v2"), `class` (e.g. "MethodSet"), `task` (its spec), `task_id` (the task's identity record
+    {spec, source, location}; None in a file written before it), `spaces` ({"variation": [...], "theta": [...]},
     each entry {"name", "lower", "upper"} in the task's units; None for a set without
     methods), `methods` (a `MethodSet`'s method names, else None), `versions` (of btmg-oc,
     scikit-learn, skops and NumPy that wrote it) and `payload` (encoding, size in bytes,
@@ -166,7 +169,11 @@ def load_model(path: str | Path, task: str | None = None, expected: type | tuple
         raise BtmgError(
             f"{name}: corrupted (the header names a {header['class']}, the file holds a {type(model).__name__})"
         )
-    if getattr(model, "task_", None) != header["task"] or _spaces(model) != header["spaces"]:
+    if (
+        getattr(model, "task_", None) != header["task"]
+        or getattr(model, "task_id_", None) != header.get("task_id")
+        or _spaces(model) != header["spaces"]
+    ):
         raise BtmgError(f"{name}: corrupted (the header's task or spaces differ from the model's)")
     if expected is not None:
         kinds = expected if isinstance(expected, tuple) else (expected,)

@@ -58,17 +58,18 @@ def run_active_campaign(
     if not (isinstance(n_initial, int) and 2 <= n_initial <= n_total):
         raise BtmgError(f"n_initial: expected an integer from 2 to n_total ({n_total}), got {n_initial!r}")
     task_obj = get_task(task)
+    spec = task_obj.spec  # the studies' names and attributes: the task on its robot
     initial = task_obj.sample_variations(n_initial, "lhs", seed=seed)
-    run_campaign(task, initial, settings, storage=storage, executor="serial", seed=seed, progress=False)
-    bar = tqdm(total=n_total - n_initial, desc=f"{task} active variations", disable=not progress, dynamic_ncols=True)
+    run_campaign(task_obj, initial, settings, storage=storage, executor="serial", seed=seed, progress=False)
+    bar = tqdm(total=n_total - n_initial, desc=f"{spec} active variations", disable=not progress, dynamic_ncols=True)
     for index in range(n_initial, n_total):
         store = open_storage(str(storage))
-        name = study_name_for(task, index)
+        name = study_name_for(spec, index)
         existing = {s.study_name: s for s in optuna.get_all_study_summaries(store)}
         if name in existing and "variation" in existing[name].user_attrs:
             v = np.asarray(existing[name].user_attrs["variation"], dtype=float)  # chosen before an interruption
         else:
-            perf = make_method("perf").fit(Dataset.from_storage(storage, task=task))
+            perf = make_method("perf").fit(Dataset.from_storage(storage, task=spec))
             candidates = task_obj.sample_variations(pool, "lhs", seed=derived_seed(seed, index, _SALT_POOL) % 2**31)
             best, _ = least_sure(perf, candidates, seed=seed)
             v = candidates[best]
@@ -77,4 +78,4 @@ def run_active_campaign(
         )
         bar.update(1)
     bar.close()
-    return Dataset.from_storage(storage, task=task)
+    return Dataset.from_storage(storage, task=spec)

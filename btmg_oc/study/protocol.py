@@ -83,7 +83,8 @@ def draw_test_variations(task, n: int, seed: int, train: np.ndarray) -> np.ndarr
 
 @dataclass(frozen=True)
 class Repetition:
-    """One (task, repetition) of a study: its seed, variations and folder."""
+    """One (task, repetition) of a study: its seed, variations and folder. `task` is the
+    task's spec ("push@panda": its studies, records and folder are named by it)."""
 
     task: str
     index: int
@@ -91,12 +92,12 @@ class Repetition:
     train: np.ndarray  # (n_train, d_v)
     test: np.ndarray  # (n_test, d_v)
     folder: Path
-    # the task object when the study was given one (else `task` is looked up by name)
+    # the task object the repetition runs (on its robot); None: `task` is looked up by spec
     task_object: Task | None = field(default=None, compare=False, repr=False)
 
     @property
     def source(self) -> str | Task:
-        """What to load the task from: the object, or the name."""
+        """What to load the task from: the object, or the spec."""
         return self.task if self.task_object is None else self.task_object
 
     @property
@@ -117,13 +118,13 @@ def plan_repetition(config: StudyConfig, task_name: str | Task, k: int, out: Pat
     s = config.repetition_seed(k)
     train = task.sample_variations(config.n_train, "lhs", seed=s)
     return Repetition(
-        task.name,
+        task.spec,
         k,
         s,
         train,
         draw_test_variations(task, config.n_test, s, train),
-        Path(out) / task.name / f"rep{k}",
-        task_object=task_name if isinstance(task_name, Task) else None,
+        Path(out) / task.spec / f"rep{k}",  # "push@panda/rep0"; the default robot's stays "push/rep0"
+        task_object=task,  # the task as loaded (its robot and source), never looked up again by name
     )
 
 
@@ -164,7 +165,7 @@ def run_study(
             chosen.append(t if isinstance(t, str) and "/" not in t else obj)
         if not chosen:
             raise BtmgError("tasks: expected at least one task name or Task object, got none")
-    names = [t if isinstance(t, str) else t.name for t in chosen]
+    names = [t if isinstance(t, str) else t.spec for t in chosen]
     if len(set(names)) != len(names):
         raise BtmgError(f"tasks: each task at most once, got {names}")
     if add_methods:

@@ -90,10 +90,10 @@ def load_episodes(out: str | Path) -> pd.DataFrame:
 
 
 def report_metrics(task: str, episodes: pd.DataFrame) -> list[str]:
-    from btmg_oc.tasks import get_task
+    from btmg_oc.tasks import resolve_task
 
-    try:
-        reported = get_task(task).report_metrics
+    try:  # the records' spec, looked up among the enabled tasks (never a path from the file)
+        reported = resolve_task(task).report_metrics
     except BtmgError:  # a task given to the study as an object, not found by name here
         reported = ()
     names = [m for m in reported if f"metric:{m}" in episodes.columns]

@@ -88,7 +88,7 @@ def run_learned_curve(config, rep, progress: bool = True) -> Path:
         cut_partial_line(path)  # a line cut by an interruption would glue onto the next one
     done = {(r["setting"], r["test_index"], r["trial"]) for r in read_episodes(path)}
     final = {(r["setting"], r["test_index"]): r for r in read_episodes(rep.episodes_file) if r["method"] == "learned"}
-    task = get_task(rep.task)
+    task = get_task(rep.source)  # the repetition's task object (its robot), or its spec
     store = open_storage(str(rep.learned_storage), create=False)
     todo = []
     grid = [n for n in CURVE_TRIALS if n < n_max] + [n_max]

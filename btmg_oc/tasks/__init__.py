@@ -2,12 +2,23 @@
 `problems/`, the user's own task folders and the `btmg_oc.tasks` entry points."""
 
 from btmg_oc.tasks.base import SAMPLING_METHODS, Shift, Task, TaskResult, check_record_path, space_from_config
-from btmg_oc.tasks.registry import TaskRef, available_tasks, get_task, load_task_folder, problem_folders, task_ref
+from btmg_oc.tasks.identity import TASK_SOURCES, TaskId
+from btmg_oc.tasks.registry import (
+    TaskRef,
+    available_tasks,
+    get_task,
+    load_task_folder,
+    problem_folders,
+    resolve_task,
+    task_ref,
+)
 
 __all__ = [
     "SAMPLING_METHODS",
+    "TASK_SOURCES",
     "Shift",
     "Task",
+    "TaskId",
     "TaskRef",
     "TaskResult",
     "available_tasks",
@@ -15,6 +26,7 @@ __all__ = [
     "get_task",
     "load_task_folder",
     "problem_folders",
+    "resolve_task",
     "space_from_config",
     "task_ref",
 ]

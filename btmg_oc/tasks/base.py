@@ -28,7 +28,8 @@ from btmg_oc.sim.config import SimConfig
 from btmg_oc.sim.episode import EpisodeResult, EpisodeRunner, Trace
 from btmg_oc.sim.scene import Friction, Scene
 from btmg_oc.tasks.config import ConfigTable
-from btmg_oc.tasks.robot_setup import RobotSetup, task_spec
+from btmg_oc.tasks.identity import TaskId
+from btmg_oc.tasks.robot_setup import RobotSetup
 from btmg_oc.validation import check_choice, check_output_file
 
 if TYPE_CHECKING:  # pydrake and scipy.stats load when an episode is visual or samples are drawn
@@ -266,6 +267,7 @@ class Task(ABC):
         self.reference_theta = self.check_theta(nominal.raw("theta"))
         # The robot (`robot` and [robots.<name>]: where it stands, how it starts) and its gains.
         self.robot_setup = RobotSetup.from_config(root)
+        self._config_where = root.where  # for messages about the robot's start
         self.sim_config = sim_config_from(root.table("sim", required=False), self._robot_gains())
         self.shifts = {
             name: Shift.from_mapping(t.mapping(), t.where)
@@ -286,10 +288,21 @@ class Task(ABC):
         return dict(robot_source(self.robot_setup.robot).gains)
 
     @property
+    def identity(self) -> TaskId:
+        """The task as one value: name, chosen robot (None: the default one) and where it came
+        from (set by `get_task`; a task object built directly is of source "class")."""
+        robot = None if self.robot_setup.default else self.robot_setup.robot
+        known = getattr(self, "_btmg_source", None)
+        if known is not None:
+            return TaskId(self.name, robot, *known)
+        cls = type(self)
+        return TaskId(self.name, robot, "class", f"{cls.__module__}:{cls.__qualname__}")
+
+    @property
     def spec(self) -> str:
         """The task as `get_task` takes it: its name, with `@ROBOT` when a robot was chosen
-        ("push@panda"; a bare name runs on the task's default robot)."""
-        return task_spec(self.name, None if self.robot_setup.default else self.robot_setup.robot)
+        ("push@panda"; a bare name runs on the task's default robot); `identity`'s string form."""
+        return self.identity.spec
 
     # -- spaces and sampling -----------------------------------------------------------
     def check_theta(self, theta: object) -> np.ndarray:
@@ -339,13 +352,66 @@ class Task(ABC):
             raise BtmgError(f"shift: expected None or one of {sorted(self.shifts)}, got {shift!r}")
         return shift, self.shifts[shift]
 
+    # -- the robot's part of a scene ---------------------------------------------------
+    def robot_start_position(self) -> np.ndarray | None:
+        """The TCP start (m, `world`, tool down) whose IK gives the start joints when the
+        robot's [robots.<name>] table has no start_position of its own; None (the default):
+        the table's start_q, else the robot's ready posture. A task overrides it when its
+        start depends on its own settings."""
+        return None
+
+    def robot_start(self) -> np.ndarray:
+        """The robot's start joints (rad): `RobotSetup.start_configuration` of the task's
+        robot at `robot_start_position()`, solved once."""
+        q = self.__dict__.get("_robot_start_q")
+        if q is None:
+            setup = self.robot_setup
+            q = setup.start_configuration(
+                setup.load(), self.robot_start_position(), where=f"{self._config_where} [robots.{setup.robot}].start_q"
+            )
+            self._robot_start_q = q
+        return np.array(q, dtype=float)
+
+    def robot_scene_fields(self, q0: object = None) -> dict[str, object]:
+        """The `Scene` fields of the task's robot: robot, tool, base placement (its
+        [robots.<name>] table, chosen by `--robot` / `TASK@ROBOT`) and start joints `q0`
+        (rad; None: `robot_start()`). Every task builds its scene with them,
+        ``Scene(props=..., **self.robot_scene_fields())``; `evaluate` refuses a scene whose
+        robot part is another robot's."""
+        return self.robot_setup.scene_fields(self.robot_start() if q0 is None else np.asarray(q0, dtype=float))
+
+    def check_scene_robot(self, scene: Scene) -> Scene:
+        """`scene` when its robot, tool and base placement are the task's robot setup's; else
+        `BtmgError` naming both (a scene built without `robot_scene_fields` stands the default
+        iiwa 14 in it, whatever robot the task was asked to run on)."""
+        setup = self.robot_setup
+        same = (
+            scene.robot == setup.robot
+            and scene.tool == setup.tool
+            and np.allclose(scene.base_position, setup.base_position, rtol=0.0, atol=1e-12)
+            and np.allclose(scene.base_rpy, setup.base_rpy, rtol=0.0, atol=1e-12)
+        )
+        if not same:
+
+            def what(robot, tool, position, rpy) -> str:
+                return f"{robot}{'' if tool is None else '+' + str(tool)} at {list(position)} m, rpy {list(rpy)} rad"
+
+            raise BtmgError(
+                f"task {self.spec!r}: {type(self).__name__}.scene(v) stands "
+                f"{what(scene.robot, scene.tool, scene.base_position, scene.base_rpy)}, but the task runs on "
+                f"{what(setup.robot, setup.tool, setup.base_position, setup.base_rpy)}; expected a scene built "
+                "with Scene(..., **self.robot_scene_fields())"
+            )
+        return scene
+
     # -- what a task defines -----------------------------------------------------------
     @abstractmethod
     def scene(self, variation: np.ndarray, shift: Shift | None = None) -> Scene:
         """The physical scene of variation v (validated) in the setting `shift` (None: the
-        nominal one). A task puts its own part of a shift here (the obstacle task: the real
-        obstacle's size and place); `evaluate` then applies the shift's generic perturbations
-        (friction, masses, centres of mass) on top."""
+        nominal one), its robot part `**self.robot_scene_fields()`. A task puts its own part
+        of a shift here (the obstacle task: the real obstacle's size and place); `evaluate`
+        then applies the shift's generic perturbations (friction, masses, centres of mass) on
+        top."""
 
     @abstractmethod
     def tree(self, theta: np.ndarray, variation: np.ndarray) -> BehaviorTree:
@@ -428,7 +494,7 @@ class Task(ABC):
         v = self.check_variation(variation)
         shift_name, perturbation = self.shift_named(shift)
         record = check_record_path(record)
-        scene = perturbation.apply_scene(self.scene(v, perturbation))
+        scene = perturbation.apply_scene(self.check_scene_robot(self.scene(v, perturbation)))
         config = perturbation.apply_config(self.sim_config)
         if meshcat is not None:
             runner = EpisodeRunner(scene, config, meshcat=meshcat, **self.runner_options())

@@ -39,6 +39,7 @@ from pathlib import Path
 from btmg_oc.errors import BtmgError
 from btmg_oc.resources import data_dir
 from btmg_oc.tasks.base import Task
+from btmg_oc.tasks.identity import TaskId
 from btmg_oc.tasks.robot_setup import split_task_spec, with_robot
 
 PROBLEMS_ENV = "BTMG_PROBLEMS"
@@ -232,8 +233,9 @@ def load_task_folder(directory: str | os.PathLike[str], robot: str | None = None
         )
     task = _build(cls, config, folder, folder.name, str(path), robot)
     shipped = folder.parent == data_dir("problems").resolve()  # found by name everywhere
-    ref = TaskRef("name", task.spec) if shipped else TaskRef("folder", str(folder), robot=robot)
+    ref = TaskRef("shipped", folder.name, robot=robot) if shipped else TaskRef("folder", str(folder), robot=robot)
     task._btmg_ref = ref  # type: ignore[attr-defined]
+    task._btmg_source = ("shipped", None) if shipped else ("folder", str(folder))  # type: ignore[attr-defined]
     return task
 
 
@@ -255,6 +257,7 @@ def _load_entry_point(ep: importlib.metadata.EntryPoint, robot: str | None = Non
     else:
         raise BtmgError(f"{where}: names {obj!r}; expected a Task subclass or a callable returning a Task")
     task._btmg_ref = TaskRef("entry_point", ep.name, robot=robot)  # type: ignore[attr-defined]
+    task._btmg_source = ("entry_point", ep.name)  # type: ignore[attr-defined]
     return task
 
 
@@ -297,9 +300,11 @@ def get_task(
 
 @dataclass(frozen=True)
 class TaskRef:
-    """How another process loads a task again: kind "folder" (value: the folder), "entry_point"
-    (the entry point's name), "name" (looked up by `get_task` there) or "class" (value:
-    "module:qualname" of an importable class, built from `config` and `directory`)."""
+    """How another process (started by this one: never read from a file) loads a task again:
+    kind "shipped" (value: the name of a task of the package's problems/), "folder" (value:
+    the folder), "entry_point" (the entry point's name), "name" (looked up by `get_task`
+    there) or "class" (value: "module:qualname" of an importable class, built from `config`
+    and `directory`); `robot` the robot chosen (None: the task's default)."""
 
     kind: str
     value: str
@@ -308,6 +313,8 @@ class TaskRef:
     robot: str | None = None
 
     def load(self) -> Task:
+        if self.kind == "shipped":
+            return load_task_folder(data_dir("problems") / self.value, self.robot)
         if self.kind == "folder":
             return load_task_folder(self.value, self.robot)
         if self.kind == "entry_point":
@@ -345,3 +352,52 @@ def task_ref(task: str | Task, field: str = "task") -> TaskRef:
             "process; expected a task folder (btmg_oc.tasks.load_task_folder) or executor='serial'"
         )
     return TaskRef("class", f"{cls.__module__}:{cls.__qualname__}", dict(task.config), str(task.directory))
+
+
+# ---------------------------------------------------------------- tasks named by a file
+
+
+def resolve_task(
+    identity: TaskId | str | Mapping[str, object],
+    problems_dirs: Sequence[str | os.PathLike[str]] | str | os.PathLike[str] | None = None,
+    where: str = "task",
+) -> Task:
+    """The task a file names (a dataset's, a model's, a study's: a `TaskId`, its record or a
+    bare spec), looked up by name among the sources the user enabled: the shipped problems/,
+    `problems_dirs` (--problems-dir), `BTMG_PROBLEMS` and the entry points. Nothing is ever
+    imported from a path the file holds: a recorded folder is only a hint for the message
+    when no enabled folder has a task of that name. `where` names the file in messages."""
+    task_id = TaskId.from_record(identity, where)
+    name, robot = task_id.name, task_id.robot
+    if task_id.source == "shipped":
+        folder = data_dir("problems") / name
+        if not (folder / "task.py").is_file():
+            raise BtmgError(f"{where}: names the shipped task {name!r}, which this btmg-oc does not have")
+        return load_task_folder(folder, robot)
+    folders = problem_folders(problems_dirs)
+    own = {n: f for n, f in _folder_tasks(folders[:-1]).items()}  # the user's folders, in order
+    if task_id.source == "folder":
+        if name in own:
+            return load_task_folder(own[name], robot)
+        recorded = Path(task_id.location) if task_id.location else None
+        hint = f"{recorded.parent}" if recorded is not None else "DIR"
+        searched = ", ".join(str(f) for f in folders[:-1]) or "none"
+        raise BtmgError(
+            f"{where}: its task {task_id.spec!r} came from the task folder "
+            f"{str(recorded) if recorded else '(not recorded)'!r}, which is not among the enabled task folders "
+            f"(enabled: {searched}); enable it with --problems-dir {hint} or {PROBLEMS_ENV}={hint}"
+        )
+    if task_id.source == "entry_point":
+        points = _entry_points()
+        if name in points:
+            return _load_entry_point(points[name], robot)
+        raise BtmgError(
+            f"{where}: its task {task_id.spec!r} came from the {ENTRY_POINT_GROUP} entry point {task_id.location!r}, "
+            "which no installed package provides here; install the plugin that defines it"
+        )
+    if task_id.source == "class":
+        raise BtmgError(
+            f"{where}: its task {task_id.spec!r} was a Task object of class {task_id.location}, which a file "
+            "cannot load again; pass the task object itself (task=...) or put the task in a task folder"
+        )
+    return get_task(task_id.spec, problems_dirs)  # not recorded: by name (checked above: no path)

@@ -118,9 +118,7 @@ class ObstacleTask(Task):
         # tcp, the centre of its tip face, along -z of tcp).
         self.tool = tool_box(self.robot_setup.tool)
         # The start joints: the robot's configured start_q when it reaches the start pose, else IK.
-        self.start_q = self.robot_setup.start_configuration(
-            self.robot_setup.load(), self.start, f"{root.where} [robots.{self.robot_setup.robot}].start_q"
-        )
+        self.start_q = self.robot_start()
         self.tree_xml = (directory / "tree.xml").read_text()
         # the nominal reference must be feasible; checked by the tests, not at load (it costs an episode)
 
@@ -143,6 +141,10 @@ class ObstacleTask(Task):
         centre[2] = 0.5 * size[2]  # standing on the table (z = 0)
         return ObstacleBox(centre, self.frame.copy(), 0.5 * size)
 
+    def robot_start_position(self) -> np.ndarray:
+        """The start pose (m, `world`), tool down: the robot's start joints are its IK."""
+        return self.start
+
     def scene(self, variation: np.ndarray, shift: Shift | None = None) -> Scene:
         """The table-less scene of v: the obstacle box (the real one under `shift`) and the
         robot at its start configuration."""
@@ -155,7 +157,7 @@ class ObstacleTask(Task):
             rpy=(0.0, 0.0, yaw),
             color=OBSTACLE_COLOR,
         )
-        return Scene(props=(prop,), **self.robot_setup.scene_fields(self.start_q))
+        return Scene(props=(prop,), **self.robot_scene_fields(self.start_q))
 
     # -- the tree ----------------------------------------------------------------------
     def blackboard(self, theta: np.ndarray) -> Blackboard:

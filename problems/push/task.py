@@ -135,9 +135,7 @@ class PushTask(Task):
         self._check_regions_within_bounds(root.where)
         self.document = read_document(directory / "tree.xml")
         # The start joints: [robots.<name>] start_q, or the IK of its start_position.
-        self.start_q = self.robot_setup.start_configuration(
-            self.robot_setup.load(), where=f"{root.where} [robots.{self.robot_setup.robot}].start_q"
-        )
+        self.start_q = self.robot_start()
 
     # -- variation domain ----------------------------------------------------------------
     def _check_regions_within_bounds(self, where: str) -> None:
@@ -207,7 +205,7 @@ class PushTask(Task):
         return Scene(
             bodies=(self.object_body(v[:2], self.start_yaw),),
             table=Table(friction=self.table_friction),
-            **self.robot_setup.scene_fields(self.start_q),
+            **self.robot_scene_fields(self.start_q),
         )
 
     def tree(self, theta: np.ndarray, variation: np.ndarray) -> BehaviorTree:
