@@ -136,7 +136,7 @@ def run_demo(settings: DemoSettings = DemoSettings(), progress: bool = True) -> 
     write_episode_tables(episodes, out)
     table = table_markdown(episodes)
     atomic_write_text(out / "table.md", table)
-    plots = plot_boxes(episodes, task.name, out / f"{task.name}_boxplots")
+    plots = plot_boxes(episodes, task.spec, out / f"{task.spec}_boxplots")  # the records name the spec
     atomic_write_text(out / "fit_times.json", json.dumps(methods.fit_times, indent=2) + "\n")
     queries = episodes.groupby("method", sort=False)["query_time_s"].median()
     print(table.split("\n", 4)[-1])
