@@ -87,6 +87,15 @@ def _print_pose(label: str, translation: np.ndarray, rotation: np.ndarray) -> No
 def cmd_robot(args: argparse.Namespace) -> int:
     from btmg_oc.robot import load_robot
 
+    if args.workspace:
+        from btmg_oc.robot.workspace import tool_down_workspace
+
+        robot = load_robot(args.robot, tool=None if args.tool == "none" else args.tool, base_position=args.base)
+        space = tool_down_workspace(robot, heights=args.heights, step=args.step, attempts=args.attempts)
+        print(space.summary())
+        if args.map:
+            print(space.maps())
+        return 0
     robot = load_robot(args.robot, tool=None if args.tool == "none" else args.tool)
     total_mass = sum(inertia.mass for inertia in robot.model.inertias)
     print(f"{robot.name}: {robot.nq} joints, total mass {total_mass:.3f} kg")
@@ -729,8 +738,25 @@ def _add_demo(sub) -> None:
 
 def _add_robot(sub) -> None:
     """The `robot` command."""
-    robot = sub.add_parser("robot", help="print a robot's joints, limits and frames")
+    robot = sub.add_parser("robot", help="print a robot's joints, limits and frames, or its tool-down workspace")
     _add_robot_and_tool(robot)
+    robot.add_argument(
+        "--workspace",
+        action="store_true",
+        help="survey the TCP positions reachable with the tool down: an x-y grid per height, each point "
+        "solved by the IK; prints the reachable x, y and radial ranges per height",
+    )
+    robot.add_argument(
+        "--heights", type=float, nargs="+", default=[0.05, 0.15, 0.3], metavar="Z",
+        help="with --workspace: TCP heights, world z (m; default 0.05 0.15 0.3)",
+    )  # fmt: skip
+    robot.add_argument("--step", type=float, default=0.1, help="with --workspace: grid spacing (m; default 0.1)")
+    robot.add_argument("--attempts", type=POSITIVE, default=2, help="with --workspace: IK starts per point (default 2)")
+    robot.add_argument(
+        "--base", type=float, nargs=3, metavar=("X", "Y", "Z"), default=None,
+        help="with --workspace: where the base stands, world (m; a task's [robots.NAME] base_position)",
+    )  # fmt: skip
+    robot.add_argument("--map", action="store_true", help="with --workspace: also print a map per height")
     robot.set_defaults(handler=cmd_robot)
 
 
