@@ -148,7 +148,9 @@ def test_small_study_on_the_panda(tmp_path):
     assert rep.task == "obstacle@panda" and rep.folder == out / "obstacle@panda" / "rep0"
     assert rep.task_object.spec == "obstacle@panda"
     run_study(config, out, workers=1, progress=False)
-    assert json.loads((out / "study.json").read_text())["config"]["tasks"] == ["obstacle@panda"]
+    record = json.loads((out / "study.json").read_text())
+    assert record["config"]["tasks"] == ["obstacle@panda"]
+    assert record["task_ids"] == {"obstacle@panda": {"spec": "obstacle@panda", "source": "shipped", "location": None}}
     assert check_storage(rep.train_storage, "obstacle@panda", "obstacle") == ["obstacle@panda-v000"]
     check_storage(rep.learned_storage, "obstacle@panda", "obstacle")
     rows = read_episodes(rep.episodes_file)

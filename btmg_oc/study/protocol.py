@@ -171,7 +171,9 @@ def run_study(
     if add_methods:
         config, methods = _record_addition(config, out, tuple(add_methods), names)
     else:
-        _check_or_write_config(config, out, names)
+        # where each task came from ({spec: {spec, source, location}}), kept beside the names
+        identities = {t.spec: t.identity.to_record() for t in map(get_task, chosen)}
+        _check_or_write_config(config, out, names, identities)
         methods = config.methods
     workers = workers or os.cpu_count() or 1
     # Repetition-major: a study stopped early holds whole repetitions of every task.
@@ -200,9 +202,12 @@ def _settings_diff(mine: dict, theirs: dict, skip: tuple[str, ...]) -> list[str]
     ]
 
 
-def _check_or_write_config(config: StudyConfig, out: Path, task_names: Sequence[str] | None = None) -> None:
+def _check_or_write_config(
+    config: StudyConfig, out: Path, task_names: Sequence[str] | None = None, identities: dict | None = None
+) -> None:
     """A run folder belongs to one protocol: resuming with other settings would mix them. Its
-    methods may be fewer than the record's by methods added later (`additions`)."""
+    methods may be fewer than the record's by methods added later (`additions`).
+    `identities`: {spec: `TaskId.to_record()`} of the tasks, kept as `task_ids`."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / CONFIG_FILE
     mine = {k: v for k, v in config.to_dict().items() if k != "tasks"}
@@ -225,6 +230,8 @@ def _check_or_write_config(config: StudyConfig, out: Path, task_names: Sequence[
         mine = {**mine, "methods": theirs["methods"]}
     else:
         tasks = list(names)
+    if identities:
+        record = {**record, "task_ids": {**record.get("task_ids", {}), **identities}}
     atomic_write_text(path, json.dumps({**record, "config": {**mine, "tasks": tasks}}, indent=2) + "\n")
 
 
