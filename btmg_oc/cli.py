@@ -88,6 +88,15 @@ def _print_pose(label: str, translation: np.ndarray, rotation: np.ndarray) -> No
 def cmd_robot(args: argparse.Namespace) -> int:
     from btmg_oc.robot import load_robot
 
+    if args.workspace:
+        from btmg_oc.robot.workspace import tool_down_workspace
+
+        robot = load_robot(args.robot, tool=None if args.tool == "none" else args.tool, base_position=args.base)
+        space = tool_down_workspace(robot, heights=args.heights, step=args.step, attempts=args.attempts)
+        print(space.summary())
+        if args.map:
+            print(space.maps())
+        return 0
     robot = load_robot(args.robot, tool=None if args.tool == "none" else args.tool)
     total_mass = sum(inertia.mass for inertia in robot.model.inertias)
     print(f"{robot.name}: {robot.nq} joints, total mass {total_mass:.3f} kg")
@@ -322,6 +331,7 @@ def cmd_episode(args: argparse.Namespace) -> int:
         _print_json(
             {
                 "task": task.spec,
+                "task_id": task.identity.to_record(),
                 "seed": args.seed,
                 "shift": result.shift,
                 "variation": _named(task.variation_space.names, result.variation),
@@ -413,7 +423,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     if args.json:
         _print_json(
             {
-                "task": task.name,
+                "task": result.task,  # the spec: "push@panda" with --robot panda
+                "task_id": task.identity.to_record(),
                 "storage": mask_secrets(str(args.storage)),
                 "n_variations": len(result.variations),
                 "n_iterations": args.iterations,
@@ -465,6 +476,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
         _print_json(
             {
                 "task": data.task,
+                "task_id": data.identity.to_record(),
                 "n_evaluations": len(data.table),
                 "n_variations": len(summary),
                 "summary": summary.reset_index().to_dict(orient="records"),
@@ -511,9 +523,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
     )
     if args.task is not None and args.task != data.task:
         raise BtmgError(f"--task: {args.task!r}, but STORAGE {args.storage!r} holds evaluations of task {data.task!r}")
-    from btmg_oc.tasks import get_task
-
-    data.check_against(get_task(data.task))  # names, bounds, every θ and v inside them
+    # the recorded task on its robot, among the enabled sources (never a path from the file);
+    # then its names, bounds, every θ and v inside them
+    data.check_against(data.resolve_task())
     names = CAMPAIGN_METHODS if args.method == "all" else (args.method,)
     methods = fit_methods(data, names)
     save_model(methods, args.out)
@@ -521,6 +533,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
         _print_json(
             {
                 "task": data.task,
+                "task_id": data.identity.to_record(),
                 "n_evaluations": len(data.table),
                 "n_variations": len(set(data.table["variation_index"])),
                 "fit_time_s": dict(methods.fit_times),
@@ -581,13 +594,13 @@ def cmd_query(args: argparse.Namespace) -> int:
         if (args.optimizer or getattr(model, "optimizer", None)) != "ipopt":
             raise BtmgError("--ipopt-option: only with --optimizer ipopt")
         kwargs["ipopt_options"] = _ipopt_options(args.ipopt_option)
+    task = methods.resolve_task()  # the model's task on its robot (before a PerF+K query runs trials)
     q = model.query(v, **kwargs)
-    from btmg_oc.tasks import get_task
-
-    task = get_task(methods.task_)
     units = {p.name: p.unit for p in task.parameter_space.extrinsic}
     if args.json:
         data = {
+            "task": methods.task_,
+            "task_id": methods.task_identity().to_record(),
             "method": q.method,
             "variation": _named(names, v),
             "wall_time_s": q.wall_time,
@@ -757,8 +770,25 @@ def _add_demo(sub) -> None:
 
 def _add_robot(sub) -> None:
     """The `robot` command."""
-    robot = sub.add_parser("robot", help="print a robot's joints, limits and frames")
+    robot = sub.add_parser("robot", help="print a robot's joints, limits and frames, or its tool-down workspace")
     _add_robot_and_tool(robot)
+    robot.add_argument(
+        "--workspace",
+        action="store_true",
+        help="survey the TCP positions reachable with the tool down: an x-y grid per height, each point "
+        "solved by the IK; prints the reachable x, y and radial ranges per height",
+    )
+    robot.add_argument(
+        "--heights", type=float, nargs="+", default=[0.05, 0.15, 0.3], metavar="Z",
+        help="with --workspace: TCP heights, world z (m; default 0.05 0.15 0.3)",
+    )  # fmt: skip
+    robot.add_argument("--step", type=float, default=0.1, help="with --workspace: grid spacing (m; default 0.1)")
+    robot.add_argument("--attempts", type=POSITIVE, default=2, help="with --workspace: IK starts per point (default 2)")
+    robot.add_argument(
+        "--base", type=float, nargs=3, metavar=("X", "Y", "Z"), default=None,
+        help="with --workspace: where the base stands, world (m; a task's [robots.NAME] base_position)",
+    )  # fmt: skip
+    robot.add_argument("--map", action="store_true", help="with --workspace: also print a map per height")
     robot.set_defaults(handler=cmd_robot)
 
 

@@ -174,7 +174,8 @@ def check_settings(config: StudyConfig, tasks: Sequence[Task]) -> None:
 
 @dataclass(frozen=True)
 class Repetition:
-    """One (task, repetition) of a study: its seed, variations and folder."""
+    """One (task, repetition) of a study: its seed, variations and folder. `task` is the
+    task's spec ("push@panda": its studies, records and folder are named by it)."""
 
     task: str
     index: int
@@ -182,12 +183,12 @@ class Repetition:
     train: np.ndarray  # (n_train, d_v)
     test: np.ndarray  # (n_test, d_v)
     folder: Path
-    # the task object when the study was given one (else `task` is looked up by name)
+    # the task object the repetition runs (on its robot); None: `task` is looked up by spec
     task_object: Task | None = field(default=None, compare=False, repr=False)
 
     @property
     def source(self) -> str | Task:
-        """What to load the task from: the object, or the name."""
+        """What to load the task from: the object, or the spec."""
         return self.task if self.task_object is None else self.task_object
 
     @property
@@ -207,13 +208,13 @@ def plan_repetition(config: StudyConfig, task_name: str | Task, k: int, out: Pat
     task = get_task(task_name)
     train, test = study_variations(config, task, max(config.repetitions, k + 1))[k]
     return Repetition(
-        task.name,
+        task.spec,
         k,
         config.repetition_seed(k),
         train,
         test,
-        Path(out) / task.name / f"rep{k}",
-        task_object=task_name if isinstance(task_name, Task) else None,
+        Path(out) / task.spec / f"rep{k}",  # "push@panda/rep0"; the default robot's stays "push/rep0"
+        task_object=task,  # the task as loaded (its robot and source), never looked up again by name
     )
 
 
@@ -255,14 +256,16 @@ def run_study(
             chosen.append(t if isinstance(t, str) and "/" not in t else obj)
         if not chosen:
             raise BtmgError("tasks: expected at least one task name or Task object, got none")
-    names = [t if isinstance(t, str) else t.name for t in chosen]
+    names = [t if isinstance(t, str) else t.spec for t in chosen]
     if len(set(names)) != len(names):
         raise BtmgError(f"tasks: each task at most once, got {names}")
     check_settings(config, [get_task(t) for t in chosen])
     if add_methods:
         config, methods = _record_addition(config, out, tuple(add_methods), names)
     else:
-        _check_or_write_config(config, out, names)
+        # where each task came from ({spec: {spec, source, location}}), kept beside the names
+        identities = {t.spec: t.identity.to_record() for t in map(get_task, chosen)}
+        _check_or_write_config(config, out, names, identities)
         methods = config.methods
     workers = workers or os.cpu_count() or 1
     # Repetition-major: a study stopped early holds whole repetitions of every task.
@@ -301,11 +304,14 @@ def _settings_diff(mine: dict, theirs: dict, skip: tuple[str, ...]) -> list[str]
     ]
 
 
-def _check_or_write_config(config: StudyConfig, out: Path, task_names: Sequence[str] | None = None) -> None:
+def _check_or_write_config(
+    config: StudyConfig, out: Path, task_names: Sequence[str] | None = None, identities: dict | None = None
+) -> None:
     """A run folder belongs to one protocol: resuming with other settings would mix them. Its
     methods may be fewer than the record's by methods added later (`additions`). The
     evaluation settings (all but `CAMPAIGN_KEYS`) may change while no episode is recorded
-    (after a `campaigns_only` run)."""
+    (after a `campaigns_only` run). `identities`: {spec: `TaskId.to_record()`} of the tasks,
+    kept as `task_ids`."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / CONFIG_FILE
     mine = {k: v for k, v in config.to_dict().items() if k != "tasks"}
@@ -330,6 +336,8 @@ def _check_or_write_config(config: StudyConfig, out: Path, task_names: Sequence[
         mine = {**mine, "methods": theirs["methods"]}
     else:
         tasks = list(names)
+    if identities:
+        record = {**record, "task_ids": {**record.get("task_ids", {}), **identities}}
     atomic_write_text(path, json.dumps({**record, "config": {**mine, "tasks": tasks}}, indent=2) + "\n")
 
 

@@ -107,7 +107,7 @@ def replay_trials(out: str | Path, task: str, k: int, variation: int, n_trials: 
         n_max = config.n_iterations
     if not 1 <= n_trials <= n_max:
         raise BtmgError(f"trials: expected 1 to {n_max}, got {n_trials!r}")
-    task_obj = get_task(rep.task)
+    task_obj = get_task(rep.source)
     rows = recorded_table[recorded_table["variation_index"] == variation].sort_values("trial_index")
     names = [f"theta:{n}" for n in task_obj.parameter_space.names]
     recorded = rows[[*names, "reward"]].to_numpy(dtype=float)[:n_trials]
