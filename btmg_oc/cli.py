@@ -1088,11 +1088,13 @@ _USER_FAULTS = {
 }
 
 
-def _os_fault(exc: OSError) -> str:
+def _os_fault(exc: OSError, target: object = None) -> str:
+    """The message of a fault: the file (the error's, else `target`, what the command writes), what
+    went wrong and what to do."""
     import errno
 
     name = errno.errorcode.get(exc.errno or 0, "")
-    where = f"{exc.filename}: " if exc.filename else ""
+    where = f"{exc.filename}: " if exc.filename else (f"writing {str(target)!r}: " if target else "")
     advice = _USER_FAULTS.get(name)
     text = f"{where}{exc.strerror or exc}"
     return f"{text}; {advice} and rerun the same command to resume" if advice else f"{text} ({name or 'OSError'})"
@@ -1131,7 +1133,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.close()
         return 0
     except OSError as exc:  # a fault of the machine (a full disk, a file-size limit), raised deep in a library
-        return _fault(args, _os_fault(exc))
+        return _fault(args, _os_fault(exc, getattr(args, "storage", None) or getattr(args, "out", None)))
     except Exception as exc:
         if type(exc).__module__.split(".")[0] not in ("optuna", "sqlalchemy", "psycopg"):
             raise
