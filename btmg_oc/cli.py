@@ -53,7 +53,12 @@ def _named(names: Sequence[str], values: np.ndarray) -> dict[str, float]:
     return {n: float(x) for n, x in zip(names, values)}
 
 
-def _result_json(result) -> dict:
+def _feasible_text(task, result) -> str:
+    """ "yes", or "no: <which limit, by how much>"."""
+    return "yes" if result.feasible else f"no: {task.infeasibility(result)}"
+
+
+def _result_json(task, result) -> dict:
     """A scored episode (`TaskResult`) as the --json output of `episode` and `query --simulate`."""
     ep = result.episode
     data = {
@@ -67,6 +72,7 @@ def _result_json(result) -> dict:
         "metrics": dict(result.metrics),
         "reward": result.reward,
         "feasible": bool(result.feasible),
+        "infeasible_because": task.infeasibility(result),
     }
     if result.rollouts:
         data["rollouts"] = [
@@ -336,7 +342,7 @@ def cmd_episode(args: argparse.Namespace) -> int:
                 "shift": result.shift,
                 "variation": _named(task.variation_space.names, result.variation),
                 "theta": _named(task.parameter_space.names, result.theta),
-                **_result_json(result),
+                **_result_json(task, result),
                 "record": args.record,
             }
         )
@@ -354,7 +360,7 @@ def cmd_episode(args: argparse.Namespace) -> int:
     _print_rollouts(result)
     for name, value in result.metrics.items():
         print(f"  {name:<24} {value:.6g}")
-    print(f"reward {result.reward:.2f}, feasible {'yes' if result.feasible else 'no'}")
+    print(f"reward {result.reward:.2f}, feasible {_feasible_text(task, result)}")
     if args.record:
         print(f"recording written to {args.record}")
     return 0
@@ -612,7 +618,7 @@ def cmd_query(args: argparse.Namespace) -> int:
         }
         if args.simulate or args.record:
             result = task.evaluate(q.theta, v, seed=args.seed, record=args.record, **rollouts)
-            data["simulated"] = _result_json(result)
+            data["simulated"] = _result_json(task, result)
         _print_json(data)
         return 0
     print(
@@ -624,11 +630,16 @@ def cmd_query(args: argparse.Namespace) -> int:
         print(
             f"predicted reward {q.predicted_reward:.2f}, predicted feasible {'yes' if q.predicted_feasible else 'no'}"
         )
+    if q.predicted_feasible is False:
+        print(
+            "btmg-oc: warning: the model predicts this answer infeasible: no θ it trusts was found for this "
+            "variation (it may lie outside the training variations); simulate it (--simulate) before use",
+            file=sys.stderr,
+        )
     if args.simulate or args.record:
         result = task.evaluate(q.theta, v, seed=args.seed, record=args.record, **rollouts)
         print(
-            f"simulated: {result.episode.detail}; reward {result.reward:.2f}, "
-            f"feasible {'yes' if result.feasible else 'no'}"
+            f"simulated: {result.episode.detail}; reward {result.reward:.2f}, feasible {_feasible_text(task, result)}"
         )
         _print_rollouts(result)
         for name, value in result.metrics.items():

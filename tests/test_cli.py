@@ -1,5 +1,6 @@
 """The `btmg-oc` command: help, version, exit status 2 on bad input."""
 
+import json
 import re
 import subprocess
 import sys
@@ -225,3 +226,20 @@ def test_a_recording_prints_no_meshcat_server_line(tmp_path):
     assert out.returncode == 0, out.stderr
     assert (tmp_path / "ep.html").stat().st_size > 100_000
     assert "listening for connections" not in out.stdout + out.stderr
+
+
+def test_an_infeasible_result_says_which_limit_and_by_how_much(capsys):
+    """episode (text and --json) names the limit an infeasible episode missed, by how much."""
+    assert main(["episode", "push", "--variation", "start_x=0.5", "--theta", "start_offset_y=-0.09"]) == 0
+    out = capsys.readouterr().out
+    line = out.strip().splitlines()[-1]
+    assert re.fullmatch(r"reward \S+, feasible no: position error \S+ mm, over its 11 mm limit by \S+ mm", line), out
+    theta = "threshold_1=-0.0029 threshold_2=-0.4842 via_1_x=-0.0891 via_1_z=0.2993 via_2_x=-0.3935 via_2_z=0.2099"
+    assert main(["episode", "obstacle", "--theta", *theta.split(), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["episode"]["success"] and not data["feasible"]
+    assert re.fullmatch(
+        r"clearance \S+ mm from the obstacle, under its 40 mm limit by \S+ mm", data["infeasible_because"]
+    )
+    assert main(["episode", "obstacle", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["infeasible_because"] is None  # the reference θ is feasible

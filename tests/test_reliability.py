@@ -380,7 +380,10 @@ def test_a_file_size_limit_mid_campaign_is_one_line_and_the_rerun_resumes(tmp_pa
     out = run(*args, preexec_fn=small_files)
     assert out.returncode == 2, out.stderr
     line = one_error_line(out)
-    assert f"writing {str(journal)!r}: File too large; raise the file-size limit" in line and "rerun the same command" in line
+    assert (
+        f"writing {str(journal)!r}: File too large; raise the file-size limit" in line
+        and "rerun the same command" in line
+    )
     again = run(*args)
     assert again.returncode == 0, again.stderr
     whole = tmp_path / "whole.journal"

@@ -435,6 +435,25 @@ class Task(ABC):
         """
         return -1.0 if result.feasible else 1.0
 
+    def infeasibility(self, result: TaskResult) -> str | None:
+        """Why `result` is infeasible, in words a user acts on (which limit, by how much); None
+        when it is feasible. For K > 1 rollouts, the first infeasible rollout's reason. Tasks
+        override `infeasibility_of` with their own limits; the default names a failed tree."""
+        if result.feasible:
+            return None
+        for r in result.rollouts or (result,):
+            if not r.feasible:
+                reason = self.infeasibility_of(r)
+                prefix = f"rollout {result.rollouts.index(r)}: " if result.rollouts else ""
+                return prefix + (reason or "the task's score says infeasible")
+        return "the task's score says infeasible"
+
+    def infeasibility_of(self, result: TaskResult) -> str | None:  # noqa: B027  (a hook)
+        """The reason one infeasible single-rollout `result` is infeasible (see `infeasibility`)."""
+        if not result.success:
+            return f"the tree did not succeed ({result.failure_reason or 'no reason given'})"
+        return None
+
     def rollout_constraint(self, result: TaskResult) -> float:
         """`constraint` of a result of any K: for K > 1 the largest over its rollouts (the
         worst rollout), which is <= 0 exactly when every rollout, so the result, is feasible."""

@@ -264,6 +264,17 @@ class ObstacleTask(Task):
         }
         return reward, feasible, metrics
 
+    def infeasibility_of(self, result: TaskResult) -> str | None:
+        if not result.success:
+            return super().infeasibility_of(result)
+        least = result.metrics["min_clearance_m"]
+        if least < self.min_clearance:
+            return (
+                f"clearance {1e3 * least:.1f} mm from the obstacle, under its {1e3 * self.min_clearance:.0f} mm "
+                f"limit by {1e3 * (self.min_clearance - least):.1f} mm"
+            )
+        return None
+
     def constraint(self, result: TaskResult) -> float:
         """<= 0 feasible: min_clearance - clearance (m) on success; otherwise the clearance
         shortfall plus the final distance beyond the goal tolerance plus 0.01 (> 0)."""

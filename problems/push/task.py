@@ -247,6 +247,26 @@ class PushTask(Task):
             and orientation_error_deg < self.max_orientation_error
         )
 
+    def infeasibility_of(self, result) -> str | None:
+        if not result.success:
+            return super().infeasibility_of(result)
+        extra = self.shifts[result.shift].extra_position_tolerance if result.shift in self.shifts else 0.0
+        limit = self.max_position_error + extra
+        reasons = []
+        pos = result.metrics["position_error_m"]
+        if not pos < limit:
+            reasons.append(
+                f"position error {1e3 * pos:.1f} mm, over its {1e3 * limit:.0f} mm limit by "
+                f"{1e3 * (pos - limit):.1f} mm"
+            )
+        ori = result.metrics["orientation_error_deg"]
+        if not ori < self.max_orientation_error:
+            reasons.append(
+                f"orientation error {ori:.1f} deg, over its {self.max_orientation_error:.0f} deg limit by "
+                f"{ori - self.max_orientation_error:.1f} deg"
+            )
+        return "; ".join(reasons) or None
+
     def constraint(self, result) -> float:
         """<= 0 exactly when feasible: the larger of the position error beyond its limit (m)
         and the orientation error beyond its limit (scaled so that 30 deg counts as 11 mm);
