@@ -25,7 +25,7 @@ A config file holds the keys of `StudyConfig` at its top level, for example::
     [select]                    # chosen per repetition on its training campaign (selection.py)
     folds = 5
     margin_threshold = [1.0, 0.0]
-    reward_cap = ["observed", "off"]
+    n_nearest = [3, 10]
 
 Any key left out takes the paper's value below; an unknown key, a wrong type or a value out
 of range is refused with the key's name and the expected form.
