@@ -550,6 +550,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
     print(f"task {data.task}: {len(data.table)} evaluations of {len(set(data.table['variation_index']))} variations")
     for name, seconds in methods.fit_times.items():
         print(f"  fitted {name:<12} in {seconds:.2f} s")
+    for note in methods.notes():
+        print(f"  note: {note}")
     print(f"saved to {args.out}")
     return 0
 

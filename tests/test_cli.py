@@ -4,6 +4,7 @@ import json
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -177,7 +178,7 @@ def test_push_episode_with_options_and_recording(capsys, tmp_path, monkeypatch):
     assert "theta:     start_offset_x=-0.03, start_offset_y=-0.1, goal_offset_x=-0.031, goal_offset_y=-0.075" in out
     metrics = {m[0]: float(m[1]) for m in re.findall(r"^  (\w+)\s+(\S+)$", out, re.M)}
     assert set(metrics) == {"position_error_m", "orientation_error_deg", "total_reward"}
-    reward, feasible = re.search(r"^reward (\S+), feasible (yes|no)$", out, re.M).groups()
+    reward, feasible = re.search(r"^reward (\S+), feasible (yes|no)(?:: .+)?$", out, re.M).groups()
     assert float(reward) == pytest.approx(metrics["total_reward"], abs=0.006)
     success = "episode:   success" in out
     # reality: the push task allows 4 mm more than the nominal 11 mm
@@ -243,3 +244,16 @@ def test_an_infeasible_result_says_which_limit_and_by_how_much(capsys):
     )
     assert main(["episode", "obstacle", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["infeasible_because"] is None  # the reference θ is feasible
+
+
+def test_fit_says_what_a_fit_warning_means_in_one_line(tmp_path):
+    """No scikit-learn warning reaches the user: Direct's length scales at their bound become
+    one note saying what that means for its answers."""
+    shipped = (
+        Path(__file__).resolve().parents[1] / "problems" / "obstacle" / "datasets" / "campaign_20x120_seed0.parquet"
+    )
+    out = run_cli("fit", str(shipped), "--method", "direct", "--out", str(tmp_path / "d.model"))
+    assert out.returncode == 0, out.stderr
+    assert "Warning" not in out.stderr, out.stderr
+    notes = [line for line in out.stdout.splitlines() if line.strip().startswith("note:")]
+    assert len(notes) == 1 and "direct: θ* changes between neighbouring training variations" in notes[0]

@@ -5,8 +5,10 @@ pipeline on the new variation, lives in `btmg_oc.learn.learned`.)"""
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
@@ -29,8 +31,17 @@ class _FromT(AdaptationMethod):
         return self._variation_unit(self._check_variation(v))
 
 
+# The length-scale bounds of Direct's GP (unit variation box).
+_LENGTH_SCALE_BOUNDS = (1e-2, 1e2)
+
+
 class Direct(_FromT):
-    """GP regression v -> θ* on T (ARD Matérn 5/2 + noise, normalised), clipped to the bounds."""
+    """GP regression v -> θ* on T (ARD Matérn 5/2 + noise, normalised), clipped to the bounds.
+
+    `short_scales_`: the variation inputs along which the fitted length scale is at its lower
+    bound (θ* changes between neighbouring training variations faster than the GP follows, so
+    between them it answers close to the mean θ*); a note the CLI prints in place of
+    scikit-learn's ConvergenceWarning."""
 
     def __init__(self, n_restarts: int = 3, random_state: int = 0) -> None:
         self.n_restarts = n_restarts
@@ -39,13 +50,21 @@ class Direct(_FromT):
     def fit(self, dataset: Dataset) -> Direct:
         self._fit_t(dataset)
         d = self.train_variations_.shape[1]
-        kernel = ConstantKernel(1.0, (1e-3, 1e3)) * Matern(np.full(d, 0.5), (1e-2, 1e2), nu=2.5) + WhiteKernel(
+        kernel = ConstantKernel(1.0, (1e-3, 1e3)) * Matern(np.full(d, 0.5), _LENGTH_SCALE_BOUNDS, nu=2.5) + WhiteKernel(
             1e-2, (1e-8, 1.0)
         )
         Y = self._theta_unit(self.train_theta_star_)
-        self.gp_ = GaussianProcessRegressor(
+        gp = GaussianProcessRegressor(
             kernel, normalize_y=True, n_restarts_optimizer=self.n_restarts, random_state=self.random_state
-        ).fit(self.train_variations_, Y)
+        )
+        with warnings.catch_warnings():
+            # Said once, in words, by `short_scales_` (the same fit either way).
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            self.gp_ = gp.fit(self.train_variations_, Y)
+        scales = np.broadcast_to(np.asarray(self.gp_.kernel_.k1.k2.length_scale, dtype=float), (d,))
+        self.short_scales_ = tuple(
+            n for n, x in zip(self.variation_names_, scales) if x <= _LENGTH_SCALE_BOUNDS[0] * (1 + 1e-3)
+        )
         return self
 
     def query(self, v, **_: object) -> QueryResult:

@@ -149,6 +149,19 @@ class MethodSet:
 
         return resolve_task(self.task_identity(), problems_dirs, where=f"model of task {self.task_!r}")
 
+    def notes(self) -> list[str]:
+        """What a user should know of the fits, one line each (in place of library warnings)."""
+        out = []
+        for name, model in self.models.items():
+            short = getattr(model, "short_scales_", ())
+            if short:
+                out.append(
+                    f"{name}: θ* changes between neighbouring training variations faster than its GP follows "
+                    f"along {', '.join(short)} (length scale at its lower bound), so between them it answers "
+                    "close to the mean θ*"
+                )
+        return out
+
     def get(self, name: str) -> AdaptationMethod:
         if name not in self.models:
             raise BtmgError(f"method: expected one of the fitted methods {', '.join(self.models)}, got {name!r}")

@@ -99,6 +99,8 @@ def run_demo(settings: DemoSettings = DemoSettings(), progress: bool = True) -> 
     )
     methods = fit_methods(data, settings.methods)
     print("training: " + ", ".join(f"{n} {s:.2f} s" for n, s in methods.fit_times.items()))
+    for note in methods.notes():
+        print(f"  note: {note}")
 
     rows = []
     recording = out / "perf_first_test_variation.html"
