@@ -38,6 +38,11 @@ from btmg_oc.validation import check_choice
 
 MODES = ("paper", "smooth")
 OPTIMIZERS = ("lbfgs", "ipopt")
+# Which trials the reward GP is fitted on, and with which targets (`PerF(reward_targets=...)`):
+# "all" every trial's reward as recorded; "feasible" the feasible trials only; "floor" every
+# trial, each infeasible reward below the lowest feasible one raised to it. The reward model's
+# own `clip_quantile` applies after this. docs/perf_surrogate.md measures them.
+REWARD_TARGETS = ("all", "feasible", "floor")
 # The named infeasibility penalties (reward units), from the training rewards: "range" their
 # full range (max - min), "std" their standard deviation; "K*range" / "K*std" a multiple.
 MU_BASES = ("range", "std")
@@ -61,6 +66,7 @@ QUERY_SETTINGS = (
     "constraint",
     "optimizer",
     "n_starts",
+    "n_nearest",
     "ipopt_options",
 )
 # L-BFGS-B per start: its iteration limit and tolerances (on the objective in units of the
@@ -159,6 +165,23 @@ def surrogate_value(estimate, f, mu: float):
     return estimate - (1.0 - f) * mu
 
 
+def reward_targets(reward: np.ndarray, feasible: np.ndarray, which: str) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, targets) the reward GP is fitted on, by `PerF(reward_targets=which)`: "all" every
+    row and its reward; "feasible" the feasible rows and their rewards (all rows where fewer
+    than two are feasible: a GP needs points to fit); "floor" every row, each reward below the
+    lowest feasible reward raised to it (as is where none is feasible). Reward units."""
+    reward = np.asarray(reward, dtype=float)
+    feasible = np.asarray(feasible, dtype=bool)
+    which = check_choice(which, REWARD_TARGETS, "reward_targets")
+    every = np.arange(len(reward))
+    if which == "all" or feasible.sum() < 2:
+        return every, reward
+    if which == "feasible":
+        rows = np.flatnonzero(feasible)
+        return rows, reward[rows]
+    return every, np.maximum(reward, reward[feasible].min())
+
+
 def check_ipopt_options(options: object) -> None:
     """`options` is a dict of IPOPT option names to numbers or strings, else `BtmgError`
     (whether IPOPT knows them is checked when the NLP is built)."""
@@ -209,9 +232,17 @@ class PerF(AdaptationMethod):
         on its boundary, where the SVM errs.
     constraint: with IPOPT in smooth mode, also require margin >= margin_threshold (paper mode
         always does: see `_solve_ipopt`).
-    optimizer: "lbfgs" or "ipopt"; n_starts: starts per query (plus the θ* of the nearest
-        training variations); reward_model / feasibility_model: the estimators (default
-        `RewardGP()` and `FeasibilitySVM()`); random_state: seeds fits and start points;
+    optimizer: "lbfgs" or "ipopt"; n_starts: starts per query (LHS, drawn by the seed), besides
+        the θ* of the `n_nearest` training variations nearest v (in the unit variation box;
+        default 3, all of them where there are fewer); reward_model / feasibility_model: the
+        estimators (default `RewardGP()` and `FeasibilitySVM()`); random_state: seeds fits and
+        start points;
+    reward_targets: which trials the reward GP learns from (`REWARD_TARGETS`): "all" (every
+        trial's reward, the default), "feasible" (the feasible trials only: the GP's mean then
+        ranks inside the feasible region, and outside it falls back towards the feasible
+        trials' mean, where the SVM's penalty decides) or "floor" (every trial, an infeasible
+        reward below the lowest feasible one raised to it). Measured on held-out variations of
+        both tasks in docs/perf_surrogate.md;
     ipopt_options: IPOPT options (name -> value, IPOPT's own names) over
         `btmg_oc.perf.ipopt_query.IPOPT_DEFAULTS` for the IPOPT query.
     """
@@ -233,6 +264,8 @@ class PerF(AdaptationMethod):
         margin_threshold: float = 1.0,
         ipopt_options: dict | None = None,
         kappa_refine: int | None = None,
+        reward_targets: str = "all",
+        n_nearest: int = 3,
     ) -> None:
         self.mu = mu
         self.mode = mode
@@ -249,6 +282,8 @@ class PerF(AdaptationMethod):
         self.margin_threshold = margin_threshold
         self.ipopt_options = ipopt_options
         self.kappa_refine = kappa_refine
+        self.reward_targets = reward_targets
+        self.n_nearest = n_nearest
 
     # -- fitting -----------------------------------------------------------------------
     def fit(self, dataset: Dataset) -> PerF:
@@ -257,9 +292,10 @@ class PerF(AdaptationMethod):
         V, Th, r = dataset.K
         f = dataset.feasible
         X = self._scale(Th, V)
+        rows, targets = reward_targets(r, f, self.reward_targets)
         self.reward_model_ = clone(
             self.reward_model if self.reward_model is not None else RewardGP(random_state=self.random_state)
-        ).fit(X, r)
+        ).fit(X[rows], targets)
         self.feasibility_model_ = clone(
             self.feasibility_model if self.feasibility_model is not None else FeasibilitySVM()
         ).fit(X, f.astype(int))
@@ -274,6 +310,13 @@ class PerF(AdaptationMethod):
 
     def _check_query_settings(self) -> None:
         check_choice(self.mode, MODES, "mode")
+        check_choice(self.reward_targets, REWARD_TARGETS, "reward_targets")
+        nearest = self.n_nearest
+        if not (isinstance(nearest, (int, np.integer)) and not isinstance(nearest, bool) and nearest >= 0):
+            raise BtmgError(
+                "n_nearest: expected an integer >= 0 (starts at the θ* of that many nearest training variations), "
+                f"got {nearest!r}"
+            )
         check_choice(self.optimizer, OPTIMIZERS, "optimizer")
         parse_mu(self.mu)
         check_reward_cap(self.reward_cap)
@@ -365,6 +408,8 @@ class PerF(AdaptationMethod):
     def __setstate__(self, state):
         state.setdefault("ipopt_options", None)  # saved before they existed
         state.setdefault("kappa_refine", None)
+        state.setdefault("reward_targets", "all")
+        state.setdefault("n_nearest", 3)
         self.__dict__.update(state)
         if hasattr(self, "reward_model_"):
             if not hasattr(self, "reward_max_"):
@@ -463,7 +508,7 @@ class PerF(AdaptationMethod):
     def _starts(self, v_u: np.ndarray, n_starts: int, seed: int) -> np.ndarray:
         d = len(self.theta_names_)
         starts = qmc.LatinHypercube(d=d, seed=np.random.default_rng(seed)).random(n_starts)
-        nearest = np.argsort(np.linalg.norm(self.train_variations_ - v_u, axis=1))[:3]
+        nearest = np.argsort(np.linalg.norm(self.train_variations_ - v_u, axis=1), kind="stable")[: self.n_nearest]
         return np.vstack([self.train_theta_star_[nearest], starts])
 
     def query(
