@@ -12,6 +12,8 @@ variations, and on the held-out ones measured by
   median over the variations (and the 25th and 75th percentiles);
 - MAE/IQR: the mean absolute error of the predicted reward over the held-out feasible trials,
   divided by the interquartile range of those trials' rewards (pooled over the folds);
+- median error/IQR: the median of (predicted - true) over the same trials, over the same
+  range: below 0 where the GP's mean is pulled down below the feasible rewards;
 - noise/IQR: the reward GP's fitted white-noise standard deviation (reward units, median over
   the folds) over the same interquartile range: how much of the feasible spread the GP calls
   noise;
@@ -72,6 +74,13 @@ CANDIDATES: dict[str, Candidate] = {
     ),
     "feasible-only, rbf": Candidate(
         {"reward_targets": "feasible", "reward_model": RewardGP(kernel="rbf")}, note="RBF kernel, feasible only"
+    ),
+    "rank warp": Candidate({"reward_warp": "rank"}, note="reward GP on the normal scores of the rewards' ranks"),
+    "feasible-only, rank warp": Candidate(
+        {"reward_targets": "feasible", "reward_warp": "rank"}, note="feasible trials only, normal scores of their ranks"
+    ),
+    "rank warp, nearest 10": Candidate(
+        {"reward_warp": "rank", "n_nearest": 10}, note="rank warp and 10 nearest θ* starts"
     ),
     "nearest 10": Candidate({"n_nearest": 10}, note="baseline, θ* of the 10 nearest training variations as starts"),
     "feasible-only, nearest 10": Candidate(
@@ -148,6 +157,19 @@ def make_model(candidate: Candidate, task):
     return MetricsSurrogate(task) if candidate.metrics else PerF(**candidate.perf)
 
 
+def fitted_model(candidate: Candidate, task, data: Dataset, cache: dict, key: object):
+    """The candidate fitted on `data`; a PerF whose fit settings equal one already fitted under
+    `key` (the same data) takes its models (`PerF.fit_like`: only the query settings differ)."""
+    model = make_model(candidate, task)
+    if isinstance(model, MetricsSurrogate):
+        return model.fit(data)
+    tag = (key, repr(model.fit_settings()))
+    if tag in cache:
+        return model.fit_like(cache[tag])
+    cache[tag] = model.fit(data)
+    return model
+
+
 def answer(model, v) -> np.ndarray:
     return model.query_theta(v) if isinstance(model, MetricsSurrogate) else model.query(v).theta
 
@@ -164,14 +186,14 @@ def held_out_scores(
     point_fold = table["variation_index"].map(fold).to_numpy()
     V, Th, r = data.K
     f = data.feasible
-    out, rows = {}, []
+    out, rows, cache = {}, [], {}
     for name, cand in candidates.items():
         pred_r, pred_f = np.empty(len(r)), np.empty(len(r), dtype=bool)
         fit_s, noise = [], []
         for k in range(folds):
             hold = point_fold == k
             t0 = time.perf_counter()
-            model = make_model(cand, task).fit(data.subset(~hold))
+            model = fitted_model(cand, task, data.subset(~hold), cache, k)
             fit_s.append(time.perf_counter() - t0)
             noise.append(noise_std(model))
             pred_r[hold] = model.predict_reward(Th[hold], V[hold])
@@ -192,6 +214,7 @@ def held_out_scores(
             "rank_q75": float(np.percentile(ranks, 75)) if ranks.size else float("nan"),
             "n_ranked": int(ranks.size),
             "mae_iqr": float(np.mean(np.abs(pred_r[f] - r[f])) / iqr),
+            "bias_iqr": float(np.median(pred_r[f] - r[f]) / iqr),
             "balanced_accuracy": float(balanced_accuracy_score(f, pred_f)),
             "fit_s": float(np.median(fit_s)),
             "noise_iqr": float(np.median(noise)) / iqr,
@@ -217,9 +240,9 @@ def study_test_variations(task_name: str, names: tuple[str, ...]) -> pd.DataFram
 def external_rows(data: Dataset, candidates: dict[str, Candidate], task, tests: pd.DataFrame) -> list[dict]:
     """Each candidate fitted on the whole campaign, answering every variation of `tests`."""
     V = tests[[f"v:{n}" for n in data.variation_names]].to_numpy(dtype=float)
-    rows = []
+    rows, cache = [], {}
     for name, cand in candidates.items():
-        model = make_model(cand, task).fit(data)
+        model = fitted_model(cand, task, data, cache, "all")
         for i, v in enumerate(V):
             rows.append({"setting": name, "fold": -1, "variation": i, "v": v, "theta": answer(model, v)})
     return rows
@@ -240,7 +263,15 @@ def success(rows: list[dict], name: str) -> tuple[float, int, float]:
 def markdown(
     data_name: str, task_name: str, scores: dict, cv_rows: list[dict] | None, ext_rows: list[dict] | None, note: str
 ) -> str:
-    cols = ["candidate", "rank corr. median [q25, q75] (n var.)", "MAE / IQR", "noise / IQR", "bal. acc.", "fit s"]
+    cols = [
+        "candidate",
+        "rank corr. median [q25, q75] (n var.)",
+        "MAE / IQR",
+        "median error / IQR",
+        "noise / IQR",
+        "bal. acc.",
+        "fit s",
+    ]
     if cv_rows is not None:
         cols += ["success, held-out train var. (n)", "median reward"]
     if ext_rows is not None:
@@ -251,6 +282,7 @@ def markdown(
             name,
             f"{s['rank_median']:.2f} [{s['rank_q25']:.2f}, {s['rank_q75']:.2f}] ({s['n_ranked']})",
             f"{s['mae_iqr']:.2f}",
+            f"{s['bias_iqr']:+.2f}",
             f"{s['noise_iqr']:.2f}",
             f"{s['balanced_accuracy']:.3f}",
             f"{s['fit_s']:.1f}",

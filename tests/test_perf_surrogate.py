@@ -119,3 +119,41 @@ def test_benchmark_measures_on_the_synthetic_campaign(data):
         assert -1.0 <= s["rank_median"] <= 1.0 and s["n_ranked"] == 6
         assert s["mae_iqr"] > 0 and 0.5 < s["balanced_accuracy"] <= 1.0
     assert scores["feasible-only"]["mae_iqr"] < scores["baseline"]["mae_iqr"]
+
+
+def test_rank_warp_fits_normal_scores_and_maps_back(data):
+    from scipy.stats import norm
+
+    from btmg_oc.perf.perf import warp_knots
+
+    knots = warp_knots(np.array([3.0, 1.0, 2.0, 2.0]), "rank")
+    np.testing.assert_array_equal(knots[0], [1.0, 2.0, 3.0])  # ties averaged: ranks 1, 2.5, 4 of 4
+    np.testing.assert_allclose(knots[1], norm.ppf((np.array([1.0, 2.5, 4.0]) - 0.5) / 4))
+    assert warp_knots(np.array([1.0, 2.0]), "none") is None
+
+    warped = PerF(reward_model=GP, reward_warp="rank").fit(data)
+    plain = PerF(reward_model=GP).fit(data)
+    gp = warped.reward_model_.gp_
+    y = gp.y_train_ * gp._y_train_std + gp._y_train_mean  # what the GP saw: normal scores
+    assert abs(np.mean(y)) < 1e-9 and 0.9 < np.std(y) < 1.1
+    np.testing.assert_allclose(warped._unwarp(y), data.reward, rtol=1e-12)
+    # the cap and the named mu in the warped units; the predictions back in reward units
+    assert warped.cap_ == pytest.approx(np.max(y)) and warped.mu_ == pytest.approx(2 * np.std(y))
+    V, Th, r = data.K
+    pred, std = warped.predict_reward(Th, V, return_std=True)
+    assert pred.min() >= r.min() - 1e-9 and pred.max() <= r.max() + 1e-9 and np.all(std >= 0)
+    q = warped.query(np.array([0.5, 0.5]))
+    assert q.predicted_reward == pytest.approx(warped.predict_reward(q.theta, [0.5, 0.5])[0])
+    assert q.surrogate == pytest.approx(warped.surrogate(q.theta, [0.5, 0.5])[0])
+    # a numeric cap is given in reward units and warped
+    capped = PerF(reward_model=GP, reward_warp="rank", reward_cap=float(np.median(r))).fit_like(warped)
+    assert capped.cap_ == pytest.approx(warped._warp(np.array([np.median(r)]))[0])
+    # the ranking is the GP's: the warp is monotone, so it orders held-in points as the GP does
+    mean_z = warped.reward_model_.predict(warped._scale(Th, V))
+    assert np.all(np.diff(pred[np.argsort(mean_z)]) >= -1e-9)
+    # on the cliff the warped GP fits the feasible rewards better than the plain one
+    f = data.feasible
+    err = [np.mean(np.abs(m.predict_reward(Th[f], V[f]) - r[f])) for m in (warped, plain)]
+    assert err[0] < err[1]
+    with pytest.raises(BtmgError, match="reward_warp: expected one of 'none', 'rank'"):
+        PerF(reward_model=GP, reward_warp="log").fit(data)

@@ -42,11 +42,11 @@ def small():
 @pytest.fixture(scope="module")
 def fitted(small):
     """Every campaign method of the registry, plus PerF with the RBF kernel, PerF with its reward
-    GP on the feasible trials and more nearest-θ* starts, and PerF on data that is all
+    GP on the rank-warped feasible trials and more nearest-θ* starts, and PerF on data that is all
     feasible (a single-class SVM: no SVC inside)."""
     methods = fit_methods(small, CAMPAIGN_METHODS)
     methods.models["perf-rbf"] = PerF(reward_model=RewardGP(kernel="rbf")).fit(small)
-    methods.models["perf-feasible"] = PerF(reward_targets="feasible", n_nearest=5).fit(small)
+    methods.models["perf-feasible"] = PerF(reward_targets="feasible", reward_warp="rank", n_nearest=5).fit(small)
     table = small.table.assign(feasible=True)
     all_feasible = Dataset.from_table(
         small.task, small.variation_names, small.theta_names, table, small.variation_bounds, small.theta_bounds
@@ -102,7 +102,13 @@ def test_every_method_round_trips_exactly(fitted, saved):
         other = loaded.get(name)
         assert type(other) is type(model) and other.get_params(deep=False).keys() == model.get_params(deep=False).keys()
         if isinstance(model, PerF):
-            assert (other.reward_targets, other.n_nearest) == (model.reward_targets, model.n_nearest), name
+            assert (other.reward_targets, other.n_nearest, other.reward_warp) == (
+                model.reward_targets,
+                model.n_nearest,
+                model.reward_warp,
+            ), name
+            warp = model.reward_warp_
+            assert (warp is None and other.reward_warp_ is None) or np.array_equal(warp, other.reward_warp_), name
         for v in VARIATIONS:
             a, b = model.query(v), other.query(v)
             assert np.array_equal(a.theta, b.theta), name

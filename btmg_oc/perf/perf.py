@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy.stats import qmc
+from scipy.stats import norm, qmc, rankdata
 from sklearn.base import BaseEstimator, clone
 from threadpoolctl import ThreadpoolController
 
@@ -43,6 +43,10 @@ OPTIMIZERS = ("lbfgs", "ipopt")
 # trial, each infeasible reward below the lowest feasible one raised to it. The reward model's
 # own `clip_quantile` applies after this. docs/perf_surrogate.md measures them.
 REWARD_TARGETS = ("all", "feasible", "floor")
+# The reward GP's output warping (`PerF(reward_warp=...)`): "none" the targets as they are;
+# "rank" their normal scores, Phi^-1((rank - 1/2) / n) (ties averaged), a monotone map that
+# spreads the top of the rewards (where the feasible θ are ranked) and squeezes the cliff below.
+REWARD_WARPS = ("none", "rank")
 # The named infeasibility penalties (reward units), from the training rewards: "range" their
 # full range (max - min), "std" their standard deviation; "K*range" / "K*std" a multiple.
 MU_BASES = ("range", "std")
@@ -182,6 +186,19 @@ def reward_targets(reward: np.ndarray, feasible: np.ndarray, which: str) -> tupl
     return every, np.maximum(reward, reward[feasible].min())
 
 
+def warp_knots(targets: np.ndarray, which: str) -> np.ndarray | None:
+    """(2, m) knots (rewards ascending, distinct; their warped values) of the monotone
+    piecewise-linear map of `PerF(reward_warp=which)`, or None for "none"."""
+    which = check_choice(which, REWARD_WARPS, "reward_warp")
+    if which == "none":
+        return None
+    targets = np.asarray(targets, dtype=float)
+    ranks = rankdata(targets, method="average")
+    z = norm.ppf((ranks - 0.5) / len(targets))
+    values, first = np.unique(targets, return_index=True)
+    return np.vstack([values, z[first]])
+
+
 def check_ipopt_options(options: object) -> None:
     """`options` is a dict of IPOPT option names to numbers or strings, else `BtmgError`
     (whether IPOPT knows them is checked when the NLP is built)."""
@@ -237,6 +254,13 @@ class PerF(AdaptationMethod):
         default 3, all of them where there are fewer); reward_model / feasibility_model: the
         estimators (default `RewardGP()` and `FeasibilitySVM()`); random_state: seeds fits and
         start points;
+    reward_warp: the reward GP's output warping (`REWARD_WARPS`): "none" (default) or "rank"
+        (the GP learns the normal scores of its targets' ranks, a monotone map). The query then
+        works in the warped units: the cap is the warped cap, a named mu ("2*std", ...) is
+        taken from the warped targets and a numeric mu is in warped units, and `surrogate`
+        and `casadi_function`'s "reward" are in them; `predict_reward` and the answers'
+        `predicted_reward` map the GP's mean back to reward units (its std by the map's slope
+        there);
     reward_targets: which trials the reward GP learns from (`REWARD_TARGETS`): "all" (every
         trial's reward, the default), "feasible" (the feasible trials only: the GP's mean then
         ranks inside the feasible region, and outside it falls back towards the feasible
@@ -266,6 +290,7 @@ class PerF(AdaptationMethod):
         kappa_refine: int | None = None,
         reward_targets: str = "all",
         n_nearest: int = 3,
+        reward_warp: str = "none",
     ) -> None:
         self.mu = mu
         self.mode = mode
@@ -284,6 +309,7 @@ class PerF(AdaptationMethod):
         self.kappa_refine = kappa_refine
         self.reward_targets = reward_targets
         self.n_nearest = n_nearest
+        self.reward_warp = reward_warp
 
     # -- fitting -----------------------------------------------------------------------
     def fit(self, dataset: Dataset) -> PerF:
@@ -293,14 +319,20 @@ class PerF(AdaptationMethod):
         f = dataset.feasible
         X = self._scale(Th, V)
         rows, targets = reward_targets(r, f, self.reward_targets)
+        self.reward_warp_ = warp_knots(targets, self.reward_warp)
+        if self.reward_warp_ is not None:
+            targets = self._warp(targets)
         self.reward_model_ = clone(
             self.reward_model if self.reward_model is not None else RewardGP(random_state=self.random_state)
         ).fit(X[rows], targets)
         self.feasibility_model_ = clone(
             self.feasibility_model if self.feasibility_model is not None else FeasibilitySVM()
         ).fit(X, f.astype(int))
-        # The training rewards' scale, for the named mu and the cap (raw rewards, reward units).
-        self.reward_range_, self.reward_std_, self.reward_max_ = float(np.ptp(r)), float(np.std(r)), float(np.max(r))
+        # The scale of the reward estimate, for the named mu and the cap: the training rewards
+        # (reward units), or with a warp the warped targets (the units the GP and the query use).
+        scale = r if self.reward_warp_ is None else targets
+        self.reward_range_, self.reward_std_ = float(np.ptp(scale)), float(np.std(scale))
+        self.reward_max_ = float(np.max(scale))
         Vt, theta_star, _ = dataset.T
         self.train_variations_ = self._variation_unit(Vt)
         self.train_theta_star_ = self._theta_unit(theta_star)
@@ -311,6 +343,7 @@ class PerF(AdaptationMethod):
     def _check_query_settings(self) -> None:
         check_choice(self.mode, MODES, "mode")
         check_choice(self.reward_targets, REWARD_TARGETS, "reward_targets")
+        check_choice(self.reward_warp, REWARD_WARPS, "reward_warp")
         nearest = self.n_nearest
         if not (isinstance(nearest, (int, np.integer)) and not isinstance(nearest, bool) and nearest >= 0):
             raise BtmgError(
@@ -376,7 +409,7 @@ class PerF(AdaptationMethod):
             if self.reward_cap is None
             else self.reward_max_
             if self.reward_cap == "observed"
-            else float(self.reward_cap)
+            else float(self._warp(np.array([float(self.reward_cap)]))[0])
         )
         d_th, d_v = len(self.theta_names_), len(self.variation_names_)
         F = model_function(self.reward_model_, self.feasibility_model_, d_th + d_v, with_std=self.kappa > 0)
@@ -410,6 +443,9 @@ class PerF(AdaptationMethod):
         state.setdefault("kappa_refine", None)
         state.setdefault("reward_targets", "all")
         state.setdefault("n_nearest", 3)
+        state.setdefault("reward_warp", "none")
+        if "reward_model_" in state:
+            state.setdefault("reward_warp_", None)
         self.__dict__.update(state)
         if hasattr(self, "reward_model_"):
             if not hasattr(self, "reward_max_"):
@@ -418,6 +454,27 @@ class PerF(AdaptationMethod):
                     "fit it again"
                 )
             self._build()
+
+    # -- the reward warp ---------------------------------------------------------------
+    def _warp(self, reward: np.ndarray) -> np.ndarray:
+        """Rewards (reward units) to the GP's units (identity without a warp; clamped to the
+        warped range outside the training rewards)."""
+        knots = getattr(self, "reward_warp_", None)
+        return np.asarray(reward, dtype=float) if knots is None else np.interp(reward, knots[0], knots[1])
+
+    def _unwarp(self, value: np.ndarray) -> np.ndarray:
+        """The GP's units back to reward units (clamped to the training rewards' range)."""
+        knots = getattr(self, "reward_warp_", None)
+        return np.asarray(value, dtype=float) if knots is None else np.interp(value, knots[1], knots[0])
+
+    def _unwarp_std(self, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+        """A standard deviation in the GP's units at `mean` to reward units, by the inverse
+        map's slope there (a central difference over +-std, at least 1e-3: the map is
+        piecewise linear)."""
+        if getattr(self, "reward_warp_", None) is None:
+            return std
+        h = np.maximum(std, 1e-3)
+        return std * (self._unwarp(mean + h) - self._unwarp(mean - h)) / (2.0 * h)
 
     # -- scaling -----------------------------------------------------------------------
     def _scale(self, theta: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -450,8 +507,13 @@ class PerF(AdaptationMethod):
 
     # -- predictions -------------------------------------------------------------------
     def predict_reward(self, theta, v, return_std: bool = False):
-        """Predicted reward of θ ((n, d_θ) or (d_θ,)) on v ((d_v,) or (n, d_v))."""
-        return self.reward_model_.predict(self._inputs(theta, v), return_std=return_std)
+        """Predicted reward of θ ((n, d_θ) or (d_θ,)) on v ((d_v,) or (n, d_v)), reward units
+        (with a `reward_warp`, the GP's mean mapped back, and its std by the map's slope)."""
+        out = self.reward_model_.predict(self._inputs(theta, v), return_std=return_std)
+        if return_std:
+            mean, std = out
+            return self._unwarp(mean), self._unwarp_std(mean, std)
+        return self._unwarp(out)
 
     def predict_feasible(self, theta, v) -> np.ndarray:
         return self.feasibility_model_.predict(self._inputs(theta, v)).astype(bool)
@@ -461,7 +523,8 @@ class PerF(AdaptationMethod):
 
     def surrogate(self, theta, v) -> np.ndarray:
         """min(r̂ - kappa σ̂, cap) - (1 - f̂) mu, with f̂ binary (paper) or sigmoid(margin / tau)
-        (smooth) and cap `cap_` (none where `reward_cap` is None); reward units."""
+        (smooth) and cap `cap_` (none where `reward_cap` is None); reward units (with a
+        `reward_warp`, the GP's warped units)."""
         X = self._inputs(theta, v)
         mean, std = self.reward_model_.predict(X, return_std=True)
         margin = self.feasibility_model_.decision_function(X) - self.margin_threshold
@@ -483,7 +546,8 @@ class PerF(AdaptationMethod):
         predicted feasible where margin > `margin_threshold`). Derivatives of any order are
         exact (CasADi's algorithmic differentiation through the kernel expansions). The
         values equal `predict_reward`, `predict_reward(return_std=True)` and `margin` to 1e-9
-        (relative), as tests/test_perf.py checks."""
+        (relative), as tests/test_perf.py checks. With a `reward_warp`, "reward" and "std" are
+        the GP's, in its warped units (what the query optimises), not `predict_reward`'s."""
         self._check_fitted()
         d_th, d_v = len(self.theta_names_), len(self.variation_names_)
         F = model_function(self.reward_model_, self.feasibility_model_, d_th + d_v, with_std=with_std)
@@ -557,7 +621,8 @@ class PerF(AdaptationMethod):
                 reward_estimate(np.array([mean]), np.array([std]), self.kappa, self.cap_), np.array([inside])
             )[0]
         )
-        return self._answer(theta, t0, self.query_label(optimizer), mean, bool(inside > 0), margin, surrogate)
+        predicted = float(self._unwarp(np.array([mean]))[0])
+        return self._answer(theta, t0, self.query_label(optimizer), predicted, bool(inside > 0), margin, surrogate)
 
     def query_label(self, optimizer: str | None = None) -> str:
         """What a query solves, as its answers' `method`: "perf-<mode>-lbfgs", or for IPOPT

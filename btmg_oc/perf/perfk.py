@@ -133,7 +133,7 @@ class PerFK(AdaptationMethod):
         theta = np.array([best.params[n] for n in self.theta_names_])
         trial_time = float(sum(t.user_attrs.get("wall_time_s", 0.0) for t in trials))
         X = self.perf_._scale(theta, v)
-        reward = float(self.perf_.reward_model_.predict(X)[0])
+        reward = float(self.perf_.predict_reward(theta, v)[0])
         margin = float(self.perf_.feasibility_model_.decision_function(X)[0])
         out = self._answer(theta, t0, f"perf+{self.k}", reward, margin > self.perf_.margin_threshold, margin)
         # The answer's time: PerF's query and the K trials' episodes (what a robot would spend).
