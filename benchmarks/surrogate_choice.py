@@ -16,7 +16,7 @@ variations, and on the held-out ones measured by
   range: below 0 where the GP's mean is pulled down below the feasible rewards;
 - noise/IQR: the reward GP's fitted white-noise standard deviation (reward units, median over
   the folds) over the same interquartile range: how much of the feasible spread the GP calls
-  noise;
+  noise (not given for a warped GP, whose noise is in the warped units);
 - bal. acc.: the balanced accuracy of the predicted feasibility (the SVM's sign, pooled);
 - with `--simulate`: the success of the query's answer (PerF's default query settings, or
   the candidate's own) on each held-out variation, run as one real episode there
@@ -31,6 +31,7 @@ are development data only while the next study's test variations are drawn apart
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from dataclasses import dataclass, field
@@ -78,6 +79,10 @@ CANDIDATES: dict[str, Candidate] = {
     "rank warp": Candidate({"reward_warp": "rank"}, note="reward GP on the normal scores of the rewards' ranks"),
     "feasible-only, rank warp": Candidate(
         {"reward_targets": "feasible", "reward_warp": "rank"}, note="feasible trials only, normal scores of their ranks"
+    ),
+    "log-gap warp": Candidate({"reward_warp": "log-gap"}, note="reward GP on -log(max - r + 1 % of the range)"),
+    "feasible-only, log-gap warp": Candidate(
+        {"reward_targets": "feasible", "reward_warp": "log-gap"}, note="feasible trials only, log-gap warp"
     ),
     "rank warp, nearest 10": Candidate(
         {"reward_warp": "rank", "n_nearest": 10}, note="rank warp and 10 nearest θ* starts"
@@ -147,8 +152,8 @@ class MetricsSurrogate:
 def noise_std(model) -> float:
     """The reward GP's fitted white-noise standard deviation in reward units (NaN for the
     metrics GP, whose GPs are of log metrics): the part of the targets the GP calls noise."""
-    if isinstance(model, MetricsSurrogate):
-        return float("nan")
+    if isinstance(model, MetricsSurrogate) or model.reward_warp_ is not None:
+        return float("nan")  # in other units than the rewards' range
     gp = model.reward_model_.gp_
     return float(np.sqrt(gp.kernel_.k2.noise_level) * np.atleast_1d(gp._y_train_std)[0])
 
@@ -248,6 +253,41 @@ def external_rows(data: Dataset, candidates: dict[str, Candidate], task, tests: 
     return rows
 
 
+def simulate_cached(rows: list[dict], task_name: str, workers: int, cache: Path | None) -> None:
+    """`simulate` the rows (true_reward, true_feasible), reusing and extending the episodes of
+    `cache` (JSON lines: task, theta, v, reward, feasible; an episode depends only on θ and v
+    here, nominal with seed 0), so that a rerun with more candidates runs only the new ones."""
+    known = {}
+    if cache is not None and cache.is_file():
+        for line in cache.read_text().splitlines():
+            e = json.loads(line)
+            if e["task"] == task_name:
+                known[(tuple(e["theta"]), tuple(e["v"]))] = (e["reward"], e["feasible"])
+    todo = [r for r in rows if (tuple(r["theta"].tolist()), tuple(r["v"].tolist())) not in known]
+    simulate(todo, task_name, workers)
+    lines = []
+    for r in todo:
+        key = (tuple(r["theta"].tolist()), tuple(r["v"].tolist()))
+        if key not in known:
+            known[key] = (r["true_reward"], r["true_feasible"])
+            lines.append(
+                json.dumps(
+                    {
+                        "task": task_name,
+                        "theta": key[0],
+                        "v": key[1],
+                        "reward": r["true_reward"],
+                        "feasible": r["true_feasible"],
+                    }
+                )
+            )
+    for r in rows:
+        r["true_reward"], r["true_feasible"] = known[(tuple(r["theta"].tolist()), tuple(r["v"].tolist()))]
+    if cache is not None and lines:
+        with cache.open("a") as f:
+            f.write("\n".join(lines) + "\n")
+
+
 def success(rows: list[dict], name: str) -> tuple[float, int, float]:
     """(success rate, episodes, median true reward) of a candidate's simulated rows."""
     mine = [r for r in rows if r["setting"] == name and np.isfinite(r["true_reward"])]
@@ -308,6 +348,7 @@ def main(argv: list[str] | None = None) -> str:
     )
     parser.add_argument("--workers", type=int, default=1, help="processes for the simulations")
     parser.add_argument("--out", type=Path, help="also write the table to this Markdown file")
+    parser.add_argument("--cache", type=Path, help="JSON-lines file of simulated episodes, reused and extended")
     args = parser.parse_args(argv)
     if args.workers < 1:
         parser.error("--workers: expected an integer >= 1")
@@ -319,12 +360,12 @@ def main(argv: list[str] | None = None) -> str:
     t0 = time.perf_counter()
     scores, cv_rows = held_out_scores(data, chosen, args.folds, task)
     if args.simulate:
-        simulate(cv_rows, data.task, args.workers)
+        simulate_cached(cv_rows, data.task, args.workers, args.cache)
     ext_rows = None
     if args.external:
         tests = study_test_variations(data.task, data.variation_names)
         ext_rows = external_rows(data, chosen, task, tests)
-        simulate(ext_rows, data.task, args.workers)
+        simulate_cached(ext_rows, data.task, args.workers, args.cache)
         learned = f" Learned's recorded nominal success on them: {100 * tests['learned_feasible'].mean():.0f} %."
     n_var = data.table["variation_index"].nunique()
     f = data.feasible

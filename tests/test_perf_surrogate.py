@@ -130,6 +130,8 @@ def test_rank_warp_fits_normal_scores_and_maps_back(data):
     np.testing.assert_array_equal(knots[0], [1.0, 2.0, 3.0])  # ties averaged: ranks 1, 2.5, 4 of 4
     np.testing.assert_allclose(knots[1], norm.ppf((np.array([1.0, 2.5, 4.0]) - 0.5) / 4))
     assert warp_knots(np.array([1.0, 2.0]), "none") is None
+    gap = warp_knots(np.array([3.0, 1.0, 2.0, 2.0]), "log-gap")  # delta = 1 % of the range 2
+    np.testing.assert_allclose(gap, [[1.0, 2.0, 3.0], -np.log([2.02, 1.02, 0.02])])
 
     warped = PerF(reward_model=GP, reward_warp="rank").fit(data)
     plain = PerF(reward_model=GP).fit(data)
@@ -155,5 +157,5 @@ def test_rank_warp_fits_normal_scores_and_maps_back(data):
     f = data.feasible
     err = [np.mean(np.abs(m.predict_reward(Th[f], V[f]) - r[f])) for m in (warped, plain)]
     assert err[0] < err[1]
-    with pytest.raises(BtmgError, match="reward_warp: expected one of 'none', 'rank'"):
+    with pytest.raises(BtmgError, match="reward_warp: expected one of 'none', 'rank', 'log-gap'"):
         PerF(reward_model=GP, reward_warp="log").fit(data)

@@ -44,9 +44,13 @@ OPTIMIZERS = ("lbfgs", "ipopt")
 # own `clip_quantile` applies after this. docs/perf_surrogate.md measures them.
 REWARD_TARGETS = ("all", "feasible", "floor")
 # The reward GP's output warping (`PerF(reward_warp=...)`): "none" the targets as they are;
-# "rank" their normal scores, Phi^-1((rank - 1/2) / n) (ties averaged), a monotone map that
-# spreads the top of the rewards (where the feasible θ are ranked) and squeezes the cliff below.
-REWARD_WARPS = ("none", "rank")
+# "rank" their normal scores, Phi^-1((rank - 1/2) / n) (ties averaged); "log-gap"
+# -log(max - r + delta), delta = `LOG_GAP_DELTA` times the targets' range. Both are monotone maps
+# that spread the top of the rewards (where the feasible θ are ranked) and squeeze the cliff
+# below; the log of the gap to the best turns a reward that falls linearly with a distance
+# (push: 10 exp(-d / 0.051 m) is 10 - 195 d near d = 0, a cone in θ) into its logarithm.
+REWARD_WARPS = ("none", "rank", "log-gap")
+LOG_GAP_DELTA = 0.01
 # The named infeasibility penalties (reward units), from the training rewards: "range" their
 # full range (max - min), "std" their standard deviation; "K*range" / "K*std" a multiple.
 MU_BASES = ("range", "std")
@@ -193,9 +197,12 @@ def warp_knots(targets: np.ndarray, which: str) -> np.ndarray | None:
     if which == "none":
         return None
     targets = np.asarray(targets, dtype=float)
+    values, first = np.unique(targets, return_index=True)
+    if which == "log-gap":
+        delta = LOG_GAP_DELTA * max(float(np.ptp(targets)), 1e-12)
+        return np.vstack([values, -np.log(values.max() - values + delta)])
     ranks = rankdata(targets, method="average")
     z = norm.ppf((ranks - 0.5) / len(targets))
-    values, first = np.unique(targets, return_index=True)
     return np.vstack([values, z[first]])
 
 
@@ -254,8 +261,9 @@ class PerF(AdaptationMethod):
         default 3, all of them where there are fewer); reward_model / feasibility_model: the
         estimators (default `RewardGP()` and `FeasibilitySVM()`); random_state: seeds fits and
         start points;
-    reward_warp: the reward GP's output warping (`REWARD_WARPS`): "none" (default) or "rank"
-        (the GP learns the normal scores of its targets' ranks, a monotone map). The query then
+    reward_warp: the reward GP's output warping (`REWARD_WARPS`): "none" (default), "rank"
+        (the GP learns the normal scores of its targets' ranks) or "log-gap" (of
+        -log(max - r + delta), delta 1 % of the targets' range): monotone maps. The query then
         works in the warped units: the cap is the warped cap, a named mu ("2*std", ...) is
         taken from the warped targets and a numeric mu is in warped units, and `surrogate`
         and `casadi_function`'s "reward" are in them; `predict_reward` and the answers'
