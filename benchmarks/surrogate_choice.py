@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 import time
 from dataclasses import dataclass, field
@@ -374,7 +375,7 @@ def main(argv: list[str] | None = None) -> str:
         f"{n_var} variations), grouped {args.folds}-fold cross-validation by variation "
         f"({time.perf_counter() - t0:.0f} s)." + (learned if args.external else "")
     )
-    command = "python -m benchmarks.surrogate_choice " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = "python -m benchmarks.surrogate_choice " + shlex.join(argv if argv is not None else sys.argv[1:])
     text = markdown(args.dataset.name, data.task, scores, cv_rows if args.simulate else None, ext_rows, note)
     text += f"\nCommand: `{command}`.\n"
     print(text)
