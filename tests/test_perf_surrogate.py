@@ -159,3 +159,22 @@ def test_rank_warp_fits_normal_scores_and_maps_back(data):
     assert err[0] < err[1]
     with pytest.raises(BtmgError, match="reward_warp: expected one of 'none', 'rank', 'log-gap'"):
         PerF(reward_model=GP, reward_warp="log").fit(data)
+
+
+def test_the_shipped_push_campaign_and_its_metrics():
+    """The push campaign the surrogate was chosen on: 20 x 120 trials of the current task, its
+    reward and feasibility exactly the task's formulas of the two stored metrics."""
+    from pathlib import Path
+
+    from btmg_oc.tasks import get_task
+
+    task = get_task("push")
+    data = Dataset.load(Path(__file__).resolve().parents[1] / "problems/push/datasets/campaign_20x120_seed0.parquet")
+    data.check_against(task)
+    assert len(data.table) == 2400 and data.table["variation_index"].nunique() == 20
+    assert int(data.feasible.sum()) == 1711
+    pos = data.table["metric:position_error_m"].to_numpy()
+    ori = data.table["metric:orientation_error_deg"].to_numpy()
+    np.testing.assert_array_equal([task.reward_of(p, o) for p, o in zip(pos, ori)], data.reward)
+    limits = (pos < task.max_position_error) & (ori < task.max_orientation_error)
+    np.testing.assert_array_equal(limits, data.feasible)

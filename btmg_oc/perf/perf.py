@@ -258,7 +258,8 @@ class PerF(AdaptationMethod):
         always does: see `_solve_ipopt`).
     optimizer: "lbfgs" or "ipopt"; n_starts: starts per query (LHS, drawn by the seed), besides
         the θ* of the `n_nearest` training variations nearest v (in the unit variation box;
-        default 3, all of them where there are fewer); reward_model / feasibility_model: the
+        default 3, all of them where there are fewer; 10 measured in docs/perf_surrogate.md);
+        reward_model / feasibility_model: the
         estimators (default `RewardGP()` and `FeasibilitySVM()`); random_state: seeds fits and
         start points;
     reward_warp: the reward GP's output warping (`REWARD_WARPS`): "none" (default), "rank"
@@ -273,8 +274,12 @@ class PerF(AdaptationMethod):
         trial's reward, the default), "feasible" (the feasible trials only: the GP's mean then
         ranks inside the feasible region, and outside it falls back towards the feasible
         trials' mean, where the SVM's penalty decides) or "floor" (every trial, an infeasible
-        reward below the lowest feasible one raised to it). Measured on held-out variations of
-        both tasks in docs/perf_surrogate.md;
+        reward below the lowest feasible one raised to it). On held-out variations of both tasks
+        (docs/perf_surrogate.md) "feasible" and the warps rank the held-out feasible trials
+        better than the default, but their answers succeed less (push 38-56 % against 74 %,
+        obstacle "feasible" 69 % against 93 %): without the cliff of low infeasible rewards
+        the GP's mean is over-optimistic away from the data, and the query's argmax goes
+        there. The defaults ("all", "none") stay;
     ipopt_options: IPOPT options (name -> value, IPOPT's own names) over
         `btmg_oc.perf.ipopt_query.IPOPT_DEFAULTS` for the IPOPT query.
     """
