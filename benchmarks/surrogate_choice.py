@@ -26,6 +26,8 @@ With `--external` each candidate is also fitted on the whole campaign and answer
 variations of the committed study in `docs/results/<task>/rep*/episodes.jsonl` (nominal
 setting), each answer simulated there: more held-out variations than the campaign has. They
 are development data only while the next study's test variations are drawn apart from them.
+Also given there: the share of answers on a bound of the θ box and the median of predicted
+minus true reward (how far the answers lean on the surrogate's extrapolation).
 """
 
 from __future__ import annotations
@@ -180,6 +182,23 @@ def answer(model, v) -> np.ndarray:
     return model.query_theta(v) if isinstance(model, MetricsSurrogate) else model.query(v).theta
 
 
+def answer_row(model, name: str, fold: int, index: int, v: np.ndarray) -> dict:
+    """A query row: the answer θ̂, its predicted reward (reward units) and whether it lies on a
+    bound of the θ box (any coordinate within 1e-9 of it, in the unit box)."""
+    theta = answer(model, v)
+    perf = model.perf_ if isinstance(model, MetricsSurrogate) else model
+    u = perf._theta_unit(theta[None])[0]
+    return {
+        "setting": name,
+        "fold": fold,
+        "variation": index,
+        "v": v,
+        "theta": theta,
+        "predicted_reward": float(model.predict_reward(theta[None], v)[0]),
+        "on_bound": bool(np.any((u < 1e-9) | (u > 1.0 - 1e-9))),
+    }
+
+
 def held_out_scores(
     data: Dataset, candidates: dict[str, Candidate], folds: int, task, progress: bool = True
 ) -> tuple[dict[str, dict], list[dict]]:
@@ -206,7 +225,7 @@ def held_out_scores(
             pred_f[hold] = model.predict_feasible(Th[hold], V[hold])
             for j in sorted(i for i, fk in fold.items() if fk == k):
                 v = V[np.flatnonzero(vidx == j)[0]]
-                rows.append({"setting": name, "fold": k, "variation": j, "v": v, "theta": answer(model, v)})
+                rows.append(answer_row(model, name, k, j, v))
         ranks = []
         for j in fold:
             mine = (vidx == j) & f
@@ -250,7 +269,7 @@ def external_rows(data: Dataset, candidates: dict[str, Candidate], task, tests: 
     for name, cand in candidates.items():
         model = fitted_model(cand, task, data, cache, "all")
         for i, v in enumerate(V):
-            rows.append({"setting": name, "fold": -1, "variation": i, "v": v, "theta": answer(model, v)})
+            rows.append(answer_row(model, name, -1, i, v))
     return rows
 
 
@@ -289,15 +308,18 @@ def simulate_cached(rows: list[dict], task_name: str, workers: int, cache: Path 
             f.write("\n".join(lines) + "\n")
 
 
-def success(rows: list[dict], name: str) -> tuple[float, int, float]:
-    """(success rate, episodes, median true reward) of a candidate's simulated rows."""
+def success(rows: list[dict], name: str) -> tuple[float, int, float, float, float]:
+    """(success rate, episodes, median true reward, share of answers on a θ bound, median of
+    predicted - true reward) of a candidate's simulated rows."""
     mine = [r for r in rows if r["setting"] == name and np.isfinite(r["true_reward"])]
     if not mine:
-        return float("nan"), 0, float("nan")
+        return float("nan"), 0, float("nan"), float("nan"), float("nan")
     return (
         float(np.mean([r["true_feasible"] for r in mine])),
         len(mine),
         float(np.median([r["true_reward"] for r in mine])),
+        float(np.mean([r["on_bound"] for r in mine])),
+        float(np.median([r["predicted_reward"] - r["true_reward"] for r in mine])),
     )
 
 
@@ -316,7 +338,7 @@ def markdown(
     if cv_rows is not None:
         cols += ["success, held-out train var. (n)", "median reward"]
     if ext_rows is not None:
-        cols += ["success, study test var. (n)", "median reward"]
+        cols += ["success, study test var. (n)", "median reward", "on a θ bound", "pred. − true, median"]
     lines = [note, "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for name, s in scores.items():
         cells = [
@@ -330,8 +352,10 @@ def markdown(
         ]
         for rows in (cv_rows, ext_rows):
             if rows is not None:
-                rate, n, med = success(rows, name)
+                rate, n, med, bound, over = success(rows, name)
                 cells += [f"{100 * rate:.0f} % ({n})", f"{med:.4g}"]
+                if rows is ext_rows:
+                    cells += [f"{100 * bound:.0f} %", f"{over:+.3g}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
