@@ -41,7 +41,8 @@ OPTIMIZERS = ("lbfgs", "ipopt")
 # Which trials the reward GP is fitted on, and with which targets (`PerF(reward_targets=...)`):
 # "all" every trial's reward as recorded; "feasible" the feasible trials only; "floor" every
 # trial, each infeasible reward below the lowest feasible one raised to it. The reward model's
-# own `clip_quantile` applies after this. docs/perf_surrogate.md measures them.
+# own `clip_quantile` applies after this (and after a `reward_warp`, to the warped targets).
+# docs/perf_surrogate.md measures them.
 REWARD_TARGETS = ("all", "feasible", "floor")
 # The reward GP's output warping (`PerF(reward_warp=...)`): "none" the targets as they are;
 # "rank" their normal scores, Phi^-1((rank - 1/2) / n) (ties averaged); "log-gap"
@@ -259,9 +260,8 @@ class PerF(AdaptationMethod):
     optimizer: "lbfgs" or "ipopt"; n_starts: starts per query (LHS, drawn by the seed), besides
         the θ* of the `n_nearest` training variations nearest v (in the unit variation box;
         default 3, all of them where there are fewer; 10 measured in docs/perf_surrogate.md);
-        reward_model / feasibility_model: the
-        estimators (default `RewardGP()` and `FeasibilitySVM()`); random_state: seeds fits and
-        start points;
+        reward_model / feasibility_model: the estimators (default `RewardGP()` and
+        `FeasibilitySVM()`); random_state: seeds fits and start points;
     reward_warp: the reward GP's output warping (`REWARD_WARPS`): "none" (default), "rank"
         (the GP learns the normal scores of its targets' ranks) or "log-gap" (of
         -log(max - r + delta), delta 1 % of the targets' range): monotone maps. The query then
