@@ -485,7 +485,9 @@ def timing_markdown(timing: pd.DataFrame, machine: dict) -> str:
     for r in timing.itertuples():
         lines.append(
             f"| {r.task} | {r.quantity} | {r.method or '–'} | {r.detail} | {r.n} | "
-            f"{r.median:.3g} | {r.p25:.3g} | {r.p75:.3g} | {r.paper_median:.3g} |"
+            f"{r.median:.3g} | {r.p25:.3g} | {r.p75:.3g} | "
+            + ("–" if np.isnan(r.paper_median) else f"{r.paper_median:.3g}")  # the paper timed the iiwa only
+            + " |"
         )
     lines += [
         "",
