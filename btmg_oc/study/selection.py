@@ -117,3 +117,48 @@ def select_query_settings(
     successes = {mode: tuple(int(x) for x in wins[i * n : (i + 1) * n]) for i, mode in enumerate(modes)}
     chosen = {mode: dict(candidates[int(np.argmax(s))]) for mode, s in successes.items()}  # argmax: first best
     return Selection(tuple(dict(c) for c in candidates), successes, len(fold), folds, chosen)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`python -m btmg_oc.study.selection DATASET --config STUDY.toml [--seed S]`: the choice
+    a study with that config makes on that training campaign (its [perf] and [select] tables,
+    query starts; `seed` as the repetition's), with every candidate's held-out passes."""
+    import argparse
+    import sys
+
+    from btmg_oc.study.config import load_config
+
+    parser = argparse.ArgumentParser(prog="python -m btmg_oc.study.selection", description=main.__doc__)
+    parser.add_argument("dataset", help="a training campaign (.parquet or .csv, as `btmg-oc dataset --export`)")
+    parser.add_argument("--config", required=True, help="a study config with a [select] table")
+    parser.add_argument("--seed", type=int, default=0, help="the repetition's seed (default 0)")
+    args = parser.parse_args(argv)
+    try:
+        from btmg_oc.perf.methods import make_method
+
+        config = load_config(args.config)
+        if not config.select_grid:
+            raise BtmgError(f"--config {args.config}: has no [select] table of candidates")
+        train = Dataset.load(args.dataset)
+        task = train.resolve_task()
+        modes = sorted({make_method(m).mode for m in config.methods if m in ("perf", "perf-smooth")} or {"paper"})
+        candidates = candidate_grid(config.perf, config.select_grid)
+        selection = select_query_settings(
+            train, task, candidates, modes, int(config.select["folds"]), args.seed, config.query_starts, progress=True
+        )
+    except BtmgError as exc:
+        print(f"btmg_oc.study.selection: error: {exc}", file=sys.stderr)
+        return 2
+    keys = list(config.select_grid)
+    print("| " + " | ".join(keys) + " | " + " | ".join(f"{m}: passes of {selection.n_held_out}" for m in modes) + " |")
+    print("|" + "---|" * (len(keys) + len(modes)))
+    for c, candidate in enumerate(selection.candidates):
+        cells = [str(candidate[k]) for k in keys] + [str(selection.successes[m][c]) for m in modes]
+        print("| " + " | ".join(cells) + " |")
+    for mode, chosen in selection.chosen.items():
+        print(f"chosen for {mode}: " + ", ".join(f"{k}={chosen[k]}" for k in keys))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
