@@ -379,6 +379,26 @@ def test_records_regenerate_from_the_study_config(mini, tmp_path, capsys):
     assert "expected one of the study's tasks obstacle" in capsys.readouterr().err
 
 
+def test_a_finished_campaign_is_read_from_its_parquet_without_the_journal(mini, tmp_path):
+    """A run folder whose campaigns are done needs no journal: with the journals, the
+    episodes and the fits removed, the same command refits, requeries and resimulates from
+    train.parquet and learned.parquet alone, runs no BO trial, and records the same episodes."""
+    config, whole = mini
+    out = tmp_path / "run"
+    shutil.copytree(whole, out)
+    rep = out / "obstacle" / "rep0"
+    for name in ("train.journal", "learned.journal", "episodes.jsonl", "fit.json"):
+        (rep / name).unlink()
+    assert _run(config, out) == 0
+    assert not (rep / "train.journal").exists() and not (rep / "learned.journal").exists()
+    key = ["method", "setting", "test_index"]
+    mine = pd.read_json(rep / "episodes.jsonl", lines=True).sort_values(key).reset_index(drop=True)
+    theirs = pd.read_json(whole / "obstacle" / "rep0" / "episodes.jsonl", lines=True)
+    theirs = theirs.sort_values(key).reset_index(drop=True)
+    columns = [c for c in theirs.columns if c.startswith("theta:") or c in ("reward", "feasible", *key)]
+    pd.testing.assert_frame_equal(mine[columns], theirs[columns])
+
+
 def test_study_resumes_after_sigkill(mini, tmp_path):
     """Kill the study process while it simulates the test episodes; rerun; the results equal
     the uninterrupted run's and nothing is duplicated."""

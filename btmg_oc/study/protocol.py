@@ -447,11 +447,12 @@ class _Runner:
 
 def _train(config: StudyConfig, rep: Repetition, run: _Runner) -> Dataset:
     """Stage 1: the training campaign -> the datasets K, E, T (`train.parquet`). A finished
-    campaign is read, not resumed: its journal and records are left as they are."""
-    if rep.train_storage.is_file() and (rep.folder / "train.parquet").is_file():
-        train = Dataset.from_storage(rep.train_storage, task=rep.task)
-        counts = train.table.groupby("variation_index").size()
-        if len(counts) == len(rep.train) and bool((counts >= config.n_iterations).all()):
+    campaign is read from `train.parquet`, not resumed, so a folder needs no journal once its
+    campaigns are done (a study can be carried on elsewhere from its committed records)."""
+    parquet = rep.folder / "train.parquet"
+    if parquet.is_file():
+        train = Dataset.load(parquet)
+        if _finished(train, len(rep.train), config.n_iterations):
             return train
     settings = config.bo_settings()
     run_campaign(
@@ -471,8 +472,27 @@ def _train(config: StudyConfig, rep: Repetition, run: _Runner) -> Dataset:
     return train
 
 
+def _finished(data: Dataset, n_variations: int, n_trials: int) -> bool:
+    """Whether `data` holds a whole campaign: `n_variations` variations of `n_trials` trials."""
+    counts = data.table.groupby("variation_index").size()
+    return len(counts) == n_variations and bool((counts >= n_trials).all())
+
+
 def _learned_answers(config: StudyConfig, rep: Repetition, train: Dataset, run: _Runner) -> dict[int, QueryResult]:
-    """Stage 2: Learned, BO on each test variation (`learned.journal`); its θ* the answers."""
+    """Stage 2: Learned, BO on each test variation (`learned.journal`); its θ* the answers.
+    A finished campaign is read from `learned.parquet` and `bo_learned.json` (its studies' wall
+    times): each answer is the variation's best feasible trial (the best overall where none is),
+    the rule of the BO's own summary."""
+    parquet, times = rep.folder / LEARNED_DATASET, rep.folder / "bo_learned.json"
+    if parquet.is_file() and times.is_file():
+        trials = Dataset.load(parquet)
+        if _finished(trials, len(rep.test), config.bo_iterations_learned):
+            wall = json.loads(times.read_text())
+            _, theta_star, _ = trials.T
+            return {
+                i: QueryResult(theta, None, None, None, None, float(wall[study_name_for(rep.task, i)]), "learned")
+                for i, theta in enumerate(theta_star)
+            }
     learned = Learned(
         config.bo_iterations_learned,
         config.n_startup,
