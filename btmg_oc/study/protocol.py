@@ -73,7 +73,7 @@ PERFK_STORAGE = "perfk.journal"  # PerF+K's trials on the test variations
 # Config keys added after run folders were written, with the value those folders used (the
 # BO of studies run before the [bo] table had Optuna's own GP sampler settings; their PerF
 # query settings were not recorded).
-_ADDED_KEYS = {
+RECORD_DEFAULTS = {
     "rollouts": 1,
     "bo": {
         "sampler": "gp",
@@ -298,7 +298,7 @@ def _read_record(out: Path) -> dict:
 
 
 def _settings_diff(mine: dict, theirs: dict, skip: tuple[str, ...]) -> list[str]:
-    theirs = {**_ADDED_KEYS, **theirs}  # a record from before a key was added holds its default
+    theirs = {**RECORD_DEFAULTS, **theirs}  # a record from before a key was added holds its default
     return [
         f"{k}: {theirs.get(k)!r} there, {mine[k]!r} now" for k in mine if k not in skip and mine[k] != theirs.get(k)
     ]
