@@ -121,3 +121,15 @@ def test_study_runs_partial_shift_settings(tmp_path):
     obstacle, push = table.split("## push")
     assert f"success % ({setting_label('reality-no-geometry')})" in obstacle
     assert f"success % ({setting_label('reality-no-com')})" in push and setting_label("reality-no-geometry") not in push
+
+
+def test_one_config_for_both_tasks_runs_one_task_at_a_time():
+    """studies/paper.toml lists both tasks' partial shifts; studying obstacle alone with it is
+    accepted (push's shifts are another task's), a name no task defines is still refused."""
+    from btmg_oc.study.protocol import check_settings
+
+    config = load_config(PAPER).with_tasks(("obstacle",))
+    check_settings(config, [get_task("obstacle")])
+    typo = dataclasses.replace(config, settings=("nominal", "reality-no-frction"))
+    with pytest.raises(BtmgError, match="'reality-no-frction' is a setting of no task studied"):
+        check_settings(typo, [get_task("obstacle")])

@@ -163,8 +163,19 @@ def task_settings(config: StudyConfig, task: Task) -> tuple[str, ...]:
 
 
 def check_settings(config: StudyConfig, tasks: Sequence[Task]) -> None:
-    """Each setting of `config` runs on at least one of `tasks` (a name none defines is a typo)."""
+    """Each setting of `config` runs on at least one of `tasks`, or is a shift of another task
+    that can be studied (one config for several tasks, run one task at a time); a name no task
+    defines is a typo."""
     unknown = [s for s in config.settings if not any(s in task_settings(config, t) for t in tasks)]
+    if unknown:
+        from btmg_oc.tasks.registry import available_tasks
+
+        for name in available_tasks():
+            try:
+                shifts = get_task(name).shifts
+            except BtmgError:  # a broken user task elsewhere does not stop this study
+                continue
+            unknown = [s for s in unknown if s not in shifts]
     if unknown:
         shifts = "; ".join(f"{t.name}: {', '.join(['nominal', *sorted(t.shifts)])}" for t in tasks)
         raise BtmgError(
