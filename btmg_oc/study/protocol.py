@@ -483,6 +483,11 @@ def _train(config: StudyConfig, rep: Repetition, run: _Runner) -> Dataset:
     return train
 
 
+def learned_seed(rep_seed: int) -> int:
+    """The seed of Learned's campaign in the repetition of seed `rep_seed`."""
+    return derived_seed(rep_seed, 0, _SALT_LEARNED)
+
+
 def _finished(data: Dataset, n_variations: int, n_trials: int) -> bool:
     """Whether `data` holds a whole campaign: `n_variations` variations of `n_trials` trials."""
     counts = data.table.groupby("variation_index").size()
@@ -507,7 +512,7 @@ def _learned_answers(config: StudyConfig, rep: Repetition, train: Dataset, run: 
     learned = Learned(
         config.bo_iterations_learned,
         config.n_startup,
-        seed=derived_seed(rep.seed, 0, _SALT_LEARNED),
+        seed=learned_seed(rep.seed),
         storage=rep.learned_storage,
         rollouts=config.rollouts,
         executor=run.executor,

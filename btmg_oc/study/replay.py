@@ -83,7 +83,7 @@ def _repetition(out: Path, task: str, k: int):
 def replay_trials(out: str | Path, task: str, k: int, variation: int, n_trials: int, learned: bool = False) -> Replay:
     """The first `n_trials` trials (θ, reward) of training variation `variation` of repetition
     `k` (with `learned`: of Learned's BO on test variation `variation`), run again."""
-    from btmg_oc.study.protocol import _SALT_LEARNED
+    from btmg_oc.study.protocol import learned_seed
     from btmg_oc.tasks import get_task
 
     out = Path(out)
@@ -98,7 +98,7 @@ def replay_trials(out: str | Path, task: str, k: int, variation: int, n_trials: 
         if not (path.is_file() or rep.learned_storage.is_file()):
             raise BtmgError(f"{path}: no such file; Learned's trials are needed to compare them")
         recorded_table = (Dataset.load(path) if path.is_file() else Dataset.from_storage(rep.learned_storage)).table
-        seed = _learned_seed(rep.seed, _SALT_LEARNED)
+        seed = learned_seed(rep.seed)
         n_max = config.bo_iterations_learned
     else:
         path = rep.folder / "train.parquet"
@@ -113,12 +113,6 @@ def replay_trials(out: str | Path, task: str, k: int, variation: int, n_trials: 
     recorded = rows[[*names, "reward"]].to_numpy(dtype=float)[:n_trials]
     replayed = _replayed_trials(task_obj, variations[variation], config, seed, variation, n_trials)
     return Replay(f"{task} rep {k} {'learned' if learned else 'train'} variation {variation}", recorded, replayed)
-
-
-def _learned_seed(rep_seed: int, salt: int) -> int:
-    from btmg_oc.seeds import derived_seed
-
-    return derived_seed(rep_seed, 0, salt)
 
 
 def _replayed_trials(task_obj, v, config, seed, index, n_trials) -> np.ndarray:
