@@ -582,6 +582,26 @@ def test_concurrent_resume_after_a_kill_matches_uninterrupted_run(tmp_path, conc
         assert out.returncode == 2 and "asked 2 at a time, not 3" in out.stderr and "Traceback" not in out.stderr
 
 
+def test_resume_fails_a_trial_left_waiting(tmp_path):
+    """A run killed between enqueueing θ and asking for it leaves a WAITING trial (Optuna's
+    `tell` refuses those): the rerun fails it and ends with the uninterrupted run's trials."""
+    import optuna
+
+    task = get_task("obstacle")
+    short, settings = BOSettings(n_iterations=3, n_startup=3), SETTINGS6
+    learn_variation(task, V6[0], short, seed=0, storage=tmp_path / "k.journal", study_name="s")
+    study = optuna.load_study(study_name="s", storage=open_storage(tmp_path / "k.journal"))
+    study.enqueue_trial(dict(zip(task.parameter_space.names, task.parameter_space.lower)))
+    resumed = learn_variation(task, V6[0], settings, seed=0, storage=tmp_path / "k.journal", study_name="s")
+    whole = learn_variation(task, V6[0], settings, seed=0, storage=tmp_path / "u.journal", study_name="s")
+    states = [t.state.name for t in study.get_trials()]
+    assert states.count("FAIL") == 1 and states.count("COMPLETE") == 6 and "WAITING" not in states
+    assert np.array_equal(resumed.best_theta, whole.best_theta) and resumed.n_trials == whole.n_trials == 6
+    assert COMPARED(Dataset.from_storage(tmp_path / "k.journal")).equals(
+        COMPARED(Dataset.from_storage(tmp_path / "u.journal"))
+    )
+
+
 def test_concurrent_trials_bad_values(tmp_path):
     for bad in (0, -1, 1.5, True, "2"):
         with pytest.raises(BtmgError, match=r"concurrent_trials: expected a positive integer, got"):

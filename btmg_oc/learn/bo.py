@@ -306,7 +306,7 @@ def learn_variation(
         # Left by a killed process (or a runner just taken over): its evaluation is redone below.
         if t.state == TrialState.RUNNING and "index" in t.user_attrs and t.params.keys() == set(space.names):
             redo[int(t.user_attrs["index"])] = (dict(t.params), t.system_attrs.get(_KERNELS))
-        study.tell(t.number, state=TrialState.FAIL, skip_if_finished=True)  # its runner may have just told it
+        _fail_open_trial(study, storage, study_id, t)
     distributions = {p.name: FloatDistribution(p.lower, p.upper) for p in space.extrinsic}
     done = len(_finished(study))
     queued = [] if enqueue is None else [space.validate(row) for row in np.atleast_2d(np.asarray(enqueue, float))]
@@ -322,6 +322,21 @@ def learn_variation(
     else:
         _run_concurrent(run, done, on_trial)
     return summarize_study(study, space.names)
+
+
+def _fail_open_trial(
+    study: optuna.Study, storage: optuna.storages.BaseStorage, study_id: int, trial: optuna.trial.FrozenTrial
+) -> None:
+    """Fail a trial left running or waiting by an earlier run. Optuna's `tell` refuses a waiting
+    trial (θ enqueued by a run killed before its `ask`), so that one is failed in the storage."""
+    if trial.state == TrialState.RUNNING:
+        study.tell(trial.number, state=TrialState.FAIL, skip_if_finished=True)  # its runner may have just told it
+        return
+    try:
+        trial_id = storage.get_trial_id_from_study_id_trial_number(study_id, trial.number)
+        storage.set_trial_state_values(trial_id, TrialState.FAIL)
+    except optuna.exceptions.UpdateFinishedTrialError:  # popped and finished by its runner meanwhile
+        pass
 
 
 @dataclass(frozen=True)
