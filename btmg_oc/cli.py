@@ -575,20 +575,7 @@ def _ipopt_options(pairs: Sequence[str]) -> dict[str, object]:
     return out
 
 
-def cmd_query(args: argparse.Namespace) -> int:
-    from btmg_oc.perf.methods import load_methods
-    from btmg_oc.tasks import check_record_path
-
-    rollouts = _rollouts(args)
-    check_record_path(args.record, "--record")
-    methods = load_methods(args.model)
-    model = methods.get(args.method)
-    from btmg_oc.perf.perf import PerF
-
-    if args.optimizer and not isinstance(model, PerF):
-        raise BtmgError(f"--optimizer: only for the PerF methods (perf, perf-smooth), not --method {args.method}")
-    names = model.variation_names_
-    given = _assignments(args.variation, "variation")
+def _check_variation_names(names, given: dict) -> None:
     missing = [n for n in names if n not in given]
     unknown = [n for n in given if n not in names]
     if unknown or missing:
@@ -596,6 +583,24 @@ def cmd_query(args: argparse.Namespace) -> int:
             f"--variation: expected values for {', '.join(names)}"
             + (f"; unknown {unknown[0]!r}" if unknown else f"; missing {missing[0]!r}")
         )
+
+
+def cmd_query(args: argparse.Namespace) -> int:
+    from btmg_oc.perf.methods import check_query, load_methods
+    from btmg_oc.tasks import check_record_path
+
+    rollouts = _rollouts(args)
+    check_record_path(args.record, "--record")
+    # What can be checked from the header is, before the model loads (seconds).
+    header = check_query(args.model, args.method, args.optimizer)
+    spaces = header["spaces"] or {"variation": []}
+    names = [entry["name"] for entry in spaces["variation"]]
+    given = _assignments(args.variation, "variation")
+    _check_variation_names(names, given)
+    methods = load_methods(args.model)
+    model = methods.get(args.method)
+    names = model.variation_names_
+    _check_variation_names(names, given)
     v = np.array([given[n] for n in names])
     kwargs = {"optimizer": args.optimizer} if args.optimizer else {}
     if args.ipopt_option:

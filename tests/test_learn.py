@@ -18,7 +18,8 @@ from btmg_oc.tasks import get_task
 COMPARED = lambda d: d.table.drop(columns=["wall_time_s"])  # noqa: E731 - wall times differ run to run
 
 
-@pytest.mark.parametrize("task_name", ["obstacle", "push"])
+# push: slow (about 20 s); the default suite learns push in test_task_identity.py and test_task_push.py.
+@pytest.mark.parametrize("task_name", ["obstacle", pytest.param("push", marks=pytest.mark.slow)])
 def test_small_campaign_end_to_end(task_name, tmp_path):
     task = get_task(task_name)
     V = task.sample_variations(3, "lhs", seed=0)
@@ -300,6 +301,7 @@ def test_resume_after_sigkill_matches_uninterrupted_run(tmp_path, uninterrupted_
     _check_resumed(partial, Dataset.from_storage(killed), uninterrupted_12, 24)
 
 
+@pytest.mark.slow  # about 20 s; the one-worker SIGKILL resume above and the concurrent one below stay
 def test_resume_after_sigkill_with_two_workers(tmp_path, uninterrupted_12):
     """SIGKILL of a campaign on 2 local worker processes: the workers die with it (none goes on
     writing to the journal to race the rerun), and the rerun completes the same trials."""
@@ -554,7 +556,10 @@ def test_concurrent_trials_overlap_and_repeat(tmp_path, concurrent_12):
     assert not np.allclose(Dataset.from_storage(sequential).Theta, concurrent_12.Theta)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
+# SIGINT: slow (about 20 s); Ctrl-C on a campaign is also tested in test_reliability.py.
+@pytest.mark.parametrize(
+    "sig", [signal.SIGKILL, pytest.param(signal.SIGINT, marks=pytest.mark.slow)], ids=["SIGKILL", "SIGINT"]
+)
 def test_concurrent_resume_after_a_kill_matches_uninterrupted_run(tmp_path, concurrent_12, sig):
     """Killed with trials running (SIGKILL, or Ctrl-C's SIGINT): the episode processes die with
     the campaign, and the rerun redoes the running ones with their θ, so it ends with the

@@ -1,5 +1,5 @@
-"""Model files: data only (format v2, skops with an allow-list), exact round trips, hostile
-and old files refused without running them, writes that cannot tear, and `fit` refusing to
+"""Model files: data only (format v3: JSON state and .npy arrays behind a class allow-list),
+exact round trips, hostile and old files refused without running them, writes that cannot tear, and `fit` refusing to
 overwrite its own campaign."""
 
 import io
@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import skops.io
 from synthetic import synthetic_dataset
 
 from btmg_oc import BtmgError
@@ -66,17 +65,17 @@ def _nn_file(small, path: Path) -> Path:
 
 
 def _split(path: Path) -> tuple[dict, bytes]:
-    """(header, payload) of a v2 file, as written."""
+    """(header, payload) of a model file, as written."""
     magic, header, payload = path.read_bytes().split(b"\n", 2)
     assert magic + b"\n" == persistence._MAGIC
     return json.loads(header), payload
 
 
-def _write_v2(path: Path, header: dict, payload: bytes) -> Path:
-    """A v2 file with `header` (its payload size and checksum made to match `payload`)."""
+def _write(path: Path, header: dict, payload: bytes) -> Path:
+    """A model file with `header` (its payload size and checksum made to match `payload`)."""
     import hashlib
 
-    meta = {"encoding": "skops", "bytes": len(payload), "sha256": hashlib.sha256(payload).hexdigest()}
+    meta = {"encoding": "btmg-oc state v1", "bytes": len(payload), "sha256": hashlib.sha256(payload).hexdigest()}
     path.write_bytes(persistence._MAGIC + json.dumps(dict(header, payload=meta)).encode() + b"\n" + payload)
     return path
 
@@ -132,17 +131,21 @@ def test_the_header_carries_format_task_class_spaces_and_versions(fitted, saved)
     import sklearn
 
     header = read_header(saved)
-    assert header["format"] == "btmg-oc model v2" == persistence.FORMAT
+    assert header["format"] == "btmg-oc model v3" == persistence.FORMAT
     assert (header["class"], header["task"], header["methods"]) == ("MethodSet", "synthetic", list(fitted.models))
     assert header["spaces"] == {
         "variation": [{"name": "a", "lower": 0.0, "upper": 1.0}, {"name": "b", "lower": 0.0, "upper": 1.0}],
         "theta": [{"name": "x", "lower": 0.0, "upper": 1.0}, {"name": "y", "lower": 0.0, "upper": 1.0}],
     }
     assert header["versions"]["btmg-oc"] == "0.1.0" and header["versions"]["scikit-learn"] == sklearn.__version__
-    # the rest of the file is a skops archive whose every type is on the allow-list
+    # the rest of the file is a zip of JSON and arrays whose every class is on the allow-list
     _, payload = _split(saved)
-    assert zipfile.is_zipfile(io.BytesIO(payload))
-    assert set(skops.io.get_untrusted_types(data=payload)) <= TRUSTED_TYPES
+    names = zipfile.ZipFile(io.BytesIO(payload)).namelist()
+    assert names[0] == "state.json" and names[1:] == [f"arrays/{i}.npy" for i in range(len(names) - 1)]
+    state = json.loads(zipfile.ZipFile(io.BytesIO(payload)).read("state.json"))
+    assert state["type"] == "btmg_oc.perf.methods.MethodSet" and persistence._untrusted(state) == []
+    # the same model gives the same bytes
+    assert save_model(fitted, saved.with_name("again.model")).read_bytes() == saved.read_bytes()
 
 
 def test_the_allow_list_names_importable_classes():
@@ -181,13 +184,13 @@ def test_bad_files_and_wrong_tasks(small, saved, tmp_path):
 def test_format_class_and_kind_are_checked(small, tmp_path):
     bare = _nn_file(small, tmp_path / "bare.model")
     header, payload = _split(bare)
-    old = _write_v2(tmp_path / "v0.model", dict(header, format="btmg-oc model v0"), payload)
-    with pytest.raises(BtmgError, match=r"v0\.model'.*format 'btmg-oc model v0', expected 'btmg-oc model v2'"):
+    old = _write(tmp_path / "v0.model", dict(header, format="btmg-oc model v0"), payload)
+    with pytest.raises(BtmgError, match=r"v0\.model'.*format 'btmg-oc model v0', expected 'btmg-oc model v3'"):
         load_model(old)
-    mislabelled = _write_v2(tmp_path / "mislabelled.model", dict(header, **{"class": "MethodSet"}), payload)
+    mislabelled = _write(tmp_path / "mislabelled.model", dict(header, **{"class": "MethodSet"}), payload)
     with pytest.raises(BtmgError, match="corrupted .the header names a MethodSet, the file holds a NearestNeighbor"):
         load_model(mislabelled)
-    retasked = _write_v2(tmp_path / "retasked.model", dict(header, task="push"), payload)
+    retasked = _write(tmp_path / "retasked.model", dict(header, task="push"), payload)
     with pytest.raises(BtmgError, match="corrupted .the header's task or spaces differ from the model's"):
         load_model(retasked)
     # a bare saved model where a fitted set (what `btmg-oc fit` writes) is expected
@@ -203,7 +206,7 @@ def test_save_refuses_what_it_could_not_load(small, tmp_path):
     class Custom(NearestNeighbor):  # a class outside the allow-list
         pass
 
-    with pytest.raises(BtmgError, match=r"holds .*test_persistence\.Custom, which a model file may not hold"):
+    with pytest.raises(BtmgError, match=r"holds test_persistence\..*Custom, which a model file may not hold"):
         save_model(Custom().fit(small), tmp_path / "custom.model")
     with pytest.raises(BtmgError, match="expected a fitted btmg-oc model"):
         save_model(NearestNeighbor(), tmp_path / "unfitted.model")
@@ -262,45 +265,40 @@ def test_an_old_v1_file_is_refused_unread(tmp_path):
     assert control.exists()
 
 
-def _node(module: str, cls: str, loader: str, **extra) -> dict:
-    return {"__module__": module, "__class__": cls, "__loader__": loader, **extra}
+def _state(payload: bytes) -> dict:
+    return json.loads(zipfile.ZipFile(io.BytesIO(payload)).read("state.json"))
 
 
-def _json_node(value) -> dict:
-    return _node("builtins", "str", "JsonNode", content=json.dumps(value), is_json=True)
-
-
-def _exec_node(code: str) -> dict:
-    """skops would build it by calling builtins.exec(code)."""
-    return _node(
-        "builtins",
-        "exec",
-        "ConstructorFromReduceNode",
-        content=_node("builtins", "tuple", "TupleNode", content=[_json_node(code)]),
-    )
-
-
-def _with_node(payload: bytes, node: dict) -> bytes:
-    """A copy of a skops archive whose model's task_ is `node` (the arrays kept): a model that
-    would load and answer normally, once the node had run."""
+def _with_state(payload: bytes, state: dict) -> bytes:
+    """A copy of a payload with another state.json (the arrays kept)."""
     source = zipfile.ZipFile(io.BytesIO(payload))
-    schema = json.loads(source.read("schema.json"))
-    schema["content"]["content"]["task_"] = node
     out = io.BytesIO()
     with zipfile.ZipFile(out, "w") as archive:
         for name in source.namelist():
-            archive.writestr(name, json.dumps(schema) if name == "schema.json" else source.read(name))
+            archive.writestr(name, json.dumps(state) if name == "state.json" else source.read(name))
     return out.getvalue()
 
 
+def _with_task(payload: bytes, node: object) -> bytes:
+    """A copy of a payload whose model's task_ is `node`: a model that would load and answer
+    normally, had the node been built."""
+    state = _state(payload)
+    entries = state["state"]
+    entries["values"][entries["keys"].index("task_")] = node
+    return _with_state(payload, state)
+
+
+def _object(name: str, state: object) -> dict:
+    return {"kind": "object", "id": 10_000, "type": name, "state": state}
+
+
 HOSTILE = {
-    "builtins.exec": lambda code: _exec_node(code),
-    "os.system": lambda code: _node("os", "system", "FunctionNode"),
-    "builtins.eval": lambda code: _node("builtins", "eval", "FunctionNode"),
-    # a trusted class, but a node kind that calls a method named in the file
-    "a skops MethodNode": lambda code: _node(
-        "btmg_oc.perf.baselines", "NearestNeighbor", "MethodNode", content={"func": "fit", "obj": _json_node(1)}
-    ),
+    # classes whose rebuilding would run or reach code: refused by name, before anything is built
+    "builtins.exec": lambda code: _object("builtins.exec", {"kind": "tuple", "items": [code]}),
+    "os.system": lambda code: _object("os.system", code),
+    "subprocess.Popen": lambda code: _object("subprocess.Popen", {"kind": "dict", "keys": ["args"], "values": [code]}),
+    # a NumPy scalar of dtype object would be a pickle
+    "a NumPy object scalar": lambda code: {"kind": "scalar", "dtype": "object", "value": code},
 }
 
 
@@ -308,25 +306,55 @@ HOSTILE = {
 def test_a_file_naming_an_untrusted_type_is_refused_before_loading(small, tmp_path, name):
     marker = tmp_path / "pwned"
     header, payload = _split(_nn_file(small, tmp_path / "nn.model"))
-    path = _write_v2(tmp_path / "hostile.model", header, _with_node(payload, HOSTILE[name](_touch(marker))))
+    path = _write(tmp_path / "hostile.model", header, _with_task(payload, HOSTILE[name](_touch(marker))))
     with pytest.raises(BtmgError, match=rf"hostile\.model'.*refers to .*{name}.*which a model file may not hold"):
         load_model(path)
     assert not marker.exists()
 
 
-def test_a_hostile_skops_file_exits_2_and_runs_nothing(small, tmp_path):
-    marker, control = tmp_path / "pwned", tmp_path / "control"
+def test_a_hostile_file_exits_2_and_runs_nothing(small, tmp_path):
+    marker = tmp_path / "pwned"
     header, payload = _split(save_model(fit_methods(small, ("nn",)), tmp_path / "nn.model"))
-    path = _write_v2(tmp_path / "hostile.model", header, _with_node(payload, _exec_node(_touch(marker))))
+    hostile = _with_task(payload, HOSTILE["builtins.exec"](_touch(marker)))
+    path = _write(tmp_path / "hostile.model", header, hostile)
     out = run_cli("query", str(path), "--method", "nn", "--variation", "a=0.5", "b=0.5")
-    assert "refers to a skops ConstructorFromReduceNode (for builtins.exec), builtins.exec" in _one_line_naming(
-        out, path
+    assert "refers to builtins.exec, which a model file may not hold" in _one_line_naming(out, path)
+    assert not marker.exists()
+    # an array that is a pickle (dtype object): refused by NumPy's allow_pickle=False
+    source = zipfile.ZipFile(io.BytesIO(payload))
+    pickled = io.BytesIO()
+    np.save(pickled, np.array([_Hostile(_touch(marker))], dtype=object), allow_pickle=True)
+    out_zip = io.BytesIO()
+    with zipfile.ZipFile(out_zip, "w") as archive:
+        for name in source.namelist():
+            archive.writestr(name, pickled.getvalue() if name == "arrays/0.npy" else source.read(name))
+    path = _write(tmp_path / "pickled.model", header, out_zip.getvalue())
+    assert "corrupted" in _one_line_naming(
+        run_cli("query", str(path), "--method", "nn", "--variation", "a=0.5", "b=0.5"), path
     )
     assert not marker.exists()
-    # the archive is a real attack: a loader that trusted builtins.exec would run it (here, a
-    # twin that touches another file) and answer normally
-    twin = skops.io.loads(_with_node(payload, _exec_node(_touch(control))), trusted=[*TRUSTED_TYPES, "builtins.exec"])
-    assert control.exists() and isinstance(twin, MethodSet) and twin.get("nn").query([0.5, 0.5]).theta.shape == (2,)
+
+
+def test_deep_old_and_foreign_version_files_are_refused(small, tmp_path):
+    header, payload = _split(_nn_file(small, tmp_path / "nn.model"))
+    deep: object = "x"
+    for _ in range(100):  # within JSON's own limits, past the model file's
+        deep = {"kind": "list", "items": [deep]}
+    path = _write(tmp_path / "deep.model", header, _with_task(payload, deep))
+    with pytest.raises(BtmgError, match=r"deep\.model'.*corrupted .nested deeper than 64 levels"):
+        load_model(path)
+    deeper = "[" * 100_000 + "]" * 100_000  # past JSON's: RecursionError inside json
+    path = _write(tmp_path / "deeper.model", header, _with_state(payload, {}).replace(b"{}", deeper.encode()))
+    with pytest.raises(BtmgError, match=r"deeper\.model'.*corrupted"):
+        load_model(path)
+    v2 = _write(tmp_path / "v2.model", dict(header, format="btmg-oc model v2"), payload)
+    with pytest.raises(BtmgError, match=r"format 'btmg-oc model v2', expected 'btmg-oc model v3'; fit it again"):
+        load_model(v2)
+    other = _write(
+        tmp_path / "other.model", dict(header, versions=dict(header["versions"], **{"scikit-learn": "0.24.2"})), payload
+    )
+    with pytest.raises(BtmgError, match=r"other\.model'.*written with scikit-learn 0\.24\.2, this is .*; fit it again"):
+        load_model(other)
 
 
 # ------------------------------------------------------------------------- writes that cannot tear
@@ -355,7 +383,6 @@ def test_atomic_open_replaces_whole_or_not_at_all(tmp_path):
 _FILE_SIZE_LIMIT = """
 import os, resource, signal, sys
 sys.path.insert(0, "tests")
-import skops.io  # imported before the limit: save_model imports it lazily
 from synthetic import synthetic_dataset
 from btmg_oc import BtmgError
 from btmg_oc.files import atomic_write_bytes

@@ -74,6 +74,9 @@ def _stop(proc: subprocess.Popen) -> None:
     proc.wait()
 
 
+# Slow (about 70 s): `make test-slow`. The default suite kills journal and PostgreSQL campaigns
+# between and mid-trial (below) and a Dask campaign on a journal (test_learn.py).
+@pytest.mark.slow
 def test_dask_worker_sigkill_on_postgres_loses_and_duplicates_nothing(postgres, tmp_path):
     """`btmg-oc learn ... --storage postgresql://... --dask --workers 2`: one Dask worker is
     SIGKILLed mid-trial and the command rerun until it succeeds; every study then has each

@@ -276,6 +276,19 @@ def test_query_refuses_an_optimizer_for_a_method_without_one(tmp_path):
     assert out.returncode == 2
     line = one_error_line(out)
     assert "--optimizer" in line and "--method nn" in line
+    # Checked from the header, before the model loads: with its data damaged, the answer is the same.
+    data = bytearray(model.read_bytes())
+    data[-50] ^= 1
+    model.write_bytes(bytes(data))
+    variation = ["obstacle_height=0.2", "obstacle_width=0.2", "obstacle_position=0.3"]
+    for args, expected in (
+        (["--method", "nn", "--optimizer", "ipopt", *variation], "--optimizer: only for the PerF methods"),
+        (["--method", "perf+3", *variation], "got 'perf+3' (fit it with `btmg-oc fit STORAGE --method perf+3`)"),
+        (["--method", "nn", *variation[:2]], "--variation: expected values for obstacle_height, obstacle_width"),
+        (["--method", "nn", *variation], "corrupted"),
+    ):
+        out = run("query", str(model), *args)
+        assert out.returncode == 2 and expected in one_error_line(out), (args, out.stderr)
 
 
 def test_storage_errors_are_checked_before_any_work(tmp_path):

@@ -447,6 +447,7 @@ def test_study_resumes_after_sigkill(mini, tmp_path):
     assert (out / "table1.md").read_text() == (reference / "table1.md").read_text()
 
 
+@pytest.mark.slow  # about 35 s; the default suite runs a Dask campaign from the CLI (test_learn.py)
 def test_study_campaigns_on_a_dask_cluster(mini, tmp_path):
     """`--scheduler`: the BO campaigns run on a real Dask cluster on loopback; the study's
     results equal those of local processes."""

@@ -1,8 +1,14 @@
 """Constrained Bayesian optimisation of θ for one variation (the paper's "RL pipeline").
 
 One Optuna study per variation: maximise the episode reward with the feasibility as a
-constraint (`trial.set_constraint`), a few random start-up trials, then the GP sampler. Every
-trial keeps θ, v, reward, feasible, the task's metrics and its wall time.
+constraint, a few random start-up trials, then the GP sampler. Every trial keeps θ, v, reward,
+feasible, the task's metrics and its wall time.
+
+The constraint is stored as Optuna's samplers store a `constraints_func`'s values (the trial
+system attribute "constraints", a list), which Optuna's samplers and optuna-dashboard both
+read; a study begun with `trial.set_constraint`'s named key ("constraints:feasibility",
+which optuna-dashboard 0.21 does not read) keeps that key, since Optuna's GP sampler refuses
+a study whose trials name their constraints differently.
 
 Determinism and resumption: the sampler of the k-th evaluation is made afresh with a seed
 derived from (seed, k) and sees only the finished trials, and the episode seed is derived the
@@ -55,6 +61,7 @@ from btmg_oc.validation import check_choice
 SAMPLERS = ("gp", "tpe", "random")
 _RUNNER = "btmg_oc:runner"  # study system attribute: the id of the call running the study now
 _KERNELS = "btmg_oc:gp_kernels"  # trial system attribute: the kernel parameters its ask fitted
+_CONSTRAINTS = "constraints"  # trial system attribute: Optuna's list of constraint values (<= 0: met)
 
 
 @dataclass(frozen=True)
@@ -308,9 +315,11 @@ def learn_variation(
             redo[int(t.user_attrs["index"])] = (dict(t.params), t.system_attrs.get(_KERNELS))
         _fail_open_trial(study, storage, study_id, t)
     distributions = {p.name: FloatDistribution(p.lower, p.upper) for p in space.extrinsic}
-    done = len(_finished(study))
+    finished = _finished(study)
+    done = len(finished)
     queued = [] if enqueue is None else [space.validate(row) for row in np.atleast_2d(np.asarray(enqueue, float))]
-    run = _Run(study, storage, study_id, runner, task, v, seed, settings, distributions, queued, redo)
+    named = bool(finished) and _CONSTRAINTS not in finished[0].system_attrs
+    run = _Run(study, storage, study_id, runner, task, v, seed, settings, distributions, queued, redo, named)
     if settings.concurrent_trials == 1:
         while done < settings.n_iterations:
             trial = run.ask(done)
@@ -392,6 +401,7 @@ class _Run:
     distributions: dict
     queued: list
     redo: dict
+    named_constraint: bool  # the study's trials store the constraint under set_constraint's key
 
     @property
     def warm(self) -> bool:
@@ -450,7 +460,11 @@ class _Run:
             trial.set_user_attr("failure_reason", outcome.failure_reason)
             if outcome.rollout_rewards is not None:
                 trial.set_user_attr("rollout_rewards", outcome.rollout_rewards)
-            trial.set_constraint("feasibility", outcome.constraint)
+            if self.named_constraint:
+                trial.set_constraint("feasibility", outcome.constraint)
+            else:
+                trial_id = self.storage.get_trial_id_from_study_id_trial_number(self.study_id, trial.number)
+                self.storage.set_trial_system_attr(trial_id, _CONSTRAINTS, [outcome.constraint])
             return study.tell(trial, outcome.reward)
         except optuna.exceptions.UpdateFinishedTrialError:  # the new runner failed this trial
             raise self.taken_over() from None

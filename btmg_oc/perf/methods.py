@@ -7,6 +7,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import import_module
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from btmg_oc.errors import BtmgError
@@ -76,7 +77,8 @@ class MethodSpec:
     is `fitted_on_campaign` (False: Learned, which runs BO per query instead), and the
     `robot_trials` each query spends on the new variation (0: a model-only answer), and whether
     a study's query settings (its `query_starts` and [perf] table) apply (`study_settings`;
-    False: a method whose settings are its definition)."""
+    False: a method whose settings are its definition), and whether a query may choose its
+    optimiser (`optimizer`: the PerF methods, L-BFGS or IPOPT)."""
 
     name: str
     factory: Callable[[], AdaptationMethod]
@@ -85,18 +87,19 @@ class MethodSpec:
     fitted_on_campaign: bool = True
     robot_trials: int = 0
     study_settings: bool = True
+    optimizer: bool = False
 
 
 # The registry, in the order of every table and plot.
 METHODS: tuple[MethodSpec, ...] = (
     # BO on the queried variation itself (a full study of simulated trials per query).
     MethodSpec("learned", _learned, "Learned", "Learned", fitted_on_campaign=False),
-    MethodSpec("perf", _perf("paper"), "PerF", "PerF"),
-    MethodSpec("perf-paper", _perf_paper, "PerF (paper's recipe)", "PerF-P", study_settings=False),
+    MethodSpec("perf", _perf("paper"), "PerF", "PerF", optimizer=True),
+    MethodSpec("perf-paper", _perf_paper, "PerF (paper's recipe)", "PerF-P", study_settings=False, optimizer=True),
     # The smooth surrogate (sigmoid of the SVM margin), by L-BFGS, without the LCB term: on a
     # 2400-point campaign IPOPT with exact Hessians took up to 166 s per query (kappa=0) and
     # the O(n^2) GP standard deviation about a minute per start (measured); both stay options.
-    MethodSpec("perf-smooth", _perf("smooth"), "PerF (smooth)", "PerF-S"),
+    MethodSpec("perf-smooth", _perf("smooth"), "PerF (smooth)", "PerF-S", optimizer=True),
     MethodSpec("direct", _baseline("Direct"), "Direct", "Direct"),
     MethodSpec("nn", _baseline("NearestNeighbor"), "Nearest Neighbor", "NN"),
     MethodSpec("single", _baseline("SinglePolicy"), "Single Policy", "Single"),
@@ -117,6 +120,26 @@ def method_spec(name: str) -> MethodSpec:
         if spec.name == name:
             return spec
     raise BtmgError(f"method: expected one of {', '.join(METHOD_NAMES)}, got {name!r}")
+
+
+def check_query(path: str | Path, method: str, optimizer: str | None = None) -> dict:
+    """The header of the model file `path` (`persistence.read_header`), once it is checked,
+    without loading the model (seconds), that the file holds the fitted `method` and that a
+    query of it may choose its `optimizer` (None: its own)."""
+    from btmg_oc.perf.persistence import read_header
+
+    header = read_header(path)
+    fitted = header["methods"]
+    if fitted is not None and method not in fitted:
+        fittable = method in METHOD_NAMES and method_spec(method).fitted_on_campaign
+        raise BtmgError(
+            f"method: expected one of the fitted methods {', '.join(fitted)}, got {method!r}"
+            + (f" (fit it with `btmg-oc fit STORAGE --method {method}`)" if fittable else "")
+        )
+    if optimizer is not None and not method_spec(method).optimizer:
+        chosen = ", ".join(s.name for s in METHODS if s.optimizer)
+        raise BtmgError(f"--optimizer: only for the PerF methods ({chosen}), not --method {method}")
+    return header
 
 
 def make_method(name: str) -> AdaptationMethod:

@@ -457,20 +457,8 @@ class PerF(AdaptationMethod):
         return state
 
     def __setstate__(self, state):
-        state.setdefault("ipopt_options", None)  # saved before they existed
-        state.setdefault("kappa_refine", None)
-        state.setdefault("reward_targets", "all")
-        state.setdefault("n_nearest", 3)
-        state.setdefault("reward_warp", "none")
-        if "reward_model_" in state:
-            state.setdefault("reward_warp_", None)
         self.__dict__.update(state)
         if hasattr(self, "reward_model_"):
-            if not hasattr(self, "reward_max_"):
-                raise BtmgError(
-                    "model: a PerF saved by an older btmg-oc (without the training rewards' range, std and maximum); "
-                    "fit it again"
-                )
             self._build()
 
     # -- the reward warp ---------------------------------------------------------------

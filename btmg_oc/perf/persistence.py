@@ -1,44 +1,63 @@
 """Save and load fitted models (PerF, the baselines, a `MethodSet` of them): files of data,
 never code.
 
-A model file (format "btmg-oc model v2") has three parts:
+A model file (format "btmg-oc model v3") has three parts:
 
-    BTMGOC-MODEL             the magic line (the old v1 files start with it too)
+    BTMGOC-MODEL             the magic line (the old v1 and v2 files start with it too)
     {"format": ...}          one line of JSON: the header (see `read_header`)
-    PK...                    the fitted object in skops' format: a zip of a JSON schema and .npy arrays
+    PK...                    the fitted object: a zip of `state.json` and arrays `arrays/N.npy`
 
-Loading runs no code from the file. The header is JSON. Before skops builds anything, every
-type the archive names, and every kind of skops node, is checked against the allow-lists
-`TRUSTED_TYPES` and `TRUSTED_NODES`; a file naming anything else is refused, with the name.
-skops then rebuilds the objects with `cls.__new__` and `__setstate__` (only the trusted
-classes) and reads the arrays with `allow_pickle=False`. The old v1 files (the magic line, then
-a pickle) are recognised by their first byte and refused without being unpickled.
+`state.json` is a tree of JSON nodes: JSON values as they are, and objects tagged by `kind`:
+`list`, `tuple`, `dict` (keys and values), `float` (NaN and infinities), `array` (the index of
+an `.npy` member), `scalar` (a NumPy scalar of an allowed dtype), `random_state` (a NumPy
+`RandomState`'s state), `object` (a class of `TRUSTED_TYPES` and its `__getstate__`) and `ref`
+(an object or array stored once and shared, as fitted models share their GP).
+
+Loading runs no code from the file. Every class the tree names is checked against the
+allow-list `TRUSTED_TYPES` before anything is built, and a class is found in a table made
+from that list, never by a name from the file. Objects are rebuilt with `cls.__new__` and
+`__setstate__`; arrays are read with `allow_pickle=False`. The old v1 files (a pickle) and v2
+files (skops) are refused without being read.
+skops, which v2 used, cost every `query` about 7.6 s of imports (torch among them) on the
+2-core development machine.
 """
 
 from __future__ import annotations
 
 import hashlib
+import importlib
+import importlib.metadata
 import io
 import json
+import math
 import zipfile
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-import sklearn
 
 from btmg_oc import __version__
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_open
 
-FORMAT = "btmg-oc model v2"
+FORMAT = "btmg-oc model v3"
+_ENCODING = "btmg-oc state v1"
 _MAGIC = b"BTMGOC-MODEL\n"
 _PICKLE_PROTO = b"\x80"  # the first byte of a pickle of protocol 2 or later: what v1 files hold
 _MAX_HEADER = 1 << 20  # bytes: the header line is a few hundred; more means not a model file
+# Nesting of the state tree: a MethodSet's deepest kernel is about 12 levels down; a deeper
+# file is refused before it could exhaust the interpreter's stack.
+_MAX_DEPTH = 64
 
-# The types a model file may hold: btmg-oc's fitted objects and what they are made of. Each name
-# is `module.class` as skops writes it (the defining module, private ones included). A new
-# kind of fitted object (a kernel, an estimator) must be added here to be saved and loaded.
+
+def _sklearn_version() -> str:
+    """The installed scikit-learn's version, read without importing it (seconds): the header
+    and the method checks before a load need no estimator."""
+    return importlib.metadata.version("scikit-learn")
+
+
+# The classes a model file may rebuild: btmg-oc's fitted objects and what they are made of,
+# each `module.class` of its defining module (private ones included). A new kind of fitted
+# object (a kernel, an estimator) must be added here to be saved and loaded.
 TRUSTED_TYPES: frozenset[str] = frozenset(
     {
         "btmg_oc.perf.methods.MethodSet",
@@ -57,52 +76,30 @@ TRUSTED_TYPES: frozenset[str] = frozenset(
         "sklearn.gaussian_process.kernels.Product",
         "sklearn.gaussian_process.kernels.Sum",
         "sklearn.svm._classes.SVC",
-        "numpy.ndarray",
-        "numpy.float64",
-        "numpy.int64",
-        "numpy.random.mtrand.RandomState",  # the GP's random generator (its state: arrays and numbers)
-        "builtins.dict",
-        "builtins.list",
-        "builtins.tuple",
-        "builtins.str",
-        "builtins.int",
-        "builtins.float",
-        "builtins.bool",
     }
 )
-# The kinds of skops node a model file may hold: containers, JSON values, arrays, objects
-# rebuilt from their state, a random state and dict key types. Not those that call a
-# constructor with arguments from the file or fetch a function or method by name
-# (ConstructorFromReduceNode, ReduceNode, FunctionNode, MethodNode, PartialNode, ...).
-TRUSTED_NODES: frozenset[str] = frozenset(
-    {"DictNode", "ListNode", "TupleNode", "JsonNode", "NdArrayNode", "ObjectNode", "RandomStateNode", "TypeNode"}
-)
+# NumPy scalars (a fitted estimator keeps some numbers as these) and arrays may have these dtypes.
+_DTYPES = frozenset({"float64", "float32", "int64", "int32", "bool", "uint32"})
 
 
 def save_model(model: object, path: str | Path) -> Path:
     """Write a fitted model (it must have `task_`: a PerF, a baseline or a `MethodSet`) to
-    `path`, atomically: a failed write leaves the old file as it was."""
-    # Imported here: skops lists every scikit-learn estimator on import (seconds), which only
-    # reading or writing a model file should cost.
-    import skops
-    import skops.io
-
+    `path`, atomically: a failed write leaves the old file as it was. The same model gives the
+    same bytes."""
     task = getattr(model, "task_", None)
     if task is None:
         raise BtmgError(f"model: expected a fitted btmg-oc model (with task_), got {type(model).__name__}")
     path = Path(path)
     if not path.parent.exists():
         raise BtmgError(f"path: the folder {str(path.parent)!r} does not exist")
-    try:
-        payload = skops.io.dumps(model)
-    except Exception as exc:  # skops raises several types for an object it cannot store
-        raise BtmgError(f"model: a {type(model).__name__} cannot be saved ({_one_line(exc)})") from None
-    untrusted = _untrusted(_schema(payload))
-    if untrusted:  # it could not be loaded back: refuse it now, not when it is needed
+    encoder = _Encoder()
+    state = encoder.node(model, 0)
+    if encoder.refused:  # it could not be loaded back: refuse it now, not when it is needed
         raise BtmgError(
-            f"model: a {type(model).__name__} holds {', '.join(untrusted)}, which a model file may not hold "
-            "(btmg_oc.perf.persistence.TRUSTED_TYPES lists what it may)"
+            f"model: a {type(model).__name__} holds {', '.join(sorted(encoder.refused))}, which a model file may not "
+            "hold (btmg_oc.perf.persistence.TRUSTED_TYPES lists the classes it may)"
         )
+    payload = _archive(state, encoder.arrays)
     header = {
         "format": FORMAT,
         "class": type(model).__name__,
@@ -111,13 +108,8 @@ def save_model(model: object, path: str | Path) -> Path:
         "task_id": getattr(model, "task_id_", None),
         "spaces": _spaces(model),
         "methods": list(model.models) if isinstance(getattr(model, "models", None), dict) else None,
-        "versions": {
-            "btmg-oc": __version__,
-            "scikit-learn": sklearn.__version__,
-            "skops": skops.__version__,
-            "numpy": np.__version__,
-        },
-        "payload": {"encoding": "skops", "bytes": len(payload), "sha256": hashlib.sha256(payload).hexdigest()},
+        "versions": {"btmg-oc": __version__, "scikit-learn": _sklearn_version(), "numpy": np.__version__},
+        "payload": {"encoding": _ENCODING, "bytes": len(payload), "sha256": hashlib.sha256(payload).hexdigest()},
     }
     with atomic_open(path, "wb") as f:
         f.write(_MAGIC)
@@ -128,31 +120,38 @@ def save_model(model: object, path: str | Path) -> Path:
 
 def read_header(path: str | Path) -> dict:
     """The header of a model file, read without loading the model: `format` ("btmg-oc model
-    v2"), `class` (e.g. "MethodSet"), `task` (its spec), `task_id` (the task's identity record
+    v3"), `class` (e.g. "MethodSet"), `task` (its spec), `task_id` (the task's identity record
     {spec, source, location}; None in a file written before it), `spaces` ({"variation": [...], "theta": [...]},
     each entry {"name", "lower", "upper"} in the task's units; None for a set without
     methods), `methods` (a `MethodSet`'s method names, else None), `versions` (of btmg-oc,
-    scikit-learn, skops and NumPy that wrote it) and `payload` (encoding, size in bytes,
-    SHA-256). An old v1 file or any other gives `BtmgError` naming it."""
+    scikit-learn and NumPy that wrote it) and `payload` (encoding, size in bytes,
+    SHA-256). An old v1 or v2 file or any other gives `BtmgError` naming it."""
     return _read(Path(path))[0]
 
 
 def load_model(path: str | Path, task: str | None = None, expected: type | tuple[type, ...] | None = None) -> object:
     """Read a model written by `save_model`; `task` (if given) must match the model's task and
     `expected` (if given, a class or classes) the kind of object the file holds. Anything but
-    such a file (an old v1 file, a damaged one, one naming a type outside `TRUSTED_TYPES`)
-    gives `BtmgError` naming it, with nothing in it run."""
-    import skops.io  # here, not at the top: see save_model
-
+    such a file (an old v1 or v2 file, a damaged one, one naming a class outside
+    `TRUSTED_TYPES`, one written with another scikit-learn) gives `BtmgError` naming it, with
+    nothing in it run."""
     path = Path(path)
     header, payload = _read(path)
     name = f"model {str(path)!r}"
     if task is not None and header["task"] != task:
         raise BtmgError(f"{name}: fitted for task {header['task']!r}, not {task!r}")
+    written = (header.get("versions") or {}).get("scikit-learn")
+    if written != _sklearn_version():  # its estimators' private state may differ between versions
+        raise BtmgError(
+            f"{name}: written with scikit-learn {written}, this is {_sklearn_version()}; "
+            "fit it again with `btmg-oc fit` (or install that version)"
+        )
     try:
-        schema = _schema(payload)
-        untrusted = _untrusted(schema)
-    except Exception as exc:  # a damaged archive or schema raises many types
+        state, arrays = _unarchive(payload)
+        untrusted = _untrusted(state)
+    except BtmgError:
+        raise
+    except Exception as exc:  # a damaged archive, JSON or array raises many types
         raise BtmgError(f"{name}: corrupted ({_one_line(exc)})") from None
     if untrusted:
         raise BtmgError(
@@ -160,10 +159,10 @@ def load_model(path: str | Path, task: str | None = None, expected: type | tuple
             "refused without loading it (a hostile or foreign file)"
         )
     try:
-        model = skops.io.loads(payload, trusted=sorted(TRUSTED_TYPES))
+        model = _Decoder(arrays).node(state, 0)
     except BtmgError as exc:  # raised by a model's own __setstate__: say which file
         raise BtmgError(f"{name}: {exc}") from None
-    except Exception as exc:  # skops and the rebuilt objects raise many types for damaged data
+    except Exception as exc:  # the rebuilt objects raise many types for damaged data
         raise BtmgError(f"{name}: corrupted ({_one_line(exc)})") from None
     if type(model).__name__ != header["class"]:
         raise BtmgError(
@@ -206,13 +205,16 @@ def _read(path: Path) -> tuple[dict, bytes]:
     if not line.endswith(b"\n") or not isinstance(header, dict):
         raise BtmgError(f"{name}: corrupted (expected a JSON header on the second line)")
     if header.get("format") != FORMAT:
-        raise BtmgError(f"{name}: format {header.get('format')!r}, expected {FORMAT!r}")
+        raise BtmgError(
+            f"{name}: format {header.get('format')!r}, expected {FORMAT!r}"
+            + ("; fit it again with `btmg-oc fit`" if header.get("format") == "btmg-oc model v2" else "")
+        )
     meta = header.get("payload")
     if not (
         isinstance(header.get("class"), str)
         and isinstance(header.get("task"), str)
         and isinstance(meta, dict)
-        and meta.get("encoding") == "skops"
+        and meta.get("encoding") == _ENCODING
         and isinstance(meta.get("bytes"), int)
         and isinstance(meta.get("sha256"), str)
     ):
@@ -224,42 +226,160 @@ def _read(path: Path) -> tuple[dict, bytes]:
     return header, payload
 
 
-def _schema(payload: bytes) -> dict:
-    """The JSON schema of a skops archive (zip member schema.json), parsed as data."""
-    with zipfile.ZipFile(io.BytesIO(payload)) as archive:
-        schema = json.loads(archive.read("schema.json"))
-    if not isinstance(schema, dict):
-        raise ValueError("schema.json: expected a JSON object")
-    return schema
+class _Encoder:
+    """Turns a fitted object into a state tree (see the module docstring), collecting its
+    arrays and the classes it may not hold (`refused`)."""
+
+    def __init__(self) -> None:
+        self.arrays: list[np.ndarray] = []
+        self.refused: set[str] = set()
+        self._seen: dict[int, tuple[int, object]] = {}  # id(obj) -> (ref number, obj kept alive)
+
+    def node(self, value: object, depth: int) -> object:
+        if depth > _MAX_DEPTH:
+            raise BtmgError(f"model: nested deeper than {_MAX_DEPTH} levels, which a model file may not be")
+        if value is None or isinstance(value, (bool, int, str)):
+            return value
+        if isinstance(value, float):
+            return value if math.isfinite(value) else {"kind": "float", "value": repr(value)}
+        if isinstance(value, (list, tuple)):
+            items = [self.node(v, depth + 1) for v in value]
+            return {"kind": "list" if isinstance(value, list) else "tuple", "items": items}
+        if isinstance(value, dict):
+            keys = [self.node(k, depth + 1) for k in value]
+            return {"kind": "dict", "keys": keys, "values": [self.node(v, depth + 1) for v in value.values()]}
+        if isinstance(value, np.generic):
+            if value.dtype.name not in _DTYPES:
+                self.refused.add(f"a NumPy {value.dtype.name} scalar")
+            return {"kind": "scalar", "dtype": value.dtype.name, "value": self.node(value.item(), depth + 1)}
+        if id(value) in self._seen:
+            return {"kind": "ref", "id": self._seen[id(value)][0]}
+        ref = len(self._seen)
+        self._seen[id(value)] = (ref, value)
+        if isinstance(value, np.ndarray):
+            if type(value) is not np.ndarray or value.dtype.name not in _DTYPES:
+                self.refused.add(f"a NumPy {type(value).__name__} of {value.dtype.name}")
+            self.arrays.append(value)
+            return {"kind": "array", "id": ref, "index": len(self.arrays) - 1}
+        if type(value) is np.random.RandomState:
+            return {"kind": "random_state", "id": ref, "state": self.node(value.get_state(), depth + 1)}
+        name = f"{type(value).__module__}.{type(value).__qualname__}"
+        if name not in TRUSTED_TYPES:
+            self.refused.add(name)
+            return None
+        return {"kind": "object", "id": ref, "type": name, "state": self.node(value.__getstate__(), depth + 1)}
 
 
-def _nodes(schema: dict) -> Iterator[dict]:
-    """Every node of a skops schema: each JSON object, at any depth, with a "__loader__" key
-    (skops builds its objects from those only). Iterative: a deep file raises no RecursionError."""
-    stack: list[object] = [schema]
+class _Decoder:
+    """Rebuilds the object of a state tree whose classes are all trusted (`_untrusted` first)."""
+
+    def __init__(self, arrays: list[np.ndarray]) -> None:
+        self.arrays = arrays
+        self._built: dict[int, object] = {}
+
+    def node(self, node: object, depth: int) -> object:
+        if depth > _MAX_DEPTH:
+            raise BtmgError(f"corrupted (nested deeper than {_MAX_DEPTH} levels)")
+        if node is None or isinstance(node, (bool, int, float, str)):
+            return node
+        if isinstance(node, list):
+            raise ValueError("state.json: a bare JSON list (lists are tagged nodes)")
+        kind = node["kind"]
+        if kind == "float":
+            if node["value"] not in ("nan", "inf", "-inf"):
+                raise ValueError(f"state.json: float {node['value']!r}")
+            return float(node["value"])
+        if kind in ("list", "tuple"):
+            items = [self.node(v, depth + 1) for v in node["items"]]
+            return items if kind == "list" else tuple(items)
+        if kind == "dict":
+            if len(node["keys"]) != len(node["values"]):
+                raise ValueError("state.json: a dict with more keys than values, or fewer")
+            return {self.node(k, depth + 1): self.node(v, depth + 1) for k, v in zip(node["keys"], node["values"])}
+        if kind == "scalar":
+            if node["dtype"] not in _DTYPES:
+                raise ValueError(f"state.json: a scalar of dtype {node['dtype']!r}")
+            return np.dtype(node["dtype"]).type(self.node(node["value"], depth + 1))
+        if kind == "ref":
+            return self._built[node["id"]]
+        ref = node["id"]
+        if not isinstance(ref, int) or ref in self._built:
+            raise ValueError(f"state.json: object id {ref!r} repeated")
+        if kind == "array":
+            self._built[ref] = self.arrays[node["index"]]
+        elif kind == "random_state":
+            rng = self._built[ref] = np.random.RandomState()
+            rng.set_state(self.node(node["state"], depth + 1))
+        elif kind == "object":
+            cls = _trusted_class(node["type"])
+            obj = self._built[ref] = cls.__new__(cls)
+            state = self.node(node["state"], depth + 1)
+            if hasattr(obj, "__setstate__"):
+                obj.__setstate__(state)
+            else:
+                obj.__dict__.update(state)
+        else:
+            raise ValueError(f"state.json: a node of kind {kind!r}")
+        return self._built[ref]
+
+
+def _trusted_class(name: str) -> type:
+    """The class `name` of `TRUSTED_TYPES`, imported from the allow-list's own entry."""
+    if name not in TRUSTED_TYPES:  # checked by _untrusted before; kept here for any other caller
+        raise BtmgError(f"model: {name} is not a class a model file may hold")
+    module, _, cls = name.rpartition(".")
+    return getattr(importlib.import_module(module), cls)
+
+
+def _untrusted(state: object) -> list[str]:
+    """The classes and dtypes of a state tree outside `TRUSTED_TYPES` / the allowed dtypes,
+    sorted (empty: all trusted). Iterative: a deep file raises no RecursionError."""
+    found: set[str] = set()
+    stack = [state]
     while stack:
         item = stack.pop()
         if isinstance(item, dict):
-            if "__loader__" in item:
-                yield item
+            if item.get("kind") == "object" and item.get("type") not in TRUSTED_TYPES:
+                found.add(str(item.get("type")))
+            if item.get("kind") == "scalar" and item.get("dtype") not in _DTYPES:
+                found.add(f"a NumPy {item.get('dtype')} scalar")
             stack.extend(item.values())
         elif isinstance(item, list):
             stack.extend(item)
-
-
-def _untrusted(schema: dict) -> list[str]:
-    """The types and node kinds of a skops schema outside `TRUSTED_TYPES` / `TRUSTED_NODES`,
-    sorted (empty: all trusted)."""
-    found = set()
-    for node in _nodes(schema):
-        loader, module, cls = node.get("__loader__"), node.get("__module__"), node.get("__class__")
-        if not (isinstance(loader, str) and isinstance(module, str) and isinstance(cls, str)):
-            raise ValueError("schema.json: a node without a string __loader__, __module__ and __class__")
-        if f"{module}.{cls}" not in TRUSTED_TYPES:
-            found.add(f"{module}.{cls}")
-        if loader not in TRUSTED_NODES:
-            found.add(f"a skops {loader} (for {module}.{cls})")
     return sorted(found)
+
+
+# Fixed member dates: the same model gives the same file.
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+
+
+def _archive(state: object, arrays: list[np.ndarray]) -> bytes:
+    """The payload: a zip of state.json and arrays/N.npy (compressed)."""
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as archive:
+        members = [("state.json", json.dumps(state, allow_nan=False).encode())]
+        for i, array in enumerate(arrays):
+            buffer = io.BytesIO()
+            np.save(buffer, array, allow_pickle=False)
+            members.append((f"arrays/{i}.npy", buffer.getvalue()))
+        for name, data in members:
+            archive.writestr(zipfile.ZipInfo(name, _ZIP_DATE), data, zipfile.ZIP_DEFLATED)
+    return out.getvalue()
+
+
+def _unarchive(payload: bytes) -> tuple[object, list[np.ndarray]]:
+    """(state tree, arrays) of a payload, read as data: JSON and `.npy` without pickles."""
+    with zipfile.ZipFile(io.BytesIO(payload)) as archive:
+        names = archive.namelist()
+        n = len(names) - 1
+        if names[:1] != ["state.json"] or names[1:] != [f"arrays/{i}.npy" for i in range(n)]:
+            raise ValueError("expected state.json and arrays/0.npy ... in order")
+        state = json.loads(archive.read("state.json"))
+        arrays = [np.load(io.BytesIO(archive.read(f"arrays/{i}.npy")), allow_pickle=False) for i in range(n)]
+    for array in arrays:
+        if array.dtype.name not in _DTYPES:
+            raise ValueError(f"an array of dtype {array.dtype.name}")
+    return state, arrays
 
 
 def _spaces(model: object) -> dict | None:
