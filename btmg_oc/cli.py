@@ -958,7 +958,7 @@ def _add_query(sub) -> None:
 
 def cmd_tree_export(args: argparse.Namespace) -> int:
     from btmg_oc.bt import write_tree
-    from btmg_oc.tasks import get_task
+    from btmg_oc.tasks import contract, get_task
     from btmg_oc.validation import check_output_file
 
     if args.out:  # checked before the task is loaded
@@ -967,7 +967,7 @@ def cmd_tree_export(args: argparse.Namespace) -> int:
     v = _complete(task.variation_space, _assignments(args.variation, "variation"), task.nominal_variation, "variation")
     theta = _complete(task.parameter_space, _assignments(args.theta, "theta"), task.reference_theta, "theta")
     inline = args.inline or bool(args.theta) or bool(args.variation)
-    tree = task.tree(task.check_theta(theta), task.check_variation(v))
+    tree = contract.tree_of(task, task.check_theta(theta), task.check_variation(v))
     what = "with the blackboard's values written in" if inline else "blackboard entries as {references}"
     comment = [
         f"btmg-oc tree export {task.name}: BehaviorTree.CPP v4, {what}.",

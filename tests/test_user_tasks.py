@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from btmg_oc import BtmgError
-from btmg_oc.learn import BOSettings, Dataset, run_campaign
+from btmg_oc.learn import BOSettings, Dataset, open_storage, run_campaign
 from btmg_oc.study.config import StudyConfig
 from btmg_oc.study.protocol import run_study
 from btmg_oc.tasks import Task, get_task, load_task_folder, task_ref
@@ -298,3 +298,69 @@ def test_problems_dir_before_and_after_the_command(user_root, tmp_path, capsys, 
     assert PROBLEMS_ENV not in __import__("os").environ  # restored after the command
     assert main(["task", "hop"]) == 2
     assert "got 'hop'" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- a task's own code, checked at its boundary
+
+# score() misbehaves from its third call on: the first two trials finish, the third fails.
+MISBEHAVING = {
+    "raises": ("raise ZeroDivisionError('division by zero in my score')", "raised ZeroDivisionError: division by zero"),
+    "two values": ("return out[0], out[1]", "returned 2 values, expected (reward, feasible, metrics)"),
+    "NaN metric": ("return out[0], out[1], {**out[2], 'error_m': float('nan')}", "the metric 'error_m' = nan"),
+    "infinite reward": ("return float('inf'), out[1], out[2]", "returned the reward inf, expected a finite real"),
+}
+
+
+@pytest.mark.parametrize("case", MISBEHAVING)
+def test_a_misbehaving_score_fails_its_trial_and_keeps_the_finished_ones(tmp_path, case):
+    import optuna
+
+    body, message = MISBEHAVING[case]
+    source = TASK.replace(
+        "    def score(self, episode, variation, shift):", "    def _score(self, episode, variation, shift):"
+    )
+    source += f"""
+    def score(self, episode, variation, shift):
+        out = self._score(episode, variation, shift)
+        self.calls = getattr(self, "calls", 0) + 1
+        if self.calls <= 2:
+            return out
+        {body}
+"""
+    write_task(tmp_path / "problems", "bad_hop", task=source)
+    settings = ["--iterations", "4", "--startup", "4", "--seed", "0", "--quiet", "--variations", "1"]
+    journal = tmp_path / "c.journal"
+    out = run_cli(
+        "--problems-dir", str(tmp_path / "problems"), "learn", "bad_hop", *settings, "--storage", str(journal)
+    )
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    (line,) = out.stderr.splitlines()
+    assert f"task 'bad_hop' ({tmp_path / 'problems' / 'bad_hop' / 'task.py'}): score(), variation [" in line, line
+    assert ", θ [" in line and message in line, line
+    (study,) = optuna.get_all_study_names(open_storage(journal))
+    states = [t.state.name for t in optuna.load_study(study_name=study, storage=open_storage(journal)).trials]
+    assert states == ["COMPLETE", "COMPLETE", "FAIL"]
+    assert len(Dataset.from_storage(journal).table) == 2
+
+
+@pytest.mark.parametrize(
+    "replace, message",
+    [
+        (("return Scene()", "raise KeyError('table')"), r"scene\(\), variation \[0\.05\], θ \[0\.3\]: raised KeyError"),
+        (
+            ("return load_tree(", "return str(board) or load_tree("),
+            r"tree\(\), variation \[0\.05\], θ \[0\.3\]: returned a str, expected",
+        ),
+        (
+            ("class HopTask(Task):", "class HopTask(Task):\n    def constraint(self, result):\n        return 5.0\n"),
+            r"constraint\(\), .*: returned 5\.0 for a result that is feasible",
+        ),
+    ],
+    ids=["scene raises", "tree returns a string", "constraint disagrees with feasible"],
+)
+def test_scene_tree_and_constraint_are_checked(tmp_path, replace, message):
+    write_task(tmp_path, "odd_hop", task=TASK.replace(*replace))
+    task = load_task_folder(tmp_path / "odd_hop")
+    with pytest.raises(BtmgError, match=rf"task 'odd_hop' \(.*odd_hop/task\.py\): {message}"):
+        result = task.evaluate([0.3], [0.05])
+        task.rollout_constraint(result)

@@ -323,7 +323,11 @@ def learn_variation(
     if settings.concurrent_trials == 1:
         while done < settings.n_iterations:
             trial = run.ask(done)
-            outcome = _evaluate(task, run.theta(trial), v, run.episode_seed(done), settings.rollouts)
+            try:
+                outcome = _evaluate(task, run.theta(trial), v, run.episode_seed(done), settings.rollouts)
+            except Exception:  # the task's own code failed (its error names it): the trial too
+                study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
+                raise
             frozen = run.tell(trial, done, outcome)
             done += 1
             if on_trial is not None:

@@ -28,6 +28,7 @@ from btmg_oc.seeds import derived_seed
 from btmg_oc.sim.config import SimConfig
 from btmg_oc.sim.episode import EpisodeResult, EpisodeRunner, Trace
 from btmg_oc.sim.scene import Friction, Scene
+from btmg_oc.tasks import contract
 from btmg_oc.tasks.config import ConfigTable
 from btmg_oc.tasks.identity import TaskId
 from btmg_oc.tasks.robot_setup import RobotSetup
@@ -458,8 +459,8 @@ class Task(ABC):
         """`constraint` of a result of any K: for K > 1 the largest over its rollouts (the
         worst rollout), which is <= 0 exactly when every rollout, so the result, is feasible."""
         if result.rollouts:
-            return float(max(self.constraint(r) for r in result.rollouts))
-        return float(self.constraint(result))
+            return float(max(contract.constraint_of(self, r) for r in result.rollouts))
+        return contract.constraint_of(self, result)
 
     def aggregate_metrics(self, results: Sequence[TaskResult]) -> dict[str, float]:
         """The metrics of a K-rollout result: each metric's mean over the rollouts (tasks add
@@ -517,15 +518,16 @@ class Task(ABC):
         v = self.check_variation(variation)
         shift_name, perturbation = self.shift_named(shift)
         record = check_record_path(record)
-        scene = perturbation.apply_scene(self.check_scene_robot(self.scene(v, perturbation)))
+        scene = perturbation.apply_scene(self.check_scene_robot(contract.scene_of(self, v, perturbation, th)))
         config = perturbation.apply_config(self.sim_config)
         if meshcat is not None:
             runner = EpisodeRunner(scene, config, meshcat=meshcat, **self.runner_options())
-            episode = runner.run(self.tree(th, v), duration=self.duration, seed=seed, record=record, realtime=True)
+            tree = contract.tree_of(self, th, v)
+            episode = runner.run(tree, duration=self.duration, seed=seed, record=record, realtime=True)
         else:
             runner = self.runner(scene, config, visual=record is not None)
-            episode = runner.run(self.tree(th, v), duration=self.duration, seed=seed, record=record)
-        reward, feasible, metrics = self.score(episode, v, perturbation)
+            episode = runner.run(contract.tree_of(self, th, v), duration=self.duration, seed=seed, record=record)
+        reward, feasible, metrics = contract.score_of(self, episode, v, perturbation, th)
         first = TaskResult(float(reward), bool(feasible), metrics, th, v, shift_name, episode)
         if rollouts == 1:
             return first
@@ -535,8 +537,9 @@ class Task(ABC):
         for i in range(1, rollouts):
             noise_seed, rng = rollout_seeds(seed, i)
             q0, bodies = self.start_randomisation(scene, runner, rng)
-            ep = runner.run(self.tree(th, v), duration=self.duration, seed=noise_seed, q0=q0, body_positions=bodies)
-            r, f, m = self.score(ep, v, perturbation)
+            tree = contract.tree_of(self, th, v)
+            ep = runner.run(tree, duration=self.duration, seed=noise_seed, q0=q0, body_positions=bodies)
+            r, f, m = contract.score_of(self, ep, v, perturbation, th)
             results.append(TaskResult(float(r), bool(f), m, th, v, shift_name, ep))
         return TaskResult(
             float(np.mean([r.reward for r in results])),
