@@ -183,6 +183,34 @@ def test_fit_refuses_a_broken_dataset(tmp_path, edit, message):
     assert out.returncode == 2 and message in one_error_line(out)
 
 
+def test_repeated_trials_and_columns_are_refused_by_name(tmp_path):
+    import pandas as pd
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    twice = _dataset_csv(tmp_path, lambda t: None)
+    lines = twice.read_text().splitlines(keepends=True)
+    twice.write_text("".join([*lines, lines[5]]))  # a trial's row again at the end
+    with pytest.raises(BtmgError, match=r"edited\.csv'.*trial 3 of variation 0 appears more than once"):
+        Dataset.load(twice)
+    header, names, *rows = _dataset_csv(tmp_path, lambda t: None).read_text().splitlines(keepends=True)
+    repeated = tmp_path / "repeated.csv"  # pandas alone would read the second "reward" as "reward.1"
+    repeated.write_text(header + names.rstrip("\n") + ",reward\n" + "".join(r.rstrip("\n") + ",0.0\n" for r in rows))
+    with pytest.raises(BtmgError, match=r"repeated\.csv'.*the column 'reward' appears more than once"):
+        Dataset.load(repeated)
+    data = Dataset.load(SHIPPED).subset(lambda t: t["variation_index"] < 1)
+    saved = pq.read_table(data.save(tmp_path / "d.parquet"))
+    doubled = pa.Table.from_arrays([*saved.columns, saved.column("reward")], names=[*saved.schema.names, "reward"])
+    pq.write_table(doubled.replace_schema_metadata(saved.schema.metadata), tmp_path / "doubled.parquet")
+    with pytest.raises(BtmgError, match=r"doubled\.parquet'.*the column 'reward' appears more than once"):
+        Dataset.load(tmp_path / "doubled.parquet")
+    table = pd.concat([data.table, data.table.iloc[[7]]])
+    with pytest.raises(BtmgError, match="table: trial 7 of variation 0 appears more than once"):
+        Dataset.from_table(
+            data.task, data.variation_names, data.theta_names, table, data.variation_bounds, data.theta_bounds
+        )
+
+
 def test_fit_refuses_a_task_that_disagrees_with_the_dataset(tmp_path):
     out = run("fit", str(SHIPPED), "--method", "nn", "--task", "push", "--out", str(tmp_path / "m.model"))
     assert out.returncode == 2

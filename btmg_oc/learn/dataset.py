@@ -8,6 +8,7 @@ metrics; it round-trips through Parquet and CSV exactly.
 
 from __future__ import annotations
 
+import csv
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -133,6 +134,11 @@ class Dataset:
         missing = [c for c in needed if c not in table.columns]
         if missing:
             raise BtmgError(f"table: missing column(s) {', '.join(missing)}")
+        try:
+            _check_unique_columns(list(table.columns))
+            _check_unique_trials(table)
+        except ValueError as exc:
+            raise BtmgError(f"table: {exc}") from None
         vb, tb = np.asarray(variation_bounds, dtype=float), np.asarray(theta_bounds, dtype=float)
         if vb.shape != (len(v_names), 2) or tb.shape != (len(th_names), 2):
             raise BtmgError(
@@ -255,19 +261,25 @@ class Dataset:
             raise BtmgError(f"dataset: no such file {str(path)!r}")
         try:
             if path.suffix == ".parquet":
-                arrow = pq.read_table(path)
-                raw = (arrow.schema.metadata or {}).get(_META_KEY)
+                schema = pq.read_schema(path)  # before the data: pyarrow refuses repeated names in pages of text
+                raw = (schema.metadata or {}).get(_META_KEY)
                 if raw is None:
                     raise ValueError("no btmg-oc metadata in the Parquet schema")
                 meta = json.loads(raw)
-                table = arrow.to_pandas()
+                _check_unique_columns(schema.names)
+                table = pq.read_table(path).to_pandas()
             elif path.suffix == ".csv":
                 with path.open() as f:
                     first = f.readline()
                     if not first.startswith("# "):
                         raise ValueError("the first line is not the btmg-oc header")
                     meta = json.loads(first[2:])
+                    start = f.tell()
+                    # pandas renames a repeated column ("x" -> "x.1"): read the names as written
+                    columns = next(csv.reader([f.readline()]), [])
+                    f.seek(start)
                     table = pd.read_csv(f, keep_default_na=False, na_values={"wall_time_s": ["nan", "NaN"]})
+                _check_unique_columns(columns)
             else:
                 raise BtmgError(f"dataset: expected a .parquet or .csv file, got {str(path)!r}")
             if meta.get("format") != FORMAT:
@@ -291,14 +303,17 @@ class Dataset:
             if vb.shape != (len(v_names), 2) or tb.shape != (len(th_names), 2):
                 raise ValueError("bounds do not match the names")
             _check_finite(table, ["reward", *(f"v:{n}" for n in v_names), *(f"theta:{n}" for n in th_names)])
+            _check_unique_trials(table)
             task_id = None if meta.get("task_id") is None else TaskId.from_record(meta["task_id"], "task_id")
             if task_id is not None and task_id.spec != meta["task"]:
                 raise ValueError(f"its task {meta['task']!r} is not its task_id's {task_id.spec!r}")
         except BtmgError:
             raise
         except Exception as exc:  # pyarrow, pandas and json raise many types for bad files
+            text = " ".join(str(exc).split())  # one line: pyarrow's messages can run to pages
+            text = text if len(text) <= 300 else text[:297] + "..."
             raise BtmgError(
-                f"dataset {str(path)!r}: not a btmg-oc dataset or corrupted ({type(exc).__name__}: {exc})"
+                f"dataset {str(path)!r}: not a btmg-oc dataset or corrupted ({type(exc).__name__}: {text})"
             ) from None
         return cls(meta["task"], v_names, th_names, _ordered(table, v_names, th_names), vb, tb, task_id)
 
@@ -397,6 +412,24 @@ def _boolean_column(column: pd.Series) -> pd.Series:
         bad = column[~text.isin(["True", "False"])].iloc[0]
         raise ValueError(f"column feasible: expected True or False in every row, got {bad!r}")
     return text == "True"
+
+
+def _check_unique_columns(columns: list[str]) -> None:
+    """ValueError naming a column that appears twice (which of the two holds the data?)."""
+    repeated = sorted({c for c in columns if list(columns).count(c) > 1})
+    if repeated:
+        raise ValueError(f"the column {repeated[0]!r} appears more than once")
+
+
+def _check_unique_trials(table: pd.DataFrame) -> None:
+    """ValueError naming an evaluation that appears twice (same variation_index and trial_index):
+    a dataset holds each trial once, or the fit would count it twice."""
+    repeated = table.duplicated(["variation_index", "trial_index"], keep="first")
+    if repeated.any():
+        row = table[repeated].iloc[0]
+        raise ValueError(
+            f"trial {int(row['trial_index'])} of variation {int(row['variation_index'])} appears more than once"
+        )
 
 
 def _check_finite(table: pd.DataFrame, columns: list[str]) -> None:
