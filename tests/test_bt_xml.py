@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from xml.sax.saxutils import escape
 
 import numpy as np
 import pytest
@@ -138,6 +139,22 @@ def test_v3_generic_action_condition_form_and_tree_nodes_model():
     assert [c.name for c in steps.children] == ["high", "go", "RetryUntilSuccesful"]
     assert steps.children[2].children[0].name == "AlwaysSuccess"  # name defaults to the type
     np.testing.assert_allclose(steps.children[1].get_input("position"), [0, 0, 0.5])
+
+
+def test_a_tree_nodes_model_port_of_an_unknown_type_is_refused():
+    xml = """<root BTCPP_format="4">
+      <BehaviorTree ID="Main"><MoveTo position="0;0;0.5" tolerance="0.01"/></BehaviorTree>
+      <TreeNodesModel>
+        <Action ID="MoveTo"><input_port name="position" type="{type}"/></Action>
+        <Action ID="NotOurs"><input_port name="pose" type="geometry_msgs::Pose"/></Action>
+      </TreeNodesModel>
+    </root>"""
+    for accepted in ("std::vector<double>", "Eigen::Vector3d", "", "BT::AnyTypeAllowed"):
+        load_tree_from_string(xml.format(type=escape(accepted)))  # an unregistered node's types are its own
+    with pytest.raises(BtmgError, match=r"line 4: <TreeNodesModel> node 'MoveTo', port 'position': unknown type "):
+        load_tree_from_string(xml.format(type="geometry_msgs::Point"))
+    with pytest.raises(BtmgError, match=r"type 'double' does not match the node's declaration"):
+        load_tree_from_string(xml.format(type="double"))
 
 
 def test_v4_file_without_main_tree_uses_first_and_v4_names():

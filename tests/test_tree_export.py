@@ -173,9 +173,10 @@ def test_model_mismatch_names_node_port_and_line(port_line, kind, message):
         load_tree(_with_model(port_line, kind))
 
 
-def test_model_with_matching_or_foreign_types_loads():
+def test_model_with_matching_types_loads_and_unknown_types_are_refused():
     load_tree(_with_model('<input_port name="distance" type="float"/><input_port name="point" type="AnyTypeAllowed"/>'))
-    load_tree(_with_model('<input_port name="point" type="geometry_msgs::Point"/>'))  # not judged
+    with pytest.raises(BtmgError, match=r"port 'point': unknown type 'geometry_msgs::Point' for a vector port"):
+        load_tree(_with_model('<input_port name="point" type="geometry_msgs::Point"/>'))
 
 
 def test_literal_of_the_wrong_type_names_node_port_and_line():

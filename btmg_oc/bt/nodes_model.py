@@ -5,8 +5,9 @@ its ports (`<input_port>`, `<output_port>`, `<inout_port>`) with a name, a type,
 a description. `model_port` writes one port from a node class's `Port` (type name from
 `PORT_TYPE_NAMES`, description ending in the unit, e.g. "[m]"); `check_model` compares the
 model of a file read against the registered node classes: a port whose type (or direction)
-does not match its class's declaration is an error naming the node, the port and the line.
-Types the project does not know (a C++ class of the user's) are not judged.
+does not match its class's declaration, or is a type name the project does not know for it,
+is an error naming the node, the port and the line. Node types that are not registered (a C++
+class of the user's) are not judged.
 """
 
 from __future__ import annotations
@@ -142,7 +143,13 @@ def check_model(model, registry: NodeRegistry, fmt: int, filename: str) -> None:
             if declared in ANY_TYPE_NAMES:
                 continue
             kind_of = port_type_of(declared)
-            if kind_of is not None and kind_of is not port.type:
+            if kind_of is None:  # a type this port cannot be read as: the file means another node
+                spellings = ", ".join(repr(n) for n in sorted(PORT_TYPE_ALIASES[port.type]))
+                raise BtmgError(
+                    f"{where}: unknown type {declared!r} for a {port.type.value} port (expected one of {spellings}, "
+                    "or no type)"
+                )
+            if kind_of is not port.type:
                 raise BtmgError(
                     f"{where}: type {declared!r} does not match the node's declaration "
                     f"({port.type.value}, written {PORT_TYPE_NAMES[port.type]!r}: {port.expected()})"
