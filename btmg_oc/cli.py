@@ -935,7 +935,7 @@ def _add_query(sub) -> None:
 
     query = sub.add_parser("query", help="θ̂ for a new variation from a fitted model")
     query.add_argument("model", help="a file written by `btmg-oc fit`")
-    query.add_argument("--variation", nargs="+", required=True, metavar="NAME=VALUE")
+    query.add_argument("--variation", nargs="+", action="extend", required=True, metavar="NAME=VALUE")
     query.add_argument("--method", choices=METHOD_NAMES, default="perf")
     query.add_argument(
         "--optimizer",
@@ -1033,8 +1033,30 @@ _COMMANDS = (
 )
 
 
+class _StoreOnce(argparse.Action):
+    """argparse's plain store, refusing an option given twice (`--seed 1 ... --seed 2` would
+    otherwise run seed 2 without a word). Options that collect (`--variation`, `--problems-dir`)
+    merge their repeats instead."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        given = namespace.__dict__.setdefault("_given", set())
+        if option_string is not None and self.dest in given:
+            parser.error(f"{'/'.join(self.option_strings)}: given more than once; give it once")
+        given.add(self.dest)
+        setattr(namespace, self.dest, values)
+
+
+class _Parser(argparse.ArgumentParser):
+    """The parser of every command: a single-valued option may be given once."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.register("action", None, _StoreOnce)
+        self.register("action", "store", _StoreOnce)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="btmg-oc",
         description="Behavior Trees and Motion Generators: learn, adapt (PerF) and simulate robot skills.",
     )

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from btmg_oc import __version__
-from btmg_oc.cli import main
+from btmg_oc.cli import build_parser, main
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
@@ -257,3 +257,19 @@ def test_fit_says_what_a_fit_warning_means_in_one_line(tmp_path):
     assert "Warning" not in out.stderr, out.stderr
     notes = [line for line in out.stdout.splitlines() if line.strip().startswith("note:")]
     assert len(notes) == 1 and "direct: θ* changes between neighbouring training variations" in notes[0]
+
+
+def test_an_option_given_twice_is_refused_and_collecting_ones_merge(capsys):
+    for argv in (
+        ["learn", "obstacle", "--variations", "2", "--storage", "a.journal", "--seed", "1", "--seed", "2"],
+        ["episode", "obstacle", "--shift", "reality", "--shift", "reality"],
+        ["query", "m.model", "--variation", "a=1", "--method", "nn", "--method", "perf"],
+    ):
+        with pytest.raises(SystemExit) as info:
+            main(argv)
+        assert info.value.code == 2
+        err = capsys.readouterr().err
+        assert err.splitlines()[-1].endswith("given more than once; give it once") and argv[-2] in err, err
+    # --variation collects: given twice, its entries merge (and a name given twice is refused)
+    parsed = build_parser().parse_args(["query", "m.model", "--variation", "a=1", "--variation", "b=2"])
+    assert parsed.variation == ["a=1", "b=2"]
