@@ -27,10 +27,10 @@ from btmg_oc.learn.bo import BOSettings
 from btmg_oc.learn.campaign import run_campaign
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.perf.methods import make_method
-from btmg_oc.seeds import derived_seed
+from btmg_oc.seeds import SALT_QUERY, derived_seed
 from btmg_oc.study.active import run_active_campaign
 from btmg_oc.study.config import load_config
-from btmg_oc.study.protocol import _SALT_QUERY, episode_salt, plan_repetition
+from btmg_oc.study.protocol import episode_salt, plan_repetition
 from btmg_oc.tasks import get_task
 
 
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
         perf = make_method("perf").fit(data)
         rows = {s: [] for s in config.settings}
         for i, v in enumerate(rep.test):
-            q = perf.query(v, n_starts=config.query_starts, seed=derived_seed(rep.seed, i, _SALT_QUERY))
+            q = perf.query(v, n_starts=config.query_starts, seed=derived_seed(rep.seed, i, SALT_QUERY))
             for s in config.settings:
                 seed = derived_seed(rep.seed, i, episode_salt(s))
                 r = task.evaluate(q.theta, v, seed=seed, shift=None if s == "nominal" else s)

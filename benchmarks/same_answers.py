@@ -13,9 +13,9 @@ import numpy as np
 
 from btmg_oc.learn import Dataset
 from btmg_oc.perf.methods import CAMPAIGN_METHODS, fit_methods
-from btmg_oc.seeds import derived_seed
+from btmg_oc.seeds import SALT_QUERY, derived_seed
 from btmg_oc.study.config import load_config
-from btmg_oc.study.protocol import _SALT_QUERY, plan_repetition
+from btmg_oc.study.protocol import plan_repetition
 
 
 def main() -> None:
@@ -37,7 +37,7 @@ def main() -> None:
             continue
         i = row["test_index"]
         perf = row["method"].startswith("perf")
-        kwargs = {"n_starts": config.query_starts, "seed": derived_seed(rep.seed, i, _SALT_QUERY)} if perf else {}
+        kwargs = {"n_starts": config.query_starts, "seed": derived_seed(rep.seed, i, SALT_QUERY)} if perf else {}
         q = fitted.get(row["method"]).query(rep.test[i], **kwargs)
         recorded = np.array([row[f"theta:{n}"] for n in train.theta_names])
         worst[row["method"]] = max(worst.get(row["method"], 0.0), float(np.abs(q.theta - recorded).max()))

@@ -164,24 +164,21 @@ def cmd_study(args: argparse.Namespace) -> int:
     if args.report_only:
         from pathlib import Path
 
-        from btmg_oc.study.protocol import StudyRun
-        from btmg_oc.study.report import write_report
+        from btmg_oc.study.protocol import StudyRun, write_study_report
 
         if not (Path(args.out) / "study.json").is_file():
             raise BtmgError(f"--out {args.out}: holds no study (no study.json)")
         t0 = time.perf_counter()
         # the timings are the study machine's: its machine.json stays
-        run = StudyRun(Path(args.out), write_report(args.out, record_machine=False), time.perf_counter() - t0)
+        run = StudyRun(Path(args.out), write_study_report(args.out, record_machine=False), time.perf_counter() - t0)
     elif args.learned_curve:
         from pathlib import Path
 
-        from btmg_oc.study.protocol import StudyRun
-        from btmg_oc.study.report import write_report
-        from btmg_oc.study.trials import run_learned_curves
+        from btmg_oc.study.protocol import StudyRun, run_learned_curves, write_study_report
 
         t0 = time.perf_counter()
         run_learned_curves(config, args.out, progress=not args.quiet)
-        run = StudyRun(Path(args.out), write_report(args.out), time.perf_counter() - t0)
+        run = StudyRun(Path(args.out), write_study_report(args.out), time.perf_counter() - t0)
     else:
         added = tuple(m.strip() for m in args.add_methods.split(",") if m.strip()) if args.add_methods else None
         if args.add_methods is not None and not added:

@@ -91,3 +91,84 @@ def test_the_checker_sees_lazy_and_relative_imports(tmp_path):
     path.write_text(source)
     names = [name for _, name in _imports(path, "btmg_oc.sim.x")]
     assert "btmg_oc.study" in names and "btmg_oc.perf" in names
+
+
+def _module_graph() -> tuple[dict[str, set[str]], list[tuple[str, int, str]]]:
+    """The package's import graph, lazy imports included (module -> the btmg_oc modules it
+    imports, `from pkg import module` resolved to the module), and every private name imported
+    from another module: (importing file, line, "module.name")."""
+    names = {".".join(p.relative_to(REPO).with_suffix("").parts) for p in (REPO / "btmg_oc").rglob("*.py")}
+    names = {n[: -len(".__init__")] if n.endswith(".__init__") else n for n in names}
+    graph: dict[str, set[str]] = {n: set() for n in names}
+    private = []
+    for path in (REPO / "btmg_oc").rglob("*.py"):
+        module = ".".join(path.relative_to(REPO).with_suffix("").parts).removesuffix(".__init__")
+        package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                graph[module].update(a.name for a in node.names if a.name in names)
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    source = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    source = node.module or ""
+                if source not in names:
+                    continue
+                for alias in node.names:
+                    target = f"{source}.{alias.name}"
+                    if target in names:
+                        graph[module].add(target)
+                        continue
+                    graph[module].add(source)
+                    if alias.name.startswith("_") and not alias.name.startswith("__") and source != module:
+                        private.append((str(path.relative_to(REPO)), node.lineno, target))
+    for module in graph:
+        graph[module].discard(module)
+    return graph, private
+
+
+def test_no_import_cycle_lazy_imports_included():
+    """A cycle hidden behind a function-level import still ties the modules together: each
+    then needs the other to be understood, tested and changed."""
+    graph, _ = _module_graph()
+    # the packages' __init__ re-export their modules; an edge into a package is not a cycle of code
+    packages = {m for m in graph if (REPO / Path(*m.split(".")) / "__init__.py").is_file()}
+    edges = {m: {t for t in ts if t not in packages} for m, ts in graph.items() if m not in packages}
+    cycles, state = [], {}
+
+    def visit(node: str, path: list[str]) -> None:
+        state[node] = "open"
+        for nxt in sorted(edges.get(node, ())):
+            if state.get(nxt) == "open":
+                cycles.append(path[path.index(nxt) :] + [nxt])
+            elif nxt not in state:
+                visit(nxt, [*path, nxt])
+        state[node] = "done"
+
+    for module in sorted(edges):
+        if module not in state:
+            visit(module, [module])
+    assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def test_no_private_name_is_imported_from_another_module():
+    _, private = _module_graph()
+    assert not private, "private names imported across modules: " + ", ".join(f"{f}:{l} {n}" for f, l, n in private)
+
+
+def test_every_seed_salt_is_named_in_seeds():
+    """`derived_seed(seed, index, salt)` takes its salt from btmg_oc.seeds' named constants,
+    never a bare number, so that no two kinds of draw share a stream by accident."""
+    bare = []
+    for path in (REPO / "btmg_oc").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if (
+                isinstance(node, ast.Call)
+                and getattr(node.func, "id", getattr(node.func, "attr", "")) == "derived_seed"
+            ):
+                salt = node.args[2] if len(node.args) > 2 else None
+                names = {n.id for n in ast.walk(salt) if isinstance(n, ast.Name)} if salt is not None else set()
+                if salt is None or not any(n.startswith("SALT_") or n == "episode_salt" for n in names):
+                    bare.append(f"{path.relative_to(REPO)}:{node.lineno}")
+    assert not bare, "derived_seed with a salt not from btmg_oc.seeds: " + ", ".join(bare)

@@ -582,7 +582,8 @@ def test_concurrent_resume_after_a_kill_matches_uninterrupted_run(tmp_path, conc
     assert out.returncode == 0, out.stderr
     _check_resumed(partial, Dataset.from_storage(killed), concurrent_12, 12)
     if sig == signal.SIGKILL:  # resuming with another number of concurrent trials is refused, by name
-        other = [*CONCURRENT_ARGS[:-1], "3", "--iterations", "14"]
+        other = [*CONCURRENT_ARGS[:-1], "3"]
+        other[other.index("--iterations") + 1] = "14"
         out = subprocess.run([*CLI, *other, "--storage", str(killed)], capture_output=True, text=True, timeout=120)
         assert out.returncode == 2 and "asked 2 at a time, not 3" in out.stderr and "Traceback" not in out.stderr
 

@@ -89,3 +89,10 @@ def test_perfk_trials_start_with_the_candidates_and_k_are_prefixes(perf, v, tmp_
     # A fresh in-memory K = 3 run proposes the same 3 trials (the prefix property).
     again = PerFK(k=3, n_candidates=2).fit_like(perf).query(v, n_starts=5, seed=11)
     np.testing.assert_array_equal(again.theta, a3.theta)
+
+
+def test_perfk_wraps_the_registrys_perf():
+    """PerFK's default PerF is the registry's "perf" (built without importing the registry)."""
+    from btmg_oc.perf.methods import make_method
+
+    assert PerFK().base_perf().get_params() == make_method("perf").get_params()

@@ -116,8 +116,8 @@ def test_active_campaign_adds_the_least_sure_variation(tmp_path):
     from btmg_oc.learn.bo import BOSettings
     from btmg_oc.learn.dataset import Dataset
     from btmg_oc.perf.methods import make_method
-    from btmg_oc.seeds import derived_seed
-    from btmg_oc.study.active import _SALT_POOL, least_sure, run_active_campaign
+    from btmg_oc.seeds import SALT_POOL, derived_seed
+    from btmg_oc.study.active import least_sure, run_active_campaign
     from btmg_oc.tasks import get_task
 
     settings = BOSettings(4, 2)
@@ -131,7 +131,7 @@ def test_active_campaign_adds_the_least_sure_variation(tmp_path):
     # The third is the pool point where PerF, fitted on the first two, is least sure.
     first = Dataset.from_storage(storage, task="obstacle")
     first = dataclasses.replace(first, table=first.table[first.table["variation_index"] < 2])
-    pool = task.sample_variations(6, "lhs", seed=derived_seed(4, 2, _SALT_POOL) % 2**31)
+    pool = task.sample_variations(6, "lhs", seed=derived_seed(4, 2, SALT_POOL) % 2**31)
     best, std = least_sure(make_method("perf").fit(first), pool, seed=4)
     np.testing.assert_allclose(V[2], pool[best])
     assert std[best] == std.max() and np.all(std > 0)

@@ -23,9 +23,9 @@ from btmg_oc.learn.learned import Learned
 from btmg_oc.learn.storage import open_storage
 from btmg_oc.perf.methods import fit_methods, make_method
 from btmg_oc.perf.persistence import read_header
-from btmg_oc.seeds import derived_seed
+from btmg_oc.seeds import SALT_EPISODE, derived_seed
 from btmg_oc.study.config import STUDY_SETTINGS, StudyConfig
-from btmg_oc.study.protocol import _SALT_EPISODE, plan_repetition, run_study
+from btmg_oc.study.protocol import plan_repetition, run_study
 from btmg_oc.study.records import read_episodes
 from btmg_oc.tasks import TaskId, TaskRef, get_task, resolve_task, task_ref
 
@@ -158,7 +158,7 @@ def test_small_study_on_the_panda(tmp_path):
     task = task_of("obstacle@panda")
     for r in rows:
         theta = [r[f"theta:{n}"] for n in task.parameter_space.names]
-        seed = derived_seed(rep.seed, r["test_index"], _SALT_EPISODE + STUDY_SETTINGS.index(r["setting"]))
+        seed = derived_seed(rep.seed, r["test_index"], SALT_EPISODE + STUDY_SETTINGS.index(r["setting"]))
         assert_robot_reward(r["reward"], theta, rep.test[r["test_index"]], seed, "obstacle@panda", "obstacle")
 
 

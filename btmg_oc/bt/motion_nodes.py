@@ -18,7 +18,7 @@ from btmg_oc.bt.node import CLOCK_EPS, ActionNode, BtNode, ConditionNode
 from btmg_oc.bt.ports import PortType, input_port, output_port
 
 
-def _tcp_position(node: BtNode) -> np.ndarray:
+def tcp_position(node: BtNode) -> np.ndarray:
     """The TCP position (3,) m in `world`, checked: a bad interface fails loudly, by name."""
     if node.tree.motion is None:
         raise node.error("needs a MotionInterface; pass motion= to BehaviorTree / load_tree")
@@ -78,7 +78,7 @@ class _HalfSpace(ConditionNode):
         """(p_tcp - origin) . axis, m."""
         axis = self.get_input("axis")
         origin = self.get_input("origin")
-        return float(np.dot(_tcp_position(self) - origin, axis))  # type: ignore[operator]
+        return float(np.dot(tcp_position(self) - origin, axis))  # type: ignore[operator]
 
 
 class TcpAbove(_HalfSpace):
@@ -111,7 +111,7 @@ class TcpPast(ConditionNode):
         """(p_tcp - point) . direction, m."""
         point = self.get_input("point")
         direction = self.get_input("direction")
-        return float(np.dot(_tcp_position(self) - point, direction))  # type: ignore[operator]
+        return float(np.dot(tcp_position(self) - point, direction))  # type: ignore[operator]
 
     def check(self) -> bool:
         return self.signed_distance() > _float(self, "threshold")
@@ -128,7 +128,7 @@ class TcpNear(ConditionNode):
     def check(self) -> bool:
         point = self.get_input("point")
         distance = _float(self, "distance", minimum=0.0)
-        offset = _tcp_position(self) - point  # type: ignore[operator]
+        offset = tcp_position(self) - point  # type: ignore[operator]
         return float(np.linalg.norm(offset)) <= distance
 
 
@@ -213,7 +213,7 @@ class MoveTo(ActionNode):
     def update(self) -> Status:
         assert self.target is not None and self.started_at is not None  # set by initialise
         if not self.arrived:
-            error = float(np.linalg.norm(_tcp_position(self) - self.target))
+            error = float(np.linalg.norm(tcp_position(self) - self.target))
             self.arrived = error <= self._tolerance
             if self.arrived and self._rotation_tolerance < math.inf:
                 angle = rotation_angle(_tcp_rotation(self), self.target_rotation)  # type: ignore[arg-type]
@@ -244,5 +244,5 @@ class GetTcpPosition(ActionNode):
     )
 
     def update(self) -> Status:
-        self.set_output("position", _tcp_position(self))
+        self.set_output("position", tcp_position(self))
         return Status.SUCCESS

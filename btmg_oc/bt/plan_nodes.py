@@ -13,7 +13,7 @@ import math
 import numpy as np
 from py_trees.common import Status
 
-from btmg_oc.bt.motion_nodes import _tcp_position
+from btmg_oc.bt.motion_nodes import tcp_position
 from btmg_oc.bt.node import CLOCK_EPS, ActionNode
 from btmg_oc.bt.planning import BoxObstacle, PlanningInterface, PlanOutcome, PlanRequest
 from btmg_oc.bt.ports import PortType, input_port
@@ -169,7 +169,7 @@ class PlanMoveTo(ActionNode):
         if not self.outcome.success:
             self.feedback_message = self.outcome.reason
             return Status.FAILURE
-        arrived = float(np.linalg.norm(_tcp_position(self) - self.goal)) <= self._tolerance
+        arrived = float(np.linalg.norm(tcp_position(self) - self.goal)) <= self._tolerance
         if arrived and not self.motion.plan_active():  # type: ignore[union-attr]
             return Status.RUNNING if self._hold else Status.SUCCESS
         if self.now - self.started_at >= self.outcome.duration + self._settle - CLOCK_EPS:

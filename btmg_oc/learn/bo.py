@@ -53,7 +53,7 @@ from optuna.trial import TrialState
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.storage import open_storage
 from btmg_oc.learn.workers import episode_pool, worker_task
-from btmg_oc.seeds import derived_seed
+from btmg_oc.seeds import SALT_BO_EPISODE, SALT_SAMPLER, derived_seed
 from btmg_oc.tasks.base import Task, check_rollouts
 from btmg_oc.tasks.registry import task_ref
 from btmg_oc.validation import check_choice
@@ -417,7 +417,7 @@ class _Run:
         stands in for)."""
         study, names = self.study, self.task.parameter_space.names
         kernels = _previous_kernels(study, k - 1) if self.warm else None
-        sampler = make_sampler(self.settings, derived_seed(self.seed, k, 1), kernels)
+        sampler = make_sampler(self.settings, derived_seed(self.seed, k, SALT_SAMPLER), kernels)
         redone = self.redo.get(k)
         if redone is not None:
             fixed = redone[0]
@@ -446,7 +446,7 @@ class _Run:
         return np.array([trial.params[n] for n in self.task.parameter_space.names])
 
     def episode_seed(self, k: int) -> int:
-        return derived_seed(self.seed, k, 2) % (2**31)
+        return derived_seed(self.seed, k, SALT_BO_EPISODE) % (2**31)
 
     def taken_over(self) -> _TakenOver:
         return _TakenOver(f"study {self.study.study_name!r}: resumed by another run meanwhile; this run of it stops")

@@ -29,13 +29,11 @@ from btmg_oc.learn.bo import (
 )
 from btmg_oc.learn.storage import campaign_lock, open_storage
 from btmg_oc.learn.workers import exit_if_orphaned, local_worker_init, one_thread_per_worker
-from btmg_oc.seeds import derived_seed
+from btmg_oc.seeds import SALT_VARIATION, derived_seed
 from btmg_oc.tasks.base import Task
 from btmg_oc.tasks.identity import TaskId
 from btmg_oc.tasks.registry import TaskRef, get_task, task_ref
 from btmg_oc.validation import check_choice
-
-_SALT_VARIATION = 3  # each variation's BO seed
 
 EXECUTORS = ("local", "dask", "serial")
 
@@ -54,7 +52,7 @@ class CampaignResult:
 
 def variation_seed(seed: int, index: int) -> int:
     """The BO seed of variation `index` of a campaign with seed `seed`."""
-    return derived_seed(seed, index, _SALT_VARIATION)
+    return derived_seed(seed, index, SALT_VARIATION)
 
 
 def _learn_job(

@@ -18,14 +18,14 @@ from btmg_oc.perf.models import FeasibilitySVM, RewardGP
 _EPS = 1e-30  # inside sqrt: keeps the derivative of r finite at a training point
 
 
-def _white_noise(kernel) -> float:
+def white_noise(kernel) -> float:
     """The WhiteKernel's noise level in a Sum kernel (0 without one)."""
     if isinstance(kernel, Sum):
         return sum(k.noise_level for k in (kernel.k1, kernel.k2) if isinstance(k, WhiteKernel))
     return 0.0
 
 
-def _split_kernel(kernel) -> tuple[float, object]:
+def split_kernel(kernel) -> tuple[float, object]:
     """(signal variance, stationary base kernel) of ConstantKernel * base [+ WhiteKernel]."""
     if isinstance(kernel, Sum):
         parts = [k for k in (kernel.k1, kernel.k2) if not isinstance(k, WhiteKernel)]
@@ -62,7 +62,7 @@ def gp_expressions(model: RewardGP, x: ca.MX, with_std: bool = True) -> tuple[ca
     """(mean, standard deviation) of the GP's prediction at x (d, 1), in reward units; the
     standard deviation (O(n^2) per evaluation) only `with_std`."""
     gp = model.gp_
-    amplitude, base = _split_kernel(gp.kernel_)
+    amplitude, base = split_kernel(gp.kernel_)
     X = np.asarray(gp.X_train_, dtype=float)
     k = amplitude * _kernel_vector(base, x, X)
     alpha = np.asarray(gp.alpha_, dtype=float).reshape(-1)
@@ -76,7 +76,7 @@ def gp_expressions(model: RewardGP, x: ca.MX, with_std: bool = True) -> tuple[ca
     L_inv = np.linalg.solve(gp.L_, np.eye(gp.L_.shape[0]))
     w = ca.mtimes(ca.DM(L_inv), k)
     # As scikit-learn's predict(return_std=True): the prior variance includes the white noise.
-    var = ca.fmax(amplitude + _white_noise(gp.kernel_) - ca.dot(w, w), 0.0) * y_std**2
+    var = ca.fmax(amplitude + white_noise(gp.kernel_) - ca.dot(w, w), 0.0) * y_std**2
     return mean, ca.sqrt(var + 1e-18)
 
 

@@ -15,7 +15,7 @@ import numpy as np
 from scipy.linalg import blas
 from sklearn.gaussian_process.kernels import RBF, Matern
 
-from btmg_oc.perf.export import _split_kernel, _white_noise
+from btmg_oc.perf.export import split_kernel, white_noise
 from btmg_oc.perf.models import FeasibilitySVM, RewardGP
 
 SQRT5 = np.sqrt(5.0)
@@ -32,7 +32,7 @@ class BatchedSurrogate:
 
     def __init__(self, reward: RewardGP, feasibility: FeasibilitySVM, d_theta: int) -> None:
         gp = reward.gp_
-        self.amplitude, base = _split_kernel(gp.kernel_)
+        self.amplitude, base = split_kernel(gp.kernel_)
         if isinstance(base, Matern) and base.nu == 2.5:
             self.kind = "matern52"
         elif isinstance(base, RBF) and not isinstance(base, Matern):
@@ -80,7 +80,7 @@ class BatchedSurrogate:
         # symmetric product, which would otherwise copy the n x n matrix at every call.
         P = self.precision
         self._precision_f = P if P.flags.f_contiguous else np.asfortranarray(P) if not P.flags.c_contiguous else P.T
-        self.prior = self.amplitude + _white_noise(gp.kernel_)
+        self.prior = self.amplitude + white_noise(gp.kernel_)
 
     def __call__(self, theta_u: np.ndarray, with_std: bool = False) -> tuple[np.ndarray, ...]:
         """(mean (S,), d mean / d θ (S, d), margin (S,), d margin / d θ (S, d)) at θ (S, d),

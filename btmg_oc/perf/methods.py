@@ -17,11 +17,11 @@ if TYPE_CHECKING:  # annotations only: the registry itself loads no model code (
     from btmg_oc.learn.method import AdaptationMethod
     from btmg_oc.tasks.identity import TaskId
 
-# The query settings of the study's two PerF methods, on top of PerF's defaults (mu "auto" =
-# `btmg_oc.perf.perf.MU_AUTO` = 2*std, reward_cap "observed", margin_threshold 1,
-# kappa_select 0, all measured by `python -m benchmarks.query_choice`: docs/perf_query.md):
-# the one place to switch them. They act only at query time, so both methods share one fit.
-PERF_QUERY: dict = {}
+# The study's two PerF methods ("perf", "perf-smooth") and the PerF inside PerF+K take PerF's
+# own defaults (mu "auto" = `btmg_oc.perf.perf.MU_AUTO` = 2*std, reward_cap "observed",
+# margin_threshold 1, kappa_select 0, all measured by `python -m benchmarks.query_choice`:
+# docs/perf_query.md), which are the one place to switch them. They act only at query time,
+# so both methods share one fit.
 # PerF+K: how many of its K trials on the new variation are PerF's candidates (the rest the
 # GP sampler's), measured on the study's repetition 0 (docs/results/README.md, "PerF+K").
 PERFK_CANDIDATES = 3
@@ -41,7 +41,7 @@ def _perf(mode: str) -> Callable[[], AdaptationMethod]:
     def make() -> AdaptationMethod:
         from btmg_oc.perf.perf import PerF
 
-        return PerF(mode=mode, optimizer="lbfgs", **PERF_QUERY)
+        return PerF(mode=mode, optimizer="lbfgs")
 
     return make
 

@@ -33,9 +33,7 @@ from btmg_oc.learn.dataset import Dataset
 from btmg_oc.learn.method import AdaptationMethod, QueryResult
 from btmg_oc.learn.storage import open_storage
 from btmg_oc.perf.perf import PerF
-from btmg_oc.seeds import derived_seed
-
-_SALT_BO = 23  # derived_seed(seed, 0, salt): the BO study's seed from the query's
+from btmg_oc.seeds import SALT_PERFK_BO, derived_seed
 
 
 class PerFK(AdaptationMethod):
@@ -81,9 +79,7 @@ class PerFK(AdaptationMethod):
             from sklearn.base import clone
 
             return clone(self.perf)
-        from btmg_oc.perf.methods import make_method  # the registry's PerF settings
-
-        return make_method("perf")
+        return PerF(mode="paper", optimizer="lbfgs")  # the registry's "perf": PerF's own defaults
 
     def fit(self, dataset: Dataset) -> PerFK:
         self._check_settings()
@@ -120,7 +116,7 @@ class PerFK(AdaptationMethod):
             self.resolve_task(),  # the fitted task on its robot (and Drake, on first use)
             v,
             settings,
-            seed=derived_seed(seed, 0, _SALT_BO),
+            seed=derived_seed(seed, 0, SALT_PERFK_BO),
             storage=storage,
             study_name=name,
             enqueue=warm,

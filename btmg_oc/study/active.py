@@ -24,10 +24,8 @@ from btmg_oc.learn.campaign import run_campaign, variation_seed
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.learn.storage import open_storage
 from btmg_oc.perf.methods import make_method
-from btmg_oc.seeds import derived_seed
+from btmg_oc.seeds import SALT_POOL, derived_seed
 from btmg_oc.tasks import get_task
-
-_SALT_POOL = 37
 
 
 def least_sure(perf, pool: np.ndarray, n_starts: int = 3, seed: int = 0) -> tuple[int, np.ndarray]:
@@ -70,7 +68,7 @@ def run_active_campaign(
             v = np.asarray(existing[name].user_attrs["variation"], dtype=float)  # chosen before an interruption
         else:
             perf = make_method("perf").fit(Dataset.from_storage(storage, task=spec))
-            candidates = task_obj.sample_variations(pool, "lhs", seed=derived_seed(seed, index, _SALT_POOL) % 2**31)
+            candidates = task_obj.sample_variations(pool, "lhs", seed=derived_seed(seed, index, SALT_POOL) % 2**31)
             best, _ = least_sure(perf, candidates, seed=seed)
             v = candidates[best]
         learn_variation(

@@ -54,18 +54,15 @@ from btmg_oc.learn.learned import Learned
 from btmg_oc.learn.method import QueryResult
 from btmg_oc.learn.storage import cut_partial_line
 from btmg_oc.perf.methods import MethodSet, fit_methods, make_method, method_spec
-from btmg_oc.seeds import derived_seed
+from btmg_oc.seeds import SALT_LEARNED, SALT_QUERY, SALT_TEST, derived_seed, episode_salt
 from btmg_oc.study.config import CAMPAIGN_KEYS, StudyConfig
 from btmg_oc.study.records import episode_row, read_episodes
 from btmg_oc.study.report import write_report
 from btmg_oc.study.selection import candidate_grid, select_query_settings
+from btmg_oc.study.trials import run_learned_curve, write_trials_report
 from btmg_oc.tasks import Task, get_task
 
 # Salts of the derived seeds (numpy SeedSequence([s_k, index, salt])).
-_SALT_LEARNED = 13
-_SALT_EPISODE = 17
-_SALT_QUERY = 19
-_SALT_TEST = 23  # the rounds of a repetition's test variations
 CONFIG_FILE = "study.json"
 LEARNED_DATASET = "learned.parquet"  # Learned's trials on the test variations
 SELECTION_FILE = "selection.json"  # the repetition's PerF query settings, chosen on its training campaign
@@ -126,7 +123,7 @@ def study_variations(config: StudyConfig, task, repetitions: int | None = None) 
 
     Training variations: LHS with seed s_k = `config.repetition_seed(k)` (those of `btmg-oc
     learn TASK --variations n_train --seed s_k`). Test variations of repetition k: LHS rounds
-    of n_test with seeds `derived_seed(s_k, j, _SALT_TEST)` (round j), a row kept when it is
+    of n_test with seeds `derived_seed(s_k, j, SALT_TEST)` (round j), a row kept when it is
     farther than 2 % of the unit box's diagonal from every training variation of every
     repetition and from every test variation kept before it (repetitions 0..k-1's and its
     own). So no two test variations of a study are that close, nor any test variation to a
@@ -142,19 +139,13 @@ def study_variations(config: StudyConfig, task, repetitions: int | None = None) 
             _draw_away(
                 task,
                 config.n_test,
-                lambda j, s=s: derived_seed(s, j, _SALT_TEST),
+                lambda j, s=s: derived_seed(s, j, SALT_TEST),
                 avoid,
                 f"test variations of repetition {k}",
                 apart=True,
             )
         )
     return list(zip(trains, tests, strict=True))
-
-
-def episode_salt(setting: str) -> int:
-    """The salt of an episode's seed in `setting`: "nominal" its own, every shifted setting
-    the one of "reality" (a partial shift then meets reality's sensing noise)."""
-    return _SALT_EPISODE + (0 if setting == "nominal" else 1)
 
 
 def task_settings(config: StudyConfig, task: Task) -> tuple[str, ...]:
@@ -294,8 +285,31 @@ def run_study(
             )
     if campaigns_only:
         return StudyRun(out, pd.DataFrame(), time.perf_counter() - t0)
-    episodes = write_report(out)
+    episodes = write_study_report(out)
     return StudyRun(out, episodes, time.perf_counter() - t0)
+
+
+def write_study_report(out: str | Path, record_machine: bool = True) -> pd.DataFrame:
+    """Every output of the study in `out` from its records (`report.write_report`, and the
+    Learned-curve report of `trials` where one was run); the episodes. `record_machine`: as
+    `write_report`'s."""
+    episodes = write_report(out, record_machine=record_machine)
+    if not episodes.empty:
+        write_trials_report(out)
+    return episodes
+
+
+def run_learned_curves(config: StudyConfig, out: str | Path, progress: bool = True) -> None:
+    """`trials.run_learned_curve` for every task and repetition of `config` in the study in `out`."""
+    out = Path(out)
+    if not (out / CONFIG_FILE).is_file():
+        raise BtmgError(f"--out {out}: holds no study (no {CONFIG_FILE}); run the study first")
+    for k in range(config.repetitions):
+        for task in config.tasks:
+            rep = plan_repetition(config, task, k, out)
+            if not rep.learned_storage.is_file():
+                raise BtmgError(f"--learned-curve: {rep.learned_storage} missing; run the study's Learned first")
+            run_learned_curve(config, rep, progress=progress)
 
 
 def _read_record(out: Path) -> dict:
@@ -485,7 +499,7 @@ def _train(config: StudyConfig, rep: Repetition, run: _Runner) -> Dataset:
 
 def learned_seed(rep_seed: int) -> int:
     """The seed of Learned's campaign in the repetition of seed `rep_seed`."""
-    return derived_seed(rep_seed, 0, _SALT_LEARNED)
+    return derived_seed(rep_seed, 0, SALT_LEARNED)
 
 
 def _finished(data: Dataset, n_variations: int, n_trials: int) -> bool:
@@ -624,7 +638,7 @@ def _query_kwargs(config: StudyConfig, rep: Repetition, name: str, i: int) -> di
     """The query arguments of method `name` on test variation i: PerF's seed and starts."""
     if not name.startswith("perf"):
         return {}
-    kwargs: dict = {"seed": derived_seed(rep.seed, i, _SALT_QUERY)}
+    kwargs: dict = {"seed": derived_seed(rep.seed, i, SALT_QUERY)}
     if method_spec(name).study_settings:
         kwargs["n_starts"] = config.query_starts
     return kwargs

@@ -537,7 +537,8 @@ def write_episode_tables(episodes: pd.DataFrame, out: Path) -> None:
 
 
 def write_report(out: str | Path, record_machine: bool = True) -> pd.DataFrame:
-    """Write every output of the study in `out` from what it recorded; return the episodes.
+    """Write the tables, plots and timings of the study in `out` from its episode records (the
+    Learned-curve report: `protocol.write_study_report`); return the episodes.
     `record_machine`: write this machine into `machine.json` (the one that ran the study);
     False (a report rewritten elsewhere) keeps the `machine.json` there, if any."""
     out = Path(out)
@@ -560,7 +561,4 @@ def write_report(out: str | Path, record_machine: bool = True) -> pd.DataFrame:
     with atomic_open(out / "timing.csv", "w") as f:
         timing.to_csv(f, index=False)
     atomic_write_text(out / "timing.md", timing_markdown(timing, machine))
-    from btmg_oc.study.trials import write_trials_report  # same layer; trials imports this module
-
-    write_trials_report(out)
     return episodes

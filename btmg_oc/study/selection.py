@@ -22,9 +22,7 @@ from tqdm import tqdm
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.dataset import Dataset
-from btmg_oc.seeds import derived_seed
-
-_SALT_SELECTION = 29  # the held-out episodes' seeds
+from btmg_oc.seeds import SALT_SELECTION, derived_seed
 
 
 def candidate_grid(base: Mapping[str, object], grid: Mapping[str, Sequence[object]]) -> list[dict]:
@@ -105,10 +103,10 @@ def select_query_settings(
         for j in sorted(i for i, f in fold.items() if f == k):
             v = V[np.flatnonzero(index == j)[0]]
             for m, model in enumerate(fitted):
-                theta = model.query(v, n_starts=n_starts, seed=derived_seed(seed, j, _SALT_SELECTION)).theta
+                theta = model.query(v, n_starts=n_starts, seed=derived_seed(seed, j, SALT_SELECTION)).theta
                 key = (np.asarray(theta, dtype=float).tobytes(), j)
                 if key not in outcome:
-                    result = task.evaluate(theta, v, seed=derived_seed(seed, j, _SALT_SELECTION + 1))
+                    result = task.evaluate(theta, v, seed=derived_seed(seed, j, SALT_SELECTION + 1))
                     outcome[key] = bool(result.feasible)
                 wins[m] += outcome[key]
                 bar.update(1)

@@ -32,8 +32,9 @@ from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_open, atomic_write_text
 from btmg_oc.learn.bo import study_name_for
 from btmg_oc.learn.storage import cut_partial_line, open_storage
-from btmg_oc.seeds import derived_seed
+from btmg_oc.seeds import derived_seed, episode_salt
 from btmg_oc.study.records import episode_row, read_episodes
+from btmg_oc.study.report import SETTING_LABELS
 
 TRIALS_FILE = "learned_trials.jsonl"
 INCUMBENTS_FILE = "learned_incumbents.json"  # per test variation, the incumbent's index after n trials
@@ -76,7 +77,6 @@ def run_learned_curve(config, rep, progress: bool = True) -> Path:
     """Simulate, in the settings of `config` that are in `CURVE_SETTINGS`, each distinct
     incumbent of Learned's BO after n trials, n in `CURVE_TRIALS` and N, on the test
     variations of `rep` (a `protocol.Repetition`), that is not yet in `learned_trials.jsonl`."""
-    from btmg_oc.study.protocol import episode_salt
     from btmg_oc.tasks import get_task
 
     n_max = config.bo_iterations_learned
@@ -206,7 +206,6 @@ def smallest_k(points: pd.DataFrame, setting: str, n_max: int, tolerance: float 
 def trials_markdown(out: str | Path, tasks: list[str], n_max: int) -> str:
     """The curve's table per task: success % and median reward per setting after n trials."""
     from btmg_oc.perf.methods import METHOD_LABELS
-    from btmg_oc.study.report import SETTING_LABELS
 
     parts = [
         "# Quality against robot trials on the new variation",
@@ -278,8 +277,6 @@ def plot_trials(out: str | Path, task: str, n_max: int, stem: Path) -> list[Path
     at the axis' left end), one line per setting: `stem`.png and `stem`.svg."""
     from matplotlib.figure import Figure
 
-    from btmg_oc.study.report import SETTING_LABELS
-
     points = curve_points(out, task, n_max)
     if points.empty:
         return []
@@ -315,21 +312,6 @@ def plot_trials(out: str | Path, task: str, n_max: int, stem: Path) -> list[Path
             fig.savefig(f, format=ext, dpi=130)
         paths.append(path)
     return paths
-
-
-def run_learned_curves(config, out: str | Path, progress: bool = True) -> None:
-    """`run_learned_curve` for every task and repetition of `config` in the study in `out`."""
-    from btmg_oc.study.protocol import CONFIG_FILE, plan_repetition
-
-    out = Path(out)
-    if not (out / CONFIG_FILE).is_file():
-        raise BtmgError(f"--out {out}: holds no study (no {CONFIG_FILE}); run the study first")
-    for k in range(config.repetitions):
-        for task in config.tasks:
-            rep = plan_repetition(config, task, k, out)
-            if not rep.learned_storage.is_file():
-                raise BtmgError(f"--learned-curve: {rep.learned_storage} missing; run the study's Learned first")
-            run_learned_curve(config, rep, progress=progress)
 
 
 def write_trials_report(out: str | Path) -> list[Path]:

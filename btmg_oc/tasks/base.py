@@ -24,7 +24,7 @@ from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.errors import BtmgError
 from btmg_oc.limits import MAX_ROLLOUTS
 from btmg_oc.mg.impedance import ImpedanceGains
-from btmg_oc.seeds import derived_seed
+from btmg_oc.seeds import SALT_ROLLOUT_NOISE, SALT_ROLLOUT_START, derived_seed
 from btmg_oc.sim.config import SimConfig
 from btmg_oc.sim.episode import EpisodeResult, EpisodeRunner, Trace
 from btmg_oc.sim.scene import Friction, Scene
@@ -204,8 +204,6 @@ def space_from_config(table: ConfigTable, label: str) -> ParameterSpace:
 
 JITTER_DISTRIBUTIONS = ("uniform", "clipped-normal")
 # Salts of the rollouts' derived seeds (numpy SeedSequence([seed, rollout, salt])).
-_SALT_ROLLOUT_NOISE = 1
-_SALT_ROLLOUT_START = 2
 
 
 def check_rollouts(rollouts: object, field: str = "rollouts") -> int:
@@ -221,8 +219,8 @@ def check_rollouts(rollouts: object, field: str = "rollouts") -> int:
 def rollout_seeds(seed: int, rollout: int) -> tuple[int, np.random.Generator]:
     """(episode seed, start-randomisation generator) of rollout i >= 1 of an evaluation with
     episode seed `seed`; rollout 0 is the plain episode (seed `seed`, nominal start)."""
-    noise = derived_seed(seed, rollout, _SALT_ROLLOUT_NOISE) % (2**31)
-    return noise, np.random.default_rng(np.random.SeedSequence([int(seed), int(rollout), _SALT_ROLLOUT_START]))
+    noise = derived_seed(seed, rollout, SALT_ROLLOUT_NOISE) % (2**31)
+    return noise, np.random.default_rng(np.random.SeedSequence([int(seed), int(rollout), SALT_ROLLOUT_START]))
 
 
 def sim_config_from(table: ConfigTable, robot_gains: Mapping[str, object] | None = None) -> SimConfig:
