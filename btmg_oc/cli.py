@@ -540,6 +540,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
                 "n_evaluations": len(data.table),
                 "n_variations": len(set(data.table["variation_index"])),
                 "fit_time_s": dict(methods.fit_times),
+                "shared": dict(methods.shared),  # method -> the method whose fitted models it took
                 "out": args.out,
             }
         )

@@ -21,7 +21,7 @@ LAYERS = (
     ("learn",),
     ("perf",),
     ("study",),
-    ("cli", "__main__"),
+    ("cli",),
 )
 RANK = {name: rank for rank, names in enumerate(LAYERS) for name in names}
 TASKS_RANK = RANK["tasks"]

@@ -1,4 +1,5 @@
-"""PerF and the baselines: fit on a Dataset, query θ̂ for a new variation (no Drake here).
+"""PerF and the baselines: fit on a Dataset, query θ̂ for a new variation (no Drake, except
+for PerF+K, whose queries run episodes of the task).
 
 Names are imported on first use, so that the method registry (`btmg_oc.perf.methods`, read by
 the CLI's parser) loads without scikit-learn and CasADi.

@@ -230,7 +230,7 @@ class PerF(AdaptationMethod):
     ----------
     mu: the infeasibility penalty: a positive number (reward units) or named from the
         training rewards: "range" (max - min), "std" (standard deviation), "K*range" or
-        "K*std" (K times it, e.g. "0.5*std"); "auto" is `MU_AUTO` ("range").
+        "K*std" (K times it, e.g. "0.5*std"); "auto" is `MU_AUTO` ("2*std").
     mode: "paper" (binary f̂, L-BFGS) or "smooth" (sigmoid of the SVM margin).
     tau: margin scale of the smooth f̂. kappa: weight of the GP's standard deviation in the
         optimised surrogate (a lower confidence bound; 0 = off). σ̂ is exact, by a cached
