@@ -17,7 +17,6 @@ from btmg_oc.bt import (
     SequenceWithMemory,
     Status,
     Timeout,
-    cpp_compat,
     default_registry,
 )
 from btmg_oc.bt.testing import ScriptedAction
@@ -77,16 +76,6 @@ def test_default_registry_registers_the_compat_nodes_from_cpp_compat():
         "GetTcpPosition",
     }
     assert all(reg.get(tag).cls.__module__ != "btmg_oc.bt.cpp_compat" for tag in core)
-
-
-def test_leaves_module_still_gives_the_generic_leaves():
-    from btmg_oc.bt import leaves
-
-    assert (leaves.AlwaysSuccess, leaves.AlwaysFailure, leaves.Sleep) == (
-        cpp_compat.AlwaysSuccess,
-        cpp_compat.AlwaysFailure,
-        cpp_compat.Sleep,
-    )
 
 
 # ---------------------------------------------------------------- SequenceWithMemory

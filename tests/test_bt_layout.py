@@ -11,7 +11,7 @@ BT_DIR = Path(btmg_oc.bt.__file__).parent
 
 # The modules that may import cpp_compat: the registry (to register its nodes for XML), the
 # package's re-exports, and `leaves`, which keeps the old import path of the generic leaves.
-CPP_COMPAT_USERS = {"registry", "__init__", "leaves"}
+CPP_COMPAT_USERS = {"registry", "__init__"}
 
 
 def bt_imports(module: str) -> set[str]:

@@ -11,7 +11,7 @@ from pydrake.systems.framework import EventStatus
 
 from btmg_oc import BtmgError
 from btmg_oc.bt.composites import Sequence
-from btmg_oc.bt.leaves import Sleep
+from btmg_oc.bt.cpp_compat import Sleep
 from btmg_oc.bt.motion_nodes import MoveTo
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.mg import ImpedanceGains

@@ -97,10 +97,6 @@ class NodeRegistry:
         self._specs[tag] = spec
         return spec
 
-    def unregister(self, tag: str) -> None:
-        self.get(tag)
-        del self._specs[tag]
-
     def get(self, tag: str) -> NodeSpec:
         try:
             return self._specs[tag]

@@ -126,10 +126,6 @@ class BtDocument:
     filename: str = "<string>"
     models: tuple[XmlElement, ...] = ()  # the <TreeNodesModel> elements
 
-    @property
-    def tree_ids(self) -> list[str]:
-        return list(self.trees)
-
     def build(
         self,
         tree_id: str | None = None,

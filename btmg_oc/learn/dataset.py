@@ -100,10 +100,6 @@ class Dataset:
         th = np.array([[r[f"theta:{n}"] for n in self.theta_names] for r, _ in rows], dtype=float)
         return V, th, np.array([f for _, f in rows], dtype=bool)
 
-    @property
-    def metric_names(self) -> tuple[str, ...]:
-        return tuple(c[len("metric:") :] for c in self.table.columns if c.startswith("metric:"))
-
     def summary(self) -> pd.DataFrame:
         """Per variation: trials, feasible fraction, best reward, best feasible reward."""
         g = self.table.groupby("variation_index", sort=True)

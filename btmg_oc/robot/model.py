@@ -66,10 +66,6 @@ class Robot:
         return self.frame_ids["tcp"]
 
     @property
-    def flange_frame_id(self) -> int:
-        return self.frame_ids["flange"]
-
-    @property
     def ready_posture(self) -> np.ndarray:
         """The arm's relaxed joint configuration (rad) from its `robot.toml`; the middle of the
         joint limits for a robot that gives none."""
@@ -117,12 +113,6 @@ class Robot:
         """Joint torques (N*m) that hold the arm still against gravity at `q` (rad)."""
         qv = self.check_q(q)
         return pin.computeGeneralizedGravity(self.model, self.data, qv).copy()
-
-    def mass_matrix(self, q: object) -> np.ndarray:
-        """Joint-space inertia matrix M(q) (kg*m^2), symmetric."""
-        qv = self.check_q(q)
-        M = pin.crba(self.model, self.data, qv)
-        return np.triu(M) + np.triu(M, 1).T
 
     def random_configuration(self, rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
         """A configuration drawn uniformly within the limits shrunk by `margin` (rad) per side."""

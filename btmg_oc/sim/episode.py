@@ -176,10 +176,6 @@ class EpisodeRunner:
         self._high_q = lim.upper - cfg.joint_limit_margin
 
     @property
-    def diagram(self):
-        return self._diagram
-
-    @property
     def plant(self):
         return self._plant
 
@@ -492,19 +488,6 @@ class _TraceRecorder:
             object_poses={k: np.asarray(v) for k, v in self.poses.items()},
             contact_forces={k: np.asarray(v) for k, v in self.forces.items()} if self.record_contacts else None,
         )
-
-
-def run_episode(
-    tree: BehaviorTree,
-    scene: Scene,
-    duration: float = 12.0,
-    config: SimConfig | None = None,
-    seed: int = 0,
-    record: str | Path | None = None,
-) -> EpisodeResult:
-    """One episode on a fresh runner (build an `EpisodeRunner` to run many on one scene)."""
-    meshcat = recording_meshcat() if record is not None else None
-    return EpisodeRunner(scene, config, meshcat=meshcat).run(tree, duration=duration, seed=seed, record=record)
 
 
 def recording_meshcat():
