@@ -20,10 +20,20 @@ def main() -> None:
     parser.add_argument("--out", type=Path, help="also write the table to this Markdown file")
     args = parser.parse_args()
     figures = []
-    for group in args.only or GROUPS:
+    groups = args.only or GROUPS
+    start = time.perf_counter()
+    for i, group in enumerate(groups, 1):
+        print(f"[{i}/{len(groups)}] {group}: measuring ...", flush=True)
         t0 = time.perf_counter()
-        figures.extend(importlib.import_module(f"benchmarks.{group}").figures(quick=args.quick))
-        print(f"[{group}: {time.perf_counter() - t0:.1f} s]", flush=True)
+        new = importlib.import_module(f"benchmarks.{group}").figures(quick=args.quick)
+        figures.extend(new)
+        elapsed = time.perf_counter() - start
+        left = elapsed / i * (len(groups) - i)  # at the mean time of a group so far
+        print(
+            f"[{i}/{len(groups)}] {group}: {len(new)} figures in {time.perf_counter() - t0:.1f} s; "
+            f"{elapsed:.0f} s so far, about {left:.0f} s left",
+            flush=True,
+        )
     table = f"Machine: {machine()}\n\n{format_table(figures)}\n"
     print(table)
     if args.out:
