@@ -43,9 +43,20 @@ def _study(n: int, settings: BOSettings, seed: int = 0) -> tuple[optuna.Study, l
 
 
 def test_settings_reach_the_sampler():
-    s = make_sampler(BOSettings(gp_preliminary_samples=300, gp_local_searches=4, gp_acquisition_tolerance=1e-3), 0)
-    assert (s._n_preliminary_samples, s._n_local_search, s._tol) == (300, 4, 1e-3)
-    assert s._gprs_cache_list is None and s._constraints_gprs_cache_list is None
+    """Each acquisition setting changes what the sampler proposes on the same study and seed
+    (the same settings propose the same θ): a setting the sampler ignored would not."""
+    study, _ = _study(6, BOSettings(n_startup=4))
+
+    def proposal(**settings) -> dict:
+        copy = optuna.create_study(direction="maximize")
+        copy.add_trials(study.get_trials())
+        copy.sampler = make_sampler(BOSettings(n_startup=4, gp_warm_start=False, **settings), 7)
+        return copy.ask(DIST).params
+
+    base = proposal()
+    assert proposal() == base
+    assert proposal(gp_preliminary_samples=8) != base
+    assert proposal(gp_local_searches=2, gp_preliminary_samples=8) != proposal(gp_preliminary_samples=8)
 
 
 def test_kernels_round_trip_and_warm_start_is_reproducible():

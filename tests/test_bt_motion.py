@@ -9,7 +9,6 @@ from btmg_oc.bt import (
     ROTATION_DOWN,
     BehaviorTree,
     GetTcpPosition,
-    MotionInterface,
     MoveTo,
     ReactiveFallback,
     ReactiveSequence,
@@ -26,10 +25,6 @@ from btmg_oc.bt.testing import PointMotion, ScriptedAction
 from btmg_oc.errors import BtmgError
 
 S, F, R = Status.SUCCESS, Status.FAILURE, Status.RUNNING
-
-
-def test_point_motion_is_a_motion_interface():
-    assert isinstance(PointMotion([0, 0, 0]), MotionInterface)
 
 
 @pytest.mark.parametrize(

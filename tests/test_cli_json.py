@@ -117,10 +117,11 @@ def test_fit_and_query_json_match_the_text(campaign, capsys):
     assert metric_lines(text) == {k: f"{v:.6g}" for k, v in sim["metrics"].items()}
 
 
-def test_json_is_offered_where_promised():
-    parser = build_parser()
+def test_json_is_offered_where_promised(capsys):
     for command in ("episode", "query", "fit", "dataset", "learn"):
-        assert "--json" in parser._subparsers._group_actions[0].choices[command].format_help()
+        with pytest.raises(SystemExit) as info:
+            main([command, "--help"])
+        assert info.value.code == 0 and "--json" in capsys.readouterr().out, command
 
 
 def test_progress_bars_only_on_a_terminal(monkeypatch):
