@@ -15,6 +15,7 @@ from btmg_oc.bt import (
     PortType,
     RobotStateFeed,
     Status,
+    UserFrame,
     default_registry,
     input_port,
     load_tree,
@@ -195,3 +196,89 @@ def test_user_tree_round_trips_through_write_tree():
     assert '<Action ID="ReachPoint">' in text and '<output_port name="goal"' in text
     again = load_tree(text, registry=registry)
     assert tree_structure(again) == tree_structure(tree)
+
+
+# ------------------------------------------------------------------ the authors' style: scalar entries, own frame
+
+
+class EeAbove(ConditionNode):
+    """SUCCESS when the TCP height, read as the scalar entry `ee_z` of the tree's own world, is above z."""
+
+    PORTS = (
+        input_port("ee_z", PortType.FLOAT, unit="m", default="{ee_z}"),
+        input_port("z", PortType.FLOAT, unit="m"),
+    )
+
+    def check(self) -> bool:
+        return float(self.get_input("ee_z")) > float(self.get_input("z"))
+
+
+class TranslateTo(ActionNode):
+    """Write the goal as three scalars `mg_trans_x/y/z` every tick; SUCCESS once the TCP, read
+    as `ee_x/y/z`, is within 5 mm of it (all in the tree's own world)."""
+
+    PORTS = (
+        input_port("x", PortType.FLOAT, unit="m"),
+        input_port("y", PortType.FLOAT, unit="m"),
+        input_port("z", PortType.FLOAT, unit="m"),
+        *(input_port(f"ee_{a}", PortType.FLOAT, unit="m", default=f"{{ee_{a}}}") for a in "xyz"),
+        *(output_port(f"goal_{a}", PortType.FLOAT, unit="m", default=f"{{mg_trans_{a}}}") for a in "xyz"),
+    )
+
+    def update(self) -> Status:
+        target = np.array([float(self.get_input(a)) for a in "xyz"])
+        for a, value in zip("xyz", target):
+            self.set_output(f"goal_{a}", float(value))
+        ee = np.array([float(self.get_input(f"ee_{a}")) for a in "xyz"])
+        return Status.SUCCESS if np.linalg.norm(ee - target) <= 0.005 else Status.RUNNING
+
+
+AUTHORS_XML = """<root BTCPP_format="4">
+  <BehaviorTree ID="Theirs">
+    <Sequence>
+      <TranslateTo name="up" x="-0.55" y="-0.05" z="0.45"/>
+      <EeAbove z="0.43"/>
+      <TranslateTo name="down" x="-0.5" y="0.1" z="0.3"/>
+    </Sequence>
+  </BehaviorTree>
+</root>"""
+
+
+def test_a_tree_in_the_authors_style_runs_with_configuration_only():
+    """Scalar TCP entries and goals in the tree's own world (here turned half a turn about z
+    and 0.1 m lower than ours): the registrations and a feed, sink and frame, no subclass."""
+    frame = UserFrame(position=(0.0, 0.0, -0.1), rpy=(0.0, 0.0, np.pi))
+    registry = default_registry()
+    for cls in (EeAbove, TranslateTo):
+        registry.register(cls)
+    feed = RobotStateFeed(
+        tcp_position=None, tcp_rotation=None, time=None, tcp_xyz=("ee_x", "ee_y", "ee_z"), frame=frame
+    )
+    sink = MotionGoalSink(position_xyz=("mg_trans_x", "mg_trans_y", "mg_trans_z"), rotation=None, frame=frame)
+    tree = load_tree(AUTHORS_XML, registry=registry, feed=feed, sink=sink)
+    result = EpisodeRunner(Scene(), SimConfig()).run(tree, duration=8.0)
+    assert result.success, result.detail
+    # their (-0.5, 0.1, 0.3) is our (0.5, -0.1, 0.2); their lift to z 0.45 is our 0.35
+    np.testing.assert_allclose(frame.point_to_world([-0.5, 0.1, 0.3]), [0.5, -0.1, 0.2], atol=1e-12)
+    assert np.linalg.norm(result.trace.tcp_position[-1] - [0.5, -0.1, 0.2]) <= 0.005 + 1e-9
+    assert result.trace.tcp_position[:, 2].max() > 0.33
+    board = tree.blackboard
+    ours = result.trace.tcp_position[-1]
+    np.testing.assert_allclose([board.get(k) for k in ("ee_x", "ee_y", "ee_z")], frame.point_to_user(ours), atol=2e-3)
+    # the same setup from config tables
+    assert (
+        RobotStateFeed.from_mapping(
+            {
+                "tcp_position": "",
+                "tcp_rotation": "",
+                "time": "",
+                "tcp_xyz": ["ee_x", "ee_y", "ee_z"],
+                "frame": {"position": [0.0, 0.0, -0.1], "rpy": [0.0, 0.0, float(np.pi)]},
+            }
+        )
+        == feed
+    )
+    with pytest.raises(BtmgError, match=r"tcp_xyz: expected three blackboard keys"):
+        RobotStateFeed(tcp_xyz=("ee_x", "ee_y"))
+    with pytest.raises(BtmgError, match=r"UserFrame.rpy: expected 3 finite numbers"):
+        UserFrame(rpy=(0.0, float("nan"), 0.0))

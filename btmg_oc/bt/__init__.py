@@ -49,7 +49,7 @@ Not taken from py_trees:
 from py_trees.common import Status
 
 from btmg_oc.bt.blackboard import Blackboard
-from btmg_oc.bt.blackboard_io import JointStateSource, MotionGoalSink, RobotStateFeed
+from btmg_oc.bt.blackboard_io import JointStateSource, MotionGoalSink, RobotStateFeed, UserFrame
 from btmg_oc.bt.composites import (
     ControlNode,
     Fallback,
@@ -139,6 +139,7 @@ __all__ = [
     "Repeat",
     "RetryUntilSuccessful",
     "RobotStateFeed",
+    "UserFrame",
     "Sequence",
     "SequenceWithMemory",
     "Sleep",

@@ -21,6 +21,17 @@ the goal orientation (anything a rotation port takes: 3x3, roll;pitch;yaw, "down
 and calls `MotionInterface.set_target` when they differ from the goal it handed over last:
 writing the same goal on every tick does not restart the motion, and an entry not set yet
 hands over nothing.
+
+Trees written for another setup often read the TCP as three scalar entries in their own world
+frame and write the goal the same way (the paper authors' trees read `ee_x`, `ee_y`, `ee_z`
+and write `mg_trans_x`, ...). Both objects take that form without a line of glue code:
+
+    frame = UserFrame(position=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 3.14159))  # their world in ours
+    feed = RobotStateFeed(tcp_xyz=("ee_x", "ee_y", "ee_z"), frame=frame)
+    sink = MotionGoalSink(position_xyz=("mg_trans_x", "mg_trans_y", "mg_trans_z"), frame=frame)
+
+Positions and orientations are then written and read in the user's frame (`UserFrame`: where
+the user's world stands in `world`, position m and roll, pitch, yaw rad).
 """
 
 from __future__ import annotations
@@ -35,7 +46,7 @@ from btmg_oc.bt.blackboard import Blackboard
 from btmg_oc.bt.motion_interface import MotionInterface
 from btmg_oc.bt.ports import Port, PortType
 from btmg_oc.errors import BtmgError
-from btmg_oc.rotations import matrix_to_quaternion, matrix_to_rpy
+from btmg_oc.rotations import matrix_to_quaternion, matrix_to_rpy, rpy_to_matrix
 
 _POSITION = Port("position", PortType.VECTOR, unit="m", size=3)
 _ROTATION = Port("rotation", PortType.ROTATION)
@@ -54,10 +65,65 @@ class JointStateSource(Protocol):
         ...
 
 
+@dataclass(frozen=True)
+class UserFrame:
+    """Where a tree's own world frame stands in `world`: `position` (3,) m and `rpy` (roll,
+    pitch, yaw) rad, R = Rz Ry Rx. A point p in `world` is R^T (p - position) in the user's
+    frame; the default is `world` itself."""
+
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        for name in ("position", "rpy"):
+            value = np.asarray(getattr(self, name), dtype=float) if _numbers(getattr(self, name)) else None
+            if value is None or value.shape != (3,) or not np.all(np.isfinite(value)):
+                raise BtmgError(f"UserFrame.{name}: expected 3 finite numbers, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, tuple(float(x) for x in value))
+
+    @property
+    def rotation(self) -> np.ndarray:
+        return rpy_to_matrix(*self.rpy)
+
+    def point_to_user(self, p: np.ndarray) -> np.ndarray:
+        return self.rotation.T @ (np.asarray(p, dtype=float) - np.asarray(self.position))
+
+    def point_to_world(self, p: np.ndarray) -> np.ndarray:
+        return np.asarray(self.position) + self.rotation @ np.asarray(p, dtype=float)
+
+    def rotation_to_user(self, R: np.ndarray) -> np.ndarray:
+        return self.rotation.T @ np.asarray(R, dtype=float)
+
+    def rotation_to_world(self, R: np.ndarray) -> np.ndarray:
+        return self.rotation @ np.asarray(R, dtype=float)
+
+
+def _numbers(value: object) -> bool:
+    try:
+        np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def _bad_key(key: object) -> bool:
+    return not isinstance(key, str) or not key.strip() or any(c in key for c in "{} \t\n")
+
+
 def _check_keys(obj: object, where: str) -> None:
     for f in fields(obj):  # type: ignore[arg-type]
         key = getattr(obj, f.name)
-        if key is not None and (not isinstance(key, str) or not key.strip() or any(c in key for c in "{} \t\n")):
+        if f.name == "frame":
+            if key is not None and not isinstance(key, UserFrame):
+                raise BtmgError(f"{where}.frame: expected a UserFrame or None, got {type(key).__name__}")
+        elif f.name.endswith("_xyz"):
+            if key is not None and (
+                not isinstance(key, (tuple, list)) or len(key) != 3 or any(_bad_key(k) for k in key)
+            ):
+                raise BtmgError(f"{where}.{f.name}: expected three blackboard keys (x, y, z) or None, got {key!r}")
+            if key is not None:
+                object.__setattr__(obj, f.name, tuple(key))
+        elif key is not None and _bad_key(key):
             raise BtmgError(f"{where}.{f.name}: expected a blackboard key (a name without braces) or None, got {key!r}")
 
 
@@ -66,7 +132,14 @@ def _from_mapping(cls, values: Mapping[str, object], where: str):
     unknown = sorted(set(values) - known)
     if unknown:
         raise BtmgError(f"{where}: unknown entry {unknown[0]!r}; expected some of {', '.join(sorted(known))}")
-    return cls(**{k: (None if v in ("", None) else v) for k, v in values.items()})
+    given = {k: (None if v in ("", None) else v) for k, v in values.items()}
+    if isinstance(given.get("frame"), Mapping):  # a config table {position = [...], rpy = [...]}
+        frame = dict(given["frame"])
+        extra = sorted(set(frame) - {"position", "rpy"})
+        if extra:
+            raise BtmgError(f"{where}.frame: unknown entry {extra[0]!r}; expected position and rpy")
+        given["frame"] = UserFrame(**frame)
+    return cls(**given)
 
 
 @dataclass(frozen=True)
@@ -75,7 +148,9 @@ class RobotStateFeed:
 
     tcp_position: (3,) m, `world`. tcp_rotation: 3x3 (columns the TCP axes in `world`).
     tcp_quaternion: (x, y, z, w), w >= 0. tcp_rpy: (roll, pitch, yaw) rad, R = Rz Ry Rx.
+    tcp_xyz: three keys the TCP position is written to as scalars (x, y, z), m.
     joint_positions, joint_velocities: (nq,) rad and rad/s. time: the tree clock, s.
+    frame: the tree's own world (`UserFrame`); the TCP entries are then in it, not in `world`.
     """
 
     tcp_position: str | None = "tcp_position"
@@ -85,6 +160,8 @@ class RobotStateFeed:
     joint_positions: str | None = None
     joint_velocities: str | None = None
     time: str | None = "time"
+    tcp_xyz: tuple[str, str, str] | None = None
+    frame: UserFrame | None = None
 
     def __post_init__(self) -> None:
         _check_keys(self, "RobotStateFeed")
@@ -99,7 +176,8 @@ class RobotStateFeed:
         if self.time is not None:
             board.set(self.time, float(now))
         wants_pose = any(
-            k is not None for k in (self.tcp_position, self.tcp_rotation, self.tcp_quaternion, self.tcp_rpy)
+            k is not None
+            for k in (self.tcp_position, self.tcp_rotation, self.tcp_quaternion, self.tcp_rpy, self.tcp_xyz)
         )
         wants_joints = self.joint_positions is not None or self.joint_velocities is not None
         if not (wants_pose or wants_joints):
@@ -108,10 +186,17 @@ class RobotStateFeed:
             raise BtmgError("RobotStateFeed: the tree has no MotionInterface to read the robot state from")
         if wants_pose:
             p = np.array(motion.tcp_position(), dtype=float)
+            if self.frame is not None:
+                p = self.frame.point_to_user(p)
             if self.tcp_position is not None:
                 board.set(self.tcp_position, p)
+            if self.tcp_xyz is not None:
+                for key, x in zip(self.tcp_xyz, p):
+                    board.set(key, float(x))
             if self.tcp_rotation is not None or self.tcp_quaternion is not None or self.tcp_rpy is not None:
                 R = np.array(motion.tcp_rotation(), dtype=float)
+                if self.frame is not None:
+                    R = self.frame.rotation_to_user(R)
                 if self.tcp_rotation is not None:
                     board.set(self.tcp_rotation, R)
                 if self.tcp_quaternion is not None:
@@ -134,15 +219,22 @@ class RobotStateFeed:
 class MotionGoalSink:
     """Blackboard keys of the motion goal, read after every tick and handed to the motion
     generator when they change. position: (3,) m in `world`. rotation: the goal orientation
-    (None: no such entry; the goal keeps the current orientation target)."""
+    (None: no such entry; the goal keeps the current orientation target). position_xyz:
+    three scalar keys (x, y, z) of the goal position instead of `position` (m; the goal is
+    handed over once all three are set). frame: the tree's own world (`UserFrame`); the goal
+    entries are then in it, not in `world`."""
 
-    position: str = "goal_position"
+    position: str | None = "goal_position"
     rotation: str | None = "goal_rotation"
+    position_xyz: tuple[str, str, str] | None = None
+    frame: UserFrame | None = None
 
     def __post_init__(self) -> None:
         _check_keys(self, "MotionGoalSink")
-        if self.position is None:
-            raise BtmgError("MotionGoalSink.position: expected a blackboard key, got None")
+        if self.position_xyz is not None:
+            object.__setattr__(self, "position", None)  # the scalar keys replace the vector entry
+        elif self.position is None:
+            raise BtmgError("MotionGoalSink.position: expected a blackboard key (or position_xyz), got None")
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, object], where: str = "sink") -> MotionGoalSink:
@@ -150,13 +242,29 @@ class MotionGoalSink:
         return _from_mapping(cls, values, where)
 
     def read(self, board: Blackboard) -> tuple[np.ndarray, np.ndarray | None] | None:
-        """The goal (position, rotation or None) the entries hold; None when no position is set."""
-        if not board.has(self.position):
+        """The goal (position, rotation or None) in `world` that the entries hold; None when no
+        position is set."""
+        if self.position_xyz is not None:
+            if not all(board.has(key) for key in self.position_xyz):
+                return None
+            try:
+                position = np.array([float(board.get(key)) for key in self.position_xyz])
+            except (TypeError, ValueError):
+                values = [board.get(key) for key in self.position_xyz]
+                raise BtmgError(
+                    f"MotionGoalSink: blackboard{list(self.position_xyz)}: expected 3 numbers, got {values}"
+                ) from None
+            if not np.all(np.isfinite(position)):
+                raise BtmgError(f"MotionGoalSink: blackboard{list(self.position_xyz)}: expected finite numbers")
+        elif not board.has(self.position):
             return None
-        try:
-            position = np.array(_POSITION.parse(board.get(self.position)), dtype=float)
-        except BtmgError as exc:
-            raise BtmgError(f"MotionGoalSink: blackboard[{self.position!r}]: {exc}") from None
+        else:
+            try:
+                position = np.array(_POSITION.parse(board.get(self.position)), dtype=float)
+            except BtmgError as exc:
+                raise BtmgError(f"MotionGoalSink: blackboard[{self.position!r}]: {exc}") from None
+        if self.frame is not None:
+            position = self.frame.point_to_world(position)
         rotation = None
         if self.rotation is not None and board.has(self.rotation):
             try:
@@ -164,6 +272,8 @@ class MotionGoalSink:
             except BtmgError as exc:
                 raise BtmgError(f"MotionGoalSink: blackboard[{self.rotation!r}]: {exc}") from None
             rotation = None if value is None else np.array(value, dtype=float)
+            if rotation is not None and self.frame is not None:
+                rotation = self.frame.rotation_to_world(rotation)
         return position, rotation
 
     def apply(
