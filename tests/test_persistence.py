@@ -436,3 +436,26 @@ def test_fit_refuses_to_write_the_model_over_its_campaign(tmp_path, capsys, monk
         assert err.count("\n") == 1 and "--out: expected a file other than the campaign STORAGE" in err
         assert f"--out {out!r} is the same file as STORAGE {storage!r}" in err
     assert campaign.read_bytes() == b"the campaign"
+
+
+def test_values_keep_their_types(tmp_path):
+    """NumPy scalars stay NumPy scalars of their dtype (np.float64 is also a Python float),
+    containers keep their kind, and shared objects stay shared."""
+    small = synthetic_dataset(n_variations=3, n_random=5, n_local=5)
+    model = NearestNeighbor().fit(small)
+    shared = np.arange(3.0)
+    model.extra_ = {
+        "f64": np.float64(0.1),
+        "i64": np.int64(-3),
+        "flag": np.bool_(True),
+        "plain": 0.1,
+        "nan": float("nan"),
+        (1, "a"): [(), [1, 2.5]],
+        "same": [shared, shared],
+    }
+    loaded = load_model(save_model(model, tmp_path / "m.model"))
+    extra = loaded.extra_
+    assert type(extra["f64"]) is np.float64 and type(extra["i64"]) is np.int64 and type(extra["flag"]) is np.bool_
+    assert type(extra["plain"]) is float and np.isnan(extra["nan"])
+    assert extra[(1, "a")] == [(), [1, 2.5]] and type(extra[(1, "a")][0]) is tuple
+    assert extra["same"][0] is extra["same"][1] and np.array_equal(extra["same"][0], shared)

@@ -238,6 +238,10 @@ class _Encoder:
     def node(self, value: object, depth: int) -> object:
         if depth > _MAX_DEPTH:
             raise BtmgError(f"model: nested deeper than {_MAX_DEPTH} levels, which a model file may not be")
+        if isinstance(value, np.generic):  # before float: np.float64 is a float, and stays a np.float64
+            if value.dtype.name not in _DTYPES:
+                self.refused.add(f"a NumPy {value.dtype.name} scalar")
+            return {"kind": "scalar", "dtype": value.dtype.name, "value": self.node(value.item(), depth + 1)}
         if value is None or isinstance(value, (bool, int, str)):
             return value
         if isinstance(value, float):
@@ -248,10 +252,6 @@ class _Encoder:
         if isinstance(value, dict):
             keys = [self.node(k, depth + 1) for k in value]
             return {"kind": "dict", "keys": keys, "values": [self.node(v, depth + 1) for v in value.values()]}
-        if isinstance(value, np.generic):
-            if value.dtype.name not in _DTYPES:
-                self.refused.add(f"a NumPy {value.dtype.name} scalar")
-            return {"kind": "scalar", "dtype": value.dtype.name, "value": self.node(value.item(), depth + 1)}
         if id(value) in self._seen:
             return {"kind": "ref", "id": self._seen[id(value)][0]}
         ref = len(self._seen)
