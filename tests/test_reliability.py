@@ -304,15 +304,20 @@ def test_query_refuses_an_optimizer_for_a_method_without_one(tmp_path):
     assert out.returncode == 2
     line = one_error_line(out)
     assert "--optimizer" in line and "--method nn" in line
-    # Checked from the header, before the model loads: with its data damaged, the answer is the same.
-    data = bytearray(model.read_bytes())
-    data[-50] ^= 1
-    model.write_bytes(bytes(data))
-    variation = ["obstacle_height=0.2", "obstacle_width=0.2", "obstacle_position=0.3"]
+    # Checked from the header, before the model loads: with its data replaced by garbage (its
+    # size and checksum in the header made to match), the answers are the same.
+    import hashlib
+
+    magic, header, _ = model.read_bytes().split(b"\n", 2)
+    garbage = b"not a model's data"
+    meta = dict(json.loads(header)["payload"], bytes=len(garbage), sha256=hashlib.sha256(garbage).hexdigest())
+    header = json.dumps(dict(json.loads(header), payload=meta)).encode()
+    model.write_bytes(magic + b"\n" + header + b"\n" + garbage)
+    variation = ["--variation", "obstacle_height=0.2", "obstacle_width=0.2", "obstacle_position=0.3"]
     for args, expected in (
         (["--method", "nn", "--optimizer", "ipopt", *variation], "--optimizer: only for the PerF methods"),
         (["--method", "perf+3", *variation], "got 'perf+3' (fit it with `btmg-oc fit STORAGE --method perf+3`)"),
-        (["--method", "nn", *variation[:2]], "--variation: expected values for obstacle_height, obstacle_width"),
+        (["--method", "nn", *variation[:3]], "--variation: expected values for obstacle_height, obstacle_width"),
         (["--method", "nn", *variation], "corrupted"),
     ):
         out = run("query", str(model), *args)
