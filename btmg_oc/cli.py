@@ -45,8 +45,9 @@ def _print_json(data: dict) -> None:
 
 
 def _progress(args: argparse.Namespace) -> bool:
-    """Progress bars (on stderr): unless --quiet, and only when stderr is a terminal."""
-    return not getattr(args, "quiet", False) and sys.stderr.isatty()
+    """Progress on stderr unless --quiet: bars on a terminal, else a line a minute from two
+    minutes on (`btmg_oc.progress`)."""
+    return not getattr(args, "quiet", False)
 
 
 def _named(names: Sequence[str], values: np.ndarray) -> dict[str, float]:

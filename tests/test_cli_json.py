@@ -124,12 +124,9 @@ def test_json_is_offered_where_promised(capsys):
         assert info.value.code == 0 and "--json" in capsys.readouterr().out, command
 
 
-def test_progress_bars_only_on_a_terminal(monkeypatch):
+def test_progress_unless_quiet():
     args = build_parser().parse_args(["learn", "obstacle", "--variations", "1", "--storage", "x.journal"])
-    monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
-    assert _progress(args) is False
-    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
-    assert _progress(args) is True
+    assert _progress(args) is True  # bars on a terminal, lines on a log (tests/test_progress.py)
     args.quiet = True
     assert _progress(args) is False
 

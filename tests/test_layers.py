@@ -1,6 +1,6 @@
 """The package's layers hold: no module imports a higher layer, lazy imports included.
 
-The order, lowest first: the base modules (errors, validation, resources, seeds, rotations, files, limits)
+The order, lowest first: the base modules (errors, validation, resources, seeds, rotations, files, limits, progress)
 -> robot -> bt -> mg -> sim -> tasks (and the task plugins in problems/) -> learn -> perf ->
 study -> cli. Read from the source (AST), so an import inside a function counts too.
 """
@@ -12,7 +12,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 LAYERS = (
-    ("errors", "validation", "resources", "seeds", "rotations", "files", "limits"),
+    ("errors", "validation", "resources", "seeds", "rotations", "files", "limits", "progress"),
     ("robot",),
     ("bt",),
     ("mg",),

@@ -29,6 +29,7 @@ from btmg_oc.learn.bo import (
 )
 from btmg_oc.learn.storage import campaign_lock, open_storage
 from btmg_oc.learn.workers import exit_if_orphaned, local_worker_init, one_thread_per_worker
+from btmg_oc.progress import progress_bar
 from btmg_oc.seeds import SALT_VARIATION, derived_seed
 from btmg_oc.tasks.base import Task
 from btmg_oc.tasks.identity import TaskId
@@ -95,13 +96,12 @@ class _Progress:
             name: n for name, (n, _, _) in self._stats().items()
         }  # trials already there (a resumed campaign)
         # `initial`: the rates and ETAs count only the trials run now.
-        self.total = tqdm(
+        self.total = progress_bar(
             total=n_variations * n_iterations,
             initial=sum(self.counts.values()),
             desc=f"{task} campaign",
             unit="trial",
             position=0,
-            dynamic_ncols=True,
         )
         self.bars: dict[str, tqdm] = {}
 
@@ -137,14 +137,14 @@ class _Progress:
                 new = bar is None
                 if new:
                     # initial=n: its rate counts from now (the trial that made it appear took unknown time).
-                    bar = self.bars[name] = tqdm(
+                    bar = self.bars[name] = progress_bar(
+                        terminal_only=True,  # on a log, the campaign's line says enough
                         total=self.n_iterations,
                         initial=n,
                         desc=name,
                         unit="trial",
                         position=len(self.bars) + 1,
                         leave=False,
-                        dynamic_ncols=True,
                     )
                 bar.set_postfix(best_feasible=f"{v_best:.1f}", feasible=n_feas, refresh=False)
                 moved = n != bar.n
@@ -158,7 +158,9 @@ class _Progress:
                     bar.close()
                     del self.bars[name]
         best = max((b for _, _, b in stats.values()), default=-np.inf)
-        self.total.set_postfix(best_feasible=f"{best:.1f}", feasible=sum(f for _, f, _ in stats.values()))
+        # refresh=False: on a log a forced redraw would be a line per poll (it ignores the interval)
+        total_feasible = sum(f for _, f, _ in stats.values())
+        self.total.set_postfix(best_feasible=f"{best:.1f}", feasible=total_feasible, refresh=False)
 
     def close(self) -> None:
         if self.enabled:

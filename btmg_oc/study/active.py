@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 import optuna
-from tqdm import tqdm
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.bo import BOSettings, learn_variation, study_name_for
@@ -24,6 +23,7 @@ from btmg_oc.learn.campaign import run_campaign, variation_seed
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.learn.storage import open_storage
 from btmg_oc.perf.methods import make_method
+from btmg_oc.progress import progress_bar
 from btmg_oc.seeds import SALT_POOL, derived_seed
 from btmg_oc.tasks import get_task
 
@@ -59,7 +59,7 @@ def run_active_campaign(
     spec = task_obj.spec  # the studies' names and attributes: the task on its robot
     initial = task_obj.sample_variations(n_initial, "lhs", seed=seed)
     run_campaign(task_obj, initial, settings, storage=storage, executor="serial", seed=seed, progress=False)
-    bar = tqdm(total=n_total - n_initial, desc=f"{spec} active variations", disable=not progress, dynamic_ncols=True)
+    bar = progress_bar(enabled=progress, total=n_total - n_initial, desc=f"{spec} active variations")
     for index in range(n_initial, n_total):
         store = open_storage(str(storage))
         name = study_name_for(spec, index)

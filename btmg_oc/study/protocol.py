@@ -43,7 +43,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from tqdm import tqdm
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_write_text
@@ -54,6 +53,7 @@ from btmg_oc.learn.learned import Learned
 from btmg_oc.learn.method import QueryResult
 from btmg_oc.learn.storage import cut_partial_line
 from btmg_oc.perf.methods import MethodSet, fit_methods, make_method, method_spec
+from btmg_oc.progress import progress_bar
 from btmg_oc.seeds import SALT_LEARNED, SALT_QUERY, SALT_TEST, derived_seed, episode_salt
 from btmg_oc.study.config import CAMPAIGN_KEYS, StudyConfig
 from btmg_oc.study.records import episode_row, read_episodes
@@ -620,12 +620,11 @@ def _query(
     trials = method_spec(name).robot_trials
     if trials:
         model.set_params(storage=rep.folder / PERFK_STORAGE, rollouts=config.rollouts)
-    bar = tqdm(
+    bar = progress_bar(
+        enabled=bool(progress and trials),
         total=len(indices),
         desc=f"{rep.task} rep {rep.index} {name} queries",
         unit="query",
-        disable=not (progress and trials),
-        dynamic_ncols=True,
     )
     for i in indices:
         out[i] = model.query(rep.test[i], **_query_kwargs(config, rep, name, i))
@@ -682,12 +681,11 @@ def _simulate(
     }
     settings = task_settings(config, task)
     n_episodes = sum(1 for i, m in todo for s in settings if (m, s, i) not in done)
-    bar = tqdm(
+    bar = progress_bar(
+        enabled=progress,
         total=n_episodes,
         desc=f"{rep.task} rep {rep.index} episodes",
         unit="episode",
-        disable=not progress,
-        dynamic_ncols=True,
     )
     with open(rep.episodes_file, "a") as log:
         for i, method in todo:
