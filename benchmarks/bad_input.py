@@ -196,7 +196,36 @@ def cases(work: Path) -> list[Outcome]:
         ["fit", str(journal), "--task", "push", "--out", str(work / "m.model")],
     )
     _second_round_cases(work, journal, case)
+    _third_round_cases(work, dataset, model, case)
     return out
+
+
+def _third_round_cases(work: Path, dataset: Path, model: Path, case) -> None:
+    """Repeated options, rows and columns, and a model's method, optimizer or versions checked
+    from its header (the third round)."""
+    case("options", "--seed given twice", [*LEARN, "--storage", str(work / "s.journal"), "--seed", "1", "--seed", "2"])
+    header, names, *rows = dataset.read_text().splitlines(keepends=True)
+    twice = work / "twice.csv"
+    meta = json.loads(header[2:])
+    meta["rows"] = len(rows) + 1  # the row count agrees: the repeated trial is what is wrong
+    twice.write_text(f"# {json.dumps(meta)}\n" + names + "".join(rows) + rows[0])
+    case("datasets", "fit on a CSV holding a trial twice", ["fit", str(twice), "--out", str(work / "m.model")])
+    doubled = work / "doubled.csv"
+    doubled.write_text(header + names.rstrip("\n") + ",reward\n" + "".join(r.rstrip("\n") + ",0\n" for r in rows))
+    case("datasets", "fit on a CSV with a column twice", ["fit", str(doubled), "--out", str(work / "m.model")])
+    case(
+        "model", "query --method perf+3 on a model without it", ["query", str(model), "--method", "perf+3", *VARIATION]
+    )
+    magic, meta, payload = model.read_bytes().split(b"\n", 2)
+    other = json.loads(meta)
+    other["versions"]["scikit-learn"] = "0.24.2"
+    foreign = work / "foreign.model"
+    foreign.write_bytes(magic + b"\n" + json.dumps(other).encode() + b"\n" + payload)
+    case(
+        "model",
+        "query on a model written with another scikit-learn",
+        ["query", str(foreign), "--method", "nn", *VARIATION],
+    )
 
 
 def _second_round_cases(work: Path, journal: Path, case) -> None:
@@ -329,12 +358,35 @@ def _user_task_cases(work: Path) -> list[Outcome]:
         "[episode]\nduration = 1.0\n[variation.x]\nlower = 0.0\nupper = 1.0\n[theta.y]\nlower = 0.0\n"
         "upper = 1.0\n[nominal]\nvariation = [0.5]\ntheta = [0.5]\n"
     )
+    (root / "bad_score").mkdir(exist_ok=True)
+    (root / "bad_score" / "task.py").write_text(
+        (root / "tree_task" / "task.py").read_text().replace("return 0.0, True, {}", "return float('nan'), True, {}")
+    )
+    (root / "bad_score" / "config.toml").write_text((root / "tree_task" / "config.toml").read_text())
+    unknown = work / "unknown_type.xml"
+    unknown.write_text(tree.read_text().replace('type="bool"', 'type="geometry_msgs::Point"'))
+    (root / "unknown_type").mkdir(exist_ok=True)
+    (root / "unknown_type" / "task.py").write_text(
+        (root / "tree_task" / "task.py").read_text().replace(str(tree), str(unknown))
+    )
+    (root / "unknown_type" / "config.toml").write_text((root / "tree_task" / "config.toml").read_text())
+    good = work / "good.xml"
+    good.write_text(tree.read_text().replace('<input_port name="distance" type="bool"/>', ""))
+    (root / "bad_score" / "task.py").write_text(
+        (root / "bad_score" / "task.py").read_text().replace(str(tree), str(good))
+    )
+    learn = ["learn", "bad_score", "--variations", "1", "--iterations", "1", "--startup", "1", "--quiet"]
     for name, args in (
         ("--problems-dir of a missing folder", ["--problems-dir", str(work / "nowhere"), "task", "x"]),
         ("a task folder path that does not exist", ["episode", str(work / "nowhere" / "x")]),
         ("a task.py without a Task subclass", ["--problems-dir", str(root), "task", "no_task"]),
         ("a Task subclass without scene and score", ["--problems-dir", str(root), "task", "half"]),
         ("a tree model port typed bool for a float port", ["--problems-dir", str(root), "episode", "tree_task"]),
+        ("a tree model port of an unknown type", ["--problems-dir", str(root), "episode", "unknown_type"]),
+        (
+            "learn on a task whose score() returns a NaN reward",
+            ["--problems-dir", str(root), *learn, "--storage", str(work / "bad.journal")],
+        ),
     ):
         t0 = time.perf_counter()
         res = _run(args, work)
