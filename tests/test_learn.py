@@ -233,7 +233,9 @@ def _bar_counts(err: str, desc: str, total: int) -> list[tuple[int, str]]:
     return out
 
 
-def test_serial_progress_moves_with_every_trial(tmp_path, capsys):
+def test_serial_progress_moves_with_every_trial(tmp_path, capsys, monkeypatch):
+    """On a terminal (stderr says it is one): the campaign's bar and one bar per variation."""
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
     run_campaign(
         "obstacle",
         V6,
