@@ -459,3 +459,10 @@ def test_values_keep_their_types(tmp_path):
     assert type(extra["plain"]) is float and np.isnan(extra["nan"])
     assert extra[(1, "a")] == [(), [1, 2.5]] and type(extra[(1, "a")][0]) is tuple
     assert extra["same"][0] is extra["same"][1] and np.array_equal(extra["same"][0], shared)
+
+
+def test_a_model_that_would_unpack_past_the_limit_is_refused(small, tmp_path, monkeypatch):
+    path = _nn_file(small, tmp_path / "nn.model")
+    monkeypatch.setattr(persistence, "MAX_MODEL_UNPACKED_BYTES", 1000)
+    with pytest.raises(BtmgError, match=r"nn\.model'.*unpacks to \d+ bytes, more than MAX_MODEL_UNPACKED_BYTES"):
+        load_model(path)

@@ -38,6 +38,7 @@ import numpy as np
 from btmg_oc import __version__
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_open
+from btmg_oc.limits import MAX_MODEL_UNPACKED_BYTES
 
 FORMAT = "btmg-oc model v3"
 _ENCODING = "btmg-oc state v1"
@@ -149,8 +150,8 @@ def load_model(path: str | Path, task: str | None = None, expected: type | tuple
     try:
         state, arrays = _unarchive(payload)
         untrusted = _untrusted(state)
-    except BtmgError:
-        raise
+    except BtmgError as exc:
+        raise BtmgError(f"{name}: {exc}") from None
     except Exception as exc:  # a damaged archive, JSON or array raises many types
         raise BtmgError(f"{name}: corrupted ({_one_line(exc)})") from None
     if untrusted:
@@ -374,6 +375,12 @@ def _unarchive(payload: bytes) -> tuple[object, list[np.ndarray]]:
         n = len(names) - 1
         if names[:1] != ["state.json"] or names[1:] != [f"arrays/{i}.npy" for i in range(n)]:
             raise ValueError("expected state.json and arrays/0.npy ... in order")
+        unpacked = sum(info.file_size for info in archive.infolist())
+        if unpacked > MAX_MODEL_UNPACKED_BYTES:  # a deflate bomb, or a model past any fit's size
+            raise BtmgError(
+                f"unpacks to {unpacked} bytes, more than MAX_MODEL_UNPACKED_BYTES "
+                f"({MAX_MODEL_UNPACKED_BYTES}, btmg_oc.limits); refused unread"
+            )
         state = json.loads(archive.read("state.json"))
         arrays = [np.load(io.BytesIO(archive.read(f"arrays/{i}.npy")), allow_pickle=False) for i in range(n)]
     for array in arrays:
