@@ -1061,6 +1061,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"btmg-oc {__version__}")
     parser.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="show the libraries' details btmg-oc quiets: Optuna's log, scikit-learn's warnings, Drake's messages",
+    )
+    parser.add_argument(
         "--problems-dir", action="append", metavar="DIR", dest="problems_dir_first", help=_PROBLEMS_HELP
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -1156,6 +1162,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if getattr(args, "handler", None) is None:
         parser.print_help()
         return 0
+    if args.verbose:
+        from btmg_oc.logs import ask_for_details
+
+        ask_for_details()
     try:
         dirs = (getattr(args, "problems_dir_first", None) or []) + (getattr(args, "problems_dir", None) or [])
         with _with_problems_dirs(dirs):

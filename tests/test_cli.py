@@ -273,3 +273,21 @@ def test_an_option_given_twice_is_refused_and_collecting_ones_merge(capsys):
     # --variation collects: given twice, its entries merge (and a name given twice is refused)
     parsed = build_parser().parse_args(["query", "m.model", "--variation", "a=1", "--variation", "b=2"])
     assert parsed.variation == ["a=1", "b=2"]
+
+
+def test_verbose_lets_the_libraries_details_through(tmp_path):
+    """`-v`: Optuna's own log lines (here its line for each study created, in the campaign's
+    worker process) reach stderr; without it, none does."""
+    args = ["learn", "obstacle", "--variations", "1", "--iterations", "2", "--startup", "2", "--sampler", "random"]
+    lines = {}
+    for flag in ([], ["-v"]):
+        storage = tmp_path / f"c{len(flag)}.journal"
+        out = subprocess.run(
+            [sys.executable, "-m", "btmg_oc.cli", *flag, *args, "--quiet", "--storage", str(storage)],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert out.returncode == 0, out.stderr
+        lines[bool(flag)] = [line for line in out.stderr.splitlines() if "A new study created" in line]
+    assert lines == {False: [], True: lines[True]} and len(lines[True]) == 1, lines

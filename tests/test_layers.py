@@ -1,6 +1,7 @@
 """The package's layers hold: no module imports a higher layer, lazy imports included.
 
-The order, lowest first: the base modules (errors, validation, resources, seeds, rotations, files, limits, progress)
+The order, lowest first: the base modules (errors, validation, resources, seeds, rotations, files,
+limits, progress, logs)
 -> robot -> bt -> mg -> sim -> tasks (and the task plugins in problems/) -> learn -> perf ->
 study -> cli. Read from the source (AST), so an import inside a function counts too.
 """
@@ -12,7 +13,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 LAYERS = (
-    ("errors", "validation", "resources", "seeds", "rotations", "files", "limits", "progress"),
+    ("errors", "validation", "resources", "seeds", "rotations", "files", "limits", "progress", "logs"),
     ("robot",),
     ("bt",),
     ("mg",),

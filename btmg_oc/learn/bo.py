@@ -53,6 +53,7 @@ from optuna.trial import TrialState
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.storage import open_storage
 from btmg_oc.learn.workers import episode_pool, worker_task
+from btmg_oc.logs import verbose
 from btmg_oc.seeds import SALT_BO_EPISODE, SALT_SAMPLER, derived_seed
 from btmg_oc.tasks.base import Task, check_rollouts
 from btmg_oc.tasks.registry import task_ref
@@ -297,8 +298,8 @@ def learn_variation(
         storage = open_storage(storage)
     name = study_name or f"{task.spec}-{'-'.join(f'{x:.4f}' for x in v)}"
     # Optuna logs every trial and the GP sampler's "already converged" notes: the progress
-    # bars say what matters.
-    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    # bars say what matters (`btmg-oc -v` lets them through).
+    optuna.logging.set_verbosity(optuna.logging.INFO if verbose() else optuna.logging.ERROR)
     study = optuna.create_study(storage=storage, study_name=name, direction="maximize", load_if_exists=True)
     _write_study_attrs(study, task, v, seed, settings, index)
     # Take the study over, then fail its open trials. An earlier runner reads the mark between

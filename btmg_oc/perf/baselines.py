@@ -15,6 +15,7 @@ from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 from btmg_oc.errors import BtmgError
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.learn.method import AdaptationMethod, QueryResult, from_unit
+from btmg_oc.logs import verbose
 
 
 class _FromT(AdaptationMethod):
@@ -58,8 +59,9 @@ class Direct(_FromT):
             kernel, normalize_y=True, n_restarts_optimizer=self.n_restarts, random_state=self.random_state
         )
         with warnings.catch_warnings():
-            # Said once, in words, by `short_scales_` (the same fit either way).
-            warnings.simplefilter("ignore", ConvergenceWarning)
+            # Said once, in words, by `short_scales_` (the same fit either way; shown with -v).
+            if not verbose():
+                warnings.simplefilter("ignore", ConvergenceWarning)
             self.gp_ = gp.fit(self.train_variations_, Y)
         scales = np.broadcast_to(np.asarray(self.gp_.kernel_.k1.k2.length_scale, dtype=float), (d,))
         self.short_scales_ = tuple(

@@ -16,6 +16,8 @@ from sklearn.utils.multiclass import unique_labels
 from sklearn.utils.validation import check_is_fitted, validate_data
 from threadpoolctl import threadpool_limits
 
+from btmg_oc.logs import verbose
+
 KERNELS = ("matern52", "rbf")
 
 
@@ -91,8 +93,10 @@ class RewardGP(RegressorMixin, BaseEstimator):
         # One BLAS thread: the fit is many small Cholesky factorisations, which threads barely
         # speed up and which crawl (15x measured) when other processes hold the cores.
         with warnings.catch_warnings(), threadpool_limits(1, user_api="blas"):
-            # A length scale at its bound means "this input hardly matters": expected, not news.
-            warnings.simplefilter("ignore", ConvergenceWarning)
+            # A length scale at its bound means "this input hardly matters": expected, not news
+            # (shown with `btmg-oc -v`).
+            if not verbose():
+                warnings.simplefilter("ignore", ConvergenceWarning)
             gp.fit(X[subset], y[subset])
         if subset.size < n:
             gp = GaussianProcessRegressor(gp.kernel_, normalize_y=True, optimizer=None).fit(X, y)

@@ -32,6 +32,7 @@ from py_trees.common import Status
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_write_text
+from btmg_oc.logs import verbose
 from btmg_oc.mg.ocp import OcpPlanner
 from btmg_oc.robot.description import tool_links
 from btmg_oc.sim.config import SimConfig
@@ -499,7 +500,8 @@ def recording_meshcat():
 
     logger = logging.getLogger("drake")
     level = logger.level
-    logger.setLevel(logging.WARNING)
+    if not verbose():  # `btmg-oc -v` shows it
+        logger.setLevel(logging.WARNING)
     try:
         return Meshcat()
     finally:
