@@ -475,6 +475,9 @@ def test_cli_learn_and_dataset(tmp_path):
     assert out.returncode == 2 and "no such file" in out.stderr and "Traceback" not in out.stderr
 
 
+# Slow (about 60 s: four CLI processes): `make test-slow`. The default suite fits and queries
+# through the CLI in test_reliability.py, test_persistence.py and test_cli.py.
+@pytest.mark.slow
 def test_cli_fit_and_query_on_a_campaign(tmp_path):
     storage = tmp_path / "c.journal"
     V = get_task("obstacle").sample_variations(3, "lhs", seed=4)
