@@ -598,8 +598,7 @@ def cmd_query(args: argparse.Namespace) -> int:
     _check_variation_names(names, given)
     methods = load_methods(args.model)
     model = methods.get(args.method)
-    names = model.variation_names_
-    _check_variation_names(names, given)
+    names = model.variation_names_  # the header's, checked above against the model on loading
     v = np.array([given[n] for n in names])
     kwargs = {"optimizer": args.optimizer} if args.optimizer else {}
     if args.ipopt_option:
