@@ -29,7 +29,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 import pandas as pd
 from scipy.optimize import minimize
@@ -262,23 +261,6 @@ def former_lbfgs(model: PerF, starts: np.ndarray, v_u: np.ndarray) -> Candidates
     return Candidates(np.clip(np.array(points), 0.0, 1.0), np.array(estimates), np.array(margins), np.array(index))
 
 
-def former_ipopt(model: PerF) -> Callable:
-    """The IPOPT query before: a CasADi graph over the training points (exact Hessian, v a
-    parameter, 60 iterations at most), always the smooth surrogate; (starts, v_u) -> solutions."""
-    d_th, d_v = len(model.theta_names_), len(model.variation_names_)
-    th, v = ca.MX.sym("theta_u", d_th), ca.MX.sym("v_u", d_v)
-    smooth, _ = model._smooth(th, v)
-    opts = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 60, "tol": 1e-6}}
-    solver = ca.nlpsol("former_query", "ipopt", {"x": th, "p": v, "f": -smooth}, opts)
-
-    def solve(starts: np.ndarray, v_u: np.ndarray) -> np.ndarray:
-        return np.array(
-            [np.clip(np.asarray(solver(x0=x0, p=v_u, lbx=0.0, ubx=1.0)["x"]).ravel(), 0, 1) for x0 in starts]
-        )
-
-    return solve
-
-
 def former_std_evaluator(model: PerF) -> Callable:
     """The query's evaluator with the GP's σ̂ before: the CasADi function, one point at a time
     (the standard deviation by the explicit inverse of the Cholesky factor in the graph)."""
@@ -309,20 +291,16 @@ def _paired(model: PerF, tests: np.ndarray, former: Callable[[PerF, np.ndarray],
 
 
 def _former_query(model: PerF, v: np.ndarray, solve: str) -> np.ndarray:
-    """θ̂ by the former query path `solve` ("lbfgs", "ipopt" or "std"), the rest as today."""
-    original = {k: getattr(model, k) for k in ("_solve_lbfgs", "_solve_ipopt", "_evaluator") if k in vars(model)}
+    """θ̂ by the former query path `solve` ("lbfgs" or "std"), the rest as today."""
+    original = {k: getattr(model, k) for k in ("_solve_lbfgs", "_evaluator") if k in vars(model)}
     try:
         if solve == "lbfgs":
             model._solve_lbfgs = lambda starts, v_u: former_lbfgs(model, starts, v_u)
-        elif solve == "ipopt":
-            if not hasattr(model, "_former_ipopt"):
-                model._former_ipopt = former_ipopt(model)
-            model._solve_ipopt = lambda starts, v_u, options=None: model._former_ipopt(starts, v_u)
         else:
             model._evaluator = former_std_evaluator(model)
         return model.query(v).theta
     finally:
-        for k in ("_solve_lbfgs", "_solve_ipopt", "_evaluator"):
+        for k in ("_solve_lbfgs", "_evaluator"):
             model.__dict__.pop(k, None)
         model.__dict__.update(original)
 
@@ -337,8 +315,8 @@ def query_figures(
     cases = (
         ("paper", "lbfgs", 0.0, "lbfgs", tests, 20),
         ("smooth", "lbfgs", 0.0, "lbfgs", tests, 20),
-        ("smooth", "ipopt", 0.0, "ipopt", tests[: max(2, len(tests) // 3)], 50),
-        ("paper", "ipopt", 0.0, None, tests[: max(2, len(tests) // 3)], 50),
+        ("smooth", "ipopt", 0.0, None, tests[: max(2, len(tests) // 3)], 100),
+        ("paper", "ipopt", 0.0, None, tests[: max(2, len(tests) // 3)], 100),
         ("smooth", "lbfgs", 1.0, "std", tests[: max(2, len(tests) // 6)], 100),
     )
     out = []
@@ -366,6 +344,67 @@ def query_figures(
                 "ms",
                 f"budget {budget} ms; former path {np.median(old):.1f} ms on {len(old)} of these variations "
                 f"(x{np.median(old) / np.median(new[: len(old)]):.1f}); {same}",
+            )
+        )
+    return out
+
+
+def _rule_key(model: PerF, answer) -> tuple:
+    """An answer's rank by the query's own rule (`PerF.select`): predicted feasible first, then
+    the capped reward estimate (where feasible; else the margin), then the margin."""
+    cap = np.inf if model.cap_ is None else model.cap_
+    feasible = bool(answer.predicted_feasible)
+    estimate = min(float(answer.predicted_reward), cap) if feasible else float(answer.margin)
+    return feasible, round(estimate, 6), round(float(answer.margin), 6)
+
+
+def ipopt_figures(model: PerF, train: np.ndarray, label: str, n_tests: int, seed: int, simulate: int) -> list[Figure]:
+    """The IPOPT query beside L-BFGS, per mode, on the same test variations (drawn as the study
+    draws them, away from the training variations), each variation queried L-BFGS then IPOPT:
+    IPOPT's query time (budget 100 ms), how its answers rank against L-BFGS's by the query's own
+    rule, the capped reward estimates' difference, and, on the first `simulate` variations, both
+    answers simulated (obstacle task): successes of each. train: the training variations (n, d_v)."""
+    from btmg_oc.study.protocol import draw_test_variations
+    from btmg_oc.tasks import get_task
+
+    task = get_task("obstacle")
+    tests = draw_test_variations(task, n_tests, seed, train)
+    out = []
+    for mode in ("paper", "smooth"):
+        pair = [
+            PerF(**{**model.get_params(deep=False), "mode": mode, "optimizer": o}).fit_like(model)
+            for o in ("lbfgs", "ipopt")
+        ]
+        for m in pair:
+            m.query(tests[0])  # builds what a query builds once
+        times, answers = [[], []], [[], []]
+        for v in tests:
+            for k, m in enumerate(pair):
+                q = m.query(v)
+                times[k].append(1e3 * q.wall_time)
+                answers[k].append(q)
+        order = np.array(
+            [
+                np.sign((_rule_key(model, a) > _rule_key(model, b)) - (_rule_key(model, a) < _rule_key(model, b)))
+                for a, b in zip(answers[1], answers[0])
+            ]
+        )
+        cap = np.inf if pair[0].cap_ is None else pair[0].cap_
+        diff = np.array(
+            [min(a.predicted_reward, cap) - min(b.predicted_reward, cap) for a, b in zip(answers[1], answers[0])]
+        )
+        wins = [sum(task.evaluate(a.theta, v).feasible for a, v in zip(answers[k][:simulate], tests)) for k in (0, 1)]
+        out.append(
+            samples_figure(
+                "perf",
+                f"query {pair[1].query_label()} beside {pair[0].query_label()}, {label}",
+                times[1],
+                "ms",
+                f"budget 100 ms; L-BFGS {np.median(times[0]):.1f} ms on the same {len(tests)} variations; by the "
+                f"query's rule IPOPT's answer ranks above L-BFGS's on {int((order > 0).sum())}, equal on "
+                f"{int((order == 0).sum())}, below on {int((order < 0).sum())}; capped r̂ IPOPT - L-BFGS median "
+                f"{np.median(diff):.1f}, min {diff.min():.1f}, max {diff.max():.1f}; simulated on the first "
+                f"{simulate}: IPOPT {wins[1]}, L-BFGS {wins[0]} successes",
             )
         )
     return out
@@ -516,6 +555,14 @@ def figures(quick: bool = False) -> list[Figure]:
     out.append(fit_methods_figure(data))
     n_tests = 6 if quick else 30
     out += query_figures(default_model, f"obstacle (real campaign, {len(data.table)} points)", 50, n_tests, seed=7)
+    out += ipopt_figures(
+        default_model,
+        np.unique(data.V, axis=0),
+        f"obstacle (real campaign, {len(data.table)} points)",
+        n_tests,
+        seed=11,
+        simulate=min(n_tests, 20),
+    )
     out += refine_figures(
         default_model, f"obstacle (real campaign, {len(data.table)} points)", max(20, n_tests), seed=7
     )

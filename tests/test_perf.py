@@ -195,12 +195,13 @@ def test_an_optimum_outside_the_box_is_answered_on_its_bound(perf_outside, monke
 
         monkeypatch.setattr(perf_module, "minimize_batched", recording_minimize)
     else:
-        model._solve_ipopt(np.full((1, 2), 0.5), np.full(2, 0.5))  # builds the solver
+        model._solve_ipopt(interior, np.full(2, 0.5))  # builds the solver for these starts
         solver = model._ipopt.solver
 
         def recording_solver(**kwargs):
             sol = solver(**kwargs)
-            raw.append(np.asarray(sol["x"]).reshape(1, -1))
+            # x holds (θ, t) per start: θ is what the query answers from.
+            raw.append(np.asarray(sol["x"]).reshape(len(interior), 3)[:, :2])
             return sol
 
         monkeypatch.setattr(model._ipopt, "solver", recording_solver)
@@ -357,6 +358,74 @@ def test_batched_numpy_path_agrees_with_casadi(perf_kernel):
     assert np.abs(gmargin).max() > 1e-3  # the margin's gradient is not trivially zero here
 
 
+def test_batched_hessians_agree_with_casadi(perf_kernel):
+    # The IPOPT query's Newton steps use these second derivatives: each kernel's, against
+    # CasADi's algorithmic differentiation of the exported expansions.
+    perf = perf_kernel
+    d_th, d_v = len(perf.theta_names_), len(perf.variation_names_)
+    th, v = ca.MX.sym("th", d_th), ca.MX.sym("v", d_v)
+    mean, _, margin = perf._models(ca.vertcat(th, v))
+    F = ca.Function("h", [th, v], [ca.hessian(mean, th)[0], ca.hessian(margin, th)[0]])
+    rng = np.random.default_rng(4)
+    v_u, theta = rng.random(d_v), rng.random((5, d_th))
+    perf._batched.prepare(v_u)
+    hmean, hmargin = perf._batched.hessians(theta)
+    for i, x in enumerate(theta):
+        exact_mean, exact_margin = (np.asarray(h) for h in F(x, v_u))
+        np.testing.assert_allclose(hmean[i], exact_mean, rtol=1e-8, atol=1e-8 * np.abs(exact_mean).max())
+        np.testing.assert_allclose(hmargin[i], exact_margin, rtol=1e-8, atol=1e-8 * np.abs(exact_margin).max())
+    assert np.abs(hmean).max() > 1e-3 and np.abs(hmargin).max() > 1e-3
+
+
+@pytest.mark.parametrize("mode", ["paper", "smooth"])
+def test_the_ipopt_nlp_derivatives_are_its_values_derivatives(perf, mode):
+    # The NLP's gradient, constraint Jacobian and Lagrangian Hessian (before the per-start
+    # convexification) against central differences of its own values.
+    from btmg_oc.perf.ipopt_query import IpoptQuery, QueryProblem
+
+    model = PerF(reward_model=FAST_GP, mode=mode, optimizer="ipopt").fit_like(perf)
+    v_u = np.array([0.3, 0.6])
+    parts, exact = model._ipopt_parts(v_u)
+    problem = QueryProblem(2, mode == "smooth", mode == "paper", model.mu_, model.tau, model.cap_, 0.1, exact)
+    oracle = IpoptQuery(problem, 3).oracle
+    oracle.convexify = False
+    oracle.cache.set(parts)
+    rng = np.random.default_rng(5)
+    x = rng.random(oracle.nx)
+    lam_f, lam_g = 0.7, rng.random(oracle.ng)
+    h = 1e-6
+
+    def lagrangian_gradient(y):
+        J = np.zeros((oracle.ng, oracle.nx))
+        J[oracle._jac_index] = oracle.jac_g(y)
+        return lam_f * oracle.grad_f(y) + lam_g @ J
+
+    J = np.zeros((oracle.ng, oracle.nx))
+    J[oracle._jac_index] = oracle.jac_g(x)
+    H = np.zeros((oracle.nx, oracle.nx))
+    H[oracle._hess_index] = oracle.hess_lag(x, lam_f, lam_g)
+    H = np.triu(H) + np.triu(H, 1).T
+    for j in range(oracle.nx):
+        e = np.zeros(oracle.nx)
+        e[j] = h
+        assert abs((oracle.f(x + e) - oracle.f(x - e)) / (2 * h) - oracle.grad_f(x)[j]) < 1e-5
+        np.testing.assert_allclose((oracle.g(x + e) - oracle.g(x - e)) / (2 * h), J[:, j], atol=1e-5)
+        column = (lagrangian_gradient(x + e) - lagrangian_gradient(x - e)) / (2 * h)
+        np.testing.assert_allclose(column, H[:, j], atol=1e-4 * max(1.0, np.abs(H).max()))
+
+
+def test_ipopt_converges_on_answers_at_the_reward_cap(perf):
+    # At the cap the reward estimate has a kink, where IPOPT ran to its iteration limit; the
+    # epigraph form is smooth there. A cap below every prediction makes every answer lie on it.
+    model = PerF(reward_model=FAST_GP, mode="smooth", optimizer="ipopt", reward_cap=0.0).fit_like(perf)
+    assert model.cap_ is not None
+    for v in ([0.2, 0.3], [0.7, 0.5]):
+        model.query(v)
+        (stats,) = model._ipopt.stats
+        assert stats["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level"), stats["return_status"]
+        assert stats["iter_count"] < model._ipopt.options["max_iter"]
+
+
 def test_theta_at_a_bound_stays_within_it(data, monkeypatch):
     # Bounds whose unit-box corner does not round-trip exactly: -0.2 + 1.0 * 0.3 > 0.1 in floats.
     import dataclasses
@@ -444,9 +513,9 @@ def test_ipopt_honours_the_mode_and_says_what_it_solved(perf, data):
     smooth = PerF(reward_model=FAST_GP, optimizer="ipopt", mode="smooth").fit_like(perf)
     constrained = PerF(reward_model=FAST_GP, optimizer="ipopt", mode="smooth", constraint=True).fit_like(perf)
     qp, qs, qc = paper.query(v), smooth.query(v), constrained.query(v)
-    assert qp.method == "perf-paper-ipopt-constrained" and paper._ipopt.with_margin
-    assert qs.method == "perf-smooth-ipopt" and not smooth._ipopt.with_margin
-    assert qc.method == "perf-smooth-ipopt-constrained" and constrained._ipopt.with_margin
+    assert qp.method == "perf-paper-ipopt-constrained" and paper._ipopt.problem.constrained
+    assert qs.method == "perf-smooth-ipopt" and not smooth._ipopt.problem.constrained
+    assert qc.method == "perf-smooth-ipopt-constrained" and constrained._ipopt.problem.constrained
     # Paper mode solves max capped r̂ s.t. margin >= threshold: its answer is predicted
     # feasible and no worse (capped estimate) than L-BFGS's paper answer, up to IPOPT's tolerance.
     lbfgs = perf.query(v)

@@ -45,6 +45,7 @@ class BatchedSurrogate:
         self.Xs = X / ls
         self.Xt = np.ascontiguousarray(self.Xs[:, :d_theta])  # (n, d): the θ part
         self.Xt2 = np.sum(self.Xt**2, axis=1)
+        self.Xt_outer = _outer_rows(self.Xt)
         self.inv_ls = 1.0 / ls
         self.alpha = np.asarray(gp.alpha_, dtype=float).reshape(-1)
         self.y_mean = float(np.atleast_1d(gp._y_train_mean)[0])
@@ -57,6 +58,7 @@ class BatchedSurrogate:
             self.SV = np.asarray(svc.support_vectors_, dtype=float)
             self.SVt = np.ascontiguousarray(self.SV[:, :d_theta])  # (m, d)
             self.SVt2 = np.sum(self.SVt**2, axis=1)
+            self.SVt_outer = _outer_rows(self.SVt)
             self.coef = np.asarray(svc.dual_coef_, dtype=float).reshape(-1)
             self.gamma = float(svc._gamma)
             self.intercept = float(svc.intercept_[0])
@@ -82,6 +84,53 @@ class BatchedSurrogate:
         self._precision_f = P if P.flags.f_contiguous else np.asfortranarray(P) if not P.flags.c_contiguous else P.T
         self.prior = self.amplitude + white_noise(gp.kernel_)
 
+    def hessians(self, theta_u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(d² mean / dθ² (S, d, d), d² margin / dθ² (S, d, d)) at θ (S, d) on the unit box, for
+        the IPOPT query's exact Newton steps. For a radial kernel k(ρ) of the scaled distance
+        ρ = |z|, z = (θ - X_θ) / ls (v fixed): d²k/dz² = w(ρ) I + u(ρ) z z^T with w = k'(ρ)/ρ
+        and u = w'(ρ)/ρ (Matérn 5/2: w = -(5/3)(1 + √5ρ) e^{-√5ρ}, u = (25/3) e^{-√5ρ}; RBF:
+        w = -k, u = k), summed over the training points with their weights as one product per
+        term (Σ_i c_i z_i z_i^T from precomputed X_i X_i^T). The SVM's RBF in θ itself: w = -2γ
+        K, u = 4γ² K."""
+        d = self.d
+        ts = theta_u * self.inv_ls[:d]
+        r2 = self._gp_r2(ts)
+        if self.kind == "matern52":
+            r = SQRT5 * np.sqrt(r2)
+            e = np.exp(-r)
+            w = -(5.0 / 3.0) * (1.0 + r) * e
+            u = (25.0 / 3.0) * e
+        else:
+            w = -np.exp(-0.5 * r2)
+            u = -w
+        scale = self.amplitude * self.y_std
+        H = _radial_hessian(ts, self.Xt, self.Xt_outer, w * self.alpha, u * self.alpha)
+        hmean = scale * H * (self.inv_ls[:d, None] * self.inv_ls[None, :d])
+        S = theta_u.shape[0]
+        if self.constant_margin is not None:
+            return hmean, np.zeros((S, d, d))
+        q = self._svm_q(theta_u)
+        ksv = np.exp(-self.gamma * q) * self.coef
+        hmargin = _radial_hessian(theta_u, self.SVt, self.SVt_outer, -2.0 * self.gamma * ksv, 4.0 * self.gamma**2 * ksv)
+        return hmean, hmargin
+
+    def _gp_r2(self, ts: np.ndarray) -> np.ndarray:
+        """Squared scaled distances (S, n) from θ scaled (S, d) to the training points (v
+        prepared)."""
+        P = _rows(ts, self.Xt.T)
+        P *= 2.0
+        r2 = np.subtract(np.sum(ts**2, axis=1)[:, None], P, out=P)
+        r2 += self.gp_c[None, :]
+        return np.maximum(r2, 0.0, out=r2)
+
+    def _svm_q(self, theta_u: np.ndarray) -> np.ndarray:
+        """Squared distances (S, m) from θ (S, d) to the support vectors (v prepared)."""
+        Q = _rows(theta_u, self.SVt.T)
+        Q *= 2.0
+        q = np.subtract(np.sum(theta_u**2, axis=1)[:, None], Q, out=Q)
+        q += self.sv_c[None, :]
+        return np.maximum(q, 0.0, out=q)
+
     def __call__(self, theta_u: np.ndarray, with_std: bool = False) -> tuple[np.ndarray, ...]:
         """(mean (S,), d mean / d θ (S, d), margin (S,), d margin / d θ (S, d)) at θ (S, d),
         and with `with_std` (after `enable_std`) (std (S,), d std / d θ (S, d)) too.
@@ -93,11 +142,7 @@ class BatchedSurrogate:
         d = self.d
         ts = theta_u * self.inv_ls[:d]  # (S, d)
         # Squared distances and gradients by matrix products (no (S, n, d) temporaries).
-        P = _rows(ts, self.Xt.T)
-        P *= 2.0
-        r2 = np.subtract(np.sum(ts**2, axis=1)[:, None], P, out=P)
-        r2 += self.gp_c[None, :]
-        np.maximum(r2, 0.0, out=r2)
+        r2 = self._gp_r2(ts)
         if self.kind == "matern52":
             r = np.sqrt(r2, out=r2)
             r *= SQRT5
@@ -125,11 +170,7 @@ class BatchedSurrogate:
         if self.constant_margin is not None:
             S = theta_u.shape[0]
             return mean, grad, np.full(S, self.constant_margin), np.zeros((S, d)), *extra
-        Q = _rows(theta_u, self.SVt.T)
-        Q *= 2.0
-        q = np.subtract(np.sum(theta_u**2, axis=1)[:, None], Q, out=Q)
-        q += self.sv_c[None, :]
-        np.maximum(q, 0.0, out=q)
+        q = self._svm_q(theta_u)
         q *= -self.gamma
         ksv = np.exp(q, out=q)
         margin = _rows(ksv, self.coef) + self.intercept
@@ -154,6 +195,24 @@ class BatchedSurrogate:
         dq = 2.0 * self.amplitude * (ts * bw.sum(axis=1)[:, None] - bw @ self.Xt) * self.inv_ls[:d]
         gstd = np.where((var > 0.0)[:, None], -(self.y_std**2) * dq / (2.0 * std[:, None]), 0.0)
         return std, gstd
+
+
+def _outer_rows(X: np.ndarray) -> np.ndarray:
+    """The rows' outer products X_i X_i^T, flattened: (n, d * d)."""
+    return np.einsum("ni,nj->nij", X, X).reshape(len(X), -1)
+
+
+def _radial_hessian(x: np.ndarray, X: np.ndarray, XX: np.ndarray, cw: np.ndarray, cu: np.ndarray) -> np.ndarray:
+    """Σ_i (cw_i I + cu_i (x - X_i)(x - X_i)^T) for each row of x (S, d): (S, d, d), with
+    cw, cu (S, n) and XX the rows X_i X_i^T flattened (n, d * d)."""
+    S, d = x.shape
+    total = cu.sum(axis=1)
+    cX = cu @ X  # (S, d)
+    H = (cu @ XX).reshape(S, d, d)
+    H += total[:, None, None] * np.einsum("si,sj->sij", x, x)
+    H -= np.einsum("si,sj->sij", x, cX) + np.einsum("si,sj->sij", cX, x)
+    H += cw.sum(axis=1)[:, None, None] * np.eye(d)
+    return H
 
 
 def _rows(A: np.ndarray, B: np.ndarray) -> np.ndarray:

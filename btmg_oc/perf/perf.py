@@ -32,7 +32,7 @@ from btmg_oc.learn.method import AdaptationMethod, QueryResult
 from btmg_oc.perf.batch_lbfgsb import minimize_batched
 from btmg_oc.perf.export import model_function
 from btmg_oc.perf.fast import BatchedSurrogate
-from btmg_oc.perf.ipopt_query import IpoptQuery
+from btmg_oc.perf.ipopt_query import IpoptQuery, QueryProblem
 from btmg_oc.perf.models import FeasibilitySVM, RewardGP
 from btmg_oc.validation import check_choice
 
@@ -445,6 +445,7 @@ class PerF(AdaptationMethod):
         )
         self._smooth = ca.Function("smooth", [th, v], [smooth, margin])
         self._ipopt = None  # the IPOPT query's NLP, built at its first use
+        self._parts_casadi = None  # its CasADi evaluator, where the NumPy one cannot serve
         try:
             self._batched = BatchedSurrogate(self.reward_model_, self.feasibility_model_, d_th)
         except ValueError:  # a kernel without a NumPy expansion: the CasADi path serves
@@ -452,7 +453,7 @@ class PerF(AdaptationMethod):
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        for key in ("_models", "_evaluate", "_smooth", "_ipopt", "_batched", "_threadpools"):
+        for key in ("_models", "_evaluate", "_smooth", "_ipopt", "_parts_casadi", "_batched", "_threadpools"):
             state.pop(key, None)
         return state
 
@@ -607,12 +608,8 @@ class PerF(AdaptationMethod):
         with self._blas_controller().limit(limits=1, user_api="blas"):
             if optimizer == "lbfgs":
                 candidates = self._solve_lbfgs(starts, v_u)
-            else:  # IPOPT reports its solution only: the starts and the solutions are the candidates
-                n = len(starts)
-                solutions = self._solve_ipopt(starts, v_u, ipopt_options)
-                points = np.stack([starts, solutions], axis=1).reshape(2 * n, -1)
-                _, _, margin, estimate = self._evaluator(v_u)(points)
-                candidates = Candidates(points, estimate, margin, np.repeat(np.arange(n), 2), 2 * np.arange(n) + 1)
+            else:
+                candidates = self._solve_ipopt(starts, v_u, ipopt_options)
             best = self.select(candidates, v_u)
         theta = self._theta_from_unit(candidates.theta_u[best])
         X = self._scale(theta, v)
@@ -814,25 +811,100 @@ class PerF(AdaptationMethod):
             first + result.final_index,
         )
 
-    def _solve_ipopt(self, starts: np.ndarray, v_u: np.ndarray, options: dict | None = None) -> np.ndarray:
-        """IPOPT from each start (`IpoptQuery`: one NLP per model, built at the first IPOPT
-        query and reused). Smooth mode: the smooth surrogate (with `constraint`, subject to
-        margin >= 0 too). Paper mode: its binary penalty has no gradient, so IPOPT maximises the
-        capped reward estimate subject to margin >= 0 (margins less the threshold), which is
-        the paper surrogate's maximum for any penalty larger than the estimate's range over the
-        box; `select` then applies the paper rule to the starts and solutions."""
+    def _solve_ipopt(self, starts: np.ndarray, v_u: np.ndarray, options: dict | None = None) -> Candidates:
+        """IPOPT from all starts in one NLP (`IpoptQuery`: built at the first IPOPT query and
+        reused while the starts' count, the settings and the options stay). Smooth mode: the
+        smooth surrogate (with `constraint`, subject to margin >= 0 too). Paper mode: its
+        binary penalty has no gradient, so IPOPT maximises the capped reward estimate subject
+        to margin >= 0 (margins less the threshold), which is the paper surrogate's maximum
+        for any penalty larger than the estimate's range over the box; `select` then applies
+        the paper rule to the starts and solutions."""
         options = {**(self.ipopt_options or {}), **(options or {})}
-        if self._ipopt is None or self._ipopt.requested != options:
-            with_margin = self.mode == "paper" or bool(self.constraint)
-            self._ipopt = IpoptQuery(len(self.theta_names_), with_margin, options)
-        evaluate = self._evaluator(v_u, margin_gradient=True)
-        unit = 1.0 / max(self.reward_range_, 1e-12)
+        parts, exact = self._ipopt_parts(v_u)
+        problem = QueryProblem(
+            d=len(self.theta_names_),
+            smooth=self.mode == "smooth",
+            constrained=self.mode == "paper" or bool(self.constraint),
+            mu=float(self.mu_),
+            tau=float(self.tau),
+            cap=self.cap_,
+            unit=1.0 / max(self.reward_range_, 1e-12),
+            exact_hessian=exact,
+        )
+        query = self._ipopt
+        if query is None or query.requested != options or query.problem != problem or query.n_starts != len(starts):
+            self._ipopt = query = IpoptQuery(problem, len(starts), options)
+        solutions, visited = query.solve(parts, starts)
+        # Every point IPOPT evaluated (as for L-BFGS), start by start in evaluation order, and
+        # each start's solution (clipped to the box) last.
+        _, _, margin, estimate = self._evaluator(v_u)(solutions)
+        theta = np.stack([np.clip(p[0], 0.0, 1.0) for p in visited] + [solutions], axis=1)  # (S, k + 1, d)
+        means = np.stack([p[1] for p in visited], axis=1)
+        cap = np.inf if self.cap_ is None else self.cap_
+        est = np.hstack([np.fmin(means, cap), estimate[:, None]])
+        marg = np.hstack([np.stack([p[2] for p in visited], axis=1), margin[:, None]])
+        n, k = theta.shape[:2]
+        return Candidates(
+            theta.reshape(n * k, -1),
+            est.reshape(-1),
+            marg.reshape(-1),
+            np.repeat(np.arange(n), k),
+            k * np.arange(1, n + 1) - 1,
+        )
 
-        def scaled(X: np.ndarray):
-            value, grad, margin, _, gmargin = evaluate(X)
-            return unit * value, unit * grad, margin, gmargin
+    def _ipopt_parts(self, v_u: np.ndarray):
+        """(parts, exact) for the IPOPT query at v (unit box): `ipopt_query.Parts` of the
+        reward estimate r̂ - kappa σ̂ (before the cap) and the margin less the threshold, and
+        whether it gives second derivatives: the batched NumPy expansions (exact Hessians
+        without σ̂; with it, first derivatives only), or, for a kernel they cannot expand,
+        CasADi's derivatives of the exported models a point at a time."""
+        threshold, kappa = self.margin_threshold, self.kappa
+        fast = self._batched
+        if fast is not None:
+            if kappa > 0 and getattr(fast, "precision", None) is None:
+                fast.enable_std(self.reward_model_)
+            fast.prepare(v_u)
 
-        return self._ipopt.solve(scaled, starts)
+            def parts(X: np.ndarray, hessian: bool):
+                if hessian:
+                    return fast.hessians(X)
+                if kappa > 0:
+                    mean, gmean, decision, gmargin, std, gstd = fast(X, with_std=True)
+                    mean, gmean = mean - kappa * std, gmean - kappa * gstd
+                else:
+                    mean, gmean, decision, gmargin = fast(X)
+                return mean, gmean, decision - threshold, gmargin
+
+            return parts, kappa == 0
+        if self._parts_casadi is None:
+            d_th, d_v = len(self.theta_names_), len(self.variation_names_)
+            th, v = ca.MX.sym("theta_u", d_th), ca.MX.sym("v_u", d_v)
+            mean, std, decision = self._models(ca.vertcat(th, v))
+            estimate = mean - kappa * std
+            self._parts_casadi = ca.Function(
+                "ipopt_parts",
+                [th, v],
+                [
+                    estimate,
+                    ca.gradient(estimate, th),
+                    decision - threshold,
+                    ca.gradient(decision, th),
+                    ca.hessian(estimate, th)[0],
+                    ca.hessian(decision, th)[0],
+                ],
+            )
+        F = self._parts_casadi
+
+        def parts(X: np.ndarray, hessian: bool):
+            out = [[np.asarray(o, dtype=float) for o in F(x, v_u)] for x in X]
+            if hessian:
+                return np.stack([o[4] for o in out]), np.stack([o[5] for o in out])
+            scalars = (np.array([float(o[i]) for o in out]) for i in (0, 2))
+            vectors = (np.stack([o[i].ravel() for o in out]) for i in (1, 3))
+            (mean, margin), (gmean, gmargin) = scalars, vectors
+            return mean, gmean, margin, gmargin
+
+        return parts, True
 
     def candidates(
         self, v, n: int, n_starts: int | None = None, seed: int | None = None, min_distance: float = 0.02
