@@ -20,9 +20,9 @@ batched kernel expansions in NumPy, exact); IPOPT then takes Newton steps on the
 Hessian of the Lagrangian, block diagonal over the starts, each block made positive definite
 (its eigenvalues' absolute values): IPOPT's own correction of an indefinite Hessian adds one
 multiple of the identity to all of it, which damps every start's step by the most indefinite
-start's (on one variation of the shipped obstacle campaign, smooth mode: 52 IPOPT iterations against 23). Where the evaluator has no second
-derivatives (the GP's σ̂ in the estimate), IPOPT approximates them by limited-memory BFGS.
-v is fixed during a query (a parameter of the evaluator, never a decision variable).
+start's (on one variation of the shipped obstacle campaign, smooth mode: 52 IPOPT iterations
+against 23). Where the evaluator has no second derivatives (the GP's σ̂ in the estimate),
+IPOPT approximates them by limited-memory BFGS. v is fixed during a query (a parameter of the evaluator, never a decision variable).
 """
 
 from __future__ import annotations
