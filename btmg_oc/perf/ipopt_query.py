@@ -22,7 +22,8 @@ Hessian of the Lagrangian, block diagonal over the starts, each block made posit
 multiple of the identity to all of it, which damps every start's step by the most indefinite
 start's (on one variation of the shipped obstacle campaign, smooth mode: 52 IPOPT iterations
 against 23). Where the evaluator has no second derivatives (the GP's σ̂ in the estimate),
-IPOPT approximates them by limited-memory BFGS. v is fixed during a query (a parameter of the evaluator, never a decision variable).
+IPOPT approximates them by limited-memory BFGS. v is fixed during a query (a parameter of the
+evaluator, never a decision variable).
 """
 
 from __future__ import annotations
