@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pickle
 import resource
 import signal
@@ -47,15 +48,24 @@ class _Hostile:
         return (exec, (f"open({str(self.marker)!r}, 'w').close()",))
 
 
+def _permissions_bind() -> list[str]:
+    """A command prefix under which file permissions bind: none for an ordinary user; as root
+    (which passes every permission bit) setpriv dropping the capabilities that bypass them."""
+    if os.geteuid() != 0:
+        return []
+    caps = "-dac_override,-dac_read_search,-fowner"
+    return ["setpriv", f"--bounding-set={caps}", f"--inh-caps={caps}"]
+
+
 def _run(
-    args: list[str], cwd: Path, limit_bytes: int | None = None, timeout: float = 600
+    args: list[str], cwd: Path, limit_bytes: int | None = None, timeout: float = 600, prefix: list[str] | None = None
 ) -> subprocess.CompletedProcess:
     def limit() -> None:  # in the child: writes beyond the limit fail (EFBIG) instead of killing it
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
 
     return subprocess.run(
-        [*CLI, *args],
+        [*(prefix or []), *CLI, *args],
         cwd=cwd,
         capture_output=True,
         text=True,
@@ -298,6 +308,25 @@ def _second_round_cases(work: Path, journal: Path, case) -> None:
         [*LEARN, "--iterations", "6", "--storage", str(full)],
         expect=0,
     )
+    locked = work / "read-only"
+    locked.mkdir()
+    sqlite = f"sqlite:///{locked / 'c.db'}"
+    assert _run([*LEARN, "--iterations", "2", "--storage", sqlite], work).returncode == 0
+    (locked / "c.db").chmod(0o444)
+    locked.chmod(0o555)
+    try:
+        bound = _permissions_bind()
+        case("faults", "dataset on a read-only SQLite file in a read-only folder", ["dataset", sqlite], 0, prefix=bound)
+        case(
+            "faults",
+            "learn on a read-only SQLite file in a read-only folder",
+            [*LEARN, "--iterations", "4", "--storage", sqlite],
+            check=lambda r: "read-only" in r.stderr and "rerun the same command" in r.stderr,
+            prefix=bound,
+        )
+    finally:
+        locked.chmod(0o755)
+        (locked / "c.db").chmod(0o644)
 
 
 def _interrupt_cases(work: Path) -> list[Outcome]:

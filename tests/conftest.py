@@ -32,10 +32,11 @@ def postgres_bin() -> Path | None:
 
 
 class PostgresServer:
-    """A throw-away PostgreSQL server on 127.0.0.1 (trust authentication, user `postgres`)."""
+    """A throw-away PostgreSQL server on 127.0.0.1 (trust authentication, user `postgres`),
+    which a test may stop and start again on the same port and data."""
 
-    def __init__(self, bin_dir: Path, port: int) -> None:
-        self.bin_dir, self.port = bin_dir, port
+    def __init__(self, bin_dir: Path, port: int, data: Path, log: Path, opts: str, run) -> None:
+        self.bin_dir, self.port, self.data, self.log, self.opts, self._run = bin_dir, port, data, log, opts, run
         self._made = 0
 
     def database(self, name: str | None = None) -> str:
@@ -51,6 +52,15 @@ class PostgresServer:
         assert out.returncode == 0, f"createdb {name}: {out.stderr}"
         return f"postgresql://postgres@127.0.0.1:{self.port}/{name}"
 
+    def start(self) -> subprocess.CompletedProcess:
+        # -l: the server's output goes to a file, not to this pipe (pg_ctl -w would wait on it).
+        pg_ctl = [self.bin_dir / "pg_ctl", "-D", self.data, "-l", self.log, "-o", self.opts]
+        return self._run(*pg_ctl, "-w", "-t", "60", "start")
+
+    def stop(self) -> subprocess.CompletedProcess:
+        """Stop at once, as a crash would: every connection is cut."""
+        return self._run(self.bin_dir / "pg_ctl", "-D", self.data, "-m", "immediate", "-w", "stop")
+
 
 def _free_port() -> int:
     with socket.socket() as s:
@@ -58,10 +68,9 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="session")
-def postgres() -> Iterator[PostgresServer]:
-    """Start a PostgreSQL server for the session in a fresh folder and stop it afterwards;
-    nothing is assumed to be running. It fails (not skips) without PostgreSQL: CI installs it
+def _postgres_server() -> Iterator[PostgresServer]:
+    """Start a PostgreSQL server in a fresh folder and stop it afterwards; nothing is assumed
+    to be running. It fails (not skips) without PostgreSQL: CI installs it
     (tests/setup_postgres.sh) and must run these tests. As root it runs as `nobody`, because
     initdb and postgres refuse to run as root."""
     bin_dir = postgres_bin()
@@ -95,16 +104,27 @@ def postgres() -> Iterator[PostgresServer]:
             pytest.fail(f"initdb failed: {out.stderr or out.stdout}")
         for _ in range(3):  # the free port may be taken between the probe and the start
             port = _free_port()
-            # -l: the server's output goes to a file, not to this pipe (pg_ctl -w would wait on it).
-            opts = f"-k {root} -h 127.0.0.1 -p {port} -F"
-            out = pg(bin_dir / "pg_ctl", "-D", data, "-l", log, "-o", opts, "-w", "-t", "60", "start")
+            server = PostgresServer(bin_dir, port, data, log, f"-k {root} -h 127.0.0.1 -p {port} -F", pg)
+            out = server.start()
             if out.returncode == 0:
                 break
         else:
             pytest.fail(f"pg_ctl start failed: {out.stderr or out.stdout}\n{log.read_text() if log.exists() else ''}")
         try:
-            yield PostgresServer(bin_dir, port)
+            yield server
         finally:
-            pg(bin_dir / "pg_ctl", "-D", data, "-m", "immediate", "-w", "stop")
+            server.stop()
     finally:
         shutil.rmtree(root, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def postgres() -> Iterator[PostgresServer]:
+    """A PostgreSQL server for the session (`_postgres_server`)."""
+    yield from _postgres_server()
+
+
+@pytest.fixture
+def postgres_own() -> Iterator[PostgresServer]:
+    """A PostgreSQL server of the test's own, which it may stop and start."""
+    yield from _postgres_server()

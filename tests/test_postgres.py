@@ -1,7 +1,8 @@
 """Campaigns on a PostgreSQL server (a throw-away one started by the `postgres` fixture of
 tests/conftest.py): a Dask worker killed mid-campaign loses and duplicates no trial, and the
 rerun's dataset is the uninterrupted run's; a study resumed while an earlier run of it still
-goes (a Dask task whose client died runs on) finishes every evaluation index once."""
+goes (a Dask task whose client died runs on) finishes every evaluation index once; a server
+stopped mid-campaign is one line, and the rerun after its restart resumes exactly."""
 
 import signal
 import subprocess
@@ -172,3 +173,37 @@ def test_study_resumed_while_an_earlier_run_goes_on(kind, when, postgres, tmp_pa
     done = [t for t in trials if t.state == TrialState.COMPLETE]
     assert sorted(t.user_attrs["index"] for t in done) == list(range(5))
     assert [t.state for t in trials if t.state != TrialState.COMPLETE] == [TrialState.FAIL]  # A's last one
+
+
+def test_a_server_stopped_mid_campaign_is_one_line_and_the_rerun_resumes(postgres_own, tmp_path):
+    """learn on PostgreSQL, the server stopped at once (every connection cut) after a few
+    trials: exit 2 with one line naming the storage and what to do, no traceback; after a
+    restart the same command resumes, and its dataset is the uninterrupted run's."""
+    args = ["learn", "obstacle", "--variations", "1", "--iterations", "7", "--startup", "3", "--seed", "0", "--quiet"]
+    reference = postgres_own.database("uninterrupted")
+    whole = subprocess.run([*CLI, *args, "--storage", reference], capture_output=True, text=True, timeout=600)
+    assert whole.returncode == 0, whole.stderr
+    url = postgres_own.database("stopped")
+    log = tmp_path / "stderr.log"
+    with log.open("w") as err:
+        proc = subprocess.Popen([*CLI, *args, "--storage", url], stdout=subprocess.DEVNULL, stderr=err)
+    try:
+        store = open_storage(url)
+        deadline = time.monotonic() + 300
+        while _count(_trials(store), TrialState.COMPLETE) < 3:
+            assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
+            time.sleep(0.1)
+        assert postgres_own.stop().returncode == 0
+        proc.wait(timeout=300)
+    finally:
+        _stop(proc)
+    text = log.read_text()
+    assert proc.returncode == 2, text
+    assert "Traceback" not in text, text
+    (line,) = [line for line in text.splitlines() if "error:" in line]
+    assert line.startswith(f"btmg-oc: error: storage {url!r}: the database failed") and "rerun the same command" in line
+    assert postgres_own.start().returncode == 0
+    again = subprocess.run([*CLI, *args, "--storage", url], capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr
+    mine, theirs = (COMPARED(Dataset.from_storage(u)) for u in (url, reference))
+    assert len(mine) == 7 and mine.equals(theirs)

@@ -3,6 +3,7 @@ through the real CLI (subprocesses), real journals and real Drake episodes."""
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -372,6 +373,53 @@ def test_a_journal_that_cannot_be_written_is_still_read(tmp_path, monkeypatch):
     assert journal.read_bytes() == before
     with pytest.raises(BtmgError, match="not writable"):
         storage.open_storage(journal)  # a campaign would append: refused by name
+
+
+def _permissions_hold() -> list[str]:
+    """A command prefix under which file permissions bind: none for an ordinary user; as root
+    (which passes every permission bit) setpriv dropping the capabilities that bypass them."""
+    if os.geteuid() != 0:
+        return []
+    setpriv = shutil.which("setpriv")
+    if setpriv is None:
+        pytest.fail("running as root without setpriv (util-linux): file permissions cannot be made to bind")
+    caps = "-dac_override,-dac_read_search,-fowner"
+    return [setpriv, f"--bounding-set={caps}", f"--inh-caps={caps}"]
+
+
+def test_a_read_only_sqlite_database_is_read_and_a_campaign_on_it_refused(tmp_path):
+    """A read-only SQLite file in a read-only folder: `dataset` reads it; `learn` on it stops
+    before any trial with one line naming the storage and what to do, the file untouched; made
+    writable again, the same command resumes and ends as an uninterrupted run."""
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    db = folder / "c.db"
+    url = f"sqlite:///{db}"
+    assert run(*LEARN, "--iterations", "2", "--storage", url).returncode == 0
+    args = [*LEARN, "--iterations", "4", "--storage", url]
+    before = db.read_bytes()
+    db.chmod(0o444)
+    folder.chmod(0o555)
+    try:
+        bound = _permissions_hold()
+        read = subprocess.run([*bound, *CLI, "dataset", url], capture_output=True, text=True, cwd=REPO, timeout=300)
+        assert read.returncode == 0 and "obstacle-v001" in read.stdout, read.stderr
+        write = subprocess.run([*bound, *CLI, *args], capture_output=True, text=True, cwd=REPO, timeout=300)
+        assert write.returncode == 2, write.stderr
+        line = one_error_line(write)
+        assert (
+            f"storage {url!r}: the SQLite file or its folder is read-only" in line and "rerun the same command" in line
+        )
+        assert db.read_bytes() == before
+    finally:
+        folder.chmod(0o755)
+        db.chmod(0o644)
+    assert run(*args).returncode == 0
+    whole = f"sqlite:///{tmp_path / 'whole.db'}"
+    assert run(*LEARN, "--iterations", "4", "--storage", whole).returncode == 0
+    cols = ["variation_index", "trial_index", "reward", "feasible"]
+    mine, theirs = (Dataset.from_storage(u).table[cols] for u in (url, whole))
+    assert len(mine) == 8 and mine.equals(theirs)
 
 
 def test_repeated_name_value_options_add_up():

@@ -42,6 +42,8 @@ def open_storage(storage: str | Path, create: bool = True, read_only: bool = Fal
                 f"storage {text!r}: an in-memory SQLite database keeps nothing after the process ends; "
                 "expected a file (sqlite:///FILE.db) or a journal file path"
             )
+        if scheme.startswith("sqlite") and not read_only:
+            _check_sqlite_writable(text)
         try:
             return RDBStorage(text, engine_kwargs={"pool_pre_ping": True} if not text.startswith("sqlite") else None)
         except Exception as exc:  # SQLAlchemy raises many types for a bad URL or server
@@ -70,6 +72,18 @@ def open_storage(storage: str | Path, create: bool = True, read_only: bool = Fal
         return journal
     except (OSError, ValueError, UnicodeDecodeError, KeyError, RecursionError, MemoryError) as exc:
         raise BtmgError(f"storage {text!r}: not an Optuna journal ({type(exc).__name__}: {exc})") from None
+
+
+def _check_sqlite_writable(url: str) -> None:
+    """Refuse, before any trial runs, an SQLite file that this user may not write, or whose
+    folder does not take SQLite's journal file: every write would fail (reading works)."""
+    path = Path(url.split("://", 1)[1][1:])
+    folder = path.parent if str(path.parent) else Path(".")
+    if (path.exists() and not os.access(path, os.R_OK | os.W_OK)) or (folder.exists() and not writable_folder(folder)):
+        raise BtmgError(
+            f"storage {url!r}: the SQLite file or its folder is read-only (a write also makes a journal file "
+            "beside it); make both writable or use another storage, and rerun the same command"
+        )
 
 
 def _read_only_copy(path: Path) -> optuna.storages.BaseStorage:
