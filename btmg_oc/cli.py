@@ -1132,24 +1132,26 @@ _USER_FAULTS = {
 }
 
 
-def _os_fault(exc: OSError, target: object = None) -> str:
-    """The message of a fault: the file (the error's, else `target`, what the command writes), what
-    went wrong and what to do."""
+def _os_fault(exc: OSError, target: object = None) -> tuple[str, int]:
+    """(message, exit status) of a fault: the file (the error's, else `target`, what the command
+    writes), what went wrong and what to do; 2 where the user can fix it (a disk, a limit,
+    permissions), else 1."""
     import errno
 
     name = errno.errorcode.get(exc.errno or 0, "")
     where = f"{exc.filename}: " if exc.filename else (f"writing {str(target)!r}: " if target else "")
     advice = _USER_FAULTS.get(name)
     text = f"{where}{exc.strerror or exc}"
-    return f"{text}; {advice} and rerun the same command to resume" if advice else f"{text} ({name or 'OSError'})"
+    if advice:
+        return f"{text}; {advice} and rerun the same command to resume", 2
+    return f"{text} ({name or 'OSError'})", 1
 
 
-def _fault(args: argparse.Namespace, message: str) -> int:
-    """One line for a fault that stopped the command; what finished is stored. Exit 2 when
-    the user can fix it (a disk, a limit, a server), else 1."""
+def _fault(args: argparse.Namespace, message: str, status: int) -> int:
+    """One line for a fault that stopped the command (what finished is stored); returns the
+    exit status: 2 when the user can fix it (a disk, a limit, a server), else 1."""
     message = mask_secrets(message)
     print(f"btmg-oc: error: {message}", file=sys.stderr)
-    status = 2 if "rerun the same command" in message else 1
     if getattr(args, "json", False):
         _print_json({"error": message, "exit_status": status})
     return status
@@ -1181,11 +1183,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.close()
         return 0
     except OSError as exc:  # a fault of the machine (a full disk, a file-size limit), raised deep in a library
-        return _fault(args, _os_fault(exc, getattr(args, "storage", None) or getattr(args, "out", None)))
+        return _fault(args, *_os_fault(exc, getattr(args, "storage", None) or getattr(args, "out", None)))
     except Exception as exc:
         if type(exc).__module__.split(".")[0] not in ("optuna", "sqlalchemy", "psycopg"):
             raise
-        return _fault(args, _storage_fault(exc, getattr(args, "storage", None)))
+        return _fault(args, _storage_fault(exc, getattr(args, "storage", None)), 2)
 
 
 def _storage_fault(exc: Exception, storage: object = None) -> str:
