@@ -13,3 +13,34 @@ def test_robot_benchmarks_report_figures():
         assert math.isfinite(f.median) and f.median > 0 and f.p25 <= f.median <= f.p75
     table = format_table(figures)
     assert table.count("\n") == len(figures) + 1
+
+
+def test_data_efficiency_cuts_a_campaign_by_variations_and_bo_prefix():
+    import numpy as np
+    import pandas as pd
+
+    from benchmarks import data_efficiency as de
+
+    data = de.campaign("obstacle")
+    part = de.cut(data, 5, 30, subset=1, seed=0)
+    assert part.table["variation_index"].nunique() == 5 and len(part.table) == 5 * 30
+    assert part.table["trial_index"].max() == 29
+    again, other = de.cut(data, 5, 30, subset=1, seed=0), de.cut(data, 5, 30, subset=2, seed=0)
+    assert again.table.equals(part.table)  # seeded
+    assert set(other.table["variation_index"]) != set(part.table["variation_index"])
+    assert len(de.cut(data, 20, 120, subset=0, seed=0).table) == len(data.table)
+    # The test variations are the study's own: away from every training variation.
+    tests = de.study_test_variations("obstacle")
+    assert tests.shape == (40, 3) and not (np.abs(tests[:, None] - data.V[None]).max(axis=2) < 1e-9).any()
+    rows = pd.DataFrame(
+        {
+            "task": "obstacle",
+            "n_variations": 5,
+            "n_trials": 30,
+            "subset": np.repeat([0, 1], 20),
+            "test_index": np.tile(np.arange(20), 2),
+            "feasible": np.r_[np.ones(20), np.arange(20) % 2 == 0],
+        }
+    )
+    (row,) = de.summary(rows).itertuples()
+    assert row.success == 75.0 and row.low < 75.0 < row.high and row.subsets == 2 and row.tests == 20
