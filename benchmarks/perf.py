@@ -16,11 +16,13 @@ latency per optimiser.
 3. `fit_methods` for every method on the real campaign (PerF's two modes share one fit).
 4. Query latency (median over test variations) per mode and optimiser, and with the GP's
    standard deviation in the smooth surrogate (kappa = 1): obstacle, the default PerF on the
-   real campaign, each row beside the former path on the same variations in the same run
-   (L-BFGS: one `minimize` per start; IPOPT: a CasADi graph with exact Hessians; σ̂: the
-   CasADi function a point at a time), with the speed-up and whether the answers are the
-   same (budgets: L-BFGS 20 ms, IPOPT 50 ms, with σ̂ 100 ms); push-shaped, a synthetic
-   campaign with θ 4-D, v 4-D, 20 variations x 120 = 2400 points (budget 200 ms).
+   real campaign, each L-BFGS row beside the former path on the same variations in the same
+   run (one `minimize` per start; σ̂: the CasADi function a point at a time), with the
+   speed-up and whether the answers are the same (budgets: L-BFGS 20 ms, IPOPT 100 ms, with σ̂
+   100 ms); push-shaped, a synthetic campaign with θ 4-D, v 4-D, 20 variations x 120 = 2400
+   points (budget 200 ms).
+5. IPOPT beside L-BFGS per mode on 30 obstacle test variations (`ipopt_figures`): query times,
+   how the answers rank by the query's own rule, and both simulated on 20 of them.
 """
 
 from __future__ import annotations
