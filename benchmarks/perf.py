@@ -480,7 +480,7 @@ def std_approximation_figures(model: PerF, quick: bool = False) -> list[Figure]:
     tv = qmc.LatinHypercube(d=len(model.variation_names_), seed=7).random(10)
     Xh = np.hstack([rng.random((300, d_th)), np.repeat(tv, 30, axis=0)])
     exact = gp.predict(Xh, return_std=True)[1]
-    prior, y_std = amp + noise, float(np.atleast_1d(gp._y_train_std)[0])
+    prior, y_std = amp + noise, model.reward_model_.y_std_
     out = []
 
     def row(name: str, approx: np.ndarray, seconds: float) -> None:

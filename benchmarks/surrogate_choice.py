@@ -158,7 +158,7 @@ def noise_std(model) -> float:
     if isinstance(model, MetricsSurrogate) or model.reward_warp_ is not None:
         return float("nan")  # in other units than the rewards' range
     gp = model.reward_model_.gp_
-    return float(np.sqrt(gp.kernel_.k2.noise_level) * np.atleast_1d(gp._y_train_std)[0])
+    return float(np.sqrt(gp.kernel_.k2.noise_level) * model.reward_model_.y_std_)
 
 
 def make_model(candidate: Candidate, task):

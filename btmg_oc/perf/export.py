@@ -66,8 +66,7 @@ def gp_expressions(model: RewardGP, x: ca.MX, with_std: bool = True) -> tuple[ca
     X = np.asarray(gp.X_train_, dtype=float)
     k = amplitude * _kernel_vector(base, x, X)
     alpha = np.asarray(gp.alpha_, dtype=float).reshape(-1)
-    y_mean = float(np.atleast_1d(gp._y_train_mean)[0])
-    y_std = float(np.atleast_1d(gp._y_train_std)[0])
+    y_mean, y_std = model.y_mean_, model.y_std_
     mean = y_mean + y_std * ca.dot(ca.DM(alpha), k)
     if not with_std:
         return mean, None
@@ -87,7 +86,7 @@ def svm_expression(model: FeasibilitySVM, x: ca.MX) -> ca.MX:
     svc = model.svc_
     SV = np.asarray(svc.support_vectors_, dtype=float)
     diff = ca.DM(SV) - ca.repmat(x.T, SV.shape[0], 1)
-    k = ca.exp(-float(svc._gamma) * ca.sum2(diff * diff))
+    k = ca.exp(-model.gamma_ * ca.sum2(diff * diff))
     return ca.dot(ca.DM(np.asarray(svc.dual_coef_, dtype=float).reshape(-1)), k) + float(svc.intercept_[0])
 
 

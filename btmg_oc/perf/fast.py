@@ -48,8 +48,7 @@ class BatchedSurrogate:
         self.Xt_outer = _outer_rows(self.Xt)
         self.inv_ls = 1.0 / ls
         self.alpha = np.asarray(gp.alpha_, dtype=float).reshape(-1)
-        self.y_mean = float(np.atleast_1d(gp._y_train_mean)[0])
-        self.y_std = float(np.atleast_1d(gp._y_train_std)[0])
+        self.y_mean, self.y_std = reward.y_mean_, reward.y_std_
         svc = feasibility.svc_
         if svc is None:
             self.constant_margin = float(feasibility.constant_)
@@ -60,7 +59,7 @@ class BatchedSurrogate:
             self.SVt2 = np.sum(self.SVt**2, axis=1)
             self.SVt_outer = _outer_rows(self.SVt)
             self.coef = np.asarray(svc.dual_coef_, dtype=float).reshape(-1)
-            self.gamma = float(svc._gamma)
+            self.gamma = feasibility.gamma_
             self.intercept = float(svc.intercept_[0])
 
     def prepare(self, v_u: np.ndarray) -> None:

@@ -101,6 +101,11 @@ class RewardGP(RegressorMixin, BaseEstimator):
         if subset.size < n:
             gp = GaussianProcessRegressor(gp.kernel_, normalize_y=True, optimizer=None).fit(X, y)
         self.gp_ = gp
+        # The targets' normalisation (normalize_y) as the GP applies it, for the kernel
+        # expansions: the mean, and the standard deviation (1 where it is 0, as scikit-learn).
+        self.y_mean_ = float(np.mean(y, axis=0))
+        std = float(np.std(y, axis=0))
+        self.y_std_ = std if std != 0.0 else 1.0
         return self
 
     def predict(self, X, return_std: bool = False):
@@ -155,7 +160,16 @@ class FeasibilitySVM(ClassifierMixin, BaseEstimator):
             self.svc_ = None
             self.constant_ = 1.0 if bool(self.classes_[0]) else -1.0
             return self
-        self.svc_ = SVC(C=self.C, kernel="rbf", gamma=self.gamma, class_weight="balanced").fit(X, y)
+        # gamma resolved as SVC resolves "scale" (1 / (d Var X), 1 where Var X is 0), and passed
+        # as a number: the kernel expansions read it here.
+        if isinstance(self.gamma, str):
+            if self.gamma != "scale":
+                raise ValueError(f"gamma: expected 'scale' or a positive number, got {self.gamma!r}")
+            variance = np.ascontiguousarray(X, dtype=float).var()  # SVC's own C-ordered copy: its rounding
+            self.gamma_ = 1.0 / (X.shape[1] * variance) if variance != 0 else 1.0
+        else:
+            self.gamma_ = float(self.gamma)
+        self.svc_ = SVC(C=self.C, kernel="rbf", gamma=self.gamma_, class_weight="balanced").fit(X, y)
         return self
 
     def decision_function(self, X):
