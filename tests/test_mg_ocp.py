@@ -177,3 +177,72 @@ def test_plan_passes_through_via_targets(obstacle, planner, robot):
     k = planner.via_knot(0, 1)
     reached = robot.frame_pose(result.plan.q[k]).translation
     assert np.linalg.norm(reached - via) <= 0.01 + 1e-6
+
+
+@pytest.fixture(scope="module")
+def task_settings():
+    # the obstacle-ocp task's structure (10 knots, the knots only as check points), with
+    # generous wall-time limits for the shared test machine
+    from dataclasses import replace
+
+    return replace(get_task("obstacle-ocp").ocp_settings, codegen="none", max_wall_time=60.0)
+
+
+def test_knot_variables_give_the_former_plan_with_sparser_derivatives(obstacle, robot, task_settings):
+    # the check point at each interval's end evaluated at the knot's variables: the same
+    # constraints at a feasible point, so the same optimum, with sparser derivatives
+    from dataclasses import replace
+
+    req = request_for(obstacle, np.array([0.28, 0.25, 0.30]), clearance=0.06)
+    plans, hessians = {}, {}
+    for knots_direct in (False, True):
+        settings = replace(task_settings, knot_variables_at_knots=knots_direct)
+        planner = OcpPlanner(robot, "peg45", settings, cache=OcpSolverCache())
+        result = planner.plan(obstacle.start_q, req, warm=False)
+        assert result.success, (knots_direct, result.reason)
+        assert result.max_violation < 1e-6
+        plans[knots_direct] = result
+        built, _ = planner.solver_for(1, 0)
+        hessians[knots_direct] = built.solver.get_function("nlp_hess_l").sparsity_out(0).nnz()
+    assert abs(plans[True].plan.duration - plans[False].plan.duration) < 1e-4
+    assert np.abs(dense(plans[True].plan, 50) - dense(plans[False].plan, 50)).max() < 1e-3
+    assert abs(plans[True].min_clearance - plans[False].min_clearance) < 1e-4
+    assert hessians[True] < 0.25 * hessians[False]  # 7 variables a check point, not 29
+    with pytest.raises(BtmgError, match="OcpSettings.knot_variables_at_knots"):
+        OcpSettings(knot_variables_at_knots=1)
+
+
+def test_warm_start_from_another_scene_uses_the_multipliers(obstacle, robot, task_settings):
+    # warm from the previous scene's plan along a chain of scenes: the default warm options
+    # (multipliers, small pushes, monotone barrier from 1e-3) take fewer iterations in all
+    # than the former ones (primal point only, adaptive barrier), and reach the cold solve's
+    # plan, as accurately, with the separating planes certifying the chord-inflated distance
+    from dataclasses import replace
+
+    from btmg_oc.mg.ocp import FORMER_WARM_START_OPTIONS
+
+    requests = [
+        request_for(obstacle, v, clearance=c)
+        for v, c in zip(obstacle.sample_variations(4, method="lhs", seed=7), (0.06, 0.08, 0.07, 0.09))
+    ]
+    iterations = {}
+    for name, warm_options in (("former", FORMER_WARM_START_OPTIONS), ("default", ())):
+        planner = OcpPlanner(robot, "peg45", replace(task_settings, warm_options=warm_options), cache=OcpSolverCache())
+        assert planner.plan(obstacle.start_q, requests[0], warm=False).success
+        iterations[name] = 0
+        for req in requests[1:]:
+            warm = planner.plan(obstacle.start_q, req, warm=True)
+            assert warm.success and warm.warm, (name, warm.reason)
+            iterations[name] += warm.iterations
+            if name == "default":
+                cold = OcpPlanner(robot, "peg45", task_settings, cache=OcpSolverCache()).plan(
+                    obstacle.start_q, req, warm=False
+                )
+                assert cold.success
+                assert abs(warm.plan.duration - cold.plan.duration) < 1e-4
+                assert np.abs(dense(warm.plan, 50) - dense(cold.plan, 50)).max() < 1e-3
+                assert warm.max_violation <= 1e-6
+                s = task_settings
+                chord = s.max_tcp_speed * warm.plan.duration / s.knots / (s.samples + 1)
+                assert warm.min_clearance >= np.sqrt(req.clearance**2 + chord**2 / 4) - 1e-6
+    assert iterations["default"] < iterations["former"]

@@ -73,13 +73,32 @@ CODEGEN_MODES = ("auto", "c", "none")
 _SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
 # IPOPT statuses that count as a solution (after our own check of the constraints).
 _ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-# IPOPT options of the warm-started solver. Measured on 6 test variations of the obstacle
-# task (LHS seed 7), each solve warm from the previous variation's plan, medians of one run of
-# a tuning script while this module was written (the machine busy): the primal
-# point alone with IPOPT's usual barrier start took 19 iterations (cold: 26); adding the
-# multipliers with small pushes and mu_init 1e-4 took 26 (the active set changes with the
-# obstacle, and a small barrier parameter then crawls), with pushes 1e-3 and mu_init 1e-2 19.
-WARM_START_OPTIONS: dict[str, object] = {"ipopt.warm_start_init_point": "no"}
+# IPOPT options of the warm-started solver: start at the previous solution with its
+# multipliers (warm_start_init_point), pushed only 1e-3 into the interior, and a monotone
+# barrier from mu = 1e-3 (the adaptive strategy's quality-function search costs extra linear
+# solves each iteration, and from a near-optimal point it saved no iterations). Measured on
+# 20 test variations of the obstacle-ocp task (LHS seed 7), each solve warm from the previous
+# variation's plan, the variants alternated in one run (the machine busy; CPU time, medians):
+# the former options (`FORMER_WARM_START_OPTIONS`) 24 iterations, 51 ms; these 18, 31 ms
+# (with `OcpSettings.knot_variables_at_knots`; without it 23 -> 18 iterations, 116 -> 72 ms).
+# The tolerances are the cold solver's, so the plans meet the constraints as accurately.
+WARM_START_OPTIONS: dict[str, object] = {
+    "ipopt.warm_start_init_point": "yes",
+    "ipopt.warm_start_bound_push": 1e-3,
+    "ipopt.warm_start_bound_frac": 1e-3,
+    "ipopt.warm_start_slack_bound_push": 1e-3,
+    "ipopt.warm_start_slack_bound_frac": 1e-3,
+    "ipopt.warm_start_mult_bound_push": 1e-3,
+    "ipopt.mu_strategy": "monotone",
+    "ipopt.mu_init": 1e-3,
+}
+# The warm options before this change (primal point only, adaptive barrier from IPOPT's
+# default mu_init 0.1): `OcpSettings.warm_options` can restore them, for comparison.
+FORMER_WARM_START_OPTIONS: tuple[tuple[str, object], ...] = (
+    ("warm_start_init_point", "no"),
+    ("mu_strategy", "adaptive"),
+    ("mu_init", 0.1),
+)
 
 
 @dataclass(frozen=True)
@@ -103,6 +122,10 @@ class OcpSettings:
     (False: every solve cold, so a plan never depends on the solves before it; with warm
     starts it can differ from a cold one's by IPOPT's tolerance, or reach another local
     optimum).
+    knot_variables_at_knots: the check point at each interval's end (a knot) evaluated at
+    the knot's variables (True), or at the interval's jerk polynomial (False, the former
+    formulation: the same constraints at every feasible point, with denser derivatives and
+    a slower solve; kept for comparison).
     """
 
     knots: int = 8
@@ -125,6 +148,7 @@ class OcpSettings:
     ipopt_options: tuple[tuple[str, object], ...] = ()
     warm_options: tuple[tuple[str, object], ...] = ()
     warm_start: bool = True
+    knot_variables_at_knots: bool = True
 
     def __post_init__(self) -> None:
         for name in ("knots", "max_iterations"):
@@ -155,8 +179,9 @@ class OcpSettings:
             raise BtmgError(f"OcpSettings.velocity_scale: expected a fraction in (0, 1], got {self.velocity_scale!r}")
         if self.min_duration >= self.max_duration:
             raise BtmgError("OcpSettings.min_duration: expected less than max_duration")
-        if not isinstance(self.warm_start, bool):
-            raise BtmgError(f"OcpSettings.warm_start: expected True or False, got {self.warm_start!r}")
+        for name in ("warm_start", "knot_variables_at_knots"):
+            if not isinstance(getattr(self, name), bool):
+                raise BtmgError(f"OcpSettings.{name}: expected True or False, got {getattr(self, name)!r}")
         if self.codegen not in CODEGEN_MODES:
             raise BtmgError(f"OcpSettings.codegen: expected one of {CODEGEN_MODES}, got {self.codegen!r}")
 
@@ -396,7 +421,13 @@ class OcpPlanner:
                 prev_p, _ = self._fk(q)
             for j in range(1, m + 1):
                 tau = h * j / m
-                qs = q + tau * qd + tau**2 / 2 * a + tau**3 / 6 * u
+                if j == m and s.knot_variables_at_knots:
+                    # the interval's end is the next knot: its variables equal the
+                    # polynomial there (the continuity constraint), and the kinematics then
+                    # depend on 7 variables instead of 29 (q, qd, qdd, u and T)
+                    qs = X[:nq, k + 1]
+                else:
+                    qs = q + tau * qd + tau**2 / 2 * a + tau**3 / 6 * u
                 if j < m:
                     qds = qd + tau * a + tau**2 / 2 * u
                     add(qds, -vmax, vmax)
@@ -435,8 +466,6 @@ class OcpPlanner:
             "ipopt.max_wall_time": float(s.max_wall_time),
             "error_on_fail": False,
         }
-        # A warm start begins at the previous solution with its multipliers: IPOPT should
-        # not push it back into the interior nor restart the barrier at mu = 0.1.
         opts.update({f"ipopt.{k}": v for k, v in s.ipopt_options})
         warm_opts = dict(opts)
         warm_opts.update(WARM_START_OPTIONS)
