@@ -214,17 +214,15 @@ def test_knot_variables_give_the_former_plan_with_sparser_derivatives(obstacle, 
 
 def test_warm_start_from_another_scene_uses_the_multipliers(obstacle, robot, task_settings):
     # warm from the previous scene's plan along a chain of scenes: the default warm options
-    # (multipliers, small pushes, monotone barrier from 1e-3) take fewer iterations in all
-    # than the former ones (primal point only, adaptive barrier), and reach the cold solve's
-    # plan, as accurately, with the separating planes certifying the chord-inflated distance
+    # (multipliers, small pushes, monotone barrier from 3e-3, tol 1e-7) take fewer iterations
+    # in all than the former ones (primal point only, adaptive barrier, tol 1e-6), and reach
+    # the cold solve's plan, as accurately, with the separating planes certifying the
+    # chord-inflated distance
     from dataclasses import replace
 
     from btmg_oc.mg.ocp import FORMER_WARM_START_OPTIONS
 
-    requests = [
-        request_for(obstacle, v, clearance=c)
-        for v, c in zip(obstacle.sample_variations(4, method="lhs", seed=7), (0.06, 0.08, 0.07, 0.09))
-    ]
+    requests = [request_for(obstacle, v) for v in obstacle.sample_variations(6, method="lhs", seed=7)]
     iterations = {}
     for name, warm_options in (("former", FORMER_WARM_START_OPTIONS), ("default", ())):
         planner = OcpPlanner(robot, "peg45", replace(task_settings, warm_options=warm_options), cache=OcpSolverCache())
@@ -245,4 +243,4 @@ def test_warm_start_from_another_scene_uses_the_multipliers(obstacle, robot, tas
                 s = task_settings
                 chord = s.max_tcp_speed * warm.plan.duration / s.knots / (s.samples + 1)
                 assert warm.min_clearance >= np.sqrt(req.clearance**2 + chord**2 / 4) - 1e-6
-    assert iterations["default"] < iterations["former"]
+    assert iterations["default"] < 0.85 * iterations["former"]  # measured: 101 against 148

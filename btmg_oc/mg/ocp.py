@@ -75,14 +75,21 @@ _SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-
 _ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 # IPOPT options of the warm-started solver: start at the previous solution with its
 # multipliers (warm_start_init_point), pushed only 1e-3 into the interior, and a monotone
-# barrier from mu = 1e-3 (the adaptive strategy's quality-function search costs extra linear
+# barrier from mu = 3e-3 (the adaptive strategy's quality-function search costs extra linear
 # solves each iteration, and from a near-optimal point it saved no iterations). Measured on
-# 20 test variations of the obstacle-ocp task (LHS seed 7), each solve warm from the previous
-# variation's plan, the variants alternated in one run (the machine busy; CPU time, medians):
-# the former options (`FORMER_WARM_START_OPTIONS`) 24 iterations, 51 ms; these 18, 31 ms
-# (with `OcpSettings.knot_variables_at_knots`; without it 23 -> 18 iterations, 116 -> 72 ms).
-# The tolerances are the cold solver's, so the plans meet the constraints as accurately.
+# the obstacle-ocp task's test variations (LHS seed 7), each solve warm from the previous
+# variation's plan, the variants alternated in one run (the machine busy; CPU time): on 20,
+# the former options (`FORMER_WARM_START_OPTIONS`) 24 iterations, 51 ms (medians), these with
+# mu_init 1e-3 and tol 1e-6 18, 31 ms (with `OcpSettings.knot_variables_at_knots`; without it
+# 23 -> 18 iterations, 116 -> 72 ms). On 40, mu_init 1e-3 / 3e-3 / 1e-2 (tol 1e-7): medians
+# 18 / 19 / 22 iterations, 33 / 35 / 38 ms, but the slowest plans 52 / 35 / 27 iterations and
+# 5 / 2 / 0 of 39 over 50 ms; 3e-3 took the fewest iterations in all (769, 1e-3 817).
+# The overall tolerance is tightened to 1e-7 (cold: 1e-6; the constraint tolerances as they
+# were): the monotone barrier from a pushed optimum otherwise stops at another point within
+# 1e-6, and a repeated request's plan moved by up to 1e-4 rad (1e-6 with 1e-7, for about
+# one more iteration).
 WARM_START_OPTIONS: dict[str, object] = {
+    "ipopt.tol": 1e-7,
     "ipopt.warm_start_init_point": "yes",
     "ipopt.warm_start_bound_push": 1e-3,
     "ipopt.warm_start_bound_frac": 1e-3,
@@ -90,11 +97,12 @@ WARM_START_OPTIONS: dict[str, object] = {
     "ipopt.warm_start_slack_bound_frac": 1e-3,
     "ipopt.warm_start_mult_bound_push": 1e-3,
     "ipopt.mu_strategy": "monotone",
-    "ipopt.mu_init": 1e-3,
+    "ipopt.mu_init": 3e-3,
 }
 # The warm options before this change (primal point only, adaptive barrier from IPOPT's
 # default mu_init 0.1): `OcpSettings.warm_options` can restore them, for comparison.
 FORMER_WARM_START_OPTIONS: tuple[tuple[str, object], ...] = (
+    ("tol", 1e-6),
     ("warm_start_init_point", "no"),
     ("mu_strategy", "adaptive"),
     ("mu_init", 0.1),
