@@ -18,6 +18,12 @@ the finish time, the reward. Planning time per plan:
 
 With `--codegen none c` the OCP is timed in both forms (C code compiled once into the cache
 folder; the compile time is reported). `figures(quick)` gives the `benchmarks` table rows.
+
+The warm plan's CPU time is reported against its budget, `WARM_BUDGET_S`, beside the former
+formulation's (`OcpSettings.knot_variables_at_knots=False` with `FORMER_WARM_START_OPTIONS`;
+with the virtual machine only, as its C takes minutes to compile): both planners solve the
+same requests, alternated request by request in one run, so that the ratio holds on a busy
+machine where the absolute figures drift.
 """
 
 from __future__ import annotations
@@ -31,9 +37,22 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.harness import Figure, samples_figure
-from btmg_oc.mg.ocp import OcpPlanner, OcpSolverCache
+from btmg_oc.mg.ocp import FORMER_WARM_START_OPTIONS, OcpPlanner, OcpSolverCache
 from btmg_oc.mg.trajectory import CartesianMotionGenerator
 from btmg_oc.tasks import get_task
+
+# s of CPU time a warm plan may take (a plan per episode start or new scene, on one core)
+WARM_BUDGET_S = 0.050
+# the planner's settings before the knot variables and the warm multipliers (for comparison)
+FORMER = {"knot_variables_at_knots": False, "warm_options": FORMER_WARM_START_OPTIONS}
+
+
+def _quartiles(x) -> str:
+    """median [q1, q3] of seconds, in ms"""
+    x = np.asarray(x, dtype=float) * 1e3
+    if x.size == 0:
+        return "-"
+    return f"{np.median(x):.1f} [{np.percentile(x, 25):.1f}, {np.percentile(x, 75):.1f}]"
 
 
 def _stats(x) -> str:
@@ -80,10 +99,26 @@ def compare(n: int, seed: int, codegens: tuple[str, ...]) -> dict:
         planner = OcpPlanner(
             ocp.planner.robot, ocp.planner.tool, replace(ocp.ocp_settings, codegen=mode), cache=OcpSolverCache()
         )
+        # the former formulation with the virtual machine only: its C took minutes to compile
+        former = (
+            OcpPlanner(
+                ocp.planner.robot,
+                ocp.planner.tool,
+                replace(ocp.ocp_settings, codegen=mode, **FORMER),  # type: ignore[arg-type]
+                cache=OcpSolverCache(),
+            )
+            if mode == "none"
+            else None
+        )
         _, build = planner.solver_for(1, 0)
         cold = [planner.plan(ocp.start_q, q, warm=False) for q in requests]
         planner.cache.forget_solutions()
-        warm_chain = [planner.plan(ocp.start_q, q, warm=True) for q in requests]
+        # the warm chain, the former planner's plan of each request right after this one's
+        warm_chain, former_chain = [], []
+        for q in requests:
+            warm_chain.append(planner.plan(ocp.start_q, q, warm=True))
+            if former is not None:
+                former_chain.append(former.plan(ocp.start_q, q, warm=True))
         # a campaign's case: the same variation, a new theta (two random draws per variation)
         same_v = []
         thetas = ocp.sample_parameters(2 * len(requests), seed=seed)
@@ -96,6 +131,12 @@ def compare(n: int, seed: int, codegens: tuple[str, ...]) -> dict:
                 same_v.append(planner.plan(ocp.start_q, new, warm=True))
         timings[mode] = {
             "build": build,
+            "former_warm_cpu": [r.cpu_time for r in former_chain[1:]],
+            "former_warm_iter": [r.iterations for r in former_chain[1:]],
+            "former_same": max(
+                (abs(a.cost - b.cost) for a, b in zip(warm_chain, former_chain) if a.success and b.success),
+                default=float("nan"),
+            ),
             "cold": [r.solve_time for r in cold],
             "warm": [r.solve_time for r in warm_chain[1:]],
             "cold_cpu": [r.cpu_time for r in cold],
@@ -213,12 +254,40 @@ def report(res: dict, command: str) -> str:
     lines.append(f"| Ruckig (first update after a new target) | {_stats(r_warm)} | - | {_stats(r_cold)} | - | - | - |")
     lines += [
         "",
+        f"## Warm plan CPU time against the budget ({1e3 * WARM_BUDGET_S:.0f} ms)",
+        "",
+        "Each request of the warm chain solved by this planner and, right after it, by the former one "
+        "(the interval's polynomial at the knot check points, `FORMER_WARM_START_OPTIONS`), each warm from its "
+        "own previous solution. CPU ms, median [quartiles]; the machine busy, so the ratio is the firmer figure.",
+        "",
+        "| planner | warm CPU ms | budget ms | within budget (median) | plans | iterations (median) "
+        "| former warm CPU ms | former iterations | ratio (medians) | max abs cost difference |",
+        "|---|---:|---:|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for mode, t in res["timings"].items():
+        name = {"none": "OCP, CasADi virtual machine", "c": "OCP, generated C (compiled)"}[mode]
+        med = np.median(t["warm_cpu"])
+        if t["former_warm_cpu"]:
+            former = (
+                f"{_quartiles(t['former_warm_cpu'])} | {np.median(t['former_warm_iter']):.0f} | "
+                f"{np.median(t['former_warm_cpu']) / med:.2f} | {t['former_same']:.1e}"
+            )
+        else:
+            former = "- | - | - | -"
+        lines.append(
+            f"| {name} | {_quartiles(t['warm_cpu'])} | {1e3 * WARM_BUDGET_S:.0f} | "
+            f"{'yes' if med <= WARM_BUDGET_S else 'no'} | {len(t['warm_cpu'])} | {np.median(t['warm_iter']):.0f} | "
+            f"{former} |"
+        )
+    lines += [
+        "",
         "Warm: the solver's previous solution (the previous test variation's plan) as the initial point "
-        "(the primal point; `WARM_START_OPTIONS`); warm from the same variation: each variation's reference "
-        "plan, then two random theta (uniform in the bounds, seed as above) each warm from the one before, as "
-        "consecutive trials of one BO study are; cold: the initial guess of a first solve (a smooth joint "
-        "path to an IK solution of the goal). Build: constructing the NLP and IPOPT (and, for C, generating "
-        "and compiling the code; a compiled solver is then loaded from the cache folder in later processes).",
+        "(the primal point and its multipliers, `WARM_START_OPTIONS`); warm from the same variation: each "
+        "variation's reference plan, then two random theta (uniform in the bounds, seed as above) each warm "
+        "from the one before, as consecutive trials of one BO study are; cold: the initial guess of a first "
+        "solve (a smooth joint path to an IK solution of the goal). Build: constructing the NLP and IPOPT (and, "
+        "for C, generating and compiling the code; a compiled solver is then loaded from the cache folder in "
+        "later processes).",
         "",
     ]
     return "\n".join(lines)
@@ -230,10 +299,14 @@ def figures(quick: bool = False) -> list[Figure]:
     t = res["timings"]["none"]
     r_cold, r_warm = res["ruckig"]
     note = "obstacle task, reference theta; machine shared"
+    budget = f"{note}; budget {1e3 * WARM_BUDGET_S:.0f} ms CPU"
     return [
+        samples_figure(
+            "ocp", "OCP plan, warm (previous solution), CPU, former", np.array(t["former_warm_cpu"]) * 1e3, "ms", budget
+        ),
         samples_figure("ocp", "OCP plan, warm (same v, new theta), CPU", np.array(t["same_v_cpu"]) * 1e3, "ms", note),
         samples_figure("ocp", "OCP plan, warm (previous solution), wall", np.array(t["warm"]) * 1e3, "ms", note),
-        samples_figure("ocp", "OCP plan, warm (previous solution), CPU", np.array(t["warm_cpu"]) * 1e3, "ms", note),
+        samples_figure("ocp", "OCP plan, warm (previous solution), CPU", np.array(t["warm_cpu"]) * 1e3, "ms", budget),
         samples_figure("ocp", "OCP plan, cold, wall", np.array(t["cold"]) * 1e3, "ms", note),
         samples_figure("ocp", "OCP plan, cold, CPU", np.array(t["cold_cpu"]) * 1e3, "ms", note),
         samples_figure("ocp", "Ruckig plan (first update after a target)", np.array(r_warm + r_cold) * 1e6, "us", note),
@@ -251,8 +324,14 @@ def main() -> None:
         [f"--variations {args.variations}", f"--seed {args.seed}", "--codegen " + " ".join(args.codegen)]
         + ([f"--out {args.out}"] if args.out else [])
     )
-    text = report(compare(args.variations, args.seed, tuple(args.codegen)), command)
+    res = compare(args.variations, args.seed, tuple(args.codegen))
+    text = report(res, command)
     print(text)
+    for mode, t in res["timings"].items():  # the headline, also when the report goes to a file
+        print(
+            f"warm plan CPU ({mode}): {_quartiles(t['warm_cpu'])} ms over {len(t['warm_cpu'])} plans, "
+            f"budget {1e3 * WARM_BUDGET_S:.0f} ms; former: {_quartiles(t['former_warm_cpu'])} ms"
+        )
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(text)
