@@ -485,3 +485,49 @@ def test_a_file_size_limit_mid_campaign_is_one_line_and_the_rerun_resumes(tmp_pa
     cols = ["variation_index", "trial_index", "reward", "feasible"]
     mine, theirs = (Dataset.from_storage(p).table[cols] for p in (journal, whole))
     assert len(mine) == 12 and mine.equals(theirs)
+
+
+def test_a_full_disk_mid_campaign_is_one_line_and_the_rerun_resumes(tmp_path):
+    """learn with its journal on a 16 kB tmpfs: the disk fills mid-campaign (ENOSPC), the
+    command stops with one line (exit 2) saying what to do; the file system grown, the same
+    command resumes and ends with every trial of an uninterrupted run."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16k", "tmpfs", str(disk)], capture_output=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here (root with CAP_SYS_ADMIN needed): {mounted.stderr.decode().strip()}")
+    try:
+        journal = disk / "c.journal"
+        args = [*LEARN, "--iterations", "6", "--storage", str(journal)]
+        out = run(*args)
+        assert out.returncode == 2, out.stderr
+        line = one_error_line(out)
+        assert f"writing {str(journal)!r}: No space left on device; free some space" in line
+        assert "rerun the same command" in line
+        assert subprocess.run(["mount", "-o", "remount,size=10m", str(disk)]).returncode == 0
+        again = run(*args)
+        assert again.returncode == 0, again.stderr
+        whole = tmp_path / "whole.journal"
+        assert run(*LEARN, "--iterations", "6", "--storage", str(whole)).returncode == 0
+        cols = ["variation_index", "trial_index", "reward", "feasible"]
+        mine, theirs = (Dataset.from_storage(p).table[cols] for p in (journal, whole))
+        assert len(mine) == 12 and mine.equals(theirs)
+    finally:
+        subprocess.run(["umount", str(disk)])
+
+
+def test_study_under_a_file_size_limit_is_one_line(tmp_path):
+    """A study that cannot write its files (RLIMIT_FSIZE) stops with one line saying what to do."""
+    import resource
+
+    def small_files():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (2_000, 2_000))
+
+    out = run(
+        "study", "obstacle", "--config", str(REPO / "studies" / "paper.toml"), "--out", str(tmp_path / "s"),
+        preexec_fn=small_files,
+    )  # fmt: skip
+    assert out.returncode == 2, out.stderr
+    line = one_error_line(out)
+    assert "File too large; raise the file-size limit (ulimit -f)" in line and "rerun the same command" in line
