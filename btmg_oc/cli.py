@@ -585,47 +585,65 @@ def _check_variation_names(names, given: dict) -> None:
 
 
 def cmd_query(args: argparse.Namespace) -> int:
-    from btmg_oc.perf.methods import check_query, load_methods
     from btmg_oc.tasks import check_record_path
 
     rollouts = _rollouts(args)
     check_record_path(args.record, "--record")
-    # What can be checked from the header is, before the model loads (seconds).
+    methods, model, v = _load_query(args)
+    task = methods.resolve_task()  # the model's task on its robot (before a PerF+K query runs trials)
+    q = model.query(v, **_query_options(args, model))
+    simulate = args.simulate or args.record
+    result = task.evaluate(q.theta, v, seed=args.seed, record=args.record, **rollouts) if simulate else None
+    if args.json:
+        _print_json(_query_json(methods, model, task, v, q, result))
+    else:
+        _print_query(model, task, v, q, result)
+    return 0
+
+
+def _load_query(args: argparse.Namespace):
+    """(the model file's methods, the method asked for, v (d_v,) in the model's order): what
+    can be checked from the header is, before the model loads (seconds)."""
+    from btmg_oc.perf.methods import check_query, load_methods
+
     header = check_query(args.model, args.method, args.optimizer)
     spaces = header["spaces"] or {"variation": []}
-    names = [entry["name"] for entry in spaces["variation"]]
     given = _assignments(args.variation, "variation")
-    _check_variation_names(names, given)
+    _check_variation_names([entry["name"] for entry in spaces["variation"]], given)
     methods = load_methods(args.model)
     model = methods.get(args.method)
-    names = model.variation_names_  # the header's, checked above against the model on loading
-    v = np.array([given[n] for n in names])
+    # the header's names, checked above against the model on loading
+    return methods, model, np.array([given[n] for n in model.variation_names_])
+
+
+def _query_options(args: argparse.Namespace, model) -> dict:
     kwargs = {"optimizer": args.optimizer} if args.optimizer else {}
     if args.ipopt_option:
         if (args.optimizer or getattr(model, "optimizer", None)) != "ipopt":
             raise BtmgError("--ipopt-option: only with --optimizer ipopt")
         kwargs["ipopt_options"] = _ipopt_options(args.ipopt_option)
-    task = methods.resolve_task()  # the model's task on its robot (before a PerF+K query runs trials)
-    q = model.query(v, **kwargs)
+    return kwargs
+
+
+def _query_json(methods, model, task, v: np.ndarray, q, result) -> dict:
     units = {p.name: p.unit for p in task.parameter_space.extrinsic}
-    if args.json:
-        data = {
-            "task": methods.task_,
-            "task_id": methods.task_identity().to_record(),
-            "method": q.method,
-            "variation": _named(names, v),
-            "wall_time_s": q.wall_time,
-            "theta": _named(model.theta_names_, q.theta),
-            "units": {n: units.get(n, "") for n in model.theta_names_},
-            "predicted_reward": q.predicted_reward,
-            "predicted_feasible": None if q.predicted_feasible is None else bool(q.predicted_feasible),
-            "simulated": None,
-        }
-        if args.simulate or args.record:
-            result = task.evaluate(q.theta, v, seed=args.seed, record=args.record, **rollouts)
-            data["simulated"] = _result_json(task, result)
-        _print_json(data)
-        return 0
+    return {
+        "task": methods.task_,
+        "task_id": methods.task_identity().to_record(),
+        "method": q.method,
+        "variation": _named(model.variation_names_, v),
+        "wall_time_s": q.wall_time,
+        "theta": _named(model.theta_names_, q.theta),
+        "units": {n: units.get(n, "") for n in model.theta_names_},
+        "predicted_reward": q.predicted_reward,
+        "predicted_feasible": None if q.predicted_feasible is None else bool(q.predicted_feasible),
+        "simulated": None if result is None else _result_json(task, result),
+    }
+
+
+def _print_query(model, task, v: np.ndarray, q, result) -> None:
+    units = {p.name: p.unit for p in task.parameter_space.extrinsic}
+    names = model.variation_names_
     print(
         f"{q.method}: theta for " + ", ".join(f"{n}={x:g}" for n, x in zip(names, v)) + f" ({1e3 * q.wall_time:.1f} ms)"
     )
@@ -641,15 +659,13 @@ def cmd_query(args: argparse.Namespace) -> int:
             "variation (it may lie outside the training variations); simulate it (--simulate) before use",
             file=sys.stderr,
         )
-    if args.simulate or args.record:
-        result = task.evaluate(q.theta, v, seed=args.seed, record=args.record, **rollouts)
+    if result is not None:
         print(
             f"simulated: {result.episode.detail}; reward {result.reward:.2f}, feasible {_feasible_text(task, result)}"
         )
         _print_rollouts(result)
         for name, value in result.metrics.items():
             print(f"  {name:<24} {value:.6g}")
-    return 0
 
 
 # The largest counts a command takes: beyond them a run could not finish (and a typo of a
