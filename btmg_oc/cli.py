@@ -6,7 +6,6 @@ import argparse
 import os
 import re
 import sys
-import time
 from collections.abc import Sequence
 
 import numpy as np
@@ -141,45 +140,17 @@ def cmd_ik(args: argparse.Namespace) -> int:
 
 def cmd_study(args: argparse.Namespace) -> int:
     from btmg_oc.study.config import StudyConfig, load_config
-    from btmg_oc.study.protocol import run_study
-    from btmg_oc.tasks.registry import available_tasks
+    from btmg_oc.study.protocol import learned_curves_study, rewrite_report, run_study
     from btmg_oc.validation import check_output_folder
 
     config = load_config(args.config) if args.config else StudyConfig()
     if not args.report_only:
         check_output_folder(args.out, "--out")
-    tasks = None  # a task folder's path is studied as its task object, not looked up by name
-    if args.task != "all":
-        if "/" in args.task:
-            from btmg_oc.tasks import get_task
-
-            tasks = [get_task(args.task)]
-        elif args.task.partition("@")[0] in available_tasks():
-            config = config.with_tasks((args.task,))
-        else:
-            raise BtmgError(f"task: expected one of {', '.join(available_tasks())} or all, got {args.task!r}")
-    if args.robot is not None:
-        if tasks is not None:
-            raise BtmgError("--robot: a task folder is studied on the robot its config chooses; expected no --robot")
-        config = config.with_robot(args.robot)
+    config, tasks = _study_tasks(args, config)
     if args.report_only:
-        from pathlib import Path
-
-        from btmg_oc.study.protocol import StudyRun, write_study_report
-
-        if not (Path(args.out) / "study.json").is_file():
-            raise BtmgError(f"--out {args.out}: holds no study (no study.json)")
-        t0 = time.perf_counter()
-        # the timings are the study machine's: its machine.json stays
-        run = StudyRun(Path(args.out), write_study_report(args.out, record_machine=False), time.perf_counter() - t0)
+        run = rewrite_report(args.out)
     elif args.learned_curve:
-        from pathlib import Path
-
-        from btmg_oc.study.protocol import StudyRun, run_learned_curves, write_study_report
-
-        t0 = time.perf_counter()
-        run_learned_curves(config, args.out, progress=not args.quiet)
-        run = StudyRun(Path(args.out), write_study_report(args.out), time.perf_counter() - t0)
+        run = learned_curves_study(config, args.out, progress=not args.quiet)
     else:
         added = tuple(m.strip() for m in args.add_methods.split(",") if m.strip()) if args.add_methods else None
         if args.add_methods is not None and not added:
@@ -196,17 +167,39 @@ def cmd_study(args: argparse.Namespace) -> int:
         )
     if args.campaigns_only:
         print(f"campaigns of the study in {args.out} done; run the same command without --campaigns-only to evaluate")
-        return 0
-    if run.episodes.empty:
+    elif run.episodes.empty:
         print(f"no episodes recorded in {args.out}")
-        return 0
-    print((run.out / "table1.md").read_text())
-    print((run.out / "timing.md").read_text())
-    print(
-        f"{len(run.episodes)} episodes in {run.out} ({run.wall_time:.0f} s): episodes.parquet/.csv, table1.md/.tex, "
-        "differences.md, comparison.md, *_boxplots.png/.svg, timing.md/.csv, machine.json"
-    )
+    else:
+        print((run.out / "table1.md").read_text())
+        print((run.out / "timing.md").read_text())
+        print(
+            f"{len(run.episodes)} episodes in {run.out} ({run.wall_time:.0f} s): episodes.parquet/.csv, "
+            "table1.md/.tex, differences.md, comparison.md, *_boxplots.png/.svg, timing.md/.csv, machine.json"
+        )
     return 0
+
+
+def _study_tasks(args: argparse.Namespace, config):
+    """(config, task objects or None) for `study TASK [--robot R]`: a shipped task's name
+    narrows the config's tasks; a task folder's path is studied as its task object, not
+    looked up by name."""
+    from btmg_oc.tasks.registry import available_tasks
+
+    tasks = None
+    if args.task != "all":
+        if "/" in args.task:
+            from btmg_oc.tasks import get_task
+
+            tasks = [get_task(args.task)]
+        elif args.task.partition("@")[0] in available_tasks():
+            config = config.with_tasks((args.task,))
+        else:
+            raise BtmgError(f"task: expected one of {', '.join(available_tasks())} or all, got {args.task!r}")
+    if args.robot is not None:
+        if tasks is not None:
+            raise BtmgError("--robot: a task folder is studied on the robot its config chooses; expected no --robot")
+        config = config.with_robot(args.robot)
+    return config, tasks
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

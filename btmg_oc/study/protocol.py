@@ -299,6 +299,24 @@ def write_study_report(out: str | Path, record_machine: bool = True) -> pd.DataF
     return episodes
 
 
+def rewrite_report(out: str | Path) -> StudyRun:
+    """Every output of the finished or partial study in `out` written again from its records
+    (no episode run); the timings stay the study machine's (its machine.json is kept)."""
+    out = Path(out)
+    if not (out / CONFIG_FILE).is_file():
+        raise BtmgError(f"--out {out}: holds no study (no {CONFIG_FILE})")
+    t0 = time.perf_counter()
+    episodes = write_study_report(out, record_machine=False)
+    return StudyRun(out, episodes, time.perf_counter() - t0)
+
+
+def learned_curves_study(config: StudyConfig, out: str | Path, progress: bool = True) -> StudyRun:
+    """`run_learned_curves`, then the study's report written again with the curves."""
+    t0 = time.perf_counter()
+    run_learned_curves(config, out, progress=progress)
+    return StudyRun(Path(out), write_study_report(out), time.perf_counter() - t0)
+
+
 def run_learned_curves(config: StudyConfig, out: str | Path, progress: bool = True) -> None:
     """`trials.run_learned_curve` for every task and repetition of `config` in the study in `out`."""
     out = Path(out)
