@@ -418,28 +418,35 @@ def cmd_learn(args: argparse.Namespace) -> int:
         progress=_progress(args),
     )
     if args.json:
-        _print_json(
+        _print_json(_campaign_json(args, task, result))
+    else:
+        _print_campaign(args, task, result)
+    return 0
+
+
+def _campaign_json(args: argparse.Namespace, task, result) -> dict:
+    return {
+        "task": result.task,  # the spec: "push@panda" with --robot panda
+        "task_id": task.identity.to_record(),
+        "storage": mask_secrets(str(args.storage)),
+        "n_variations": len(result.variations),
+        "n_iterations": args.iterations,
+        "wall_time_s": result.wall_time,
+        "studies": [
             {
-                "task": result.task,  # the spec: "push@panda" with --robot panda
-                "task_id": task.identity.to_record(),
-                "storage": mask_secrets(str(args.storage)),
-                "n_variations": len(result.variations),
-                "n_iterations": args.iterations,
-                "wall_time_s": result.wall_time,
-                "studies": [
-                    {
-                        "study": r.study_name,
-                        "n_feasible": r.n_feasible,
-                        "n_trials": r.n_trials,
-                        "best_reward": r.best_reward,
-                        "best_feasible": bool(r.best_feasible),
-                        "best_theta": _named(task.parameter_space.names, r.best_theta),
-                    }
-                    for r in result.variations
-                ],
+                "study": r.study_name,
+                "n_feasible": r.n_feasible,
+                "n_trials": r.n_trials,
+                "best_reward": r.best_reward,
+                "best_feasible": bool(r.best_feasible),
+                "best_theta": _named(task.parameter_space.names, r.best_theta),
             }
-        )
-        return 0
+            for r in result.variations
+        ],
+    }
+
+
+def _print_campaign(args: argparse.Namespace, task, result) -> None:
     print(
         f"{len(result.variations)} variations x {args.iterations} iterations in {result.wall_time:.1f} s "
         f"-> {mask_secrets(str(args.storage))}"
@@ -457,7 +464,6 @@ def cmd_learn(args: argparse.Namespace) -> int:
             + " ".join(f"{x:.4f}".rjust(w) for x, w in zip(r.best_theta, widths))
             + flag
         )
-    return 0
 
 
 def cmd_dataset(args: argparse.Namespace) -> int:
