@@ -14,6 +14,7 @@ from btmg_oc import __version__
 from btmg_oc.errors import BtmgError, mask_secrets
 from btmg_oc.limits import MAX_ITERATIONS, MAX_ROLLOUTS, MAX_VARIATIONS, MAX_WORKERS
 from btmg_oc.rotations import rpy_to_matrix
+from btmg_oc.validation import complete_assignments, parse_assignments, read_variation_rows
 
 
 def _jsonable(value: object) -> object:
@@ -227,33 +228,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _assignments(pairs: Sequence[str] | None, field: str) -> dict[str, float]:
-    """Parse `name=value` pairs (the --variation and --theta options)."""
-    out: dict[str, float] = {}
-    for pair in pairs or ():
-        name, sep, value = pair.partition("=")
-        name = name.strip()
-        if not sep or not name:
-            raise BtmgError(f"--{field}: expected name=value, got {pair!r}")
-        if name in out:
-            raise BtmgError(f"--{field} {name}: given twice; expected each name once")
-        try:
-            number = float(value)
-        except ValueError:
-            raise BtmgError(f"--{field} {name}: expected a number, got {value!r}") from None
-        if not np.isfinite(number):
-            raise BtmgError(f"--{field} {name}: expected a finite number, got {value!r}")
-        out[name] = number
-    return out
-
-
-def _complete(space, given: dict[str, float], defaults: np.ndarray, field: str) -> np.ndarray:
-    unknown = [n for n in given if n not in space.names]
-    if unknown:
-        raise BtmgError(f"--{field} {unknown[0]}: unknown name; expected some of {', '.join(space.names)}")
-    return np.array([given.get(n, float(d)) for n, d in zip(space.names, defaults)])
-
-
 def _task_on_robot(args: argparse.Namespace) -> str:
     """The task spec of `TASK --robot ROBOT`: "push@panda" (the bare task for no --robot)."""
     from btmg_oc.tasks.robot_setup import split_task_spec, task_spec
@@ -314,8 +288,12 @@ def cmd_episode(args: argparse.Namespace) -> int:
     rollouts = _rollouts(args)
     check_record_path(args.record, "--record")  # before any simulation (Task.evaluate checks it too)
     task = get_task(_task_on_robot(args))
-    v = _complete(task.variation_space, _assignments(args.variation, "variation"), task.nominal_variation, "variation")
-    theta = _complete(task.parameter_space, _assignments(args.theta, "theta"), task.reference_theta, "theta")
+    v = complete_assignments(
+        task.variation_space, parse_assignments(args.variation, "variation"), task.nominal_variation, "variation"
+    )
+    theta = complete_assignments(
+        task.parameter_space, parse_assignments(args.theta, "theta"), task.reference_theta, "theta"
+    )
     meshcat = None
     if args.meshcat:
         from pydrake.geometry import Meshcat
@@ -357,33 +335,6 @@ def cmd_episode(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_variations(path: str, task) -> np.ndarray:
-    """Rows of variations from a CSV (header: the variation names) or a JSON list of lists/dicts."""
-    import json
-    from pathlib import Path
-
-    file = Path(path)
-    if not file.is_file():
-        raise BtmgError(f"--variations-file: no such file {path!r}")
-    names = task.variation_space.names
-    form = f"a CSV with columns {', '.join(names)} or a JSON list of rows"
-    try:
-        if file.suffix == ".json":
-            rows = json.loads(file.read_text())
-            V = np.array([[row[n] for n in names] if isinstance(row, dict) else row for row in rows], dtype=float)
-        else:
-            import pandas as pd
-
-            V = pd.read_csv(file)[list(names)].to_numpy(dtype=float)
-    except (ValueError, KeyError, TypeError) as exc:
-        raise BtmgError(f"--variations-file {path}: expected {form} ({exc})") from None
-    if V.ndim != 2 or V.shape[0] == 0 or V.shape[1] != len(names):
-        raise BtmgError(
-            f"--variations-file {path}: expected {form}, one or more rows of {len(names)} values, got shape {V.shape}"
-        )
-    return V
-
-
 def cmd_learn(args: argparse.Namespace) -> int:
     # Before the GP sampler loads torch: a second OpenMP thread here would busy a core that
     # the worker processes need (btmg_oc.learn.workers.one_thread_per_worker).
@@ -395,7 +346,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
     spec = _task_on_robot(args)
     task = get_task(spec)
     if args.variations_file:
-        V = _read_variations(args.variations_file, task)
+        V = read_variation_rows(args.variations_file, task.variation_space.names, "--variations-file")
     else:
         V = task.sample_variations(args.variations, "lhs", seed=args.seed)
     executor = "dask" if (args.scheduler or args.dask) else ("serial" if args.workers == 1 else "local")
@@ -607,7 +558,7 @@ def _load_query(args: argparse.Namespace):
 
     header = check_query(args.model, args.method, args.optimizer)
     spaces = header["spaces"] or {"variation": []}
-    given = _assignments(args.variation, "variation")
+    given = parse_assignments(args.variation, "variation")
     _check_variation_names([entry["name"] for entry in spaces["variation"]], given)
     methods = load_methods(args.model)
     model = methods.get(args.method)
@@ -977,8 +928,12 @@ def cmd_tree_export(args: argparse.Namespace) -> int:
     if args.out:  # checked before the task is loaded
         check_output_file(args.out, "--out", "a file path for the tree (FILE.xml, in a folder)")
     task = get_task(args.task)
-    v = _complete(task.variation_space, _assignments(args.variation, "variation"), task.nominal_variation, "variation")
-    theta = _complete(task.parameter_space, _assignments(args.theta, "theta"), task.reference_theta, "theta")
+    v = complete_assignments(
+        task.variation_space, parse_assignments(args.variation, "variation"), task.nominal_variation, "variation"
+    )
+    theta = complete_assignments(
+        task.parameter_space, parse_assignments(args.theta, "theta"), task.reference_theta, "theta"
+    )
     inline = args.inline or bool(args.theta) or bool(args.variation)
     tree = contract.tree_of(task, task.check_theta(theta), task.check_variation(v))
     what = "with the blackboard's values written in" if inline else "blackboard entries as {references}"

@@ -114,3 +114,60 @@ def check_output_folder(path: object, field: str) -> Path:
                 )
             break
     return p
+
+
+def parse_assignments(pairs: Sequence[str] | None, field: str) -> dict[str, float]:
+    """`name=value` pairs (the CLI's --variation and --theta) as {name: finite number}; a name
+    given twice, a pair without "=" or a value that is no finite number is refused, naming
+    `--field`."""
+    out: dict[str, float] = {}
+    for pair in pairs or ():
+        name, sep, value = pair.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise BtmgError(f"--{field}: expected name=value, got {pair!r}")
+        if name in out:
+            raise BtmgError(f"--{field} {name}: given twice; expected each name once")
+        try:
+            number = float(value)
+        except ValueError:
+            raise BtmgError(f"--{field} {name}: expected a number, got {value!r}") from None
+        if not np.isfinite(number):
+            raise BtmgError(f"--{field} {name}: expected a finite number, got {value!r}")
+        out[name] = number
+    return out
+
+
+def complete_assignments(space, given: dict[str, float], defaults: np.ndarray, field: str) -> np.ndarray:
+    """The vector of `space` (its `names` order) from the named values `given`, `defaults`
+    where a name is not given; an unknown name is refused, naming `--field`."""
+    unknown = [n for n in given if n not in space.names]
+    if unknown:
+        raise BtmgError(f"--{field} {unknown[0]}: unknown name; expected some of {', '.join(space.names)}")
+    return np.array([given.get(n, float(d)) for n, d in zip(space.names, defaults)])
+
+
+def read_variation_rows(path: str | Path, names: Sequence[str], field: str) -> np.ndarray:
+    """Rows of variations (n, len(names)) from a CSV (header: the variation names) or a JSON
+    list of lists or of {name: value} objects; `field` names the option in errors."""
+    import json
+
+    file = Path(path)
+    if not file.is_file():
+        raise BtmgError(f"{field}: no such file {str(path)!r}")
+    form = f"a CSV with columns {', '.join(names)} or a JSON list of rows"
+    try:
+        if file.suffix == ".json":
+            rows = json.loads(file.read_text())
+            V = np.array([[row[n] for n in names] if isinstance(row, dict) else row for row in rows], dtype=float)
+        else:
+            import pandas as pd
+
+            V = pd.read_csv(file)[list(names)].to_numpy(dtype=float)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise BtmgError(f"{field} {path}: expected {form} ({exc})") from None
+    if V.ndim != 2 or V.shape[0] == 0 or V.shape[1] != len(names):
+        raise BtmgError(
+            f"{field} {path}: expected {form}, one or more rows of {len(names)} values, got shape {V.shape}"
+        )
+    return V

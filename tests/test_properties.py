@@ -10,9 +10,9 @@ from hypothesis import strategies as st
 
 from btmg_oc import BtmgError
 from btmg_oc.bt.parameters import Parameter, ParameterSpace
-from btmg_oc.cli import SEED, _assignments, _integer
+from btmg_oc.cli import SEED, _integer
 from btmg_oc.perf.perf import parse_mu
-from btmg_oc.validation import check_variation_vector
+from btmg_oc.validation import check_variation_vector, parse_assignments
 
 NAMES = st.text(alphabet="abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=8)
 FINITE = st.floats(allow_nan=False, allow_infinity=False, width=64)
@@ -22,13 +22,13 @@ ANY_TEXT = st.text(max_size=20)
 @given(st.dictionaries(NAMES, FINITE, max_size=6))
 def test_name_value_pairs_round_trip(values):
     pairs = [f"{name}={value!r}" for name, value in values.items()]
-    assert _assignments(pairs, "theta") == values
+    assert parse_assignments(pairs, "theta") == values
 
 
 @given(st.lists(ANY_TEXT, max_size=5))
 def test_name_value_parser_answers_a_dict_or_btmg_error(pairs):
     try:
-        out = _assignments(pairs, "theta")
+        out = parse_assignments(pairs, "theta")
     except BtmgError as exc:
         assert str(exc).startswith("--theta")
     else:
@@ -38,7 +38,7 @@ def test_name_value_parser_answers_a_dict_or_btmg_error(pairs):
 @given(NAMES, FINITE, FINITE)
 def test_a_name_given_twice_is_refused(name, a, b):
     try:
-        _assignments([f"{name}={a!r}", f"{name}={b!r}"], "variation")
+        parse_assignments([f"{name}={a!r}", f"{name}={b!r}"], "variation")
     except BtmgError as exc:
         assert "given twice" in str(exc)
     else:
