@@ -447,10 +447,10 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    import os
     from pathlib import Path
 
     from btmg_oc.learn import Dataset
+    from btmg_oc.learn.dataset import check_not_the_source
     from btmg_oc.perf import save_model
     from btmg_oc.perf.methods import CAMPAIGN_METHODS, fit_methods
     from btmg_oc.validation import check_output_file
@@ -461,22 +461,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
             f"--out: expected a model file path in an existing folder, got {args.out!r}: no folder {str(out.parent)!r}"
         )
     check_output_file(out, "--out", "a model file path in an existing folder")
-    source = Path(args.storage)
-    # The model replaces the file at --out: were it the campaign (a journal, a dataset or a
-    # sqlite:/// database), every evaluation would be lost.
-    stored = Path(args.storage.removeprefix("sqlite:///"))
-    if out.exists() and stored.exists() and os.path.samefile(out, stored):
-        raise BtmgError(
-            f"--out: expected a file other than the campaign STORAGE; --out {args.out!r} is the same file as "
-            f"STORAGE {args.storage!r}, which the model would replace"
-        )
-    data = (
-        Dataset.load(source)
-        if source.suffix in (".parquet", ".csv")
-        else Dataset.from_storage(args.storage, task=args.task)
-    )
-    if args.task is not None and args.task != data.task:
-        raise BtmgError(f"--task: {args.task!r}, but STORAGE {args.storage!r} holds evaluations of task {data.task!r}")
+    check_not_the_source(args.out, args.storage)
+    data = Dataset.open(args.storage, task=args.task)
     # the recorded task on its robot, among the enabled sources (never a path from the file);
     # then its names, bounds, every θ and v inside them
     data.check_against(data.resolve_task())

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -220,6 +221,21 @@ class Dataset:
         )
 
     # -- files -------------------------------------------------------------------------
+    @classmethod
+    def open(cls, source: str | Path, task: str | None = None, field: str = "STORAGE") -> Dataset:
+        """The evaluations in `source`: a dataset file (.parquet or .csv, by its suffix) or a
+        campaign's storage (a journal path or an RDB URL). `task`: the task expected (it picks
+        a storage's studies; a source holding another task is refused). `field` names the
+        source in errors."""
+        path = Path(str(source))
+        if path.suffix in (".parquet", ".csv"):
+            data = cls.load(path)
+        else:
+            data = cls.from_storage(source, task=task)
+        if task is not None and task != data.task:
+            raise BtmgError(f"--task: {task!r}, but {field} {str(source)!r} holds evaluations of task {data.task!r}")
+        return data
+
     def save(self, path: str | Path) -> Path:
         """Write to `path` (.parquet or .csv)."""
         path = Path(path)
@@ -463,3 +479,14 @@ def _recorded_id(attrs: dict) -> TaskId | None:
         return None
     task_id = TaskId.from_record(record, "study attribute task_id")
     return task_id if task_id.spec == attrs["task"] else None
+
+
+def check_not_the_source(out: str | Path, source: str | Path, field: str = "--out") -> None:
+    """Refuse to write `out` where it is the file of `source` (a journal, a dataset file or a
+    sqlite:/// database): writing it would replace every evaluation."""
+    target, stored = Path(out), Path(str(source).removeprefix("sqlite:///"))
+    if target.exists() and stored.exists() and os.path.samefile(target, stored):
+        raise BtmgError(
+            f"{field}: expected a file other than the campaign STORAGE; {field} {str(out)!r} is the same file as "
+            f"STORAGE {str(source)!r}, which the model would replace"
+        )
