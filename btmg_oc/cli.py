@@ -1047,36 +1047,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _with_problems_dirs(dirs: Sequence[str] | None):
-    """A context in which `BTMG_PROBLEMS` starts with `dirs` (each checked to be a folder), so
-    that this process and the workers it starts find the tasks there."""
-    import contextlib
-    import os
-
-    from btmg_oc.tasks.registry import PROBLEMS_ENV
-
-    @contextlib.contextmanager
-    def scope():
-        if not dirs:
-            yield
-            return
-        for d in dirs:
-            if not os.path.isdir(d):
-                raise BtmgError(f"--problems-dir {d!r}: no such folder; expected a folder of task folders")
-        before = os.environ.get(PROBLEMS_ENV)
-        parts = [os.path.abspath(d) for d in dirs] + ([before] if before else [])
-        os.environ[PROBLEMS_ENV] = os.pathsep.join(parts)
-        try:
-            yield
-        finally:
-            if before is None:
-                os.environ.pop(PROBLEMS_ENV, None)
-            else:
-                os.environ[PROBLEMS_ENV] = before
-
-    return scope()
-
-
 # What a user can do about a fault of the machine (errno -> advice); anything else is exit 1.
 _USER_FAULTS = {
     "ENOSPC": "free some space",
@@ -1114,6 +1084,8 @@ def _fault(args: argparse.Namespace, message: str, status: int) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from btmg_oc.tasks.registry import problems_dirs_enabled
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "handler", None) is None:
@@ -1125,7 +1097,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ask_for_details()
     try:
         dirs = (getattr(args, "problems_dir_first", None) or []) + (getattr(args, "problems_dir", None) or [])
-        with _with_problems_dirs(dirs):
+        with problems_dirs_enabled(dirs, "--problems-dir"):
             return int(args.handler(args))
     except BtmgError as exc:
         print(f"btmg-oc: error: {exc}", file=sys.stderr)

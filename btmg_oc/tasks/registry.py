@@ -23,6 +23,7 @@ each worker loads again; `task_ref(task)` makes one for any task object.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import importlib.metadata
@@ -32,7 +33,7 @@ import os
 import sys
 import tomllib
 import traceback
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -401,3 +402,26 @@ def resolve_task(
             "cannot load again; pass the task object itself (task=...) or put the task in a task folder"
         )
     return get_task(task_id.spec, problems_dirs)  # not recorded: by name (checked above: no path)
+
+
+@contextlib.contextmanager
+def problems_dirs_enabled(dirs: Sequence[str | Path] | None, field: str = "problems_dirs") -> Iterator[None]:
+    """A context in which `BTMG_PROBLEMS` starts with `dirs` (each checked to be a folder), so
+    that this process and the worker processes it starts find the tasks there; the variable is
+    as before afterwards. `field` names the option in errors."""
+    if not dirs:
+        yield
+        return
+    for d in dirs:
+        if not os.path.isdir(d):
+            raise BtmgError(f"{field} {str(d)!r}: no such folder; expected a folder of task folders")
+    before = os.environ.get(PROBLEMS_ENV)
+    parts = [os.path.abspath(d) for d in dirs] + ([before] if before else [])
+    os.environ[PROBLEMS_ENV] = os.pathsep.join(parts)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(PROBLEMS_ENV, None)
+        else:
+            os.environ[PROBLEMS_ENV] = before
