@@ -414,12 +414,7 @@ def test_a_read_only_sqlite_database_is_read_and_a_campaign_on_it_refused(tmp_pa
     finally:
         folder.chmod(0o755)
         db.chmod(0o644)
-    assert run(*args).returncode == 0
-    whole = f"sqlite:///{tmp_path / 'whole.db'}"
-    assert run(*LEARN, "--iterations", "4", "--storage", whole).returncode == 0
-    cols = ["variation_index", "trial_index", "reward", "feasible"]
-    mine, theirs = (Dataset.from_storage(u).table[cols] for u in (url, whole))
-    assert len(mine) == 8 and mine.equals(theirs)
+    _rerun_equals_uninterrupted(args, url, f"sqlite:///{tmp_path / 'whole.db'}", 4)
 
 
 def test_repeated_name_value_options_add_up():
@@ -459,6 +454,17 @@ def test_demo_out_and_binary_records_are_refused_by_name(tmp_path):
     assert out.returncode == 2 and "got binary data" in one_error_line(out)
 
 
+def _rerun_equals_uninterrupted(args: list[str], storage, whole, iterations: int) -> None:
+    """The same `learn` command rerun after a fault ends with the trials of an uninterrupted
+    run of `iterations` on `whole` (LEARN's 2 variations)."""
+    again = run(*args)
+    assert again.returncode == 0, again.stderr
+    assert run(*LEARN, "--iterations", str(iterations), "--storage", str(whole)).returncode == 0
+    cols = ["variation_index", "trial_index", "reward", "feasible"]
+    mine, theirs = (Dataset.from_storage(p).table[cols] for p in (storage, whole))
+    assert len(mine) == 2 * iterations and mine.equals(theirs)
+
+
 def test_a_file_size_limit_mid_campaign_is_one_line_and_the_rerun_resumes(tmp_path):
     """learn under RLIMIT_FSIZE: the journal cannot grow past the limit, the command stops
     with one line (exit 2) saying what to do, and the rerun without the limit ends with every
@@ -478,13 +484,7 @@ def test_a_file_size_limit_mid_campaign_is_one_line_and_the_rerun_resumes(tmp_pa
         f"writing {str(journal)!r}: File too large; raise the file-size limit" in line
         and "rerun the same command" in line
     )
-    again = run(*args)
-    assert again.returncode == 0, again.stderr
-    whole = tmp_path / "whole.journal"
-    assert run(*LEARN, "--iterations", "6", "--storage", str(whole)).returncode == 0
-    cols = ["variation_index", "trial_index", "reward", "feasible"]
-    mine, theirs = (Dataset.from_storage(p).table[cols] for p in (journal, whole))
-    assert len(mine) == 12 and mine.equals(theirs)
+    _rerun_equals_uninterrupted(args, journal, tmp_path / "whole.journal", 6)
 
 
 def test_a_full_disk_mid_campaign_is_one_line_and_the_rerun_resumes(tmp_path):
@@ -505,13 +505,7 @@ def test_a_full_disk_mid_campaign_is_one_line_and_the_rerun_resumes(tmp_path):
         assert f"writing {str(journal)!r}: No space left on device; free some space" in line
         assert "rerun the same command" in line
         assert subprocess.run(["mount", "-o", "remount,size=10m", str(disk)]).returncode == 0
-        again = run(*args)
-        assert again.returncode == 0, again.stderr
-        whole = tmp_path / "whole.journal"
-        assert run(*LEARN, "--iterations", "6", "--storage", str(whole)).returncode == 0
-        cols = ["variation_index", "trial_index", "reward", "feasible"]
-        mine, theirs = (Dataset.from_storage(p).table[cols] for p in (journal, whole))
-        assert len(mine) == 12 and mine.equals(theirs)
+        _rerun_equals_uninterrupted(args, journal, tmp_path / "whole.journal", 6)
     finally:
         subprocess.run(["umount", str(disk)])
 
