@@ -525,3 +525,23 @@ def test_study_under_a_file_size_limit_is_one_line(tmp_path):
     assert out.returncode == 2, out.stderr
     line = one_error_line(out)
     assert "File too large; raise the file-size limit (ulimit -f)" in line and "rerun the same command" in line
+
+
+def test_an_sqlite_database_under_a_file_size_limit_is_one_line_and_the_rerun_resumes(tmp_path):
+    """SQLite's file cannot grow past RLIMIT_FSIZE (100 kB: less than its tables need): one
+    line naming the storage and what to do (exit 2); the rerun without the limit ends as an
+    uninterrupted run."""
+    import resource
+
+    url = f"sqlite:///{tmp_path / 'c.db'}"
+    args = [*LEARN, "--iterations", "4", "--storage", url]
+
+    def small_files():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
+
+    out = run(*args, preexec_fn=small_files)
+    assert out.returncode == 2, out.stderr
+    line = one_error_line(out)
+    assert f"storage {url!r}:" in line and "raise the file-size limit" in line and "rerun the same command" in line
+    _rerun_equals_uninterrupted(args, url, f"sqlite:///{tmp_path / 'whole.db'}", 4)

@@ -47,7 +47,13 @@ def open_storage(storage: str | Path, create: bool = True, read_only: bool = Fal
         try:
             return RDBStorage(text, engine_kwargs={"pool_pre_ping": True} if not text.startswith("sqlite") else None)
         except Exception as exc:  # SQLAlchemy raises many types for a bad URL or server
-            raise BtmgError(f"storage {text!r}: cannot open the database: {str(exc).splitlines()[0]}") from None
+            first = str(exc).splitlines()[0]
+            # SQLite's words for a full disk or a file-size limit met while it sets the file up
+            full = any(words in first for words in ("disk I/O error", "database or disk is full"))
+            advice = (
+                "; free some space or raise the file-size limit (ulimit -f), and rerun the same command" if full else ""
+            )
+            raise BtmgError(f"storage {text!r}: cannot open the database: {first}{advice}") from None
     path = Path(text)
     if path.is_dir():
         raise BtmgError(f"storage: expected a journal file path, got the folder {text!r}")
