@@ -818,7 +818,7 @@ class PerF(AdaptationMethod):
         binary penalty has no gradient, so IPOPT maximises the capped reward estimate subject
         to margin >= 0 (margins less the threshold), which is the paper surrogate's maximum
         for any penalty larger than the estimate's range over the box; `select` then applies
-        the paper rule to the starts and solutions."""
+        the paper rule to every point IPOPT evaluated and each start's solution."""
         options = {**(self.ipopt_options or {}), **(options or {})}
         parts, exact = self._ipopt_parts(v_u)
         problem = QueryProblem(
