@@ -163,7 +163,7 @@ def test_rank_warp_fits_normal_scores_and_maps_back(data):
 
 def test_the_shipped_push_campaign_and_its_metrics():
     """The push campaign the surrogate was chosen on: 20 x 120 trials of the current task, its
-    reward and feasibility exactly the task's formulas of the two stored metrics."""
+    reward and feasibility the task's formulas of the two stored metrics (the reward to 1e-15)."""
     from pathlib import Path
 
     from btmg_oc.tasks import get_task
@@ -175,6 +175,8 @@ def test_the_shipped_push_campaign_and_its_metrics():
     assert int(data.feasible.sum()) == 1711
     pos = data.table["metric:position_error_m"].to_numpy()
     ori = data.table["metric:orientation_error_deg"].to_numpy()
-    np.testing.assert_array_equal([task.reward_of(p, o) for p, o in zip(pos, ori)], data.reward)
+    # To the last bits: the campaign was made where NumPy's AVX-512 exp ran, which differs
+    # from the C library's (NumPy's elsewhere) by up to an ulp.
+    np.testing.assert_allclose([task.reward_of(p, o) for p, o in zip(pos, ori)], data.reward, rtol=1e-15, atol=0)
     limits = (pos < task.max_position_error) & (ori < task.max_orientation_error)
     np.testing.assert_array_equal(limits, data.feasible)

@@ -2,7 +2,9 @@
 campaign's variation, re-run with the study config's BO settings and the campaign's seeds,
 equal the stored ones to 1e-9 (θ and reward). Push's campaign is repetition 0's of
 `studies/paper.toml`; obstacle's was run with Optuna's own GP sampler settings, the ones a run
-folder without a [bo] table is read as."""
+folder without a [bo] table is read as. Both were made on a CPU with AVX-512: obstacle's
+replays to 1e-9 on any, push's only on such a CPU (its contact amplifies the last bits in
+which NumPy's AVX-512 kernels and the C library differ)."""
 
 from __future__ import annotations
 
@@ -23,8 +25,21 @@ REPO = Path(__file__).resolve().parents[1]
 N_TRIALS = 12  # the 10 random start-up trials and 2 of the GP sampler's
 
 
+def numpy_has_avx512() -> bool:
+    """Whether NumPy runs its own AVX-512 float64 kernels (exp, log, ...) here; without them it
+    calls the C library, whose last bits differ from theirs."""
+    from numpy._core._multiarray_umath import __cpu_features__
+
+    return bool(__cpu_features__.get("AVX512F"))
+
+
 @pytest.mark.parametrize("name", ["push", "obstacle"])
 def test_a_shipped_campaign_regenerates_from_head(name):
+    if name == "push" and not numpy_has_avx512():
+        # The shipped push campaign was made where NumPy's AVX-512 kernels ran. Elsewhere the
+        # contact episode's last-bit differences grow to 1e-4 in the reward by trial 7 (same
+        # θ) and the BO trials after it depart (docs/results/study/README.md, "Machines").
+        pytest.skip("the push campaign regenerates on a CPU with AVX-512 (as it was made); this one has none")
     paper = load_config(REPO / "studies" / "paper.toml")
     config = paper if name == "push" else StudyConfig(bo=RECORD_DEFAULTS["bo"])
     data = Dataset.load(REPO / "problems" / name / "datasets" / "campaign_20x120_seed0.parquet")
@@ -48,5 +63,5 @@ def test_a_shipped_campaign_regenerates_from_head(name):
             task, v, paper.bo_settings(N_TRIALS), seed=variation_seed(0, index), storage=other, study_name="x"
         )
         theirs = Dataset.from_storage(other).table.sort_values("trial_index")[columns].to_numpy(float)
-        np.testing.assert_array_equal(theirs[:10], recorded[:10])  # the random start-up trials agree
+        np.testing.assert_allclose(theirs[:10], recorded[:10], rtol=0, atol=1e-9)  # the random start-up trials agree
         assert np.abs(theirs[10:] - recorded[10:]).max() > 1e-6
