@@ -433,13 +433,18 @@ def table(outcomes: list[Outcome]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def all_cases(work: Path) -> list[Outcome]:
+    """Every case, run in the scratch folder `work`."""
+    return cases(work) + _user_task_cases(work) + _interrupt_cases(work)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.bad_input")
     parser.add_argument("--out", type=Path, help="also write the table to this Markdown file")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        outcomes = cases(work) + _user_task_cases(work) + _interrupt_cases(work)
+        outcomes = all_cases(work)
     text = table(outcomes)
     held = sum(o.held for o in outcomes)
     summary = f"{held} of {len(outcomes)} cases held.\n"

@@ -31,3 +31,13 @@ def test_perf_on_a_real_campaign_answers_unseen_variations(tmp_path):
     unseen = task.sample_variations(4, "lhs", seed=77)
     feasible = [task.evaluate(model.query(v).theta, v).feasible for v in unseen]
     assert np.mean(feasible) >= 0.5
+
+
+def test_the_bad_input_probe_holds_every_case(tmp_path):
+    """`python -m benchmarks.bad_input`'s cases (docs/reliability_cases.md), each against the real
+    CLI: every one held (exit code, no traceback, no code run from a file, old files intact)."""
+    from benchmarks import bad_input
+
+    outcomes = bad_input.all_cases(tmp_path)
+    assert len(outcomes) >= 58
+    assert [o.name for o in outcomes if not o.held] == []
