@@ -688,3 +688,16 @@ def test_the_work_of_a_tree_file_is_bounded():
     ok = '<root BTCPP_format="4"><BehaviorTree ID="T">' + "<Inverter>" * 100 + "<AlwaysFailure/>"
     ok += "</Inverter>" * 100 + "</BehaviorTree></root>"
     assert load_tree_from_string(ok).tick(now=0.0) == Status.FAILURE
+
+
+def test_an_error_in_xml_text_names_the_file_it_came_from():
+    from btmg_oc.bt import load_tree
+
+    deep = "<AlwaysSuccess/>"
+    for _ in range(200):
+        deep = f"<Inverter>{deep}</Inverter>"
+    text = f'<root BTCPP_format="4" main_tree_to_execute="M"><BehaviorTree ID="M">{deep}</BehaviorTree></root>'
+    with pytest.raises(BtmgError, match=r"^tasks/mine/tree\.xml: line 1: elements nested more than"):
+        load_tree(text, filename="tasks/mine/tree.xml")
+    with pytest.raises(BtmgError, match=r"^<string>: line 1"):
+        load_tree(text)

@@ -275,12 +275,14 @@ def load_tree(
     motion: MotionInterface | None = None,
     feed: RobotStateFeed | None = None,
     sink: MotionGoalSink | None = None,
+    filename: str | None = None,
 ) -> BehaviorTree:
     """Build a tree from XML text (a string starting with '<') or from a file path; `feed`
-    and `sink` (`btmg_oc.bt.blackboard_io`) connect a BehaviorTree.CPP-style tree to the robot."""
+    and `sink` (`btmg_oc.bt.blackboard_io`) connect a BehaviorTree.CPP-style tree to the robot.
+    `filename`: the file XML text came from, for its errors (default "<string>")."""
     kwargs = {"tree_id": tree_id, "registry": registry, "blackboard": blackboard, "motion": motion}
     if isinstance(source, bytes) or (isinstance(source, str) and source.lstrip().startswith("<")):
-        return load_tree_from_string(source, **kwargs, feed=feed, sink=sink)  # type: ignore[arg-type]
+        return load_tree_from_string(source, **kwargs, feed=feed, sink=sink, filename=filename or "<string>")  # type: ignore[arg-type]
     if not isinstance(source, str | os.PathLike):
         raise BtmgError(f"source: expected XML text or a file path, got {source!r}")
     return load_tree_from_file(source, **kwargs, feed=feed, sink=sink)  # type: ignore[arg-type]

@@ -134,7 +134,7 @@ class ObstacleOcpTask(obstacle.ObstacleTask):
 
         th = self.check_theta(theta)
         v = self.check_variation(variation)
-        return load_tree(self.tree_xml, blackboard=self.blackboard(th, v))
+        return load_tree(self.tree_xml, blackboard=self.blackboard(th, v), filename=str(self.tree_file))
 
 
 TASK = ObstacleOcpTask

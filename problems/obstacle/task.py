@@ -119,7 +119,8 @@ class ObstacleTask(Task):
         self.tool = tool_box(self.robot_setup.tool)
         # The start joints: the robot's configured start_q when it reaches the start pose, else IK.
         self.start_q = self.robot_start()
-        self.tree_xml = (directory / "tree.xml").read_text()
+        self.tree_file = directory / "tree.xml"
+        self.tree_xml = self.tree_file.read_text()
         # the nominal reference must be feasible; checked by the tests, not at load (it costs an episode)
 
     # -- frames ------------------------------------------------------------------------
@@ -177,7 +178,7 @@ class ObstacleTask(Task):
     def tree(self, theta: np.ndarray, variation: np.ndarray) -> BehaviorTree:
         th = self.check_theta(theta)
         self.check_variation(variation)
-        return load_tree(self.tree_xml, blackboard=self.blackboard(th))
+        return load_tree(self.tree_xml, blackboard=self.blackboard(th), filename=str(self.tree_file))
 
     # -- scoring -----------------------------------------------------------------------
     def obstacle_shift_for(self, shift: Shift | None) -> ObstacleShift:
