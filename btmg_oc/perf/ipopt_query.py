@@ -80,7 +80,6 @@ class _Cache:
         self.problem, self.n = problem, n
         self.parts: Parts | None = None
         self._x = self._first = self._hx = self._second = None
-        self.evaluations = 0
 
     def set(self, parts: Parts) -> None:
         self.parts, self._x, self._hx = parts, None, None
@@ -93,11 +92,13 @@ class _Cache:
     def first(self, x) -> tuple[np.ndarray, ...]:
         x = np.asarray(x, dtype=float).reshape(-1)
         if self._x is None or not np.array_equal(x, self._x):
-            theta = self.split(x)[0]
-            self._x, self._first = x.copy(), self.parts(theta, False)
-            self.visited.append((theta.copy(), self._first[0], self._first[2]))
-            self.evaluations += 1
+            self.store(x, self.parts(self.split(x)[0], False))
         return self._first
+
+    def store(self, x: np.ndarray, first: tuple[np.ndarray, ...]) -> None:
+        """Keep the first-order parts `first` evaluated at x (and x among the visited points)."""
+        self._x, self._first = np.array(x, dtype=float).reshape(-1), first
+        self.visited.append((self.split(self._x)[0].copy(), first[0], first[2]))
 
     def second(self, x) -> tuple[np.ndarray, np.ndarray]:
         x = np.asarray(x, dtype=float).reshape(-1)
@@ -149,8 +150,11 @@ class _Oracle:
                     hr.append(s * w + i)
                     hc.append(s * w + j)
         self.hess_sparsity = ca.Sparsity.triplet(self.nx, self.nx, hr, hc)
+        # Each pattern's nonzeros (CasADi's order) as indices into the blocks they come from.
         self._jac_index = tuple(np.array(a) for a in self.jac_sparsity.get_triplet())
-        self._hess_index = tuple(np.array(a) for a in self.hess_sparsity.get_triplet())
+        self._hess_index = hrow, hcol = tuple(np.array(a) for a in self.hess_sparsity.get_triplet())
+        start = hcol // w
+        self._hess_block = (start, hrow - start * w, hcol - start * w)  # (s, i, j) of H[s, i, j]
 
     def f(self, x) -> float:
         _, t = self.cache.split(x)
@@ -199,16 +203,12 @@ class _Oracle:
             H -= (lam_f * self.p.unit * self.p.mu) * (d1[:, None, None] * hmargin + d2[:, None, None] * outer)
         if self.convexify:
             H = _absolute(H)
-        w = self.p.d + 1
-        full = np.zeros((self.nx, self.nx))
-        for s in range(self.n):
-            full[s * w : s * w + self.p.d, s * w : s * w + self.p.d] = H[s]
-        return full[self._hess_index]
+        return H[self._hess_block]
 
 
 class _Function(ca.Callback):
-    """A CasADi function computed in Python: `compute(*inputs)` -> outputs (dense arrays or
-    DMs), with its Jacobian (for the NLP's own derivative checks) from `jacobian(name,
+    """A CasADi function computed in Python: `compute(*inputs)` -> outputs (arrays of each
+    output's nonzeros, in CasADi's order), with its Jacobian (for the NLP's own derivative checks) from `jacobian(name,
     opts)` where given."""
 
     def __init__(self, name, sp_in, sp_out, compute, names_in=None, names_out=None, jacobian=None, opts=None):
@@ -342,9 +342,11 @@ class IpoptQuery:
             raise ValueError(f"IpoptQuery.solve: expected starts of shape {(self.n_starts, self.problem.d)}")
         cache = self.oracle.cache
         cache.set(parts)
-        mean = parts(starts, False)[0]
+        first = parts(starts, False)
+        mean = first[0]
         t0 = self.problem.unit * (mean if self.problem.cap is None else np.minimum(mean, self.problem.cap))
         x0 = np.hstack([starts, t0[:, None]]).reshape(-1)
+        cache.store(x0, first)  # IPOPT's first evaluation is at x0: it is this one
         sol = self.solver(x0=x0, **self._bounds)
         stats = self.solver.stats()
         if stats.get("return_status") in ("Invalid_Option", "Invalid_Problem_Definition"):
