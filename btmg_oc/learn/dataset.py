@@ -23,7 +23,7 @@ from optuna.trial import TrialState
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_open
-from btmg_oc.learn.storage import STUDY_ATTRS, open_storage
+from btmg_oc.learn.storage import STUDY_ATTRS, open_storage, storage_file
 from btmg_oc.tasks.identity import TaskId
 
 FORMAT = "btmg-oc dataset v1"
@@ -484,7 +484,7 @@ def _recorded_id(attrs: dict) -> TaskId | None:
 def check_not_the_source(out: str | Path, source: str | Path, field: str = "--out") -> None:
     """Refuse to write `out` where it is the file of `source` (a journal, a dataset file or a
     sqlite:/// database): writing it would replace every evaluation."""
-    target, stored = Path(out), Path(str(source).removeprefix("sqlite:///"))
+    target, stored = Path(out), storage_file(source)
     if target.exists() and stored.exists() and os.path.samefile(target, stored):
         raise BtmgError(
             f"{field}: expected a file other than the campaign STORAGE; {field} {str(out)!r} is the same file as "

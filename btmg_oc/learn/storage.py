@@ -80,10 +80,17 @@ def open_storage(storage: str | Path, create: bool = True, read_only: bool = Fal
         raise BtmgError(f"storage {text!r}: not an Optuna journal ({type(exc).__name__}: {exc})") from None
 
 
+def storage_file(storage: str | Path) -> Path:
+    """The file a storage keeps its data in: a journal's path, or an sqlite:/// URL's file
+    (sqlite:///rel.db, sqlite:////abs.db)."""
+    text = str(storage)
+    return Path(text.split("://", 1)[1][1:]) if text.startswith("sqlite") and "://" in text else Path(text)
+
+
 def _check_sqlite_writable(url: str) -> None:
     """Refuse, before any trial runs, an SQLite file that this user may not write, or whose
     folder does not take SQLite's journal file: every write would fail (reading works)."""
-    path = Path(url.split("://", 1)[1][1:])
+    path = storage_file(url)
     folder = path.parent if str(path.parent) else Path(".")
     if (path.exists() and not os.access(path, os.R_OK | os.W_OK)) or (folder.exists() and not writable_folder(folder)):
         raise BtmgError(
