@@ -11,6 +11,8 @@ exponentials, one per (start, training point) and (start, support vector).
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import numpy as np
 from scipy.linalg import blas
 from sklearn.gaussian_process.kernels import RBF, Matern
@@ -45,7 +47,6 @@ class BatchedSurrogate:
         self.Xs = X / ls
         self.Xt = np.ascontiguousarray(self.Xs[:, :d_theta])  # (n, d): the θ part
         self.Xt2 = np.sum(self.Xt**2, axis=1)
-        self.Xt_outer = _outer_rows(self.Xt)
         self.inv_ls = 1.0 / ls
         self.alpha = np.asarray(gp.alpha_, dtype=float).reshape(-1)
         self.y_mean, self.y_std = reward.y_mean_, reward.y_std_
@@ -57,7 +58,6 @@ class BatchedSurrogate:
             self.SV = np.asarray(svc.support_vectors_, dtype=float)
             self.SVt = np.ascontiguousarray(self.SV[:, :d_theta])  # (m, d)
             self.SVt2 = np.sum(self.SVt**2, axis=1)
-            self.SVt_outer = _outer_rows(self.SVt)
             self.coef = np.asarray(svc.dual_coef_, dtype=float).reshape(-1)
             self.gamma = feasibility.gamma_
             self.intercept = float(svc.intercept_[0])
@@ -112,6 +112,16 @@ class BatchedSurrogate:
         ksv = np.exp(-self.gamma * q) * self.coef
         hmargin = _radial_hessian(theta_u, self.SVt, self.SVt_outer, -2.0 * self.gamma * ksv, 4.0 * self.gamma**2 * ksv)
         return hmean, hmargin
+
+    # The rows' outer products for `hessians`, made at its first call (the L-BFGS query
+    # never needs them).
+    @cached_property
+    def Xt_outer(self) -> np.ndarray:
+        return _outer_rows(self.Xt)
+
+    @cached_property
+    def SVt_outer(self) -> np.ndarray:
+        return _outer_rows(self.SVt)
 
     def _gp_r2(self, ts: np.ndarray) -> np.ndarray:
         """Squared scaled distances (S, n) from θ scaled (S, d) to the training points (v
