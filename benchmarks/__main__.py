@@ -10,7 +10,7 @@ from pathlib import Path
 from benchmarks.harness import format_table, machine
 
 # Each module has `figures(quick: bool) -> list[Figure]`; later layers add theirs here.
-GROUPS = ("robot", "sim", "tasks", "ocp", "learn", "perf", "cli")
+GROUPS = ("robot", "sim", "tasks", "ocp", "learn", "perf", "cli", "recording")
 
 
 def main() -> None:

@@ -10,17 +10,20 @@ arm's meshes deleted. Chromium comes from tests/setup_browser.sh (run by `make t
 
 from __future__ import annotations
 
-import base64
 import re
 from html.parser import HTMLParser
 
+import msgpack
 import numpy as np
 import pytest
 from browser import blue_mask, brown_mask, find_chromium, hsv, orange_mask, screenshot
 
+from btmg_oc.sim.recording import compact_collada, recorded_commands
+
 pytestmark = pytest.mark.timeout(180)
 
 EXTERNAL = re.compile(r"^\s*(https?:)?//", re.IGNORECASE)
+FLOAT_ARRAY = re.compile(r'<float_array[^>]*id="([^"]*)"[^>]*>([^<]*)</float_array>')
 FETCH = re.compile(r"""\bfetch\(\s*["'`]([^"'`]*)["'`]""")
 
 
@@ -111,16 +114,12 @@ def test_recording_is_self_contained(recordings):
         u[:60] for u in fetched if not u.startswith("data:")
     ]
     # Those inline commands hold the scene and the episode's animation.
-    commands = b"".join(base64.b64decode(url.split(",", 1)[1]) for url in fetched if ";base64," in url[:60])
+    commands = b"".join(recorded_commands(text))
     for needle in (b"set_object", b"set_transform", b"set_animation", b"iiwa", b"table", b"obstacle", b"box"):
         assert needle in commands, f"{needle!r} missing from the recording's embedded Meshcat commands"
     assert commands.count(b"set_object") >= 5
     # An empty Meshcat embeds none of it.
-    assert b"set_animation" not in b"".join(
-        base64.b64decode(url.split(",", 1)[1])
-        for url in FETCH.findall(empty_html.read_text())
-        if ";base64," in url[:60]
-    )
+    assert b"set_animation" not in b"".join(recorded_commands(empty_html.read_text()))
 
 
 def test_recording_renders_scene(recordings, chromium, tmp_path):
@@ -136,17 +135,18 @@ def test_recording_renders_scene(recordings, chromium, tmp_path):
     assert len(np.unique(empty.reshape(-1, 3), axis=0)) > 50, "empty Meshcat did not render: WebGL unavailable?"
     assert 60 < empty.mean() < 245, f"empty Meshcat screenshot mean {empty.mean():.0f}: blank page?"
 
-    # The scene adds a good amount of drawn geometry over the same background (~4% here).
+    # The camera is framed on the workspace: the scene covers a large part of the view (38 %
+    # here; 4 % from Meshcat's default camera, which it used to keep).
     changed = (np.abs(scene.astype(int) - empty.astype(int)).max(axis=-1) > 30).mean()
-    assert changed > 0.01, f"only {changed:.2%} of pixels differ from an empty Meshcat: scene not drawn"
+    assert changed > 0.2, f"only {changed:.2%} of pixels differ from an empty Meshcat: scene not drawn or not framed"
 
     # And that geometry has the scene's colours, which the empty viewer lacks (it only has
-    # a thin RGB axis triad): the brown table (~26k px here), the orange iiwa links and
-    # free box (~1k px), the blue obstacle (~900 px).
+    # a thin RGB axis triad): the brown table (~250k px here), the orange iiwa links and
+    # free box (~6.8k px), the blue obstacle (~9.8k px); 26k, 1k and 900 from the default camera.
     for name, mask, at_least in (
-        ("brown (table)", brown_mask, 0.005 * n),
-        ("orange (robot)", orange_mask, 200),
-        ("blue (obstacle)", blue_mask, 300),
+        ("brown (table)", brown_mask, 0.1 * n),
+        ("orange (robot)", orange_mask, 3000),
+        ("blue (obstacle)", blue_mask, 3000),
     ):
         got, base = int(mask(scene).sum()), int(mask(empty).sum())
         assert got >= at_least and got >= 3 * base, (
@@ -182,6 +182,7 @@ def panda_recordings(tmp_path_factory):
     runner = EpisodeRunner(scene, meshcat=meshcat)
     full = out / "panda.html"
     runner.run(BehaviorTree(MoveTo("a", position="0.5;0.2;0.3", rotation="keep")), duration=1.0, seed=0, record=full)
+    (out / "panda-drake.html").write_text(meshcat.StaticHtml())  # the same page as Drake writes it
     for link in PANDA_LINKS:
         meshcat.Delete(f"/drake/visualizer/robot/panda_peg45/{link}/robot/panda_peg45/Mesh")
     without = out / "panda-without-meshes.html"
@@ -190,8 +191,7 @@ def panda_recordings(tmp_path_factory):
 
 
 def _commands(html) -> bytes:
-    text = html.read_text()
-    return b"".join(base64.b64decode(url.split(",", 1)[1]) for url in FETCH.findall(text) if ";base64," in url[:60])
+    return b"".join(recorded_commands(html.read_text()))
 
 
 def test_panda_recording_embeds_its_meshes(panda_recordings):
@@ -208,6 +208,44 @@ def test_panda_recording_embeds_its_meshes(panda_recordings):
     parser.feed(full.read_text())
     assert not [ref for ref in parser.refs if EXTERNAL.match(ref[2])]
     assert b"_meshfile_geometry" not in _commands(without)
+
+
+def test_panda_recording_is_compact_and_keeps_every_command(panda_recordings):
+    full, _ = panda_recordings
+    drake_page = (full.parent / "panda-drake.html").read_text()
+    assert full.stat().st_size < 5_000_000, f"{full.stat().st_size} bytes"
+    assert len(drake_page) > 3 * full.stat().st_size  # Drake's own page: about 15.5 MB
+    ours, drakes = recorded_commands(full.read_text()), recorded_commands(drake_page)
+    assert len(ours) == len(drakes) > 20
+    collada = 0
+    for mine, theirs in zip(ours, drakes, strict=True):  # the same commands, in the same order
+        if b"<COLLADA" not in theirs:
+            assert mine == theirs
+            continue
+        collada += 1
+        a, b = msgpack.unpackb(mine), msgpack.unpackb(theirs)
+        text_a, text_b = a["object"]["geometries"][0]["data"], b["object"]["geometries"][0]["data"]
+        a["object"]["geometries"][0]["data"] = b["object"]["geometries"][0]["data"] = None
+        assert a == b  # only the mesh text differs
+        arrays_a, arrays_b = FLOAT_ARRAY.findall(text_a), FLOAT_ARRAY.findall(text_b)
+        assert [x[0] for x in arrays_a] == [x[0] for x in arrays_b]
+        for (name, va), (_, vb) in zip(arrays_a, arrays_b, strict=True):
+            va, vb = np.array(va.split(), float), np.array(vb.split(), float)
+            # 1e-4 m for the positions of these metre files, 1e-4 for normals: half of it at most
+            assert va.shape == vb.shape and np.abs(va - vb).max() <= 0.5e-4 + 1e-12, name
+        assert FLOAT_ARRAY.sub("", text_a) == FLOAT_ARRAY.sub("", text_b)
+    assert collada == len(PANDA_LINKS)
+
+
+def test_compact_collada_keeps_a_tenth_of_a_millimetre_in_the_files_unit():
+    metres = '<unit meter="1"/><float_array id="m-positions-array">0.123456789 -0.00004 2</float_array>'
+    assert compact_collada(metres).endswith(">0.1235 0 2</float_array>")
+    millimetres = metres.replace('meter="1"', 'meter="0.001"')
+    assert compact_collada(millimetres).endswith(">0.1 0 2</float_array>")
+    normals = '<float_array id="m-normals-array">0.70710678 -0.70710678 0</float_array>'
+    assert compact_collada(normals) == '<float_array id="m-normals-array">0.7071 -0.7071 0</float_array>'
+    odd = '<float_array id="m-positions-array">1 two 3</float_array>'
+    assert compact_collada(odd) == odd  # not a list of numbers: left as it is
 
 
 def test_panda_recording_renders_its_meshes(panda_recordings, chromium, tmp_path):

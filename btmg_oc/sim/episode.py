@@ -32,10 +32,10 @@ from py_trees.common import Status
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_write_text
-from btmg_oc.logs import verbose
 from btmg_oc.mg.ocp import OcpPlanner
 from btmg_oc.robot.description import tool_links
 from btmg_oc.sim.config import SimConfig
+from btmg_oc.sim.recording import bounding_radius, compact_html, workspace_camera
 from btmg_oc.sim.scene import Scene, add_scene_objects, apply_collision_filters, initial_body_pose
 
 if TYPE_CHECKING:
@@ -168,6 +168,8 @@ class EpisodeRunner:
         for spec in self.scene.bodies:
             plant.SetFreeBodyPose(plant_context, self._bodies[spec.name], initial_body_pose(spec))
         self._initial_context = root.Clone()
+        if self.meshcat is not None:
+            self.meshcat.SetCameraPose(*workspace_camera(self._frame_points(plant_context)))
         self._tcp_frame = plant.GetFrameByName("tcp", robot_instance)
         self._contact_check = bool(self.scene.props or self.scene.bodies)
         # The thresholds of `_check`, computed once.
@@ -175,6 +177,17 @@ class EpisodeRunner:
         self._max_velocity = cfg.velocity_factor * lim.velocity
         self._low_q = lim.lower + cfg.joint_limit_margin
         self._high_q = lim.upper - cfg.joint_limit_margin
+
+    def _frame_points(self, plant_context) -> np.ndarray:
+        """Points (m, `world`) a recording's camera frames: the robot's link origins at its
+        start pose, and the corners of cubes around the props and free bodies that hold them."""
+        plant = self._plant
+        robot_bodies = plant.GetBodyIndices(self._robot_instance)
+        points = [plant.EvalBodyPoseInWorld(plant_context, plant.get_body(i)).translation() for i in robot_bodies]
+        for item in (*self.scene.props, *self.scene.bodies):
+            corners = bounding_radius(item.shape) * np.array(np.meshgrid(*([[-1.0, 1.0]] * 3))).reshape(3, -1).T
+            points.extend(np.asarray(item.position, dtype=float) + corners)
+        return np.asarray(points)
 
     @property
     def plant(self):
@@ -312,7 +325,7 @@ class EpisodeRunner:
         self._visualizer.StopRecording()
         self._visualizer.PublishRecording()
         path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(path, self.meshcat.StaticHtml())
+        atomic_write_text(path, compact_html(self.meshcat.StaticHtml()))
 
     def _start_overrides(self, q0, body_positions) -> tuple[np.ndarray | None, dict]:
         """Checked per-episode start overrides: (q0 or None, {body: RigidTransform})."""
@@ -489,20 +502,3 @@ class _TraceRecorder:
             object_poses={k: np.asarray(v) for k, v in self.poses.items()},
             contact_forces={k: np.asarray(v) for k, v in self.forces.items()} if self.record_contacts else None,
         )
-
-
-def recording_meshcat():
-    """A Meshcat for writing recordings: its server's "listening for connections" line, which
-    means nothing to a user who only writes a file, is not logged (Drake's other messages are)."""
-    import logging
-
-    from pydrake.geometry import Meshcat
-
-    logger = logging.getLogger("drake")
-    level = logger.level
-    if not verbose():  # `btmg-oc -v` shows it
-        logger.setLevel(logging.WARNING)
-    try:
-        return Meshcat()
-    finally:
-        logger.setLevel(level)

@@ -479,7 +479,7 @@ class Task(ABC):
             return self._runners[key]
         meshcat = None
         if visual:
-            from btmg_oc.sim.episode import recording_meshcat
+            from btmg_oc.sim.recording import recording_meshcat
 
             meshcat = recording_meshcat()
         runner = EpisodeRunner(scene, config, meshcat=meshcat, **self.runner_options())
