@@ -1113,37 +1113,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:  # a fault of the machine (a full disk, a file-size limit), raised deep in a library
         return _fault(args, *_os_fault(exc, getattr(args, "storage", None) or getattr(args, "out", None)))
     except Exception as exc:
-        if type(exc).__module__.split(".")[0] not in ("optuna", "sqlalchemy", "psycopg"):
+        from btmg_oc.learn.storage import StorageFailure, is_storage_error, storage_failure
+
+        if isinstance(exc, StorageFailure):  # raised in a campaign's worker, its cause named there
+            return _fault(args, exc.message(getattr(args, "storage", None)), 2)
+        if not is_storage_error(exc):
             raise
-        return _fault(args, _storage_fault(exc, getattr(args, "storage", None)), 2)
-
-
-def _storage_fault(exc: Exception, storage: object = None) -> str:
-    """The message of a database that failed under a running command (a server stopped, a
-    read-only file): the storage, the first line of the innermost cause (Optuna's own wrapper
-    says only that a commit failed) and what to do."""
-    root: BaseException = exc
-    seen = {id(root)}
-    first = None
-    while True:
-        cause = root.__cause__ or root.__context__
-        if cause is not None and type(cause).__name__ == "_RemoteTraceback":
-            # Raised in a worker process: the chain came back as text, innermost error first.
-            found = re.search(r"^([A-Za-z_][\w.]*(?:Error|Exception)): (.+)$", str(cause), re.M)
-            first = f"{found.group(1)}: {found.group(2)}" if found else None
-            break
-        if cause is None or id(cause) in seen:
-            break
-        root = cause
-        seen.add(id(root))
-    if first is None:
-        text = str(root).strip()
-        first = f"{type(root).__name__}: {text.splitlines()[0] if text else ''}".rstrip(": ")
-    where = f"storage {str(storage)!r}" if storage else "storage"
-    return (
-        f"{where}: the database failed ({first}); fix it (a stopped server, a read-only "
-        "file) and rerun the same command to resume"
-    )
+        return _fault(args, storage_failure(exc).message(getattr(args, "storage", None)), 2)
 
 
 if __name__ == "__main__":

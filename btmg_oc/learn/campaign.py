@@ -27,7 +27,7 @@ from btmg_oc.learn.bo import (
     learn_variation,
     study_name_for,
 )
-from btmg_oc.learn.storage import campaign_lock, open_storage
+from btmg_oc.learn.storage import campaign_lock, is_storage_error, open_storage, storage_failure
 from btmg_oc.learn.workers import exit_if_orphaned, local_worker_init, one_thread_per_worker
 from btmg_oc.progress import progress_bar
 from btmg_oc.seeds import SALT_VARIATION, derived_seed
@@ -65,18 +65,25 @@ def _learn_job(
     seed: int,
     on_trial: Callable[[optuna.trial.FrozenTrial], None] | None = None,
 ) -> VariationResult:
-    """One variation's study, run to completion (in a worker process, or in this one)."""
+    """One variation's study, run to completion (in a worker process, or in this one). A
+    storage library's error leaves as a `StorageFailure`, which names its innermost cause
+    across the process boundary."""
     task = task_source.load() if isinstance(task_source, TaskRef) else get_task(task_source)
-    return learn_variation(
-        task,
-        variation,
-        settings,
-        seed=variation_seed(seed, index),
-        storage=storage,
-        study_name=study_name_for(task.spec, index),  # "push@panda-v000": the robot is part of it
-        index=index,
-        on_trial=on_trial if on_trial is not None else exit_if_orphaned,
-    )
+    try:
+        return learn_variation(
+            task,
+            variation,
+            settings,
+            seed=variation_seed(seed, index),
+            storage=storage,
+            study_name=study_name_for(task.spec, index),  # "push@panda-v000": the robot is part of it
+            index=index,
+            on_trial=on_trial if on_trial is not None else exit_if_orphaned,
+        )
+    except Exception as exc:
+        if is_storage_error(exc):
+            raise storage_failure(exc) from exc
+        raise
 
 
 class _Progress:

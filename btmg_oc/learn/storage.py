@@ -24,6 +24,71 @@ RDB_SCHEMES = ("sqlite", "postgresql", "mysql")
 STUDY_ATTRS = ("variation", "variation_names", "theta_names", "variation_bounds", "theta_bounds", "task")
 
 
+# The libraries a storage's own errors come from (Optuna wraps the others' in its own).
+STORAGE_LIBRARIES = ("optuna", "sqlalchemy", "psycopg", "sqlite3")
+# SQLite's primary result codes for a disk that is full or refuses a write (a file-size limit).
+_SQLITE_IOERR, _SQLITE_FULL = 10, 13
+
+
+class StorageFailure(Exception):
+    """A storage library's error while a command ran (a stopped server, a read-only file) as
+    one value that crosses a process boundary whole: `cause` is the innermost error's
+    "type: first line" (a process pool hands an exception back without its chain, and
+    Optuna's own wrapper says only that a commit failed)."""
+
+    def __init__(self, cause: str) -> None:
+        super().__init__(cause)
+        self.cause = cause
+
+    def __reduce__(self):
+        return (StorageFailure, (self.cause,))
+
+    def message(self, storage: object = None) -> str:
+        """The one line a user sees: the storage, the cause and what to do."""
+        where = f"storage {str(storage)!r}" if storage else "storage"
+        return (
+            f"{where}: the database failed ({self.cause}); fix it (a stopped server, a read-only "
+            "file) and rerun the same command to resume"
+        )
+
+
+def is_storage_error(exc: BaseException) -> bool:
+    """Whether `exc` was raised by a storage library (`STORAGE_LIBRARIES`)."""
+    return type(exc).__module__.split(".")[0] in STORAGE_LIBRARIES
+
+
+def _innermost(exc: BaseException) -> BaseException:
+    seen = {id(exc)}
+    while (cause := exc.__cause__ or exc.__context__) is not None and id(cause) not in seen:
+        exc = cause
+        seen.add(id(exc))
+    return exc
+
+
+def storage_failure(exc: BaseException) -> StorageFailure:
+    """`exc`, a storage library's error, as a `StorageFailure` naming its innermost cause."""
+    root = _innermost(exc)
+    kind = type(root)
+    name = kind.__qualname__ if kind.__module__ == "builtins" else f"{kind.__module__}.{kind.__qualname__}"
+    text = str(root).strip()
+    return StorageFailure(f"{name}: {text.splitlines()[0]}" if text else name)
+
+
+def _sqlite_disk_fault(exc: BaseException) -> bool:
+    """Whether SQLite itself failed for the disk: full, or a write it refused (SQLITE_FULL,
+    SQLITE_IOERR and its extended codes), by its result code."""
+    import sqlite3
+
+    cause: BaseException | None = exc
+    seen: set[int] = set()
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, sqlite3.Error) and getattr(cause, "sqlite_errorcode", None) is not None:
+            return cause.sqlite_errorcode & 0xFF in (_SQLITE_IOERR, _SQLITE_FULL)
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return False
+
+
 def open_storage(storage: str | Path, create: bool = True, read_only: bool = False) -> optuna.storages.BaseStorage:
     """Open `storage`: a journal file path (e.g. `runs/obstacle.journal`) or an RDB URL
     (`sqlite:///file.db`, `postgresql://user@host/db`). `create=False` refuses a missing file.
@@ -48,10 +113,10 @@ def open_storage(storage: str | Path, create: bool = True, read_only: bool = Fal
             return RDBStorage(text, engine_kwargs={"pool_pre_ping": True} if not text.startswith("sqlite") else None)
         except Exception as exc:  # SQLAlchemy raises many types for a bad URL or server
             first = str(exc).splitlines()[0]
-            # SQLite's words for a full disk or a file-size limit met while it sets the file up
-            full = any(words in first for words in ("disk I/O error", "database or disk is full"))
             advice = (
-                "; free some space or raise the file-size limit (ulimit -f), and rerun the same command" if full else ""
+                "; free some space or raise the file-size limit (ulimit -f), and rerun the same command"
+                if _sqlite_disk_fault(exc)  # a full disk or a file-size limit met while SQLite sets the file up
+                else ""
             )
             raise BtmgError(f"storage {text!r}: cannot open the database: {first}{advice}") from None
     path = Path(text)
