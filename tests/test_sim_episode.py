@@ -1,6 +1,8 @@
 """Closed-loop episodes in Drake: reaching, holding, pushing with contact, failures, determinism."""
 
 import re
+import subprocess
+import sys
 from contextlib import contextmanager
 
 import numpy as np
@@ -69,6 +71,29 @@ def test_stepped_and_system_controllers_agree():
     assert a.finish_time == b.finish_time
     np.testing.assert_allclose(a.trace.q, b.trace.q, atol=1e-12)
     assert a.trace.active_node == b.trace.active_node
+
+
+def test_the_system_controller_keeps_the_episode_in_its_context_only(tmp_path):
+    """The law of an episode is state of the controller's context, gone when the episode ends;
+    so nothing of it (its Ruckig objects) is left alive at exit for nanobind to report."""
+    runner = EpisodeRunner(Scene(), SimConfig(), controller="system")
+    controller = runner._diagram.GetSubsystemByName("btmg_controller")
+    assert not hasattr(controller, "_law")
+    runner.run(reach_tree(), duration=0.2, seed=0)
+    context = controller.GetMyContextFromRoot(runner._simulator.get_context())
+    assert controller.law(context) is None
+    script = tmp_path / "episode.py"
+    script.write_text(
+        "from btmg_oc.sim.episode import EpisodeRunner\n"
+        "from btmg_oc.sim.scene import Scene\n"
+        "from btmg_oc.bt.motion_nodes import MoveTo\n"
+        "from btmg_oc.bt.tree import BehaviorTree\n"
+        "tree = BehaviorTree(MoveTo('a', position='0.5;0.3;0.3', rotation='keep'))\n"
+        "EpisodeRunner(Scene(), controller='system').run(tree, duration=0.2)\n"
+    )
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "leaked" not in done.stderr, done.stderr[-2000:]
 
 
 def test_same_seed_same_trace_and_seed_matters():

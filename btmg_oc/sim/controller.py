@@ -8,7 +8,8 @@ configured actuation delay). `BtmgController` wraps a law as a Drake `LeafSystem
 `robot_state` ([q; v], rad, rad/s), output port `joint_torque` (N*m) held in discrete state
 and updated once per control period, a zero-order hold: exactly what `EpisodeRunner`'s
 stepping loop does without a Python event per period (the tests check that both give the same
-trajectory).
+trajectory). The episode's law (its tree, noise generator and delay queue) is abstract state
+of the system's context, not of the system: the system itself holds no episode.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from collections import deque
 import numpy as np
 import pinocchio as pin
 from py_trees.common import Status
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from btmg_oc.bt.planning import PlanOutcome, PlanRequest
@@ -163,20 +165,21 @@ class BtmgController(LeafSystem):
         self._eps = 1e-9 * config.control_period
         self.DeclareInitializationDiscreteUpdateEvent(self._update)
         self.DeclarePeriodicDiscreteUpdateEvent(config.control_period, config.control_period - self._eps, self._update)
-        self._law: ControlLaw | None = None
+        self._law_index = self.DeclareAbstractState(AbstractValue.Make(None))  # None: no episode
 
-    @property
-    def law(self) -> ControlLaw | None:
-        return self._law
+    def law(self, context) -> ControlLaw | None:
+        """The law of the episode in `context` (this system's context), None between episodes."""
+        return context.get_abstract_state(self._law_index).get_value()
 
-    def start(self, law: ControlLaw) -> None:
-        """The law to run from the next simulation on (one per episode)."""
-        self._law = law
+    def set_law(self, context, law: ControlLaw | None) -> None:
+        """Run `law` from the next simulation of `context` on (one per episode); None ends it."""
+        context.get_mutable_abstract_state(self._law_index).set_value(law)
 
     def _update(self, context, discrete_state) -> None:
-        if self._law is None:
-            raise RuntimeError("BtmgController: call start(law) before simulating")
+        law = self.law(context)
+        if law is None:
+            raise RuntimeError("BtmgController: set_law(context, law) before simulating")
         x = self._state_port.Eval(context)
         t = round((context.get_time() + self._eps) / self._period) * self._period
-        tau = self._law.step(t, x[: self._nq], x[self._nq :])
+        tau = law.step(t, x[: self._nq], x[self._nq :])
         discrete_state.get_mutable_vector(self._tau_state).SetFromVector(tau)

@@ -171,6 +171,17 @@ class EpisodeRunner:
         if self.meshcat is not None:
             self.meshcat.SetCameraPose(*workspace_camera(self._frame_points(plant_context)))
         self._tcp_frame = plant.GetFrameByName("tcp", robot_instance)
+        self._handles = PlantHandles(
+            plant,
+            scene_graph,
+            self._tcp_frame,
+            dict(self._bodies),
+            frozenset(
+                plant.GetBodyByName(n, robot_instance).index()
+                for n in tool_links(self.scene.tool)
+                if plant.HasBodyNamed(n, robot_instance)
+            ),
+        )
         self._contact_check = bool(self.scene.props or self.scene.bodies)
         # The thresholds of `_check`, computed once.
         lim = self.robot.limits
@@ -223,7 +234,11 @@ class EpisodeRunner:
         law = ControlLaw(self.robot, self.config, tree, posture=posture, seed=seed, planner=self.planner)
         root = self._reset(start, record is not None, realtime)
         wall0 = time.perf_counter()
-        reason, detail, recorder = self._advance(law, root, duration)
+        try:
+            reason, detail, recorder = self._advance(law, root, duration)
+        finally:
+            if self._controller is not None:  # the context keeps no finished episode
+                self._controller.set_law(self._controller.GetMyMutableContextFromRoot(root), None)
         wall = time.perf_counter() - wall0
         if record is not None:
             self._write_recording(Path(record))
@@ -267,9 +282,9 @@ class EpisodeRunner:
         if stepped:
             actuation = plant.get_actuation_input_port(instance).FixValue(plant_context, np.zeros(self.robot.nq))
         else:
-            self._controller.start(law)
+            self._controller.set_law(self._controller.GetMyMutableContextFromRoot(root), law)
         sim.Initialize()
-        recorder = _TraceRecorder(self, record_contacts=cfg.record_contacts)
+        recorder = _TraceRecorder(self._handles, record_contacts=cfg.record_contacts)
         nq = self.robot.nq
         period = cfg.control_period
         get_state = plant.GetPositionsAndVelocities
@@ -423,20 +438,32 @@ class EpisodeRunner:
         return None
 
 
+@dataclass(frozen=True)
+class PlantHandles:
+    """What a trace is read from, in a built diagram: the plant and scene graph, the robot's
+    `tcp` frame, the free bodies by name and the indices of the tool's bodies."""
+
+    plant: object
+    scene_graph: object
+    tcp_frame: object
+    bodies: Mapping[str, object]
+    tool_bodies: frozenset
+
+
 class _TraceRecorder:
     """Collects the trace at the tree period."""
 
-    def __init__(self, runner: EpisodeRunner, record_contacts: bool) -> None:
-        self.runner = runner
+    def __init__(self, handles: PlantHandles, record_contacts: bool) -> None:
+        self.handles = handles
         self.record_contacts = record_contacts
         self.rows: dict[str, list] = {k: [] for k in ("t", "q", "v", "p", "R", "sp", "status", "node")}
-        self.poses: dict[str, list] = {name: [] for name in runner._bodies}
-        self.forces: dict[str, list] = {name: [] for name in (*runner._bodies, "tool")} if record_contacts else {}
+        self.poses: dict[str, list] = {name: [] for name in handles.bodies}
+        self.forces: dict[str, list] = {name: [] for name in (*handles.bodies, "tool")} if record_contacts else {}
 
     def sample(self, t: float, plant_context, law: ControlLaw, q: np.ndarray, v: np.ndarray) -> None:
         """One row at time `t` (s): the robot's `q` (rad) and `v` (rad/s), read by the caller."""
-        r, plant = self.runner, self.runner._plant
-        X = r._tcp_frame.CalcPoseInWorld(plant_context)
+        h, plant = self.handles, self.handles.plant
+        X = h.tcp_frame.CalcPoseInWorld(plant_context)
         rows = self.rows
         p = X.translation()
         rows["t"].append(t)
@@ -448,23 +475,19 @@ class _TraceRecorder:
         rows["sp"].append(p if sp is None else sp.position)
         rows["status"].append(law.status.name)
         rows["node"].append(law.active_node)
-        for name, body in r._bodies.items():
+        for name, body in h.bodies.items():
             Xb = plant.EvalBodyPoseInWorld(plant_context, body)
             self.poses[name].append(np.concatenate((Xb.translation(), Xb.rotation().ToQuaternion().wxyz())))
         if self.record_contacts:
             self._sample_contacts(plant_context)
 
     def _sample_contacts(self, plant_context) -> None:
-        r, plant = self.runner, self.runner._plant
+        h, plant = self.handles, self.handles.plant
         results = plant.get_contact_results_output_port().Eval(plant_context)
         totals = {name: np.zeros(3) for name in self.forces}
-        index = {body.index(): name for name, body in r._bodies.items()}
-        tool_bodies = {
-            plant.GetBodyByName(n, r._robot_instance).index()
-            for n in tool_links(r.scene.tool)
-            if plant.HasBodyNamed(n, r._robot_instance)
-        }
-        inspector = r._scene_graph.model_inspector()
+        index = {body.index(): name for name, body in h.bodies.items()}
+        tool_bodies = h.tool_bodies
+        inspector = h.scene_graph.model_inspector()
 
         def add(body_index, force):
             if body_index in index:
