@@ -36,7 +36,7 @@ def _visual_runner(task):
     v, theta = task.check_variation(task.nominal_variation), task.check_theta(task.reference_theta)
     _, nominal = task.shift_named(None)
     scene = nominal.apply_scene(task.check_scene_robot(scene_of(task, v, nominal, theta)))
-    return task.runner(scene, nominal.apply_config(task.sim_config), visual=True)
+    return task.evaluator.runner(scene, nominal.apply_config(task.sim_config), visual=True)
 
 
 def figures(quick: bool = False) -> list[Figure]:

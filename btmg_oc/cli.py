@@ -266,7 +266,7 @@ def cmd_task(args: argparse.Namespace) -> int:
 def _rollouts(args: argparse.Namespace) -> dict[str, int]:
     """--rollouts K, checked, as keyword arguments of `Task.evaluate` (none for K = 1, so that
     a task overriding `evaluate` without rollouts runs as before)."""
-    from btmg_oc.tasks.base import check_rollouts
+    from btmg_oc.tasks.result import check_rollouts
 
     k = check_rollouts(args.rollouts, "--rollouts")
     return {} if k == 1 else {"rollouts": k}

@@ -17,7 +17,7 @@ from btmg_oc.cli import main
 from btmg_oc.learn.bo import BOSettings, learn_variation
 from btmg_oc.study.config import StudyConfig, config_from_dict
 from btmg_oc.tasks import get_task
-from btmg_oc.tasks.base import rollout_seeds
+from btmg_oc.tasks.result import rollout_seeds
 
 K = 3
 
@@ -41,7 +41,7 @@ def test_one_rollout_is_the_single_episode_of_before(task, single):
     # What evaluate did before rollouts existed: one episode from the scene's own start.
     th, v = task.reference_theta, task.nominal_variation
     scene = task.scene(v)
-    episode = task.runner(scene, task.sim_config).run(task.tree(th, v), duration=task.duration, seed=5)
+    episode = task.evaluator.runner(scene, task.sim_config).run(task.tree(th, v), duration=task.duration, seed=5)
     reward, feasible, metrics = task.score(episode, v, task.shift_named(None)[1])
     explicit = task.evaluate(th, v, seed=5, rollouts=1)
     for result in (single, explicit):
@@ -90,7 +90,7 @@ def test_randomised_tcp_start_moves_the_tcp_by_at_most_the_jitter(task):
     moved = load("push")
     moved.start_jitter, moved.object_jitter = 0.007, 0.0
     r = moved.evaluate(task.reference_theta, task.nominal_variation, seed=5, rollouts=2)
-    robot = moved.runner(moved.scene(task.nominal_variation), moved.sim_config).robot
+    robot = moved.evaluator.runner(moved.scene(task.nominal_variation), moved.sim_config).robot
     q0 = np.asarray(moved.scene(task.nominal_variation).q0)
     nominal = robot.frame_pose(q0)
     pose = robot.frame_pose(r.rollouts[1].episode.trace.q[0])
@@ -127,8 +127,8 @@ def test_feasible_only_if_every_rollout_is(task, monkeypatch):
 def test_object_jitter_moves_the_object_start(task, monkeypatch):
     monkeypatch.setattr(task, "object_jitter", 0.007)
     scene = task.scene(task.nominal_variation)
-    runner = task.runner(scene, task.sim_config)
-    q0, bodies = task.start_randomisation(scene, runner, rollout_seeds(5, 1)[1])
+    runner = task.evaluator.runner(scene, task.sim_config)
+    q0, bodies = task.evaluator.start_randomisation(scene, runner, rollout_seeds(5, 1)[1])
     start = np.asarray(scene.bodies[0].position)
     moved = np.asarray(bodies["prism"])
     assert np.all(np.abs(moved[:2] - start[:2]) <= 0.007) and moved[2] == start[2] and not np.allclose(moved, start)

@@ -43,7 +43,7 @@ def test_a_failed_plan_ends_the_episode_with_its_reason_and_no_motion(task):
     board.set("max_solve_time", 1e-6)  # no solve is that fast: a time-out
     tree = load_tree(task.tree_xml, blackboard=board)
     scene = task.scene(v)
-    episode = task.runner(scene, task.sim_config).run(tree, duration=2.0)
+    episode = task.evaluator.runner(scene, task.sim_config).run(tree, duration=2.0)
     assert episode.failure_reason == "tree failure"
     assert "plan_to_goal" in episode.detail and "timed out" in episode.detail
     moved = np.linalg.norm(episode.trace.tcp_position - episode.trace.tcp_position[0], axis=1)

@@ -103,7 +103,7 @@ def test_evaluate_scores_an_episode(task):
     assert result.reward == pytest.approx(-result.metrics["goal_error_m"] - 0.01 * result.metrics["finish_time_s"])
     # The runner of a scene is built once and reused.
     again = task.evaluate({"via_height": 0.2, "via_offset": 0.05}, {"x": 0.6, "y": 0.0})
-    assert len(task._runners) == 1 and again.success
+    assert len(task.evaluator._runners) == 1 and again.success
 
 
 def test_reality_shift_changes_scene_config_and_outcome(task):

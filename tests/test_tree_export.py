@@ -110,7 +110,7 @@ def test_inlined_tree_runs_the_same_episode():
     theta, v = task.reference_theta, task.nominal_variation
     text = write_tree(task.tree(theta, v), inline=True)
     assert "{" not in text[text.index("<root") : text.index("<TreeNodesModel>")]
-    runner = task.runner(task.scene(v), task.sim_config)
+    runner = task.evaluator.runner(task.scene(v), task.sim_config)
     a = runner.run(task.tree(theta, v), duration=task.duration, seed=0)
     b = runner.run(load_tree(text), duration=task.duration, seed=0)
     assert a.success and b.success

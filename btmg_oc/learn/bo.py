@@ -55,8 +55,9 @@ from btmg_oc.learn.storage import open_storage
 from btmg_oc.learn.workers import episode_pool, worker_task
 from btmg_oc.logs import verbose
 from btmg_oc.seeds import SALT_BO_EPISODE, SALT_SAMPLER, derived_seed
-from btmg_oc.tasks.base import Task, check_rollouts
+from btmg_oc.tasks.base import Task
 from btmg_oc.tasks.registry import task_ref
+from btmg_oc.tasks.result import check_rollouts
 from btmg_oc.validation import check_choice
 
 SAMPLERS = ("gp", "tpe", "random")

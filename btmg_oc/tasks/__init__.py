@@ -1,7 +1,8 @@
 """Tasks: variation and parameter spaces, scenes, trees, rewards and feasibility, loaded from
 `problems/`, the user's own task folders and the `btmg_oc.tasks` entry points."""
 
-from btmg_oc.tasks.base import SAMPLING_METHODS, Shift, Task, TaskResult, check_record_path, space_from_config
+from btmg_oc.tasks.base import SAMPLING_METHODS, Shift, Task, space_from_config
+from btmg_oc.tasks.evaluator import Evaluator
 from btmg_oc.tasks.identity import TASK_SOURCES, TaskId
 from btmg_oc.tasks.registry import (
     TaskRef,
@@ -12,6 +13,7 @@ from btmg_oc.tasks.registry import (
     resolve_task,
     task_ref,
 )
+from btmg_oc.tasks.result import TaskResult, check_record_path
 
 __all__ = [
     "SAMPLING_METHODS",
@@ -21,6 +23,7 @@ __all__ = [
     "TaskId",
     "TaskRef",
     "TaskResult",
+    "Evaluator",
     "available_tasks",
     "check_record_path",
     "get_task",

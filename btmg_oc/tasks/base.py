@@ -1,5 +1,7 @@
-"""The task interface: variation and parameter spaces, scene(v), tree(θ, v), reward and
-feasibility, and one call that runs an episode and scores it.
+"""The task interface, the contract a task's author writes: variation and parameter spaces,
+scene(v), tree(θ, v), reward and feasibility (`score`) and the BO constraint. Running it
+(runners, rollouts, shifts, recordings) is `btmg_oc.tasks.evaluator.Evaluator`'s;
+`Task.evaluate` hands over to the task's evaluator.
 
 A task lives in `problems/<name>/`: `task.py` defines a `Task` subclass named in its module
 attribute `TASK`, `config.toml` holds its settings and `tree.xml` its behavior tree.
@@ -11,9 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 from abc import ABC, abstractmethod
-from collections import OrderedDict
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -22,22 +23,23 @@ import numpy as np
 from btmg_oc.bt.parameters import Parameter, ParameterSpace
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.errors import BtmgError
-from btmg_oc.limits import MAX_ROLLOUTS
 from btmg_oc.mg.impedance import ImpedanceGains
-from btmg_oc.seeds import SALT_ROLLOUT_NOISE, SALT_ROLLOUT_START, derived_seed
 from btmg_oc.sim.config import SimConfig
-from btmg_oc.sim.episode import EpisodeResult, EpisodeRunner, Trace
+from btmg_oc.sim.episode import EpisodeResult
 from btmg_oc.sim.scene import Friction, Scene
 from btmg_oc.tasks import contract
 from btmg_oc.tasks.config import ConfigTable
+from btmg_oc.tasks.evaluator import Evaluator
 from btmg_oc.tasks.identity import TaskId
+from btmg_oc.tasks.result import TaskResult
 from btmg_oc.tasks.robot_setup import RobotSetup
-from btmg_oc.validation import check_choice, check_output_file
+from btmg_oc.validation import check_choice
 
-if TYPE_CHECKING:  # pydrake and scipy.stats load when an episode is visual or samples are drawn
+if TYPE_CHECKING:  # pydrake loads when an episode is visual
     from pydrake.geometry import Meshcat
 
 SAMPLING_METHODS = ("lhs", "uniform")
+JITTER_DISTRIBUTIONS = ("uniform", "clipped-normal")
 
 
 @dataclass(frozen=True)
@@ -124,67 +126,6 @@ class Shift:
         )
 
 
-@dataclass(frozen=True)
-class TaskResult:
-    """One scored episode: the task's reward, feasibility and metrics, and the episode."""
-
-    reward: float
-    feasible: bool
-    metrics: dict[str, float]  # names carry their units, e.g. "finish_time_s"
-    theta: np.ndarray
-    variation: np.ndarray
-    shift: str | None
-    episode: EpisodeResult = field(repr=False)  # the first rollout's episode
-    # K > 1 (`Task.evaluate(..., rollouts=K)`): the K single-rollout results, the first one
-    # started as a K = 1 evaluation starts; () for K = 1 (then this result is the rollout).
-    rollouts: tuple[TaskResult, ...] = field(default=(), repr=False)
-
-    @property
-    def trace(self) -> Trace:
-        return self.episode.trace
-
-    @property
-    def n_rollouts(self) -> int:
-        return max(1, len(self.rollouts))
-
-    @property
-    def rollout_rewards(self) -> tuple[float, ...]:
-        """Each rollout's reward ((reward,) for K = 1); `reward` is their mean."""
-        return tuple(r.reward for r in self.rollouts) if self.rollouts else (self.reward,)
-
-    @property
-    def rollout_feasible(self) -> tuple[bool, ...]:
-        """Each rollout's feasibility; `feasible` is their AND."""
-        return tuple(r.feasible for r in self.rollouts) if self.rollouts else (self.feasible,)
-
-    @property
-    def success(self) -> bool:
-        return self.episode.success
-
-    @property
-    def failure_reason(self) -> str | None:
-        return self.episode.failure_reason
-
-    @property
-    def wall_time(self) -> float:
-        """s of simulation: the episode's, or the sum over the rollouts for K > 1."""
-        if self.rollouts:
-            return float(sum(r.episode.wall_time for r in self.rollouts))
-        return self.episode.wall_time
-
-
-RECORD_FORM = "a writable file path for the HTML recording (FILE.html, in a folder)"
-
-
-def check_record_path(record: object, field: str = "record") -> Path | None:
-    """`record` as a `Path` a recording can be written to, checked before an episode runs (so
-    a bad path fails at once, not after the simulation): see `check_output_file`. None stays
-    None. Raises `BtmgError` naming `field` otherwise."""
-    if record is None:
-        return None
-    return check_output_file(record, field, RECORD_FORM)
-
-
 def space_from_config(table: ConfigTable, label: str) -> ParameterSpace:
     """A ParameterSpace from a config table {name: {lower, upper, unit?, key?, description?}}."""
     params = []
@@ -200,27 +141,6 @@ def space_from_config(table: ConfigTable, label: str) -> ParameterSpace:
             )
         )
     return ParameterSpace(tuple(params), label=label)
-
-
-JITTER_DISTRIBUTIONS = ("uniform", "clipped-normal")
-# Salts of the rollouts' derived seeds (numpy SeedSequence([seed, rollout, salt])).
-
-
-def check_rollouts(rollouts: object, field: str = "rollouts") -> int:
-    """K as an int in [1, MAX_ROLLOUTS]; raises `BtmgError` naming `field` otherwise."""
-    if isinstance(rollouts, bool) or not isinstance(rollouts, int | np.integer) or not 1 <= rollouts <= MAX_ROLLOUTS:
-        raise BtmgError(
-            f"{field}: expected an integer in [1, {MAX_ROLLOUTS}] (rollouts per evaluation; MAX_ROLLOUTS), "
-            f"got {rollouts!r}"
-        )
-    return int(rollouts)
-
-
-def rollout_seeds(seed: int, rollout: int) -> tuple[int, np.random.Generator]:
-    """(episode seed, start-randomisation generator) of rollout i >= 1 of an evaluation with
-    episode seed `seed`; rollout 0 is the plain episode (seed `seed`, nominal start)."""
-    noise = derived_seed(seed, rollout, SALT_ROLLOUT_NOISE) % (2**31)
-    return noise, np.random.default_rng(np.random.SeedSequence([int(seed), int(rollout), SALT_ROLLOUT_START]))
 
 
 def sim_config_from(table: ConfigTable, robot_gains: Mapping[str, object] | None = None) -> SimConfig:
@@ -282,8 +202,6 @@ class Task(ABC):
         self.start_jitter = episode.number("start_jitter", 0.0, non_negative=True)
         self.object_jitter = episode.number("object_jitter", 0.0, non_negative=True)
         self.jitter_distribution = episode.string("jitter_distribution", "uniform", choices=JITTER_DISTRIBUTIONS)
-        self._runners: OrderedDict[tuple, EpisodeRunner] = OrderedDict()
-        self._start_ik: dict[tuple, tuple] = {}
 
     def _robot_gains(self) -> dict[str, object]:
         from btmg_oc.robot.description import robot_source
@@ -471,22 +389,14 @@ class Task(ABC):
         `planner`, `btmg_oc.mg.ocp`); none by default."""
         return {}
 
-    def runner(self, scene: Scene, config: SimConfig, visual: bool = False) -> EpisodeRunner:
-        """A cached `EpisodeRunner` for the scene (the last few scenes are kept)."""
-        key = (scene, config, visual)
-        if key in self._runners:
-            self._runners.move_to_end(key)
-            return self._runners[key]
-        meshcat = None
-        if visual:
-            from btmg_oc.sim.recording import recording_meshcat
-
-            meshcat = recording_meshcat()
-        runner = EpisodeRunner(scene, config, meshcat=meshcat, **self.runner_options())
-        self._runners[key] = runner
-        while len(self._runners) > 4:
-            self._runners.popitem(last=False)
-        return runner
+    @property
+    def evaluator(self) -> Evaluator:
+        """What runs this task's episodes: its cached Drake runners, rollouts and their start
+        randomisation, shifts and recordings (`btmg_oc.tasks.evaluator.Evaluator`)."""
+        evaluator = self.__dict__.get("_evaluator")
+        if evaluator is None:
+            evaluator = self._evaluator = Evaluator(self)
+        return evaluator
 
     def evaluate(
         self,
@@ -499,98 +409,9 @@ class Task(ABC):
         *,
         rollouts: int = 1,
     ) -> TaskResult:
-        """Run θ on variation v and score it. `shift="reality"` applies the shifted setting;
-        `record` writes a Meshcat HTML recording (its path is checked before the episode
-        runs); `meshcat` shows it live (real time).
-
-        `rollouts=K` scores θ over K rollouts (robust scoring, as SkiREIL's
-        `evals_per_param_config`): rollout 0 is the K = 1 episode (episode seed `seed`,
-        nominal start); rollout i >= 1 has the episode seed and start randomisation of
-        `rollout_seeds(seed, i)` ([episode] start_jitter / object_jitter), so the same seed
-        gives the same result and the rollouts of K are the first K of K + 1. The result: reward
-        the mean, feasible the AND, metrics `aggregate_metrics` (means, with worst cases),
-        `episode` the first rollout's (the one recorded or shown), `rollouts` all K. K = 1 is
-        exactly the single episode of before."""
-        rollouts = check_rollouts(rollouts)
-        th = self.check_theta(theta)
-        v = self.check_variation(variation)
-        shift_name, perturbation = self.shift_named(shift)
-        record = check_record_path(record)
-        scene = perturbation.apply_scene(self.check_scene_robot(contract.scene_of(self, v, perturbation, th)))
-        config = perturbation.apply_config(self.sim_config)
-        if meshcat is not None:
-            runner = EpisodeRunner(scene, config, meshcat=meshcat, **self.runner_options())
-            tree = contract.tree_of(self, th, v)
-            episode = runner.run(tree, duration=self.duration, seed=seed, record=record, realtime=True)
-        else:
-            runner = self.runner(scene, config, visual=record is not None)
-            episode = runner.run(contract.tree_of(self, th, v), duration=self.duration, seed=seed, record=record)
-        reward, feasible, metrics = contract.score_of(self, episode, v, perturbation, th)
-        first = TaskResult(float(reward), bool(feasible), metrics, th, v, shift_name, episode)
-        if rollouts == 1:
-            return first
-        results = [first]
-        if meshcat is not None or record is not None:  # only the first rollout is shown or recorded
-            runner = self.runner(scene, config, visual=False)
-        for i in range(1, rollouts):
-            noise_seed, rng = rollout_seeds(seed, i)
-            q0, bodies = self.start_randomisation(scene, runner, rng)
-            tree = contract.tree_of(self, th, v)
-            ep = runner.run(tree, duration=self.duration, seed=noise_seed, q0=q0, body_positions=bodies)
-            r, f, m = contract.score_of(self, ep, v, perturbation, th)
-            results.append(TaskResult(float(r), bool(f), m, th, v, shift_name, ep))
-        return TaskResult(
-            float(np.mean([r.reward for r in results])),
-            all(r.feasible for r in results),
-            self.aggregate_metrics(results),
-            th,
-            v,
-            shift_name,
-            episode,
-            rollouts=tuple(results),
-        )
-
-    def _jitter(self, rng: np.random.Generator, size: float) -> np.ndarray:
-        """An (x, y) offset of at most `size` m per axis: uniform in [-size, size], or (as
-        SkiREIL) normal with std `size` clipped to [-size, size]."""
-        if self.jitter_distribution == "uniform":
-            return rng.uniform(-size, size, 2)
-        return np.clip(rng.normal(0.0, size, 2), -size, size)
-
-    def start_randomisation(
-        self, scene: Scene, runner: EpisodeRunner, rng: np.random.Generator
-    ) -> tuple[np.ndarray | None, dict[str, tuple[float, float, float]]]:
-        """(q0 or None, {free body: start position}) of a randomised rollout: the TCP start of
-        `scene.q0` moved by an offset of [episode] start_jitter in x and y, same orientation
-        (tool down as at q0), solved by the project's IK (warm start and posture q0); each
-        free body's start moved by an offset of object_jitter in x and y. Zero settings leave
-        that part nominal; the draws are made in this order whatever is zero, so setting one
-        does not change the other's offsets."""
-        dq = self._jitter(rng, self.start_jitter)
-        q0 = None
-        if self.start_jitter > 0:
-            robot = runner.robot
-            key = (scene.robot, scene.tool, scene.base_position, scene.base_rpy, tuple(scene.q0))
-            if key not in self._start_ik:
-                from btmg_oc.robot.ik import InverseKinematics
-
-                base = np.asarray(scene.q0, dtype=float)
-                pose = robot.frame_pose(base)
-                self._start_ik[key] = (
-                    InverseKinematics(robot, posture=base),
-                    base,
-                    pose.translation.copy(),
-                    pose.rotation.copy(),
-                )
-            ik, base, p0, R0 = self._start_ik[key]
-            q0 = ik.solve(p0 + np.r_[dq, 0.0], R0, q0=base).q
-        bodies = {}
-        for body in scene.bodies:
-            d = self._jitter(rng, self.object_jitter)
-            if self.object_jitter > 0:
-                x, y, z = body.position
-                bodies[body.name] = (float(x + d[0]), float(y + d[1]), float(z))
-        return q0, bodies
+        """Run θ on variation v and score it: `Evaluator.evaluate` of `self.evaluator` (its
+        docstring says what each argument does)."""
+        return self.evaluator.evaluate(theta, variation, seed, shift, record, meshcat, rollouts=rollouts)
 
     def describe(self) -> str:
         """The spaces with bounds and units, as text."""
