@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from btmg_oc import BtmgError
-from btmg_oc.robot import IIWA_READY_POSTURE, InverseKinematics, orientation_error
+from btmg_oc.robot import InverseKinematics, orientation_error
 
 
 @pytest.fixture(scope="module")
@@ -37,6 +37,7 @@ def test_round_trip_tool_down(robot, ik):
 
 
 def test_posture_preference_picks_nearest_of_the_redundant_solutions(robot):
+    IIWA_READY_POSTURE = robot.ready_posture  # robots/iiwa14/robot.toml's
     target = robot.frame_pose(IIWA_READY_POSTURE)
     # The ready posture itself reaches the target, so it must be the answer when preferred.
     result = InverseKinematics(robot).solve(target.translation, target.rotation, q0=IIWA_READY_POSTURE + 0.2)

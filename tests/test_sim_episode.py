@@ -313,3 +313,15 @@ def test_interpenetrating_start_pose_ends_the_episode_as_diverged(controller):
     assert m, result.detail
     assert float(m.group(1)) > 1e3 * config.max_penetration
     assert result.duration == pytest.approx(config.tree_period)
+
+
+def test_a_scene_without_start_joints_starts_its_own_robot_at_its_ready_posture():
+    """The start posture comes from the robot's file, for the robot the scene names (it used
+    to be the iiwa's posture whatever the robot)."""
+    from btmg_oc.robot import load_robot
+
+    for robot in ("iiwa14", "panda"):
+        scene = Scene(robot=robot)
+        np.testing.assert_array_equal(scene.q0, load_robot(robot).ready_posture)
+        assert EpisodeRunner(scene).robot.limits.contains(np.asarray(scene.q0))
+    assert Scene(robot="panda").q0 != Scene().q0

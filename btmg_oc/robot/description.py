@@ -130,6 +130,17 @@ def package_folder(distribution: str, package: str, where: str) -> Path:
     raise BtmgError(f"{where}: the package {distribution!r} has no folder share/{package}; reinstall it")
 
 
+def ready_posture(name: str) -> tuple[float, ...]:
+    """The ready posture (rad) that `robots/<name>/robot.toml` names: where a scene's robot
+    starts when the scene gives no start joints."""
+    posture = robot_source(name).ready_posture
+    if posture is None:
+        raise BtmgError(
+            f"robots/{name}/{ROBOT_FILE} names no ready_posture; expected the scene's start joints q0 (rad)"
+        )
+    return tuple(float(x) for x in posture)
+
+
 def robot_source(name: str) -> RobotSource:
     """Read `robots/<name>/robot.toml` (or take `robots/<name>/<name>.urdf` as it is)."""
     folders = _robot_folders()

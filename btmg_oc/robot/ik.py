@@ -27,9 +27,6 @@ from btmg_oc.robot.model import Robot
 from btmg_oc.robot.symbolic import forward_kinematics_function
 from btmg_oc.validation import as_rotation, as_vector
 
-#: A relaxed, elbow-up posture of the iiwa 14 with the tool pointing down (rad).
-IIWA_READY_POSTURE = np.array([0.0, 0.5, 0.0, -1.4, 0.0, 1.2, 0.0])
-
 _WORLD_DOWN = np.array([0.0, 0.0, -1.0])
 # Weighs orientation against position in the pose error: 0.1 m per unit of rotation-matrix error.
 _ORIENTATION_SCALE = 0.1

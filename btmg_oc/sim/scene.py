@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from btmg_oc.errors import BtmgError
-from btmg_oc.robot.ik import IIWA_READY_POSTURE
+from btmg_oc.robot.description import ready_posture
 
 if TYPE_CHECKING:
     from pydrake.geometry import ProximityProperties
@@ -183,7 +183,7 @@ class Scene:
     table: Table | None = Table()
     props: tuple[Prop, ...] = ()
     bodies: tuple[FreeBody, ...] = ()
-    q0: tuple[float, ...] = tuple(IIWA_READY_POSTURE)  # rad, the robot's initial joints
+    q0: tuple[float, ...] | None = None  # rad, the robot's initial joints; None: its ready posture
     hydroelastic_modulus: float = 5e7  # Pa, for compliant bodies under hydroelastic contact
     point_stiffness: float = 1e6  # N/m, per contact point under point contact
     dissipation: float = 10.0  # s/m, Hunt-Crossley dissipation of the contacts
@@ -198,6 +198,8 @@ class Scene:
             if not (np.isfinite(body.mass) and body.mass > 0):
                 raise BtmgError(f"scene body {body.name!r}: mass expected a positive number of kg, got {body.mass!r}")
         object.__setattr__(self, "names", tuple(names))
+        if self.q0 is None:  # the robot file's ready posture (robots/<robot>/robot.toml)
+            object.__setattr__(self, "q0", ready_posture(self.robot))
 
 
 def _drake_shape(shape: Shape, name: str):
