@@ -73,23 +73,35 @@ def port_type_of(type_name: str) -> PortType | None:
     return None
 
 
-def model_port(port: Port) -> str:
-    """One port's `<input_port>` / `<output_port>` line of a `<TreeNodesModel>`."""
-    element = "input_port" if port.direction is PortDirection.INPUT else "output_port"
-    attrs = [f"name={quoteattr(port.name)}", f"type={quoteattr(PORT_TYPE_NAMES[port.type])}"]
-    if not port.required:
-        default = port.default
-        if isinstance(default, str):
-            text = default
-        else:
-            text = format_literal(port, port.parse(default))
-        attrs.append(f"default={quoteattr(text)}")
+def model_default(port: Port) -> str | None:
+    """The default of `port` as a model (and the loader) writes it; None for a required port."""
+    if port.required:
+        return None
+    default = port.default
+    if isinstance(default, str):
+        return default
+    return format_literal(port, port.parse(default))
+
+
+def model_description(port: Port) -> str:
+    """The description of `port` in a model: its text, the vector length, the unit, e.g.
+    "target, world (3 values) [m]"."""
     description = port.description.replace("`", "")
     if port.type is PortType.VECTOR and port.size:
         description = f"{description} ({port.size} values)" if description else f"{port.size} values"
     if port.unit:
         description = f"{description} [{port.unit}]" if description else f"[{port.unit}]"
-    return f"<{element} " + " ".join(attrs) + f">{escape(description)}</{element}>"
+    return description
+
+
+def model_port(port: Port) -> str:
+    """One port's `<input_port>` / `<output_port>` line of a `<TreeNodesModel>`."""
+    element = "input_port" if port.direction is PortDirection.INPUT else "output_port"
+    attrs = [f"name={quoteattr(port.name)}", f"type={quoteattr(PORT_TYPE_NAMES[port.type])}"]
+    default = model_default(port)
+    if default is not None:
+        attrs.append(f"default={quoteattr(default)}")
+    return f"<{element} " + " ".join(attrs) + f">{escape(model_description(port))}</{element}>"
 
 
 _MODEL_KINDS = {

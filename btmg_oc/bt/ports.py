@@ -66,8 +66,10 @@ REQUIRED = _Required()
 ROTATION_DOWN = np.array([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]])
 ROTATION_DOWN.setflags(write=False)
 
-_UNIT_TOL = 1e-6
-_AXES = {
+# How far from 1 the norm of a direction given as a vector may be; the axis names a direction
+# may be written as. Public: the C++ header (`cpp_header`) parses directions with the same.
+UNIT_TOLERANCE = 1e-6
+AXES = {
     "x": (1.0, 0.0, 0.0),
     "y": (0.0, 1.0, 0.0),
     "z": (0.0, 0.0, 1.0),
@@ -301,13 +303,13 @@ def _to_direction(port: Port, value: object) -> np.ndarray:
         text = value.strip().lower()
         sign = -1.0 if text.startswith("-") else 1.0
         axis = text.lstrip("+-")
-        if axis in _AXES:
-            return _frozen(sign * np.asarray(_AXES[axis]))
+        if axis in AXES:
+            return _frozen(sign * np.asarray(AXES[axis]))
     try:
         vec = _to_vector(Port(port.name, PortType.VECTOR, size=3), value)
     except (BtmgError, TypeError, ValueError):
         vec = None
-    if vec is None or abs(float(np.linalg.norm(vec)) - 1.0) > _UNIT_TOL:
+    if vec is None or abs(float(np.linalg.norm(vec)) - 1.0) > UNIT_TOLERANCE:
         raise BtmgError(f"expected {port.expected()}, got {value!r}")
     return vec
 

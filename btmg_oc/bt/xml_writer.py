@@ -198,6 +198,17 @@ class _Writer:
         return lines
 
 
+def model_node_types(tree: BehaviorTree, *, registry: NodeRegistry | None = None) -> dict[str, type[BtNode]]:
+    """The node types the `<TreeNodesModel>` of `write_tree(tree)` declares, by v4 tag (sorted):
+    every type the tree and its SubTrees use that is not one of BehaviorTree.CPP's own. Found by
+    the writer itself, so that what `cpp_header` declares for a tree is what its model lists."""
+    if not isinstance(tree, BehaviorTree):
+        raise BtmgError(f"tree: expected a BehaviorTree, got {tree!r}")
+    writer = _Writer(registry if registry is not None else default_registry(), inline=False)
+    writer.node(tree.root, 2)
+    return {tag: type(writer.models[tag]) for tag in sorted(writer.models)}
+
+
 def write_tree(
     tree: BehaviorTree,
     path: str | os.PathLike[str] | None = None,
