@@ -936,9 +936,43 @@ def cmd_tree_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_tree_header(args: argparse.Namespace) -> int:
+    from btmg_oc.bt import default_registry
+    from btmg_oc.bt.cpp_header import cpp_header, registered_node_types
+    from btmg_oc.bt.xml_writer import model_node_types
+    from btmg_oc.files import atomic_write_text
+    from btmg_oc.tasks import contract, get_task
+    from btmg_oc.validation import check_output_file
+
+    out = None
+    if args.out:  # checked before the task is loaded
+        out = check_output_file(args.out, "--out", "a file path for the header (FILE.hpp, in a folder)")
+    types = registered_node_types(default_registry())
+    what, command = "every btmg-oc node type", "btmg-oc tree header"
+    if args.task:
+        task = get_task(args.task)
+        types = model_node_types(contract.tree_of(task, task.reference_theta, task.nominal_variation))
+        what, command = f"the node types of task {task.spec}'s tree", f"{command} {task.spec}"
+    comment = [
+        f"{command} (btmg-oc {__version__}): BehaviorTree.CPP v4 declarations of {what}.",
+        "Generated from the node classes' ports: regenerate it rather than edit it.",
+    ]
+    text = cpp_header(types, comment=comment)
+    if out is None:
+        sys.stdout.write(text)
+        return 0
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out, text)
+    print(f"C++ header of {what} ({len(types)}) written to {args.out} (BehaviorTree.CPP v4)")
+    return 0
+
+
 def _add_tree(sub) -> None:
-    """The `tree` command (`tree export`)."""
-    tree = sub.add_parser("tree", help="a task's behavior tree: `tree export TASK` writes BehaviorTree.CPP v4 XML")
+    """The `tree` command (`tree export`, `tree header`)."""
+    tree = sub.add_parser(
+        "tree",
+        help="a task's behavior tree: `tree export TASK` writes BehaviorTree.CPP v4 XML, `tree header` its C++ nodes",
+    )
     actions = tree.add_subparsers(dest="tree_command", metavar="ACTION", required=True)
     export = actions.add_parser(
         "export", help="write the task's tree as BehaviorTree.CPP v4 XML with a <TreeNodesModel> (Groot2 opens it)"
@@ -965,6 +999,16 @@ def _add_tree(sub) -> None:
     )
     export.add_argument("--out", metavar="FILE.xml", help="write to this file (default: stdout)")
     export.set_defaults(handler=cmd_tree_export)
+    header = actions.add_parser(
+        "header",
+        help="write a C++ header for BehaviorTree.CPP v4: the node classes with their providedPorts() and "
+        "registerBtmgNodes(); a BT.CPP user defines their tick methods",
+    )
+    header.add_argument(
+        "task", nargs="?", help="declare the node types this task's tree uses (default: every btmg-oc node type)"
+    )
+    header.add_argument("--out", metavar="FILE.hpp", help="write to this file (default: stdout)")
+    header.set_defaults(handler=cmd_tree_header)
 
 
 # The commands that print one JSON object with --json.
