@@ -5,8 +5,9 @@ ticks them in the same order as btmg-oc does, tick after tick.
 The bindings register a node only as a function without ports, so the leaves' port attributes
 are taken out of the XML for BT.CPP, and each leaf on both sides returns a scripted outcome.
 What this checks is the tree's structure and the control nodes' semantics (ReactiveFallback,
-ReactiveSequence, Sequence, ...) on the XML btmg-oc writes. A BT.CPP user writes the leaf
-classes themselves, with the ports the file's `<TreeNodesModel>` declares.
+ReactiveSequence, Sequence, ...) on the XML btmg-oc writes. A BT.CPP user declares the leaf
+classes with their ports from the header `btmg-oc tree header` writes (`cpp_header`) and
+defines their behaviour.
 """
 
 from __future__ import annotations
