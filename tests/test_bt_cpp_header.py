@@ -284,3 +284,8 @@ def test_cli_tree_header_writes_the_file_and_refuses_bad_input(tmp_path, capsys)
     assert "--out: expected a file path for the header" in capsys.readouterr().err
     assert main(["tree", "header", "--out", str(tmp_path)]) == 2
     assert "it is a folder" in capsys.readouterr().err
+
+
+def test_a_comment_is_put_at_the_top_line_by_line():
+    text = cpp_header({"TcpNear": TcpNear}, comment=["one", "two\nthree"])
+    assert text.startswith("// one\n// two\n// three\n//\n// What it declares:")

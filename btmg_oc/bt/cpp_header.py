@@ -22,14 +22,13 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Iterable, Mapping
+from string import Template
 
 from btmg_oc.bt.node import ActionNode, BtNode, NodeKind
 from btmg_oc.bt.nodes_model import BUILTIN_TAGS, PORT_TYPE_NAMES, model_default, model_description
 from btmg_oc.bt.ports import AXES, ROTATION_DOWN, UNIT_TOLERANCE, Port, PortDirection, PortType
 from btmg_oc.bt.registry import NodeRegistry
 from btmg_oc.errors import BtmgError
-
-NAMESPACE = "btmg"
 
 # Names the header itself declares in namespace btmg: no node class may take them.
 _HEADER_NAMES = frozenset({"Direction", "Rotation", "detail", "registerBtmgNodes"})
@@ -88,7 +87,7 @@ def _check_tag(tag: str, cls: type[BtNode]) -> None:
     ascii_identifier = tag.isascii() and tag.isidentifier() and tag[:1].isalpha()
     if not ascii_identifier or "__" in tag or tag in _CPP_KEYWORDS or tag in _HEADER_NAMES:
         raise BtmgError(
-            f"node type {tag!r} ({cls.__name__}): not usable as a C++ class name in namespace {NAMESPACE} "
+            f"node type {tag!r} ({cls.__name__}): not usable as a C++ class name in namespace btmg "
             f"(expected ASCII letters, digits and '_', starting with a letter, no '__', not a C++ keyword nor "
             f"one of {', '.join(sorted(_HEADER_NAMES))}); register the class under another tag"
         )
@@ -186,150 +185,164 @@ def class_declaration(tag: str, cls: type[BtNode]) -> list[str]:
     return lines
 
 
+# The port types and the helpers that parse them ($-fields filled from `btmg_oc.bt.ports`).
+_PORT_TYPES = Template("""\
+/// A direction in world: a unit 3-vector, written as an axis ($axes, optionally signed: "-z") or as
+/// "a;b;c" (or "a,b,c") whose norm is 1 within $tolerance_text.
+struct Direction
+{
+  std::array<double, 3> xyz{ 0.0, 0.0, 1.0 };
+};
+
+/// A target orientation in world: "keep" (or empty; keep == true: the motion generator keeps its own),
+/// "down" (the tool pointing down) or "roll;pitch;yaw" (rad; R = Rz(yaw) Ry(pitch) Rx(roll)).
+struct Rotation
+{
+  bool keep = true;
+  /// row-major; the columns are the tool's axes in world
+  std::array<double, 9> matrix{ 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0 };
+};
+
+namespace detail
+{
+inline constexpr double kUnitTolerance = $tolerance;
+inline constexpr std::array<double, 9> kRotationDown{ $down };
+
+inline BT::StringView trimmed(BT::StringView text)
+{
+  const auto first = text.find_first_not_of(" \\t\\n\\r\\f\\v");
+  if(first == BT::StringView::npos)
+  {
+    return {};
+  }
+  return text.substr(first, text.find_last_not_of(" \\t\\n\\r\\f\\v") - first + 1);
+}
+
+inline std::string lowered(BT::StringView text)
+{
+  std::string out(text);
+  for(char& c : out)
+  {
+    c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  }
+  return out;
+}
+
+// One number as btmg-oc reads it (Python's float()): blanks around it, an optional sign, "inf".
+inline bool parseNumber(BT::StringView text, double& out)
+{
+  text = trimmed(text);
+  if(!text.empty() && text.front() == '+')
+  {
+    text.remove_prefix(1);
+    if(!text.empty() && text.front() == '-')
+    {
+      return false;
+    }
+  }
+  const char* end = text.data() + text.size();
+  const auto result = std::from_chars(text.data(), end, out);
+  return !text.empty() && result.ec == std::errc() && result.ptr == end;
+}
+
+// Finite numbers separated by ';' (by ',' when there is no ';'), as btmg-oc splits vectors.
+inline bool parseFiniteNumbers(BT::StringView text, std::vector<double>& out)
+{
+  const char separator = text.find(';') != BT::StringView::npos ? ';' : ',';
+  out.clear();
+  while(true)
+  {
+    const auto end = text.find(separator);
+    double value = 0.0;
+    if(!parseNumber(text.substr(0, end), value) || !std::isfinite(value))
+    {
+      return false;
+    }
+    out.push_back(value);
+    if(end == BT::StringView::npos)
+    {
+      return true;
+    }
+    text.remove_prefix(end + 1);
+  }
+}
+}  // namespace detail""")
+
+# BT::convertFromString of the port types: the loader's rules (`_to_direction`, `_to_rotation`
+# of `btmg_oc.bt.ports`) and its messages; $axes: one `if` per axis name.
+_CONVERTERS = Template("""\
+template <>
+inline btmg::Direction convertFromString<btmg::Direction>(StringView str)
+{
+  const std::string text = btmg::detail::lowered(btmg::detail::trimmed(str));
+  const double sign = !text.empty() && text.front() == '-' ? -1.0 : 1.0;
+  const auto start = text.find_first_not_of("+-");
+  const std::string axis = start == std::string::npos ? std::string() : text.substr(start);
+$axes
+  std::vector<double> v;
+  if(btmg::detail::parseFiniteNumbers(str, v) && v.size() == 3 &&
+     std::abs(std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) - 1.0) <=
+         btmg::detail::kUnitTolerance)
+  {
+    return btmg::Direction{ { v[0], v[1], v[2] } };
+  }
+  throw RuntimeError($direction_message, str, "'");
+}
+
+template <>
+inline btmg::Rotation convertFromString<btmg::Rotation>(StringView str)
+{
+  const std::string text = btmg::detail::lowered(btmg::detail::trimmed(str));
+  btmg::Rotation r;
+  if(text.empty() || text == "keep")
+  {
+    return r;
+  }
+  r.keep = false;
+  if(text == "down")
+  {
+    r.matrix = btmg::detail::kRotationDown;
+    return r;
+  }
+  std::vector<double> rpy;
+  if(!btmg::detail::parseFiniteNumbers(text, rpy) || rpy.size() != 3)
+  {
+    throw RuntimeError($rotation_message, str, "'");
+  }
+  const double cr = std::cos(rpy[0]), sr = std::sin(rpy[0]);
+  const double cp = std::cos(rpy[1]), sp = std::sin(rpy[1]);
+  const double cy = std::cos(rpy[2]), sy = std::sin(rpy[2]);
+  r.matrix = { cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
+               sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
+               -sp,     cp * sr,                cp * cr };
+  return r;
+}""")
+
+
 def _port_types() -> list[str]:
     """The port types btmg::Direction and btmg::Rotation, and the helpers that parse them."""
-    axes = ", ".join(f'"{name}"' for name in AXES)
-    down = ", ".join(_number(x) for x in ROTATION_DOWN.ravel())
-    return [
-        f'/// A direction in world: a unit 3-vector, written as an axis ({axes}, optionally signed: "-z") or as',
-        f'/// "a;b;c" (or "a,b,c") whose norm is 1 within {UNIT_TOLERANCE:g}.',
-        "struct Direction",
-        "{",
-        "  std::array<double, 3> xyz{ 0.0, 0.0, 1.0 };",
-        "};",
-        "",
-        '/// A target orientation in world: "keep" (or empty; keep == true: the motion generator keeps its own),',
-        '/// "down" (the tool pointing down) or "roll;pitch;yaw" (rad; R = Rz(yaw) Ry(pitch) Rx(roll)).',
-        "struct Rotation",
-        "{",
-        "  bool keep = true;",
-        "  /// row-major; the columns are the tool's axes in world",
-        "  std::array<double, 9> matrix{ 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0 };",
-        "};",
-        "",
-        "namespace detail",
-        "{",
-        f"inline constexpr double kUnitTolerance = {_number(UNIT_TOLERANCE)};",
-        f"inline constexpr std::array<double, 9> kRotationDown{{ {down} }};",
-        "",
-        "inline BT::StringView trimmed(BT::StringView text)",
-        "{",
-        '  const auto first = text.find_first_not_of(" \\t\\n\\r\\f\\v");',
-        "  if(first == BT::StringView::npos)",
-        "  {",
-        "    return {};",
-        "  }",
-        '  return text.substr(first, text.find_last_not_of(" \\t\\n\\r\\f\\v") - first + 1);',
-        "}",
-        "",
-        "inline std::string lowered(BT::StringView text)",
-        "{",
-        "  std::string out(text);",
-        "  for(char& c : out)",
-        "  {",
-        "    c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));",
-        "  }",
-        "  return out;",
-        "}",
-        "",
-        '// One number as btmg-oc reads it (Python\'s float()): blanks around it, an optional sign, "inf".',
-        "inline bool parseNumber(BT::StringView text, double& out)",
-        "{",
-        "  text = trimmed(text);",
-        "  if(!text.empty() && text.front() == '+')",
-        "  {",
-        "    text.remove_prefix(1);",
-        "    if(!text.empty() && text.front() == '-')",
-        "    {",
-        "      return false;",
-        "    }",
-        "  }",
-        "  const char* end = text.data() + text.size();",
-        "  const auto result = std::from_chars(text.data(), end, out);",
-        "  return !text.empty() && result.ec == std::errc() && result.ptr == end;",
-        "}",
-        "",
-        "// Finite numbers separated by ';' (by ',' when there is no ';'), as btmg-oc splits vectors.",
-        "inline bool parseFiniteNumbers(BT::StringView text, std::vector<double>& out)",
-        "{",
-        "  const char separator = text.find(';') != BT::StringView::npos ? ';' : ',';",
-        "  out.clear();",
-        "  while(true)",
-        "  {",
-        "    const auto end = text.find(separator);",
-        "    double value = 0.0;",
-        "    if(!parseNumber(text.substr(0, end), value) || !std::isfinite(value))",
-        "    {",
-        "      return false;",
-        "    }",
-        "    out.push_back(value);",
-        "    if(end == BT::StringView::npos)",
-        "    {",
-        "      return true;",
-        "    }",
-        "    text.remove_prefix(end + 1);",
-        "  }",
-        "}",
-        "}  // namespace detail",
-    ]
+    text = _PORT_TYPES.substitute(
+        axes=", ".join(f'"{name}"' for name in AXES),
+        tolerance_text=f"{UNIT_TOLERANCE:g}",
+        tolerance=_number(UNIT_TOLERANCE),
+        down=", ".join(_number(x) for x in ROTATION_DOWN.ravel()),
+    )
+    return text.splitlines()
 
 
 def _converters() -> list[str]:
-    # the loader's own messages ("expected <form>, got '<text>'")
-    direction = cpp_string(f"expected {Port('direction', PortType.DIRECTION).expected()}, got '")
-    rotation = cpp_string(f"expected {Port('rotation', PortType.ROTATION).expected()}, got '")
-    pick = []
+    """The `BT::convertFromString` specialisations of the port types."""
+    axes = []
     for name, vector in AXES.items():
         values = ", ".join(f"sign * {_number(x)}" for x in vector)
-        pick += [f'  if(axis == "{name}")', "  {", f"    return {NAMESPACE}::Direction{{ {{ {values} }} }};", "  }"]
-    return [
-        "template <>",
-        f"inline {NAMESPACE}::Direction convertFromString<{NAMESPACE}::Direction>(StringView str)",
-        "{",
-        f"  const std::string text = {NAMESPACE}::detail::lowered({NAMESPACE}::detail::trimmed(str));",
-        "  const double sign = !text.empty() && text.front() == '-' ? -1.0 : 1.0;",
-        '  const auto start = text.find_first_not_of("+-");',
-        "  const std::string axis = start == std::string::npos ? std::string() : text.substr(start);",
-        *pick,
-        "  std::vector<double> v;",
-        f"  if({NAMESPACE}::detail::parseFiniteNumbers(str, v) && v.size() == 3 &&",
-        "     std::abs(std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) - 1.0) <=",
-        f"         {NAMESPACE}::detail::kUnitTolerance)",
-        "  {",
-        f"    return {NAMESPACE}::Direction{{ {{ v[0], v[1], v[2] }} }};",
-        "  }",
-        f'  throw RuntimeError({direction}, str, "\'");',
-        "}",
-        "",
-        "template <>",
-        f"inline {NAMESPACE}::Rotation convertFromString<{NAMESPACE}::Rotation>(StringView str)",
-        "{",
-        f"  const std::string text = {NAMESPACE}::detail::lowered({NAMESPACE}::detail::trimmed(str));",
-        f"  {NAMESPACE}::Rotation r;",
-        '  if(text.empty() || text == "keep")',
-        "  {",
-        "    return r;",
-        "  }",
-        "  r.keep = false;",
-        '  if(text == "down")',
-        "  {",
-        f"    r.matrix = {NAMESPACE}::detail::kRotationDown;",
-        "    return r;",
-        "  }",
-        "  std::vector<double> rpy;",
-        f"  if(!{NAMESPACE}::detail::parseFiniteNumbers(text, rpy) || rpy.size() != 3)",
-        "  {",
-        f'    throw RuntimeError({rotation}, str, "\'");',
-        "  }",
-        "  const double cr = std::cos(rpy[0]), sr = std::sin(rpy[0]);",
-        "  const double cp = std::cos(rpy[1]), sp = std::sin(rpy[1]);",
-        "  const double cy = std::cos(rpy[2]), sy = std::sin(rpy[2]);",
-        "  r.matrix = { cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,",
-        "               sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,",
-        "               -sp,     cp * sr,                cp * cr };",
-        "  return r;",
-        "}",
-    ]
+        axes += [f'  if(axis == "{name}")', "  {", f"    return btmg::Direction{{ {{ {values} }} }};", "  }"]
+    text = _CONVERTERS.substitute(
+        axes="\n".join(axes),
+        # the loader's own messages: "expected <form>, got '<text>'"
+        direction_message=cpp_string(f"expected {Port('direction', PortType.DIRECTION).expected()}, got '"),
+        rotation_message=cpp_string(f"expected {Port('rotation', PortType.ROTATION).expected()}, got '"),
+    )
+    return text.splitlines()
 
 
 _PREAMBLE = """\
@@ -358,20 +371,20 @@ def cpp_header(node_types: Mapping[str, type[BtNode]], *, comment: str | Iterabl
         if not (isinstance(cls, type) and issubclass(cls, BtNode)):
             raise BtmgError(f"node type {tag!r}: expected a btmg_oc.bt node class, got {cls!r}")
         classes += class_declaration(tag, cls) + [""]
-    head = [comment] if isinstance(comment, str) else list(comment or [])
+    head = "\n".join([comment] if isinstance(comment, str) else list(comment or [])).splitlines()
     lines = [f"// {line}".rstrip() for line in head] + (["//"] if head else [])
     lines += _PREAMBLE.splitlines()
     lines += ["#pragma once", ""]
     includes = ["array", "charconv", "cctype", "cmath", "string", "system_error", "vector"]
     lines += ["#include <behaviortree_cpp/bt_factory.h>", ""] + [f"#include <{name}>" for name in includes]
-    lines += ["", f"namespace {NAMESPACE}", "{"] + _port_types() + [f"}}  // namespace {NAMESPACE}", ""]
+    lines += ["", "namespace btmg", "{", *_port_types(), "}  // namespace btmg", ""]
     lines += ["namespace BT", "{"] + _converters() + ["}  // namespace BT", ""]
-    lines += [f"namespace {NAMESPACE}", "{"] + classes
+    lines += ["namespace btmg", "{", *classes]
     lines += [
         "/// Registers every class above under its btmg-oc ID (the tag in the XML).",
         "inline void registerBtmgNodes([[maybe_unused]] BT::BehaviorTreeFactory& factory)",
         "{",
     ]
-    lines += [f"  factory.registerNodeType<{NAMESPACE}::{tag}>({cpp_string(tag)});" for tag in node_types]
-    lines += ["}", f"}}  // namespace {NAMESPACE}", ""]
+    lines += [f"  factory.registerNodeType<btmg::{tag}>({cpp_string(tag)});" for tag in node_types]
+    lines += ["}", "}  // namespace btmg", ""]
     return "\n".join(lines)
