@@ -34,10 +34,11 @@ def test_perf_on_a_real_campaign_answers_unseen_variations(tmp_path):
 
 
 def test_the_bad_input_probe_holds_every_case(tmp_path):
-    """`python -m benchmarks.bad_input`'s cases (docs/reliability_cases.md), each against the real
-    CLI: every one held (exit code, no traceback, no code run from a file, old files intact)."""
+    """`python -m benchmarks.bad_input`'s cases (docs/reliability_cases.md), every one as a
+    subprocess against the real CLI, in order (tests/test_bad_input.py runs them in the
+    default suite, in-process where a case allows it): every one held."""
     from benchmarks import bad_input
 
     outcomes = bad_input.all_cases(tmp_path)
-    assert len(outcomes) >= 58
-    assert [o.name for o in outcomes if not o.held] == []
+    assert [o.id for o in outcomes] == [c.id for c in bad_input.CASES]
+    assert [(o.id, o.problems) for o in outcomes if not o.held] == []
