@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import importlib.util
 import io
+import re
 from pathlib import Path
 
 import pytest
@@ -77,3 +78,13 @@ def test_every_case_runs_here_or_in_the_default_test_it_names():
     assert [node for node in sorted(covering) if _test_function(node) is None] == []
     # a case continued by another runs where that one does (a resume after its fault)
     assert [c.id for c in CASES if c.needs and bool(c.covered_by) != bool(bad_input.BY_ID[c.needs].covered_by)] == []
+
+
+def test_the_docs_table_lists_every_case_held():
+    """docs/reliability_cases.md is the probe's table of these cases, each held."""
+    text = (REPO / "docs" / "reliability_cases.md").read_text()
+    rows = re.findall(r"^\| [^|]+ \| (.+?) \| -?\d+ \| `.*` \| (yes|\*\*no\*\*) \|$", text, flags=re.M)
+    assert [name for name, _ in rows] == [c.name for c in CASES]
+    assert {held for _, held in rows} == {"yes"}
+    for test in {c.covered_by for c in CASES if c.covered_by}:
+        assert f"`{test}`" in text, test
