@@ -564,7 +564,7 @@ def _(s: Scratch, f: Path) -> Run:
 def _(s: Scratch, f: Path) -> Run:
     return Run(
         ["fit", str(s.journal), "--task", "push", "--out", str(f / "m.model")],
-        says="storage: holds no btmg-oc study of task 'push'",
+        says=(f"storage {str(s.journal)!r}", "holds no btmg-oc study of task 'push'"),
     )
 
 

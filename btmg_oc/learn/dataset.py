@@ -168,6 +168,7 @@ class Dataset:
     @classmethod
     def from_storage(cls, storage: str | Path | optuna.storages.BaseStorage, task: str | None = None) -> Dataset:
         """Every finished trial of every btmg-oc study in `storage` (of `task` if given)."""
+        where = "storage" if isinstance(storage, optuna.storages.BaseStorage) else f"storage {str(storage)!r}"
         if not isinstance(storage, optuna.storages.BaseStorage):
             storage = open_storage(storage, create=False, read_only=True)
         summaries = [
@@ -177,10 +178,10 @@ class Dataset:
             summaries = [s for s in summaries if s.user_attrs["task"] == task]
         summaries = [s for s in summaries if _complete_study(s, storage)]
         if not summaries:
-            raise BtmgError("storage: holds no btmg-oc study" + (f" of task {task!r}" if task else ""))
+            raise BtmgError(f"{where}: holds no btmg-oc study" + (f" of task {task!r}" if task else ""))
         tasks = {s.user_attrs["task"] for s in summaries}
         if len(tasks) > 1:
-            raise BtmgError(f"storage: holds studies of several tasks {sorted(tasks)}; name one with task=")
+            raise BtmgError(f"{where}: holds studies of several tasks {sorted(tasks)}; name one with task=")
         summaries = _indexed(summaries, storage)
         first = summaries[0].user_attrs
         v_names, th_names = tuple(first["variation_names"]), tuple(first["theta_names"])
