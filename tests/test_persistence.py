@@ -466,3 +466,35 @@ def test_a_model_that_would_unpack_past_the_limit_is_refused(small, tmp_path, mo
     monkeypatch.setattr(persistence, "MAX_MODEL_UNPACKED_BYTES", 1000)
     with pytest.raises(BtmgError, match=r"nn\.model'.*unpacks to \d+ bytes, more than MAX_MODEL_UNPACKED_BYTES"):
         load_model(path)
+
+
+def test_the_gp_factor_is_stored_as_its_lower_triangle_and_comes_back_bit_for_bit(fitted, saved, tmp_path):
+    """A square array whose strict upper triangle is +0.0 (the reward GP's Cholesky factor
+    `L_`) is stored packed, in half the bytes, and rebuilt in its own memory order; the round
+    trip test above checks that every prediction, σ̂ included, is unchanged."""
+    header, payload = _split(saved)
+    state = _state(payload)
+    packed = []
+
+    def walk(node):
+        if isinstance(node, dict):
+            if node.get("kind") == "array" and "lower" in node:
+                packed.append(node)
+            for value in node.values():
+                walk(value)
+        elif isinstance(node, list):
+            for value in node:
+                walk(value)
+
+    walk(state)
+    gp = fitted.get("perf").reward_model_.gp_
+    n = gp.L_.shape[0]
+    assert n >= 64 and any(node["lower"]["n"] == n for node in packed)
+    loaded = load_methods(saved, task="synthetic").get("perf").reward_model_.gp_
+    assert loaded.L_.tobytes() == gp.L_.tobytes() and np.isfortran(loaded.L_) == np.isfortran(gp.L_)
+    # A packed node whose size does not match its n is refused as a corrupted file, by name.
+    node = next(p for p in packed if p["lower"]["n"] == n)
+    node["lower"]["n"] = n + 1
+    broken = _write(tmp_path / "broken.model", header, _with_state(payload, state))
+    with pytest.raises(BtmgError, match="packed triangle"):
+        load_methods(broken, task="synthetic")

@@ -5,12 +5,14 @@ A model file (format "btmg-oc model v3") has three parts:
 
     BTMGOC-MODEL             the magic line (the old v1 and v2 files start with it too)
     {"format": ...}          one line of JSON: the header (see `read_header`)
-    PK...                    the fitted object: a zip of `state.json` and arrays `arrays/N.npy`
+    PK...                    the fitted object: a zip of `state.json` (deflated) and arrays
+                             `arrays/N.npy` (stored)
 
 `state.json` is a tree of JSON nodes: JSON values as they are, and objects tagged by `kind`:
 `list`, `tuple`, `dict` (keys and values), `float` (NaN and infinities), `array` (the index of
-an `.npy` member), `scalar` (a NumPy scalar of an allowed dtype), `random_state` (a NumPy
-`RandomState`'s state), `object` (a class of `TRUSTED_TYPES` and its `__getstate__`) and `ref`
+an `.npy` member; with `lower`, the member holds the lower triangle of a square array whose
+strict upper triangle is zero, as a GP's Cholesky factor, rebuilt in its memory order),
+`scalar` (a NumPy scalar of an allowed dtype), `random_state` (a NumPy `RandomState`'s state), `object` (a class of `TRUSTED_TYPES` and its `__getstate__`) and `ref`
 (an object or array stored once and shared, as fitted models share their GP).
 
 Loading runs no code from the file. Every class the tree names is checked against the
@@ -260,8 +262,12 @@ class _Encoder:
         if isinstance(value, np.ndarray):
             if type(value) is not np.ndarray or value.dtype.name not in _DTYPES:
                 self.refused.add(f"a NumPy {type(value).__name__} of {value.dtype.name}")
-            self.arrays.append(value)
-            return {"kind": "array", "id": ref, "index": len(self.arrays) - 1}
+            packed = _packed_lower(value)
+            self.arrays.append(value if packed is None else packed)
+            node = {"kind": "array", "id": ref, "index": len(self.arrays) - 1}
+            if packed is not None:  # a Cholesky factor: its lower triangle, half the bytes
+                node["lower"] = {"n": value.shape[0], "order": "F" if np.isfortran(value) else "C"}
+            return node
         if type(value) is np.random.RandomState:
             return {"kind": "random_state", "id": ref, "state": self.node(value.get_state(), depth + 1)}
         name = f"{type(value).__module__}.{type(value).__qualname__}"
@@ -307,7 +313,8 @@ class _Decoder:
         if not isinstance(ref, int) or ref in self._built:
             raise ValueError(f"state.json: object id {ref!r} repeated")
         if kind == "array":
-            self._built[ref] = self.arrays[node["index"]]
+            array = self.arrays[node["index"]]
+            self._built[ref] = array if "lower" not in node else _unpacked_lower(array, node["lower"])
         elif kind == "random_state":
             rng = self._built[ref] = np.random.RandomState()
             rng.set_state(self.node(node["state"], depth + 1))
@@ -322,6 +329,37 @@ class _Decoder:
         else:
             raise ValueError(f"state.json: a node of kind {kind!r}")
         return self._built[ref]
+
+
+# Square arrays from this size on are checked for a zero upper triangle (the GP's Cholesky
+# factor, n x n for n training points: 46 MB at n = 2400), and stored as their lower triangle.
+_PACK_FROM = 64
+
+
+def _packed_lower(array: np.ndarray) -> np.ndarray | None:
+    """The lower triangle (row by row) of a square float array whose strict upper triangle is
+    all +0.0, else None."""
+    if array.ndim != 2 or array.shape[0] != array.shape[1] or array.shape[0] < _PACK_FROM:
+        return None
+    if array.dtype.kind != "f":
+        return None
+    n = array.shape[0]
+    upper = array[np.triu_indices(n, 1)]
+    if upper.view(np.uint8).any():  # bit by bit: -0.0 is not packed away
+        return None
+    return array[np.tril_indices(n)]
+
+
+def _unpacked_lower(packed: np.ndarray, shape: object) -> np.ndarray:
+    """The square array `_packed_lower` packed, in its memory order."""
+    if not (isinstance(shape, dict) and isinstance(shape.get("n"), int) and shape.get("order") in ("C", "F")):
+        raise ValueError(f"state.json: a packed triangle {shape!r}")
+    n = shape["n"]
+    if packed.ndim != 1 or n < 1 or packed.size != n * (n + 1) // 2:
+        raise ValueError(f"state.json: a packed triangle of {packed.size} values for n = {n}")
+    out = np.zeros((n, n), dtype=packed.dtype, order=shape["order"])
+    out[np.tril_indices(n)] = packed
+    return out
 
 
 def _trusted_class(name: str) -> type:
@@ -355,7 +393,8 @@ _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
 def _archive(state: object, arrays: list[np.ndarray]) -> bytes:
-    """The payload: a zip of state.json and arrays/N.npy (compressed)."""
+    """The payload: a zip of state.json (deflated) and arrays/N.npy (stored: doubles barely
+    deflate, and deflating a GP's factor took most of a `fit`'s saving time)."""
     out = io.BytesIO()
     with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as archive:
         members = [("state.json", json.dumps(state, allow_nan=False).encode())]
@@ -364,7 +403,8 @@ def _archive(state: object, arrays: list[np.ndarray]) -> bytes:
             np.save(buffer, array, allow_pickle=False)
             members.append((f"arrays/{i}.npy", buffer.getvalue()))
         for name, data in members:
-            archive.writestr(zipfile.ZipInfo(name, _ZIP_DATE), data, zipfile.ZIP_DEFLATED)
+            method = zipfile.ZIP_DEFLATED if name == "state.json" else zipfile.ZIP_STORED
+            archive.writestr(zipfile.ZipInfo(name, _ZIP_DATE), data, method)
     return out.getvalue()
 
 
