@@ -12,8 +12,9 @@ A model file (format "btmg-oc model v3") has three parts:
 `list`, `tuple`, `dict` (keys and values), `float` (NaN and infinities), `array` (the index of
 an `.npy` member; with `lower`, the member holds the lower triangle of a square array whose
 strict upper triangle is zero, as a GP's Cholesky factor, rebuilt in its memory order),
-`scalar` (a NumPy scalar of an allowed dtype), `random_state` (a NumPy `RandomState`'s state), `object` (a class of `TRUSTED_TYPES` and its `__getstate__`) and `ref`
-(an object or array stored once and shared, as fitted models share their GP).
+`scalar` (a NumPy scalar of an allowed dtype), `random_state` (a NumPy `RandomState`'s state),
+`object` (a class of `TRUSTED_TYPES` and its `__getstate__`) and `ref` (an object or array
+stored once and shared, as fitted models share their GP).
 
 Loading runs no code from the file. Every class the tree names is checked against the
 allow-list `TRUSTED_TYPES` before anything is built, and a class is found in a table made
