@@ -6,7 +6,6 @@ import numpy as np
 
 from benchmarks.harness import Figure, timed_figure
 from btmg_oc.robot import (
-    IIWA_READY_POSTURE,
     InverseKinematics,
     forward_kinematics_function,
     frame_jacobian_function,
@@ -29,7 +28,7 @@ def figures(quick: bool = False) -> list[Figure]:
         timed_figure("robot", "Jacobian tcp (CasADi SX function)", lambda: jac(q), n),
     ]
     ik = InverseKinematics(robot)
-    ik.solve(robot.frame_pose(IIWA_READY_POSTURE).translation)
+    ik.solve(robot.frame_pose(robot.ready_posture).translation)
     m = 30 if quick else 200
     targets = [robot.frame_pose(robot.random_configuration(rng)) for _ in range(m)]
     down = [np.array([rng.uniform(0.4, 0.75), rng.uniform(-0.3, 0.3), rng.uniform(0.05, 0.4)]) for _ in range(m)]

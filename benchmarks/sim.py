@@ -20,11 +20,14 @@ from btmg_oc.bt.composites import ReactiveFallback, Sequence
 from btmg_oc.bt.motion_nodes import MoveTo, TcpAbove, TcpNear
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.mg import CartesianImpedanceController, CartesianMotionGenerator
-from btmg_oc.robot import IIWA_READY_POSTURE, load_robot
+from btmg_oc.robot import load_robot
+from btmg_oc.robot.description import ready_posture
 from btmg_oc.sim.config import SimConfig
 from btmg_oc.sim.controller import ControlLaw
 from btmg_oc.sim.episode import EpisodeRunner
 from btmg_oc.sim.scene import Box, FreeBody, Scene
+
+IIWA_READY_POSTURE = np.asarray(ready_posture("iiwa14"))  # robots/iiwa14/robot.toml
 
 DURATION = 12.0
 

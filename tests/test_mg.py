@@ -7,7 +7,9 @@ import scipy.linalg
 
 from btmg_oc import BtmgError
 from btmg_oc.mg import CartesianImpedanceController, CartesianLimits, CartesianMotionGenerator, ImpedanceGains
-from btmg_oc.robot import IIWA_READY_POSTURE
+from btmg_oc.robot.description import ready_posture
+
+IIWA_READY_POSTURE = np.asarray(ready_posture("iiwa14"))  # robots/iiwa14/robot.toml
 
 DT = 0.002
 
