@@ -18,5 +18,6 @@ MAX_TREE_NODES = 100_000
 MAX_TREE_DEPTH = 128
 
 # A model file's arrays and state, unpacked: a GP on 10,000 training points keeps a Cholesky
-# factor of 0.8 GB; a file that would unpack to more is refused before anything is read.
+# factor of 0.8 GB (0.4 GB in the file, packed; it counts at its full size); a file that would
+# unpack to more is refused before its arrays are rebuilt.
 MAX_MODEL_UNPACKED_BYTES = 2 * 1024**3

@@ -498,3 +498,15 @@ def test_the_gp_factor_is_stored_as_its_lower_triangle_and_comes_back_bit_for_bi
     broken = _write(tmp_path / "broken.model", header, _with_state(payload, state))
     with pytest.raises(BtmgError, match="packed triangle"):
         load_methods(broken, task="synthetic")
+
+
+def test_a_packed_triangle_counts_at_its_full_size_against_the_unpack_limit(saved, monkeypatch):
+    """The limit on what a model may unpack to holds for the rebuilt square, not the packed
+    half in the file: a file whose members fit is still refused if its triangles would not."""
+    _, payload = _split(saved)
+    members = sum(info.file_size for info in zipfile.ZipFile(io.BytesIO(payload)).infolist())
+    monkeypatch.setattr(persistence, "MAX_MODEL_UNPACKED_BYTES", members + 1000)
+    with pytest.raises(BtmgError, match="once its packed triangles are rebuilt"):
+        load_methods(saved, task="synthetic")
+    monkeypatch.setattr(persistence, "MAX_MODEL_UNPACKED_BYTES", 4 * members)
+    assert load_methods(saved, task="synthetic").get("perf") is not None

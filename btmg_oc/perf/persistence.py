@@ -284,6 +284,8 @@ class _Decoder:
     def __init__(self, arrays: list[np.ndarray]) -> None:
         self.arrays = arrays
         self._built: dict[int, object] = {}
+        # Bytes the rebuilt arrays may hold in all (packed triangles grow to their square).
+        self._room = MAX_MODEL_UNPACKED_BYTES - sum(a.nbytes for a in arrays)
 
     def node(self, node: object, depth: int) -> object:
         if depth > _MAX_DEPTH:
@@ -315,7 +317,9 @@ class _Decoder:
             raise ValueError(f"state.json: object id {ref!r} repeated")
         if kind == "array":
             array = self.arrays[node["index"]]
-            self._built[ref] = array if "lower" not in node else _unpacked_lower(array, node["lower"])
+            if "lower" in node:
+                array = self._unpacked(array, node["lower"])
+            self._built[ref] = array
         elif kind == "random_state":
             rng = self._built[ref] = np.random.RandomState()
             rng.set_state(self.node(node["state"], depth + 1))
@@ -330,6 +334,18 @@ class _Decoder:
         else:
             raise ValueError(f"state.json: a node of kind {kind!r}")
         return self._built[ref]
+
+    def _unpacked(self, packed: np.ndarray, shape: object) -> np.ndarray:
+        """A packed triangle rebuilt, its growth counted against MAX_MODEL_UNPACKED_BYTES."""
+        n = shape.get("n") if isinstance(shape, dict) else None
+        if isinstance(n, int) and n > 0:
+            self._room -= (n * n - packed.size) * packed.dtype.itemsize
+            if self._room < 0:
+                raise BtmgError(
+                    f"unpacks to more than MAX_MODEL_UNPACKED_BYTES ({MAX_MODEL_UNPACKED_BYTES}, btmg_oc.limits) "
+                    "once its packed triangles are rebuilt; refused"
+                )
+        return _unpacked_lower(packed, shape)
 
 
 # Square arrays from this size on are checked for a zero upper triangle (the GP's Cholesky
