@@ -204,7 +204,7 @@ def test_bad_record_path_fails_before_the_episode(tmp_path, capsys, monkeypatch)
     assert main(["episode", "push", "--record", str(tmp_path)]) == 2
     assert "--record: expected" in capsys.readouterr().err
     task = get_task("push")
-    monkeypatch.setattr(task, "runner", lambda *a, **k: pytest.fail("simulated despite a bad record path"))
+    monkeypatch.setattr(task.evaluator, "runner", lambda *a, **k: pytest.fail("simulated despite a bad record path"))
     with pytest.raises(BtmgError, match=r"^record: expected .*is a file, not a folder"):
         task.evaluate(task.reference_theta, task.nominal_variation, record=blocker / "x.html")
 
