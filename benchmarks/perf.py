@@ -308,10 +308,11 @@ def _former_query(model: PerF, v: np.ndarray, solve: str) -> np.ndarray:
 
 
 def query_figures(
-    model: PerF, label: str, budget_ms: int, n_tests: int, seed: int, former: bool = True
+    model: PerF, label: str, budget_ms: int, n_tests: int, seed: int, former: bool = True, quick: bool = False
 ) -> list[Figure]:
     """Query time per mode and optimiser (and with the GP's σ̂ in the smooth surrogate,
-    kappa = 1), each beside the former path on the same variations (`former`)."""
+    kappa = 1), each beside the former path on the same variations (`former`). `quick`: not
+    beside the former σ̂ path (minutes a query on a busy machine: most of a quick run)."""
     tests = qmc.LatinHypercube(d=len(model.variation_names_), seed=seed).random(n_tests)
     tests = model.variation_bounds_[:, 0] + tests * np.ptp(model.variation_bounds_, axis=1)
     cases = (
@@ -328,7 +329,7 @@ def query_figures(
         )
         m.query(runs[0])  # builds what a query builds once (the IPOPT problem, σ̂'s cached factor)
         what = f"query {m.query_label()}" + (f", LCB kappa={kappa:g}" if kappa else "") + f", {label}"
-        if not (former and former_path):
+        if not (former and former_path) or (quick and former_path == "std"):
             times = np.array([m.query(v).wall_time for v in runs]) * 1e3
             out.append(samples_figure("perf", what, times, "ms", f"budget {budget if former else budget_ms} ms"))
             continue
@@ -556,7 +557,9 @@ def figures(quick: bool = False) -> list[Figure]:
     out = real + synthetic_size_figures(quick)
     out.append(fit_methods_figure(data))
     n_tests = 6 if quick else 30
-    out += query_figures(default_model, f"obstacle (real campaign, {len(data.table)} points)", 50, n_tests, seed=7)
+    out += query_figures(
+        default_model, f"obstacle (real campaign, {len(data.table)} points)", 50, n_tests, seed=7, quick=quick
+    )
     out += ipopt_figures(
         default_model,
         np.unique(data.V, axis=0),
