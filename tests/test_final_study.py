@@ -1,0 +1,61 @@
+"""The final study (`docs/results/study/`, both tasks, 5 repetitions of today's protocol): its
+report is what its records give, and its records regenerate from HEAD and its `study.json`.
+
+- The default suite rewrites the report from the records (`--report-only`, no simulation)
+  and replays a few of obstacle's records: BO trials of a training variation and of Learned,
+  and one episode. Obstacle's records replay to 1e-9 on a CPU with or without AVX-512.
+- `make test-slow` replays one episode of every method on each task. Push's records were made
+  on a CPU without AVX-512: where NumPy runs its own AVX-512 kernels, the contact episode's
+  last-bit differences grow past 1e-9, so push's replay skips there, saying so
+  (`docs/results/study/README.md`, "Machines").
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from btmg_oc.cli import main
+from btmg_oc.study.replay import replay_episode, replay_trials, study_config
+
+STUDY = Path(__file__).resolve().parents[1] / "docs" / "results" / "study"
+REPORT = ("table1.md", "table1.tex", "comparison.md", "differences.md")
+FINISHED = all(
+    (STUDY / task / f"rep{k}" / "episodes.jsonl").is_file() for task in ("obstacle", "push") for k in range(5)
+)
+
+pytestmark = pytest.mark.skipif(not FINISHED, reason="the final study has not finished all its repetitions")
+
+
+def numpy_has_avx512() -> bool:
+    from numpy._core._multiarray_umath import __cpu_features__
+
+    return bool(__cpu_features__.get("AVX512F"))
+
+
+def test_the_report_is_what_the_records_give(tmp_path):
+    copy = tmp_path / "study"
+    shutil.copytree(STUDY, copy, ignore=shutil.ignore_patterns(*REPORT, "*.journal"))
+    assert main(["study", "all", "--report-only", "--out", str(copy), "--quiet"]) in (0, None)
+    for name in REPORT:
+        assert (copy / name).read_text() == (STUDY / name).read_text(), name
+
+
+def test_obstacle_records_regenerate_from_head():
+    for learned in (False, True):
+        replay = replay_trials(STUDY, "obstacle", 3, 5, 4, learned=learned)
+        assert replay.recorded.shape == (4, 7) and replay.equal, replay
+    replay = replay_episode(STUDY, "obstacle", 4, "direct", "reality", 2)
+    assert replay.equal, replay
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["obstacle", "push"])
+def test_one_episode_of_every_method_regenerates_from_head(task):
+    if task == "push" and numpy_has_avx512():
+        pytest.skip("push's records were made on a CPU without AVX-512; this one has it")
+    for i, method in enumerate(study_config(STUDY).methods):
+        replay = replay_episode(STUDY, task, i % 5, method, "nominal", (3 * i) % 20)
+        assert replay.equal, replay
