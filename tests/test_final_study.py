@@ -2,12 +2,14 @@
 report is what its records give, and its records regenerate from HEAD and its `study.json`.
 
 - The default suite rewrites the report from the records (`--report-only`, no simulation)
-  and replays a few of obstacle's records: BO trials of a training variation and of Learned,
-  and one episode. Obstacle's records replay to 1e-9 on a CPU with or without AVX-512.
-- `make test-slow` replays one episode of every method on each task. Push's records were made
-  on a CPU without AVX-512: where NumPy runs its own AVX-512 kernels, the contact episode's
-  last-bit differences grow past 1e-9, so push's replay skips there, saying so
-  (`docs/results/study/README.md`, "Machines").
+  and replays a few of obstacle's records: BO start-up trials of a training variation and of
+  Learned, and one Nearest Neighbor episode (no fit in its answer). These replay to 1e-9 on a
+  CPU with or without AVX-512.
+- `make test-slow` replays one episode of every method, on the repetitions made on a CPU of
+  this one's kind. NumPy runs float64 kernels of its own on AVX-512 only, and a fitted answer
+  (PerF's GP, its hyperparameters found by L-BFGS) carries a last-bit difference on: obstacle
+  repetition 1's PerF answer, made on 2026-12-21's machine, replays 4e-8 off in θ and 4e-5 in
+  reward on a CPU without AVX-512 (`docs/results/study/README.md`, "Machines").
 """
 
 from __future__ import annotations
@@ -47,15 +49,22 @@ def test_obstacle_records_regenerate_from_head():
     for learned in (False, True):
         replay = replay_trials(STUDY, "obstacle", 3, 5, 4, learned=learned)
         assert replay.recorded.shape == (4, 7) and replay.equal, replay
-    replay = replay_episode(STUDY, "obstacle", 4, "direct", "reality", 2)
+    replay = replay_episode(STUDY, "obstacle", 4, "nn", "reality", 2)
     assert replay.equal, replay
+
+
+# The repetitions by the CPU kind that made them: obstacle's 0-2 on 2026-12-21's machine (by
+# its regeneration, NumPy's AVX-512 kernels ran there), the rest on CPUs without AVX-512.
+MADE_WITH_AVX512 = {"obstacle": (0, 1, 2), "push": ()}
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ["obstacle", "push"])
 def test_one_episode_of_every_method_regenerates_from_head(task):
-    if task == "push" and numpy_has_avx512():
-        pytest.skip("push's records were made on a CPU without AVX-512; this one has it")
+    avx512 = numpy_has_avx512()
+    reps = [k for k in range(5) if (k in MADE_WITH_AVX512[task]) == avx512]
+    if not reps:
+        pytest.skip(f"no {task} repetition was made on a CPU {'with' if avx512 else 'without'} AVX-512, as this one")
     for i, method in enumerate(study_config(STUDY).methods):
-        replay = replay_episode(STUDY, task, i % 5, method, "nominal", (3 * i) % 20)
+        replay = replay_episode(STUDY, task, reps[i % len(reps)], method, "nominal", (3 * i) % 20)
         assert replay.equal, replay
