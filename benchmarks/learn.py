@@ -325,13 +325,15 @@ def figures(quick: bool = False) -> list[Figure]:
     for name in ("obstacle", "push"):
         task = get_task(name)
         t0 = time.perf_counter()
-        res = learn_variation(task, task.nominal_variation, seed=0, settings=BOSettings(n_iterations=n))
+        # quick: 20 iterations (10 random start-up trials and 10 of the GP sampler's)
+        n_one = 20 if quick else n
+        res = learn_variation(task, task.nominal_variation, seed=0, settings=BOSettings(n_iterations=n_one))
         wall = time.perf_counter() - t0
         budget = {"obstacle": 77, "push": 123}[name]
         out.append(
             Figure(
                 "learn",
-                f"{name}: one variation, {n} iterations",
+                f"{name}: one variation, {n_one} iterations",
                 wall,
                 wall,
                 wall,

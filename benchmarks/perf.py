@@ -202,7 +202,7 @@ def real_campaign_figures(quick: bool) -> tuple[list[Figure], Dataset, PerF]:
 
 
 def synthetic_size_figures(quick: bool) -> list[Figure]:
-    n_variations = (5, 9) if quick else (5, 9, 20, 40)
+    n_variations = (5,) if quick else (5, 9, 20, 40)
     held_out = campaign(5, seed=99)
     Vh, Th, rh = held_out.K
     fh = held_out.feasible
@@ -569,7 +569,7 @@ def figures(quick: bool = False) -> list[Figure]:
         simulate=min(n_tests, 20),
     )
     out += refine_figures(
-        default_model, f"obstacle (real campaign, {len(data.table)} points)", max(20, n_tests), seed=7
+        default_model, f"obstacle (real campaign, {len(data.table)} points)", n_tests if quick else 20, seed=7
     )
     out += std_approximation_figures(default_model, quick)
     push = PerF().fit(campaign(20, seed=1, d_theta=4, d_v=4, name="synthetic-push-shape"))
