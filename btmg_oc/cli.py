@@ -1128,13 +1128,13 @@ def _fault(args: argparse.Namespace, message: str, status: int) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from btmg_oc.tasks.registry import problems_dirs_enabled
-
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(argv)  # --version and --help end here, before the tasks load
     if getattr(args, "handler", None) is None:
         parser.print_help()
         return 0
+    from btmg_oc.tasks.registry import problems_dirs_enabled
+
     if args.verbose:
         from btmg_oc.logs import ask_for_details
 
