@@ -18,6 +18,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from cpu_kind import numpy_has_avx512
 
 from btmg_oc.cli import main
 from btmg_oc.study.replay import replay_episode, replay_trials, study_config
@@ -29,12 +30,6 @@ FINISHED = all(
 )
 
 pytestmark = pytest.mark.skipif(not FINISHED, reason="the final study has not finished all its repetitions")
-
-
-def numpy_has_avx512() -> bool:
-    from numpy._core._multiarray_umath import __cpu_features__
-
-    return bool(__cpu_features__.get("AVX512F"))
 
 
 def test_the_report_is_what_the_records_give(tmp_path):

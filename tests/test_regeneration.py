@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import optuna
 import pytest
+from cpu_kind import numpy_has_avx512
 
 from btmg_oc.learn import Dataset
 from btmg_oc.learn.bo import learn_variation
@@ -23,14 +24,6 @@ from btmg_oc.tasks import get_task
 
 REPO = Path(__file__).resolve().parents[1]
 N_TRIALS = 12  # the 10 random start-up trials and 2 of the GP sampler's
-
-
-def numpy_has_avx512() -> bool:
-    """Whether NumPy runs its own AVX-512 float64 kernels (exp, log, ...) here; without them it
-    calls the C library, whose last bits differ from theirs."""
-    from numpy._core._multiarray_umath import __cpu_features__
-
-    return bool(__cpu_features__.get("AVX512F"))
 
 
 @pytest.mark.parametrize("name", ["push", "obstacle"])
