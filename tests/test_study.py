@@ -295,9 +295,10 @@ def test_campaigns_first_then_the_evaluation(mini, tmp_path, capsys):
     assert _run(other, out) == 0
     recorded = json.loads((out / "study.json").read_text())["config"]
     assert recorded["perf"]["margin_threshold"] == 0.5
-    mine = pd.read_json(rep / "episodes.jsonl", lines=True).set_index(["method", "setting", "test_index"])
-    theirs = pd.read_json(whole / "obstacle" / "rep0" / "episodes.jsonl", lines=True)
-    theirs = theirs.set_index(["method", "setting", "test_index"])
+    # Sorted by (method, setting, test variation): the rows line up, and .loc needs no lexsort warning.
+    keys = ["method", "setting", "test_index"]
+    mine = pd.read_json(rep / "episodes.jsonl", lines=True).set_index(keys).sort_index()
+    theirs = pd.read_json(whole / "obstacle" / "rep0" / "episodes.jsonl", lines=True).set_index(keys).sort_index()
     for method in ("learned", "direct", "nn", "single"):  # their numbers do not depend on [perf]
         np.testing.assert_allclose(mine.loc[method, "reward"].to_numpy(), theirs.loc[method, "reward"].to_numpy())
     # Once an episode is recorded the evaluation settings are the folder's too.
