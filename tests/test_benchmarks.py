@@ -44,3 +44,16 @@ def test_data_efficiency_cuts_a_campaign_by_variations_and_bo_prefix():
     )
     (row,) = de.summary(rows).itertuples()
     assert row.success == 75.0 and row.low < 75.0 < row.high and row.subsets == 2 and row.tests == 20
+
+
+def test_the_scale_benchmark_fits_and_queries_a_campaign_file(tmp_path):
+    from synthetic import synthetic_dataset
+
+    from benchmarks.scale import measure
+
+    path = synthetic_dataset(n_variations=4, n_random=10, n_local=10).save(tmp_path / "small.parquet")
+    r = measure(path, n_queries=3, seed=0)
+    assert r["points"] == 4 * 20 and r["fit_wall_s"] > 0 and r["fit_cpu_s"] > 0
+    for mode in ("paper", "smooth"):
+        median, q1, q3 = r[f"query_{mode}_ms"]
+        assert 0 < q1 <= median <= q3
