@@ -307,14 +307,19 @@ def _former_query(model: PerF, v: np.ndarray, solve: str) -> np.ndarray:
         model.__dict__.update(original)
 
 
+def lhs_variations(model: PerF, n: int, seed: int) -> np.ndarray:
+    """n query variations (n, d_v) by LHS over the fitted model's variation box, seeded."""
+    unit = qmc.LatinHypercube(d=len(model.variation_names_), seed=seed).random(n)
+    return model.variation_bounds_[:, 0] + unit * np.ptp(model.variation_bounds_, axis=1)
+
+
 def query_figures(
     model: PerF, label: str, budget_ms: int, n_tests: int, seed: int, former: bool = True, quick: bool = False
 ) -> list[Figure]:
     """Query time per mode and optimiser (and with the GP's σ̂ in the smooth surrogate,
     kappa = 1), each beside the former path on the same variations (`former`). `quick`: not
     beside the former σ̂ path (minutes a query on a busy machine: most of a quick run)."""
-    tests = qmc.LatinHypercube(d=len(model.variation_names_), seed=seed).random(n_tests)
-    tests = model.variation_bounds_[:, 0] + tests * np.ptp(model.variation_bounds_, axis=1)
+    tests = lhs_variations(model, n_tests, seed)
     cases = (
         ("paper", "lbfgs", 0.0, "lbfgs", tests, 20),
         ("smooth", "lbfgs", 0.0, "lbfgs", tests, 20),

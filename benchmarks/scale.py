@@ -18,8 +18,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import qmc
 
+from benchmarks.perf import lhs_variations
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.perf import PerF
 
@@ -32,8 +32,7 @@ def measure(path: Path, n_queries: int, seed: int) -> dict:
     wall, cpu = time.perf_counter(), time.process_time()
     model = PerF().fit(data)
     fit_wall, fit_cpu = time.perf_counter() - wall, time.process_time() - cpu
-    bounds = model.variation_bounds_
-    tests = bounds[:, 0] + qmc.LatinHypercube(d=len(bounds), seed=seed).random(n_queries) * np.ptp(bounds, axis=1)
+    tests = lhs_variations(model, n_queries, seed)
     out = {"points": len(data.table), "fit_wall_s": fit_wall, "fit_cpu_s": fit_cpu}
     for mode in ("paper", "smooth"):
         m = PerF(mode=mode).fit_like(model)
