@@ -2,11 +2,13 @@
 shipped campaign, its answers simulated on the study's test variations.
 
     python -m benchmarks.data_efficiency [--tasks obstacle push] [--sizes 5 10 20]
-        [--trials 30 60 120] [--subsets 3] [--out docs/results/data_efficiency]
+        [--trials 30 60 120] [--subsets 3] [--campaign FILE] [--out docs/results/data_efficiency]
 
 Each task's shipped campaign (`problems/TASK/datasets/campaign_20x120_seed0.parquet`: 20
 training variations x 120 constrained-BO trials, the training variations of repetition 0 of
-`studies/paper.toml`) is cut two ways: n of its 20 variations (for n < 20, `--subsets`
+`studies/paper.toml`; or, for one task, `--campaign FILE`: another campaign of it, as
+`problems/obstacle/datasets/campaign_80x120_seed0.parquet` of 80 variations)
+is cut two ways: n of its variations (for n below all of them, `--subsets`
 different random choices, seeded) and the first t trials of each variation's BO run (BO's own
 prefix: what a campaign of t iterations would have stored, since the sampler's draws do not
 depend on later trials). For every cut the default `PerF()` is fitted, asked for θ̂ on the test
@@ -43,8 +45,9 @@ KEYS = ["task", "n_variations", "n_trials", "subset", "test_index"]
 BOOTSTRAP_DRAWS = 2000
 
 
-def campaign(task: str) -> Dataset:
-    return Dataset.load(REPO / "problems" / task / "datasets" / "campaign_20x120_seed0.parquet")
+def campaign_path(task: str) -> Path:
+    """The task's shipped campaign of the paper's size (20 variations x 120 trials)."""
+    return REPO / "problems" / task / "datasets" / "campaign_20x120_seed0.parquet"
 
 
 def study_test_variations(task: str, repetitions: int = 2) -> np.ndarray:
@@ -69,13 +72,15 @@ def cut(data: Dataset, n_variations: int, n_trials: int, subset: int, seed: int)
     )
 
 
-def run(out: Path, tasks, sizes, trials, subsets: int, seed: int = 0) -> pd.DataFrame:
-    """Simulate every (task, size, trials, subset, test variation) not in `out/episodes.csv` yet."""
+def run(out: Path, campaigns: dict[str, Path], sizes, trials, subsets: int, seed: int = 0) -> pd.DataFrame:
+    """Simulate every (task, size, trials, subset, test variation) not in `out/episodes.csv` yet,
+    for each task's campaign file (`campaigns`: task -> file)."""
+    tasks = list(campaigns)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "episodes.csv"
     done = pd.read_csv(path) if path.exists() else pd.DataFrame(columns=[*KEYS, "reward", "feasible"])
     have = set(map(tuple, done[KEYS].astype(str).to_numpy())) if len(done) else set()
-    data = {name: campaign(name) for name in tasks}
+    data = {name: Dataset.load(path) for name, path in campaigns.items()}
     tests_of = {name: study_test_variations(name) for name in tasks}
     jobs = []
     for name in tasks:
@@ -145,12 +150,14 @@ def plot(table: pd.DataFrame, path: Path) -> None:
     plt.close(fig)
 
 
-def write_readme(table: pd.DataFrame, out: Path, command: str) -> None:
+def write_readme(table: pd.DataFrame, out: Path, command: str, campaigns: dict[str, Path]) -> None:
+    files = ", ".join(f"`{_shown(path)}`" for path in campaigns.values())
     lines = [
         "# PerF's success against its training data",
         "",
-        "The default PerF fitted on subsets of each task's shipped campaign (20 variations x 120 BO",
-        "trials): n of its variations (for n < 20, several random choices: `subsets`) and the first t",
+        f"The default PerF fitted on subsets of each task's campaign ({files}: its BO trials on each",
+        "training variation): n of its variations (below all of them, several random choices:",
+        "`subsets`) and the first t",
         "trials of each; each fit answers the test variations of repetitions 0 and 1 of",
         "`studies/paper.toml`, every answer simulated once (nominal). Success: the mean over subsets of",
         "the fraction passed, with a 95 % bootstrap interval over the test variations. Made by",
@@ -172,17 +179,32 @@ def write_readme(table: pd.DataFrame, out: Path, command: str) -> None:
     (out / "README.md").write_text("\n".join(lines) + "\n")
 
 
+def _shown(path: Path) -> str:
+    path = Path(path).resolve()
+    return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.data_efficiency")
     parser.add_argument("--tasks", nargs="+", default=["obstacle", "push"])
     parser.add_argument("--sizes", nargs="+", type=int, default=[5, 10, 20])
     parser.add_argument("--trials", nargs="+", type=int, default=[30, 60, 120])
     parser.add_argument("--subsets", type=int, default=3)
+    parser.add_argument(
+        "--campaign", type=Path, help="with one task: its campaign file in place of the shipped 20 x 120 one"
+    )
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "data_efficiency")
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
+    if args.campaign is not None and len(args.tasks) != 1:
+        parser.error(f"--campaign: expected one task in --tasks (the campaign's), got {len(args.tasks)}")
+    if args.campaign is not None and not args.campaign.is_file():
+        parser.error(
+            f"--campaign: expected a campaign file (.parquet), got {str(args.campaign)!r}, which does not exist"
+        )
+    campaigns = {name: args.campaign or campaign_path(name) for name in args.tasks}
     try:
-        rows = run(args.out, args.tasks, args.sizes, args.trials, args.subsets)
+        rows = run(args.out, campaigns, args.sizes, args.trials, args.subsets)
     except BtmgError as exc:
         sys.exit(f"python -m benchmarks.data_efficiency: error: {exc}")
     table = summary(rows)
@@ -190,8 +212,10 @@ def main(argv: list[str] | None = None) -> None:
     command = "python -m benchmarks.data_efficiency " + " ".join(
         ["--tasks", *args.tasks, "--sizes", *map(str, args.sizes), "--trials", *map(str, args.trials)]
         + ["--subsets", str(args.subsets)]
+        + (["--campaign", _shown(args.campaign)] if args.campaign is not None else [])
+        + ["--out", _shown(args.out)]
     )
-    write_readme(table, args.out, command)
+    write_readme(table, args.out, command, campaigns)
     print(table.to_string(index=False))
     print(f"{time.perf_counter() - t0:.0f} s")
 

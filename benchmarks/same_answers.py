@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from btmg_oc.learn import Dataset
-from btmg_oc.perf.methods import CAMPAIGN_METHODS, fit_methods
+from btmg_oc.perf.methods import CAMPAIGN_METHODS, fit_methods, method_spec
 from btmg_oc.seeds import SALT_QUERY, derived_seed
 from btmg_oc.study.config import load_config
 from btmg_oc.study.protocol import plan_repetition
@@ -36,8 +36,11 @@ def main() -> None:
         if row["setting"] != "nominal" or row["method"] not in names:
             continue
         i = row["test_index"]
-        perf = row["method"].startswith("perf")
-        kwargs = {"n_starts": config.query_starts, "seed": derived_seed(rep.seed, i, SALT_QUERY)} if perf else {}
+        kwargs = {}
+        if row["method"].startswith("perf"):  # as the study queries: its starts for the methods that take them
+            kwargs["seed"] = derived_seed(rep.seed, i, SALT_QUERY)
+            if method_spec(row["method"]).study_settings:
+                kwargs["n_starts"] = config.query_starts
         q = fitted.get(row["method"]).query(rep.test[i], **kwargs)
         recorded = np.array([row[f"theta:{n}"] for n in train.theta_names])
         worst[row["method"]] = max(worst.get(row["method"], 0.0), float(np.abs(q.theta - recorded).max()))

@@ -967,8 +967,8 @@ def cmd_tree_header(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_tree(sub) -> None:
-    """The `tree` command (`tree export`, `tree header`)."""
+def _add_tree(sub) -> list[argparse.ArgumentParser]:
+    """The `tree` command (`tree export`, `tree header`); returns its actions' parsers."""
     tree = sub.add_parser(
         "tree",
         help="a task's behavior tree: `tree export TASK` writes BehaviorTree.CPP v4 XML, `tree header` its C++ nodes",
@@ -1009,6 +1009,7 @@ def _add_tree(sub) -> None:
     )
     header.add_argument("--out", metavar="FILE.hpp", help="write to this file (default: stdout)")
     header.set_defaults(handler=cmd_tree_header)
+    return [export, header]
 
 
 # The commands that print one JSON object with --json.
@@ -1070,12 +1071,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in _COMMANDS:
-        add(sub)
-    for name, command in sub.choices.items():
-        # after the command too (and after a command's action, `tree export`); main() joins
-        # these to the ones given before the command
-        nested = [a for a in command._actions if isinstance(a, argparse._SubParsersAction)]
-        for target in [command] + [p for action in nested for p in action.choices.values()]:
+        # a command with actions of its own (`tree export`) returns their parsers
+        actions = add(sub) or []
+        name, command = list(sub.choices.items())[-1]
+        # after the command too (and after a command's action); main() joins these to the ones
+        # given before the command
+        for target in [command, *actions]:
             target.add_argument(
                 "--problems-dir",
                 action="append",

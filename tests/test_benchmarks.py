@@ -20,8 +20,9 @@ def test_data_efficiency_cuts_a_campaign_by_variations_and_bo_prefix():
     import pandas as pd
 
     from benchmarks import data_efficiency as de
+    from btmg_oc.learn.dataset import Dataset
 
-    data = de.campaign("obstacle")
+    data = Dataset.load(de.campaign_path("obstacle"))
     part = de.cut(data, 5, 30, subset=1, seed=0)
     assert part.table["variation_index"].nunique() == 5 and len(part.table) == 5 * 30
     assert part.table["trial_index"].max() == 29

@@ -7,6 +7,7 @@ study -> cli. Read from the source (AST), so an import inside a function counts 
 """
 
 import ast
+import sys
 from pathlib import Path
 
 import pytest
@@ -173,3 +174,80 @@ def test_every_seed_salt_is_named_in_seeds():
                 if salt is None or not any(n.startswith("SALT_") or n == "episode_salt" for n in names):
                     bare.append(f"{path.relative_to(REPO)}:{node.lineno}")
     assert not bare, "derived_seed with a salt not from btmg_oc.seeds: " + ", ".join(bare)
+
+
+# Private attributes of other libraries that btmg-oc still writes, each with its reason. Optuna's
+# GPSampler has no argument for its acquisition optimiser's effort and tolerance or for where its
+# kernel fits start (the warm start); replacing them changes every BO trial, so it waits for the
+# next final study.
+THIRD_PARTY_PRIVATE_LEFT = {
+    ("btmg_oc/learn/bo.py", "_n_preliminary_samples"),
+    ("btmg_oc/learn/bo.py", "_n_local_search"),
+    ("btmg_oc/learn/bo.py", "_tol"),
+    ("btmg_oc/learn/bo.py", "_gprs_cache_list"),
+    ("btmg_oc/learn/bo.py", "_constraints_gprs_cache_list"),
+}
+
+
+def _third_party_private_uses() -> set[tuple[str, str]]:
+    """(file, name) of every private name of another library the package uses: a private module
+    or name imported from a library, and an attribute `x._name` that btmg_oc itself never
+    defines (no `def _name`, `class _name`, `_name = ...`, `self._name = ...` or tag
+    `x._btmg_name = ...` of its own)."""
+    trees = {p: ast.parse(p.read_text(), filename=str(p)) for p in (REPO / "btmg_oc").rglob("*.py")}
+    own = set()
+    for tree in trees.values():
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                own.add(node.name)
+            elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+                own.add(node.id)
+            elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store):
+                base = node.value
+                # btmg-oc's own tags on other objects are named `_btmg_*`
+                if isinstance(base, ast.Name) and base.id in ("self", "cls") or node.attr.startswith("_btmg_"):
+                    own.add(node.attr)
+            elif isinstance(node, ast.arg):
+                own.add(node.arg)
+    own.add("_exit")  # os._exit: public, documented, despite its name
+    uses = set()
+
+    def private(name: str) -> bool:
+        return name.startswith("_") and not name.startswith("__")
+
+    for path, tree in trees.items():
+        rel = str(path.relative_to(REPO))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and not node.level and not (node.module or "").startswith("btmg_oc"):
+                parts = (node.module or "").split(".") + [a.name for a in node.names]
+                uses.update((rel, p) for p in parts if private(p))
+            elif isinstance(node, ast.Import):
+                for alias in node.names:
+                    if not alias.name.startswith("btmg_oc"):
+                        uses.update((rel, p) for p in alias.name.split(".") if private(p))
+            elif isinstance(node, ast.Attribute) and private(node.attr) and node.attr not in own:
+                uses.add((rel, node.attr))
+    return uses
+
+
+def test_the_package_uses_no_private_name_of_another_library_but_those_listed():
+    """A private name of Optuna, SciPy or scikit-learn can change in any release, silently."""
+    uses = _third_party_private_uses()
+    assert uses - THIRD_PARTY_PRIVATE_LEFT == set(), "private names of other libraries in use"
+    assert THIRD_PARTY_PRIVATE_LEFT - uses == set(), "no longer used: drop them from THIRD_PARTY_PRIVATE_LEFT"
+
+
+def test_the_private_name_scan_sees_imports_and_attributes(tmp_path, monkeypatch):
+    pkg = tmp_path / "btmg_oc"
+    pkg.mkdir()
+    (pkg / "m.py").write_text(
+        "from scipy.optimize import _lbfgsb\nimport sklearn.svm._classes\n"
+        "class A:\n    def __init__(self):\n        self._mine = 1\n"
+        "def f(s, est):\n    s._mine\n    est._gamma\n"
+    )
+    monkeypatch.setattr(sys.modules[__name__], "REPO", tmp_path)
+    assert _third_party_private_uses() == {
+        ("btmg_oc/m.py", "_lbfgsb"),
+        ("btmg_oc/m.py", "_classes"),
+        ("btmg_oc/m.py", "_gamma"),
+    }

@@ -541,3 +541,25 @@ def test_the_refined_bound_benchmark_row(perf):
     (figure,) = refine_figures(perf, "synthetic", 3, seed=0)
     assert figure.n == 3 and figure.unit == "ms" and "kappa_refine=1" in figure.name
     assert "exact path (kappa_refine=None)" in figure.note and "predicted feasible" in figure.note
+
+
+def test_an_objective_error_stops_every_start_and_reaches_the_caller():
+    from btmg_oc.perf.batch_lbfgsb import minimize_batched
+
+    rounds = []
+
+    def objective(X, owner):
+        rounds.append(owner.copy())
+        if len(rounds) == 3:
+            raise ValueError("evaluation failed")
+        return np.sum((X - 0.3) ** 2, axis=1), 2.0 * (X - 0.3)
+
+    with pytest.raises(ValueError, match="evaluation failed"):
+        minimize_batched(objective, np.random.default_rng(0).random((4, 2)), 0.0, 1.0)
+    assert len(rounds) == 3  # no start went on alone after the failed round
+    # and the next batched run is unaffected
+    result = minimize_batched(
+        lambda X, o: (np.sum((X - 0.3) ** 2, axis=1), 2.0 * (X - 0.3)), np.full((3, 2), 0.9), 0.0, 1.0
+    )
+    np.testing.assert_allclose(result.x, 0.3, atol=1e-6)
+    assert result.converged.all()
