@@ -540,7 +540,7 @@ def cmd_query(args: argparse.Namespace) -> int:
 def _load_query(args: argparse.Namespace):
     """(the model file's methods, the method asked for, v (d_v,) in the model's order): what
     can be checked from the header is, before the model loads (seconds)."""
-    from btmg_oc.perf.methods import check_query, load_methods
+    from btmg_oc.perf.persistence import check_query, load_methods
 
     header = check_query(args.model, args.method, args.optimizer)
     spaces = header["spaces"] or {"variation": []}

@@ -369,7 +369,7 @@ def obstacle_model_file(tmp_path_factory):
 
 def test_cli_query_ipopt_labels_and_options(obstacle_model_file, capsys):
     from btmg_oc.cli import main
-    from btmg_oc.perf.methods import load_methods
+    from btmg_oc.perf.persistence import load_methods
 
     perf = load_methods(obstacle_model_file).get("perf")
     names, bounds = perf.variation_names_, perf.variation_bounds_

@@ -20,8 +20,8 @@ from btmg_oc.cli import main
 from btmg_oc.files import atomic_open, atomic_write_bytes
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.perf import Direct, NearestNeighbor, PerF, RewardGP, load_model, persistence, read_header, save_model
-from btmg_oc.perf.methods import CAMPAIGN_METHODS, MethodSet, fit_methods, load_methods
-from btmg_oc.perf.persistence import TRUSTED_TYPES
+from btmg_oc.perf.methods import CAMPAIGN_METHODS, MethodSet, fit_methods
+from btmg_oc.perf.persistence import TRUSTED_TYPES, load_methods
 
 REPO = Path(__file__).resolve().parents[1]
 VARIATIONS = np.array([[0.3, 0.7], [0.0, 0.0], [1.0, 0.5], [0.62, 0.11]])

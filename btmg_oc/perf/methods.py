@@ -7,7 +7,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import import_module
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 from btmg_oc.errors import BtmgError
@@ -78,7 +77,9 @@ class MethodSpec:
     `robot_trials` each query spends on the new variation (0: a model-only answer), and whether
     a study's query settings (its `query_starts` and [perf] table) apply (`study_settings`;
     False: a method whose settings are its definition), and whether a query may choose its
-    optimiser (`optimizer`: the PerF methods, L-BFGS or IPOPT)."""
+    optimiser (`optimizer`: the PerF methods, L-BFGS or IPOPT), whether it is one of the
+    paper's methods (`paper`: the study's default list), and the classes its fitted object is
+    made of (`fitted_types`, "module.Class": a model file may rebuild these and no others)."""
 
     name: str
     factory: Callable[[], AdaptationMethod]
@@ -88,27 +89,93 @@ class MethodSpec:
     robot_trials: int = 0
     study_settings: bool = True
     optimizer: bool = False
+    paper: bool = False
+    fitted_types: tuple[str, ...] = ()
 
+
+# What the fitted methods are made of (`MethodSpec.fitted_types`): scikit-learn's GP with the
+# kernels `RewardGP` and Direct build, and PerF's two models.
+_GP_TYPES = (
+    "sklearn.gaussian_process._gpr.GaussianProcessRegressor",
+    "sklearn.gaussian_process.kernels.ConstantKernel",
+    "sklearn.gaussian_process.kernels.Matern",
+    "sklearn.gaussian_process.kernels.RBF",
+    "sklearn.gaussian_process.kernels.WhiteKernel",
+    "sklearn.gaussian_process.kernels.Product",
+    "sklearn.gaussian_process.kernels.Sum",
+)
+_PERF_TYPES = (
+    "btmg_oc.perf.perf.PerF",
+    "btmg_oc.perf.models.RewardGP",
+    "btmg_oc.perf.models.FeasibilitySVM",
+    "sklearn.svm._classes.SVC",
+    *_GP_TYPES,
+)
 
 # The registry, in the order of every table and plot.
 METHODS: tuple[MethodSpec, ...] = (
     # BO on the queried variation itself (a full study of simulated trials per query).
-    MethodSpec("learned", _learned, "Learned", "Learned", fitted_on_campaign=False),
-    MethodSpec("perf", _perf("paper"), "PerF", "PerF", optimizer=True),
-    MethodSpec("perf-paper", _perf_paper, "PerF (paper's recipe)", "PerF-P", study_settings=False, optimizer=True),
+    MethodSpec("learned", _learned, "Learned", "Learned", fitted_on_campaign=False, paper=True),
+    MethodSpec("perf", _perf("paper"), "PerF", "PerF", optimizer=True, paper=True, fitted_types=_PERF_TYPES),
+    MethodSpec(
+        "perf-paper",
+        _perf_paper,
+        "PerF (paper's recipe)",
+        "PerF-P",
+        study_settings=False,
+        optimizer=True,
+        fitted_types=_PERF_TYPES,
+    ),
     # The smooth surrogate (sigmoid of the SVM margin), by L-BFGS, without the LCB term: on a
     # 2400-point campaign IPOPT with exact Hessians took up to 166 s per query (kappa=0) and
     # the O(n^2) GP standard deviation about a minute per start (measured); both stay options.
-    MethodSpec("perf-smooth", _perf("smooth"), "PerF (smooth)", "PerF-S", optimizer=True),
-    MethodSpec("direct", _baseline("Direct"), "Direct", "Direct"),
-    MethodSpec("nn", _baseline("NearestNeighbor"), "Nearest Neighbor", "NN"),
-    MethodSpec("single", _baseline("SinglePolicy"), "Single Policy", "Single"),
+    MethodSpec(
+        "perf-smooth", _perf("smooth"), "PerF (smooth)", "PerF-S", optimizer=True, paper=True, fitted_types=_PERF_TYPES
+    ),
+    MethodSpec(
+        "direct",
+        _baseline("Direct"),
+        "Direct",
+        "Direct",
+        paper=True,
+        fitted_types=("btmg_oc.perf.baselines.Direct", *_GP_TYPES),
+    ),
+    MethodSpec(
+        "nn",
+        _baseline("NearestNeighbor"),
+        "Nearest Neighbor",
+        "NN",
+        paper=True,
+        fitted_types=("btmg_oc.perf.baselines.NearestNeighbor",),
+    ),
+    MethodSpec(
+        "single",
+        _baseline("SinglePolicy"),
+        "Single Policy",
+        "Single",
+        paper=True,
+        fitted_types=("btmg_oc.perf.baselines.SinglePolicy",),
+    ),
     # PerF's candidates as the first of K trials of a BO on the new variation (perf/perfk.py).
-    *(MethodSpec(f"perf+{k}", _perfk(k), f"PerF+{k}", f"PerF+{k}", robot_trials=k) for k in PERFK_TRIALS),
+    *(
+        MethodSpec(
+            f"perf+{k}",
+            _perfk(k),
+            f"PerF+{k}",
+            f"PerF+{k}",
+            robot_trials=k,
+            fitted_types=("btmg_oc.perf.perfk.PerFK", *_PERF_TYPES),
+        )
+        for k in PERFK_TRIALS
+    ),
 )
 METHOD_NAMES = tuple(m.name for m in METHODS)
 # The paper's methods (the study's default): those without a trial on the new variation, and Learned.
-PAPER_METHODS = ("learned", "perf", "perf-smooth", "direct", "nn", "single")
+PAPER_METHODS = tuple(m.name for m in METHODS if m.paper)
+# The classes a model file may rebuild: every method's fitted classes and the set holding them.
+FITTED_TYPES: frozenset[str] = frozenset(
+    {"btmg_oc.perf.methods.MethodSet", *(t for m in METHODS for t in m.fitted_types)}
+)
 # Fitted on a campaign and answering with no trial (`btmg-oc fit --method all`).
 CAMPAIGN_METHODS = tuple(m.name for m in METHODS if m.fitted_on_campaign and m.robot_trials == 0)
 METHOD_LABELS = {m.name: m.label for m in METHODS}
@@ -120,26 +187,6 @@ def method_spec(name: str) -> MethodSpec:
         if spec.name == name:
             return spec
     raise BtmgError(f"method: expected one of {', '.join(METHOD_NAMES)}, got {name!r}")
-
-
-def check_query(path: str | Path, method: str, optimizer: str | None = None) -> dict:
-    """The header of the model file `path` (`persistence.read_header`), once it is checked,
-    without loading the model (seconds), that the file holds the fitted `method` and that a
-    query of it may choose its `optimizer` (None: its own)."""
-    from btmg_oc.perf.persistence import read_header
-
-    header = read_header(path)
-    fitted = header["methods"]
-    if fitted is not None and method not in fitted:
-        fittable = method in METHOD_NAMES and method_spec(method).fitted_on_campaign
-        raise BtmgError(
-            f"method: expected one of the fitted methods {', '.join(fitted)}, got {method!r}"
-            + (f" (fit it with `btmg-oc fit STORAGE --method {method}`)" if fittable else "")
-        )
-    if optimizer is not None and not method_spec(method).optimizer:
-        chosen = ", ".join(s.name for s in METHODS if s.optimizer)
-        raise BtmgError(f"--optimizer: only for the PerF methods ({chosen}), not --method {method}")
-    return header
 
 
 def make_method(name: str) -> AdaptationMethod:
@@ -238,11 +285,3 @@ def fit_methods(
         out.models[name] = model.fit(dataset)
         out.fit_times[name] = time.perf_counter() - t0
     return out
-
-
-def load_methods(path, task: str | None = None) -> MethodSet:
-    """The `MethodSet` in a file written by `btmg-oc fit` (`save_model(fit_methods(...))`);
-    any other file, a single saved model included, gives `BtmgError` naming it."""
-    from btmg_oc.perf.persistence import load_model
-
-    return load_model(path, task, expected=MethodSet)

@@ -42,6 +42,7 @@ from btmg_oc import __version__
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_open
 from btmg_oc.limits import MAX_MODEL_UNPACKED_BYTES
+from btmg_oc.perf.methods import FITTED_TYPES, METHOD_NAMES, METHODS, MethodSet, method_spec
 
 FORMAT = "btmg-oc model v3"
 _ENCODING = "btmg-oc state v1"
@@ -59,29 +60,11 @@ def _sklearn_version() -> str:
     return importlib.metadata.version("scikit-learn")
 
 
-# The classes a model file may rebuild: btmg-oc's fitted objects and what they are made of,
-# each `module.class` of its defining module (private ones included). A new kind of fitted
-# object (a kernel, an estimator) must be added here to be saved and loaded.
-TRUSTED_TYPES: frozenset[str] = frozenset(
-    {
-        "btmg_oc.perf.methods.MethodSet",
-        "btmg_oc.perf.perf.PerF",
-        "btmg_oc.perf.perfk.PerFK",
-        "btmg_oc.perf.baselines.Direct",
-        "btmg_oc.perf.baselines.NearestNeighbor",
-        "btmg_oc.perf.baselines.SinglePolicy",
-        "btmg_oc.perf.models.RewardGP",
-        "btmg_oc.perf.models.FeasibilitySVM",
-        "sklearn.gaussian_process._gpr.GaussianProcessRegressor",
-        "sklearn.gaussian_process.kernels.ConstantKernel",
-        "sklearn.gaussian_process.kernels.Matern",
-        "sklearn.gaussian_process.kernels.RBF",
-        "sklearn.gaussian_process.kernels.WhiteKernel",
-        "sklearn.gaussian_process.kernels.Product",
-        "sklearn.gaussian_process.kernels.Sum",
-        "sklearn.svm._classes.SVC",
-    }
-)
+# The classes a model file may rebuild: each registered method's fitted classes and the
+# `MethodSet` holding them, from the method registry (`MethodSpec.fitted_types`), each
+# `module.class` of its defining module (private ones included). A new kind of fitted object
+# (a kernel, an estimator) is added to its method's entry there.
+TRUSTED_TYPES: frozenset[str] = FITTED_TYPES
 # NumPy scalars (a fitted estimator keeps some numbers as these) and arrays may have these dtypes.
 _DTYPES = frozenset({"float64", "float32", "int64", "int32", "bool", "uint32"})
 
@@ -469,3 +452,27 @@ def _one_line(exc: BaseException) -> str:
     """`Type: message` of an exception on one line, at most 200 characters (the CLI prints one line)."""
     text = " ".join(f"{type(exc).__name__}: {exc}".split())
     return text if len(text) <= 200 else text[:197] + "..."
+
+
+def check_query(path: str | Path, method: str, optimizer: str | None = None) -> dict:
+    """The header of the model file `path` (`persistence.read_header`), once it is checked,
+    without loading the model (seconds), that the file holds the fitted `method` and that a
+    query of it may choose its `optimizer` (None: its own)."""
+    header = read_header(path)
+    fitted = header["methods"]
+    if fitted is not None and method not in fitted:
+        fittable = method in METHOD_NAMES and method_spec(method).fitted_on_campaign
+        raise BtmgError(
+            f"method: expected one of the fitted methods {', '.join(fitted)}, got {method!r}"
+            + (f" (fit it with `btmg-oc fit STORAGE --method {method}`)" if fittable else "")
+        )
+    if optimizer is not None and not method_spec(method).optimizer:
+        chosen = ", ".join(s.name for s in METHODS if s.optimizer)
+        raise BtmgError(f"--optimizer: only for the PerF methods ({chosen}), not --method {method}")
+    return header
+
+
+def load_methods(path, task: str | None = None) -> MethodSet:
+    """The `MethodSet` in a file written by `btmg-oc fit` (`save_model(fit_methods(...))`);
+    any other file, a single saved model included, gives `BtmgError` naming it."""
+    return load_model(path, task, expected=MethodSet)
