@@ -266,7 +266,7 @@ def cmd_task(args: argparse.Namespace) -> int:
 def _rollouts(args: argparse.Namespace) -> dict[str, int]:
     """--rollouts K, checked, as keyword arguments of `Task.evaluate` (none for K = 1, so that
     a task overriding `evaluate` without rollouts runs as before)."""
-    from btmg_oc.tasks.result import check_rollouts
+    from btmg_oc.validation import check_rollouts
 
     k = check_rollouts(args.rollouts, "--rollouts")
     return {} if k == 1 else {"rollouts": k}
@@ -283,7 +283,8 @@ def _print_rollouts(result) -> None:
 
 
 def cmd_episode(args: argparse.Namespace) -> int:
-    from btmg_oc.tasks import check_record_path, get_task
+    from btmg_oc.tasks import get_task
+    from btmg_oc.validation import check_record_path
 
     rollouts = _rollouts(args)
     check_record_path(args.record, "--record")  # before any simulation (Task.evaluate checks it too)
@@ -404,7 +405,7 @@ def _print_campaign(args: argparse.Namespace, task, result) -> None:
     )
     # The best θ, one column a parameter, headed by its name (and unit).
     names = task.parameter_space.names
-    units = {p.name: p.unit for p in task.parameter_space.extrinsic}
+    units = _theta_units(task)
     heads = [f"{n} ({units[n]})" if units.get(n) else n for n in names]
     widths = [max(len(h), 8) for h in heads]
     print(f"{'study':<16}{'feasible':>10}{'best reward':>14}  " + " ".join(h.rjust(w) for h, w in zip(heads, widths)))
@@ -465,9 +466,10 @@ def cmd_fit(args: argparse.Namespace) -> int:
     data = Dataset.open(args.storage, task=args.task)
     # the recorded task on its robot, among the enabled sources (never a path from the file);
     # then its names, bounds, every θ and v inside them
-    data.check_against(data.resolve_task())
+    task = data.resolve_task()
+    data.check_against(task)
     names = CAMPAIGN_METHODS if args.method == "all" else (args.method,)
-    methods = fit_methods(data, names)
+    methods = fit_methods(data, names, units=_theta_units(task))
     save_model(methods, args.out)
     if args.json:
         _print_json(
@@ -510,6 +512,11 @@ def _ipopt_options(pairs: Sequence[str]) -> dict[str, object]:
     return out
 
 
+def _theta_units(task) -> dict[str, str]:
+    """θ's units by name (the task's parameter space)."""
+    return {p.name: p.unit for p in task.parameter_space.extrinsic}
+
+
 def _check_variation_names(names, given: dict) -> None:
     missing = [n for n in names if n not in given]
     unknown = [n for n in given if n not in names]
@@ -521,19 +528,25 @@ def _check_variation_names(names, given: dict) -> None:
 
 
 def cmd_query(args: argparse.Namespace) -> int:
-    from btmg_oc.tasks import check_record_path
+    from btmg_oc.perf.methods import method_spec
+    from btmg_oc.validation import check_record_path
 
     rollouts = _rollouts(args)
     check_record_path(args.record, "--record")
     methods, model, v = _load_query(args)
-    task = methods.resolve_task()  # the model's task on its robot (before a PerF+K query runs trials)
-    q = model.query(v, **_query_options(args, model))
     simulate = args.simulate or args.record
+    # The model's task on its robot where the query needs it: to simulate, before a PerF+K
+    # query runs its trials, and for θ's units where the set does not hold them. A bare query
+    # loads no task (nor the simulator behind it).
+    needs_task = simulate or method_spec(args.method).robot_trials > 0 or not methods.units
+    task = methods.resolve_task() if needs_task else None
+    units = methods.units or _theta_units(task)
+    q = model.query(v, **_query_options(args, model))
     result = task.evaluate(q.theta, v, seed=args.seed, record=args.record, **rollouts) if simulate else None
     if args.json:
-        _print_json(_query_json(methods, model, task, v, q, result))
+        _print_json(_query_json(methods, model, units, task, v, q, result))
     else:
-        _print_query(model, task, v, q, result)
+        _print_query(model, units, task, v, q, result)
     return 0
 
 
@@ -546,7 +559,7 @@ def _load_query(args: argparse.Namespace):
     spaces = header["spaces"] or {"variation": []}
     given = parse_assignments(args.variation, "variation")
     _check_variation_names([entry["name"] for entry in spaces["variation"]], given)
-    methods = load_methods(args.model)
+    methods = load_methods(args.model, methods=[args.method])  # only the one asked for is built
     model = methods.get(args.method)
     # the header's names, checked above against the model on loading
     return methods, model, np.array([given[n] for n in model.variation_names_])
@@ -561,8 +574,7 @@ def _query_options(args: argparse.Namespace, model) -> dict:
     return kwargs
 
 
-def _query_json(methods, model, task, v: np.ndarray, q, result) -> dict:
-    units = {p.name: p.unit for p in task.parameter_space.extrinsic}
+def _query_json(methods, model, units: dict, task, v: np.ndarray, q, result) -> dict:
     return {
         "task": methods.task_,
         "task_id": methods.task_identity().to_record(),
@@ -577,8 +589,7 @@ def _query_json(methods, model, task, v: np.ndarray, q, result) -> dict:
     }
 
 
-def _print_query(model, task, v: np.ndarray, q, result) -> None:
-    units = {p.name: p.unit for p in task.parameter_space.extrinsic}
+def _print_query(model, units: dict, task, v: np.ndarray, q, result) -> None:
     names = model.variation_names_
     print(
         f"{q.method}: theta for " + ", ".join(f"{n}={x:g}" for n, x in zip(names, v)) + f" ({1e3 * q.wall_time:.1f} ms)"

@@ -5,6 +5,19 @@ from __future__ import annotations
 import numpy as np
 
 
+def latin_hypercube(d: int, n: int, rng: np.random.Generator) -> np.ndarray:
+    """n points (n, d) of a Latin hypercube in [0, 1)^d, drawn from a child of `rng`: bit for
+    bit `scipy.stats.qmc.LatinHypercube(d=d, seed=rng).random(n)` (scrambled, no
+    optimisation), without importing `scipy.stats` (about 0.7 s, the most of a query's start).
+    tests/test_seeds.py checks the equality."""
+    child = rng.spawn(1)[0]  # as SciPy's engine: a generator of its own, spawned from rng
+    samples = child.uniform(size=(n, d))
+    perms = np.tile(np.arange(1, n + 1), (d, 1))
+    for i in range(d):
+        child.shuffle(perms[i, :])
+    return (perms.T - samples) / n
+
+
 def derived_seed(seed: int, index: int, salt: int) -> int:
     """A 32-bit seed for the `index`-th draw of kind `salt` under `seed`: the first word of
     numpy's `SeedSequence([seed, index, salt])` (independent streams for distinct triples)."""

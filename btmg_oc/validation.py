@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from btmg_oc.errors import BtmgError
+from btmg_oc.limits import MAX_ROLLOUTS
 
 
 def as_vector(value: object, size: int, field: str, unit: str = "") -> np.ndarray:
@@ -171,3 +172,25 @@ def read_variation_rows(path: str | Path, names: Sequence[str], field: str) -> n
             f"{field} {path}: expected {form}, one or more rows of {len(names)} values, got shape {V.shape}"
         )
     return V
+
+
+RECORD_FORM = "a writable file path for the HTML recording (FILE.html, in a folder)"
+
+
+def check_record_path(record: object, field: str = "record") -> Path | None:
+    """`record` as a `Path` a recording can be written to, checked before an episode runs (so
+    a bad path fails at once, not after the simulation): see `check_output_file`. None stays
+    None. Raises `BtmgError` naming `field` otherwise."""
+    if record is None:
+        return None
+    return check_output_file(record, field, RECORD_FORM)
+
+
+def check_rollouts(rollouts: object, field: str = "rollouts") -> int:
+    """K as an int in [1, MAX_ROLLOUTS]; raises `BtmgError` naming `field` otherwise."""
+    if isinstance(rollouts, bool) or not isinstance(rollouts, int | np.integer) or not 1 <= rollouts <= MAX_ROLLOUTS:
+        raise BtmgError(
+            f"{field}: expected an integer in [1, {MAX_ROLLOUTS}] (rollouts per evaluation; MAX_ROLLOUTS), "
+            f"got {rollouts!r}"
+        )
+    return int(rollouts)

@@ -396,10 +396,10 @@ def test_the_batched_std_is_the_gps_own(perf):
     import pickle
 
     fast = perf._batched
-    fast.enable_std(perf.reward_model_)
+    fast.enable_std(perf.reward_surrogate_)
     # The cached factor is not saved with the model, and saving does not drop it.
-    assert getattr(pickle.loads(pickle.dumps(perf.reward_model_)), "_precision", None) is None
-    assert perf.reward_model_._precision is fast.precision
+    assert "_precision" not in pickle.loads(pickle.dumps(perf.reward_surrogate_)).__dict__
+    assert perf.reward_surrogate_.precision() is fast.precision
     rng = np.random.default_rng(6)
     v_u = rng.random(2)
     fast.prepare(v_u)
@@ -428,7 +428,7 @@ def test_the_std_a_row_at_a_time_is_the_batched_one(perf):
     from btmg_oc.perf.fast import SYMV_ROWS
 
     fast = perf._batched
-    fast.enable_std(perf.reward_model_)
+    fast.enable_std(perf.reward_surrogate_)
     rng = np.random.default_rng(8)
     v_u = rng.random(2)
     fast.prepare(v_u)

@@ -94,7 +94,9 @@ def test_every_method_round_trips_exactly(fitted, saved):
         fitted.shared,
     )
     # perf-smooth took perf's fitted models: they stay one object, stored once
-    assert loaded.get("perf-smooth").reward_model_ is loaded.get("perf").reward_model_
+    assert loaded.get("perf-smooth").reward_surrogate_ is loaded.get("perf").reward_surrogate_
+    # a file keeps PerF's models as their expansions, not the scikit-learn estimators
+    assert not hasattr(loaded.get("perf"), "reward_model_") and hasattr(fitted.get("perf"), "reward_model_")
     rng = np.random.default_rng(1)
     theta = rng.random((30, 2))
     for name, model in fitted.models.items():
@@ -490,8 +492,8 @@ def test_the_gp_factor_is_stored_as_its_lower_triangle_and_comes_back_bit_for_bi
     gp = fitted.get("perf").reward_model_.gp_
     n = gp.L_.shape[0]
     assert n >= 64 and any(node["lower"]["n"] == n for node in packed)
-    loaded = load_methods(saved, task="synthetic").get("perf").reward_model_.gp_
-    assert loaded.L_.tobytes() == gp.L_.tobytes() and np.isfortran(loaded.L_) == np.isfortran(gp.L_)
+    loaded = load_methods(saved, task="synthetic").get("perf").reward_surrogate_
+    assert loaded.L.tobytes() == gp.L_.tobytes() and np.isfortran(loaded.L) == np.isfortran(gp.L_)
     # A packed node whose size does not match its n is refused as a corrupted file, by name.
     node = next(p for p in packed if p["lower"]["n"] == n)
     node["lower"]["n"] = n + 1
@@ -510,3 +512,42 @@ def test_a_packed_triangle_counts_at_its_full_size_against_the_unpack_limit(save
         load_methods(saved, task="synthetic")
     monkeypatch.setattr(persistence, "MAX_MODEL_UNPACKED_BYTES", 4 * members)
     assert load_methods(saved, task="synthetic").get("perf") is not None
+
+
+# ------------------------------------------------------------------------- one method of a set
+
+
+def test_a_set_loads_only_the_methods_asked_for(small, fitted, saved):
+    """`load_methods(methods=...)` builds only those; one that shares another's fitted models
+    (perf-smooth takes perf's) still gets them, and answers as from the whole set."""
+    whole = load_methods(saved, task="synthetic")
+    (name,) = load_methods(saved, task="synthetic", methods=["perf-smooth"]).models
+    assert name == "perf-smooth"
+    one = load_methods(saved, task="synthetic", methods=["perf-smooth"]).get("perf-smooth")
+    v = VARIATIONS[0]
+    np.testing.assert_array_equal(one.query(v).theta, whole.get("perf-smooth").query(v).theta)
+    two = load_methods(saved, task="synthetic", methods=["direct", "perf"])
+    assert list(two.models) == ["perf", "direct"]  # in the file's order
+    np.testing.assert_array_equal(two.get("direct").query(v).theta, fitted.get("direct").query(v).theta)
+    with pytest.raises(BtmgError, match="expected one of the fitted methods .*got 'magic'"):
+        load_methods(saved, task="synthetic", methods=["magic"])
+    with pytest.raises(BtmgError, match="holds no set of fitted methods"):
+        load_model(_nn_file(small, saved.with_name("nn.model")), methods=["nn"])
+
+
+def test_a_query_of_perf_from_a_file_loads_neither_scikit_learn_casadi_nor_the_tasks(saved):
+    """What makes `btmg-oc query` start in about a second: PerF's fitted state is arrays, and a
+    set's other methods (Direct holds a scikit-learn GP) are not built."""
+    heavy = ("sklearn", "scipy.stats", "casadi", "pandas", "optuna", "pydrake", "pinocchio", "btmg_oc.tasks.base")
+    code = (
+        "import sys\n"
+        "from btmg_oc.perf.persistence import load_methods\n"
+        f"m = load_methods({str(saved)!r}, methods=['perf']).get('perf')\n"
+        "q = m.query([0.3, 0.7])\n"
+        "assert q.predicted_feasible is not None\n"
+        f"print(' '.join(n for n in {heavy!r} if n in sys.modules))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=REPO, check=True
+    )
+    assert out.stdout.strip() == ""

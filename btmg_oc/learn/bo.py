@@ -57,8 +57,7 @@ from btmg_oc.logs import verbose
 from btmg_oc.seeds import SALT_BO_EPISODE, SALT_SAMPLER, derived_seed
 from btmg_oc.tasks.base import Task
 from btmg_oc.tasks.registry import task_ref
-from btmg_oc.tasks.result import check_rollouts
-from btmg_oc.validation import check_choice
+from btmg_oc.validation import check_choice, check_rollouts
 
 SAMPLERS = ("gp", "tpe", "random")
 _RUNNER = "btmg_oc:runner"  # study system attribute: the id of the call running the study now

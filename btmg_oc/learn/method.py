@@ -3,9 +3,10 @@
 unit box and checks that the method was fitted.
 
 An adaptation method maps a new variation v to parameters θ̂. It follows scikit-learn's
-conventions (settings in `__init__`, `get_params` / `set_params` / `clone`, learned state in
-attributes ending in `_`, `NotFittedError` when used unfitted) but is not a scikit-learn
-estimator: `fit` takes a campaign `Dataset`, because the methods need which evaluations belong
+conventions (settings in `__init__`, `get_params` / `set_params`, `sklearn.base.clone` works on
+it, learned state in attributes ending in `_`, `NotFittedError` when used unfitted) but is not
+a scikit-learn estimator, and does not import scikit-learn (a fitted PerF answers a query
+without it): `fit` takes a campaign `Dataset`, because the methods need which evaluations belong
 to which training variation (the views K, E and T) and their feasibility, which an `(X, y)`
 pair does not carry. The surrogate models inside PerF (`btmg_oc.perf.models`) are scikit-learn
 estimators in full and pass `sklearn.utils.estimator_checks`.
@@ -13,17 +14,19 @@ estimators in full and pass `sklearn.utils.estimator_checks`.
 
 from __future__ import annotations
 
+import inspect
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from sklearn.base import BaseEstimator
-from sklearn.exceptions import NotFittedError
 
 from btmg_oc.errors import BtmgError
-from btmg_oc.learn.dataset import Dataset
-from btmg_oc.tasks.identity import TaskId
 from btmg_oc.validation import check_variation_vector
+
+if TYPE_CHECKING:  # imported where used: a query loads neither pandas, Optuna nor the tasks
+    from btmg_oc.learn.dataset import Dataset
+    from btmg_oc.tasks.identity import TaskId
 
 
 @dataclass(frozen=True)
@@ -49,16 +52,67 @@ def from_unit(u: np.ndarray, bounds: np.ndarray) -> np.ndarray:
     return bounds[:, 0] + np.asarray(u, dtype=float) * (bounds[:, 1] - bounds[:, 0])
 
 
-class AdaptationMethod(BaseEstimator):
+class AdaptationMethod:
     """Base of PerF, the baselines and Learned: `fit(dataset)` -> self, `query(v)` -> `QueryResult`.
 
-    `_fit_spaces(dataset)` keeps the task and its spaces (`task_` the spec, `task_id_` its
-    identity's record, `theta_names_`,
-    `variation_names_`, `theta_bounds_`, `variation_bounds_`); `_check_fitted()` raises
-    scikit-learn's `NotFittedError` before that.
+    The settings are the arguments of the subclass's `__init__`, kept under the same names
+    (`get_params`, `set_params`; `name__key` reaches into a setting that has settings of its
+    own, as in scikit-learn). `_fit_spaces(dataset)` keeps the task and its spaces (`task_` the
+    spec, `task_id_` its identity's record, `theta_names_`, `variation_names_`,
+    `theta_bounds_`, `variation_bounds_`); `_check_fitted()` raises scikit-learn's
+    `NotFittedError` before that.
     """
 
+    @classmethod
+    def _param_names(cls) -> list[str]:
+        signature = inspect.signature(cls.__init__)
+        return sorted(
+            p.name for p in signature.parameters.values() if p.name != "self" and p.kind == p.POSITIONAL_OR_KEYWORD
+        )
+
+    def get_params(self, deep: bool = True) -> dict:
+        """The settings by name; with `deep`, a setting's own settings too, as `name__key`."""
+        out = {}
+        for name in self._param_names():
+            value = getattr(self, name)
+            if deep and hasattr(value, "get_params") and not isinstance(value, type):
+                out.update({f"{name}__{key}": item for key, item in value.get_params().items()})
+            out[name] = value
+        return out
+
+    def set_params(self, **params) -> AdaptationMethod:
+        """Change settings by name (`name__key`: a setting's own setting). Returns self."""
+        names = self._param_names()
+        nested: dict[str, dict] = {}
+        for key, value in params.items():
+            name, nest, sub = key.partition("__")
+            if name not in names:
+                raise ValueError(f"Invalid parameter {name!r} for {type(self).__name__}; its settings are {names}")
+            if nest:
+                nested.setdefault(name, {})[sub] = value
+            else:
+                setattr(self, name, value)
+        for name, sub in nested.items():
+            getattr(self, name).set_params(**sub)
+        return self
+
+    def __repr__(self) -> str:
+        defaults = {
+            p.name: p.default for p in inspect.signature(type(self).__init__).parameters.values() if p.name != "self"
+        }
+        changed = []
+        for name, value in self.get_params(deep=False).items():
+            default = defaults.get(name, inspect.Parameter.empty)
+            same = default is value or (
+                not isinstance(value, np.ndarray) and type(default) is type(value) and default == value
+            )
+            if not same:
+                changed.append(f"{name}={value!r}")
+        return f"{type(self).__name__}({', '.join(changed)})"
+
     def _fit_spaces(self, dataset: Dataset) -> None:
+        from btmg_oc.learn.dataset import Dataset
+
         if not isinstance(dataset, Dataset):
             raise BtmgError(f"dataset: expected a btmg_oc.learn.Dataset, got {type(dataset).__name__}")
         self.task_ = dataset.task
@@ -72,6 +126,8 @@ class AdaptationMethod(BaseEstimator):
 
     def task_identity(self) -> TaskId:
         """The fitted task's identity (`TaskId`; source None for a model fitted before it)."""
+        from btmg_oc.tasks.identity import TaskId
+
         self._check_fitted()
         return TaskId.from_record(getattr(self, "task_id_", None) or self.task_, "model task")
 
@@ -84,6 +140,8 @@ class AdaptationMethod(BaseEstimator):
 
     def _check_fitted(self) -> None:
         if not self.__sklearn_is_fitted__():
+            from sklearn.exceptions import NotFittedError  # only on this error's path
+
             raise NotFittedError(f"This {type(self).__name__} is not fitted yet; call fit(dataset) first")
 
     def _check_variation(self, v: object) -> np.ndarray:

@@ -1,12 +1,13 @@
 """The surrogate's value and θ-gradient in NumPy, batched over query starts.
 
-The same kernel expansions as `btmg_oc.perf.export`, for the Matérn 5/2 and RBF kernels of
-`RewardGP` (the tests check that the mean, the margin and both θ-gradients agree with the
-CasADi expressions to 1e-8, for either kernel), arranged for queries: v is fixed during a
-query, so its share of every squared distance to the training points is computed once, and
-all starts are evaluated in one vectorised pass, the squared distances and the gradients as
-matrix products (no (starts x points x d) temporaries). Its cost is dominated by the kernel's
-exponentials, one per (start, training point) and (start, support vector).
+The kernel expansions of `btmg_oc.perf.surrogate` (as `btmg_oc.perf.export` writes them for
+CasADi), for the Matérn 5/2 and RBF kernels of `RewardGP` (the tests check that the mean,
+the margin and both θ-gradients agree with the CasADi expressions to 1e-8, for either
+kernel), arranged for queries: v is fixed during a query, so its share of every squared
+distance to the training points is computed once, and all starts are evaluated in one
+vectorised pass, the squared distances and the gradients as matrix products (no (starts x
+points x d) temporaries). Its cost is dominated by the kernel's exponentials, one per (start,
+training point) and (start, support vector).
 """
 
 from __future__ import annotations
@@ -14,11 +15,8 @@ from __future__ import annotations
 from functools import cached_property
 
 import numpy as np
-from scipy.linalg import blas
-from sklearn.gaussian_process.kernels import RBF, Matern
 
-from btmg_oc.perf.export import split_kernel, white_noise
-from btmg_oc.perf.models import FeasibilitySVM, RewardGP
+from btmg_oc.perf.surrogate import GPExpansion, SVMExpansion
 
 SQRT5 = np.sqrt(5.0)
 # Up to this many rows, σ̂'s product with the precision matrix runs a row at a time as a
@@ -32,35 +30,26 @@ SYMV_ROWS = 3
 class BatchedSurrogate:
     """Mean reward and SVM margin (with θ-gradients) at many θ for one v, on the unit box."""
 
-    def __init__(self, reward: RewardGP, feasibility: FeasibilitySVM, d_theta: int) -> None:
-        gp = reward.gp_
-        self.amplitude, base = split_kernel(gp.kernel_)
-        if isinstance(base, Matern) and base.nu == 2.5:
-            self.kind = "matern52"
-        elif isinstance(base, RBF) and not isinstance(base, Matern):
-            self.kind = "rbf"
-        else:
-            raise ValueError(f"BatchedSurrogate: unsupported kernel {base!r}")
-        X = np.asarray(gp.X_train_, dtype=float)
-        ls = np.array(np.broadcast_to(np.asarray(base.length_scale, dtype=float), (X.shape[1],)))
+    def __init__(self, reward: GPExpansion, feasibility: SVMExpansion, d_theta: int) -> None:
+        self.amplitude, self.kind = reward.amplitude, reward.kernel
+        X, ls = reward.X, reward.length_scale
         self.d = d_theta
         self.Xs = X / ls
         self.Xt = np.ascontiguousarray(self.Xs[:, :d_theta])  # (n, d): the θ part
         self.Xt2 = np.sum(self.Xt**2, axis=1)
         self.inv_ls = 1.0 / ls
-        self.alpha = np.asarray(gp.alpha_, dtype=float).reshape(-1)
-        self.y_mean, self.y_std = reward.y_mean_, reward.y_std_
-        svc = feasibility.svc_
-        if svc is None:
-            self.constant_margin = float(feasibility.constant_)
+        self.alpha = reward.alpha
+        self.y_mean, self.y_std = reward.y_mean, reward.y_std
+        if feasibility.constant is not None:
+            self.constant_margin = float(feasibility.constant)
         else:
             self.constant_margin = None
-            self.SV = np.asarray(svc.support_vectors_, dtype=float)
+            self.SV = feasibility.support_vectors
             self.SVt = np.ascontiguousarray(self.SV[:, :d_theta])  # (m, d)
             self.SVt2 = np.sum(self.SVt**2, axis=1)
-            self.coef = np.asarray(svc.dual_coef_, dtype=float).reshape(-1)
-            self.gamma = feasibility.gamma_
-            self.intercept = float(svc.intercept_[0])
+            self.coef = feasibility.coef
+            self.gamma = feasibility.gamma
+            self.intercept = feasibility.intercept
 
     def prepare(self, v_u: np.ndarray) -> None:
         """Fix v (unit box) for the following evaluations."""
@@ -71,17 +60,16 @@ class BatchedSurrogate:
         if self.constant_margin is None:
             self.sv_c = self.SVt2 + np.sum((self.SV[:, d:] - v_u) ** 2, axis=1)  # (m,)
 
-    def enable_std(self, reward: RewardGP) -> None:
+    def enable_std(self, reward: GPExpansion) -> None:
         """Also evaluate the GP's standard deviation (`__call__(..., with_std=True)`), exactly,
-        by the cached precision matrix (`RewardGP.precision`): O(n^2) per row, as one matrix
+        by the cached precision matrix (`GPExpansion.precision`): O(n^2) per row, as one matrix
         product for all rows (a symmetric product a row at a time for up to `SYMV_ROWS`)."""
-        gp = reward.gp_
         self.precision = reward.precision()
         # The Fortran-ordered one of P and P.T (the same matrix, to rounding) for BLAS's
         # symmetric product, which would otherwise copy the n x n matrix at every call.
         P = self.precision
         self._precision_f = P if P.flags.f_contiguous else np.asfortranarray(P) if not P.flags.c_contiguous else P.T
-        self.prior = self.amplitude + white_noise(gp.kernel_)
+        self.prior = self.amplitude + reward.noise
 
     def hessians(self, theta_u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(d² mean / dθ² (S, d, d), d² margin / dθ² (S, d, d)) at θ (S, d) on the unit box, for
@@ -194,6 +182,8 @@ class BatchedSurrogate:
         d = self.d
         ka = k * self.amplitude
         if ka.shape[0] <= SYMV_ROWS:  # one triangle of P read per row
+            from scipy.linalg import blas
+
             beta = np.stack([blas.dsymv(1.0, self._precision_f, row, lower=1) for row in ka])
         else:
             beta = ka @ self.precision  # (S, n); P is symmetric

@@ -93,23 +93,24 @@ class MethodSpec:
     fitted_types: tuple[str, ...] = ()
 
 
-# What the fitted methods are made of (`MethodSpec.fitted_types`): scikit-learn's GP with the
-# kernels `RewardGP` and Direct build, and PerF's two models.
+# What the fitted methods are made of (`MethodSpec.fitted_types`): PerF keeps its models as
+# kernel expansions (arrays: no scikit-learn object; its estimator settings, where given, are
+# unfitted), Direct scikit-learn's GP with its kernel.
 _GP_TYPES = (
     "sklearn.gaussian_process._gpr.GaussianProcessRegressor",
     "sklearn.gaussian_process.kernels.ConstantKernel",
     "sklearn.gaussian_process.kernels.Matern",
-    "sklearn.gaussian_process.kernels.RBF",
     "sklearn.gaussian_process.kernels.WhiteKernel",
     "sklearn.gaussian_process.kernels.Product",
     "sklearn.gaussian_process.kernels.Sum",
 )
 _PERF_TYPES = (
     "btmg_oc.perf.perf.PerF",
+    "btmg_oc.perf.surrogate.GPExpansion",
+    "btmg_oc.perf.surrogate.SVMExpansion",
+    # PerF's `reward_model` / `feasibility_model` settings, where given (unfitted: settings only)
     "btmg_oc.perf.models.RewardGP",
     "btmg_oc.perf.models.FeasibilitySVM",
-    "sklearn.svm._classes.SVC",
-    *_GP_TYPES,
 )
 
 # The registry, in the order of every table and plot.
@@ -206,6 +207,8 @@ class MethodSet:
     n_train: int = 0
     shared: dict[str, str] = field(default_factory=dict)
     task_id_: dict | None = None  # the task's identity record ({spec, source, location})
+    # θ's units by name, from the task at fit time (a query prints them without loading it)
+    units: dict[str, str] = field(default_factory=dict)
 
     def task_identity(self) -> TaskId:
         """The task's identity (`TaskId`; source None for a set fitted before it)."""
@@ -239,16 +242,22 @@ class MethodSet:
 
 
 def fit_methods(
-    dataset: Dataset, names: list[str] | tuple[str, ...] = CAMPAIGN_METHODS, params: dict | None = None
+    dataset: Dataset,
+    names: list[str] | tuple[str, ...] = CAMPAIGN_METHODS,
+    params: dict | None = None,
+    units: dict[str, str] | None = None,
 ) -> MethodSet:
     """Fit each named method on `dataset`; PerF variants with the same fit settings ("perf"
     and "perf-smooth", and the PerF inside "perf+K") are fitted once and share the models.
     `params`: method name -> PerF settings (PerF's names, e.g. margin_threshold) set on that
-    method over the registry's; for a PerF+K, on the PerF inside it."""
+    method over the registry's; for a PerF+K, on the PerF inside it. `units`: θ's units by
+    name (the task's parameter space), kept with the set."""
     from btmg_oc.perf.perf import PerF
     from btmg_oc.perf.perfk import PerFK
 
-    out = MethodSet(dataset.task, n_train=len(dataset.table), task_id_=dataset.identity.to_record())
+    out = MethodSet(
+        dataset.task, n_train=len(dataset.table), task_id_=dataset.identity.to_record(), units=dict(units or {})
+    )
     for name in names:
         model = make_method(name)
         given = (params or {}).get(name)

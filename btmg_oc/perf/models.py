@@ -6,19 +6,65 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from scipy.linalg import cho_solve
 from sklearn.base import BaseEstimator, ClassifierMixin, RegressorMixin
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Matern, WhiteKernel
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Matern, Product, Sum, WhiteKernel
 from sklearn.svm import SVC
 from sklearn.utils.multiclass import unique_labels
 from sklearn.utils.validation import check_is_fitted, validate_data
 from threadpoolctl import threadpool_limits
 
+from btmg_oc.errors import BtmgError
 from btmg_oc.logs import verbose
+from btmg_oc.perf.surrogate import KERNELS, GPExpansion, SVMExpansion
 
-KERNELS = ("matern52", "rbf")
+
+def white_noise(kernel) -> float:
+    """The WhiteKernel's noise level in a Sum kernel (0 without one)."""
+    if isinstance(kernel, Sum):
+        return sum(k.noise_level for k in (kernel.k1, kernel.k2) if isinstance(k, WhiteKernel))
+    return 0.0
+
+
+def split_kernel(kernel) -> tuple[float, object]:
+    """(signal variance, stationary base kernel) of ConstantKernel * base [+ WhiteKernel]."""
+    if isinstance(kernel, Sum):
+        parts = [k for k in (kernel.k1, kernel.k2) if not isinstance(k, WhiteKernel)]
+        if len(parts) != 1:
+            raise BtmgError("GP expansion: expected the kernel ConstantKernel * (Matern | RBF) + WhiteKernel")
+        kernel = parts[0]
+    if isinstance(kernel, Product) and isinstance(kernel.k1, ConstantKernel):
+        return float(kernel.k1.constant_value), kernel.k2
+    raise BtmgError("GP expansion: expected the kernel ConstantKernel * (Matern | RBF) + WhiteKernel")
+
+
+def gp_expansion(gp: GaussianProcessRegressor, y_mean: float, y_std: float) -> GPExpansion:
+    """The fitted GP `gp` (kernel ConstantKernel * (Matérn 5/2 | RBF) [+ WhiteKernel]) as a
+    `GPExpansion`, its targets normalised by `y_mean` and `y_std`."""
+    amplitude, base = split_kernel(gp.kernel_)
+    # Matern subclasses RBF in scikit-learn: test it first.
+    if isinstance(base, Matern):
+        if base.nu != 2.5:
+            raise BtmgError(f"GP expansion: unsupported kernel {base!r} (RBF or Matern 2.5)")
+        kind = "matern52"
+    elif isinstance(base, RBF):
+        kind = "rbf"
+    else:
+        raise BtmgError(f"GP expansion: unsupported kernel {base!r} (RBF or Matern 2.5)")
+    X = np.array(gp.X_train_, dtype=float)
+    length_scale = np.array(np.broadcast_to(np.asarray(base.length_scale, dtype=float), (X.shape[1],)))
+    return GPExpansion(
+        kind,
+        X,
+        length_scale,
+        amplitude,
+        float(white_noise(gp.kernel_)),
+        np.asarray(gp.alpha_, dtype=float).reshape(-1),
+        gp.L_,
+        float(y_mean),
+        float(y_std),
+    )
 
 
 class RewardGP(RegressorMixin, BaseEstimator):
@@ -113,22 +159,11 @@ class RewardGP(RegressorMixin, BaseEstimator):
         X = validate_data(self, X, reset=False)
         return self.gp_.predict(X, return_std=return_std)
 
-    def precision(self) -> np.ndarray:
-        """(K + noise I)^-1 on the training inputs (n, n; normalised reward units), from the
-        fitted Cholesky factor: the cached factor of the standard deviation's O(n^2) quadratic
-        form. Computed at its first use (about 2 s at n = 2400) and kept for the life of this
-        object, not saved with it."""
+    def expansion(self) -> GPExpansion:
+        """The fitted GP as data (`btmg_oc.perf.surrogate.GPExpansion`): what PerF keeps and
+        predicts with."""
         check_is_fitted(self, "gp_")
-        if getattr(self, "_precision", None) is None:
-            n = self.gp_.L_.shape[0]
-            with threadpool_limits(1, user_api="blas"):
-                self._precision = cho_solve((self.gp_.L_, True), np.eye(n))
-        return self._precision
-
-    def __getstate__(self):
-        state = dict(super().__getstate__())  # a copy: the object's own dict may come back
-        state.pop("_precision", None)
-        return state
+        return gp_expansion(self.gp_, self.y_mean_, self.y_std_)
 
 
 class FeasibilitySVM(ClassifierMixin, BaseEstimator):
@@ -179,6 +214,20 @@ class FeasibilitySVM(ClassifierMixin, BaseEstimator):
         if self.svc_ is None:
             return np.full(X.shape[0], self.constant_)
         return self.svc_.decision_function(X)
+
+    def expansion(self) -> SVMExpansion:
+        """The fitted SVM's decision function as data (`btmg_oc.perf.surrogate.SVMExpansion`)."""
+        check_is_fitted(self, "classes_")
+        if self.svc_ is None:
+            d = self.n_features_in_
+            return SVMExpansion(np.zeros((0, d)), np.zeros(0), 0.0, 1.0, self.constant_)
+        svc = self.svc_
+        return SVMExpansion(
+            np.array(svc.support_vectors_, dtype=float),
+            np.asarray(svc.dual_coef_, dtype=float).reshape(-1).copy(),
+            float(svc.intercept_[0]),
+            float(self.gamma_),
+        )
 
     def predict(self, X):
         margin = self.decision_function(X)

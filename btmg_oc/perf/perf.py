@@ -19,22 +19,26 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import casadi as ca
 import numpy as np
-from scipy.stats import norm, qmc, rankdata
-from sklearn.base import BaseEstimator, clone
 from threadpoolctl import ThreadpoolController
 
 from btmg_oc.errors import BtmgError
-from btmg_oc.learn.dataset import Dataset
 from btmg_oc.learn.method import AdaptationMethod, QueryResult
 from btmg_oc.perf.batch_lbfgsb import minimize_batched
-from btmg_oc.perf.export import model_function
 from btmg_oc.perf.fast import BatchedSurrogate
-from btmg_oc.perf.ipopt_query import IpoptQuery, QueryProblem
-from btmg_oc.perf.models import FeasibilitySVM, RewardGP
+from btmg_oc.seeds import latin_hypercube
 from btmg_oc.validation import check_choice
+
+# A fitted PerF is its surrogate's expansions (`btmg_oc.perf.surrogate`) and its settings: a
+# query (and a model file's loading) needs neither scikit-learn, SciPy's stats nor CasADi, which
+# are imported where a fit, a warp or the CasADi / IPOPT path needs them.
+if TYPE_CHECKING:
+    import casadi as ca
+
+    from btmg_oc.learn.dataset import Dataset
+    from btmg_oc.perf.models import FeasibilitySVM, RewardGP
 
 MODES = ("paper", "smooth")
 OPTIMIZERS = ("lbfgs", "ipopt")
@@ -202,6 +206,8 @@ def warp_knots(targets: np.ndarray, which: str) -> np.ndarray | None:
     if which == "log-gap":
         delta = LOG_GAP_DELTA * max(float(np.ptp(targets)), 1e-12)
         return np.vstack([values, -np.log(values.max() - values + delta)])
+    from scipy.stats import norm, rankdata
+
     ranks = rankdata(targets, method="average")
     z = norm.ppf((ranks - 0.5) / len(targets))
     return np.vstack([values, z[first]])
@@ -326,6 +332,10 @@ class PerF(AdaptationMethod):
 
     # -- fitting -----------------------------------------------------------------------
     def fit(self, dataset: Dataset) -> PerF:
+        from sklearn.base import clone
+
+        from btmg_oc.perf.models import FeasibilitySVM, RewardGP
+
         self.check_query_settings()
         self._fit_spaces(dataset)
         V, Th, r = dataset.K
@@ -341,6 +351,9 @@ class PerF(AdaptationMethod):
         self.feasibility_model_ = clone(
             self.feasibility_model if self.feasibility_model is not None else FeasibilitySVM()
         ).fit(X, f.astype(int))
+        # What PerF keeps and predicts with: the two models as kernel expansions (arrays).
+        self.reward_surrogate_ = self.reward_model_.expansion()
+        self.feasibility_surrogate_ = self.feasibility_model_.expansion()
         # The scale of the reward estimate, for the named mu and the cap: the training rewards
         # (reward units), or with a warp the warped targets (the units the GP and the query use).
         scale = r if self.reward_warp_ is None else targets
@@ -398,7 +411,7 @@ class PerF(AdaptationMethod):
         out = {}
         for key, value in self.get_params(deep=False).items():
             if key not in QUERY_SETTINGS:
-                out[key] = (type(value).__name__, value.get_params()) if isinstance(value, BaseEstimator) else value
+                out[key] = (type(value).__name__, value.get_params()) if hasattr(value, "get_params") else value
         return out
 
     def fit_like(self, fitted: PerF) -> PerF:
@@ -429,37 +442,67 @@ class PerF(AdaptationMethod):
             if self.reward_cap == "observed"
             else float(self._warp(np.array([float(self.reward_cap)]))[0])
         )
-        d_th, d_v = len(self.theta_names_), len(self.variation_names_)
-        F = model_function(self.reward_model_, self.feasibility_model_, d_th + d_v, with_std=self.kappa > 0)
-        th, v = ca.MX.sym("theta_u", d_th), ca.MX.sym("v_u", d_v)
-        mean, std, decision = F(ca.vertcat(th, v))
-        margin = decision - self.margin_threshold
-        estimate = reward_estimate(mean, std, self.kappa, self.cap_, xp=ca)
-        smooth = surrogate_value(estimate, feasibility(margin, "smooth", self.tau, xp=ca), self.mu_)
-        # paper mode: L-BFGS follows the (capped) r̂ - kappa σ̂ (the binary penalty has zero
-        # gradient almost everywhere); the penalty is added to the value at evaluation.
-        core = smooth if self.mode == "smooth" else estimate
-        self._models = F
-        self._evaluate = ca.Function(
-            "evaluate", [th, v], [-core, -ca.gradient(core, th), margin, estimate, ca.gradient(margin, th)]
-        )
-        self._smooth = ca.Function("smooth", [th, v], [smooth, margin])
+        self._casadi = None  # the CasADi functions of the surrogate, built at their first use
         self._ipopt = None  # the IPOPT query's NLP, built at its first use
-        self._parts_casadi = None  # its CasADi evaluator, where the NumPy one cannot serve
-        try:
-            self._batched = BatchedSurrogate(self.reward_model_, self.feasibility_model_, d_th)
-        except ValueError:  # a kernel without a NumPy expansion: the CasADi path serves
-            self._batched = None
+        self._parts_casadi = None  # its CasADi evaluator
+        self._batched = BatchedSurrogate(self.reward_surrogate_, self.feasibility_surrogate_, len(self.theta_names_))
+
+    def _casadi_functions(self) -> tuple[ca.Function, ca.Function, ca.Function]:
+        """(models, evaluate, smooth): the fitted models x -> (r_mean, r_std, margin)
+        (`export.model_function`), the objective the L-BFGS query follows with its gradient,
+        and the smooth surrogate with the margin, as CasADi functions of (θ_u, v_u); built at
+        the first call (CasADi is not imported before)."""
+        if self._casadi is None:
+            import casadi as ca
+
+            from btmg_oc.perf.export import model_function
+
+            d_th, d_v = len(self.theta_names_), len(self.variation_names_)
+            F = model_function(self.reward_surrogate_, self.feasibility_surrogate_, d_th + d_v, with_std=self.kappa > 0)
+            th, v = ca.MX.sym("theta_u", d_th), ca.MX.sym("v_u", d_v)
+            mean, std, decision = F(ca.vertcat(th, v))
+            margin = decision - self.margin_threshold
+            estimate = reward_estimate(mean, std, self.kappa, self.cap_, xp=ca)
+            smooth = surrogate_value(estimate, feasibility(margin, "smooth", self.tau, xp=ca), self.mu_)
+            # paper mode: L-BFGS follows the (capped) r̂ - kappa σ̂ (the binary penalty has zero
+            # gradient almost everywhere); the penalty is added to the value at evaluation.
+            core = smooth if self.mode == "smooth" else estimate
+            evaluate = ca.Function(
+                "evaluate", [th, v], [-core, -ca.gradient(core, th), margin, estimate, ca.gradient(margin, th)]
+            )
+            self._casadi = (F, evaluate, ca.Function("smooth", [th, v], [smooth, margin]))
+        return self._casadi
+
+    @property
+    def _models(self) -> ca.Function:
+        return self._casadi_functions()[0]
+
+    @property
+    def _evaluate(self) -> ca.Function:
+        return self._casadi_functions()[1]
+
+    @property
+    def _smooth(self) -> ca.Function:
+        return self._casadi_functions()[2]
 
     def __getstate__(self):
+        # A model file keeps the expansions, not the scikit-learn estimators they came from.
         state = self.__dict__.copy()
-        for key in ("_models", "_evaluate", "_smooth", "_ipopt", "_parts_casadi", "_batched", "_threadpools"):
+        for key in (
+            "reward_model_",
+            "feasibility_model_",
+            "_casadi",
+            "_ipopt",
+            "_parts_casadi",
+            "_batched",
+            "_threadpools",
+        ):
             state.pop(key, None)
         return state
 
     def __setstate__(self, state):
         self.__dict__.update(state)
-        if hasattr(self, "reward_model_"):
+        if hasattr(self, "reward_surrogate_"):
             self._build()
 
     # -- the reward warp ---------------------------------------------------------------
@@ -516,25 +559,25 @@ class PerF(AdaptationMethod):
     def predict_reward(self, theta, v, return_std: bool = False):
         """Predicted reward of θ ((n, d_θ) or (d_θ,)) on v ((d_v,) or (n, d_v)), reward units
         (with a `reward_warp`, the GP's mean mapped back, and its std by the map's slope)."""
-        out = self.reward_model_.predict(self._inputs(theta, v), return_std=return_std)
+        out = self.reward_surrogate_.predict(self._inputs(theta, v), return_std=return_std)
         if return_std:
             mean, std = out
             return self._unwarp(mean), self._unwarp_std(mean, std)
         return self._unwarp(out)
 
     def predict_feasible(self, theta, v) -> np.ndarray:
-        return self.feasibility_model_.predict(self._inputs(theta, v)).astype(bool)
+        return self.margin(theta, v) > 0
 
     def margin(self, theta, v) -> np.ndarray:
-        return self.feasibility_model_.decision_function(self._inputs(theta, v))
+        return self.feasibility_surrogate_.decision_function(self._inputs(theta, v))
 
     def surrogate(self, theta, v) -> np.ndarray:
         """min(r̂ - kappa σ̂, cap) - (1 - f̂) mu, with f̂ binary (paper) or sigmoid(margin / tau)
         (smooth) and cap `cap_` (none where `reward_cap` is None); reward units (with a
         `reward_warp`, the GP's warped units)."""
         X = self._inputs(theta, v)
-        mean, std = self.reward_model_.predict(X, return_std=True)
-        margin = self.feasibility_model_.decision_function(X) - self.margin_threshold
+        mean, std = self.reward_surrogate_.predict(X, return_std=True)
+        margin = self.feasibility_surrogate_.decision_function(X) - self.margin_threshold
         return self._penalised(reward_estimate(mean, std, self.kappa, self.cap_), margin)
 
     def _penalised(self, estimate: np.ndarray, margin: np.ndarray) -> np.ndarray:
@@ -555,9 +598,13 @@ class PerF(AdaptationMethod):
         values equal `predict_reward`, `predict_reward(return_std=True)` and `margin` to 1e-9
         (relative), as tests/test_perf.py checks. With a `reward_warp`, "reward" and "std" are
         the GP's, in its warped units (what the query optimises), not `predict_reward`'s."""
+        import casadi as ca
+
+        from btmg_oc.perf.export import model_function
+
         self._check_fitted()
         d_th, d_v = len(self.theta_names_), len(self.variation_names_)
-        F = model_function(self.reward_model_, self.feasibility_model_, d_th + d_v, with_std=with_std)
+        F = model_function(self.reward_surrogate_, self.feasibility_surrogate_, d_th + d_v, with_std=with_std)
         theta = ca.MX.sym("theta", d_th)
         lo, span = self.theta_bounds_[:, 0], np.ptp(self.theta_bounds_, axis=1)
         theta_u = (theta - ca.DM(lo)) / ca.DM(span)
@@ -578,7 +625,7 @@ class PerF(AdaptationMethod):
     # -- queries -----------------------------------------------------------------------
     def _starts(self, v_u: np.ndarray, n_starts: int, seed: int) -> np.ndarray:
         d = len(self.theta_names_)
-        starts = qmc.LatinHypercube(d=d, seed=np.random.default_rng(seed)).random(n_starts)
+        starts = latin_hypercube(d, n_starts, np.random.default_rng(seed))
         nearest = np.argsort(np.linalg.norm(self.train_variations_ - v_u, axis=1), kind="stable")[: self.n_nearest]
         return np.vstack([self.train_theta_star_[nearest], starts])
 
@@ -613,12 +660,12 @@ class PerF(AdaptationMethod):
             best = self.select(candidates, v_u)
         theta = self._theta_from_unit(candidates.theta_u[best])
         X = self._scale(theta, v)
-        margin = float(self.feasibility_model_.decision_function(X)[0])
+        margin = float(self.feasibility_surrogate_.decision_function(X)[0])
         inside = margin - self.margin_threshold
         if self.kappa > 0:
-            mean, std = (float(a[0]) for a in self.reward_model_.predict(X, return_std=True))
+            mean, std = (float(a[0]) for a in self.reward_surrogate_.predict(X, return_std=True))
         else:  # the standard deviation costs O(n^2) per point: only when it is used
-            mean, std = float(self.reward_model_.predict(X)[0]), 0.0
+            mean, std = float(self.reward_surrogate_.predict(X)[0]), 0.0
         surrogate = float(
             self._penalised(
                 reward_estimate(np.array([mean]), np.array([std]), self.kappa, self.cap_), np.array([inside])
@@ -662,7 +709,7 @@ class PerF(AdaptationMethod):
         _, last = np.unique(candidates.start[ranked][::-1], return_index=True)
         top = ranked[::-1][last]
         X = np.hstack([candidates.theta_u[top], np.repeat(v_u[None], len(top), axis=0)])
-        std = self.reward_model_.predict(X, return_std=True)[1]
+        std = self.reward_surrogate_.predict(X, return_std=True)[1]
         lcb = score[top] - self.kappa_select * std
         return int(top[np.lexsort((candidates.margin[top], lcb))[-1]])
 
@@ -678,7 +725,7 @@ class PerF(AdaptationMethod):
             fast = self._batched
             with_std = kappa > 0
             if with_std and getattr(fast, "precision", None) is None:
-                fast.enable_std(self.reward_model_)
+                fast.enable_std(self.reward_surrogate_)
             fast.prepare(v_u)
             cap = self.cap_
 
@@ -819,6 +866,8 @@ class PerF(AdaptationMethod):
         to margin >= 0 (margins less the threshold), which is the paper surrogate's maximum
         for any penalty larger than the estimate's range over the box; `select` then applies
         the paper rule to every point IPOPT evaluated and each start's solution."""
+        from btmg_oc.perf.ipopt_query import IpoptQuery, QueryProblem
+
         options = {**(self.ipopt_options or {}), **(options or {})}
         parts, exact = self._ipopt_parts(v_u)
         problem = QueryProblem(
@@ -862,7 +911,7 @@ class PerF(AdaptationMethod):
         fast = self._batched
         if fast is not None:
             if kappa > 0 and getattr(fast, "precision", None) is None:
-                fast.enable_std(self.reward_model_)
+                fast.enable_std(self.reward_surrogate_)
             fast.prepare(v_u)
 
             def parts(X: np.ndarray, hessian: bool):
@@ -877,6 +926,8 @@ class PerF(AdaptationMethod):
 
             return parts, kappa == 0
         if self._parts_casadi is None:
+            import casadi as ca
+
             d_th, d_v = len(self.theta_names_), len(self.variation_names_)
             th, v = ca.MX.sym("theta_u", d_th), ca.MX.sym("v_u", d_v)
             mean, std, decision = self._models(ca.vertcat(th, v))

@@ -116,9 +116,16 @@ def read_header(path: str | Path) -> dict:
     return _read(Path(path))[0]
 
 
-def load_model(path: str | Path, task: str | None = None, expected: type | tuple[type, ...] | None = None) -> object:
+def load_model(
+    path: str | Path,
+    task: str | None = None,
+    expected: type | tuple[type, ...] | None = None,
+    methods: list[str] | tuple[str, ...] | None = None,
+) -> object:
     """Read a model written by `save_model`; `task` (if given) must match the model's task and
-    `expected` (if given, a class or classes) the kind of object the file holds. Anything but
+    `expected` (if given, a class or classes) the kind of object the file holds. `methods`
+    (a `MethodSet` file only): build only these of its methods, the others left out of the set
+    it returns (a query of one method then imports what that method needs, no more). Anything but
     such a file (an old v1 or v2 file, a damaged one, one naming a class outside
     `TRUSTED_TYPES`, one written with another scikit-learn) gives `BtmgError` naming it, with
     nothing in it run."""
@@ -146,7 +153,10 @@ def load_model(path: str | Path, task: str | None = None, expected: type | tuple
             "refused without loading it (a hostile or foreign file)"
         )
     try:
-        model = _Decoder(arrays).node(state, 0)
+        index = None
+        if methods is not None:
+            index, state = _ids(state), _only_methods(state, methods)
+        model = _Decoder(arrays, index).node(state, 0)
     except BtmgError as exc:  # raised by a model's own __setstate__: say which file
         raise BtmgError(f"{name}: {exc}") from None
     except Exception as exc:  # the rebuilt objects raise many types for damaged data
@@ -261,11 +271,48 @@ class _Encoder:
         return {"kind": "object", "id": ref, "type": name, "state": self.node(value.__getstate__(), depth + 1)}
 
 
-class _Decoder:
-    """Rebuilds the object of a state tree whose classes are all trusted (`_untrusted` first)."""
+def _ids(state: object) -> dict[int, dict]:
+    """Every object and array node of a state tree by its id (iterative)."""
+    found: dict[int, dict] = {}
+    stack = [state]
+    while stack:
+        item = stack.pop()
+        if isinstance(item, dict):
+            if item.get("kind") in ("object", "array", "random_state") and isinstance(item.get("id"), int):
+                found.setdefault(item["id"], item)
+            stack.extend(item.values())
+        elif isinstance(item, list):
+            stack.extend(item)
+    return found
 
-    def __init__(self, arrays: list[np.ndarray]) -> None:
+
+def _only_methods(state: object, methods) -> object:
+    """The state tree of a `MethodSet` with only `methods` in its `models` (a copy of the
+    nodes it changes); `BtmgError` where the file holds no such set or lacks a method."""
+    if not (isinstance(state, dict) and state.get("type") == "btmg_oc.perf.methods.MethodSet"):
+        raise BtmgError("holds no set of fitted methods (written by `btmg-oc fit`)")
+    fields = state["state"]
+    keys = list(fields["keys"])
+    models = fields["values"][keys.index("models")]
+    fitted = models["keys"]
+    missing = [m for m in methods if m not in fitted]
+    if missing:
+        raise BtmgError(f"method: expected one of the fitted methods {', '.join(map(str, fitted))}, got {missing[0]!r}")
+    kept = [i for i, m in enumerate(fitted) if m in methods]
+    only = {**models, "keys": [fitted[i] for i in kept], "values": [models["values"][i] for i in kept]}
+    values = list(fields["values"])
+    values[keys.index("models")] = only
+    return {**state, "state": {**fields, "values": values}}
+
+
+class _Decoder:
+    """Rebuilds the object of a state tree whose classes are all trusted (`_untrusted` first).
+    With `index` (every node by id, `_ids`), a reference to a node outside the tree decoded
+    (a method left out by `load_model(methods=...)` that held it first) builds that node."""
+
+    def __init__(self, arrays: list[np.ndarray], index: dict[int, dict] | None = None) -> None:
         self.arrays = arrays
+        self._index = index or {}
         self._built: dict[int, object] = {}
         # Bytes the rebuilt arrays may hold in all (packed triangles grow to their square).
         self._room = MAX_MODEL_UNPACKED_BYTES - sum(a.nbytes for a in arrays)
@@ -294,7 +341,10 @@ class _Decoder:
                 raise ValueError(f"state.json: a scalar of dtype {node['dtype']!r}")
             return np.dtype(node["dtype"]).type(self.node(node["value"], depth + 1))
         if kind == "ref":
-            return self._built[node["id"]]
+            ref = node["id"]
+            if ref not in self._built and ref in self._index:
+                return self.node(self._index[ref], depth + 1)
+            return self._built[ref]
         ref = node["id"]
         if not isinstance(ref, int) or ref in self._built:
             raise ValueError(f"state.json: object id {ref!r} repeated")
@@ -472,7 +522,8 @@ def check_query(path: str | Path, method: str, optimizer: str | None = None) -> 
     return header
 
 
-def load_methods(path, task: str | None = None) -> MethodSet:
-    """The `MethodSet` in a file written by `btmg-oc fit` (`save_model(fit_methods(...))`);
-    any other file, a single saved model included, gives `BtmgError` naming it."""
-    return load_model(path, task, expected=MethodSet)
+def load_methods(path, task: str | None = None, methods: list[str] | tuple[str, ...] | None = None) -> MethodSet:
+    """The `MethodSet` in a file written by `btmg-oc fit` (`save_model(fit_methods(...))`),
+    with only `methods` of it where given (`load_model`); any other file, a single saved model
+    included, gives `BtmgError` naming it."""
+    return load_model(path, task, expected=MethodSet, methods=methods)

@@ -1,35 +1,36 @@
 """Tasks: variation and parameter spaces, scenes, trees, rewards and feasibility, loaded from
-`problems/`, the user's own task folders and the `btmg_oc.tasks` entry points."""
+`problems/`, the user's own task folders and the `btmg_oc.tasks` entry points.
 
-from btmg_oc.tasks.base import SAMPLING_METHODS, Shift, Task, space_from_config
-from btmg_oc.tasks.evaluator import Evaluator
-from btmg_oc.tasks.identity import TASK_SOURCES, TaskId
-from btmg_oc.tasks.registry import (
-    TaskRef,
-    available_tasks,
-    get_task,
-    load_task_folder,
-    problem_folders,
-    resolve_task,
-    task_ref,
-)
-from btmg_oc.tasks.result import TaskResult, check_record_path
+Names are imported on first use (as in `btmg_oc.perf` and `btmg_oc.learn`), so that a module
+that needs one small part (`btmg_oc.tasks.identity`, `btmg_oc.tasks.result`'s checks) does not
+load the task base, its trees and the motion generators with it: a `btmg-oc query` that
+simulates nothing loads no task.
+"""
 
-__all__ = [
-    "SAMPLING_METHODS",
-    "TASK_SOURCES",
-    "Shift",
-    "Task",
-    "TaskId",
-    "TaskRef",
-    "TaskResult",
-    "Evaluator",
-    "available_tasks",
-    "check_record_path",
-    "get_task",
-    "load_task_folder",
-    "problem_folders",
-    "resolve_task",
-    "space_from_config",
-    "task_ref",
-]
+from importlib import import_module
+
+_EXPORTS = {
+    "SAMPLING_METHODS": "base",
+    "Shift": "base",
+    "Task": "base",
+    "space_from_config": "base",
+    "Evaluator": "evaluator",
+    "TASK_SOURCES": "identity",
+    "TaskId": "identity",
+    "TaskRef": "registry",
+    "available_tasks": "registry",
+    "get_task": "registry",
+    "load_task_folder": "registry",
+    "problem_folders": "registry",
+    "resolve_task": "registry",
+    "task_ref": "registry",
+    "TaskResult": "result",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(import_module(f"btmg_oc.tasks.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'btmg_oc.tasks' has no attribute {name!r}")

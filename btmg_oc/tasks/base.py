@@ -24,6 +24,7 @@ from btmg_oc.bt.parameters import Parameter, ParameterSpace
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.errors import BtmgError
 from btmg_oc.mg.impedance import ImpedanceGains
+from btmg_oc.seeds import latin_hypercube
 from btmg_oc.sim.config import SimConfig
 from btmg_oc.sim.episode import EpisodeResult
 from btmg_oc.sim.scene import Friction, Scene
@@ -250,9 +251,7 @@ class Task(ABC):
         if not isinstance(n, int | np.integer) or n < 1:
             raise BtmgError(f"n: expected a positive integer, got {n!r}")
         if method == "lhs":
-            from scipy.stats import qmc
-
-            return qmc.LatinHypercube(d=d, seed=np.random.default_rng(seed)).random(int(n))
+            return latin_hypercube(d, int(n), np.random.default_rng(seed))
         return np.random.default_rng(seed).random((int(n), d))
 
     def sample_variations(self, n: int, method: str = "lhs", seed: int = 0) -> np.ndarray:

@@ -19,7 +19,8 @@ from btmg_oc.sim.config import SimConfig
 from btmg_oc.sim.episode import EpisodeRunner
 from btmg_oc.sim.scene import Scene
 from btmg_oc.tasks import contract
-from btmg_oc.tasks.result import TaskResult, check_record_path, check_rollouts, rollout_seeds
+from btmg_oc.tasks.result import TaskResult, rollout_seeds
+from btmg_oc.validation import check_record_path, check_rollouts
 
 if TYPE_CHECKING:  # pydrake loads when an episode is visual
     from pydrake.geometry import Meshcat

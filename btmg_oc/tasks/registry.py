@@ -36,12 +36,15 @@ import traceback
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.resources import data_dir
-from btmg_oc.tasks.base import Task
 from btmg_oc.tasks.identity import TaskId
 from btmg_oc.tasks.robot_setup import split_task_spec, with_robot
+
+if TYPE_CHECKING:  # the task base (trees, motion generators) loads with the first task
+    from btmg_oc.tasks.base import Task
 
 PROBLEMS_ENV = "BTMG_PROBLEMS"
 ENTRY_POINT_GROUP = "btmg_oc.tasks"
@@ -164,6 +167,8 @@ def load_sibling(task_file: str | Path, name: str):
 
 def _task_class(module, path: Path) -> type[Task]:
     """The module's `TASK`, or the one Task subclass it defines."""
+    from btmg_oc.tasks.base import Task
+
     cls = getattr(module, "TASK", None)
     if cls is None:
         own = [
@@ -241,6 +246,8 @@ def load_task_folder(directory: str | os.PathLike[str], robot: str | None = None
 
 
 def _load_entry_point(ep: importlib.metadata.EntryPoint, robot: str | None = None) -> Task:
+    from btmg_oc.tasks.base import Task
+
     where = f"entry point {ep.name!r} ({ENTRY_POINT_GROUP}: {ep.value})"
     try:
         obj = ep.load()
@@ -271,6 +278,8 @@ def get_task(
     `Task` object is returned as it is. Each call by name builds a new task object. A name may
     carry a robot, `TASK@ROBOT` ("push@panda"): the task then runs on that robot (its
     `[robots.<ROBOT>]` table)."""
+    from btmg_oc.tasks.base import Task
+
     if isinstance(name, Task):
         return name
     if isinstance(name, os.PathLike) or (isinstance(name, str) and ("/" in name or os.sep in name)):
@@ -339,6 +348,8 @@ def task_ref(task: str | Task, field: str = "task") -> TaskRef:
     A task object not loaded by `get_task` is sent by its class, which must be importable
     there: a class defined in `__main__` (a notebook, an interactive session) is not; put it in
     a task folder (`load_task_folder`) or run in this process (executor "serial")."""
+    from btmg_oc.tasks.base import Task
+
     if isinstance(task, str):
         return TaskRef("name", task)
     if not isinstance(task, Task):

@@ -6,15 +6,11 @@ derived seeds of rollouts i >= 1.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from btmg_oc.errors import BtmgError
-from btmg_oc.limits import MAX_ROLLOUTS
 from btmg_oc.seeds import SALT_ROLLOUT_NOISE, SALT_ROLLOUT_START, derived_seed
 from btmg_oc.sim.episode import EpisodeResult, Trace
-from btmg_oc.validation import check_output_file
 
 
 @dataclass(frozen=True)
@@ -64,28 +60,6 @@ class TaskResult:
         if self.rollouts:
             return float(sum(r.episode.wall_time for r in self.rollouts))
         return self.episode.wall_time
-
-
-RECORD_FORM = "a writable file path for the HTML recording (FILE.html, in a folder)"
-
-
-def check_record_path(record: object, field: str = "record") -> Path | None:
-    """`record` as a `Path` a recording can be written to, checked before an episode runs (so
-    a bad path fails at once, not after the simulation): see `check_output_file`. None stays
-    None. Raises `BtmgError` naming `field` otherwise."""
-    if record is None:
-        return None
-    return check_output_file(record, field, RECORD_FORM)
-
-
-def check_rollouts(rollouts: object, field: str = "rollouts") -> int:
-    """K as an int in [1, MAX_ROLLOUTS]; raises `BtmgError` naming `field` otherwise."""
-    if isinstance(rollouts, bool) or not isinstance(rollouts, int | np.integer) or not 1 <= rollouts <= MAX_ROLLOUTS:
-        raise BtmgError(
-            f"{field}: expected an integer in [1, {MAX_ROLLOUTS}] (rollouts per evaluation; MAX_ROLLOUTS), "
-            f"got {rollouts!r}"
-        )
-    return int(rollouts)
 
 
 def rollout_seeds(seed: int, rollout: int) -> tuple[int, np.random.Generator]:
