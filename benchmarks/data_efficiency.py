@@ -155,10 +155,9 @@ def write_readme(table: pd.DataFrame, out: Path, command: str, campaigns: dict[s
     lines = [
         "# PerF's success against its training data",
         "",
-        f"The default PerF fitted on subsets of each task's campaign ({files}: its BO trials on each",
-        "training variation): n of its variations (below all of them, several random choices:",
-        "`subsets`) and the first t",
-        "trials of each; each fit answers the test variations of repetitions 0 and 1 of",
+        "The default PerF fitted on subsets of each task's campaign (its BO trials on each training",
+        f"variation: {files}): n of its variations (below all of them, several random choices:",
+        "`subsets`) and the first t trials of each; each fit answers the test variations of repetitions 0 and 1 of",
         "`studies/paper.toml`, every answer simulated once (nominal). Success: the mean over subsets of",
         "the fraction passed, with a 95 % bootstrap interval over the test variations. Made by",
         "",
