@@ -110,6 +110,12 @@ class AdaptationMethod:
                 changed.append(f"{name}={value!r}")
         return f"{type(self).__name__}({', '.join(changed)})"
 
+    def fit_key(self) -> object | None:
+        """What decides this method's fitted models where another method's can serve: two
+        methods with equal keys fit the same models on the same data, and `fit_like` takes
+        them from the one fitted first. None (the default): fitted on its own."""
+        return None
+
     def _fit_spaces(self, dataset: Dataset) -> None:
         from btmg_oc.learn.dataset import Dataset
 

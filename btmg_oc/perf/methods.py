@@ -265,26 +265,10 @@ def fit_methods(
             model.set_params(**given)
         elif given and isinstance(model, PerFK):
             model.set_params(perf=model.base_perf().set_params(**given))
+        key = model.fit_key()
         twin = None
-        if isinstance(model, PerF):
-            twin = next(
-                (
-                    n
-                    for n, m in out.models.items()
-                    if isinstance(m, PerF) and n not in out.shared and m.fit_settings() == model.fit_settings()
-                ),
-                None,
-            )
-        elif isinstance(model, PerFK):
-            inner = model.base_perf().fit_settings()
-            twin = next(
-                (
-                    n
-                    for n, m in out.models.items()
-                    if isinstance(m, PerF) and n not in out.shared and m.fit_settings() == inner
-                ),
-                None,
-            )
+        if key is not None:  # the first method fitted with the same key lends its models
+            twin = next((n for n, m in out.models.items() if n not in out.shared and m.fit_key() == key), None)
         if twin is not None:
             out.models[name] = model.fit_like(out.models[twin])
             out.fit_times[name] = out.fit_times[twin]

@@ -414,10 +414,14 @@ class PerF(AdaptationMethod):
                 out[key] = (type(value).__name__, value.get_params()) if hasattr(value, "get_params") else value
         return out
 
+    def fit_key(self) -> tuple:
+        return ("PerF", self.fit_settings())
+
     def fit_like(self, fitted: PerF) -> PerF:
-        """Take the fitted models of `fitted` (a PerF fitted with the same `fit_settings`)
-        instead of fitting them again; only the query settings differ. The models are shared,
-        not copied. Returns self."""
+        """Take the fitted models of `fitted` (a PerF fitted with the same `fit_settings`, or a
+        method holding one, as PerF+K) instead of fitting them again; only the query settings
+        differ. The models are shared, not copied. Returns self."""
+        fitted = getattr(fitted, "perf_", fitted)
         if not isinstance(fitted, PerF):
             raise BtmgError(f"fitted: expected a fitted PerF, got {type(fitted).__name__}")
         fitted._check_fitted()

@@ -87,11 +87,15 @@ class PerFK(AdaptationMethod):
         self.perf_ = self.base_perf().fit(dataset)
         return self
 
-    def fit_like(self, fitted: PerF) -> PerFK:
-        """Take `fitted`'s models (a fitted PerF with this one's PerF fit settings) instead of
-        fitting them again. Returns self."""
+    def fit_key(self) -> tuple:
+        return self.base_perf().fit_key()  # its PerF's: it shares a fit with "perf"
+
+    def fit_like(self, fitted: PerF | PerFK) -> PerFK:
+        """Take `fitted`'s models (a fitted PerF with this one's PerF fit settings, or a PerF+K
+        holding one) instead of fitting them again. Returns self."""
         self._check_settings()
         self.perf_ = self.base_perf().fit_like(fitted)
+        fitted = self.perf_
         for key in ("task_", "task_id_", "theta_names_", "variation_names_", "theta_bounds_", "variation_bounds_"):
             setattr(self, key, getattr(fitted, key))
         return self
