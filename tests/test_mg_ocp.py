@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from btmg_oc.bt.planning import BoxObstacle, PlanRequest
 from btmg_oc.errors import BtmgError
 from btmg_oc.mg.ocp import JointPlan, OcpPlanner, OcpSettings, OcpSolverCache, PlannedMotionGenerator, find_compiler
 from btmg_oc.mg.trajectory import CartesianMotionGenerator
+from btmg_oc.planning import BoxObstacle, PlanRequest
 from btmg_oc.tasks import get_task
 
 

@@ -2,7 +2,7 @@
 of obstacle boxes.
 
 The node talks to the robot through the tree's motion interface, which must also implement
-`PlanningInterface` (`btmg_oc.bt.planning`; the simulator's controller does when its runner
+`PlanningInterface` (`btmg_oc.planning`; the simulator's controller does when its runner
 has a planner, `btmg_oc.mg.ocp`). Frame `world`, units m, s, rad.
 """
 
@@ -15,9 +15,9 @@ from py_trees.common import Status
 
 from btmg_oc.bt.motion_nodes import tcp_position
 from btmg_oc.bt.node import CLOCK_EPS, ActionNode
-from btmg_oc.bt.planning import BoxObstacle, PlanningInterface, PlanOutcome, PlanRequest
 from btmg_oc.bt.ports import PortType, input_port
 from btmg_oc.errors import BtmgError
+from btmg_oc.planning import BoxObstacle, PlanningInterface, PlanOutcome, PlanRequest
 from btmg_oc.rotations import rpy_to_matrix
 
 #: floats per obstacle box in the `obstacles` port: centre (3, m), size (3, m), roll;pitch;yaw (rad)

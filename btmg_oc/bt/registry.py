@@ -166,7 +166,7 @@ def default_registry() -> NodeRegistry:
     reg.register(motion_nodes.TcpNear)
     reg.register(motion_nodes.MoveTo)
     reg.register(motion_nodes.GetTcpPosition)
-    reg.register(plan_nodes.PlanMoveTo)  # optimal-control motion (btmg_oc.bt.planning)
+    reg.register(plan_nodes.PlanMoveTo)  # optimal-control motion (btmg_oc.planning)
     # BehaviorTree.CPP compatibility: control nodes
     reg.register(cpp_compat.SequenceWithMemory, formats=(4,), hint="BehaviorTree.CPP v3 calls it SequenceStar")
     reg.register(

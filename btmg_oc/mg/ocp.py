@@ -62,9 +62,9 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from btmg_oc.bt.planning import PlanOutcome, PlanRequest
 from btmg_oc.errors import BtmgError
 from btmg_oc.mg.trajectory import CartesianMotionGenerator, SetPoint
+from btmg_oc.planning import PlanOutcome, PlanRequest
 from btmg_oc.robot.description import tool_box
 from btmg_oc.robot.model import Robot
 from btmg_oc.robot.symbolic import forward_kinematics_function

@@ -22,11 +22,11 @@ from py_trees.common import Status
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from btmg_oc.bt.planning import PlanOutcome, PlanRequest
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.mg.impedance import CartesianImpedanceController
 from btmg_oc.mg.ocp import OcpPlanner, PlannedMotionGenerator
 from btmg_oc.mg.trajectory import CartesianMotionGenerator, SetPoint
+from btmg_oc.planning import PlanOutcome, PlanRequest
 from btmg_oc.robot.model import Robot
 from btmg_oc.sim.config import SimConfig
 
@@ -99,7 +99,7 @@ class ControlLaw:
         """The measured joint velocities (rad/s), sensing noise included."""
         return self._v.copy()
 
-    # -- PlanningInterface (btmg_oc.bt.planning) --------------------------------------
+    # -- PlanningInterface (btmg_oc.planning) --------------------------------------
     def plan_motion(self, request: PlanRequest) -> PlanOutcome:
         if isinstance(self.generator, PlannedMotionGenerator):
             outcome = self.generator.plan(self._q, self._v, request)

@@ -24,9 +24,9 @@ import numpy as np
 
 from btmg_oc.bt import Blackboard
 from btmg_oc.bt.plan_nodes import boxes_to_vector
-from btmg_oc.bt.planning import BoxObstacle
 from btmg_oc.errors import BtmgError
 from btmg_oc.mg.ocp import CODEGEN_MODES, OcpPlanner, OcpSettings, OcpSolverCache
+from btmg_oc.planning import BoxObstacle
 from btmg_oc.tasks.config import ConfigTable
 from btmg_oc.tasks.registry import load_sibling
 
