@@ -394,10 +394,14 @@ def _packed_lower(array: np.ndarray) -> np.ndarray | None:
     if array.dtype.kind != "f":
         return None
     n = array.shape[0]
-    upper = array[np.triu_indices(n, 1)]
-    if upper.view(np.uint8).any():  # bit by bit: -0.0 is not packed away
-        return None
-    return array[np.tril_indices(n)]
+    # Row by row (index arrays of the n^2 / 2 entries cost most of a save at n = 2400).
+    rows = []
+    for i in range(n):
+        above = array[i, i + 1 :]
+        if (above != 0).any() or np.signbit(above).any():  # exactly +0.0: -0.0 is not packed away
+            return None
+        rows.append(array[i, : i + 1])
+    return np.concatenate(rows)
 
 
 def _unpacked_lower(packed: np.ndarray, shape: object) -> np.ndarray:
@@ -408,7 +412,10 @@ def _unpacked_lower(packed: np.ndarray, shape: object) -> np.ndarray:
     if packed.ndim != 1 or n < 1 or packed.size != n * (n + 1) // 2:
         raise ValueError(f"state.json: a packed triangle of {packed.size} values for n = {n}")
     out = np.zeros((n, n), dtype=packed.dtype, order=shape["order"])
-    out[np.tril_indices(n)] = packed
+    start = 0
+    for i in range(n):  # row by row, as `_packed_lower` wrote it
+        out[i, : i + 1] = packed[start : start + i + 1]
+        start += i + 1
     return out
 
 
