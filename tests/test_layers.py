@@ -1,7 +1,7 @@
 """The package's layers hold: no module imports a higher layer, lazy imports included.
 
 The order, lowest first: the base modules (errors, validation, resources, seeds, rotations, files,
-limits, progress, logs, planning)
+limits, progress, logs, planning, lazy)
 -> robot -> bt -> mg -> sim -> tasks (and the task plugins in problems/) -> learn -> perf ->
 study -> cli. Read from the source (AST), so an import inside a function counts too.
 """
@@ -14,7 +14,19 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 LAYERS = (
-    ("errors", "validation", "resources", "seeds", "rotations", "files", "limits", "progress", "logs", "planning"),
+    (
+        "errors",
+        "validation",
+        "resources",
+        "seeds",
+        "rotations",
+        "files",
+        "limits",
+        "progress",
+        "logs",
+        "planning",
+        "lazy",
+    ),
     ("robot",),
     ("bt",),
     ("mg",),

@@ -5,7 +5,7 @@ Names are imported on first use, so that `btmg_oc.learn.dataset` (which PerF nee
 without the simulator behind the BO studies.
 """
 
-from importlib import import_module
+from btmg_oc.lazy import lazy_exports
 
 _EXPORTS = {
     "BOSettings": "bo",
@@ -27,8 +27,4 @@ _EXPORTS = {
 
 __all__ = sorted(_EXPORTS)
 
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(import_module(f"btmg_oc.learn.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module 'btmg_oc.learn' has no attribute {name!r}")
+__getattr__ = lazy_exports(__name__, _EXPORTS)

@@ -5,7 +5,7 @@ Names are imported on first use, so that the method registry (`btmg_oc.perf.meth
 the CLI's parser) loads without scikit-learn and CasADi.
 """
 
-from importlib import import_module
+from btmg_oc.lazy import lazy_exports
 
 _EXPORTS = {
     "Direct": "baselines",
@@ -20,16 +20,9 @@ _EXPORTS = {
     "load_model": "persistence",
     "read_header": "persistence",
     "save_model": "persistence",
+    "QueryResult": "btmg_oc.learn.method",
 }
 
-__all__ = sorted([*_EXPORTS, "QueryResult"])
+__all__ = sorted(_EXPORTS)
 
-
-def __getattr__(name: str):
-    if name == "QueryResult":
-        from btmg_oc.learn.method import QueryResult
-
-        return QueryResult
-    if name in _EXPORTS:
-        return getattr(import_module(f"btmg_oc.perf.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module 'btmg_oc.perf' has no attribute {name!r}")
+__getattr__ = lazy_exports(__name__, _EXPORTS)

@@ -7,7 +7,7 @@ load the task base, its trees and the motion generators with it: a `btmg-oc quer
 simulates nothing loads no task.
 """
 
-from importlib import import_module
+from btmg_oc.lazy import lazy_exports
 
 _EXPORTS = {
     "SAMPLING_METHODS": "base",
@@ -29,8 +29,4 @@ _EXPORTS = {
 
 __all__ = sorted(_EXPORTS)
 
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(import_module(f"btmg_oc.tasks.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module 'btmg_oc.tasks' has no attribute {name!r}")
+__getattr__ = lazy_exports(__name__, _EXPORTS)
