@@ -58,3 +58,15 @@ def test_the_scale_benchmark_fits_and_queries_a_campaign_file(tmp_path):
     for mode in ("paper", "smooth"):
         median, q1, q3 = r[f"query_{mode}_ms"]
         assert 0 < q1 <= median <= q3
+    assert measure(path, n_queries=2, seed=0, inducing=40)["points"] == 80
+
+
+def test_the_scale_benchmark_compares_the_inducing_point_gp_on_held_out_variations(tmp_path):
+    from synthetic import synthetic_dataset
+
+    from benchmarks.scale import held_out_accuracy
+
+    path = synthetic_dataset(n_variations=5, n_random=15, n_local=15).save(tmp_path / "small.parquet")
+    a = held_out_accuracy(path, inducing=60)
+    assert a["n"] > 0 and a["rmse_exact"] > 0 and a["rmse_approx"] > 0
+    assert -1 <= a["spearman_approx"] <= 1 and a["gap"] >= 0

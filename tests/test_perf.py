@@ -26,7 +26,13 @@ FAST_GP = RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=None)
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@parametrize_with_checks([RewardGP(max_fit_points=50, n_restarts=0), FeasibilitySVM()])
+@parametrize_with_checks(
+    [
+        RewardGP(max_fit_points=50, n_restarts=0),
+        RewardGP(max_fit_points=50, n_restarts=0, inducing_points=15),
+        FeasibilitySVM(),
+    ]
+)
 def test_sklearn_estimator_checks(estimator, check):
     check(estimator)
 

@@ -58,3 +58,43 @@ def test_an_unknown_kernel_is_refused_by_name():
 
     with pytest.raises(ValueError, match="kernel: expected one of"):
         GPExpansion("matern32", np.zeros((1, 1)), np.ones(1), 1.0, 0.0, np.zeros(1), np.ones((1, 1)), 0.0, 1.0)
+
+
+def test_inducing_points_approximate_the_gp_and_stay_exact_below_their_count(data):
+    X, y, _ = data
+    exact = RewardGP(max_fit_points=60, clip_quantile=None).fit(X, y)
+    same = RewardGP(max_fit_points=60, clip_quantile=None, inducing_points=len(X)).fit(X, y)
+    assert same.sparse_ is None and same.expansion().P is None  # no more training points than m: exact
+    Z = np.random.default_rng(3).random((30, 3))
+    np.testing.assert_array_equal(same.predict(Z), exact.predict(Z))
+    approx = RewardGP(max_fit_points=60, clip_quantile=None, inducing_points=60).fit(X, y)
+    expansion = approx.expansion()
+    assert expansion.X.shape == (60, 3) and expansion.L is None and expansion.P.shape == (60, 60)
+    mean, std = approx.predict(Z, return_std=True)
+    exact_mean, exact_std = exact.predict(Z, return_std=True)
+    # 60 of 120 points on a smooth function: within a tenth of the targets' spread of the exact GP
+    assert np.abs(mean - exact_mean).max() < 0.1 * np.std(y)
+    assert (std > 0).all() and np.abs(std - exact_std).max() < 0.5 * exact_std.max()
+    with pytest.raises(ValueError, match="inducing_points: expected None or a positive integer"):
+        RewardGP(inducing_points=0).fit(X, y)
+
+
+def test_perf_on_inducing_points_saves_queries_and_exports(data, tmp_path):
+    from synthetic import synthetic_dataset
+
+    from btmg_oc.perf import PerF
+    from btmg_oc.perf.persistence import load_model, save_model
+
+    campaign = synthetic_dataset(n_variations=6, n_random=30, n_local=30)
+    model = PerF(reward_model=RewardGP(max_fit_points=100, inducing_points=120), kappa=1.0, mode="smooth")
+    model.fit(campaign)
+    assert model.reward_surrogate_.X.shape[0] == 120
+    loaded = load_model(save_model(model, tmp_path / "sparse.model"))
+    v = np.array([0.4, 0.6])
+    np.testing.assert_array_equal(loaded.query(v).theta, model.query(v).theta)
+    theta = np.random.default_rng(4).random((5, 2))
+    mean, std = model.predict_reward(theta, v, return_std=True)
+    F = model.casadi_function(v, with_std=True)
+    for t, m, s in zip(theta, mean, std):
+        reward, sd, _ = (float(x) for x in F(t))
+        assert reward == pytest.approx(m, rel=1e-9) and sd == pytest.approx(s, rel=1e-5)

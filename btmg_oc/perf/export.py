@@ -36,12 +36,16 @@ def gp_expressions(gp: GPExpansion, x: ca.MX, with_std: bool = True) -> tuple[ca
     mean = gp.y_mean + gp.y_std * ca.dot(ca.DM(gp.alpha), k)
     if not with_std:
         return mean, None
-    # L^-1 k by a triangular solve inside the graph would need MX solves; the explicit inverse
-    # of the (fixed) Cholesky factor keeps it a matrix-vector product.
-    L_inv = np.linalg.solve(gp.L, np.eye(gp.L.shape[0]))
-    w = ca.mtimes(ca.DM(L_inv), k)
+    if gp.P is not None:  # the inducing-point approximation: k^T P k
+        quadratic = ca.dot(k, ca.mtimes(ca.DM(gp.P), k))
+    else:
+        # L^-1 k by a triangular solve inside the graph would need MX solves; the explicit
+        # inverse of the (fixed) Cholesky factor keeps it a matrix-vector product.
+        L_inv = np.linalg.solve(gp.L, np.eye(gp.L.shape[0]))
+        w = ca.mtimes(ca.DM(L_inv), k)
+        quadratic = ca.dot(w, w)
     # As scikit-learn's predict(return_std=True): the prior variance includes the white noise.
-    var = ca.fmax(gp.amplitude + gp.noise - ca.dot(w, w), 0.0) * gp.y_std**2
+    var = ca.fmax(gp.amplitude + gp.noise - quadratic, 0.0) * gp.y_std**2
     return mean, ca.sqrt(var + 1e-18)
 
 

@@ -39,10 +39,9 @@ def split_kernel(kernel) -> tuple[float, object]:
     raise BtmgError("GP expansion: expected the kernel ConstantKernel * (Matern | RBF) + WhiteKernel")
 
 
-def gp_expansion(gp: GaussianProcessRegressor, y_mean: float, y_std: float) -> GPExpansion:
-    """The fitted GP `gp` (kernel ConstantKernel * (Matérn 5/2 | RBF) [+ WhiteKernel]) as a
-    `GPExpansion`, its targets normalised by `y_mean` and `y_std`."""
-    amplitude, base = split_kernel(gp.kernel_)
+def _base_kind(kernel) -> tuple[float, object, str]:
+    """(amplitude, base kernel, its `KERNELS` name) of a fitted GP's kernel."""
+    amplitude, base = split_kernel(kernel)
     # Matern subclasses RBF in scikit-learn: test it first.
     if isinstance(base, Matern):
         if base.nu != 2.5:
@@ -52,8 +51,19 @@ def gp_expansion(gp: GaussianProcessRegressor, y_mean: float, y_std: float) -> G
         kind = "rbf"
     else:
         raise BtmgError(f"GP expansion: unsupported kernel {base!r} (RBF or Matern 2.5)")
+    return amplitude, base, kind
+
+
+def _length_scale(base, d: int) -> np.ndarray:
+    return np.array(np.broadcast_to(np.asarray(base.length_scale, dtype=float), (d,)))
+
+
+def gp_expansion(gp: GaussianProcessRegressor, y_mean: float, y_std: float) -> GPExpansion:
+    """The fitted GP `gp` (kernel ConstantKernel * (Matérn 5/2 | RBF) [+ WhiteKernel]) as a
+    `GPExpansion`, its targets normalised by `y_mean` and `y_std`."""
+    amplitude, base, kind = _base_kind(gp.kernel_)
     X = np.array(gp.X_train_, dtype=float)
-    length_scale = np.array(np.broadcast_to(np.asarray(base.length_scale, dtype=float), (X.shape[1],)))
+    length_scale = _length_scale(base, X.shape[1])
     return GPExpansion(
         kind,
         X,
@@ -73,13 +83,18 @@ class RewardGP(RegressorMixin, BaseEstimator):
 
     Fitting the kernel hyperparameters costs O(n^3) per optimiser step; with `max_fit_points`
     set, they are fitted on a random subsample of that size and the GP is then conditioned on
-    all points with them fixed (one Cholesky factorisation).
+    all points with them fixed (one Cholesky factorisation). With `inducing_points` m and more
+    than m training points, it is conditioned instead by the subset-of-regressors
+    approximation on m inducing points (a seeded random subset of the training inputs): O(n
+    m^2) to fit and O(m) per prediction in place of O(n^3) and O(n); the variance is the DTC
+    one (the approximation's own, with the white noise in the prior as the exact GP's).
 
     Parameters: kernel ("matern52" | "rbf"), n_restarts (optimiser restarts),
-    max_fit_points (None: all), noise_level (initial white-noise variance, in normalised
-    units), clip_quantile (None: off; q in [0, 0.5): targets below the q-quantile of the
-    training targets are raised to it before fitting, i.e. the lower tail is winsorised, so
-    that a few catastrophic rewards do not set the scale of the whole fit), random_state.
+    max_fit_points (None: all), inducing_points (None: the exact GP), noise_level (initial
+    white-noise variance, in normalised units), clip_quantile (None: off; q in [0, 0.5):
+    targets below the q-quantile of the training targets are raised to it before fitting,
+    i.e. the lower tail is winsorised, so that a few catastrophic rewards do not set the scale
+    of the whole fit), random_state.
 
     The defaults (Matérn 5/2, hyperparameters on 300 points without restarts, the lowest 10 %
     of the rewards raised to the 10th percentile) were chosen on the shipped obstacle campaign
@@ -102,7 +117,9 @@ class RewardGP(RegressorMixin, BaseEstimator):
         noise_level: float = 1e-2,
         clip_quantile: float | None = 0.1,
         random_state: int | None = 0,
+        inducing_points: int | None = None,
     ) -> None:
+        self.inducing_points = inducing_points
         self.kernel = kernel
         self.n_restarts = n_restarts
         self.max_fit_points = max_fit_points
@@ -144,26 +161,62 @@ class RewardGP(RegressorMixin, BaseEstimator):
             if not verbose():
                 warnings.simplefilter("ignore", ConvergenceWarning)
             gp.fit(X[subset], y[subset])
-        if subset.size < n:
-            gp = GaussianProcessRegressor(gp.kernel_, normalize_y=True, optimizer=None).fit(X, y)
-        self.gp_ = gp
         # The targets' normalisation (normalize_y) as the GP applies it, for the kernel
         # expansions: the mean, and the standard deviation (1 where it is 0, as scikit-learn).
         self.y_mean_ = float(np.mean(y, axis=0))
         std = float(np.std(y, axis=0))
         self.y_std_ = std if std != 0.0 else 1.0
+        m = self.inducing_points
+        if m is not None and not (isinstance(m, (int, np.integer)) and not isinstance(m, bool) and m >= 1):
+            raise ValueError(f"inducing_points: expected None or a positive integer, got {m!r}")
+        self.sparse_ = None
+        if m is not None and n > m:
+            with threadpool_limits(1, user_api="blas"):
+                self.sparse_ = _inducing_expansion(gp.kernel_, X, y, np.sort(rng.choice(n, m, replace=False)), self)
+        elif subset.size < n:
+            gp = GaussianProcessRegressor(gp.kernel_, normalize_y=True, optimizer=None).fit(X, y)
+        self.gp_ = gp
         return self
 
     def predict(self, X, return_std: bool = False):
         check_is_fitted(self, "gp_")
         X = validate_data(self, X, reset=False)
+        if self.sparse_ is not None:
+            return self.sparse_.predict(X, return_std=return_std)
         return self.gp_.predict(X, return_std=return_std)
 
     def expansion(self) -> GPExpansion:
         """The fitted GP as data (`btmg_oc.perf.surrogate.GPExpansion`): what PerF keeps and
         predicts with."""
         check_is_fitted(self, "gp_")
+        if self.sparse_ is not None:
+            return self.sparse_
         return gp_expansion(self.gp_, self.y_mean_, self.y_std_)
+
+
+def _inducing_expansion(kernel, X: np.ndarray, y: np.ndarray, inducing: np.ndarray, model: RewardGP) -> GPExpansion:
+    """The subset-of-regressors GP on the training points (X, y) with the inducing points
+    X[inducing], the kernel's hyperparameters fixed, as a `GPExpansion` (P in place of L).
+    In the normalised units, with K_ZZ = L_Z L_Z^T, V = L_Z^-1 K_ZX and B = noise I + V V^T:
+    mean(x) = k_xZ w, w = L_Z^-T B^-1 V y; variance = prior - k_xZ P k_Zx, P = L_Z^-T (I -
+    noise B^-1) L_Z^-1 (the DTC variance; B is at least noise I, so it factors stably)."""
+    from scipy.linalg import cho_factor, cho_solve, solve_triangular
+
+    amplitude, base, kind = _base_kind(kernel)
+    noise = float(white_noise(kernel))
+    Z = np.array(X[inducing], dtype=float)
+    m = len(Z)
+    L_z = np.linalg.cholesky(amplitude * base(Z) + 1e-8 * amplitude * np.eye(m))
+    V = solve_triangular(L_z, amplitude * base(Z, X), lower=True, check_finite=False)
+    B = cho_factor(noise * np.eye(m) + V @ V.T, lower=True)
+    y_n = (y - model.y_mean_) / model.y_std_
+    w = solve_triangular(L_z.T, cho_solve(B, V @ y_n), lower=False, check_finite=False)
+    L_inv = solve_triangular(L_z, np.eye(m), lower=True, check_finite=False)
+    P = L_inv.T @ (L_inv - noise * cho_solve(B, L_inv))
+    P = 0.5 * (P + P.T)
+    return GPExpansion(
+        kind, Z, _length_scale(base, X.shape[1]), amplitude, noise, w, None, model.y_mean_, model.y_std_, P
+    )
 
 
 class FeasibilitySVM(ClassifierMixin, BaseEstimator):

@@ -27,10 +27,12 @@ _CHUNK = 256  # rows per block of the (rows, n, d) differences: a few MB at n = 
 @dataclass(frozen=True, eq=False)
 class GPExpansion:
     """A fitted GP regressor: kernel amplitude * k(x, X_i) (k: `kernel`, of `KERNELS`, with ARD
-    `length_scale` (d,)) plus white `noise`, training inputs `X` (n, d), weights `alpha` (n,),
-    the Cholesky factor `L` (n, n, lower) of the training covariance, and the targets'
+    `length_scale` (d,)) plus white `noise`, expansion points `X` (n, d) (the training inputs;
+    for the inducing-point approximation, the inducing points), weights `alpha` (n,), the
+    Cholesky factor `L` (n, n, lower) of the training covariance, and the targets'
     normalisation `y_mean`, `y_std` (the mean and standard deviation a prediction is scaled
-    back by)."""
+    back by). The variance is prior - k^T P k with P the inverse of L L^T, or, where `P` is
+    given (the approximation: `L` is then None), that matrix."""
 
     kernel: str
     X: np.ndarray
@@ -38,13 +40,16 @@ class GPExpansion:
     amplitude: float
     noise: float
     alpha: np.ndarray
-    L: np.ndarray
+    L: np.ndarray | None
     y_mean: float
     y_std: float
+    P: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.kernel not in KERNELS:
             raise ValueError(f"kernel: expected one of {KERNELS}, got {self.kernel!r}")
+        if (self.L is None) == (self.P is None):
+            raise ValueError("L, P: expected exactly one of the Cholesky factor and the precision matrix")
 
     def base(self, Z: np.ndarray) -> np.ndarray:
         """k(z, X_i) (m, n) for the rows of Z (m, d), without the amplitude."""
@@ -69,16 +74,22 @@ class GPExpansion:
         mean = self.y_std * (k @ self.alpha) + self.y_mean
         if not return_std:
             return mean
-        from scipy.linalg import solve_triangular  # only for σ̂
+        if self.P is not None:
+            quadratic = np.einsum("mn,mn->m", k @ self.P, k)
+        else:
+            from scipy.linalg import solve_triangular  # only for σ̂
 
-        w = solve_triangular(self.L, k.T, lower=True, check_finite=False)
-        var = self.amplitude + self.noise - np.einsum("nm,nm->m", w, w)
+            w = solve_triangular(self.L, k.T, lower=True, check_finite=False)
+            quadratic = np.einsum("nm,nm->m", w, w)
+        var = self.amplitude + self.noise - quadratic
         return mean, np.sqrt(np.maximum(var, 0.0)) * self.y_std
 
     def precision(self) -> np.ndarray:
         """(K + noise I)^-1 on the training inputs (n, n; normalised units), from `L`: the
         cached matrix of the standard deviation's O(n^2) quadratic form. Computed at its first
         use (about 2 s at n = 2400) and kept for the life of this object, not saved with it."""
+        if self.P is not None:
+            return self.P
         cached = self.__dict__.get("_precision")
         if cached is None:
             from scipy.linalg import cho_solve
