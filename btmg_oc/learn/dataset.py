@@ -13,17 +13,19 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import optuna
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
-from optuna.trial import TrialState
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_open
 from btmg_oc.learn.storage import STUDY_ATTRS, open_storage, storage_file
+
+if TYPE_CHECKING:  # Optuna loads where a storage is read: a dataset file needs none
+    import optuna
 from btmg_oc.tasks.identity import TaskId
 
 FORMAT = "btmg-oc dataset v1"
@@ -168,6 +170,9 @@ class Dataset:
     @classmethod
     def from_storage(cls, storage: str | Path | optuna.storages.BaseStorage, task: str | None = None) -> Dataset:
         """Every finished trial of every btmg-oc study in `storage` (of `task` if given)."""
+        import optuna
+        from optuna.trial import TrialState
+
         where = "storage" if isinstance(storage, optuna.storages.BaseStorage) else f"storage {str(storage)!r}"
         if not isinstance(storage, optuna.storages.BaseStorage):
             storage = open_storage(storage, create=False, read_only=True)
@@ -372,6 +377,9 @@ class Dataset:
 
 
 def _has_finished_trial(summary: optuna.study.StudySummary, storage: optuna.storages.BaseStorage) -> bool:
+    import optuna
+    from optuna.trial import TrialState
+
     study = optuna.load_study(study_name=summary.study_name, storage=storage)
     return bool(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
 

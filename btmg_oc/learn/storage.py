@@ -11,13 +11,13 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-
-import optuna
-from optuna.storages import JournalStorage, RDBStorage
-from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
+from typing import TYPE_CHECKING
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.validation import writable_folder
+
+if TYPE_CHECKING:  # Optuna loads where a storage is opened: a fit from a dataset file needs none
+    import optuna
 
 RDB_SCHEMES = ("sqlite", "postgresql", "mysql")
 # User attributes every btmg-oc study has (a campaign's also has "index"); "task" is written last.
@@ -109,6 +109,8 @@ def open_storage(storage: str | Path, create: bool = True, read_only: bool = Fal
             )
         if scheme.startswith("sqlite") and not read_only:
             _check_sqlite_writable(text)
+        from optuna.storages import RDBStorage
+
         try:
             return RDBStorage(text, engine_kwargs={"pool_pre_ping": True} if not text.startswith("sqlite") else None)
         except Exception as exc:  # SQLAlchemy raises many types for a bad URL or server
@@ -136,6 +138,9 @@ def open_storage(storage: str | Path, create: bool = True, read_only: bool = Fal
     if path.exists() and path.stat().st_size > 0:
         _check_journal(path)
         heal_journal(path)
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
+
     try:
         backend = JournalFileBackend(str(path), lock_obj=JournalFileOpenLock(str(path)))
         journal = JournalStorage(backend)
@@ -178,6 +183,9 @@ def _read_only_copy(path: Path) -> optuna.storages.BaseStorage:
             "itself is read-only and stays as it is",
             file=sys.stderr,
         )
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
+
     try:
         journal = JournalStorage(JournalFileBackend(str(copy), lock_obj=JournalFileOpenLock(str(copy))))
         journal.get_all_studies()
@@ -241,6 +249,8 @@ def heal_journal(path: Path) -> int:
     """Cut a partial last record off the journal `path` under Optuna's own append lock (so
     that no writer is mid-record), with one warning line on stderr; the trials finished
     before it are kept. Returns the bytes cut."""
+    from optuna.storages.journal import JournalFileOpenLock
+
     lock = JournalFileOpenLock(str(path))
     lock.acquire()
     try:
