@@ -96,3 +96,13 @@ def test_perfk_wraps_the_registrys_perf():
     from btmg_oc.perf.methods import make_method
 
     assert PerFK().base_perf().get_params() == make_method("perf").get_params()
+
+
+def test_perf_settings_reach_the_perf_a_method_holds_and_no_other():
+    from btmg_oc import BtmgError
+    from btmg_oc.perf.methods import make_method
+
+    assert make_method("perf").set_perf_params(margin_threshold=0.0).margin_threshold == 0.0
+    assert make_method("perf+3").set_perf_params(margin_threshold=0.0).base_perf().margin_threshold == 0.0
+    with pytest.raises(BtmgError, match="params: NearestNeighbor holds no PerF to take margin_threshold"):
+        make_method("nn").set_perf_params(margin_threshold=0.0)

@@ -110,6 +110,12 @@ class AdaptationMethod:
                 changed.append(f"{name}={value!r}")
         return f"{type(self).__name__}({', '.join(changed)})"
 
+    def set_perf_params(self, **params) -> AdaptationMethod:
+        """Set PerF settings (PerF's names, e.g. margin_threshold) on the PerF this method is
+        or holds (a study's [perf] table and its choice of query settings). Returns self; a
+        method without a PerF refuses them."""
+        raise BtmgError(f"params: {type(self).__name__} holds no PerF to take {', '.join(params)}")
+
     def fit_key(self) -> object | None:
         """What decides this method's fitted models where another method's can serve: two
         methods with equal keys fit the same models on the same data, and `fit_like` takes

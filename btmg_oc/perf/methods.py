@@ -252,19 +252,14 @@ def fit_methods(
     `params`: method name -> PerF settings (PerF's names, e.g. margin_threshold) set on that
     method over the registry's; for a PerF+K, on the PerF inside it. `units`: θ's units by
     name (the task's parameter space), kept with the set."""
-    from btmg_oc.perf.perf import PerF
-    from btmg_oc.perf.perfk import PerFK
-
     out = MethodSet(
         dataset.task, n_train=len(dataset.table), task_id_=dataset.identity.to_record(), units=dict(units or {})
     )
     for name in names:
         model = make_method(name)
         given = (params or {}).get(name)
-        if given and isinstance(model, PerF):
-            model.set_params(**given)
-        elif given and isinstance(model, PerFK):
-            model.set_params(perf=model.base_perf().set_params(**given))
+        if given:
+            model.set_perf_params(**given)
         key = model.fit_key()
         twin = None
         if key is not None:  # the first method fitted with the same key lends its models

@@ -417,6 +417,9 @@ class PerF(AdaptationMethod):
     def fit_key(self) -> tuple:
         return ("PerF", self.fit_settings())
 
+    def set_perf_params(self, **params) -> PerF:
+        return self.set_params(**params)
+
     def fit_like(self, fitted: PerF) -> PerF:
         """Take the fitted models of `fitted` (a PerF fitted with the same `fit_settings`, or a
         method holding one, as PerF+K) instead of fitting them again; only the query settings

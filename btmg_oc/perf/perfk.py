@@ -87,6 +87,9 @@ class PerFK(AdaptationMethod):
         self.perf_ = self.base_perf().fit(dataset)
         return self
 
+    def set_perf_params(self, **params) -> PerFK:
+        return self.set_params(perf=self.base_perf().set_params(**params))
+
     def fit_key(self) -> tuple:
         return self.base_perf().fit_key()  # its PerF's: it shares a fit with "perf"
 
