@@ -288,6 +288,12 @@ class PerF(AdaptationMethod):
         there. The defaults ("all", "none") stay;
     ipopt_options: IPOPT options (name -> value, IPOPT's own names) over
         `btmg_oc.perf.ipopt_query.IPOPT_DEFAULTS` for the IPOPT query.
+
+    Fitted state: `reward_surrogate_` and `feasibility_surrogate_` (`btmg_oc.perf.surrogate`:
+    the two models as kernel expansions, arrays only), which every prediction and query uses
+    and a model file keeps; `reward_model_` and `feasibility_model_`, the scikit-learn
+    estimators they came from, only on the PerF that fitted them (not saved); the training
+    variations and their θ* on the unit box; the scales of the named mu and the cap.
     """
 
     def __init__(
