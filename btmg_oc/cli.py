@@ -259,8 +259,28 @@ def cmd_task(args: argparse.Namespace) -> int:
         print("searched: " + ", ".join(str(f) for f in problem_folders()) + f", the {ENTRY_POINT_GROUP} entry points")
         print(f"(add folders with --problems-dir DIR or {PROBLEMS_ENV})")
         return 0
-    print(get_task(_task_on_robot(args)).describe())
-    return 0
+    task = get_task(_task_on_robot(args))
+    if args.start_check is None:
+        print(task.describe())
+        return 0
+    if args.start_check < 0:
+        raise BtmgError(f"--start-check: expected a number of variations >= 0, got {args.start_check}")
+    survey = task.evaluator.start_survey(args.start_check)
+    n_corners = len(survey.variations) - args.start_check
+    print(
+        f"start of {task.spec} (joints {np.round(task.robot_start(), 4).tolist()} rad): the {n_corners} corners "
+        f"of the variation box and {args.start_check} Latin-hypercube variations (seed 0)"
+    )
+    n = len(survey.variations)
+    print(f"  starts inside the scene: {survey.n_in_collision} of {n} ({100.0 * survey.n_in_collision / n:.1f} %)")
+    closest = survey.closest()
+    if closest is None:
+        print("  nothing in the scene for the robot to touch")
+        return 0
+    v, clearance = closest
+    where = ", ".join(f"{name}={x:.4g}" for name, x in zip(task.variation_space.names, v))
+    print(f"  closest: {clearance.describe()}, at {where}")
+    return 1 if survey.n_in_collision else 0
 
 
 def _rollouts(args: argparse.Namespace) -> dict[str, int]:
@@ -791,6 +811,16 @@ def _add_task(sub) -> None:
     task = sub.add_parser("task", help="print a task's variation and parameter spaces")
     task.add_argument("task", nargs="?", help="a task name or a task folder (none: list the tasks)")
     task.add_argument("--list", action="store_true", help="list the tasks found and where they were looked for")
+    task.add_argument(
+        "--start-check",
+        type=int,
+        nargs="?",
+        const=200,
+        metavar="N",
+        help="check where the robot starts, nothing simulated: its closest approach to the scene's props "
+        "and bodies at the corners of the variation box and at N Latin-hypercube variations (seed 0; "
+        "default 200); exit status 1 when it starts inside one anywhere",
+    )
     _add_task_robot(task)
     task.set_defaults(handler=cmd_task)
 

@@ -223,3 +223,38 @@ def test_cli_runs_the_panda(capsys):
     assert "panda+peg45: 7 joints" in out and "panda_joint4" in out
     assert main(["episode", "push", "--robot", "ur5"]) == 2
     assert "robot: expected one of" in capsys.readouterr().err
+
+
+def test_start_check_finds_where_the_panda_starts_inside_the_obstacle(capsys):
+    """The Panda's wrist (link 6 stands 88 mm off the tool axis) reaches over the tallest,
+    widest obstacles at the start; the iiwa's in-line wrist does not. Found by Drake's signed
+    distances, nothing simulated, and named in the episode that runs there."""
+    from btmg_oc.cli import main
+    from btmg_oc.tasks import get_task
+
+    panda, iiwa = get_task("obstacle@panda"), get_task("obstacle@iiwa14")
+    corner = np.array([0.331, 0.331, 0.311])  # tallest, widest, nearest the start
+    inside = panda.evaluator.start_clearance(corner)
+    assert inside.in_collision and inside.robot_body == "panda_link6" and inside.other == "obstacle"
+    assert -0.06 < inside.distance < -0.05
+    clear = iiwa.evaluator.start_clearance(corner)
+    assert not clear.in_collision and 0.03 < clear.distance < 0.05
+    assert panda.evaluator.start_clearance(panda.nominal_variation).distance > 0.05
+
+    survey = panda.evaluator.start_survey(0, progress=False)  # the box's 8 corners
+    assert len(survey.variations) == 8 and survey.n_in_collision == 2
+    assert np.allclose(survey.closest()[0], corner) and survey.closest()[1] == inside
+    assert iiwa.evaluator.start_survey(0, progress=False).n_in_collision == 0
+
+    episode = panda.evaluate(panda.reference_theta, corner).episode
+    assert episode.failure_reason == "diverged"
+    assert episode.detail.startswith("the robot's panda_link6 and obstacle interpenetrated by")
+
+    assert main(["task", "obstacle", "--robot", "panda", "--start-check", "0"]) == 1
+    out = capsys.readouterr().out
+    assert "starts inside the scene: 2 of 8 (25.0 %)" in out
+    assert "panda_link6 starts 56.0 mm inside obstacle, at obstacle_height=0.331" in out
+    assert main(["task", "obstacle", "--start-check", "0"]) == 0
+    assert "starts inside the scene: 0 of 8" in capsys.readouterr().out
+    assert main(["task", "obstacle", "--start-check", "-1"]) == 2
+    assert "--start-check: expected a number of variations >= 0" in capsys.readouterr().err

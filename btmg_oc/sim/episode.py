@@ -50,6 +50,26 @@ CONTROLLER_MODES = ("stepped", "system")
 
 
 @dataclass(frozen=True)
+class StartClearance:
+    """The robot's closest approach to the rest of its scene at the start pose: `distance`
+    (m, signed: negative is a penetration depth), between the robot's body `robot_body` and
+    the scene item `other` (a prop or free body by its scene name)."""
+
+    distance: float
+    robot_body: str
+    other: str
+
+    @property
+    def in_collision(self) -> bool:
+        return self.distance < 0.0
+
+    def describe(self) -> str:
+        if self.in_collision:
+            return f"{self.robot_body} starts {1e3 * -self.distance:.1f} mm inside {self.other}"
+        return f"{self.robot_body} starts {1e3 * self.distance:.1f} mm from {self.other}"
+
+
+@dataclass(frozen=True)
 class Trace:
     """Samples at the tree period, index 0 at t = 0. Frames `world`; SI units.
 
@@ -203,6 +223,38 @@ class EpisodeRunner:
     @property
     def plant(self):
         return self._plant
+
+    def _pair_names(self, inspector, id_a, id_b) -> tuple[str, str] | None:
+        """(robot body, other item) of a geometry pair with exactly one side on the robot;
+        None for any other pair."""
+        names = []
+        for geometry in (id_a, id_b):
+            body = self._plant.GetBodyFromFrameId(inspector.GetFrameId(geometry))
+            on_robot = body.model_instance() == self._robot_instance
+            # A prop is welded to the world body: its geometry carries the scene's name.
+            names.append((on_robot, body.name() if on_robot else inspector.GetName(geometry).split("::")[-1]))
+        (robot_a, name_a), (robot_b, name_b) = names
+        if robot_a == robot_b:
+            return None
+        return (name_a, name_b) if robot_a else (name_b, name_a)
+
+    def start_clearance(self, q0: np.ndarray | None = None) -> StartClearance | None:
+        """How close the robot, at `q0` (rad; None: the scene's start joints), comes to the
+        props and free bodies of its scene, by Drake's signed distances over the collision
+        geometry (the pairs an episode can touch); None when the scene holds nothing the
+        robot can touch. Nothing is simulated."""
+        context = self._initial_context.Clone()
+        plant_context = self._plant.GetMyMutableContextFromRoot(context)
+        if q0 is not None:
+            self._plant.SetPositions(plant_context, self._robot_instance, self.robot.check_q(q0, "q0"))
+        query = self._plant.get_geometry_query_input_port().Eval(plant_context)
+        inspector = query.inspector()
+        best: StartClearance | None = None
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(np.inf):
+            names = self._pair_names(inspector, pair.id_A, pair.id_B)
+            if names is not None and (best is None or pair.distance < best.distance):
+                best = StartClearance(float(pair.distance), *names)
+        return best
 
     def run(
         self,
@@ -432,9 +484,12 @@ class EpisodeRunner:
             return "joint limit", f"joint {j + 1} reached its limit at t = {t:.3f} s ({np.degrees(q[j]):.1f} deg)"
         if self._contact_check:
             query = self._plant.get_geometry_query_input_port().Eval(plant_context)
-            depths = [p.depth for p in query.ComputePointPairPenetration()]
-            if depths and max(depths) > cfg.max_penetration:
-                return "diverged", f"bodies interpenetrated by {1e3 * max(depths):.1f} mm at t = {t:.3f} s"
+            pairs = query.ComputePointPairPenetration()
+            deepest = max(pairs, key=lambda p: p.depth, default=None)
+            if deepest is not None and deepest.depth > cfg.max_penetration:
+                names = self._pair_names(query.inspector(), deepest.id_A, deepest.id_B)
+                what = "bodies" if names is None else f"the robot's {names[0]} and {names[1]}"
+                return "diverged", f"{what} interpenetrated by {1e3 * deepest.depth:.1f} mm at t = {t:.3f} s"
         return None
 
 

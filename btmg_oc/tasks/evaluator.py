@@ -8,15 +8,18 @@ constraint); an `Evaluator` runs it. Every task has one, `task.evaluator`, and
 
 from __future__ import annotations
 
+import itertools
 from collections import OrderedDict
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from btmg_oc.sim.config import SimConfig
-from btmg_oc.sim.episode import EpisodeRunner
+from btmg_oc.errors import BtmgError
+from btmg_oc.sim.episode import EpisodeRunner, StartClearance
 from btmg_oc.sim.scene import Scene
 from btmg_oc.tasks import contract
 from btmg_oc.tasks.result import TaskResult, rollout_seeds
@@ -24,6 +27,8 @@ from btmg_oc.validation import check_record_path, check_rollouts
 
 if TYPE_CHECKING:  # pydrake loads when an episode is visual
     from pydrake.geometry import Meshcat
+
+    from btmg_oc.bt.parameters import ParameterSpace
 
 # Runners kept per task: each holds a built Drake diagram (the scenes of the last few variations).
 MAX_RUNNERS = 4
@@ -34,16 +39,41 @@ class RunnableTask(Protocol):
 
     duration: float
     sim_config: SimConfig
+    reference_theta: np.ndarray
+    variation_space: ParameterSpace
     start_jitter: float
     object_jitter: float
     jitter_distribution: str
 
     def check_theta(self, theta: object) -> np.ndarray: ...
     def check_variation(self, variation: object) -> np.ndarray: ...
+    def variation_from_unit(self, u: np.ndarray) -> np.ndarray: ...
+    def sample_variations(self, n: int, method: str = "lhs", seed: int = 0) -> np.ndarray: ...
     def shift_named(self, shift: object) -> tuple[str | None, object]: ...
     def check_scene_robot(self, scene: Scene) -> Scene: ...
     def runner_options(self) -> dict[str, object]: ...
     def aggregate_metrics(self, results: Sequence[TaskResult]) -> dict[str, float]: ...
+
+
+@dataclass(frozen=True)
+class StartSurvey:
+    """Where a task's robot starts, against many variations: `clearances[i]` is the robot's
+    `StartClearance` in the scene of `variations[i]` (None: nothing there to touch)."""
+
+    variations: np.ndarray
+    clearances: tuple[StartClearance | None, ...]
+
+    @property
+    def n_in_collision(self) -> int:
+        return sum(1 for c in self.clearances if c is not None and c.in_collision)
+
+    def closest(self) -> tuple[np.ndarray, StartClearance] | None:
+        """(variation, clearance) of the closest start, None when no scene has anything near."""
+        found = [(c.distance, i) for i, c in enumerate(self.clearances) if c is not None]
+        if not found:
+            return None
+        i = min(found)[1]
+        return self.variations[i], self.clearances[i]  # type: ignore[return-value]
 
 
 class Evaluator:
@@ -135,6 +165,41 @@ class Evaluator:
             episode,
             rollouts=tuple(results),
         )
+
+    def start_clearance(self, variation: object, shift: object = None, theta: object = None) -> StartClearance | None:
+        """The robot's clearance at its start (m, `EpisodeRunner.start_clearance`) in the scene
+        of variation v (with `shift`: the shifted scene); `theta` (default: the reference θ)
+        matters only to a task whose scene depends on it. Nothing is simulated."""
+        task = self.task
+        th = task.check_theta(task.reference_theta if theta is None else theta)
+        v = task.check_variation(variation)
+        _, perturbation = task.shift_named(shift)
+        scene = perturbation.apply_scene(task.check_scene_robot(contract.scene_of(task, v, perturbation, th)))
+        return self.runner(scene, perturbation.apply_config(task.sim_config)).start_clearance()
+
+    def start_survey(self, n: int = 200, seed: int = 0, progress: bool = True) -> StartSurvey:
+        """`start_clearance` of the corners of the variation box (those inside the task's
+        domain) and of `n` variations of a Latin hypercube (`seed`): where the robot would
+        start inside a prop or a free body."""
+        from btmg_oc.progress import progress_bar
+
+        if int(n) != n or n < 0:
+            raise BtmgError(f"n: expected a whole number of variations >= 0, got {n!r}")
+        task = self.task
+        corners = []
+        for unit in itertools.product((0.0, 1.0), repeat=task.variation_space.dim):
+            try:
+                corners.append(task.check_variation(task.variation_from_unit(np.array([unit]))[0]))
+            except BtmgError:  # a corner outside the task's domain
+                continue
+        sampled = list(task.sample_variations(int(n), "lhs", seed=seed)) if n else []
+        variations = np.array(corners + sampled).reshape(-1, task.variation_space.dim)
+        clearances = []
+        with progress_bar(total=len(variations), desc="start poses", unit="scene", enabled=progress) as bar:
+            for v in variations:
+                clearances.append(self.start_clearance(v))
+                bar.update(1)
+        return StartSurvey(variations, tuple(clearances))
 
     def _jitter(self, rng: np.random.Generator, size: float) -> np.ndarray:
         """An (x, y) offset of at most `size` m per axis: uniform in [-size, size], or (as
