@@ -17,8 +17,8 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from btmg_oc.sim.config import SimConfig
 from btmg_oc.errors import BtmgError
+from btmg_oc.sim.config import SimConfig
 from btmg_oc.sim.episode import EpisodeRunner, StartClearance
 from btmg_oc.sim.scene import Scene
 from btmg_oc.tasks import contract
