@@ -70,3 +70,19 @@ def test_the_scale_benchmark_compares_the_inducing_point_gp_on_held_out_variatio
     a = held_out_accuracy(path, inducing=60)
     assert a["n"] > 0 and a["rmse_exact"] > 0 and a["rmse_approx"] > 0
     assert -1 <= a["spearman_approx"] <= 1 and a["gap"] >= 0
+
+
+def test_study_failures_finds_the_panda_starting_inside_the_obstacle():
+    """The committed Panda study's obstacle records, classed with real Drake start checks; the
+    committed table beside them is what the benchmark writes."""
+    from pathlib import Path
+
+    from benchmarks.study_failures import analyse
+
+    root = Path(__file__).resolve().parents[1] / "docs" / "results"
+    text = analyse(root / "panda", "obstacle@panda", "nominal", ("learned", "perf", "direct"))
+    assert "Test variations: 100; the robot starts inside the scene in 8." in text
+    assert "| learned | 100 | 91 | 5 | 4 | 0 | 0 | 0 | 0 | 5.6 mm |" in text
+    assert "the robot starts inside the scene in 9 of 100" in text
+    full = (root / "panda" / "failures_obstacle@panda.md").read_text()
+    assert text.splitlines()[4:8] == full.splitlines()[4:8]
