@@ -295,6 +295,15 @@ def test_fit_methods_fits_perf_once_for_both_modes():
         np.testing.assert_array_equal(smooth.surrogate([0.5, 0.5], v), alone.surrogate([0.5, 0.5], v))
     with pytest.raises(BtmgError, match="fitted: expected a PerF fitted with the same settings"):
         PerF(random_state=1, mode="smooth").fit_like(paper)
+    # What a method holds of PerF, by its own interface: the mode a study chooses settings for,
+    # and the fitted PerF whose models another can share.
+    nn = methods.get("nn")
+    assert (paper.perf_mode(), smooth.perf_mode(), nn.perf_mode()) == ("paper", "smooth", None)
+    assert make_method("perf+3").perf_mode() == "paper" and make_method("perf+3").fitted_perf() is None
+    assert paper.fitted_perf() is paper and nn.fitted_perf() is None and PerF().fitted_perf() is None
+    for source in (nn, PerF()):
+        with pytest.raises(BtmgError, match="fitted: expected a fitted PerF or a method holding one"):
+            PerF().fit_like(source)
     # mu, reward_cap and kappa_select act only at query time: they share the fit too.
     shared = PerF(mu="0.5*std", reward_cap=None, kappa_select=1.0).fit_like(paper)
     assert (

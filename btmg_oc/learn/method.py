@@ -116,6 +116,16 @@ class AdaptationMethod:
         method without a PerF refuses them."""
         raise BtmgError(f"params: {type(self).__name__} holds no PerF to take {', '.join(params)}")
 
+    def perf_mode(self) -> str | None:
+        """The mode ("paper" or "smooth") of the PerF this method is or holds, whose query
+        settings a study chooses per mode; None (the default): it holds no PerF."""
+        return None
+
+    def fitted_perf(self) -> AdaptationMethod | None:
+        """The fitted PerF this method answers with (itself, or the one a PerF+K refines), whose
+        models another PerF can share (`PerF.fit_like`); None (the default): it holds none."""
+        return None
+
     def fit_key(self) -> object | None:
         """What decides this method's fitted models where another method's can serve: two
         methods with equal keys fit the same models on the same data, and `fit_like` takes

@@ -426,14 +426,20 @@ class PerF(AdaptationMethod):
     def set_perf_params(self, **params) -> PerF:
         return self.set_params(**params)
 
-    def fit_like(self, fitted: PerF) -> PerF:
+    def perf_mode(self) -> str:
+        return self.mode
+
+    def fitted_perf(self) -> PerF | None:
+        return self if self.__sklearn_is_fitted__() else None
+
+    def fit_like(self, fitted: AdaptationMethod) -> PerF:
         """Take the fitted models of `fitted` (a PerF fitted with the same `fit_settings`, or a
-        method holding one, as PerF+K) instead of fitting them again; only the query settings
-        differ. The models are shared, not copied. Returns self."""
-        fitted = getattr(fitted, "perf_", fitted)
-        if not isinstance(fitted, PerF):
-            raise BtmgError(f"fitted: expected a fitted PerF, got {type(fitted).__name__}")
-        fitted._check_fitted()
+        method holding one, as PerF+K: its `fitted_perf()`) instead of fitting them again; only
+        the query settings differ. The models are shared, not copied. Returns self."""
+        source = fitted.fitted_perf() if isinstance(fitted, AdaptationMethod) else None
+        if source is None:
+            raise BtmgError(f"fitted: expected a fitted PerF or a method holding one, got {type(fitted).__name__}")
+        fitted = source
         if fitted.fit_settings() != self.fit_settings():
             raise BtmgError(
                 f"fitted: expected a PerF fitted with the same settings but for {', '.join(QUERY_SETTINGS)}"

@@ -93,6 +93,12 @@ class PerFK(AdaptationMethod):
     def fit_key(self) -> tuple:
         return self.base_perf().fit_key()  # its PerF's: it shares a fit with "perf"
 
+    def perf_mode(self) -> str:
+        return self.base_perf().mode
+
+    def fitted_perf(self) -> PerF | None:
+        return getattr(self, "perf_", None)
+
     def fit_like(self, fitted: PerF | PerFK) -> PerFK:
         """Take `fitted`'s models (a fitted PerF with this one's PerF fit settings, or a PerF+K
         holding one) instead of fitting them again. Returns self."""

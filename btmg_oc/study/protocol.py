@@ -569,18 +569,11 @@ def _perf_params(config: StudyConfig, rep: Repetition, train: Dataset, names: li
     """Method name -> the PerF settings of the study's PerF methods in this repetition: the
     [perf] table, with the [select] table's choice for the method's mode made on the training
     campaign alone (`selection.json`, recorded in study.json; made once, then read)."""
-    from btmg_oc.perf.perf import PerF
-    from btmg_oc.perf.perfk import PerFK
-
     modes = {}  # of every PerF method of the study: a resumed run chooses for the same modes
     for name in dict.fromkeys([*config.methods, *names]):
-        if not method_spec(name).study_settings:
-            continue
-        model = make_method(name)
-        if isinstance(model, PerFK):
-            model = model.base_perf()
-        if isinstance(model, PerF):
-            modes[name] = model.mode
+        mode = make_method(name).perf_mode() if method_spec(name).study_settings else None
+        if mode is not None:
+            modes[name] = mode
     mine = {name: mode for name, mode in modes.items() if name in names}
     if not mine or not config.select_grid:
         return {name: dict(config.perf) for name in mine}
