@@ -80,7 +80,7 @@ def analyse(study: Path, spec: str, setting: str, methods: tuple[str, ...]) -> s
         f"Test variations: {len(tests)}; the robot starts inside the scene in {int(tests['start_inside'].sum())}.",
         "",
     ]
-    classes = [c for c in ("starts inside", "constraint", "diverged", "time-out", "joint limit", "tree failure")]
+    classes = ["starts inside", "constraint", "diverged", "time-out", "joint limit", "tree failure"]
     lines += ["| Method | episodes | success | " + " | ".join(classes) + " | median min_clearance_m of constraint |"]
     lines += ["|---" * (len(classes) + 4) + "|"]
     for m in methods:
@@ -93,7 +93,8 @@ def analyse(study: Path, spec: str, setting: str, methods: tuple[str, ...]) -> s
             else "–"
         )
         cells = [str(int(counts.get(c, 0))) for c in classes]
-        lines.append(f"| {m} | {len(sub)} | {int(counts.get('success', 0))} | " + " | ".join(cells) + f" | {clearance} |")
+        head = f"| {m} | {len(sub)} | {int(counts.get('success', 0))} | "
+        lines.append(head + " | ".join(cells) + f" | {clearance} |")
     lines += ["", "Success % [95 % two-level bootstrap interval]:", ""]
     lines += ["| Method | all test variations | where the robot starts clear |", "|---|---|---|"]
     possible = episodes[~episodes["start_inside"]]
@@ -117,7 +118,8 @@ def analyse(study: Path, spec: str, setting: str, methods: tuple[str, ...]) -> s
     train_paths = sorted(study.glob(f"{spec}/rep*/train.parquet"))
     if train_paths:
         trials = pd.concat([pd.read_parquet(p).assign(repetition=i) for i, p in enumerate(train_paths)])
-        variations = trials[["repetition", "variation_index", *v_cols]].drop_duplicates(["repetition", "variation_index"])
+        key = ["repetition", "variation_index"]
+        variations = trials[[*key, *v_cols]].drop_duplicates(key)
         inside = start_inside(task, variations[v_cols].to_numpy())
         diverged = (trials["failure_reason"].fillna("") == "diverged").mean()
         lines += [
