@@ -41,7 +41,7 @@ from benchmarks.harness import Figure, samples_figure
 from btmg_oc.learn.dataset import Dataset
 from btmg_oc.perf import PerF, RewardGP
 from btmg_oc.perf.methods import CAMPAIGN_METHODS, fit_methods
-from btmg_oc.perf.perf import LBFGS_OPTIONS, Candidates
+from btmg_oc.perf.query_policy import LBFGS_OPTIONS, Candidates
 
 PER_VARIATION = 120
 CAMPAIGN = Path(__file__).resolve().parents[1] / "problems" / "obstacle" / "datasets" / "campaign_20x120_seed0.parquet"
@@ -245,8 +245,8 @@ def fit_methods_figure(data: Dataset) -> Figure:
 def former_lbfgs(model: PerF, starts: np.ndarray, v_u: np.ndarray) -> Candidates:
     """The query's L-BFGS-B before the starts were batched: `scipy.optimize.minimize` on each
     start alone, one row per evaluation (the reference the batched query equals bit for bit)."""
-    evaluate, d = model._evaluator(v_u), starts.shape[1]
-    unit = 1.0 / max(model.reward_range_, 1e-12)
+    evaluate, d = model.surrogate_query().evaluator(v_u), starts.shape[1]
+    unit = 1.0 / max(model.surrogate_.reward_range, 1e-12)
     points, estimates, margins, index = [], [], [], []
     for i, x0 in enumerate(starts):
 
@@ -266,14 +266,16 @@ def former_lbfgs(model: PerF, starts: np.ndarray, v_u: np.ndarray) -> Candidates
 def former_std_evaluator(model: PerF) -> Callable:
     """The query's evaluator with the GP's σ̂ before: the CasADi function, one point at a time
     (the standard deviation by the explicit inverse of the Cholesky factor in the graph)."""
+    F = model.surrogate_query().casadi_functions()[1]
 
-    def evaluator(v_u: np.ndarray, margin_gradient: bool = False):
-        real = model._batched
-        model._batched = None  # the evaluator is chosen when it is made
-        try:
-            return PerF._evaluator(model, v_u, margin_gradient)
-        finally:
-            model._batched = real
+    def evaluator(v_u: np.ndarray, margin_gradient: bool = False, kappa: float | None = None):
+        def evaluate(X: np.ndarray):
+            out = [F(x, v_u) for x in X]
+            value, margin, estimate = (np.array([float(o[i]) for o in out]) for i in (0, 2, 3))
+            grad, gmargin = (np.array([np.asarray(o[i]).ravel() for o in out]) for i in (1, 4))
+            return (value, grad, margin, estimate, gmargin) if margin_gradient else (value, grad, margin, estimate)
+
+        return evaluate
 
     return evaluator
 
@@ -294,17 +296,16 @@ def _paired(model: PerF, tests: np.ndarray, former: Callable[[PerF, np.ndarray],
 
 def _former_query(model: PerF, v: np.ndarray, solve: str) -> np.ndarray:
     """θ̂ by the former query path `solve` ("lbfgs" or "std"), the rest as today."""
-    original = {k: getattr(model, k) for k in ("_solve_lbfgs", "_evaluator") if k in vars(model)}
+    bound = model.surrogate_query()
+    name = "solve_lbfgs" if solve == "lbfgs" else "evaluator"
+    if solve == "lbfgs":
+        bound.solve_lbfgs = lambda starts, v_u: former_lbfgs(model, starts, v_u)
+    else:
+        bound.evaluator = former_std_evaluator(model)
     try:
-        if solve == "lbfgs":
-            model._solve_lbfgs = lambda starts, v_u: former_lbfgs(model, starts, v_u)
-        else:
-            model._evaluator = former_std_evaluator(model)
         return model.query(v).theta
     finally:
-        for k in ("_solve_lbfgs", "_evaluator"):
-            model.__dict__.pop(k, None)
-        model.__dict__.update(original)
+        delattr(bound, name)
 
 
 def lhs_variations(model: PerF, n: int, seed: int) -> np.ndarray:
@@ -506,7 +507,7 @@ def std_approximation_figures(model: PerF, quick: bool = False) -> list[Figure]:
 
     # The query's own σ̂ (`BatchedSurrogate`, the cached precision matrix): a row at a time (the
     # symmetric product, as for 1-3 running starts) and 8 rows at a time (the general product).
-    fast = model._batched
+    fast = model.surrogate_query().batched
     if fast is not None:
         if getattr(fast, "precision", None) is None:
             fast.enable_std(model.reward_model_)

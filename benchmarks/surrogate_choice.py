@@ -155,7 +155,7 @@ class MetricsSurrogate:
 def noise_std(model) -> float:
     """The reward GP's fitted white-noise standard deviation in reward units (NaN for the
     metrics GP, whose GPs are of log metrics): the part of the targets the GP calls noise."""
-    if isinstance(model, MetricsSurrogate) or model.reward_warp_ is not None:
+    if isinstance(model, MetricsSurrogate) or model.surrogate_.warp is not None:
         return float("nan")  # in other units than the rewards' range
     gp = model.reward_model_.gp_
     return float(np.sqrt(gp.kernel_.k2.noise_level) * model.reward_model_.y_std_)

@@ -20,7 +20,7 @@ from btmg_oc.perf import (
     SinglePolicy,
 )
 from btmg_oc.perf.methods import fit_methods, make_method
-from btmg_oc.perf.perf import Candidates
+from btmg_oc.perf.query_policy import Candidates, SurrogateQuery
 
 FAST_GP = RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=None)
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,8 +65,8 @@ def casadi_derivatives(model: PerF) -> ca.Function:
     θ-Hessian, all from the exported CasADi expressions."""
     d_th, d_v = len(model.theta_names_), len(model.variation_names_)
     th, v = ca.MX.sym("th", d_th), ca.MX.sym("v", d_v)
-    mean, _, margin = model._models(ca.vertcat(th, v))
-    smooth, _ = model._smooth(th, v)
+    mean, _, margin = model.surrogate_query().casadi_functions()[0](ca.vertcat(th, v))
+    smooth, _ = model.surrogate_query().casadi_functions()[2](th, v)
     hess, grad = ca.hessian(smooth, th)
     return ca.Function(
         "derivatives", [th, v], [mean, ca.gradient(mean, th), margin, ca.gradient(margin, th), smooth, grad, hess]
@@ -83,30 +83,24 @@ def test_casadi_export_matches_sklearn(perf_kernel):
     X = np.random.default_rng(0).random((50, 4))
     mean, std = perf.reward_model_.predict(X, return_std=True)
     margin = perf.feasibility_model_.decision_function(X)
-    smooth = PerF(reward_model=perf.reward_model, kappa=1.0)  # with the GP's standard deviation exported
-    smooth.__dict__.update({k: v for k, v in perf.__dict__.items() if k.endswith("_")})
-    smooth._build()
+    smooth = PerF(reward_model=perf.reward_model, kappa=1.0).fit_like(perf)  # with the GP's std exported
     for i, x in enumerate(X):
-        m, s, g = smooth._models(x)
+        m, s, g = smooth.surrogate_query().casadi_functions()[0](x)
         assert abs(float(m) - mean[i]) < 1e-8 * max(1.0, abs(mean[i]))
         assert abs(float(s) - std[i]) < 1e-6
         assert abs(float(g) - margin[i]) < 1e-8
     # The exported gradient is the derivative of the exported value (central differences).
     v_u, th = np.array([0.3, 0.6]), np.array([0.4, 0.5])
-    _, grad, _, _, _ = perf._evaluate(th, v_u)
+    evaluate = perf.surrogate_query().casadi_functions()[1]
+    _, grad, _, _, _ = evaluate(th, v_u)
     h = 1e-6
-    fd = [
-        (float(perf._evaluate(th + h * e, v_u)[0]) - float(perf._evaluate(th - h * e, v_u)[0])) / (2 * h)
-        for e in np.eye(2)
-    ]
+    fd = [(float(evaluate(th + h * e, v_u)[0]) - float(evaluate(th - h * e, v_u)[0])) / (2 * h) for e in np.eye(2)]
     np.testing.assert_allclose(np.asarray(grad).ravel(), fd, rtol=1e-5, atol=1e-6)
 
 
 def test_casadi_hessian_matches_differences_of_the_exact_gradient(data, perf_kernel):
     # The smooth surrogate with the LCB term: GP mean and standard deviation, sigmoid of the margin.
-    model = PerF(reward_model=perf_kernel.reward_model, mode="smooth", kappa=0.5)
-    model.__dict__.update({k: v for k, v in perf_kernel.__dict__.items() if k.endswith("_")})
-    model._build()
+    model = PerF(reward_model=perf_kernel.reward_model, mode="smooth", kappa=0.5).fit_like(perf_kernel)
     F = casadi_derivatives(model)
     rng = np.random.default_rng(4)
     h = 1e-5
@@ -184,12 +178,12 @@ def perf_outside():
 
 @pytest.mark.parametrize("optimizer", ["lbfgs", "ipopt"])
 def test_an_optimum_outside_the_box_is_answered_on_its_bound(perf_outside, monkeypatch, optimizer):
-    import btmg_oc.perf.perf as perf_module
+    import btmg_oc.perf.query_policy as perf_module
 
     model = perf_outside
     # Starts well inside the box only (not the training θ*, which sit on the bound here).
     interior = np.array([0.55, 0.2]) + np.array([0.3, 0.6]) * qmc.LatinHypercube(d=2, seed=2).random(6)
-    monkeypatch.setattr(PerF, "_starts", lambda self, v_u, n_starts, seed: interior)
+    monkeypatch.setattr(SurrogateQuery, "starts", lambda self, v_u, n_starts, seed: interior)
     raw = []  # the optimiser's own answers (unit box), before any clipping
     if optimizer == "lbfgs":
         real_minimize = perf_module.minimize_batched
@@ -201,8 +195,8 @@ def test_an_optimum_outside_the_box_is_answered_on_its_bound(perf_outside, monke
 
         monkeypatch.setattr(perf_module, "minimize_batched", recording_minimize)
     else:
-        model._solve_ipopt(interior, np.full(2, 0.5))  # builds the solver for these starts
-        solver = model._ipopt.solver
+        model.surrogate_query().solve_ipopt(interior, np.full(2, 0.5))  # builds the solver for these starts
+        solver = model.surrogate_query().ipopt.solver
 
         def recording_solver(**kwargs):
             sol = solver(**kwargs)
@@ -210,8 +204,8 @@ def test_an_optimum_outside_the_box_is_answered_on_its_bound(perf_outside, monke
             raw.append(np.asarray(sol["x"]).reshape(len(interior), 3)[:, :2])
             return sol
 
-        monkeypatch.setattr(model._ipopt, "solver", recording_solver)
-        monkeypatch.setattr(model._ipopt.solver, "stats", solver.stats, raising=False)
+        monkeypatch.setattr(model.surrogate_query().ipopt, "solver", recording_solver)
+        monkeypatch.setattr(model.surrogate_query().ipopt.solver, "stats", solver.stats, raising=False)
     for v in ([0.2, 0.3], [0.8, 0.6]):
         raw.clear()
         q = model.query(v, optimizer=optimizer)
@@ -230,7 +224,7 @@ def test_an_optimum_outside_the_box_is_answered_on_its_bound(perf_outside, monke
 
 def test_the_seed_reaches_the_start_points(perf, monkeypatch):
     v = np.array([0.42, 0.17])
-    real_starts = PerF._starts
+    real_starts = SurrogateQuery.starts
     seen = []
 
     def recording_starts(self, v_u, n_starts, seed):
@@ -238,7 +232,7 @@ def test_the_seed_reaches_the_start_points(perf, monkeypatch):
         seen.append((seed, starts))
         return starts
 
-    monkeypatch.setattr(PerF, "_starts", recording_starts)
+    monkeypatch.setattr(SurrogateQuery, "starts", recording_starts)
     a, b, c, _ = perf.query(v, seed=5), perf.query(v, seed=5), perf.query(v, seed=6), perf.query(v)
     assert [s for s, _ in seen] == [5, 5, 6, perf.random_state]
     np.testing.assert_array_equal(seen[0][1], seen[1][1])
@@ -248,7 +242,7 @@ def test_the_seed_reaches_the_start_points(perf, monkeypatch):
     assert not np.allclose(seen[0][1][3:], seen[2][1][3:])
     assert not np.allclose(seen[0][1][3:], seen[3][1][3:])
     # Nothing else is random: a query with recorded starts answers the same.
-    monkeypatch.setattr(PerF, "_starts", lambda self, v_u, n_starts, seed: seen[2][1])
+    monkeypatch.setattr(SurrogateQuery, "starts", lambda self, v_u, n_starts, seed: seen[2][1])
     np.testing.assert_array_equal(perf.query(v, seed=123).theta, c.theta)
 
 
@@ -351,18 +345,20 @@ def test_an_unfitted_method_raises_not_fitted_error(name):
 
 def test_batched_numpy_path_agrees_with_casadi(perf_kernel):
     perf = perf_kernel
-    assert perf._batched is not None and perf._batched.kind == perf.reward_model.kernel
+    assert (
+        perf.surrogate_query().batched is not None and perf.surrogate_query().batched.kind == perf.reward_model.kernel
+    )
     F = casadi_derivatives(perf)
     rng = np.random.default_rng(1)
     v_u = rng.random(2)
     theta = rng.random((6, 2))
-    perf._batched.prepare(v_u)
+    perf.surrogate_query().batched.prepare(v_u)
     # The batched path gives the SVM's own decision value; the objective's margin is that less
     # margin_threshold (default 1, so the two differ), as the query's evaluator applies it.
     assert perf.margin_threshold == 1.0
-    mean, gmean, margin, gmargin = perf._batched(theta)
+    mean, gmean, margin, gmargin = perf.surrogate_query().batched(theta)
     for i, th in enumerate(theta):
-        value, grad, m, _, _ = perf._evaluate(th, v_u)
+        value, grad, m, _, _ = perf.surrogate_query().casadi_functions()[1](th, v_u)
         assert abs(-float(value) - mean[i]) < 1e-8 * max(1.0, abs(mean[i]))
         np.testing.assert_allclose(-np.asarray(grad).ravel(), gmean[i], rtol=1e-8, atol=1e-8)
         assert abs(float(m) - (margin[i] - perf.margin_threshold)) < 1e-8
@@ -379,12 +375,12 @@ def test_batched_hessians_agree_with_casadi(perf_kernel):
     perf = perf_kernel
     d_th, d_v = len(perf.theta_names_), len(perf.variation_names_)
     th, v = ca.MX.sym("th", d_th), ca.MX.sym("v", d_v)
-    mean, _, margin = perf._models(ca.vertcat(th, v))
+    mean, _, margin = perf.surrogate_query().casadi_functions()[0](ca.vertcat(th, v))
     F = ca.Function("h", [th, v], [ca.hessian(mean, th)[0], ca.hessian(margin, th)[0]])
     rng = np.random.default_rng(4)
     v_u, theta = rng.random(d_v), rng.random((5, d_th))
-    perf._batched.prepare(v_u)
-    hmean, hmargin = perf._batched.hessians(theta)
+    perf.surrogate_query().batched.prepare(v_u)
+    hmean, hmargin = perf.surrogate_query().batched.hessians(theta)
     for i, x in enumerate(theta):
         exact_mean, exact_margin = (np.asarray(h) for h in F(x, v_u))
         np.testing.assert_allclose(hmean[i], exact_mean, rtol=1e-8, atol=1e-8 * np.abs(exact_mean).max())
@@ -400,7 +396,7 @@ def test_the_ipopt_nlp_derivatives_are_its_values_derivatives(perf, mode):
 
     model = PerF(reward_model=FAST_GP, mode=mode, optimizer="ipopt").fit_like(perf)
     v_u = np.array([0.3, 0.6])
-    parts, exact = model._ipopt_parts(v_u)
+    parts, exact = model.surrogate_query().ipopt_parts(v_u), model.kappa == 0
     problem = QueryProblem(2, mode == "smooth", mode == "paper", model.mu_, model.tau, model.cap_, 0.1, exact)
     oracle = IpoptQuery(problem, 3).oracle
     oracle.convexify = False
@@ -436,9 +432,9 @@ def test_ipopt_converges_on_answers_at_the_reward_cap(perf):
     assert model.cap_ is not None
     for v in ([0.2, 0.3], [0.7, 0.5]):
         model.query(v)
-        (stats,) = model._ipopt.stats
+        (stats,) = model.surrogate_query().ipopt.stats
         assert stats["return_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level"), stats["return_status"]
-        assert stats["iter_count"] < model._ipopt.options["max_iter"]
+        assert stats["iter_count"] < model.surrogate_query().ipopt.options["max_iter"]
 
 
 def test_theta_at_a_bound_stays_within_it(data, monkeypatch):
@@ -451,8 +447,8 @@ def test_theta_at_a_bound_stays_within_it(data, monkeypatch):
     model = PerF(reward_model=FAST_GP).fit(shifted)
     # Every evaluated point lies on the upper corner of the unit box.
     monkeypatch.setattr(
-        model,
-        "_solve_lbfgs",
+        model.surrogate_query(),
+        "solve_lbfgs",
         lambda starts, v_u: Candidates(
             np.ones_like(starts), np.zeros(len(starts)), np.ones(len(starts)), np.arange(len(starts))
         ),
@@ -510,7 +506,7 @@ def test_casadi_function_matches_the_predictions(perf_kernel):
     x = ca.MX.sym("x", 2)
     reward, mg = fixed(x)
     J = ca.Function("J", [x], [ca.gradient(reward, x), ca.gradient(mg, x)])
-    fast = perf._batched
+    fast = perf.surrogate_query().batched
     fast.prepare(perf._variation_unit(v))
     mean_u, gmean_u, _, gmargin_u = fast(perf._theta_unit(theta))
     span = hi - lo
@@ -528,21 +524,21 @@ def test_ipopt_honours_the_mode_and_says_what_it_solved(perf, data):
     smooth = PerF(reward_model=FAST_GP, optimizer="ipopt", mode="smooth").fit_like(perf)
     constrained = PerF(reward_model=FAST_GP, optimizer="ipopt", mode="smooth", constraint=True).fit_like(perf)
     qp, qs, qc = paper.query(v), smooth.query(v), constrained.query(v)
-    assert qp.method == "perf-paper-ipopt-constrained" and paper._ipopt.problem.constrained
-    assert qs.method == "perf-smooth-ipopt" and not smooth._ipopt.problem.constrained
-    assert qc.method == "perf-smooth-ipopt-constrained" and constrained._ipopt.problem.constrained
+    assert qp.method == "perf-paper-ipopt-constrained" and paper.surrogate_query().ipopt.problem.constrained
+    assert qs.method == "perf-smooth-ipopt" and not smooth.surrogate_query().ipopt.problem.constrained
+    assert qc.method == "perf-smooth-ipopt-constrained" and constrained.surrogate_query().ipopt.problem.constrained
     # Paper mode solves max capped r̂ s.t. margin >= threshold: its answer is predicted
     # feasible and no worse (capped estimate) than L-BFGS's paper answer, up to IPOPT's tolerance.
     lbfgs = perf.query(v)
     assert qp.predicted_feasible and qp.margin >= paper.margin_threshold - 1e-6
     assert min(qp.predicted_reward, perf.cap_) >= min(lbfgs.predicted_reward, perf.cap_) - 0.01 * np.ptp(data.reward)
     # The problem is built once and reused across queries (and rebuilt for other options).
-    solver = paper._ipopt
+    solver = paper.surrogate_query().ipopt
     paper.query([0.6, 0.2])
-    assert paper._ipopt is solver
+    assert paper.surrogate_query().ipopt is solver
     paper.query(v, ipopt_options={"max_iter": 3})
-    assert paper._ipopt is not solver and paper._ipopt.options["max_iter"] == 3
-    assert all(s["iter_count"] <= 3 for s in paper._ipopt.stats)
+    assert paper.surrogate_query().ipopt is not solver and paper.surrogate_query().ipopt.options["max_iter"] == 3
+    assert all(s["iter_count"] <= 3 for s in paper.surrogate_query().ipopt.stats)
 
 
 def test_ipopt_options_are_checked(perf):

@@ -88,7 +88,7 @@ def test_perf_on_inducing_points_saves_queries_and_exports(data, tmp_path):
     campaign = synthetic_dataset(n_variations=6, n_random=30, n_local=30)
     model = PerF(reward_model=RewardGP(max_fit_points=100, inducing_points=120), kappa=1.0, mode="smooth")
     model.fit(campaign)
-    assert model.reward_surrogate_.X.shape[0] == 120
+    assert model.surrogate_.reward.X.shape[0] == 120
     loaded = load_model(save_model(model, tmp_path / "sparse.model"))
     v = np.array([0.4, 0.6])
     np.testing.assert_array_equal(loaded.query(v).theta, model.query(v).theta)

@@ -6,12 +6,12 @@ import pytest
 from scipy.optimize import minimize
 from synthetic import synthetic_dataset
 
-import btmg_oc.perf.perf as perf_module
+import btmg_oc.perf.query_policy as perf_module
 from benchmarks.perf import former_lbfgs
 from btmg_oc import BtmgError
 from btmg_oc.perf import PerF, RewardGP
 from btmg_oc.perf.batch_lbfgsb import BatchResult
-from btmg_oc.perf.perf import LBFGS_OPTIONS, Candidates
+from btmg_oc.perf.query_policy import LBFGS_OPTIONS, Candidates, SurrogateQuery
 
 FAST_GP = RewardGP(max_fit_points=300, n_restarts=0, clip_quantile=None)
 
@@ -51,8 +51,8 @@ def just_feasible(model: PerF, x: float, v_u: np.ndarray) -> np.ndarray:
 
 def summed_lbfgs(model: PerF, starts: np.ndarray, v_u: np.ndarray) -> np.ndarray:
     """The former query: one L-BFGS-B on the sum of all starts' paper-mode objectives."""
-    evaluate, (n, d) = model._evaluator(v_u), starts.shape
-    unit = 1.0 / model.reward_range_
+    evaluate, (n, d) = model.surrogate_query().evaluator(v_u), starts.shape
+    unit = 1.0 / model.surrogate_.reward_range
 
     def f(x):
         value, grad, margin, _ = evaluate(x.reshape(n, d))
@@ -70,14 +70,14 @@ def test_a_start_on_the_penalty_does_not_stall_the_others(perf_boundary):
     a, b = np.array([0.7, 0.55]), just_feasible(model, 0.5, v_u)
     starts = np.array([a, b])
     summed = summed_lbfgs(model, starts, v_u)
-    c = model._solve_lbfgs(starts, v_u)
+    c = model.surrogate_query().solve_lbfgs(starts, v_u)
     a_alone = c.theta_u[c.start == 0][-1]
     r_summed, r_alone = model.predict_reward(np.array([summed[0], a_alone]), v_u)
     assert model.margin(a_alone, v_u)[0] > 0 and model.margin(summed[0], v_u)[0] > 0
     assert r_alone > r_summed + 30.0, (r_summed, r_alone)  # (the reward peaks at 100)
     # Each start of the joint query is exactly that start run alone.
     for i, x0 in enumerate(starts):
-        lone = model._solve_lbfgs(x0[None], v_u)
+        lone = model.surrogate_query().solve_lbfgs(x0[None], v_u)
         np.testing.assert_array_equal(c.theta_u[c.start == i], lone.theta_u)
         np.testing.assert_array_equal(c.estimate[c.start == i], lone.estimate)
 
@@ -94,7 +94,7 @@ def test_each_start_is_its_own_problem_in_a_query(perf, monkeypatch):
     monkeypatch.setattr(perf_module, "minimize_batched", recording)
     v = np.array([0.3, 0.6])
     perf.query(v)
-    starts = perf._starts(v, perf.n_starts, perf.random_state)
+    starts = perf.surrogate_query().starts(v, perf.n_starts, perf.random_state)
     assert len(calls) == 1
     np.testing.assert_array_equal(calls[0][0], starts)
 
@@ -104,8 +104,8 @@ def test_batched_starts_give_the_points_of_each_start_alone_bit_for_bit(perf, mo
     model = PerF(reward_model=FAST_GP, margin_threshold=0.0, mode=mode).fit_like(perf)
     for v in ([0.2, 0.8], [0.7, 0.4], [0.9, 0.1], [0.5, 0.5]):
         v_u = np.asarray(v)
-        starts = model._starts(v_u, 6, seed=3)
-        batched, alone = model._solve_lbfgs(starts, v_u), former_lbfgs(model, starts, v_u)
+        starts = model.surrogate_query().starts(v_u, 6, seed=3)
+        batched, alone = model.surrogate_query().solve_lbfgs(starts, v_u), former_lbfgs(model, starts, v_u)
         for field in ("theta_u", "estimate", "margin", "start"):
             np.testing.assert_array_equal(getattr(batched, field), getattr(alone, field), err_msg=field)
         # `final` points at each start's last iterate: the start's best objective or near it.
@@ -114,7 +114,7 @@ def test_batched_starts_give_the_points_of_each_start_alone_bit_for_bit(perf, mo
 
 
 def test_batched_rows_equal_single_rows_bit_for_bit(perf):
-    fast = perf._batched
+    fast = perf.surrogate_query().batched
     rng = np.random.default_rng(4)
     fast.prepare(rng.random(2))
     X = rng.random((7, 2))
@@ -127,20 +127,21 @@ def test_batched_rows_equal_single_rows_bit_for_bit(perf):
 
 def test_the_answer_is_the_best_feasible_point_evaluated(perf, monkeypatch):
     recorded = []
-    real = PerF._solve_lbfgs
+    real = SurrogateQuery.solve_lbfgs
 
     def recording(self, starts, v_u):
         c = real(self, starts, v_u)
         recorded.append(c)
         return c
 
-    monkeypatch.setattr(PerF, "_solve_lbfgs", recording)
+    monkeypatch.setattr(SurrogateQuery, "solve_lbfgs", recording)
     for v in ([0.2, 0.8], [0.7, 0.4], [0.9, 0.1]):
         q = perf.query(v)
         c = recorded[-1]
         # The starts themselves are candidates; and the recorded values are the model's.
         np.testing.assert_array_equal(
-            c.theta_u[np.r_[True, np.diff(c.start) != 0]], perf._starts(np.asarray(v), perf.n_starts, perf.random_state)
+            c.theta_u[np.r_[True, np.diff(c.start) != 0]],
+            perf.surrogate_query().starts(np.asarray(v), perf.n_starts, perf.random_state),
         )
         np.testing.assert_allclose(c.margin, perf.margin(c.theta_u, v), atol=1e-8)
         np.testing.assert_allclose(
@@ -166,19 +167,21 @@ def test_select_rule_on_made_up_candidates(perf):
     margin = np.array([1.0, -0.1, 0.5, 2.0, 0.2, 1.0, 1.0, 0.3, -1.0, 0.7])
     start = np.repeat(np.arange(5), 2)
     # Feasible points only: 9.0 at index 7 (index 1 is higher but predicted infeasible).
-    assert perf.select(Candidates(theta, estimate, margin, start), v_u) == 7
+    assert perf.surrogate_query().select(Candidates(theta, estimate, margin, start), v_u) == 7
     # A tie (as at the cap) goes to the larger margin.
-    assert perf.select(Candidates(theta, np.where(margin > 0, 9.0, 10.0), margin, start), v_u) == 3
+    assert perf.surrogate_query().select(Candidates(theta, np.where(margin > 0, 9.0, 10.0), margin, start), v_u) == 3
     # None feasible, paper mode: the largest margin (the most likely feasible), not the
     # highest estimate (index 1 or 7, 9.0).
     none = -np.abs(margin) - 0.01
-    assert perf.select(Candidates(theta, estimate, none, start), v_u) == 1  # margin -0.11, the largest
+    assert (
+        perf.surrogate_query().select(Candidates(theta, estimate, none, start), v_u) == 1
+    )  # margin -0.11, the largest
     none[4] = -0.05
-    assert perf.select(Candidates(theta, estimate, none, start), v_u) == 4
+    assert perf.surrogate_query().select(Candidates(theta, estimate, none, start), v_u) == 4
     # Smooth mode: the highest surrogate value, estimate - (1 - f) mu: the smooth f counts.
     smooth = PerF(reward_model=FAST_GP, mode="smooth", mu=100.0, tau=0.5).fit_like(perf)
     near = np.array([-3.0, -3.0, -0.02, -3.0, -3.0, -3.0, -3.0, -3.0, -3.0, -3.0])
-    assert smooth.select(Candidates(theta, estimate, near, start), v_u) == 2  # 7 - 51 beats 9 - 100
+    assert smooth.surrogate_query().select(Candidates(theta, estimate, near, start), v_u) == 2  # 7 - 51 beats 9 - 100
 
 
 def test_kappa_select_ranks_each_starts_best_by_a_lower_bound(perf, monkeypatch):
@@ -188,11 +191,11 @@ def test_kappa_select_ranks_each_starts_best_by_a_lower_bound(perf, monkeypatch)
     c = Candidates(theta, np.array([10.0, 9.0, 1.0, 10.0]), np.array([1.0, 1.0, 1.0, 0.5]), np.array([0, 0, 1, 1]))
     std = perf.reward_model_.predict(np.hstack([theta, np.repeat(v_u[None], 4, 0)]), return_std=True)[1]
     assert std[3] > std[0]
-    assert perf.select(c, v_u) == 0  # the tie goes to the larger margin anyway
+    assert perf.surrogate_query().select(c, v_u) == 0  # the tie goes to the larger margin anyway
     lcb = PerF(reward_model=FAST_GP, kappa_select=1.0).fit_like(perf)
-    assert lcb.select(c, v_u) == 0
+    assert lcb.surrogate_query().select(c, v_u) == 0
     c2 = Candidates(theta, np.array([10.0, 9.0, 1.0, 10.0 + 0.5 * (std[3] - std[0])]), c.margin, c.start)
-    assert perf.select(c2, v_u) == 3 and lcb.select(c2, v_u) == 0
+    assert perf.surrogate_query().select(c2, v_u) == 3 and lcb.surrogate_query().select(c2, v_u) == 0
 
 
 def test_the_reward_cap_clips_the_estimate(perf, data):
@@ -209,10 +212,10 @@ def test_the_reward_cap_clips_the_estimate(perf, data):
     np.testing.assert_allclose(capped.surrogate(theta, v)[feasible], np.minimum(raw, cap)[feasible], rtol=1e-12)
     # The optimiser sees the cap: a flat estimate (zero gradient) above it, in both evaluators.
     v_u = perf._variation_unit(v)
-    value, grad, _, estimate = capped._evaluator(v_u)(theta)
+    value, grad, _, estimate = capped.surrogate_query().evaluator(v_u)(theta)
     assert np.all(estimate <= cap) and np.all(grad[estimate == cap] == 0.0)
     with_std = PerF(reward_model=FAST_GP, reward_cap=cap, kappa=1e-9).fit_like(perf)
-    _, grad_ca, _, estimate_ca = with_std._evaluator(v_u)(theta)
+    _, grad_ca, _, estimate_ca = with_std.surrogate_query().evaluator(v_u)(theta)
     np.testing.assert_allclose(estimate_ca, estimate, rtol=1e-6)
     np.testing.assert_allclose(grad_ca[above], 0.0, atol=1e-12)
     # And the answer: never ranked above the cap; its reported reward is the GP's own mean.
@@ -308,7 +311,7 @@ def test_an_iterate_better_than_every_final_point_is_the_answer(perf, monkeypatc
     grid = np.stack(np.meshgrid(np.linspace(0, 1, 41), np.linspace(0, 1, 41)), -1).reshape(-1, 2)
     score = np.where(perf.margin(grid, v) > 0, np.minimum(perf.predict_reward(grid, v), perf.cap_), -np.inf)
     peak = grid[np.argmax(score)]  # the best predicted-feasible point of the grid
-    starts = perf._starts(v, perf.n_starts, perf.random_state)
+    starts = perf.surrogate_query().starts(v, perf.n_starts, perf.random_state)
     assert score.max() > np.minimum(perf.predict_reward(starts, v), perf.cap_).max() + 1.0
 
     def wandering(fun, x0, *args, **kwargs):
@@ -395,11 +398,11 @@ def test_the_batched_std_is_the_gps_own(perf):
     scikit-learn's standard deviation and central differences."""
     import pickle
 
-    fast = perf._batched
-    fast.enable_std(perf.reward_surrogate_)
+    fast = perf.surrogate_query().batched
+    fast.enable_std(perf.surrogate_.reward)
     # The cached factor is not saved with the model, and saving does not drop it.
-    assert "_precision" not in pickle.loads(pickle.dumps(perf.reward_surrogate_)).__dict__
-    assert perf.reward_surrogate_.precision() is fast.precision
+    assert "_precision" not in pickle.loads(pickle.dumps(perf.surrogate_.reward)).__dict__
+    assert perf.surrogate_.reward.precision() is fast.precision
     rng = np.random.default_rng(6)
     v_u = rng.random(2)
     fast.prepare(v_u)
@@ -416,7 +419,7 @@ def test_the_batched_std_is_the_gps_own(perf):
         np.testing.assert_allclose(gstd[:, j], fd, rtol=1e-4, atol=1e-6 * np.abs(gstd).max())
     # The LCB query uses it: the optimised objective is the capped r̂ - kappa σ̂.
     lcb = PerF(reward_model=FAST_GP, kappa=2.0, mode="smooth", reward_cap=None).fit_like(perf)
-    _, _, _, estimate = lcb._evaluator(v_u)(X)
+    _, _, _, estimate = lcb.surrogate_query().evaluator(v_u)(X)
     np.testing.assert_allclose(estimate, exact_mean - 2.0 * exact_std, rtol=1e-9)
     q = lcb.query(v_u)
     assert lcb.query_label() == "perf-smooth-lbfgs" and q.predicted_reward is not None
@@ -427,8 +430,8 @@ def test_the_std_a_row_at_a_time_is_the_batched_one(perf):
     θ-gradient as the general product over many rows, and as scikit-learn's."""
     from btmg_oc.perf.fast import SYMV_ROWS
 
-    fast = perf._batched
-    fast.enable_std(perf.reward_surrogate_)
+    fast = perf.surrogate_query().batched
+    fast.enable_std(perf.surrogate_.reward)
     rng = np.random.default_rng(8)
     v_u = rng.random(2)
     fast.prepare(v_u)
@@ -457,8 +460,8 @@ def test_kappa_refine_scores_every_candidate_by_the_exact_lcb(lcb_models):
     answer, every other start's kappa = 0 answer alone, all with the exact capped r̂ - σ̂."""
     exact, refined, _ = lcb_models
     v_u = np.array([0.35, 0.6])
-    starts = refined._starts(v_u, refined.n_starts, refined.random_state)
-    c = refined._solve_lbfgs(starts, v_u)
+    starts = refined.surrogate_query().starts(v_u, refined.n_starts, refined.random_state)
+    c = refined.surrogate_query().solve_lbfgs(starts, v_u)
     mean, std = refined.reward_model_.predict(np.hstack([c.theta_u, np.repeat(v_u[None], len(c.start), 0)]), True)
     np.testing.assert_allclose(c.estimate, np.fmin(mean - std, refined.cap_), rtol=1e-9)
     np.testing.assert_array_equal(np.unique(c.start), np.arange(len(starts)))
@@ -467,16 +470,16 @@ def test_kappa_refine_scores_every_candidate_by_the_exact_lcb(lcb_models):
     assert (counts > 1).sum() == 1  # one start refined, the others their kappa = 0 answer alone
     # Those answers are the kappa = 0 query's, each start's best point by the query's rule.
     plain = PerF(**{**refined.get_params(deep=False), "kappa": 0.0}).fit_like(refined)
-    c0 = plain._solve_lbfgs(starts, v_u)
+    c0 = plain.surrogate_query().solve_lbfgs(starts, v_u)
     for s in range(len(starts)):
         mask = c0.start == s
-        answer = c0.theta_u[np.flatnonzero(mask)[plain._rule_best(c0, mask)]]
+        answer = c0.theta_u[np.flatnonzero(mask)[plain.surrogate_query().rule_best(c0, mask)]]
         np.testing.assert_array_equal(c.theta_u[np.flatnonzero(c.start == s)[0]], answer)
     # The refined start is the one whose answer had the best lower bound, and refining it
     # never lowers it.
     first = np.array([np.flatnonzero(c.start == s)[0] for s in range(len(starts))])
     refined_start = int(np.argmax(counts))
-    score = refined._rule_score(c.estimate[first], c.margin[first])
+    score = refined.surrogate_query().rule_score(c.estimate[first], c.margin[first])
     assert refined_start == np.lexsort((c.margin[first], score))[-1]
     assert c.estimate[c.start == refined_start].max() >= c.estimate[first[refined_start]]
     # A query setting only: kappa = 0 ignores it, and the fit is shared.
@@ -492,7 +495,7 @@ def test_kappa_refine_answers_as_the_exact_path(lcb_models):
     exact path (every start on r̂ - σ̂) on 8 variations: the capped r̂ - σ̂ at θ̂ to 1e-4 of the
     reward range and θ̂ to 1e-2 of the unit box (measured: 5e-5 and 1.4e-3 at most)."""
     exact, one, three = lcb_models
-    span = exact.reward_range_
+    span = exact.surrogate_.reward_range
     for v in np.random.default_rng(11).random((8, 2)):
         answers = []
         for model in (exact, one, three):

@@ -57,7 +57,7 @@ def test_the_reward_gp_sees_only_the_chosen_trials(data, fitted):
     assert y.min() == pytest.approx(data.reward[f].min())
     # the query's scales stay those of every trial's reward
     for model in fitted.values():
-        assert model.reward_max_ == data.reward.max() and model.reward_range_ == np.ptp(data.reward)
+        assert model.surrogate_.reward_max == data.reward.max() and model.surrogate_.reward_range == np.ptp(data.reward)
     # on the feasible trials the feasible-only GP fits their rewards better than the GP of all,
     # whose fit the cliff sets
     V, Th, r = data.K
@@ -77,13 +77,13 @@ def test_each_setting_answers_feasible_and_near_the_optimum(fitted):
 def test_n_nearest_sets_the_warm_starts(data, fitted):
     base = fitted["all"]
     v_u = np.array([0.4, 0.6])
-    order = np.argsort(np.linalg.norm(base.train_variations_ - v_u, axis=1), kind="stable")
+    order = np.argsort(np.linalg.norm(base.surrogate_.train_variations - v_u, axis=1), kind="stable")
     for n in (0, 2, 6, 50):  # 50: all 6 training variations
         model = PerF(reward_model=GP, n_nearest=n).fit_like(base)
-        starts = model._starts(v_u, 4, seed=1)
+        starts = model.surrogate_query().starts(v_u, 4, seed=1)
         k = min(n, len(order))
         assert starts.shape == (k + 4, 2)
-        np.testing.assert_array_equal(starts[:k], base.train_theta_star_[order[:k]])
+        np.testing.assert_array_equal(starts[:k], base.surrogate_.train_theta_star[order[:k]])
     # a query setting: the fitted models are shared, and fit_like accepts it
     assert PerF(reward_model=GP, n_nearest=6).fit_like(base).reward_model_ is base.reward_model_
     with pytest.raises(BtmgError, match="fitted: expected a PerF fitted with the same settings"):
@@ -138,7 +138,7 @@ def test_rank_warp_fits_normal_scores_and_maps_back(data):
     gp = warped.reward_model_.gp_
     y = gp.y_train_ * gp._y_train_std + gp._y_train_mean  # what the GP saw: normal scores
     assert abs(np.mean(y)) < 1e-9 and 0.9 < np.std(y) < 1.1
-    np.testing.assert_allclose(warped._unwarp(y), data.reward, rtol=1e-12)
+    np.testing.assert_allclose(warped.surrogate_.unwarp(y), data.reward, rtol=1e-12)
     # the cap and the named mu in the warped units; the predictions back in reward units
     assert warped.cap_ == pytest.approx(np.max(y)) and warped.mu_ == pytest.approx(2 * np.std(y))
     V, Th, r = data.K
@@ -149,7 +149,7 @@ def test_rank_warp_fits_normal_scores_and_maps_back(data):
     assert q.surrogate == pytest.approx(warped.surrogate(q.theta, [0.5, 0.5])[0])
     # a numeric cap is given in reward units and warped
     capped = PerF(reward_model=GP, reward_warp="rank", reward_cap=float(np.median(r))).fit_like(warped)
-    assert capped.cap_ == pytest.approx(warped._warp(np.array([np.median(r)]))[0])
+    assert capped.cap_ == pytest.approx(warped.surrogate_.warp_reward(np.array([np.median(r)]))[0])
     # the ranking is the GP's: the warp is monotone, so it orders held-in points as the GP does
     mean_z = warped.reward_model_.predict(warped._scale(Th, V))
     assert np.all(np.diff(pred[np.argsort(mean_z)]) >= -1e-9)

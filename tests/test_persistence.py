@@ -94,7 +94,7 @@ def test_every_method_round_trips_exactly(fitted, saved):
         fitted.shared,
     )
     # perf-smooth took perf's fitted models: they stay one object, stored once
-    assert loaded.get("perf-smooth").reward_surrogate_ is loaded.get("perf").reward_surrogate_
+    assert loaded.get("perf-smooth").surrogate_ is loaded.get("perf").surrogate_
     # a file keeps PerF's models as their expansions, not the scikit-learn estimators
     assert not hasattr(loaded.get("perf"), "reward_model_") and hasattr(fitted.get("perf"), "reward_model_")
     rng = np.random.default_rng(1)
@@ -108,8 +108,8 @@ def test_every_method_round_trips_exactly(fitted, saved):
                 model.n_nearest,
                 model.reward_warp,
             ), name
-            warp = model.reward_warp_
-            assert (warp is None and other.reward_warp_ is None) or np.array_equal(warp, other.reward_warp_), name
+            warp = model.surrogate_.warp
+            assert (warp is None and other.surrogate_.warp is None) or np.array_equal(warp, other.surrogate_.warp), name
         for v in VARIATIONS:
             a, b = model.query(v), other.query(v)
             assert np.array_equal(a.theta, b.theta), name
@@ -492,7 +492,7 @@ def test_the_gp_factor_is_stored_as_its_lower_triangle_and_comes_back_bit_for_bi
     gp = fitted.get("perf").reward_model_.gp_
     n = gp.L_.shape[0]
     assert n >= 64 and any(node["lower"]["n"] == n for node in packed)
-    loaded = load_methods(saved, task="synthetic").get("perf").reward_surrogate_
+    loaded = load_methods(saved, task="synthetic").get("perf").surrogate_.reward
     assert loaded.L.tobytes() == gp.L_.tobytes() and np.isfortran(loaded.L) == np.isfortran(gp.L_)
     # A packed node whose size does not match its n is refused as a corrupted file, by name.
     node = next(p for p in packed if p["lower"]["n"] == n)

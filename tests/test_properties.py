@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from btmg_oc import BtmgError
 from btmg_oc.bt.parameters import Parameter, ParameterSpace
 from btmg_oc.cli import SEED, _integer
-from btmg_oc.perf.perf import parse_mu
+from btmg_oc.perf.query_policy import parse_mu
 from btmg_oc.validation import check_variation_vector, parse_assignments
 
 NAMES = st.text(alphabet="abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=8)

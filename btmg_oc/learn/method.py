@@ -143,6 +143,12 @@ class AdaptationMethod:
         self.theta_names_, self.variation_names_ = dataset.theta_names, dataset.variation_names
         self.theta_bounds_, self.variation_bounds_ = dataset.theta_bounds.copy(), dataset.variation_bounds.copy()
 
+    def _copy_spaces(self, other: AdaptationMethod) -> None:
+        """The task and its spaces of another fitted method (`_fit_spaces`'s attributes)."""
+        for name in ("task_", "task_id_", "theta_names_", "variation_names_", "theta_bounds_", "variation_bounds_"):
+            if hasattr(other, name):
+                setattr(self, name, getattr(other, name))
+
     def __sklearn_is_fitted__(self) -> bool:
         return hasattr(self, "task_")
 

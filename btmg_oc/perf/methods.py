@@ -106,6 +106,7 @@ _GP_TYPES = (
 )
 _PERF_TYPES = (
     "btmg_oc.perf.perf.PerF",
+    "btmg_oc.perf.surrogate.PerfSurrogate",
     "btmg_oc.perf.surrogate.GPExpansion",
     "btmg_oc.perf.surrogate.SVMExpansion",
     # PerF's `reward_model` / `feasibility_model` settings, where given (unfitted: settings only)

@@ -139,9 +139,8 @@ class PerFK(AdaptationMethod):
         best = max(feasible or trials, key=lambda t: (t.value, -t.user_attrs["index"]))
         theta = np.array([best.params[n] for n in self.theta_names_])
         trial_time = float(sum(t.user_attrs.get("wall_time_s", 0.0) for t in trials))
-        X = self.perf_._scale(theta, v)
         reward = float(self.perf_.predict_reward(theta, v)[0])
-        margin = float(self.perf_.feasibility_surrogate_.decision_function(X)[0])
+        margin = float(self.perf_.margin(theta, v)[0])
         out = self._answer(theta, t0, f"perf+{self.k}", reward, margin > self.perf_.margin_threshold, margin)
         # The answer's time: PerF's query and the K trials' episodes (what a robot would spend).
         return QueryResult(out.theta, reward, out.predicted_feasible, margin, None, query_time + trial_time, out.method)

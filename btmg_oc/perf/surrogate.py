@@ -9,7 +9,9 @@ in NumPy alone.
 scikit-learn estimators; a model file holds them as arrays, so that loading a PerF and querying
 it needs neither scikit-learn nor CasADi (`btmg_oc.perf.fast` evaluates them batched over query
 starts, `btmg_oc.perf.export` writes them as CasADi expressions). Inputs are on the unit box
-(θ then v) as the models saw them; rewards in the GP's target units.
+(θ then v) as the models saw them; rewards in the GP's target units. `PerfSurrogate` is the
+whole fitted surrogate of a PerF: the two expansions with the training variations, their θ*
+and the rewards' scale and warp, which a query policy (`btmg_oc.perf.query_policy`) runs on.
 """
 
 from __future__ import annotations
@@ -131,3 +133,58 @@ class SVMExpansion:
             diff = Z[s : s + _CHUNK][:, None, :] - self.support_vectors[None, :, :]
             out[s : s + _CHUNK] = np.exp(-self.gamma * np.einsum("mnd,mnd->mn", diff, diff)) @ self.coef
         return out + self.intercept
+
+
+def apply_knots(knots: np.ndarray | None, x: np.ndarray, inverse: bool = False) -> np.ndarray:
+    """The monotone piecewise-linear map of `knots` ((2, m): inputs ascending, their images) at
+    x, clamped to its range; `inverse`: images back to inputs; identity where `knots` is None."""
+    if knots is None:
+        return np.asarray(x, dtype=float)
+    return np.interp(x, knots[1], knots[0]) if inverse else np.interp(x, knots[0], knots[1])
+
+
+@dataclass(frozen=True, eq=False)
+class PerfSurrogate:
+    """PerF's fitted surrogate on the unit box (θ then v, as the models saw them).
+
+    `reward` the reward GP and `feasibility` the SVM as kernel expansions; `warp` the reward
+    warp's knots ((2, m): rewards, then the GP's units) or None (the GP learnt the rewards);
+    `reward_range`, `reward_std`, `reward_max` the scale of the GP's targets (the training
+    rewards, or the warped targets), which a named infeasibility penalty and the cap are taken
+    from; `train_variations` (k, d_v) and `train_theta_star` (k, d_θ) the training variations
+    and their best θ (unit box), a query's nearest starts; `n_train` the trials fitted on."""
+
+    reward: GPExpansion
+    feasibility: SVMExpansion
+    train_variations: np.ndarray
+    train_theta_star: np.ndarray
+    reward_range: float
+    reward_std: float
+    reward_max: float
+    n_train: int
+    warp: np.ndarray | None = None
+
+    @property
+    def d_theta(self) -> int:
+        return self.train_theta_star.shape[1]
+
+    @property
+    def d_variation(self) -> int:
+        return self.train_variations.shape[1]
+
+    def warp_reward(self, reward: np.ndarray) -> np.ndarray:
+        """Rewards (reward units) to the GP's units (clamped to the warped range)."""
+        return apply_knots(self.warp, reward)
+
+    def unwarp(self, value: np.ndarray) -> np.ndarray:
+        """The GP's units back to reward units (clamped to the training rewards' range)."""
+        return apply_knots(self.warp, value, inverse=True)
+
+    def unwarp_std(self, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+        """A standard deviation in the GP's units at `mean` to reward units, by the inverse
+        map's slope there (a central difference over +-std, at least 1e-3: the map is
+        piecewise linear)."""
+        if self.warp is None:
+            return std
+        h = np.maximum(std, 1e-3)
+        return std * (self.unwarp(mean + h) - self.unwarp(mean - h)) / (2.0 * h)
