@@ -1,10 +1,21 @@
-"""What of the CPU decides the last bits of a record (the study's records replay bit for bit on
-the CPU kind that made them)."""
+"""What of the machine decides the last bits of a record, and the kind each shipped record was
+made on: a record replays bit for bit where NumPy's SIMD level and the OpenBLAS kernel set are
+the ones that made it (`btmg_oc.study.report.numeric_kind`)."""
+
+from btmg_oc.study.report import numeric_kind
+
+# 2026-12-21's Intel Xeon (the shipped campaigns, obstacle repetitions 0-2 of the study) and
+# 2026-12-22's AMD EPYCs without AVX-512 (obstacle 3-4, push 0-4).
+XEON_AVX512 = {"numpy_simd": "X86_V4", "blas_kernel": "SkylakeX"}
+EPYC_AVX2 = {"numpy_simd": "X86_V3", "blas_kernel": "Haswell"}
 
 
-def numpy_has_avx512() -> bool:
-    """Whether NumPy runs its own AVX-512 float64 kernels (exp, log, ...) here; without them it
-    calls the C library, whose last bits differ from theirs."""
-    from numpy._core._multiarray_umath import __cpu_features__
+def is_kind(kind: dict[str, str], blas_only: bool = False) -> bool:
+    """Whether this machine is of `kind` (only its OpenBLAS kernel set, with `blas_only`)."""
+    here = numeric_kind()
+    return all(here[k] == v for k, v in kind.items() if not blas_only or k == "blas_kernel")
 
-    return bool(__cpu_features__.get("AVX512F"))
+
+def describe() -> str:
+    here = numeric_kind()
+    return f"NumPy {here['numpy_simd']}, OpenBLAS {here['blas_kernel']}"

@@ -18,7 +18,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from cpu_kind import numpy_has_avx512
+from cpu_kind import EPYC_AVX2, XEON_AVX512, describe, is_kind
 
 from btmg_oc.cli import main
 from btmg_oc.study.replay import replay_episode, replay_trials, study_config
@@ -48,18 +48,16 @@ def test_obstacle_records_regenerate_from_head():
     assert replay.equal, replay
 
 
-# The repetitions by the CPU kind that made them: obstacle's 0-2 on 2026-12-21's machine (by
-# its regeneration, NumPy's AVX-512 kernels ran there), the rest on CPUs without AVX-512.
-MADE_WITH_AVX512 = {"obstacle": (0, 1, 2), "push": ()}
+# The repetitions by the machine kind that made them (NumPy's SIMD level, OpenBLAS's kernels).
+MADE_ON = {"obstacle": [XEON_AVX512] * 3 + [EPYC_AVX2] * 2, "push": [EPYC_AVX2] * 5}
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ["obstacle", "push"])
 def test_one_episode_of_every_method_regenerates_from_head(task):
-    avx512 = numpy_has_avx512()
-    reps = [k for k in range(5) if (k in MADE_WITH_AVX512[task]) == avx512]
+    reps = [k for k, kind in enumerate(MADE_ON[task]) if is_kind(kind)]
     if not reps:
-        pytest.skip(f"no {task} repetition was made on a CPU {'with' if avx512 else 'without'} AVX-512, as this one")
+        pytest.skip(f"no {task} repetition was made on this machine's kind ({describe()})")
     for i, method in enumerate(study_config(STUDY).methods):
         replay = replay_episode(STUDY, task, reps[i % len(reps)], method, "nominal", (3 * i) % 20)
         assert replay.equal, replay

@@ -496,8 +496,23 @@ def timing_markdown(timing: pd.DataFrame, machine: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def numeric_kind() -> dict[str, str]:
+    """What decides a record's last bits here: NumPy's highest SIMD level in use (`X86_V4`
+    where its AVX-512 kernels run; `NPY_DISABLE_CPU_FEATURES` can lower it) and the OpenBLAS
+    kernel set (`SkylakeX`, `Haswell`, ...: `OPENBLAS_CORETYPE` can choose it). A record
+    replays to 1e-9 where both are the ones that made it; contact (push) amplifies a
+    difference in either."""
+    import threadpoolctl
+    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+
+    levels = [name for name in __cpu_dispatch__ if name.startswith("X86_V") and __cpu_features__.get(name)]
+    blas = [i.get("architecture") for i in threadpoolctl.threadpool_info() if i.get("internal_api") == "openblas"]
+    return {"numpy_simd": max(levels, default="baseline"), "blas_kernel": str(blas[0]) if blas else "none"}
+
+
 def machine_info() -> dict:
-    """The machine and the versions of the libraries that set the timings."""
+    """The machine and the versions of the libraries that set the timings (and the last bits:
+    `numeric_kind`)."""
     versions = {}
     for package in ("btmg-oc", "drake", "optuna", "scikit-learn", "casadi", "numpy", "torch"):
         try:
@@ -522,6 +537,7 @@ def machine_info() -> dict:
         "platform": platform.platform(),
         "python": sys.version.split()[0],
         "versions": versions,
+        **numeric_kind(),
         "written": datetime.now(UTC).isoformat(timespec="seconds"),
     }
     info["summary"] = f"{cpu}, {cores} cores, {info['memory_gib']} GiB, {info['platform']}, Python {info['python']}"
