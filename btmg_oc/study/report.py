@@ -497,17 +497,21 @@ def timing_markdown(timing: pd.DataFrame, machine: dict) -> str:
 
 
 def numeric_kind() -> dict[str, str]:
-    """What decides a record's last bits here: NumPy's highest SIMD level in use (`X86_V4`
-    where its AVX-512 kernels run; `NPY_DISABLE_CPU_FEATURES` can lower it) and the OpenBLAS
-    kernel set (`SkylakeX`, `Haswell`, ...: `OPENBLAS_CORETYPE` can choose it). A record
-    replays to 1e-9 where both are the ones that made it; contact (push) amplifies a
+    """What decides a record's last bits here: the SIMD target NumPy's float64 `exp` runs
+    (`X86_V4` where its AVX-512 kernels run; `NPY_DISABLE_CPU_FEATURES` can lower it) and the
+    OpenBLAS kernel set (`SkylakeX`, `Haswell`, ...: `OPENBLAS_CORETYPE` can choose it). A
+    record replays to 1e-9 where both are the ones that made it; contact (push) amplifies a
     difference in either."""
     import threadpoolctl
-    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+    from numpy.lib.introspect import opt_func_info
 
-    levels = [name for name in __cpu_dispatch__ if name.startswith("X86_V") and __cpu_features__.get(name)]
+    targets = [
+        loop.get("current", "")
+        for signatures in opt_func_info(func_name="^exp$", signature="float64").values()
+        for loop in signatures.values()
+    ]
     blas = [i.get("architecture") for i in threadpoolctl.threadpool_info() if i.get("internal_api") == "openblas"]
-    return {"numpy_simd": max(levels, default="baseline"), "blas_kernel": str(blas[0]) if blas else "none"}
+    return {"numpy_simd": targets[0] if targets else "unknown", "blas_kernel": str(blas[0]) if blas else "none"}
 
 
 def machine_info() -> dict:
