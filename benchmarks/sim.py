@@ -6,12 +6,16 @@ over Drake stepping the same plant and scene for the same 12 s without the contr
 ways: holding a constant input (the gravity torques at the start; the arm stays still, so
 Drake's solver has the least to do), and replaying the torques the episode applied, one per
 control period (the same motion as the episode, checked: the final state is the episode's
-bit for bit; the fairer floor, since a moving arm costs Drake more per step).
+bit for bit; the fairer floor, since a moving arm costs Drake more per step). Where a C compiler
+is found, the same episodes run with the impedance law as generated C (`SimConfig.impedance_code
+= "c"`), in the same loop of repetitions, with the largest joint-position difference of its
+trace from the NumPy law's.
 """
 
 from __future__ import annotations
 
 from contextlib import contextmanager
+from dataclasses import replace
 
 import numpy as np
 
@@ -20,6 +24,8 @@ from btmg_oc.bt.composites import ReactiveFallback, Sequence
 from btmg_oc.bt.motion_nodes import MoveTo, TcpAbove, TcpNear
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.mg import CartesianImpedanceController, CartesianMotionGenerator
+from btmg_oc.mg.codegen import find_compiler
+from btmg_oc.mg.impedance_c import CompiledImpedanceController, ImpedanceLibrary
 from btmg_oc.robot import load_robot
 from btmg_oc.robot.description import ready_posture
 from btmg_oc.sim.config import SimConfig
@@ -97,7 +103,15 @@ def _episode_figures(label: str, scene: Scene, tree_factory, repeat: int, config
     if not np.array_equal(state[:nq], episode.trace.q[-1]):
         raise RuntimeError(f"benchmarks.sim: {label}: replaying the episode's torques did not repeat its motion")
     walls = {"stepped": [], "system": [], "open": [], "replay": []}
+    compiled = None
+    if find_compiler() is not None:
+        compiled = EpisodeRunner(scene, replace(config, impedance_code="c"))
+        walls["compiled"] = []
+        c_episode = compiled.run(tree_factory(), duration=DURATION)
+        difference = float(np.abs(c_episode.trace.q - episode.trace.q).max())
     for _ in range(repeat):
+        if compiled is not None:
+            walls["compiled"].append(compiled.run(tree_factory(), duration=DURATION).wall_time)
         walls["stepped"].append(stepped.run(tree_factory(), duration=DURATION).wall_time)
         walls["system"].append(system.run(tree_factory(), duration=DURATION).wall_time)
         walls["open"].append(stepped.run_open_loop(DURATION))
@@ -113,7 +127,12 @@ def _episode_figures(label: str, scene: Scene, tree_factory, repeat: int, config
         ("replay", "Drake alone, the episode's torques replayed"),
     ):
         figs.append(samples_figure("sim", f"{label}: {name}", walls[key], "s", note))
-    for key in ("stepped", "system"):
+    if compiled is not None:
+        c_note = f"{note}; trace q within {difference:.1e} rad of the NumPy law's"
+        figs.append(
+            samples_figure("sim", f"{label}: episode, stepped controller, C law", walls["compiled"], "s", c_note)
+        )
+    for key in ("stepped", "system", "compiled")[: 3 if compiled is not None else 2]:
         for ref, what in (("open", "Drake alone"), ("replay", "Drake replaying")):
             ratios = np.asarray(walls[key]) / np.asarray(walls[ref])
             figs.append(samples_figure("sim", f"{label}: ratio {key} / {what}", ratios, "x", "budget 1.5x"))
@@ -142,6 +161,16 @@ def figures(quick: bool = False) -> list[Figure]:
     out.append(
         timed_figure("sim", "impedance torque", lambda: imp.torque(q, v, pose.translation, pose.rotation, dt=0.002), n)
     )
+    if find_compiler() is not None:
+        c_imp = CompiledImpedanceController(robot, ImpedanceLibrary.build(robot), config.gains, IIWA_READY_POSTURE)
+        out.append(
+            timed_figure(
+                "sim",
+                "impedance torque, C law",
+                lambda: c_imp.torque(q, v, pose.translation, pose.rotation, dt=0.002),
+                n,
+            )
+        )
     gen = CartesianMotionGenerator(0.002)
     gen.reset(pose.translation, pose.rotation)
     targets = iter([pose.translation + np.array([0.2 * np.sin(k), 0.1, 0.0]) for k in range(n + 10)])

@@ -135,11 +135,31 @@ class CartesianImpedanceController:
         `dt` (s) since the previous call enables the torque-rate limit. Inputs are trusted
         (this is the control loop's hot path); the episode runner validates its own inputs.
         """
+        J, error, xdot = self._task_error(q, v, position, rotation, velocity, angular_velocity)
+        if self._calls % self._update_steps == 0:
+            self._refresh(J, q)
+        self._calls += 1
+        return self._limited(self._unlimited(J, error, xdot, q, v), dt)
+
+    def _tcp_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, pin.SE3]:
+        """The TCP Jacobian (`world` axes) and pose at q, in this controller's workspace."""
         model, data = self.robot.model, self._data
         fid = self.robot.tcp_frame_id
         pin.computeJointJacobians(model, data, q)
         tcp = pin.updateFramePlacement(model, data, fid)
-        J = pin.getFrameJacobian(model, data, fid, self._world)
+        return pin.getFrameJacobian(model, data, fid, self._world), tcp
+
+    def _task_error(
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        position: np.ndarray,
+        rotation: np.ndarray,
+        velocity: np.ndarray | None,
+        angular_velocity: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """J, the pose error e (m, rad) and the velocity error J v - xdot_d (m/s, rad/s)."""
+        J, tcp = self._tcp_jacobian(q)
         error = self._error
         np.subtract(position, tcp.translation, out=error[:3])
         error[3:] = pin.log3(rotation @ tcp.rotation.T)
@@ -148,13 +168,21 @@ class CartesianImpedanceController:
             xdot[:3] -= velocity
         if angular_velocity is not None:
             xdot[3:] -= angular_velocity
-        if self._calls % self._update_steps == 0:
-            self._refresh(J, q)
-        self._calls += 1
+        return J, error, xdot
+
+    def _unlimited(
+        self, J: np.ndarray, error: np.ndarray, xdot: np.ndarray, q: np.ndarray, v: np.ndarray
+    ) -> np.ndarray:
+        """The law's torque before the rate and torque limits."""
         tau = J.T @ (self._K * error - self._D @ xdot)
-        tau += pin.computeGeneralizedGravity(model, data, q)
+        tau += pin.computeGeneralizedGravity(self.robot.model, self._data, q)
         if self._nullspace:
             tau += self._N @ (self._kn * (self.posture - q) - self._dn * v)
+        return tau
+
+    def _limited(self, tau: np.ndarray, dt: float | None) -> np.ndarray:
+        """`tau` within the torque-rate limit (when `dt` is given) and the torque limits; kept
+        as the previous torque."""
         if self._tau_prev is not None and dt is not None:
             step = self._rate * dt
             tau = np.minimum(np.maximum(tau, self._tau_prev - step), self._tau_prev + step)

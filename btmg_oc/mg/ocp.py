@@ -48,10 +48,7 @@ point stays where it is and the caller gets the reason.
 
 from __future__ import annotations
 
-import hashlib
 import os
-import shutil
-import subprocess
 import tempfile
 import time
 from collections import deque
@@ -63,6 +60,7 @@ import numpy as np
 import pinocchio as pin
 
 from btmg_oc.errors import BtmgError
+from btmg_oc.mg.codegen import cache_folder, compiled_library, find_compiler
 from btmg_oc.mg.trajectory import CartesianMotionGenerator, SetPoint
 from btmg_oc.planning import PlanOutcome, PlanRequest
 from btmg_oc.robot.description import tool_box
@@ -262,19 +260,8 @@ class _Built:
     last: dict[str, np.ndarray] | None = None
 
 
-def find_compiler() -> str | None:
-    """The C compiler used for code generation: $CC, else gcc, cc or clang on PATH."""
-    for name in (os.environ.get("CC"), "gcc", "cc", "clang"):
-        if name and shutil.which(name):
-            return shutil.which(name)
-    return None
-
-
 def _cache_folder(settings: OcpSettings) -> Path:
-    if settings.cache_dir is not None:
-        return Path(settings.cache_dir)
-    root = os.environ.get("BTMG_OC_CACHE")
-    return (Path(root) if root else Path.home() / ".cache" / "btmg-oc") / "ocp"
+    return cache_folder("ocp", settings.cache_dir)
 
 
 class OcpSolverCache:
@@ -493,33 +480,16 @@ class OcpPlanner:
     def _compile(self, solver: ca.Function) -> Path:
         """The solver's functions as C, compiled into a shared library in the cache folder
         (reused when the generated source is the same)."""
-        compiler = find_compiler()
-        assert compiler is not None  # codegen_mode checked it
         with tempfile.TemporaryDirectory() as tmp:
-            source = Path(tmp) / "ocp_nlp.c"
             cwd = os.getcwd()
             try:
                 os.chdir(tmp)
                 solver.generate_dependencies("ocp_nlp.c")
             finally:
                 os.chdir(cwd)
-            text = source.read_bytes()
-            digest = hashlib.sha256(text + b"-O1").hexdigest()[:20]
-            folder = _cache_folder(self.settings)
-            library = folder / f"ocp_{digest}.so"
-            if library.is_file():
-                return library
-            folder.mkdir(parents=True, exist_ok=True)
-            partial = folder / f".ocp_{digest}.{os.getpid()}.so"
-            result = subprocess.run(
-                [compiler, "-fPIC", "-shared", "-O1", str(source), "-o", str(partial)],
-                capture_output=True,
-                text=True,
+            return compiled_library(
+                Path(tmp) / "ocp_nlp.c", "ocp", _cache_folder(self.settings), what="OCP code generation"
             )
-            if result.returncode != 0:
-                raise BtmgError(f"OCP code generation: {compiler} failed: {result.stderr.strip()[:400]}")
-            os.replace(partial, library)  # atomic: parallel processes never load a torn file
-        return library
 
     def via_knot(self, i: int, n_vias: int) -> int:
         """The knot at which via target i of n is reached: evenly spread over the motion."""

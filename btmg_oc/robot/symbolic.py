@@ -76,10 +76,58 @@ def frame_jacobian_function(robot: Robot, frame: str = "tcp") -> ca.Function:
     linear rows are dp/dq of the frame origin, the angular rows each joint's world axis.
     """
     q = ca.SX.sym("q", robot.nq)
-    p, _, joints = _chain(robot, q, robot.frame_id(frame))
+    return ca.Function("jacobian", [q], [frame_pose_and_jacobian(robot, q, frame)[2]], ["q"], ["J"])
+
+
+def frame_pose_and_jacobian(robot: Robot, q: ca.SX, frame: str = "tcp") -> tuple[ca.SX, ca.SX, ca.SX]:
+    """Expressions of `frame`'s position (m) and rotation in `world` at q and of its Jacobian
+    (6 x nq, the convention of `frame_jacobian_function`)."""
+    p, R, joints = _chain(robot, q, robot.frame_id(frame))
     J = ca.SX.zeros(6, robot.nq)
     J[:3, :] = ca.jacobian(p, q)
     for idx, axis, revolute in joints:
         if revolute:
             J[3:, idx] = axis
-    return ca.Function("jacobian", [q], [J], ["q"], ["J"])
+    return p, R, J
+
+
+def _joint_placements(robot: Robot, q: ca.SX) -> list[tuple[ca.SX, ca.SX]]:
+    """World position and rotation of every joint frame after its motion, by joint index
+    (index 0, the universe, at the origin)."""
+    model = robot.model
+    poses: list[tuple[ca.SX, ca.SX]] = [(ca.SX.zeros(3), ca.SX.eye(3))]
+    for j in range(1, model.njoints):  # Pinocchio orders joints parents first
+        p_parent, R_parent = poses[model.parents[j]]
+        M = model.jointPlacements[j]
+        p = p_parent + R_parent @ ca.SX(M.translation)
+        R = R_parent @ ca.SX(M.rotation)
+        linear, angular = _joint_motion(robot, j)
+        qi = q[model.joints[j].idx_q]
+        if np.linalg.norm(angular) > 0.0:
+            if np.linalg.norm(linear) > 0.0:
+                raise BtmgError(f"joint {model.names[j]!r}: helical joints are not supported")
+            R = R @ _rodrigues(angular, qi)
+        else:
+            p = p + R @ ca.SX(linear) * qi
+        poses.append((p, R))
+    return poses
+
+
+def gravity_expression(robot: Robot, q: ca.SX) -> ca.SX:
+    """The gravity torques at `q` (N*m, the same as `Robot.gravity`): the gradient of the
+    potential energy -sum_i m_i g . c_i(q), c_i each body's centre of mass in `world`."""
+    model = robot.model
+    gravity = ca.SX(np.asarray(model.gravity.linear))
+    energy = ca.SX(0.0)
+    for j, (p, R) in enumerate(_joint_placements(robot, q)):
+        if j == 0:
+            continue
+        inertia = model.inertias[j]
+        energy -= inertia.mass * ca.dot(gravity, p + R @ ca.SX(np.asarray(inertia.lever)))
+    return ca.gradient(energy, q)
+
+
+def gravity_function(robot: Robot) -> ca.Function:
+    """`casadi.Function` "gravity": q (nq, rad) -> g (nq, N*m), `Robot.gravity` in CasADi."""
+    q = ca.SX.sym("q", robot.nq)
+    return ca.Function("gravity", [q], [gravity_expression(robot, q)], ["q"], ["g"])

@@ -12,6 +12,7 @@ from btmg_oc.mg.trajectory import CartesianLimits
 
 CONTACT_MODELS = ("point", "hydroelastic_with_fallback")
 CONTACT_APPROXIMATIONS = ("sap", "tamsi", "lagged", "similar")
+IMPEDANCE_CODES = ("numpy", "c")
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,9 @@ class SimConfig:
     contact, free bodies rest on small spheres at the corners of their bottom face (see
     `btmg_oc.sim.scene.support_points`); False lets their own bottom face touch the table.
     Both exist to measure why the defaults were chosen (`python -m benchmarks.sim_sweep`).
+    impedance_code: "numpy" (the default, NumPy and Pinocchio) or "c" (the same law as
+    generated C, `btmg_oc.mg.impedance_c`: needs a C compiler; about a third of the law's time
+    per step, the torques within about 1e-13 N*m of NumPy's, so not the same records).
     """
 
     # 4 ms plant step and 250 Hz impedance law: chosen by measurement (benchmarks/sim_sweep.py,
@@ -52,6 +56,7 @@ class SimConfig:
     record_contacts: bool = False
     joint_damping: float | None = None
     support_spheres: bool = True
+    impedance_code: str = "numpy"
 
     def __post_init__(self) -> None:
         for name in ("time_step", "control_period", "tree_period", "max_penetration", "velocity_factor"):
@@ -76,6 +81,8 @@ class SimConfig:
                 "SimConfig.joint_damping: expected a non-negative number (N*m*s/rad) or None, "
                 f"got {self.joint_damping!r}"
             )
+        if self.impedance_code not in IMPEDANCE_CODES:
+            raise BtmgError(f"SimConfig.impedance_code: expected one of {IMPEDANCE_CODES}, got {self.impedance_code!r}")
         if not isinstance(self.support_spheres, bool):
             raise BtmgError(f"SimConfig.support_spheres: expected True or False, got {self.support_spheres!r}")
         if not (isinstance(self.actuation_delay, int) and self.actuation_delay >= 0):

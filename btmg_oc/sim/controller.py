@@ -24,6 +24,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.mg.impedance import CartesianImpedanceController
+from btmg_oc.mg.impedance_c import CompiledImpedanceController, ImpedanceLibrary
 from btmg_oc.mg.ocp import OcpPlanner, PlannedMotionGenerator
 from btmg_oc.mg.trajectory import CartesianMotionGenerator, SetPoint
 from btmg_oc.planning import PlanOutcome, PlanRequest
@@ -42,6 +43,8 @@ class ControlLaw:
     seed: drives the sensing noise.
     planner: an optimal-control planner (`btmg_oc.mg.ocp`) for `PlanMoveTo` nodes; None: the
         tree's plan requests fail with a message saying so.
+    impedance_library: the compiled law where `config.impedance_code` is "c" (built here
+        when None; an `EpisodeRunner` builds one for all its episodes).
     """
 
     def __init__(
@@ -52,6 +55,7 @@ class ControlLaw:
         posture: np.ndarray,
         seed: int = 0,
         planner: OcpPlanner | None = None,
+        impedance_library: ImpedanceLibrary | None = None,
     ) -> None:
         self.robot = robot
         self.config = config
@@ -61,7 +65,11 @@ class ControlLaw:
         if planner is not None:  # plans of PlanMoveTo nodes, with Ruckig between them
             self.generator = PlannedMotionGenerator(planner, self.generator)
         self.plan_failures: list[str] = []  # why plans failed, for the episode's detail
-        self.impedance = CartesianImpedanceController(robot, config.gains, posture=posture)
+        if config.impedance_code == "c":
+            library = impedance_library or ImpedanceLibrary.build(robot)
+            self.impedance = CompiledImpedanceController(robot, library, config.gains, posture=posture)
+        else:
+            self.impedance = CartesianImpedanceController(robot, config.gains, posture=posture)
         self.rng = np.random.default_rng(seed)
         self.steps = 0
         self.status = Status.INVALID

@@ -32,6 +32,7 @@ from py_trees.common import Status
 
 from btmg_oc.errors import BtmgError
 from btmg_oc.files import atomic_write_text
+from btmg_oc.mg.impedance_c import ImpedanceLibrary
 from btmg_oc.mg.ocp import OcpPlanner
 from btmg_oc.robot.description import tool_links
 from btmg_oc.sim.config import SimConfig
@@ -137,6 +138,8 @@ class EpisodeRunner:
             raise BtmgError(f"scene.q0: expected {self.robot.nq} joint positions (rad), got {len(scene.q0)}")
         if not self.robot.limits.contains(np.asarray(scene.q0)):
             raise BtmgError("scene.q0: expected joint positions within the robot's limits")
+        # The compiled law, for every episode of this runner (a C compiler needed: checked here).
+        self._impedance_library = ImpedanceLibrary.build(self.robot) if self.config.impedance_code == "c" else None
         self._build()
 
     def _build(self) -> None:
@@ -283,7 +286,15 @@ class EpisodeRunner:
 
         start = self._start_overrides(q0, body_positions)
         posture = np.asarray(self.scene.q0 if q0 is None else start[0], dtype=float)
-        law = ControlLaw(self.robot, self.config, tree, posture=posture, seed=seed, planner=self.planner)
+        law = ControlLaw(
+            self.robot,
+            self.config,
+            tree,
+            posture=posture,
+            seed=seed,
+            planner=self.planner,
+            impedance_library=self._impedance_library,
+        )
         root = self._reset(start, record is not None, realtime)
         wall0 = time.perf_counter()
         try:
