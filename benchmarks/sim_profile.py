@@ -1,4 +1,5 @@
-"""`python -m benchmarks.sim_profile [--repeat N]`: where the wall time of a 12 s episode goes.
+"""`python -m benchmarks.sim_profile [--repeat N] [--impedance-code c]`: where the wall time of
+a 12 s episode goes (with the NumPy impedance law, or with the generated-C one).
 
 Three episodes whose trees keep running to the time limit (the reach and push of
 `benchmarks.sim`, and the obstacle task's reference θ with its goal never reached, as in
@@ -13,6 +14,7 @@ from __future__ import annotations
 import argparse
 import time
 from contextlib import contextmanager
+from dataclasses import replace
 
 import numpy as np
 
@@ -20,7 +22,9 @@ from benchmarks.harness import Figure, emit, format_table
 from benchmarks.sim import PUSH_SCENE, push_and_hold, reach_and_hold
 from btmg_oc.bt.tree import BehaviorTree
 from btmg_oc.mg.impedance import CartesianImpedanceController
+from btmg_oc.mg.impedance_c import CompiledImpedanceController
 from btmg_oc.mg.trajectory import CartesianMotionGenerator
+from btmg_oc.sim.config import IMPEDANCE_CODES, SimConfig
 from btmg_oc.sim.controller import ControlLaw
 from btmg_oc.sim.episode import EpisodeRunner
 from btmg_oc.sim.scene import Scene
@@ -31,13 +35,14 @@ PARTS = {
     "impedance torque": (CartesianImpedanceController, "torque"),
     "ControlLaw.step": (ControlLaw, "step"),
 }
+IMPEDANCE_CLASSES = {"numpy": CartesianImpedanceController, "c": CompiledImpedanceController}
 
 
 @contextmanager
-def _timed(totals: dict[str, float]):
+def _timed(totals: dict[str, float], parts: dict[str, tuple[type, str]]):
     """Wrap the parts to add their wall time into `totals` (restored on exit)."""
     saved = []
-    for key, (owner, name) in PARTS.items():
+    for key, (owner, name) in parts.items():
         fn = getattr(owner, name)
         saved.append((owner, name, fn))
 
@@ -56,22 +61,24 @@ def _timed(totals: dict[str, float]):
             setattr(owner, name, fn)
 
 
-def _cases():
+def _cases(impedance_code: str = "numpy"):
     from benchmarks.tasks import full_length
 
     task = full_length("obstacle")
     v = task.nominal_variation
-    obstacle = EpisodeRunner(task.scene(v), task.sim_config)
+    obstacle = EpisodeRunner(task.scene(v), replace(task.sim_config, impedance_code=impedance_code))
+    config = SimConfig(impedance_code=impedance_code)
     return {
-        "reach 12 s": (EpisodeRunner(Scene()), reach_and_hold),
-        "push 12 s": (EpisodeRunner(PUSH_SCENE), push_and_hold),
+        "reach 12 s": (EpisodeRunner(Scene(), config), reach_and_hold),
+        "push 12 s": (EpisodeRunner(PUSH_SCENE, config), push_and_hold),
         "obstacle 12 s": (obstacle, lambda: task.tree(task.reference_theta, v)),
     }
 
 
-def profile(repeat: int = 3) -> list[Figure]:
+def profile(repeat: int = 3, impedance_code: str = "numpy") -> list[Figure]:
+    parts_timed = {**PARTS, "impedance torque": (IMPEDANCE_CLASSES[impedance_code], "torque")}
     rows = []
-    for label, (runner, tree) in _cases().items():
+    for label, (runner, tree) in _cases(impedance_code).items():
         runner.run(tree(), duration=1.0)
         samples: dict[str, list[float]] = {}
         for _ in range(repeat):
@@ -79,7 +86,7 @@ def profile(repeat: int = 3) -> list[Figure]:
             sim = runner._simulator
             runner._simulator = _Proxy(sim, totals)  # a pybind object: its method cannot be wrapped
             try:
-                with _timed(totals):
+                with _timed(totals, parts_timed):
                     wall = runner.run(tree(), duration=12.0).wall_time
             finally:
                 runner._simulator = sim
@@ -137,9 +144,10 @@ class _Proxy:
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.sim_profile")
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--impedance-code", choices=IMPEDANCE_CODES, default="numpy")
     parser.add_argument("--out")
     args = parser.parse_args()
-    emit(format_table(profile(args.repeat)), args.out)
+    emit(format_table(profile(args.repeat, args.impedance_code)), args.out)
 
 
 if __name__ == "__main__":

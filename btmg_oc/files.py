@@ -105,3 +105,19 @@ def _sync_folder(folder: Path) -> None:
             os.fsync(fd)
         finally:
             os.close(fd)
+
+
+def save_figure(fig, stem: Path, dpi: int = 130) -> list[Path]:
+    """A Matplotlib figure as `stem`.png and `stem`.svg, each written whole or not at all, and
+    the same bytes for the same figure (no date in the SVG, its element ids from a fixed salt),
+    so that a rewritten report changes only where its content does."""
+    import matplotlib
+
+    paths = []
+    with matplotlib.rc_context({"svg.hashsalt": "btmg-oc"}):
+        for ext in ("png", "svg"):
+            path = Path(stem).with_suffix(f".{ext}")
+            with atomic_open(path, "wb") as f:
+                fig.savefig(f, format=ext, dpi=dpi, metadata={"Date": None} if ext == "svg" else None)
+            paths.append(path)
+    return paths

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from btmg_oc.errors import BtmgError
-from btmg_oc.files import atomic_open, atomic_write_text
+from btmg_oc.files import atomic_open, atomic_write_text, save_figure
 from btmg_oc.perf.methods import METHOD_LABELS, SHORT_LABELS
 from btmg_oc.study.intervals import BOOTSTRAP_SEED, N_RESAMPLES, Interval, two_level_interval
 from btmg_oc.study.records import read_episodes
@@ -415,13 +415,7 @@ def plot_boxes(episodes: pd.DataFrame, task: str, stem: Path) -> list[Path]:
             ax.tick_params(axis="x", labelsize=8)
             ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    paths = []
-    for ext in ("png", "svg"):
-        path = stem.with_suffix(f".{ext}")
-        with atomic_open(path, "wb") as f:
-            fig.savefig(f, format=path.suffix[1:], dpi=130)
-        paths.append(path)
-    return paths
+    return save_figure(fig, stem)
 
 
 def _quartiles(values) -> dict[str, float]:

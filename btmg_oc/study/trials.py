@@ -29,7 +29,7 @@ from optuna.trial import TrialState
 from tqdm import tqdm
 
 from btmg_oc.errors import BtmgError
-from btmg_oc.files import atomic_open, atomic_write_text
+from btmg_oc.files import atomic_write_text, save_figure
 from btmg_oc.learn.bo import study_name_for
 from btmg_oc.learn.storage import cut_partial_line, open_storage
 from btmg_oc.seeds import derived_seed, episode_salt
@@ -305,13 +305,7 @@ def plot_trials(out: str | Path, task: str, n_max: int, stem: Path) -> list[Path
     axes[0].legend(fontsize=8)
     fig.suptitle(f"{task}: quality against robot trials", fontsize=11)
     fig.tight_layout()
-    paths = []
-    for ext in ("png", "svg"):
-        path = stem.with_suffix(f".{ext}")
-        with atomic_open(path, "wb") as f:
-            fig.savefig(f, format=ext, dpi=130)
-        paths.append(path)
-    return paths
+    return save_figure(fig, stem)
 
 
 def write_trials_report(out: str | Path) -> list[Path]:
