@@ -2,9 +2,10 @@
 task (simulation included), campaign throughput on 1 and 2 workers, and BO against random
 search with the same budget on obstacle variations.
 
-The GP sampler appears twice, as it is now (kernel fits warm-started from the previous
-evaluation's, 512 preliminary acquisition samples, 5 local searches) and with Optuna's own
-settings (cold fits, 2048 and 10: the sampler before the change), side by side in one run:
+The GP sampler appears three times, as it is now (kernel fits warm-started from the previous
+evaluation's, 512 preliminary acquisition samples, 5 local searches), with Optuna's own
+settings (cold fits, 2048 and 10: the sampler before the change) and as "gp-numpy" (our
+sampler on Optuna's public API, the settings of now), side by side in one run:
 its time per trial on a cheap objective, and, on 5 obstacle variations at 120 trials, the
 best feasible reward after 30, 60 and 120 trials and the sampler's share of each trial's wall
 time (the episode is the rest).
@@ -35,10 +36,12 @@ from btmg_oc.learn.bo import believer_ask, fitted_kernels, make_sampler
 from btmg_oc.learn.workers import one_thread_per_worker
 from btmg_oc.tasks import get_task
 
-#: The GP sampler before (Optuna's settings) and now (the defaults of `BOSettings`).
+#: The GP sampler before (Optuna's settings) and now (the defaults of `BOSettings`), and the
+#: same method on Optuna's public sampler API (`btmg_oc.learn.gp_sampler`) with the same settings.
 GP_VARIANTS = {
     "now": {},
     "Optuna settings (before)": {"gp_warm_start": False, "gp_preliminary_samples": 2048, "gp_local_searches": 10},
+    "gp-numpy": {"sampler": "gp-numpy"},
 }
 
 
@@ -397,7 +400,7 @@ def figures(quick: bool = False) -> list[Figure]:
 
 def main() -> None:
     """`python -m benchmarks.learn --bo-only [--out FILE.md]`: the BO rows alone (GP now, GP
-    before, random; about 20 min on the development machine). `--concurrent`: the concurrent
+    before, gp-numpy, random; about 25 min on the development machine). `--concurrent`: the concurrent
     trials rows (about 10 min)."""
     import argparse
 

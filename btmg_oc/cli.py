@@ -883,7 +883,7 @@ def _add_learn(sub) -> None:
         default=10,
         help="random start-up trials per variation (default 10)",
     )
-    learn.add_argument("--sampler", choices=("gp", "tpe", "random"), default="gp")
+    learn.add_argument("--sampler", choices=("gp", "gp-numpy", "tpe", "random"), default="gp")
     _add_rollouts(learn, "score each trial's θ")
     learn.add_argument(
         "--concurrent-trials",

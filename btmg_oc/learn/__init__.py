@@ -12,6 +12,7 @@ _EXPORTS = {
     "SAMPLERS": "bo",
     "VariationResult": "bo",
     "learn_variation": "bo",
+    "NumpyGPSampler": "gp_sampler",
     "study_name_for": "bo",
     "summarize_study": "bo",
     "CampaignResult": "campaign",

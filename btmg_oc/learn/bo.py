@@ -25,7 +25,10 @@ kernel fit starts from the kernel parameters fitted at the previous evaluation (
 they are stored with that trial, so a resumed study starts its fit from the same point as an
 uninterrupted one and proposes the same θ), and the acquisition optimiser scores
 `gp_preliminary_samples` quasi-random candidates and refines the best `gp_local_searches`
-(Optuna's defaults: 2048 and 10).
+(Optuna's defaults: 2048 and 10). `sampler="gp-numpy"` is the same method written against
+Optuna's public sampler API (`btmg_oc.learn.gp_sampler`: NumPy and SciPy, the same settings,
+its kernel fits warm-started the same way), about a fifth of Optuna's time per ask at 120
+trials; "gp", Optuna's, stays the default, since the committed campaigns were made with it.
 
 Concurrent trials (`concurrent_trials` = q > 1, for a variation with more cores than studies):
 q episodes run at once on q worker processes, and each ask stands in for the trials still
@@ -51,6 +54,7 @@ from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState
 
 from btmg_oc.errors import BtmgError
+from btmg_oc.learn.gp_sampler import NumpyGPSampler
 from btmg_oc.learn.storage import open_storage
 from btmg_oc.learn.workers import episode_pool, worker_task
 from btmg_oc.logs import verbose
@@ -59,7 +63,8 @@ from btmg_oc.tasks.base import Task
 from btmg_oc.tasks.registry import task_ref
 from btmg_oc.validation import check_choice, check_rollouts
 
-SAMPLERS = ("gp", "tpe", "random")
+SAMPLERS = ("gp", "gp-numpy", "tpe", "random")
+GP_SAMPLERS = ("gp", "gp-numpy")
 _RUNNER = "btmg_oc:runner"  # study system attribute: the id of the call running the study now
 _KERNELS = "btmg_oc:gp_kernels"  # trial system attribute: the kernel parameters its ask fitted
 _CONSTRAINTS = "constraints"  # trial system attribute: Optuna's list of constraint values (<= 0: met)
@@ -68,7 +73,8 @@ _CONSTRAINTS = "constraints"  # trial system attribute: Optuna's list of constra
 @dataclass(frozen=True)
 class BOSettings:
     """n_iterations: evaluations per variation (paper: 120); n_startup: random ones first;
-    sampler: "gp" (Optuna's GPSampler), "tpe" or "random" (the baselines of the benchmark);
+    sampler: "gp" (Optuna's GPSampler), "gp-numpy" (`btmg_oc.learn.gp_sampler`, the same
+    method on Optuna's public sampler API), "tpe" or "random" (the baselines of the benchmark);
     rollouts: K, the rollouts each evaluation scores θ over (`Task.evaluate(..., rollouts=K)`:
     mean reward, feasible only if all are; 1: one episode). Kept with the study: a study is
     resumed only with its own K.
@@ -133,6 +139,15 @@ def make_sampler(settings: BOSettings, seed: int, kernels: dict | None = None) -
         return optuna.samplers.RandomSampler(seed=seed)
     if settings.sampler == "tpe":
         return optuna.samplers.TPESampler(seed=seed, n_startup_trials=settings.n_startup)
+    if settings.sampler == "gp-numpy":
+        return NumpyGPSampler(
+            seed=seed,
+            n_startup_trials=settings.n_startup,
+            n_preliminary_samples=settings.gp_preliminary_samples,
+            n_local_search=settings.gp_local_searches,
+            tol=float(settings.gp_acquisition_tolerance),
+            kernels=kernels if settings.gp_warm_start else None,
+        )
     sampler = optuna.samplers.GPSampler(seed=seed, n_startup_trials=settings.n_startup, deterministic_objective=False)
     # Optuna exposes no argument for these; the attributes are checked by the tests.
     sampler._n_preliminary_samples = settings.gp_preliminary_samples
@@ -167,7 +182,10 @@ def _kernel_stubs(rows: list | None) -> list[_Kernel] | None:
 def fitted_kernels(sampler: optuna.samplers.BaseSampler) -> dict | None:
     """The kernel parameters the GP sampler fitted in its last ask, as JSON-ready lists
     ({"objective": [[1/l^2 ..., scale, noise]], "constraints": [...] or None}); None when it
-    fitted none (a start-up trial, another sampler)."""
+    fitted none (a start-up trial, another sampler). For "gp-numpy", its `kernels_` (the
+    log-hyperparameters of `btmg_oc.learn.gp_sampler`)."""
+    if isinstance(sampler, NumpyGPSampler):
+        return sampler.kernels_
     objective = getattr(sampler, "_gprs_cache_list", None)
     if not objective:
         return None
@@ -410,7 +428,7 @@ class _Run:
 
     @property
     def warm(self) -> bool:
-        return self.settings.sampler == "gp" and self.settings.gp_warm_start
+        return self.settings.sampler in GP_SAMPLERS and self.settings.gp_warm_start
 
     def ask(self, k: int, pending: tuple[int, ...] = ()) -> optuna.trial.Trial:
         """Evaluation k's trial: enqueued θ, a killed run's θ redone, or the sampler's
@@ -427,7 +445,7 @@ class _Run:
         else:
             fixed = None
         liar = None
-        if fixed is None and self.settings.concurrent_trials > 1 and self.settings.sampler == "gp":
+        if fixed is None and self.settings.concurrent_trials > 1 and self.settings.sampler in GP_SAMPLERS:
             liar = believer_ask(study, sampler, self.distributions, self.settings.n_startup, pending)
         # θ fixed by the liar's ask: the study's own ask samples nothing.
         study.sampler = sampler if liar is None else optuna.samplers.RandomSampler(0)
