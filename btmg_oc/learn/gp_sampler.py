@@ -23,6 +23,7 @@ The same seed and trials give the same θ. `kernels_` holds the fitted log-hyper
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import optuna
@@ -234,7 +235,9 @@ class NumpyGPSampler(optuna.samplers.BaseSampler):
             return _acquisition(objective, constraint_gps, best, x, gradient)
 
         rng = np.random.default_rng(self.seed)
-        sobol = qmc.Sobol(len(names), scramble=True, seed=rng).random(self.n_preliminary_samples)
+        with warnings.catch_warnings():  # any count of points, not only powers of 2
+            warnings.simplefilter("ignore", UserWarning)
+            sobol = qmc.Sobol(len(names), scramble=True, seed=rng).random(self.n_preliminary_samples)
         candidates = np.vstack([sobol, X])
         scores = acquisition(candidates)[0]
         order = np.argsort(-scores, kind="stable")[: self.n_local_search]
