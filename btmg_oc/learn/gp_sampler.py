@@ -204,7 +204,7 @@ class NumpyGPSampler(optuna.samplers.BaseSampler):
         trials = [
             t
             for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-            if all(n in t.params for n in search_space)
+            if all(n in t.params for n in search_space) and t.value is not None and math.isfinite(t.value)
         ]
         if len(trials) < self.n_startup_trials:
             return {}
