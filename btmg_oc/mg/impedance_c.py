@@ -6,9 +6,9 @@ The per-step torque before its limits,
 
 is one CasADi expression of the robot's kinematics and gravity (`btmg_oc.robot.symbolic`),
 generated as C, compiled once per robot into the cache folder (`btmg_oc.mg.codegen`) and
-called through ctypes on buffers allocated once per controller: about 3 us a step against
-about 20 us of the NumPy/Pinocchio law (`python -m benchmarks --only sim` measures both in
-episodes). Everything else is the NumPy law's own code: the damping D and the projector N
+called through ctypes on buffers allocated once per controller: 4.3 us a call against 14.9 us
+of the NumPy/Pinocchio law in a tight loop (`python -m benchmarks --only sim`, which also
+times both in whole episodes). Everything else is the NumPy law's own code: the damping D and the projector N
 refreshed every `damping_update_steps` calls, the rate and torque limits, and the steps whose
 rotation error is within 0.01 rad of pi (where the axis of log3 is ill-conditioned) computed by
 the NumPy law.
