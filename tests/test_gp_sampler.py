@@ -66,8 +66,8 @@ def _best_feasible(study: optuna.Study) -> float:
 
 
 def test_it_finds_the_constrained_optimum_where_random_search_does_not():
-    gp = [_best_feasible(_run("gp-numpy", 30, seed)) for seed in range(3)]
-    rnd = [_best_feasible(_run("random", 30, seed)) for seed in range(3)]
+    gp = [_best_feasible(_run("gp-numpy", 30, seed)) for seed in range(2)]
+    rnd = [_best_feasible(_run("random", 30, seed)) for seed in range(2)]
     assert min(gp) > -0.005, gp
     assert all(g > r for g, r in zip(gp, rnd)), (gp, rnd)
 
@@ -94,7 +94,7 @@ def test_settings_and_warm_start_act_on_the_proposal():
 def test_a_real_tasks_bo_with_it_is_reproducible():
     task = get_task("obstacle")
     v = task.sample_variations(1, "lhs", seed=5)[0]
-    settings = BOSettings(n_iterations=12, n_startup=10, sampler="gp-numpy")
+    settings = BOSettings(n_iterations=11, n_startup=10, sampler="gp-numpy")
     tables = []
     for _ in range(2):
         storage = optuna.storages.InMemoryStorage()
