@@ -86,7 +86,11 @@ def test_settings_and_warm_start_act_on_the_proposal():
     assert proposal()[0] == base  # the same seed and trials: the same θ
     assert len(kernels["objective"][0]) == len(DIST) + 2 and len(kernels["constraints"]) == 1
     assert proposal(gp_preliminary_samples=8, gp_local_searches=2)[0] != base
-    far = {"objective": [[2.0, 2.0, 2.0, 0.0, -14.0]], "constraints": [[2.0, 2.0, 2.0, 0.0, -14.0]]}
+    far = {
+        "objective": [[2.0, 2.0, 2.0, 0.0, -14.0]],
+        "constraints": [[2.0, 2.0, 2.0, 0.0, -14.0]],
+        "sampler": "gp-numpy",
+    }
     assert proposal(far)[1] != kernels  # the fit starts where it is told
     assert proposal(far, gp_warm_start=False) == (base, kernels)  # unless warm starts are off
 
@@ -117,3 +121,24 @@ def test_the_direction_is_honoured(direction):
     sign = 1.0 if direction == "minimize" else -1.0
     study.optimize(lambda t: sign * (t.suggest_float("x", -2.0, 2.0) - 1.0) ** 2, n_trials=20)
     assert abs(study.best_params["x"] - 1.0) < 0.05
+
+
+def test_a_fit_of_the_other_gp_sampler_is_not_a_warm_start():
+    """A study resumed with the other GP sampler: the stored fit is the other one's form
+    (Optuna's inverse squared length scales, ours log-hyperparameters), so it is not used."""
+    study = _run("gp-numpy", 10, 0)
+    ours = fitted_kernels(_asked(study, make_sampler(BOSettings(n_startup=8, sampler="gp-numpy"), 1)))
+    assert ours["sampler"] == "gp-numpy"
+    optunas = make_sampler(BOSettings(n_startup=8), 1, ours)
+    assert optunas._gprs_cache_list is None
+    theirs = fitted_kernels(_asked(study, optunas))
+    assert "sampler" not in theirs
+    assert make_sampler(BOSettings(n_startup=8, sampler="gp-numpy"), 1, theirs).kernels is None
+    assert make_sampler(BOSettings(n_startup=8, sampler="gp-numpy"), 1, ours).kernels == ours
+
+
+def _asked(study: optuna.Study, sampler) -> optuna.samplers.BaseSampler:
+    copy = optuna.create_study(direction="maximize", sampler=sampler)
+    copy.add_trials(study.get_trials())
+    copy.ask(DIST)
+    return sampler

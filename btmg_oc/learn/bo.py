@@ -135,6 +135,8 @@ def make_sampler(settings: BOSettings, seed: int, kernels: dict | None = None) -
     """The Optuna sampler of `settings.sampler`, seeded with `seed`. For the GP sampler,
     `kernels` (what `fitted_kernels` read from the previous ask's sampler) is where its kernel
     fits start when `settings.gp_warm_start`; None starts them from Optuna's defaults."""
+    if kernels is not None and kernels.get("sampler", "gp") != settings.sampler:
+        kernels = None  # another sampler's fit (a study resumed with another sampler)
     if settings.sampler == "random":
         return optuna.samplers.RandomSampler(seed=seed)
     if settings.sampler == "tpe":
@@ -185,7 +187,7 @@ def fitted_kernels(sampler: optuna.samplers.BaseSampler) -> dict | None:
     fitted none (a start-up trial, another sampler). For "gp-numpy", its `kernels_` (the
     log-hyperparameters of `btmg_oc.learn.gp_sampler`)."""
     if isinstance(sampler, NumpyGPSampler):
-        return sampler.kernels_
+        return None if sampler.kernels_ is None else {**sampler.kernels_, "sampler": "gp-numpy"}
     objective = getattr(sampler, "_gprs_cache_list", None)
     if not objective:
         return None
