@@ -45,7 +45,9 @@ def progress_bar(*, enabled: bool = True, terminal_only: bool = False, **kwargs)
     if not enabled:
         return tqdm(total=kwargs.get("total"), disable=True)
     if not _logging_to_a_file():
-        return tqdm(dynamic_ncols=True, **kwargs)
+        # Redrawn at every update: a trial or an episode takes 0.05 s or more, and tqdm's
+        # default 0.1 s minimum would skip the fast ones (a bar that jumps trials).
+        return tqdm(dynamic_ncols=True, mininterval=0.0, miniters=1, **kwargs)
     if terminal_only:
         return tqdm(total=kwargs.get("total"), disable=True)
     for key in ("position", "leave"):
