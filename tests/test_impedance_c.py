@@ -9,9 +9,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from btmg_oc.bt.composites import Sequence
-from btmg_oc.bt.motion_nodes import MoveTo
-from btmg_oc.bt.tree import BehaviorTree
+from benchmarks.sim import reach_and_hold
 from btmg_oc.errors import BtmgError
 from btmg_oc.mg import codegen
 from btmg_oc.mg.impedance import CartesianImpedanceController, ImpedanceGains
@@ -75,18 +73,6 @@ def test_the_c_law_gives_the_numpy_laws_torques(name):
     )
 
 
-def _reach() -> BehaviorTree:
-    return BehaviorTree(
-        Sequence(
-            "reach",
-            children=[
-                MoveTo("first", position="0.55;0.15;0.25", tolerance=0.003),
-                MoveTo("hold", position="0.65;-0.2;0.1", hold=True),
-            ],
-        )
-    )
-
-
 def test_an_episode_with_the_c_law_follows_the_numpy_laws_trace():
     scene = Scene()
     numpy_runner = EpisodeRunner(scene, SimConfig())
@@ -94,8 +80,8 @@ def test_an_episode_with_the_c_law_follows_the_numpy_laws_trace():
     for controller in ("stepped", "system"):
         if controller == "system":
             c_runner = EpisodeRunner(scene, SimConfig(impedance_code="c"), controller="system")
-        a = numpy_runner.run(_reach(), duration=3.0)
-        b = c_runner.run(_reach(), duration=3.0)
+        a = numpy_runner.run(reach_and_hold(), duration=3.0)
+        b = c_runner.run(reach_and_hold(), duration=3.0)
         assert a.trace.q.shape == b.trace.q.shape
         np.testing.assert_allclose(b.trace.q, a.trace.q, rtol=0, atol=1e-9)
         assert np.abs(b.trace.q[-1] - b.trace.q[0]).max() > 0.1  # the arm moved
