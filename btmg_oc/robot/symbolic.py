@@ -31,6 +31,24 @@ def _rodrigues(axis: np.ndarray, angle: ca.SX) -> ca.SX:
     return ca.SX.eye(3) + ca.sin(angle) * K + (1.0 - ca.cos(angle)) * (K @ K)
 
 
+def _through_joint(robot: Robot, q: ca.SX, j: int, p: ca.SX, R: ca.SX) -> tuple[ca.SX, ca.SX, tuple[int, ca.SX, bool]]:
+    """The world pose after joint j's placement and motion, from its parent's (p, R), and the
+    joint's (q index, world axis, revolute?)."""
+    model = robot.model
+    M = model.jointPlacements[j]
+    p = p + R @ ca.SX(M.translation)
+    R = R @ ca.SX(M.rotation)
+    linear, angular = _joint_motion(robot, j)
+    qi = q[model.joints[j].idx_q]
+    if np.linalg.norm(angular) > 0.0:
+        if np.linalg.norm(linear) > 0.0:
+            raise BtmgError(f"joint {model.names[j]!r}: helical joints are not supported")
+        joint = (model.joints[j].idx_q, R @ ca.SX(angular), True)
+        return p, R @ _rodrigues(angular, qi), joint
+    joint = (model.joints[j].idx_q, R @ ca.SX(linear), False)
+    return p + R @ ca.SX(linear) * qi, R, joint
+
+
 def _chain(robot: Robot, q: ca.SX, frame_id: int) -> tuple[ca.SX, ca.SX, list[tuple[int, ca.SX, bool]]]:
     """World position and rotation of a frame, and (q index, world axis, revolute?) per joint above it."""
     model = robot.model
@@ -44,19 +62,8 @@ def _chain(robot: Robot, q: ca.SX, frame_id: int) -> tuple[ca.SX, ca.SX, list[tu
     p = ca.SX.zeros(3)
     joints: list[tuple[int, ca.SX, bool]] = []
     for j in reversed(path):
-        M = model.jointPlacements[j]
-        p = p + R @ ca.SX(M.translation)
-        R = R @ ca.SX(M.rotation)
-        linear, angular = _joint_motion(robot, j)
-        qi = q[model.joints[j].idx_q]
-        if np.linalg.norm(angular) > 0.0:
-            if np.linalg.norm(linear) > 0.0:
-                raise BtmgError(f"joint {model.names[j]!r}: helical joints are not supported")
-            joints.append((model.joints[j].idx_q, R @ ca.SX(angular), True))
-            R = R @ _rodrigues(angular, qi)
-        else:
-            joints.append((model.joints[j].idx_q, R @ ca.SX(linear), False))
-            p = p + R @ ca.SX(linear) * qi
+        p, R, joint = _through_joint(robot, q, j, p, R)
+        joints.append(joint)
     p = p + R @ ca.SX(frame.placement.translation)
     R = R @ ca.SX(frame.placement.rotation)
     return p, R, joints
@@ -97,18 +104,7 @@ def _joint_placements(robot: Robot, q: ca.SX) -> list[tuple[ca.SX, ca.SX]]:
     model = robot.model
     poses: list[tuple[ca.SX, ca.SX]] = [(ca.SX.zeros(3), ca.SX.eye(3))]
     for j in range(1, model.njoints):  # Pinocchio orders joints parents first
-        p_parent, R_parent = poses[model.parents[j]]
-        M = model.jointPlacements[j]
-        p = p_parent + R_parent @ ca.SX(M.translation)
-        R = R_parent @ ca.SX(M.rotation)
-        linear, angular = _joint_motion(robot, j)
-        qi = q[model.joints[j].idx_q]
-        if np.linalg.norm(angular) > 0.0:
-            if np.linalg.norm(linear) > 0.0:
-                raise BtmgError(f"joint {model.names[j]!r}: helical joints are not supported")
-            R = R @ _rodrigues(angular, qi)
-        else:
-            p = p + R @ ca.SX(linear) * qi
+        p, R, _ = _through_joint(robot, q, j, *poses[model.parents[j]])
         poses.append((p, R))
     return poses
 
