@@ -87,6 +87,31 @@ def test_a_torn_journal_tail_is_cut_and_the_campaign_resumes(tmp_path):
     assert kept[cols].equals(before[cols])
 
 
+def test_a_journal_reaches_the_disk_when_a_trial_finishes_and_other_readers_see_every_record(
+    tmp_path, monkeypatch
+):
+    """A trial's details are on the file at once (a second storage on it reads them while the
+    trial runs) and go to disk with its finish: one fsync per trial, not one per record."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    journal = tmp_path / "s.journal"
+    study = optuna.create_study(storage=open_storage(journal), study_name="s", sampler=optuna.samplers.RandomSampler(0))
+    synced = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(os.fstat(fd).st_size), real_fsync(fd))[1])
+    trial = study.ask({f"x{i}": optuna.distributions.FloatDistribution(0.0, 1.0) for i in range(4)})
+    for key in ("a", "b", "c"):
+        trial.set_user_attr(key, key)
+    assert synced == []  # 8 records written, none waited for
+    other = optuna.load_study(study_name="s", storage=open_storage(journal))
+    (running,) = other.get_trials()
+    assert running.params == trial.params and running.user_attrs == {"a": "a", "b": "b", "c": "c"}
+    study.tell(trial, 1.0)
+    assert synced == [journal.stat().st_size]  # the finish, and all before it, on disk
+    assert optuna.load_study(study_name="s", storage=open_storage(journal)).best_value == 1.0
+
+
 # ------------------------------------------------------------------------- one campaign per journal
 
 

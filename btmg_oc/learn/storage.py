@@ -138,12 +138,10 @@ def open_storage(storage: str | Path, create: bool = True, read_only: bool = Fal
     if path.exists() and path.stat().st_size > 0:
         _check_journal(path)
         heal_journal(path)
-    from optuna.storages import JournalStorage
-    from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
+    from btmg_oc.learn.journal import TrialSyncedJournal
 
     try:
-        backend = JournalFileBackend(str(path), lock_obj=JournalFileOpenLock(str(path)))
-        journal = JournalStorage(backend)
+        journal = TrialSyncedJournal(str(path))
         journal.get_all_studies()  # reads the log: fails here on a foreign or corrupted file
         return journal
     except (OSError, ValueError, UnicodeDecodeError, KeyError, RecursionError, MemoryError) as exc:
@@ -183,11 +181,10 @@ def _read_only_copy(path: Path) -> optuna.storages.BaseStorage:
             "itself is read-only and stays as it is",
             file=sys.stderr,
         )
-    from optuna.storages import JournalStorage
-    from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
+    from btmg_oc.learn.journal import TrialSyncedJournal
 
     try:
-        journal = JournalStorage(JournalFileBackend(str(copy), lock_obj=JournalFileOpenLock(str(copy))))
+        journal = TrialSyncedJournal(str(copy))
         journal.get_all_studies()
     except (OSError, ValueError, UnicodeDecodeError, KeyError, RecursionError, MemoryError) as exc:
         raise BtmgError(f"storage {str(path)!r}: not an Optuna journal ({type(exc).__name__}: {exc})") from None
