@@ -87,9 +87,7 @@ def test_a_torn_journal_tail_is_cut_and_the_campaign_resumes(tmp_path):
     assert kept[cols].equals(before[cols])
 
 
-def test_a_journal_reaches_the_disk_when_a_trial_finishes_and_other_readers_see_every_record(
-    tmp_path, monkeypatch
-):
+def test_a_journal_reaches_the_disk_when_a_trial_finishes_and_other_readers_see_every_record(tmp_path, monkeypatch):
     """A trial's details are on the file at once (a second storage on it reads them while the
     trial runs) and go to disk with its finish: one fsync per trial, not one per record."""
     import optuna

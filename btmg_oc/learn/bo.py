@@ -27,8 +27,9 @@ uninterrupted one and proposes the same θ), and the acquisition optimiser score
 `gp_preliminary_samples` quasi-random candidates and refines the best `gp_local_searches`
 (Optuna's defaults: 2048 and 10). `sampler="gp-numpy"` is the same method written against
 Optuna's public sampler API (`btmg_oc.learn.gp_sampler`: NumPy and SciPy, the same settings,
-its kernel fits warm-started the same way), about a fifth of Optuna's time per ask at 120
-trials; "gp", Optuna's, stays the default, since the committed campaigns were made with it.
+its kernel fits warm-started the same way), about a third of Optuna's time per trial beside
+the episode at 120 trials; "gp", Optuna's, stays the default, since the committed campaigns
+were made with it.
 
 Concurrent trials (`concurrent_trials` = q > 1, for a variation with more cores than studies):
 q episodes run at once on q worker processes, and each ask stands in for the trials still
@@ -50,6 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import optuna
+import threadpoolctl
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState
 
@@ -131,10 +133,16 @@ class VariationResult:
     n_feasible: int
 
 
-def make_sampler(settings: BOSettings, seed: int, kernels: dict | None = None) -> optuna.samplers.BaseSampler:
+def make_sampler(
+    settings: BOSettings,
+    seed: int,
+    kernels: dict | None = None,
+    threadpools: threadpoolctl.ThreadpoolController | None = None,
+) -> optuna.samplers.BaseSampler:
     """The Optuna sampler of `settings.sampler`, seeded with `seed`. For the GP sampler,
     `kernels` (what `fitted_kernels` read from the previous ask's sampler) is where its kernel
-    fits start when `settings.gp_warm_start`; None starts them from Optuna's defaults."""
+    fits start when `settings.gp_warm_start`; None starts them from Optuna's defaults.
+    `threadpools`: for "gp-numpy", the controller it limits BLAS threads through."""
     if kernels is not None and kernels.get("sampler", "gp") != settings.sampler:
         kernels = None  # another sampler's fit (a study resumed with another sampler)
     if settings.sampler == "random":
@@ -149,6 +157,7 @@ def make_sampler(settings: BOSettings, seed: int, kernels: dict | None = None) -
             n_local_search=settings.gp_local_searches,
             tol=float(settings.gp_acquisition_tolerance),
             kernels=kernels if settings.gp_warm_start else None,
+            threadpools=threadpools,
         )
     sampler = optuna.samplers.GPSampler(seed=seed, n_startup_trials=settings.n_startup, deterministic_objective=False)
     # Optuna exposes no argument for these; the attributes are checked by the tests.
@@ -340,7 +349,21 @@ def learn_variation(
     done = len(finished)
     queued = [] if enqueue is None else [space.validate(row) for row in np.atleast_2d(np.asarray(enqueue, float))]
     named = bool(finished) and _CONSTRAINTS not in finished[0].system_attrs
-    run = _Run(study, storage, study_id, runner, task, v, seed, settings, distributions, queued, redo, named)
+    run = _Run(
+        study,
+        storage,
+        study_id,
+        runner,
+        task,
+        v,
+        seed,
+        settings,
+        distributions,
+        queued,
+        redo,
+        named,
+        threadpoolctl.ThreadpoolController(),
+    )
     if settings.concurrent_trials == 1:
         while done < settings.n_iterations:
             trial = run.ask(done)
@@ -427,6 +450,7 @@ class _Run:
     queued: list
     redo: dict
     named_constraint: bool  # the study's trials store the constraint under set_constraint's key
+    threadpools: threadpoolctl.ThreadpoolController  # found once per run, for the samplers
 
     @property
     def warm(self) -> bool:
@@ -438,7 +462,7 @@ class _Run:
         stands in for)."""
         study, names = self.study, self.task.parameter_space.names
         kernels = _previous_kernels(study, k - 1) if self.warm else None
-        sampler = make_sampler(self.settings, derived_seed(self.seed, k, SALT_SAMPLER), kernels)
+        sampler = make_sampler(self.settings, derived_seed(self.seed, k, SALT_SAMPLER), kernels, self.threadpools)
         redone = self.redo.get(k)
         if redone is not None:
             fixed = redone[0]

@@ -7,14 +7,16 @@ Each ask after the start-up trials (θ in the unit box of the search space):
    value (the trial system attribute "constraints", feasible where <= 0, as Optuna's samplers
    store a `constraints_func`'s values): a Matérn-5/2 kernel with one length scale per
    coordinate, its signal and noise variances, by the maximum of the marginal likelihood
-   times weak log-normal priors (L-BFGS-B with the analytic gradient), started from the
-   previous ask's fit when one is given (`kernels`) and from fixed defaults otherwise;
+   times weak log-normal priors (L-BFGS-B with the analytic gradient, to a gradient of 1e-2
+   in the log-hyperparameters as Optuna's own fit, or a relative change of 1e-6), started
+   from the previous ask's fit when one is given (`kernels`) and from fixed defaults otherwise;
 2. scores `n_preliminary_samples` Sobol points and the finished trials' θ by the
    acquisition: log expected improvement over the best feasible value plus the log
    probability that every constraint holds (the log probability alone while no trial is
    feasible);
 3. refines the best `n_local_search` of them by L-BFGS-B on the acquisition's analytic
-   gradient, and returns the best.
+   gradient (all of them at once, as one separable problem: one evaluation scores every
+   search's point), and returns the best.
 
 The same seed and trials give the same θ. `kernels_` holds the fitted log-hyperparameters
 (JSON-ready), for the next ask's warm start.
@@ -30,7 +32,7 @@ import optuna
 import threadpoolctl
 from optuna.distributions import BaseDistribution, FloatDistribution
 from optuna.trial import FrozenTrial, TrialState
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg.lapack import dpotrf, dpotri, dpotrs, dtrtrs
 from scipy.optimize import minimize
 from scipy.special import erfcx, log_ndtr, ndtr
 from scipy.stats import qmc
@@ -62,76 +64,101 @@ class _GP:
 
     def __init__(self, X: np.ndarray, y: np.ndarray, start: np.ndarray | None) -> None:
         self.X = X
-        self._d2 = (X[:, None, :] - X[None, :, :]) ** 2  # (n, n, d): what r is made of
+        n, d = X.shape
+        # (n * n, d): the squared coordinate differences r is made of, one row per pair
+        self._d2 = ((X[:, None, :] - X[None, :, :]) ** 2).reshape(n * n, d)
         self.mean, self.std = float(np.mean(y)), float(np.std(y)) or 1.0
         self.y = (y - self.mean) / self.std
-        d = X.shape[1]
         prior = np.r_[np.full(d, _PRIOR["length"][0]), _PRIOR["signal"][0], _PRIOR["noise"][0]]
+        self._prior_mean = prior
+        self._prior_sd = np.r_[np.full(d, _PRIOR["length"][1]), _PRIOR["signal"][1], _PRIOR["noise"][1]]
         x0 = prior if start is None or len(start) != d + 2 else np.asarray(start, dtype=float)
         bounds = [_BOUNDS["length"]] * d + [_BOUNDS["signal"], _BOUNDS["noise"]]
         x0 = np.clip(x0, [b[0] for b in bounds], [b[1] for b in bounds])
-        result = minimize(self._objective, x0, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 100})
+        options = {"maxiter": 100, "ftol": 1e-6, "gtol": 1e-2}
+        result = minimize(self._objective, x0, jac=True, method="L-BFGS-B", bounds=bounds, options=options)
         self.phi = result.x if np.isfinite(result.fun) else x0
         self._posterior(self.phi)
 
     def _parts(self, phi: np.ndarray):
-        d = self.X.shape[1]
+        n, d = self.X.shape
         inv_length = np.exp(-phi[:d])
         signal, noise = math.exp(phi[d]), math.exp(phi[d + 1])
-        r = np.sqrt(self._d2 @ (inv_length * inv_length))
-        corr = _matern_r(r)
-        K = signal * corr + (noise + 1e-8) * np.eye(len(self.X))
-        return inv_length, signal, noise, corr, r, K
+        r = np.sqrt(self._d2 @ (inv_length * inv_length)).reshape(n, n)
+        decay = np.exp(-_SQRT5 * r)
+        corr = (1.0 + _SQRT5 * r + 5.0 / 3.0 * r * r) * decay
+        K = signal * corr
+        K.flat[:: n + 1] += noise + 1e-8
+        return inv_length, signal, noise, corr, r, decay, K
 
     def _objective(self, phi: np.ndarray) -> tuple[float, np.ndarray]:
         """Negative log marginal likelihood plus negative log prior, and its gradient."""
         d, n = self.X.shape[1], len(self.X)
-        inv_length, signal, noise, corr, r, K = self._parts(phi)
-        try:
-            factor = cho_factor(K, lower=True)
-        except np.linalg.LinAlgError:
+        inv_length, signal, noise, corr, r, decay, K = self._parts(phi)
+        factor = _cholesky(K)
+        if factor is None:
             return float("inf"), np.zeros_like(phi)
-        alpha = cho_solve(factor, self.y)
-        value = 0.5 * self.y @ alpha + np.sum(np.log(np.diag(factor[0]))) + 0.5 * n * _LOG_2PI
-        Kinv = cho_solve(factor, np.eye(n))
-        W = Kinv - np.outer(alpha, alpha)  # d value / d K = W / 2
+        alpha = dpotrs(factor, self.y, lower=1)[0]
+        value = 0.5 * self.y @ alpha + np.sum(np.log(np.diag(factor))) + 0.5 * n * _LOG_2PI
+        W = _inverse(factor) - np.outer(alpha, alpha)  # d value / d K = W / 2
         grad = np.empty_like(phi)
-        common = signal * (5.0 / 3.0) * (1.0 + _SQRT5 * r) * np.exp(-_SQRT5 * r)
-        grad[:d] = 0.5 * inv_length**2 * np.einsum("ijk,ij->k", self._d2, W * common)
-        grad[d] = 0.5 * np.sum(W * signal * corr)
+        common = signal * (5.0 / 3.0) * (1.0 + _SQRT5 * r) * decay
+        grad[:d] = 0.5 * inv_length**2 * ((W * common).ravel() @ self._d2)
+        grad[d] = 0.5 * signal * np.vdot(W, corr)
         grad[d + 1] = 0.5 * noise * np.trace(W)
-        means = np.r_[np.full(d, _PRIOR["length"][0]), _PRIOR["signal"][0], _PRIOR["noise"][0]]
-        sds = np.r_[np.full(d, _PRIOR["length"][1]), _PRIOR["signal"][1], _PRIOR["noise"][1]]
-        value += 0.5 * np.sum(((phi - means) / sds) ** 2)
-        grad += (phi - means) / sds**2
+        z = (phi - self._prior_mean) / self._prior_sd
+        value += 0.5 * z @ z
+        grad += z / self._prior_sd
         return float(value), grad
 
     def _posterior(self, phi: np.ndarray) -> None:
         d = self.X.shape[1]
-        self.inv_length, self.signal, _, _, _, K = self._parts(phi)
-        factor = cho_factor(K, lower=True)
-        self.alpha = cho_solve(factor, self.y)
-        self.Kinv = cho_solve(factor, np.eye(len(self.X)))
+        self.inv_length, self.signal, _, _, _, _, K = self._parts(phi)
+        factor = _cholesky(K)
+        if factor is None:
+            raise np.linalg.LinAlgError("the kernel matrix is not positive definite")
+        self.alpha = dpotrs(factor, self.y, lower=1)[0]
+        self.Kinv = _inverse(factor)
+        self._factor = factor
         self.d = d
 
     def predict(self, x: np.ndarray, gradient: bool = False):
         """Posterior mean and standard deviation (standardised) at the rows of x, and with
         `gradient` their derivatives (n, d) in x."""
         r = _scaled_distances(x, self.X, self.inv_length)
-        k = self.signal * _matern_r(r)
+        decay = np.exp(-_SQRT5 * r)
+        k = self.signal * (1.0 + _SQRT5 * r + 5.0 / 3.0 * r * r) * decay
         mean = k @ self.alpha
+        if not gradient:  # k K^-1 k as |L^-1 k|^2: half the work of k K^-1 for many rows
+            V = dtrtrs(self._factor, k.T, lower=1)[0]
+            return mean, np.sqrt(np.maximum(self.signal - np.sum(V * V, axis=0), 1e-12))
         Kk = k @ self.Kinv
         var = np.maximum(self.signal - np.sum(Kk * k, axis=1), 1e-12)
         std = np.sqrt(var)
-        if not gradient:
-            return mean, std
         # d k_i / d x = -signal (5/3)(1 + sqrt5 r) exp(-sqrt5 r) (x - x_i) / l^2
-        factor = -self.signal * (5.0 / 3.0) * (1.0 + _SQRT5 * r) * np.exp(-_SQRT5 * r)
-        diff = (x[:, None, :] - self.X[None, :, :]) * self.inv_length**2
-        dk = factor[:, :, None] * diff  # (m, n, d)
-        dmean = np.einsum("mnd,n->md", dk, self.alpha)
-        dvar = -2.0 * np.einsum("mnd,mn->md", dk, Kk)
+        factor = -self.signal * (5.0 / 3.0) * (1.0 + _SQRT5 * r) * decay
+        scale = self.inv_length**2
+        # sum_i c_i dk_i/dx = scale * (x sum_i c_i f_i - sum_i c_i f_i X_i), for c = alpha, Kk
+        fa, fk = factor * self.alpha, factor * Kk
+        dmean = scale * (x * fa.sum(axis=1)[:, None] - fa @ self.X)
+        dvar = -2.0 * scale * (x * fk.sum(axis=1)[:, None] - fk @ self.X)
         return mean, std, dmean, dvar / (2.0 * std[:, None])
+
+
+def _cholesky(K: np.ndarray) -> np.ndarray | None:
+    """The lower Cholesky factor of K (LAPACK potrf; its upper triangle is left as K's), or
+    None where K is not positive definite."""
+    factor, info = dpotrf(K, lower=1, clean=0)
+    return None if info != 0 else factor
+
+
+def _inverse(factor: np.ndarray) -> np.ndarray:
+    """K^-1 from K's lower Cholesky factor (LAPACK potri fills the lower triangle)."""
+    inv, info = dpotri(factor, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("the kernel matrix is singular")
+    lower = np.tril(inv)
+    return lower + np.tril(inv, -1).T
 
 
 def _log_h(z: np.ndarray) -> np.ndarray:
@@ -158,7 +185,10 @@ class NumpyGPSampler(optuna.samplers.BaseSampler):
     `n_startup_trials` trials, come from a seeded `RandomSampler`.
 
     `kernels`: {"objective": [phi], "constraints": [phi, ...]} of a previous ask (its
-    `kernels_`), where this ask's fits start; None: from the priors' means."""
+    `kernels_`), where this ask's fits start; None: from the priors' means.
+    `threadpools`: the process's `ThreadpoolController`, through which each ask runs BLAS on
+    one thread (found once by the caller that makes a sampler per ask: finding the loaded
+    libraries costs a few milliseconds); None: found at each ask."""
 
     def __init__(
         self,
@@ -168,6 +198,7 @@ class NumpyGPSampler(optuna.samplers.BaseSampler):
         n_local_search: int = 5,
         tol: float = 1e-4,
         kernels: dict | None = None,
+        threadpools: threadpoolctl.ThreadpoolController | None = None,
     ) -> None:
         self.seed = seed
         self.n_startup_trials = n_startup_trials
@@ -175,6 +206,7 @@ class NumpyGPSampler(optuna.samplers.BaseSampler):
         self.n_local_search = n_local_search
         self.tol = tol
         self.kernels = kernels
+        self.threadpools = threadpools
         self.kernels_: dict | None = None
         self._independent = optuna.samplers.RandomSampler(seed=seed)
 
@@ -197,7 +229,7 @@ class NumpyGPSampler(optuna.samplers.BaseSampler):
             return {}
         # Matrices of a few hundred rows: BLAS threads only wait for each other (and for the
         # episode processes beside them).
-        with threadpoolctl.threadpool_limits(1):
+        with (self.threadpools or threadpoolctl.ThreadpoolController()).limit(limits=1):
             return self._sample(study, search_space)
 
     def _sample(self, study: optuna.Study, search_space: dict) -> dict:
@@ -241,18 +273,22 @@ class NumpyGPSampler(optuna.samplers.BaseSampler):
         candidates = np.vstack([sobol, X])
         scores = acquisition(candidates)[0]
         order = np.argsort(-scores, kind="stable")[: self.n_local_search]
-        best_x, best_score = candidates[order[0]], scores[order[0]]
-        for i in order:
+        starts = candidates[order]
+        m, d = starts.shape
 
-            def negative(x: np.ndarray) -> tuple[float, np.ndarray]:
-                value, grad = acquisition(x[None, :], gradient=True)
-                return -float(value[0]), -grad[0]
+        def negative(flat: np.ndarray) -> tuple[float, np.ndarray]:
+            # The m searches as one separable problem: one call scores all m points.
+            value, grad = acquisition(flat.reshape(m, d), gradient=True)
+            return -float(np.sum(value)), -grad.ravel()
 
-            result = minimize(
-                negative, candidates[i], jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * len(names), tol=self.tol
-            )
-            if np.isfinite(result.fun) and -result.fun > best_score:
-                best_x, best_score = np.clip(result.x, 0.0, 1.0), -result.fun
+        result = minimize(
+            negative, starts.ravel(), jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * (m * d), tol=self.tol
+        )
+        ends = np.clip(result.x.reshape(m, d), 0.0, 1.0)
+        values = acquisition(ends)[0]
+        best_x, best_score = starts[0], scores[order[0]]
+        if np.isfinite(values).any() and np.nanmax(values) > best_score:
+            best_x = ends[int(np.nanargmax(values))]
         return {n: _from_unit(float(u), search_space[n]) for n, u in zip(names, best_x)}
 
 
