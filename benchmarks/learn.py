@@ -71,13 +71,51 @@ def _sampler_overhead(n_trials: int, settings: BOSettings) -> np.ndarray:
     return np.array(times)
 
 
-def bo_runs(settings: BOSettings, n_variations: int = 5, n_trials: int = 120) -> dict[str, np.ndarray]:
-    """Constrained BO on `n_variations` obstacle variations (LHS seed 11; seed i for the i-th):
+def storage_rows(n_trials: int = 60) -> list[Figure]:
+    """Wall ms per trial of the storage alone (ask with 6 float parameters, 5 user attributes,
+    tell; a random sampler), Optuna's journal file backend (an fsync per record) against
+    `open_storage`'s journal (one per finished trial), interleaved trial by trial in one folder."""
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
+
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    dist = {f"x{i}": FloatDistribution(0.0, 1.0) for i in range(6)}
+    with tempfile.TemporaryDirectory() as tmp:
+        optuna_path = str(Path(tmp) / "optuna.journal")
+        storages = {
+            "Optuna's file backend": JournalStorage(
+                JournalFileBackend(optuna_path, lock_obj=JournalFileOpenLock(optuna_path))
+            ),
+            "open_storage (synced per finished trial)": open_storage(Path(tmp) / "ours.journal"),
+        }
+        studies = {
+            label: optuna.create_study(storage=st, direction="maximize", sampler=optuna.samplers.RandomSampler(0))
+            for label, st in storages.items()
+        }
+        times: dict[str, list[float]] = {label: [] for label in studies}
+        for _ in range(n_trials):
+            for label, study in studies.items():
+                t0 = time.perf_counter()
+                trial = study.ask(dist)
+                for a in range(5):
+                    trial.set_user_attr(f"a{a}", a)
+                study.tell(trial, 1.0)
+                times[label].append(time.perf_counter() - t0)
+    return [
+        samples_figure("learn", f"journal storage per trial, {label}", 1e3 * np.array(t), "ms")
+        for label, t in times.items()
+    ]
+
+
+def bo_runs(
+    settings: BOSettings, n_variations: int = 5, n_trials: int = 120, task_name: str = "obstacle"
+) -> dict[str, np.ndarray]:
+    """Constrained BO on `n_variations` variations of `task_name` (LHS seed 11; seed i for the i-th):
     per variation and trial, reward where feasible (-inf otherwise), the episode's wall time
     and the rest of the trial's wall time (sampler, tell, storage), in s. One BLAS and one
     torch thread, as in a campaign's workers."""
     one_thread_per_worker()  # as the campaign's worker processes run
-    task = get_task("obstacle")
+    task = get_task(task_name)
     V = task.sample_variations(n_variations, "lhs", seed=11)
     best, episode, rest = [], [], []
     for i, v in enumerate(V):
@@ -387,6 +425,7 @@ def figures(quick: bool = False) -> list[Figure]:
                 "budget >= 1.8x",
             )
         )
+    out += storage_rows(20 if quick else 60)
     if not quick:
         runs = {label: bo_runs(BOSettings(n_iterations=120, **changes)) for label, changes in GP_VARIANTS.items()}
         runs["random"] = bo_runs(BOSettings(n_iterations=120, sampler="random"))
@@ -399,9 +438,10 @@ def figures(quick: bool = False) -> list[Figure]:
 
 
 def main() -> None:
-    """`python -m benchmarks.learn --bo-only [--out FILE.md]`: the BO rows alone (GP now, GP
-    before, gp-numpy, random; about 25 min on the development machine). `--concurrent`: the concurrent
-    trials rows (about 10 min)."""
+    """`python -m benchmarks.learn --bo-only [--variants LABEL ...] [--task NAME --variations N]
+    [--out FILE.md]`: the BO rows alone (by default GP now, GP before, gp-numpy and random on 5
+    obstacle variations; about 25 min on the development machine). `--concurrent`: the
+    concurrent trials rows (about 10 min). `--storage`: the journal storage rows (seconds)."""
     import argparse
 
     from benchmarks.harness import emit, format_table
@@ -410,21 +450,40 @@ def main() -> None:
     mode = parser.add_mutually_exclusive_group(required=True)
     mode.add_argument("--bo-only", action="store_true")
     mode.add_argument("--concurrent", action="store_true", help="concurrent trials against sequential")
-    parser.add_argument("--task", default="obstacle", help="with --concurrent: the task (default obstacle)")
-    parser.add_argument("--variations", type=int, default=5, help="with --concurrent: how many (default 5)")
+    mode.add_argument("--storage", action="store_true", help="the journal storage per trial")
+    parser.add_argument(
+        "--task", default="obstacle", help="with --concurrent or --bo-only: the task (default obstacle)"
+    )
+    parser.add_argument(
+        "--variations", type=int, default=5, help="with --concurrent or --bo-only: how many (default 5)"
+    )
+    parser.add_argument(
+        "--variants",
+        nargs="+",
+        choices=[*GP_VARIANTS, "random"],
+        default=[*GP_VARIANTS, "random"],
+        help="with --bo-only: the samplers to run (default all)",
+    )
     parser.add_argument("--out")
     args = parser.parse_args()
+    if args.storage:
+        emit(format_table(storage_rows()), args.out)
+        return
     if args.concurrent:
         rows = concurrent_rows(args.variations, task_name=args.task)
         emit(format_table([*pending_ask_rows(), *rows] if args.task == "obstacle" else rows), args.out)
         return
-    runs = {label: bo_runs(BOSettings(n_iterations=120, **changes)) for label, changes in GP_VARIANTS.items()}
-    runs["random"] = bo_runs(BOSettings(n_iterations=120, sampler="random"))
+    variants = {label: GP_VARIANTS.get(label, {"sampler": "random"}) for label in args.variants}
+    runs = {
+        label: bo_runs(BOSettings(n_iterations=120, **changes), args.variations, task_name=args.task)
+        for label, changes in variants.items()
+    }
     rows = []
     for label, r in runs.items():
         rows += _quality_rows(f"gp {label}" if label in GP_VARIANTS else label, r)
-    for label in GP_VARIANTS:
-        rows += _share_rows(f"gp {label}", runs[label])
+    for label in runs:
+        if label in GP_VARIANTS:
+            rows += _share_rows(f"gp {label}", runs[label], args.task)
     emit(format_table(rows), args.out)
 
 
