@@ -883,7 +883,12 @@ def _add_learn(sub) -> None:
         default=10,
         help="random start-up trials per variation (default 10)",
     )
-    learn.add_argument("--sampler", choices=("gp", "gp-numpy", "tpe", "random"), default="gp")
+    learn.add_argument(
+        "--sampler",
+        choices=("gp-numpy", "gp", "tpe", "random"),
+        default="gp-numpy",
+        help="gp-numpy: the GP sampler on Optuna's public API (default); gp: Optuna's GPSampler at its own settings",
+    )
     _add_rollouts(learn, "score each trial's θ")
     learn.add_argument(
         "--concurrent-trials",

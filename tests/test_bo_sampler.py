@@ -1,5 +1,6 @@
-"""The GP sampler's settings (warm-started kernel fits, acquisition effort) reach Optuna's
-sampler, and a warm start is a function of what the study stores (so resuming is exact)."""
+"""The GP sampler's settings (warm-started kernel fits, acquisition effort) act on what it
+proposes, a warm start is a function of what the study stores (so resuming is exact), and
+Optuna's GPSampler ("gp") runs at its own settings only."""
 
 import numpy as np
 import optuna
@@ -11,18 +12,6 @@ from btmg_oc.learn import BOSettings
 from btmg_oc.learn.bo import fitted_kernels, make_sampler
 
 DIST = {f"x{i}": FloatDistribution(0.0, 1.0) for i in range(3)}
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """One torch thread, as in a campaign's workers (several threads on a busy machine make
-    each small GP fit far slower)."""
-    import torch
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def _study(n: int, settings: BOSettings, seed: int = 0) -> tuple[optuna.Study, list]:
@@ -75,10 +64,35 @@ def test_kernels_round_trip_and_warm_start_is_reproducible():
         copy.sampler = make_sampler(settings, 123, kernels)
         proposals.append(copy.ask(DIST).params)
     assert proposals[0] == proposals[1]
-    cold = optuna.create_study(direction="maximize")
-    cold.add_trials(study.get_trials())
-    cold.sampler = make_sampler(BOSettings(n_startup=3, gp_warm_start=False), 123, kernels)
-    assert cold.sampler._gprs_cache_list is None  # warm start off: the kernels are not used
+    # Warm start off: the kernels are not used (the proposal is the cold fit's).
+    cold = BOSettings(n_startup=3, gp_warm_start=False)
+    proposals = []
+    for given in (kernels, None):
+        copy = optuna.create_study(direction="maximize")
+        copy.add_trials(study.get_trials())
+        copy.sampler = make_sampler(cold, 123, given)
+        proposals.append(copy.ask(DIST).params)
+    assert proposals[0] == proposals[1]
+
+
+def test_optunas_gp_sampler_runs_at_its_own_settings_only():
+    """"gp" takes Optuna's own effort (the values it has no argument for), names a setting it
+    cannot honour, and proposes as Optuna's GPSampler made the same way does."""
+    settings = BOSettings(n_startup=3, sampler="gp")
+    assert (settings.gp_warm_start, settings.gp_preliminary_samples, settings.gp_local_searches) == (False, 2048, 10)
+    assert BOSettings(sampler="gp", gp_local_searches=10) == BOSettings(sampler="gp")
+    with pytest.raises(BtmgError, match="gp_preliminary_samples: Optuna's GPSampler .* runs at 2048; got 512"):
+        BOSettings(sampler="gp", gp_preliminary_samples=512)
+    study, history = _study(5, settings)
+    assert all(k is None for k in history)  # nothing to warm-start from
+    ours = optuna.create_study(direction="maximize", sampler=make_sampler(settings, 9))
+    plain = optuna.create_study(
+        direction="maximize",
+        sampler=optuna.samplers.GPSampler(seed=9, n_startup_trials=3, deterministic_objective=False),
+    )
+    for copy in (ours, plain):
+        copy.add_trials(study.get_trials())
+    assert ours.ask(DIST).params == plain.ask(DIST).params
 
 
 @pytest.mark.parametrize(

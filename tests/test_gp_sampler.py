@@ -123,18 +123,24 @@ def test_the_direction_is_honoured(direction):
     assert abs(study.best_params["x"] - 1.0) < 0.05
 
 
-def test_a_fit_of_the_other_gp_sampler_is_not_a_warm_start():
-    """A study resumed with the other GP sampler: the stored fit is the other one's form
-    (Optuna's inverse squared length scales, ours log-hyperparameters), so it is not used."""
+def test_a_fit_stored_by_another_sampler_is_not_a_warm_start():
+    """A study resumed with another sampler: a stored fit that does not name gp-numpy (an
+    older record, another sampler's form) is not where its fit starts, and Optuna's GPSampler
+    ("gp", which has no warm start) proposes the same with or without one."""
     study = _run("gp-numpy", 10, 0)
-    ours = fitted_kernels(_asked(study, make_sampler(BOSettings(n_startup=8, sampler="gp-numpy"), 1)))
+    ours = fitted_kernels(_asked(study, make_sampler(BOSettings(n_startup=8), 1)))
     assert ours["sampler"] == "gp-numpy"
-    optunas = make_sampler(BOSettings(n_startup=8), 1, ours)
-    assert optunas._gprs_cache_list is None
-    theirs = fitted_kernels(_asked(study, optunas))
-    assert "sampler" not in theirs
-    assert make_sampler(BOSettings(n_startup=8, sampler="gp-numpy"), 1, theirs).kernels is None
-    assert make_sampler(BOSettings(n_startup=8, sampler="gp-numpy"), 1, ours).kernels == ours
+    assert make_sampler(BOSettings(n_startup=8), 1, ours).kernels == ours
+    unnamed = {k: v for k, v in ours.items() if k != "sampler"}
+    assert make_sampler(BOSettings(n_startup=8), 1, unnamed).kernels is None
+    optunas = BOSettings(n_startup=8, sampler="gp")
+    proposals = []
+    for given in (ours, None):
+        copy = optuna.create_study(direction="maximize", sampler=make_sampler(optunas, 1, given))
+        copy.add_trials(study.get_trials())
+        proposals.append(copy.ask(DIST).params)
+        assert fitted_kernels(copy.sampler) is None
+    assert proposals[0] == proposals[1]
 
 
 def _asked(study: optuna.Study, sampler) -> optuna.samplers.BaseSampler:

@@ -188,17 +188,8 @@ def test_every_seed_salt_is_named_in_seeds():
     assert not bare, "derived_seed with a salt not from btmg_oc.seeds: " + ", ".join(bare)
 
 
-# Private attributes of other libraries that btmg-oc still writes, each with its reason. Optuna's
-# GPSampler has no argument for its acquisition optimiser's effort and tolerance or for where its
-# kernel fits start (the warm start); replacing them changes every BO trial, so it waits for the
-# next final study.
-THIRD_PARTY_PRIVATE_LEFT = {
-    ("btmg_oc/learn/bo.py", "_n_preliminary_samples"),
-    ("btmg_oc/learn/bo.py", "_n_local_search"),
-    ("btmg_oc/learn/bo.py", "_tol"),
-    ("btmg_oc/learn/bo.py", "_gprs_cache_list"),
-    ("btmg_oc/learn/bo.py", "_constraints_gprs_cache_list"),
-}
+# Private attributes of other libraries that btmg-oc still uses, each with its reason: none.
+THIRD_PARTY_PRIVATE_LEFT: set[tuple[str, str]] = set()
 
 
 def _third_party_private_uses() -> set[tuple[str, str]]:

@@ -19,17 +19,16 @@ redone; no finished trial is ever repeated. A study has one runner at a time: th
 or whose worker the scheduler gave up on) stops before it finishes another trial, so no
 evaluation index is finished twice.
 
-The GP sampler's cost: each ask fits two GPs (reward and feasibility) and optimises the
+The GP sampler (`sampler="gp-numpy"`, the default: `btmg_oc.learn.gp_sampler`, written on
+Optuna's public sampler API): each ask fits two GPs (reward and feasibility) and optimises the
 acquisition function. Two settings make it cheaper (figures in benchmarks/README.md): the
 kernel fit starts from the kernel parameters fitted at the previous evaluation (`gp_warm_start`;
 they are stored with that trial, so a resumed study starts its fit from the same point as an
 uninterrupted one and proposes the same θ), and the acquisition optimiser scores
-`gp_preliminary_samples` quasi-random candidates and refines the best `gp_local_searches`
-(Optuna's defaults: 2048 and 10). `sampler="gp-numpy"` is the same method written against
-Optuna's public sampler API (`btmg_oc.learn.gp_sampler`: NumPy and SciPy, the same settings,
-its kernel fits warm-started the same way), about a third of Optuna's time per trial beside
-the episode at 120 trials; "gp", Optuna's, stays the default, since the committed campaigns
-were made with it.
+`gp_preliminary_samples` quasi-random candidates and refines the best `gp_local_searches`.
+`sampler="gp"` is Optuna's own GPSampler, made with its public arguments only: it runs at
+Optuna's own effort (2048 candidates, 10 local searches, tolerance 1e-4) and fits its kernels
+afresh at every ask, since Optuna offers no argument for either; it refuses other values.
 
 Concurrent trials (`concurrent_trials` = q > 1, for a variation with more cores than studies):
 q episodes run at once on q worker processes, and each ask stands in for the trials still
@@ -72,19 +71,26 @@ _KERNELS = "btmg_oc:gp_kernels"  # trial system attribute: the kernel parameters
 _CONSTRAINTS = "constraints"  # trial system attribute: Optuna's list of constraint values (<= 0: met)
 
 
+# What each GP sampler runs at where a setting is left out (None): gp-numpy's defaults, and
+# Optuna's GPSampler's own, the only values it takes (it has no argument for them).
+_GP_EFFORT = ("gp_warm_start", "gp_preliminary_samples", "gp_local_searches", "gp_acquisition_tolerance")
+_OWN_EFFORT = {"gp": (False, 2048, 10, 1e-4), "gp-numpy": (True, 512, 5, 1e-4)}
+
+
 @dataclass(frozen=True)
 class BOSettings:
     """n_iterations: evaluations per variation (paper: 120); n_startup: random ones first;
-    sampler: "gp" (Optuna's GPSampler), "gp-numpy" (`btmg_oc.learn.gp_sampler`, the same
-    method on Optuna's public sampler API), "tpe" or "random" (the baselines of the benchmark);
+    sampler: "gp-numpy" (the default: `btmg_oc.learn.gp_sampler`, a constrained GP method on
+    Optuna's public sampler API), "gp" (Optuna's GPSampler at its own settings), "tpe" or
+    "random" (the baselines of the benchmark);
     rollouts: K, the rollouts each evaluation scores θ over (`Task.evaluate(..., rollouts=K)`:
     mean reward, feasible only if all are; 1: one episode). Kept with the study: a study is
     resumed only with its own K.
     gp_warm_start, gp_preliminary_samples, gp_local_searches, gp_acquisition_tolerance: the GP
     sampler's kernel-fit warm start and acquisition-optimiser effort (see the module
-    docstring; the tolerance is the local searches' gradient tolerance); Optuna's own behaviour
-    is `gp_warm_start=False, gp_preliminary_samples=2048, gp_local_searches=10,
-    gp_acquisition_tolerance=1e-4`.
+    docstring; the tolerance is the local searches' gradient tolerance). Left out (None), they
+    take the sampler's own: True, 512, 5, 1e-4 for "gp-numpy"; "gp" takes only Optuna's own,
+    False, 2048, 10, 1e-4.
     concurrent_trials: q, the evaluations of the study that run at once, each in its own
     worker process (1: one after another in this process; see the module docstring). Kept with
     the study: a study is resumed only with its own q. Start Python with OMP_NUM_THREADS=1 for
@@ -93,12 +99,12 @@ class BOSettings:
 
     n_iterations: int = 120
     n_startup: int = 10
-    sampler: str = "gp"
+    sampler: str = "gp-numpy"
     rollouts: int = 1
-    gp_warm_start: bool = True
-    gp_preliminary_samples: int = 512
-    gp_local_searches: int = 5
-    gp_acquisition_tolerance: float = 1e-4
+    gp_warm_start: bool | None = None
+    gp_preliminary_samples: int | None = None
+    gp_local_searches: int | None = None
+    gp_acquisition_tolerance: float | None = None
     concurrent_trials: int = 1
 
     def __post_init__(self) -> None:
@@ -108,6 +114,10 @@ class BOSettings:
             raise BtmgError(f"n_startup: expected a positive integer, got {self.n_startup!r}")
         check_choice(self.sampler, SAMPLERS, "sampler")
         check_rollouts(self.rollouts)
+        own = _OWN_EFFORT.get(self.sampler, _OWN_EFFORT["gp-numpy"])
+        for name, value in zip(_GP_EFFORT, own):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)
         if not isinstance(self.gp_warm_start, bool):
             raise BtmgError(f"gp_warm_start: expected True or False, got {self.gp_warm_start!r}")
         for name, least in (("gp_preliminary_samples", 1), ("gp_local_searches", 2), ("concurrent_trials", 1)):
@@ -118,6 +128,13 @@ class BOSettings:
         tol = self.gp_acquisition_tolerance
         if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (np.isfinite(tol) and tol > 0):
             raise BtmgError(f"gp_acquisition_tolerance: expected a positive number, got {tol!r}")
+        if self.sampler == "gp":
+            for name, value in zip(_GP_EFFORT, own):
+                if getattr(self, name) != value:
+                    raise BtmgError(
+                        f"{name}: Optuna's GPSampler (sampler 'gp') takes no such setting and runs at {value!r}; "
+                        f"got {getattr(self, name)!r} (sampler 'gp-numpy' takes it)"
+                    )
 
 
 @dataclass(frozen=True)
@@ -139,76 +156,37 @@ def make_sampler(
     kernels: dict | None = None,
     threadpools: threadpoolctl.ThreadpoolController | None = None,
 ) -> optuna.samplers.BaseSampler:
-    """The Optuna sampler of `settings.sampler`, seeded with `seed`. For the GP sampler,
+    """The Optuna sampler of `settings.sampler`, seeded with `seed`. For "gp-numpy",
     `kernels` (what `fitted_kernels` read from the previous ask's sampler) is where its kernel
-    fits start when `settings.gp_warm_start`; None starts them from Optuna's defaults.
-    `threadpools`: for "gp-numpy", the controller it limits BLAS threads through."""
-    if kernels is not None and kernels.get("sampler", "gp") != settings.sampler:
+    fits start when `settings.gp_warm_start` (None: from its priors), and `threadpools` the
+    controller it limits BLAS threads through."""
+    if kernels is not None and kernels.get("sampler") != settings.sampler:
         kernels = None  # another sampler's fit (a study resumed with another sampler)
     if settings.sampler == "random":
         return optuna.samplers.RandomSampler(seed=seed)
     if settings.sampler == "tpe":
         return optuna.samplers.TPESampler(seed=seed, n_startup_trials=settings.n_startup)
-    if settings.sampler == "gp-numpy":
-        return NumpyGPSampler(
-            seed=seed,
-            n_startup_trials=settings.n_startup,
-            n_preliminary_samples=settings.gp_preliminary_samples,
-            n_local_search=settings.gp_local_searches,
-            tol=float(settings.gp_acquisition_tolerance),
-            kernels=kernels if settings.gp_warm_start else None,
-            threadpools=threadpools,
-        )
-    sampler = optuna.samplers.GPSampler(seed=seed, n_startup_trials=settings.n_startup, deterministic_objective=False)
-    # Optuna exposes no argument for these; the attributes are checked by the tests.
-    sampler._n_preliminary_samples = settings.gp_preliminary_samples
-    sampler._n_local_search = settings.gp_local_searches
-    sampler._tol = float(settings.gp_acquisition_tolerance)
-    if settings.gp_warm_start and kernels is not None:
-        sampler._gprs_cache_list = _kernel_stubs(kernels.get("objective"))
-        sampler._constraints_gprs_cache_list = _kernel_stubs(kernels.get("constraints"))
-    return sampler
-
-
-@dataclass(frozen=True)
-class _Kernel:
-    """The kernel parameters of one fitted GP, in the form the GP sampler starts a fit from."""
-
-    inverse_squared_lengthscales: object  # torch tensors (float64)
-    kernel_scale: object
-    noise_var: object
-
-
-def _kernel_stubs(rows: list | None) -> list[_Kernel] | None:
-    if not rows:
-        return None
-    import torch
-
-    def tensor(x):
-        return torch.tensor(x, dtype=torch.float64)
-
-    return [_Kernel(tensor(row[:-2]), tensor(row[-2]), tensor(row[-1])) for row in rows]
+    if settings.sampler == "gp":
+        return optuna.samplers.GPSampler(seed=seed, n_startup_trials=settings.n_startup, deterministic_objective=False)
+    return NumpyGPSampler(
+        seed=seed,
+        n_startup_trials=settings.n_startup,
+        n_preliminary_samples=settings.gp_preliminary_samples,
+        n_local_search=settings.gp_local_searches,
+        tol=float(settings.gp_acquisition_tolerance),
+        kernels=kernels if settings.gp_warm_start else None,
+        threadpools=threadpools,
+    )
 
 
 def fitted_kernels(sampler: optuna.samplers.BaseSampler) -> dict | None:
-    """The kernel parameters the GP sampler fitted in its last ask, as JSON-ready lists
-    ({"objective": [[1/l^2 ..., scale, noise]], "constraints": [...] or None}); None when it
-    fitted none (a start-up trial, another sampler). For "gp-numpy", its `kernels_` (the
-    log-hyperparameters of `btmg_oc.learn.gp_sampler`)."""
-    if isinstance(sampler, NumpyGPSampler):
-        return None if sampler.kernels_ is None else {**sampler.kernels_, "sampler": "gp-numpy"}
-    objective = getattr(sampler, "_gprs_cache_list", None)
-    if not objective:
-        return None
-    constraints = getattr(sampler, "_constraints_gprs_cache_list", None)
-
-    def rows(gprs):
-        return [
-            [*(float(x) for x in g.inverse_squared_lengthscales.tolist()), float(g.kernel_scale), float(g.noise_var)]
-            for g in gprs
-        ]
-
-    return {"objective": rows(objective), "constraints": rows(constraints) if constraints else None}
+    """The log-hyperparameters the "gp-numpy" sampler fitted in its last ask, as JSON-ready
+    lists ({"objective": [[log lengths ..., log signal, log noise]], "constraints": [...] or
+    None, "sampler": "gp-numpy"}); None when it fitted none (a start-up trial) or for another
+    sampler."""
+    if isinstance(sampler, NumpyGPSampler) and sampler.kernels_ is not None:
+        return {**sampler.kernels_, "sampler": "gp-numpy"}
+    return None
 
 
 def _previous_kernels(study: optuna.Study, index: int) -> dict | None:
@@ -454,7 +432,7 @@ class _Run:
 
     @property
     def warm(self) -> bool:
-        return self.settings.sampler in GP_SAMPLERS and self.settings.gp_warm_start
+        return self.settings.sampler == "gp-numpy" and self.settings.gp_warm_start
 
     def ask(self, k: int, pending: tuple[int, ...] = ()) -> optuna.trial.Trial:
         """Evaluation k's trial: enqueued θ, a killed run's θ redone, or the sampler's

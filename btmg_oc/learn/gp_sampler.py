@@ -1,5 +1,5 @@
 """A constrained GP sampler for Optuna written against Optuna's public sampler API only
-(`BaseSampler`), in NumPy and SciPy: `BOSettings(sampler="gp-numpy")`.
+(`BaseSampler`), in NumPy and SciPy: the BO's default, `BOSettings(sampler="gp-numpy")`.
 
 Each ask after the start-up trials (θ in the unit box of the search space):
 

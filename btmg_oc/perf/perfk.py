@@ -124,7 +124,7 @@ class PerFK(AdaptationMethod):
         storage = optuna.storages.InMemoryStorage() if self.storage is None else open_storage(str(self.storage))
         warm = self.perf_.candidates(v, self.n_candidates, n_starts=n_starts, seed=seed)
         query_time = time.perf_counter() - t0
-        settings = BOSettings(self.k, len(warm), sampler="gp", rollouts=self.rollouts)
+        settings = BOSettings(self.k, len(warm), rollouts=self.rollouts)  # the default GP sampler
         learn_variation(
             self.resolve_task(),  # the fitted task on its robot (and Drake, on first use)
             v,
