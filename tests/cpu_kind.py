@@ -8,6 +8,9 @@ from btmg_oc.study.report import numeric_kind
 # 2026-12-22's AMD EPYCs without AVX-512 (obstacle 3-4, push 0-4).
 XEON_AVX512 = {"numpy_simd": "X86_V4", "blas_kernel": "SkylakeX"}
 EPYC_AVX2 = {"numpy_simd": "X86_V3", "blas_kernel": "Haswell"}
+# 2026-12-25's AMD EPYC with AVX-512 whose OpenBLAS is set to its Haswell kernels (the final
+# study with the gp-numpy sampler).
+EPYC_AVX512 = {"numpy_simd": "X86_V4", "blas_kernel": "Haswell"}
 
 
 def is_kind(kind: dict[str, str], blas_only: bool = False) -> bool:
