@@ -2,13 +2,12 @@
 task (simulation included), campaign throughput on 1 and 2 workers, and BO against random
 search with the same budget on obstacle variations.
 
-The GP sampler appears three times, as it is now (kernel fits warm-started from the previous
-evaluation's, 512 preliminary acquisition samples, 5 local searches), with Optuna's own
-settings (cold fits, 2048 and 10: the sampler before the change) and as "gp-numpy" (our
-sampler on Optuna's public API, the settings of now), side by side in one run:
-its time per trial on a cheap objective, and, on 5 obstacle variations at 120 trials, the
-best feasible reward after 30, 60 and 120 trials and the sampler's share of each trial's wall
-time (the episode is the rest).
+The GP sampler appears twice, side by side in one run: "gp-numpy", the default (our sampler
+on Optuna's public API: kernel fits warm-started from the previous evaluation's, 512
+preliminary acquisition samples, 5 local searches), and "optuna" (Optuna's GPSampler at its
+own settings: cold fits, 2048 and 10): its time per trial on a cheap objective, and, on 5
+obstacle variations at 120 trials, the best feasible reward after 30, 60 and 120 trials and
+the sampler's share of each trial's wall time (the episode is the rest).
 
 `--concurrent [--task NAME --variations N]`: one study's trials two at a time
 (`BOSettings.concurrent_trials=2`) against one at a time, on the same variations (LHS seed 11;
@@ -36,13 +35,8 @@ from btmg_oc.learn.bo import believer_ask, fitted_kernels, make_sampler
 from btmg_oc.learn.workers import one_thread_per_worker
 from btmg_oc.tasks import get_task
 
-#: The GP sampler before (Optuna's settings) and now (the defaults of `BOSettings`), and the
-#: same method on Optuna's public sampler API (`btmg_oc.learn.gp_sampler`) with the same settings.
-GP_VARIANTS = {
-    "now": {},
-    "Optuna settings (before)": {"gp_warm_start": False, "gp_preliminary_samples": 2048, "gp_local_searches": 10},
-    "gp-numpy": {"sampler": "gp-numpy"},
-}
+#: The default GP sampler (`btmg_oc.learn.gp_sampler`) and Optuna's GPSampler at its own settings.
+GP_VARIANTS = {"gp-numpy": {}, "optuna": {"sampler": "gp"}}
 
 
 def _tell_cheap(study: optuna.Study, trial: optuna.trial.Trial, rng: np.random.Generator) -> None:
@@ -152,10 +146,11 @@ def _cheap_study(n_done: int, seed: int) -> tuple[optuna.Study, dict]:
 def pending_ask_rows(points=(30, 60, 110), repeat: int = 5) -> list[Figure]:
     """CPU ms of one GP ask (a new sampler, cold kernel fits) after n finished trials with one
     trial running: Optuna's q-batch acquisition (the running trial seen as running), the
-    believer of `learn_variation`, and no trial running (what a sequential study pays)."""
+    believer of `learn_variation`, and no trial running (what a sequential study pays); all
+    with Optuna's GPSampler, whose q-batch acquisition this compares against."""
     one_thread_per_worker()
     out = []
-    settings = BOSettings()
+    settings = BOSettings(sampler="gp")
     warm, dist = _cheap_study(20, 99)  # the first ask of a process pays torch's start-up
     warm.sampler = make_sampler(settings, 0)
     warm.ask(dist)
@@ -241,7 +236,7 @@ def concurrent_rows(
             if c == 1:
                 episode.append(table["wall_time_s"].to_numpy())
                 rest.append(np.diff(stamps) - episode[-1])
-    out = _share_rows("gp now", {"episode": np.array(episode), "rest": np.array(rest)}, task_name)
+    out = _share_rows("gp-numpy", {"episode": np.array(episode), "rest": np.array(rest)}, task_name)
     for c in (1, q):
         label = "one at a time" if c == 1 else f"{c} at a time"
         out += _quality_rows(f"gp {label}", {"reward": np.array(best[c])})
@@ -430,9 +425,9 @@ def figures(quick: bool = False) -> list[Figure]:
         runs = {label: bo_runs(BOSettings(n_iterations=120, **changes)) for label, changes in GP_VARIANTS.items()}
         runs["random"] = bo_runs(BOSettings(n_iterations=120, sampler="random"))
         for label, r in runs.items():
-            out += _quality_rows(f"gp {label}" if label in GP_VARIANTS else label, r)
+            out += _quality_rows(label, r)
         for label in GP_VARIANTS:
-            out += _share_rows(f"gp {label}", runs[label])
+            out += _share_rows(label, runs[label])
         out += concurrent_rows(n_variations=3)
     return out
 
@@ -480,10 +475,10 @@ def main() -> None:
     }
     rows = []
     for label, r in runs.items():
-        rows += _quality_rows(f"gp {label}" if label in GP_VARIANTS else label, r)
+        rows += _quality_rows(label, r)
     for label in runs:
         if label in GP_VARIANTS:
-            rows += _share_rows(f"gp {label}", runs[label], args.task)
+            rows += _share_rows(label, runs[label], args.task)
     emit(format_table(rows), args.out)
 
 
