@@ -76,7 +76,7 @@ def test_kernels_round_trip_and_warm_start_is_reproducible():
 
 
 def test_optunas_gp_sampler_runs_at_its_own_settings_only():
-    """"gp" takes Optuna's own effort (the values it has no argument for), names a setting it
+    """ "gp" takes Optuna's own effort (the values it has no argument for), names a setting it
     cannot honour, and proposes as Optuna's GPSampler made the same way does."""
     settings = BOSettings(n_startup=3, sampler="gp")
     assert (settings.gp_warm_start, settings.gp_preliminary_samples, settings.gp_local_searches) == (False, 2048, 10)
