@@ -1,11 +1,11 @@
 """The committed training campaigns regenerate from HEAD: the first trials of a shipped
 campaign's variation, re-run with the study config's BO settings and the campaign's seeds,
 equal the stored ones to 1e-9 (θ and reward). Push's campaign is repetition 0's of
-`studies/paper.toml`; obstacle's was run with Optuna's own GP sampler settings, the ones a run
-folder without a [bo] table is read as. Both were made where OpenBLAS ran its SkylakeX kernels
-(an AVX-512 Xeon): obstacle's replays to 1e-9 on any machine, push's only where OpenBLAS runs
-those kernels (its contact amplifies the last bits in which OpenBLAS's kernel sets differ; on
-an AVX-512 CPU `OPENBLAS_CORETYPE=SkylakeX` chooses them)."""
+`studies/paper.toml` (the gp-numpy sampler); obstacle's was run with Optuna's GPSampler at its
+own settings (`sampler = "gp"`), the ones a run folder without a [bo] table is read as.
+Obstacle's replays to 1e-9 on any machine. Push's was made on an AMD EPYC with AVX-512 whose
+OpenBLAS ran its Haswell kernels, and replays only on a machine of that kind (its contact
+amplifies the last bits in which NumPy's SIMD levels and OpenBLAS's kernel sets differ)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import optuna
 import pytest
-from cpu_kind import XEON_AVX512, describe, is_kind
+from cpu_kind import EPYC_AVX512, describe, is_kind
 
 from btmg_oc.learn import Dataset
 from btmg_oc.learn.bo import learn_variation
@@ -29,10 +29,12 @@ N_TRIALS = 12  # the 10 random start-up trials and 2 of the GP sampler's
 
 @pytest.mark.parametrize("name", ["push", "obstacle"])
 def test_a_shipped_campaign_regenerates_from_head(name):
-    if name == "push" and not is_kind(XEON_AVX512, blas_only=True):
-        # Elsewhere the contact episode's last-bit differences grow to 1e-4 in the reward by
-        # trial 7 (same θ) and the BO trials after it depart (docs/results/study/README.md).
-        pytest.skip(f"the push campaign regenerates where OpenBLAS runs its SkylakeX kernels; here {describe()}")
+    if name == "push" and not is_kind(EPYC_AVX512):
+        # Elsewhere the contact episode's last-bit differences grow in the reward within a few
+        # trials (same θ) and the BO trials after them depart (docs/results/study/README.md).
+        pytest.skip(
+            f"the push campaign regenerates where it was made (NumPy X86_V4, OpenBLAS Haswell); here {describe()}"
+        )
     paper = load_config(REPO / "studies" / "paper.toml")
     config = paper if name == "push" else StudyConfig(bo=RECORD_DEFAULTS["bo"])
     data = Dataset.load(REPO / "problems" / name / "datasets" / "campaign_20x120_seed0.parquet")
