@@ -169,7 +169,7 @@ def test_the_shipped_push_campaign_and_its_metrics():
     from btmg_oc.tasks import get_task
 
     task = get_task("push")
-    data = Dataset.load(Path(__file__).resolve().parents[1] / "problems/push/datasets/campaign_20x120_seed0.parquet")
+    data = Dataset.load(Path(__file__).resolve().parents[1] / "problems/push/datasets/surrogate_choice_20x120.parquet")
     data.check_against(task)
     assert len(data.table) == 2400 and data.table["variation_index"].nunique() == 20
     assert int(data.feasible.sum()) == 1711
