@@ -138,14 +138,20 @@ def open_storage(storage: str | Path, create: bool = True, read_only: bool = Fal
     if path.exists() and path.stat().st_size > 0:
         _check_journal(path)
         heal_journal(path)
+    return _open_journal(path, text)
+
+
+def _open_journal(path: Path, shown: str) -> optuna.storages.BaseStorage:
+    """The journal file `path`, its log read once (a foreign or corrupted file fails here,
+    named as `shown`)."""
     from btmg_oc.learn.journal import TrialSyncedJournal
 
     try:
         journal = TrialSyncedJournal(str(path))
-        journal.get_all_studies()  # reads the log: fails here on a foreign or corrupted file
+        journal.get_all_studies()
         return journal
     except (OSError, ValueError, UnicodeDecodeError, KeyError, RecursionError, MemoryError) as exc:
-        raise BtmgError(f"storage {text!r}: not an Optuna journal ({type(exc).__name__}: {exc})") from None
+        raise BtmgError(f"storage {shown!r}: not an Optuna journal ({type(exc).__name__}: {exc})") from None
 
 
 def storage_file(storage: str | Path) -> Path:
@@ -181,13 +187,7 @@ def _read_only_copy(path: Path) -> optuna.storages.BaseStorage:
             "itself is read-only and stays as it is",
             file=sys.stderr,
         )
-    from btmg_oc.learn.journal import TrialSyncedJournal
-
-    try:
-        journal = TrialSyncedJournal(str(copy))
-        journal.get_all_studies()
-    except (OSError, ValueError, UnicodeDecodeError, KeyError, RecursionError, MemoryError) as exc:
-        raise BtmgError(f"storage {str(path)!r}: not an Optuna journal ({type(exc).__name__}: {exc})") from None
+    journal = _open_journal(copy, str(path))
     journal._btmg_copy = folder  # type: ignore[attr-defined]  # the copy lives as long as the storage
     return journal
 
