@@ -4,12 +4,9 @@ the ones that made it (`btmg_oc.study.report.numeric_kind`)."""
 
 from btmg_oc.study.report import numeric_kind
 
-# 2026-12-21's Intel Xeon (the shipped campaigns, obstacle repetitions 0-2 of the study) and
-# 2026-12-22's AMD EPYCs without AVX-512 (obstacle 3-4, push 0-4).
-XEON_AVX512 = {"numpy_simd": "X86_V4", "blas_kernel": "SkylakeX"}
-EPYC_AVX2 = {"numpy_simd": "X86_V3", "blas_kernel": "Haswell"}
-# 2026-12-25's AMD EPYC with AVX-512 whose OpenBLAS is set to its Haswell kernels (the final
-# study with the gp-numpy sampler).
+# 2026-12-25's AMD EPYC with AVX-512 whose OpenBLAS is set to its Haswell kernels: the final
+# study with the gp-numpy sampler and push's shipped campaign (its repetition 0's training
+# campaign). Obstacle's shipped campaign replays on any kind (tests/test_regeneration.py).
 EPYC_AVX512 = {"numpy_simd": "X86_V4", "blas_kernel": "Haswell"}
 
 

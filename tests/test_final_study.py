@@ -6,10 +6,10 @@ report is what its records give, and its records regenerate from HEAD and its `s
   Learned, and one Nearest Neighbor episode (no fit in its answer). These replay to 1e-9 on a
   CPU with or without AVX-512.
 - `make test-slow` replays one episode of every method, on the repetitions made on a CPU of
-  this one's kind. NumPy runs float64 kernels of its own on AVX-512 only, and a fitted answer
-  (PerF's GP, its hyperparameters found by L-BFGS) carries a last-bit difference on: obstacle
-  repetition 1's PerF answer, made on 2026-12-21's machine, replays 4e-8 off in θ and 4e-5 in
-  reward on a CPU without AVX-512 (`docs/results/study/README.md`, "Machines").
+  this one's kind. NumPy runs float64 kernels of its own on AVX-512 only, and OpenBLAS picks
+  its kernels by CPU; a fitted answer (the GP sampler's and PerF's hyperparameters found by
+  L-BFGS) and contact carry a last-bit difference on (`docs/results/study/README.md`,
+  "Machines"). All of today's repetitions were made on one kind.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from cpu_kind import EPYC_AVX2, XEON_AVX512, describe, is_kind
+from cpu_kind import EPYC_AVX512, describe, is_kind
 
 from btmg_oc.cli import main
 from btmg_oc.study.replay import replay_episode, replay_trials, study_config
@@ -49,7 +49,7 @@ def test_obstacle_records_regenerate_from_head():
 
 
 # The repetitions by the machine kind that made them (NumPy's SIMD level, OpenBLAS's kernels).
-MADE_ON = {"obstacle": [XEON_AVX512] * 3 + [EPYC_AVX2] * 2, "push": [EPYC_AVX2] * 5}
+MADE_ON = {"obstacle": [EPYC_AVX512] * 5, "push": [EPYC_AVX512] * 5}
 
 
 @pytest.mark.slow

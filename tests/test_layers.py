@@ -188,10 +188,6 @@ def test_every_seed_salt_is_named_in_seeds():
     assert not bare, "derived_seed with a salt not from btmg_oc.seeds: " + ", ".join(bare)
 
 
-# Private attributes of other libraries that btmg-oc still uses, each with its reason: none.
-THIRD_PARTY_PRIVATE_LEFT: set[tuple[str, str]] = set()
-
-
 def _third_party_private_uses() -> set[tuple[str, str]]:
     """(file, name) of every private name of another library the package uses: a private module
     or name imported from a library, and an attribute `x._name` that btmg_oc itself never
@@ -233,11 +229,34 @@ def _third_party_private_uses() -> set[tuple[str, str]]:
     return uses
 
 
-def test_the_package_uses_no_private_name_of_another_library_but_those_listed():
+def test_the_package_uses_no_private_name_of_another_library():
     """A private name of Optuna, SciPy or scikit-learn can change in any release, silently."""
-    uses = _third_party_private_uses()
-    assert uses - THIRD_PARTY_PRIVATE_LEFT == set(), "private names of other libraries in use"
-    assert THIRD_PARTY_PRIVATE_LEFT - uses == set(), "no longer used: drop them from THIRD_PARTY_PRIVATE_LEFT"
+    assert _third_party_private_uses() == set(), "private names of other libraries in use"
+
+
+def _complexity(function: ast.AST) -> int:
+    """McCabe's count: 1 + one per branch (if, loop, comprehension, except, with, assert, and
+    each extra operand of `and`/`or`)."""
+    branches = (ast.If, ast.For, ast.AsyncFor, ast.While, ast.IfExp, ast.ExceptHandler, ast.With, ast.comprehension)
+    count = 1
+    for node in ast.walk(function):
+        if isinstance(node, branches + (ast.Assert,)):
+            count += 1
+        elif isinstance(node, ast.BoolOp):
+            count += len(node.values) - 1
+    return count
+
+
+def test_the_cli_is_a_shell_of_short_simple_functions():
+    """cli.py parses, calls the library and prints: no function of it over 60 lines or of
+    complexity over 15 (logic that grows belongs in the library, with its own tests)."""
+    tree = ast.parse((REPO / "btmg_oc" / "cli.py").read_text())
+    functions = [n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))]
+    too_long = [f"{f.name}: {f.end_lineno - f.lineno + 1} lines" for f in functions if f.end_lineno - f.lineno >= 60]
+    too_complex = [f"{f.name}: {_complexity(f)}" for f in functions if _complexity(f) > 15]
+    assert functions and not too_long and not too_complex, too_long + too_complex
+    branchy = ast.parse("def f(a, b):\n    if a and b:\n        return [x for x in a if x]\n    return 0\n")
+    assert _complexity(branchy.body[0]) == 4  # if, `and`, comprehension
 
 
 def test_the_private_name_scan_sees_imports_and_attributes(tmp_path, monkeypatch):
