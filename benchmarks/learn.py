@@ -11,8 +11,10 @@ the sampler's share of each trial's wall time (the episode is the rest).
 
 `--concurrent [--task NAME --variations N]`: one study's trials two at a time
 (`BOSettings.concurrent_trials=2`) against one at a time, on the same variations (LHS seed 11;
-obstacle and 5 by default), each pair run back to back: wall time per variation (the episode
-processes' start included) and its ratio, best feasible reward after 30, 60 and 120 trials,
+obstacle and 5 by default), each run back to back: wall time per variation and its ratio, with
+the episode processes started once and kept across the studies (as a campaign keeps them) and
+with each study starting its own (their start-up in its wall time), best feasible reward after
+30, 60 and 120 trials,
 the sampler's share of a sequential trial, two sequential studies at once on 2 processes (the
 machine's ceiling for any 2-process speed-up); for obstacle also the CPU time of one GP ask
 with a trial running, Optuna's q-batch acquisition against the believer that
@@ -32,8 +34,9 @@ from optuna.trial import TrialState
 from benchmarks.harness import Figure, samples_figure
 from btmg_oc.learn import BOSettings, Dataset, learn_variation, open_storage, run_campaign
 from btmg_oc.learn.bo import believer_ask, fitted_kernels, make_sampler
-from btmg_oc.learn.workers import one_thread_per_worker
+from btmg_oc.learn.workers import episode_pool, one_thread_per_worker
 from btmg_oc.tasks import get_task
+from btmg_oc.tasks.registry import task_ref
 
 #: The default GP sampler (`btmg_oc.learn.gp_sampler`) and Optuna's GPSampler at its own settings.
 GP_VARIANTS = {"gp-numpy": {}, "optuna": {"sampler": "gp"}}
@@ -200,6 +203,10 @@ def _warm_worker(name: str) -> None:
     time.sleep(0.5)  # so that the other call goes to the other process
 
 
+def _sleep_half(_: int) -> None:
+    time.sleep(0.5)  # an episode process busy, so that the next call goes to another
+
+
 def concurrent_rows(
     n_variations: int = 5, n_trials: int = 120, q: int = 2, task_name: str = "obstacle"
 ) -> list[Figure]:
@@ -214,48 +221,55 @@ def concurrent_rows(
     one_thread_per_worker()
     task = get_task(task_name)
     V = task.sample_variations(n_variations, "lhs", seed=11)
-    walls: dict[int, list[float]] = {1: [], q: []}
-    best: dict[int, list[np.ndarray]] = {1: [], q: []}
+    # "kept": the episode processes started once and kept across the studies, as a campaign
+    # does; "own": each study starts its own (the seconds of starting them and loading Drake
+    # counted in its wall time).
+    modes = {"one at a time": (1, False), f"{q} at a time": (q, True), f"{q} at a time, own processes": (q, False)}
+    walls: dict[str, list[float]] = {m: [] for m in modes}
+    best: dict[str, list[np.ndarray]] = {m: [] for m in modes}
     episode, rest = [], []  # one at a time: per trial, the episode and the rest (sampler, tell)
-    for i, v in enumerate(V):
-        for c in (1, q):
-            storage = open_storage(Path(tempfile.mkdtemp()) / "bo.journal")
-            t0 = time.perf_counter()
-            stamps = [t0]
-            learn_variation(
-                task,
-                v,
-                BOSettings(n_iterations=n_trials, concurrent_trials=c),
-                seed=i,
-                storage=storage,
-                on_trial=lambda _t, s=stamps: s.append(time.perf_counter()),
-            )
-            walls[c].append(time.perf_counter() - t0)
-            table = Dataset.from_storage(storage).table.sort_values("trial_index")
-            best[c].append(np.where(table["feasible"], table["reward"], -np.inf))
-            if c == 1:
-                episode.append(table["wall_time_s"].to_numpy())
-                rest.append(np.diff(stamps) - episode[-1])
+    with episode_pool(task_ref(task), q) as kept:
+        list(kept.map(_sleep_half, range(q)))  # every process up, its task loaded, before any clock starts
+        for i, v in enumerate(V):
+            for mode, (c, keep) in modes.items():
+                storage = open_storage(Path(tempfile.mkdtemp()) / "bo.journal")
+                t0 = time.perf_counter()
+                stamps = [t0]
+                learn_variation(
+                    task,
+                    v,
+                    BOSettings(n_iterations=n_trials, concurrent_trials=c),
+                    seed=i,
+                    storage=storage,
+                    on_trial=lambda _t, s=stamps: s.append(time.perf_counter()),
+                    episodes=kept if keep else None,
+                )
+                walls[mode].append(time.perf_counter() - t0)
+                table = Dataset.from_storage(storage).table.sort_values("trial_index")
+                best[mode].append(np.where(table["feasible"], table["reward"], -np.inf))
+                if c == 1:
+                    episode.append(table["wall_time_s"].to_numpy())
+                    rest.append(np.diff(stamps) - episode[-1])
     out = _share_rows("gp-numpy", {"episode": np.array(episode), "rest": np.array(rest)}, task_name)
-    for c in (1, q):
-        label = "one at a time" if c == 1 else f"{c} at a time"
-        out += _quality_rows(f"gp {label}", {"reward": np.array(best[c])})
+    for mode in modes:
+        if mode.endswith("own processes"):  # the same trials as with kept ones (the schedule is fixed)
+            continue
+        out += _quality_rows(f"gp {mode}", {"reward": np.array(best[mode])})
+    for mode in modes:
         out.append(
-            samples_figure("learn", f"{task_name} BO, {n_trials} trials of one variation, {label}", walls[c], "s")
+            samples_figure("learn", f"{task_name} BO, {n_trials} trials of one variation, {mode}", walls[mode], "s")
         )
-    ratio = np.array(walls[1]) / np.array(walls[q])
-    out.append(
-        samples_figure(
-            "learn", f"speed-up of {q} trials at a time (wall time ratio)", ratio, "x", note="budget >= 1.6x"
-        )
-    )
+    for mode, note in ((f"{q} at a time", "budget >= 1.6x"), (f"{q} at a time, own processes", "")):
+        ratio = np.array(walls["one at a time"]) / np.array(walls[mode])
+        label = f"speed-up of {mode} (wall time ratio)"
+        out.append(samples_figure("learn", label, ratio, "x", note=note))
     ceiling = []
     with ProcessPoolExecutor(2, mp_context=get_context("spawn"), initializer=one_thread_per_worker) as pool:
         list(pool.map(_warm_worker, [task_name] * 2))  # both processes up, Drake loaded, before the clock starts
         for a in range(0, n_variations - 1, 2):
             t0 = time.perf_counter()
             list(pool.map(_sequential_wall, [task_name] * 2, V[a : a + 2], [a, a + 1], [n_trials] * 2))
-            ceiling.append((walls[1][a] + walls[1][a + 1]) / (time.perf_counter() - t0))
+            ceiling.append((walls["one at a time"][a] + walls["one at a time"][a + 1]) / (time.perf_counter() - t0))
     out.append(
         samples_figure(
             "learn",

@@ -10,7 +10,7 @@ import pytest
 from optuna.distributions import FloatDistribution
 
 from btmg_oc.learn import BOSettings, Dataset
-from btmg_oc.learn.bo import fitted_kernels, learn_variation, make_sampler
+from btmg_oc.learn.bo import believer_ask, fitted_kernels, learn_variation, make_sampler
 from btmg_oc.learn.gp_sampler import _GP, _acquisition
 from btmg_oc.tasks import get_task
 
@@ -148,3 +148,38 @@ def _asked(study: optuna.Study, sampler) -> optuna.samplers.BaseSampler:
     copy.add_trials(study.get_trials())
     copy.ask(DIST)
     return sampler
+
+
+def test_the_believer_proposes_what_a_study_holding_the_believers_would():
+    """Concurrent trials' believer (`believer_ask`): gp-numpy proposes from the trials directly
+    (`NumpyGPSampler.propose`, no study copy); the θ and the fit are what the sampler's own ask
+    gives in a study that holds the finished trials and the believers, for either direction."""
+    for direction in ("maximize", "minimize"):
+        study = _run("gp-numpy", 12, 0)
+        if direction == "minimize":
+            flipped = optuna.create_study(direction="minimize")
+            flipped.add_trials(study.get_trials())
+            study = flipped
+        for seed in (1, 2):  # two running trials at random θ
+            study.sampler = optuna.samplers.RandomSampler(seed)
+            study.ask(DIST)
+        settings = BOSettings(n_startup=8, sampler="gp-numpy")
+        direct = make_sampler(settings, 5)
+        proposed = believer_ask(study, direct, DIST, settings.n_startup)
+        done = study.get_trials(states=(optuna.trial.TrialState.COMPLETE,))
+        copy = optuna.create_study(direction=direction, sampler=make_sampler(settings, 5))
+        copy.add_trials(done)
+        finished = np.array([[t.params[n] for n in DIST] for t in done])
+        for t in study.get_trials(states=(optuna.trial.TrialState.RUNNING,)):
+            nearest = done[int(np.argmin(np.sum((finished - [t.params[n] for n in DIST]) ** 2, axis=1)))]
+            copy.add_trial(
+                optuna.trial.create_trial(
+                    params=t.params,
+                    distributions=t.distributions,
+                    value=nearest.value,
+                    system_attrs=nearest.system_attrs,
+                )
+            )
+        assert proposed == copy.ask(DIST).params
+        assert direct.kernels_ == copy.sampler.kernels_
+        assert proposed not in ({n: t.params[n] for n in DIST} for t in study.trials)

@@ -561,6 +561,35 @@ def test_concurrent_trials_overlap_and_repeat(tmp_path, concurrent_12):
     assert not np.allclose(Dataset.from_storage(sequential).Theta, concurrent_12.Theta)
 
 
+def test_concurrent_studies_share_a_callers_episode_pool(tmp_path, concurrent_12):
+    """`learn_variation(episodes=...)`: two studies in turn on one pool the caller keeps (as a
+    campaign's worker does) give the trials of a pool of their own; a pool of another task's
+    workers is refused by name."""
+    from btmg_oc.learn.workers import episode_pool
+    from btmg_oc.seeds import derived_seed
+    from btmg_oc.tasks.registry import task_ref
+
+    task = get_task("obstacle")
+    settings = BOSettings(n_iterations=12, n_startup=4, concurrent_trials=2)
+    with episode_pool(task_ref(task), 2) as pool:
+        for k in range(2):
+            storage = tmp_path / f"shared{k}.journal"
+            learn_variation(
+                task,
+                concurrent_12.V[0],
+                settings,
+                seed=derived_seed(5, 0, 3),
+                storage=storage,
+                study_name="obstacle-v000",
+                index=0,
+                episodes=pool,
+            )
+            assert COMPARED(Dataset.from_storage(storage)).equals(COMPARED(concurrent_12))
+    with episode_pool(task_ref(get_task("push")), 1) as other:
+        with pytest.raises(BtmgError, match=r"episodes: expected a pool of episode workers for task 'obstacle'"):
+            learn_variation(task, concurrent_12.V[0], settings, seed=1, storage=tmp_path / "x.journal", episodes=other)
+
+
 # SIGINT: slow (about 20 s); Ctrl-C on a campaign is also tested in test_reliability.py.
 @pytest.mark.parametrize(
     "sig", [signal.SIGKILL, pytest.param(signal.SIGINT, marks=pytest.mark.slow)], ids=["SIGKILL", "SIGINT"]

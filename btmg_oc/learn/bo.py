@@ -45,7 +45,8 @@ from __future__ import annotations
 import time
 import uuid
 from collections.abc import Callable
-from concurrent.futures import Future
+from concurrent.futures import Executor, Future
+from concurrent.futures import wait as wait_futures
 from dataclasses import dataclass
 
 import numpy as np
@@ -289,6 +290,7 @@ def learn_variation(
     on_trial: Callable[[optuna.trial.FrozenTrial], None] | None = None,
     index: int | None = None,
     enqueue: np.ndarray | None = None,
+    episodes: Executor | None = None,
 ) -> VariationResult:
     """Run (or resume) the BO study of one variation until it has `settings.n_iterations`
     finished trials (`settings` default: `BOSettings()`, 120 trials). `storage`: a journal
@@ -296,7 +298,10 @@ def learn_variation(
     in a campaign (kept with the study); `enqueue`: θ rows (m, d_θ, physical units) that are
     the study's first m trials, in order (warm starts; the sampler proposes the rest).
     With `settings.concurrent_trials` > 1 the episodes run on worker processes that load the
-    task again (`task_ref`: a task by name, from a folder, or of an importable class)."""
+    task again (`task_ref`: a task by name, from a folder, or of an importable class):
+    `episodes`, an `episode_pool(task_ref(task), q)` that the caller keeps across studies
+    (starting q processes and loading Drake in each takes seconds), or None: a pool of this
+    call's own."""
     settings = as_settings(settings)
     v = task.check_variation(variation)
     if storage is None:
@@ -355,7 +360,7 @@ def learn_variation(
             if on_trial is not None:
                 on_trial(frozen)
     else:
-        _run_concurrent(run, done, on_trial)
+        _run_concurrent(run, done, on_trial, episodes)
     return summarize_study(study, space.names)
 
 
@@ -404,8 +409,11 @@ def _evaluate(task: Task, theta: np.ndarray, v: np.ndarray, seed: int, rollouts:
     )
 
 
-def _evaluate_in_worker(theta: np.ndarray, v: np.ndarray, seed: int, rollouts: int) -> _Outcome:
-    return _evaluate(worker_task(), theta, v, seed, rollouts)
+def _evaluate_in_worker(theta: np.ndarray, v: np.ndarray, seed: int, rollouts: int, spec: str) -> _Outcome:
+    task = worker_task()
+    if task.spec != spec:  # a caller's pool made for another task
+        raise BtmgError(f"episodes: expected a pool of episode workers for task {spec!r}, got one for {task.spec!r}")
+    return _evaluate(task, theta, v, seed, rollouts)
 
 
 class _TakenOver(BtmgError):
@@ -508,7 +516,8 @@ def believer_ask(
     in for by a finished one at its θ: a believer, its reward and constraint values those of the
     finished trial nearest to it in the unit box of `distributions` (a cheap stand-in for the
     GP's prediction there, so that the acquisition no longer pays for θ that close). The study
-    itself is not changed (the sampler asks a copy in memory). Optuna's own treatment of
+    itself is not changed (gp-numpy proposes from the trials directly, `NumpyGPSampler.propose`;
+    another sampler asks a copy in memory). Optuna's own treatment of
     running trials, a q-batch expected improvement by quasi-Monte-Carlo, costs more per ask
     (`python -m benchmarks.learn --concurrent`), and a constant liar (the worst reward) makes
     the kernel fit slow. `pending`: the numbers of the running trials to stand in for (None:
@@ -533,32 +542,46 @@ def believer_ask(
         return (np.array([t.params[n] for n in names]) - lo) / width
 
     finished = np.array([unit(t) for t in done])
-    shadow = optuna.create_study(direction=study.direction, sampler=sampler)
-    shadow.add_trials(done)
+    believers = []
     for t in running:
         nearest = done[int(np.argmin(np.sum((finished - unit(t)) ** 2, axis=1)))]
         lie = {key: value for key, value in nearest.system_attrs.items() if key.startswith("constraints")}
-        shadow.add_trial(
+        believers.append(
             optuna.trial.create_trial(
                 params=t.params, distributions=t.distributions, value=nearest.value, system_attrs=lie
             )
         )
+    if isinstance(sampler, NumpyGPSampler):  # the same proposal without copying every trial into a study
+        return sampler.propose(done + believers, study.direction)
+    shadow = optuna.create_study(direction=study.direction, sampler=sampler)
+    shadow.add_trials(done + believers)
     return dict(shadow.ask(distributions).params)
 
 
-def _run_concurrent(run: _Run, done: int, on_trial: Callable[[optuna.trial.FrozenTrial], None] | None) -> None:
-    """Evaluations `done` ... n_iterations - 1, q at a time in q worker processes, on the fixed
-    schedule of the module docstring: ask k once k - q - 1 is told; tell in index order."""
+def _run_concurrent(
+    run: _Run,
+    done: int,
+    on_trial: Callable[[optuna.trial.FrozenTrial], None] | None,
+    episodes: Executor | None = None,
+) -> None:
+    """Evaluations `done` ... n_iterations - 1, q at a time in q worker processes (`episodes`,
+    else a pool of its own), on the fixed schedule of the module docstring: ask k once
+    k - q - 1 is told; tell in index order."""
     q, n = run.settings.concurrent_trials, run.settings.n_iterations
     pending: dict[int, tuple[optuna.trial.Trial, Future]] = {}
-    pool = episode_pool(task_ref(run.task), min(q, n - done))
+    pool = episodes if episodes is not None else episode_pool(task_ref(run.task), min(q, n - done))
     try:
         asked = done
         for told in range(done, n):
             while asked < n and asked - told < q + 1:  # one queued ahead: no process waits for an ask
                 trial = run.ask(asked, tuple(t.number for t, _ in pending.values()))
                 future = pool.submit(
-                    _evaluate_in_worker, run.theta(trial), run.v, run.episode_seed(asked), run.settings.rollouts
+                    _evaluate_in_worker,
+                    run.theta(trial),
+                    run.v,
+                    run.episode_seed(asked),
+                    run.settings.rollouts,
+                    run.task.spec,
                 )
                 pending[asked] = (trial, future)
                 asked += 1
@@ -571,7 +594,12 @@ def _run_concurrent(run: _Run, done: int, on_trial: Callable[[optuna.trial.Froze
             run.study.tell(trial, state=TrialState.FAIL, skip_if_finished=True)
         raise
     finally:  # an interrupted run leaves its trials running: the rerun redoes them, with their θ
-        pool.shutdown(wait=True, cancel_futures=True)
+        if episodes is None:
+            pool.shutdown(wait=True, cancel_futures=True)
+        else:  # the caller's pool goes on: this run's queued episodes must not
+            for _, future in pending.values():
+                future.cancel()
+            wait_futures([f for _, f in pending.values()])
 
 
 def summarize_study(study: optuna.Study, theta_names) -> VariationResult:

@@ -7,8 +7,9 @@ import numbers
 import os
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor
 from concurrent.futures import wait as wait_futures
+from contextlib import ExitStack
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -28,7 +29,13 @@ from btmg_oc.learn.bo import (
     study_name_for,
 )
 from btmg_oc.learn.storage import campaign_lock, is_storage_error, open_storage, storage_failure
-from btmg_oc.learn.workers import exit_if_orphaned, local_worker_init, one_thread_per_worker
+from btmg_oc.learn.workers import (
+    episode_pool,
+    exit_if_orphaned,
+    kept_episode_pool,
+    local_worker_init,
+    one_thread_per_worker,
+)
 from btmg_oc.progress import progress_bar
 from btmg_oc.seeds import SALT_VARIATION, derived_seed
 from btmg_oc.tasks.base import Task
@@ -64,11 +71,15 @@ def _learn_job(
     settings: BOSettings,
     seed: int,
     on_trial: Callable[[optuna.trial.FrozenTrial], None] | None = None,
+    episodes: Executor | None = None,
 ) -> VariationResult:
     """One variation's study, run to completion (in a worker process, or in this one). A
     storage library's error leaves as a `StorageFailure`, which names its innermost cause
-    across the process boundary."""
+    across the process boundary. `episodes`: the concurrent trials' episode pool, kept across
+    the campaign's studies (in a local worker process, that process's own)."""
     task = task_source.load() if isinstance(task_source, TaskRef) else get_task(task_source)
+    if episodes is None and settings.concurrent_trials > 1:
+        episodes = kept_episode_pool(task_ref(task), settings.concurrent_trials)
     try:
         return learn_variation(
             task,
@@ -79,6 +90,7 @@ def _learn_job(
             study_name=study_name_for(task.spec, index),  # "push@panda-v000": the robot is part of it
             index=index,
             on_trial=on_trial if on_trial is not None else exit_if_orphaned,
+            episodes=episodes,
         )
     except Exception as exc:
         if is_storage_error(exc):
@@ -244,9 +256,14 @@ def _run_jobs(jobs: list, executor: str, workers: int, scheduler: str | None, ba
     try:
         if executor == "serial":
             results = []
-            for job in jobs:  # the bars move with every trial
-                results.append(_learn_job(*job, on_trial=lambda _trial: bars.poll()))
-                bars.poll()
+            settings = jobs[0][4]
+            with ExitStack() as stack:  # one episode pool for every study's concurrent trials
+                episodes = None
+                if settings.concurrent_trials > 1:
+                    episodes = stack.enter_context(episode_pool(task_ref(jobs[0][0]), settings.concurrent_trials))
+                for job in jobs:  # the bars move with every trial
+                    results.append(_learn_job(*job, on_trial=lambda _trial: bars.poll(), episodes=episodes))
+                    bars.poll()
         elif executor == "local":
             with ProcessPoolExecutor(
                 max_workers=min(workers, len(jobs)),

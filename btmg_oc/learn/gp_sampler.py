@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Sequence
 
 import numpy as np
 import optuna
@@ -214,12 +215,7 @@ class NumpyGPSampler(optuna.samplers.BaseSampler):
         self._independent.reseed_rng()
 
     def infer_relative_search_space(self, study: optuna.Study, trial: FrozenTrial) -> dict[str, BaseDistribution]:
-        space = optuna.search_space.intersection_search_space(
-            study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-        )
-        return {
-            n: d for n, d in space.items() if isinstance(d, FloatDistribution) and d.step is None and not d.single()
-        }
+        return _float_space(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
 
     def sample_independent(self, study, trial, param_name, param_distribution):
         return self._independent.sample_independent(study, trial, param_name, param_distribution)
@@ -227,22 +223,36 @@ class NumpyGPSampler(optuna.samplers.BaseSampler):
     def sample_relative(self, study: optuna.Study, trial: FrozenTrial, search_space: dict) -> dict:
         if not search_space:
             return {}
+        trials = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+        return self._propose(trials, search_space, study.direction)
+
+    def propose(self, trials: Sequence[FrozenTrial], direction: optuna.study.StudyDirection) -> dict:
+        """The float parameters (by name) that this sampler's ask would propose in a study of
+        `direction` whose complete trials are `trials` (other states are left out), without a
+        study: what `sample_relative` computes, for callers that add trials of their own (a
+        believer for a running trial) and would otherwise copy every trial into a study.
+        {} while fewer than `n_startup_trials` trials are complete. Sets `kernels_`."""
+        complete = [t for t in trials if t.state == TrialState.COMPLETE]
+        space = _float_space(complete)
+        return self._propose(complete, space, direction) if space else {}
+
+    def _propose(self, trials: Sequence[FrozenTrial], search_space: dict, direction) -> dict:
         # Matrices of a few hundred rows: BLAS threads only wait for each other (and for the
         # episode processes beside them).
         with (self.threadpools or threadpoolctl.ThreadpoolController()).limit(limits=1):
-            return self._sample(study, search_space)
+            return self._sample(trials, search_space, direction)
 
-    def _sample(self, study: optuna.Study, search_space: dict) -> dict:
+    def _sample(self, trials: Sequence[FrozenTrial], search_space: dict, direction) -> dict:
         trials = [
             t
-            for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+            for t in trials
             if all(n in t.params for n in search_space) and t.value is not None and math.isfinite(t.value)
         ]
         if len(trials) < self.n_startup_trials:
             return {}
         names = list(search_space)
         X = np.array([[_to_unit(t.params[n], search_space[n]) for n in names] for t in trials])
-        sign = 1.0 if study.direction == optuna.study.StudyDirection.MAXIMIZE else -1.0
+        sign = 1.0 if direction == optuna.study.StudyDirection.MAXIMIZE else -1.0
         y = sign * np.array([t.value for t in trials], dtype=float)
         constraints = [_constraints(t) for t in trials]
         if any(c is None for c in constraints) or len({len(c) for c in constraints}) > 1:
@@ -316,6 +326,12 @@ def _acquisition(objective: _GP, constraint_gps: list[_GP], best: float | None, 
             mills = np.exp(-0.5 * zc * zc - 0.5 * _LOG_2PI - log_ndtr(zc))
             grad += mills[:, None] * (-out[2] - zc[:, None] * out[3]) / out[1][:, None]
     return value, grad
+
+
+def _float_space(trials: Sequence[FrozenTrial]) -> dict[str, BaseDistribution]:
+    """The float parameters (continuous, not fixed) that every one of `trials` has."""
+    space = optuna.search_space.intersection_search_space(list(trials))
+    return {n: d for n, d in space.items() if isinstance(d, FloatDistribution) and d.step is None and not d.single()}
 
 
 def _first(rows):
