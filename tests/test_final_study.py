@@ -3,8 +3,8 @@ report is what its records give, and its records regenerate from HEAD and its `s
 
 - The default suite rewrites the report from the records (`--report-only`, no simulation)
   and replays a few of obstacle's records: BO start-up trials of a training variation and of
-  Learned, and one Nearest Neighbor episode (no fit in its answer). These replay to 1e-9 on a
-  CPU with or without AVX-512.
+  Learned, and one Nearest Neighbor episode (no fit in its answer), chosen among those that
+  replay to 1e-9 on each machine kind tried (below).
 - `make test-slow` replays one episode of every method, on the repetitions made on a CPU of
   this one's kind. NumPy runs float64 kernels of its own on AVX-512 only, and OpenBLAS picks
   its kernels by CPU; a fitted answer (the GP sampler's and PerF's hyperparameters found by
@@ -41,8 +41,13 @@ def test_the_report_is_what_the_records_give(tmp_path):
 
 
 def test_obstacle_records_regenerate_from_head():
+    # Records that replay on each kind tried (NumPy X86_V4 with OpenBLAS Haswell, as made;
+    # X86_V3 with Haswell; X86_V4 with SkylakeX). Not all do: of 60 batches of 4 start-up
+    # trials (repetitions 3, 4, 0; even variations; training and Learned), 5 departed on one of
+    # the other kinds (rep 3 variation 5's Learned by 1.2 in a reward of -25440 with SkylakeX):
+    # a last-bit difference that an episode carries on.
     for learned in (False, True):
-        replay = replay_trials(STUDY, "obstacle", 3, 5, 4, learned=learned)
+        replay = replay_trials(STUDY, "obstacle", 3, 0, 4, learned=learned)
         assert replay.recorded.shape == (4, 7) and replay.equal, replay
     replay = replay_episode(STUDY, "obstacle", 4, "nn", "reality", 2)
     assert replay.equal, replay
