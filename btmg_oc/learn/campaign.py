@@ -9,7 +9,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
 from concurrent.futures import wait as wait_futures
-from contextlib import ExitStack
+from contextlib import nullcontext
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -32,7 +32,6 @@ from btmg_oc.learn.storage import campaign_lock, is_storage_error, open_storage,
 from btmg_oc.learn.workers import (
     episode_pool,
     exit_if_orphaned,
-    kept_episode_pool,
     local_worker_init,
     one_thread_per_worker,
 )
@@ -76,10 +75,8 @@ def _learn_job(
     """One variation's study, run to completion (in a worker process, or in this one). A
     storage library's error leaves as a `StorageFailure`, which names its innermost cause
     across the process boundary. `episodes`: the concurrent trials' episode pool, kept across
-    the campaign's studies (in a local worker process, that process's own)."""
+    the campaign's studies (the serial executor's; None: each study starts its own)."""
     task = task_source.load() if isinstance(task_source, TaskRef) else get_task(task_source)
-    if episodes is None and settings.concurrent_trials > 1:
-        episodes = kept_episode_pool(task_ref(task), settings.concurrent_trials)
     try:
         return learn_variation(
             task,
@@ -256,11 +253,10 @@ def _run_jobs(jobs: list, executor: str, workers: int, scheduler: str | None, ba
     try:
         if executor == "serial":
             results = []
-            settings = jobs[0][4]
-            with ExitStack() as stack:  # one episode pool for every study's concurrent trials
-                episodes = None
-                if settings.concurrent_trials > 1:
-                    episodes = stack.enter_context(episode_pool(task_ref(jobs[0][0]), settings.concurrent_trials))
+            source, settings = jobs[0][0], jobs[0][4]  # the same in every job
+            q = settings.concurrent_trials
+            # One episode pool for every study's concurrent trials.
+            with episode_pool(task_ref(source), q) if q > 1 else nullcontext() as episodes:
                 for job in jobs:  # the bars move with every trial
                     results.append(_learn_job(*job, on_trial=lambda _trial: bars.poll(), episodes=episodes))
                     bars.poll()

@@ -17,7 +17,6 @@ from btmg_oc.tasks.registry import TaskRef
 # Process-wide by nature: set once by a worker's initialiser, in that worker only.
 _PARENT_PID: int | None = None  # the process that started this worker
 _EPISODE_TASK: Task | None = None  # an episode worker's task, loaded once
-_KEPT_POOL: tuple[TaskRef, int, Executor] | None = None  # a campaign worker's episode pool
 
 
 def one_thread_per_worker() -> None:
@@ -88,18 +87,3 @@ def episode_pool(ref: TaskRef, workers: int) -> Executor:
         initializer=_episode_worker_init,
         initargs=(os.getpid(), ref),
     )
-
-
-def kept_episode_pool(ref: TaskRef, workers: int) -> Executor | None:
-    """In a campaign's local worker process: one `episode_pool` for all the studies it runs
-    (starting the processes and loading Drake in each takes seconds a study), made for the
-    first and kept; its processes die with this one. None in any other process (the caller
-    then makes its own)."""
-    global _KEPT_POOL
-    if _PARENT_PID is None:
-        return None
-    if _KEPT_POOL is None or _KEPT_POOL[:2] != (ref, workers):
-        if _KEPT_POOL is not None:
-            _KEPT_POOL[2].shutdown(wait=True)
-        _KEPT_POOL = (ref, workers, episode_pool(ref, workers))
-    return _KEPT_POOL[2]
